@@ -1,0 +1,5 @@
+"""Command group placeholder: filled by its owner issue."""
+
+import typer
+
+app = typer.Typer()
