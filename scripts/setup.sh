@@ -31,12 +31,14 @@ if [ ! -x .venv/bin/python ]; then
   say "creating the virtualenv .venv"
   "$PY" -m venv .venv || die "could not create .venv (is python3-venv installed?)"
 fi
+# pip warns about every optional local index that this machine lacks; keep real errors only.
+quiet_pip() { .venv/bin/pip "$@" 2> >(grep -v "WARNING: Location" >&2); }
 STAMP=.venv/.varstudy-installed
 if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
   say "installing torch 2.13.0 (CPU build where one lies on disk) and the project"
-  .venv/bin/pip install -q --upgrade pip >/dev/null || die "pip could not reach the package index"
-  .venv/bin/pip install -q "torch==2.13.0" || die "pip install torch==2.13.0 failed (no network to the package index?)"
-  .venv/bin/pip install -q -e ".[dev]" || die "pip install -e .[dev] failed (no network to the package index?)"
+  quiet_pip install -q --upgrade pip >/dev/null || die "pip could not reach the package index"
+  quiet_pip install -q "torch==2.13.0" || die "pip install torch==2.13.0 failed (no network to the package index?)"
+  quiet_pip install -q -e ".[dev]" || die "pip install -e .[dev] failed (no network to the package index?)"
   touch "$STAMP"
 else
   say "virtualenv up to date"

@@ -7,5 +7,12 @@ if command -v pg_isready >/dev/null && ! pg_isready -q -h 127.0.0.1 -p 5432; the
   echo "[test] starting PostgreSQL"
   pg_ctlcluster --skip-systemctl-redirect "$(ls /etc/postgresql | head -1)" main start || true
 fi
+# The HTML report test renders pages in headless Chromium (Debian's package).
+if ! command -v chromium >/dev/null; then
+  echo "[test] installing chromium for the HTML report test"
+  SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"
+  $SUDO apt-get update -qq && $SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null \
+    || echo "[test] could not install chromium; the HTML browser test will be skipped" >&2
+fi
 export MUJOCO_GL=${MUJOCO_GL:-egl} RAY_USAGE_STATS_ENABLED=0
 exec .venv/bin/python -m pytest "$@"
