@@ -1,0 +1,183 @@
+"""DrQ-v2's networks (Encoder, Actor, Critic) and their initialisation, with the paper's switches.
+
+The layout is facebookresearch/drqv2's `drqv2.py`: an encoder of four 3x3 convolutions (or a small
+MLP in `states` mode), and actor and critic that each start with a trunk Linear -> LayerNorm ->
+Tanh. The only additions are where the paper changes the networks: something at the penultimate
+place of each MLP head (after the last hidden ReLU, before the final Linear), output normalisation
+of the actor, and scaled-down final layers. Which of these a network gets is decided once, in
+`agents.drqv2.build_networks`; the modules here only take plain arguments.
+
+All initialisation draws from an explicit `torch.Generator`, never from the global RNG.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+from torch.nn.utils.parametrizations import spectral_norm
+
+Penultimate = Literal["none", "pnorm", "layer_norm", "spectral"]
+
+
+def weight_init(module: nn.Module, generator: torch.Generator) -> None:
+    """drqv2's `utils.weight_init`: orthogonal weights (conv gain sqrt 2), zero biases."""
+    if isinstance(module, nn.Linear):
+        nn.init.orthogonal_(module.weight.data, generator=generator)
+        if module.bias is not None:
+            module.bias.data.fill_(0.0)
+    elif isinstance(module, nn.Conv2d):
+        nn.init.orthogonal_(module.weight.data, nn.init.calculate_gain("relu"), generator=generator)
+        if module.bias is not None:
+            module.bias.data.fill_(0.0)
+
+
+def init_weights(root: nn.Module, generator: torch.Generator) -> None:
+    """Initialise every Linear/Conv2d of `root` in `Module.apply` order (children first)."""
+    root.apply(lambda module: weight_init(module, generator))
+
+
+class L2Normalize(nn.Module):
+    """Penultimate normalisation: features divided by their L2 norm (no mean subtraction, no gain)."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        return x / x.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+
+
+class Encoder(nn.Module):
+    """Pixels: four 3x3 convs (32 ch, strides 2,1,1,1) on obs/255 - 0.5; states: a two-layer MLP.
+
+    `repr_dim` comes from a dummy forward pass, so any image size works (drqv2 hard-codes 32x35x35).
+    Pixel inputs may be uint8 or float in [0, 255]; channels-last inputs stay channels-last.
+    """
+
+    def __init__(self, obs_shape: tuple[int, ...], channels: int, pixels: bool) -> None:
+        super().__init__()
+        self.pixels = pixels
+        if pixels:
+            if len(obs_shape) != 3:
+                raise ValueError(f"pixel obs_shape must be (C, H, W), found {obs_shape}")
+            self.net = nn.Sequential(
+                nn.Conv2d(obs_shape[0], channels, 3, stride=2), nn.ReLU(),
+                nn.Conv2d(channels, channels, 3, stride=1), nn.ReLU(),
+                nn.Conv2d(channels, channels, 3, stride=1), nn.ReLU(),
+                nn.Conv2d(channels, channels, 3, stride=1), nn.ReLU(),
+            )
+        else:
+            if len(obs_shape) != 1:
+                raise ValueError(f"state obs_shape must be (D,), found {obs_shape}")
+            self.net = nn.Sequential(
+                nn.Linear(obs_shape[0], channels), nn.ReLU(), nn.Linear(channels, channels), nn.ReLU()
+            )
+        with torch.no_grad():
+            self.repr_dim = int(self.net(torch.zeros(1, *obs_shape)).numel())
+
+    def forward(self, obs: Tensor) -> Tensor:
+        if self.pixels:
+            obs = obs.float() / 255.0 - 0.5
+        h = self.net(obs)
+        return h.reshape(h.shape[0], -1)
+
+
+def _trunk(repr_dim: int, feature_dim: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(repr_dim, feature_dim), nn.LayerNorm(feature_dim), nn.Tanh())
+
+
+def _head(in_dim: int, hidden_dim: int, out_dim: int, penultimate: Penultimate) -> nn.Sequential:
+    """Linear-ReLU-Linear-ReLU-[penultimate]-Linear, drqv2's policy MLP and Q head."""
+    place: nn.Module = {"pnorm": L2Normalize, "layer_norm": lambda: nn.LayerNorm(hidden_dim)}.get(
+        penultimate, nn.Identity
+    )()
+    return nn.Sequential(
+        nn.Linear(in_dim, hidden_dim), nn.ReLU(inplace=True),
+        nn.Linear(hidden_dim, hidden_dim), nn.ReLU(inplace=True),
+        place,
+        nn.Linear(hidden_dim, out_dim),
+    )
+
+
+def finish_head(head: nn.Sequential, penultimate: Penultimate, final_layer_scale: float,
+                generator: torch.Generator) -> None:
+    """After orthogonal init: scale the final layer and add spectral norm to the penultimate layer.
+
+    torch's spectral_norm draws its power-iteration vectors from the global RNG; we run it on a
+    forked global RNG seeded from `generator`, so the global state is untouched and the result is
+    a function of `generator` alone.
+    """
+    head[-1].weight.data.mul_(final_layer_scale)
+    if penultimate == "spectral":
+        seed = int(torch.randint(0, 2**62, (1,), generator=generator))
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            spectral_norm(head[2])
+
+
+class Actor(nn.Module):
+    """Trunk, then the policy MLP giving the pre-tanh mean a_pre (tanh is applied by the agent).
+
+    `output_norm_beta` (Wang et al. 2020): a_pre / G where G = mean_k |a_pre_k| / beta, when G >= 1.
+    """
+
+    def __init__(self, repr_dim: int, action_dim: int, feature_dim: int, hidden_dim: int,
+                 penultimate: Penultimate, output_norm_beta: float | None) -> None:
+        super().__init__()
+        self.trunk = _trunk(repr_dim, feature_dim)
+        self.policy = _head(feature_dim, hidden_dim, action_dim, penultimate)
+        self.output_norm_beta = output_norm_beta
+
+    def forward(self, feature: Tensor) -> Tensor:
+        pre = self.policy(self.trunk(feature))
+        if self.output_norm_beta is not None:
+            g = pre.abs().mean(dim=-1, keepdim=True) / self.output_norm_beta
+            pre = torch.where(g >= 1.0, pre / g, pre)
+        return pre
+
+
+class Critic(nn.Module):
+    """Trunk, then two Q heads on (trunk features, action), as drqv2."""
+
+    def __init__(self, repr_dim: int, action_dim: int, feature_dim: int, hidden_dim: int,
+                 penultimate: Penultimate) -> None:
+        super().__init__()
+        self.trunk = _trunk(repr_dim, feature_dim)
+        self.Q1 = _head(feature_dim + action_dim, hidden_dim, 1, penultimate)
+        self.Q2 = _head(feature_dim + action_dim, hidden_dim, 1, penultimate)
+
+    def forward(self, feature: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
+        h = self.trunk(feature)
+        h_action = torch.cat([h, action.to(h.dtype)], dim=-1)
+        return self.Q1(h_action), self.Q2(h_action)
+
+
+class SSLHead(nn.Module):
+    """BYOL online head: Linear(feature, 512) - ReLU - Linear(512, feature)."""
+
+    def __init__(self, feature_dim: int, hidden_dim: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(feature_dim, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, feature_dim))
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.net(x)
+
+
+def byol_loss(online: Tensor, target: Tensor) -> Tensor:
+    """Negative cosine similarity of L2-normalised vectors, averaged over the batch."""
+    return -(F.normalize(online, dim=-1) * F.normalize(target, dim=-1)).sum(-1).mean()
+
+
+def truncated_normal_sample(mu: Tensor, std: float, clip: float | None, noise: Tensor) -> Tensor:
+    """drqv2's `TruncatedNormal.sample`: mu + clip(std * noise), clamped to [-1+1e-6, 1-1e-6]
+    with a straight-through gradient to mu. `noise` is a standard normal draw shaped like mu."""
+    eps = noise * std
+    if clip is not None:
+        eps = eps.clamp(-clip, clip)
+    x = mu + eps
+    clamped = x.clamp(-1.0 + 1e-6, 1.0 - 1e-6)
+    return x - x.detach() + clamped.detach()
+
+
+def parameter_norm(module: nn.Module) -> Tensor:
+    """L2 norm of all parameters of `module` together."""
+    return torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(p.detach()) for p in module.parameters()]))

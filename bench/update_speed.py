@@ -1,0 +1,128 @@
+"""Milliseconds per DrQ-v2 update: agents/drqv2.py against the plain reference layout, side by side.
+
+`measure_updates` times one update (augmentation included) of our agent (fp32 and opt-in bf16)
+and of `bench/reference_drqv2.py` (NCHW, grid_sample shift, drqv2's structure) on the same
+synthetic batch, interleaved repeat by repeat so that load from other processes hits both alike,
+and reports medians. `bench/agent.py` imports it; run this file to print a table and write
+bench/results/update_speed.json.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import time
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import torch
+
+from agents.config import AgentConfig
+from agents.drqv2 import BatchLike, DrQV2Agent
+from bench.reference_drqv2 import PlainDrQV2
+
+PIXEL_SHAPE = (9, 84, 84)
+STATE_SHAPE = (24,)  # walker's proprioceptive vector
+ACTION_DIM = 6
+
+
+def make_batch(mode: str, batch_size: int, device: torch.device, seed: int = 0) -> BatchLike:
+    """A synthetic batch shaped like the replay's (uint8 stacks for pixels, float vectors for states)."""
+    g = torch.Generator().manual_seed(seed)
+    if mode == "pixels":
+        obs, next_obs = (torch.randint(0, 256, (batch_size, *PIXEL_SHAPE), generator=g, dtype=torch.uint8)
+                         for _ in range(2))
+    else:
+        obs, next_obs = (torch.randn(batch_size, *STATE_SHAPE, generator=g) for _ in range(2))
+    action = torch.rand(batch_size, ACTION_DIM, generator=g) * 2 - 1
+    reward = torch.rand(batch_size, 1, generator=g)
+    discount = torch.full((batch_size, 1), 0.99**3)
+    return BatchLike(*(t.to(device) for t in (obs, action, reward, discount, next_obs)))
+
+
+def _ours(mode: str, precision: str, device: torch.device) -> Callable[[BatchLike, torch.Generator], Any]:
+    config = AgentConfig(precision=precision)
+    shape = PIXEL_SHAPE if mode == "pixels" else STATE_SHAPE
+    agent = DrQV2Agent(config, shape, ACTION_DIM, obs_mode=mode, init_generator=torch.Generator().manual_seed(0),
+                       device=device)
+    return lambda batch, g: agent.update(batch, 10_000, g, trace=False)
+
+
+def _reference(mode: str, device: torch.device) -> Callable[[BatchLike, torch.Generator], Any]:
+    shape = PIXEL_SHAPE if mode == "pixels" else STATE_SHAPE
+    agent = PlainDrQV2(shape, ACTION_DIM, mode == "pixels", torch.Generator().manual_seed(0))
+    for module in (agent.encoder, agent.actor, agent.critic, agent.critic_target):
+        module.to(device)
+    return lambda b, g: agent.update(b.obs, b.action, b.reward, b.discount, b.next_obs, g)
+
+
+def _time_once(fn: Callable[[BatchLike, torch.Generator], Any], batch: BatchLike, g: torch.Generator,
+               device: torch.device) -> float:
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    start = time.perf_counter()
+    fn(batch, g)
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    return (time.perf_counter() - start) * 1000.0
+
+
+def measure_updates(modes: Sequence[str] = ("pixels", "states"), batch_sizes: Sequence[int] = (256, 64),
+                    precisions: Sequence[str] = ("fp32", "bf16"), repeats: int = 5, warmup: int = 2,
+                    device: str | torch.device = "cpu") -> list[dict[str, Any]]:
+    """Median ms per update for each (mode, batch, implementation); the reference runs in fp32.
+
+    Returns rows: mode, batch_size, impl ("reference" | "ours"), precision, ms (median), ms_all,
+    speedup (reference median / this median; 1.0 for the reference).
+    """
+    device = torch.device(device)
+    rows: list[dict[str, Any]] = []
+    for mode in modes:
+        for batch_size in batch_sizes:
+            batch = make_batch(mode, batch_size, device)
+            impls = {("reference", "fp32"): _reference(mode, device)}
+            for precision in precisions:
+                impls[("ours", precision)] = _ours(mode, precision, device)
+            times: dict[tuple[str, str], list[float]] = {key: [] for key in impls}
+            g = torch.Generator().manual_seed(1)
+            for i in range(warmup + repeats):
+                for key, fn in impls.items():  # interleaved: every repeat times each implementation
+                    ms = _time_once(fn, batch, g, device)
+                    if i >= warmup:
+                        times[key].append(ms)
+            base = statistics.median(times[("reference", "fp32")])
+            for (impl, precision), values in times.items():
+                median = statistics.median(values)
+                rows.append({"mode": mode, "batch_size": batch_size, "impl": impl, "precision": precision,
+                             "device": device.type, "ms": median, "ms_all": values, "speedup": base / median})
+    return rows
+
+
+def _table(rows: list[dict[str, Any]]) -> str:
+    lines = [f"{'mode':7} {'batch':>5} {'impl':10} {'prec':5} {'ms (median)':>12} {'speedup':>8}"]
+    for r in rows:
+        lines.append(f"{r['mode']:7} {r['batch_size']:>5} {r['impl']:10} {r['precision']:5} "
+                     f"{r['ms']:>12.1f} {r['speedup']:>7.2f}x")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--modes", nargs="+", default=["pixels", "states"])
+    parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "update_speed.json"))
+    args = parser.parse_args()
+    rows = measure_updates(modes=args.modes, repeats=args.repeats, device=args.device)
+    print(_table(rows))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    meta = {"torch": torch.__version__, "threads": torch.get_num_threads(), "device": args.device}
+    out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
