@@ -146,10 +146,13 @@ class EnvConfig:
     frame_stack: int = 3
     action_repeat: int = 2
     fast_render: bool = False  # opt-in: no multisampling and a small shadow map (measured in bench/agent.py)
+    episode_frames: int | None = None  # None = the task's own episodes (1000 frames); smaller truncates (tests)
 
     def __post_init__(self) -> None:
         _coerce_enums(self)
         _check_positive(self, "image_size", "frame_stack", "action_repeat")
+        if self.episode_frames is not None:
+            _check_positive(self, "episode_frames")
 
 
 @dataclass(frozen=True, slots=True)
