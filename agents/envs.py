@@ -74,12 +74,11 @@ class Env:
         self.config = config
         self._pixels = config.obs == ObsMode.pixels
         self._stack: deque[np.ndarray] = deque(maxlen=config.frame_stack if self._pixels else 1)
-        self._env, self._random = _load(config, seed)
+        self._env, self._random, self._camera = _load(config, seed)
         spec = self._env.action_spec()
         self._scale = (spec.maximum - spec.minimum) / 2.0
         self._offset = spec.minimum + self._scale
         self.action_dim = int(spec.shape[0])
-        self._camera = 2 if config.task.startswith("quadruped") else 0
         self._frames = 0
         self.total_frames = 0  # frames stepped over the env's life (for frames per second)
         self.frame_shape = self._frame_shape()
@@ -151,11 +150,8 @@ class Env:
     def _observe(self, time_step: Any) -> np.ndarray:
         if not self._pixels:
             return flatten_observation(time_step.observation)
-        if self.config.task in MANIPULATION_TASKS:
-            image = time_step.observation["front_close"][0]
-        else:
-            size = self.config.image_size
-            image = self._env.physics.render(height=size, width=size, camera_id=self._camera)
+        size = self.config.image_size
+        image = self._env.physics.render(height=size, width=size, camera_id=self._camera)
         return np.ascontiguousarray(image.transpose(2, 0, 1))
 
 
@@ -164,8 +160,8 @@ def flatten_observation(observation: Any) -> np.ndarray:
     return np.concatenate([np.asarray(v, dtype=np.float32).ravel() for v in observation.values()])
 
 
-def _load(config: EnvConfig, seed: int) -> tuple[Any, np.random.RandomState]:
-    """Build the raw dm-control env; return it with the RandomState that drives its resets."""
+def _load(config: EnvConfig, seed: int) -> tuple[Any, np.random.RandomState, int | str]:
+    """The raw dm-control env, the RandomState that drives its resets, and the camera to render."""
     if config.task in MANIPULATION_TASKS:
         return _load_manipulation(config, seed)
     from dm_control import suite
@@ -175,22 +171,28 @@ def _load(config: EnvConfig, seed: int) -> tuple[Any, np.random.RandomState]:
     env = suite.load(domain, task, task_kwargs={"random": seed}, visualize_reward=False)
     if config.fast_render:
         apply_fast_render(env.physics.model.vis.quality)
-    return env, env.task.random
+    return env, env.task.random, 2 if domain == "quadruped" else 0  # drqv2 zooms in on the quadruped
 
 
-def _load_manipulation(config: EnvConfig, seed: int) -> tuple[Any, np.random.RandomState]:
+def _load_manipulation(config: EnvConfig, seed: int) -> tuple[Any, np.random.RandomState, int | str]:
+    """drqv2 uses `{task}_vision` and its `front_close` camera; states mode uses `{task}_features`.
+
+    The camera observable would render at every control step (twice per agent step at action
+    repeat 2); we render the same camera once, after the repeat, as the suite tasks do.
+    """
     from dm_control import composer
     from dm_control.manipulation.shared import registry
 
     pixels = config.obs == ObsMode.pixels
     task = registry.get_constructor(f"{config.task}_{'vision' if pixels else 'features'}")()
+    camera: int | str = 0
     if pixels:
-        size = config.image_size
-        task.task_observables["front_close"].configure(height=size, width=size)
+        task.task_observables["front_close"].enabled = False
+        camera = task.root_entity.mjcf_model.find("camera", "front_close").full_identifier
     if config.fast_render:
         apply_fast_render(task.root_entity.mjcf_model.visual.quality)
     env = composer.Environment(task, time_limit=10.0, random_state=seed)  # manipulation.load's limit
-    return env, env.random_state
+    return env, env.random_state, camera
 
 
 def apply_fast_render(quality: Any) -> None:

@@ -1,0 +1,121 @@
+"""dm-control wrappers: the 21 tasks, drqv2's pixel pipeline, action repeat, states mode, seeding."""
+
+import os
+
+import numpy as np
+import pytest
+
+from agents.config import EnvConfig
+from agents.envs import TASKS, Env, ensure_gl_backend, flatten_observation
+
+
+def test_the_21_tasks_of_the_paper_are_known() -> None:
+    assert len(TASKS) == 21 and len(set(TASKS)) == 21
+    assert {"walker_walk", "finger_turn_hard", "hopper_hop", "acrobot_swingup", "reacher_hard",
+            "reach_duplo", "cup_catch", "quadruped_run"} <= set(TASKS)
+
+
+def test_unknown_task_names_the_valid_ones() -> None:
+    with pytest.raises(ValueError) as error:
+        Env(EnvConfig(task="walker_fly", obs="states"), seed=0)
+    message = str(error.value)
+    assert "walker_fly" in message and "walker_walk" in message and "reach_duplo" in message
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_every_task_builds_resets_and_steps_in_states_mode(task: str) -> None:
+    env = Env(EnvConfig(task=task, obs="states"), seed=3)
+    first = env.reset()
+    assert first.first and not first.last
+    assert first.obs.dtype == np.float32 and first.obs.shape == env.obs_shape and env.obs_shape[0] > 0
+    step = env.step(np.zeros(env.action_dim, np.float32))
+    assert step.obs.shape == env.obs_shape and step.discount == 1.0 and np.isfinite(step.reward)
+    env.close()
+
+
+def test_pixels_are_drqv2s_stack_of_three_84x84_frames() -> None:
+    env = Env(EnvConfig(task="walker_walk"), seed=0)
+    first = env.reset()
+    assert first.obs.shape == (9, 84, 84) and first.obs.dtype == np.uint8 and first.frame.shape == (3, 84, 84)
+    assert all(np.array_equal(first.obs[3 * i:3 * i + 3], first.frame) for i in range(3))  # reset frame repeated
+    expected = env.physics.render(height=84, width=84, camera_id=0).transpose(2, 0, 1)
+    assert np.array_equal(first.frame, expected)
+    second = env.step(np.ones(env.action_dim, np.float32))
+    third = env.step(-np.ones(env.action_dim, np.float32))
+    assert np.array_equal(third.obs[:3], first.frame)  # oldest first, as drqv2's FrameStackWrapper
+    assert np.array_equal(third.obs[3:6], second.frame) and np.array_equal(third.obs[6:], third.frame)
+    assert not np.array_equal(second.frame, third.frame)
+
+
+def test_quadruped_renders_from_camera_2() -> None:
+    env = Env(EnvConfig(task="quadruped_walk", image_size=32), seed=0)
+    frame = env.reset().frame
+    assert np.array_equal(frame, env.physics.render(height=32, width=32, camera_id=2).transpose(2, 0, 1))
+    assert not np.array_equal(frame, env.physics.render(height=32, width=32, camera_id=0).transpose(2, 0, 1))
+
+
+def test_action_repeat_sums_rewards_and_rescales_actions() -> None:
+    from dm_control import suite
+
+    env = Env(EnvConfig(task="cheetah_run", obs="states", action_repeat=2), seed=7)
+    raw = suite.load("cheetah", "run", task_kwargs={"random": 7}, visualize_reward=False)
+    env.reset()
+    raw.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        action = rng.uniform(-1, 1, env.action_dim).astype(np.float32)
+        step = env.step(action)
+        raw_steps = [raw.step(action.astype(np.float64)) for _ in range(2)]
+        assert step.reward == raw_steps[0].reward + raw_steps[1].reward
+        assert np.array_equal(step.obs, flatten_observation(raw_steps[1].observation))
+
+
+def test_episodes_are_1000_frames_never_terminal_and_can_be_truncated() -> None:
+    env = Env(EnvConfig(task="cartpole_balance", obs="states"), seed=1)
+    env.reset()
+    steps, step = 0, None
+    while step is None or not step.last:
+        step = env.step(np.zeros(1, np.float32))
+        steps += 1
+        assert step.discount == 1.0
+    assert steps == 500  # 1000 frames at action repeat 2
+    short = Env(EnvConfig(task="cartpole_balance", obs="states", episode_frames=10), seed=1)
+    short.reset()
+    assert [short.step(np.zeros(1, np.float32)).last for _ in range(5)] == [False] * 4 + [True]
+
+
+def test_random_state_round_trip_replays_the_same_resets() -> None:
+    env = Env(EnvConfig(task="reacher_hard", obs="states"), seed=5)
+    saved = env.random_state()
+    first = env.reset().obs
+    assert not np.array_equal(first, env.reset().obs)
+    env.set_random_state(saved)
+    assert np.array_equal(first, env.reset().obs)
+    env.reseed(5)
+    assert np.array_equal(first, env.reset().obs)  # the task's RandomState is all of the env's randomness
+
+
+def test_reach_duplo_pixels_equal_drqv2s_front_close_observation() -> None:
+    from dm_control import manipulation
+
+    env = Env(EnvConfig(task="reach_duplo", episode_frames=2), seed=0)
+    reference = manipulation.load("reach_duplo_vision", seed=0)  # what drqv2's dmc.py loads
+    first = env.reset()
+    assert first.obs.shape == (9, 84, 84) and first.obs.dtype == np.uint8
+    assert np.array_equal(first.frame, reference.reset().observation["front_close"][0].transpose(2, 0, 1))
+    step = env.step(np.zeros(env.action_dim, np.float32))
+    assert step.last and np.isfinite(step.reward)
+
+
+def test_fast_render_is_close_to_the_default() -> None:
+    default = Env(EnvConfig(task="walker_walk", image_size=84), seed=0).reset().frame.astype(np.float64)
+    fast = Env(EnvConfig(task="walker_walk", image_size=84, fast_render=True), seed=0).reset().frame.astype(np.float64)
+    difference = np.abs(default - fast).mean()
+    assert 0 < difference < 3.0  # mean absolute difference in 0..255 pixel units (bench/agent.py reports it)
+
+
+def test_gl_backend_respects_the_caller(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    assert ensure_gl_backend() == "osmesa" and os.environ["MUJOCO_GL"] == "osmesa"
+    monkeypatch.delenv("MUJOCO_GL")
+    assert ensure_gl_backend() in ("egl", "osmesa")
