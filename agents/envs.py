@@ -170,7 +170,7 @@ def _load(config: EnvConfig, seed: int) -> tuple[Any, np.random.RandomState, int
     domain = {"cup": "ball_in_cup"}.get(domain, domain)
     env = suite.load(domain, task, task_kwargs={"random": seed}, visualize_reward=False)
     if config.fast_render:
-        apply_fast_render(env.physics.model.vis.quality)
+        apply_fast_render(env.physics.model.vis, config.image_size)
     return env, env.task.random, 2 if domain == "quadruped" else 0  # drqv2 zooms in on the quadruped
 
 
@@ -190,15 +190,22 @@ def _load_manipulation(config: EnvConfig, seed: int) -> tuple[Any, np.random.Ran
         task.task_observables["front_close"].enabled = False
         camera = task.root_entity.mjcf_model.find("camera", "front_close").full_identifier
     if config.fast_render:
-        apply_fast_render(task.root_entity.mjcf_model.visual.quality)
+        apply_fast_render(task.root_entity.mjcf_model.visual, config.image_size)
     env = composer.Environment(task, time_limit=10.0, random_state=seed)  # manipulation.load's limit
     return env, env.random_state, camera
 
 
-def apply_fast_render(quality: Any) -> None:
-    """Opt-in fast render: no multisampling, a small shadow map (pixel cost measured in bench/agent.py)."""
-    quality.offsamples = 0
-    quality.shadowsize = FAST_SHADOW_SIZE
+def apply_fast_render(visual: Any, image_size: int) -> None:
+    """Opt-in fast render: no multisampling, a small shadow map, an offscreen buffer of the image's size.
+
+    `visual` is a compiled model's `vis` or an MJCF model's `visual`; it must be set before the first
+    render, when the rendering context is made. bench/agent.py measures the cost and the pixel change.
+    """
+    global_ = visual.global_ if hasattr(visual, "global_") else getattr(visual, "global")
+    visual.quality.offsamples = 0
+    visual.quality.shadowsize = FAST_SHADOW_SIZE
+    global_.offwidth = max(image_size, 1)
+    global_.offheight = max(image_size, 1)
 
 
 def make_env(config: EnvConfig, seed: int) -> Env:
