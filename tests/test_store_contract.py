@@ -1,0 +1,243 @@
+"""The store's contract (varstudy/store/__init__.py docstring), on a SQLite file and on PostgreSQL."""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+
+import pytest
+from sqlalchemy import text
+
+from agents.records import EpisodeRecord, EvalRecord, TraceRecord
+from tests.store_runs import tiny_run
+from varstudy.runspec import Dependency
+from varstudy.store import Store, StoreError, SubmitResult
+from varstudy.store.models import TRACE_METRICS
+
+pytest_plugins = ("tests.store_support",)  # store_url / store / memory_store fixtures
+
+
+def sql(store: Store, statement: str, **params: object) -> list[tuple]:
+    with store.engine.begin() as connection:
+        result = connection.execute(text(statement), params)
+        return [tuple(row) for row in result] if result.returns_rows else []
+
+
+def trace(update: int, frame: int, **values: float) -> TraceRecord:
+    metrics = {name: float(update) for name in TRACE_METRICS} | values
+    return TraceRecord(frame=frame, step=frame // 2, update=update, **metrics)
+
+
+def test_submit_is_idempotent_and_joins_existing_runs(store: Store) -> None:
+    runs = [tiny_run(seed) for seed in range(3)]
+    assert store.submit("a", "spec a", runs) == SubmitResult(new=3, existing=0)
+    assert store.submit("a", "spec a", runs) == SubmitResult(new=0, existing=3)
+    assert sql(store, "SELECT count(*) FROM runs") == [(3,)]
+    [claim] = store.claim("s1", 60)
+    store.finish_attempt(claim.attempt_id, "done")
+    result = store.submit("b", "spec b", [*runs, tiny_run(7)])
+    assert (result.new, result.existing) == (1, 3)
+    assert sql(store, "SELECT count(*) FROM runs") == [(4,)]
+    assert sql(store, "SELECT study, count(*) FROM study_runs GROUP BY study ORDER BY study") == [("a", 3), ("b", 4)]
+    assert sql(store, "SELECT status FROM runs WHERE run_id = :r", r=claim.run_id) == [("done",)]
+    assert sql(store, "SELECT spec_text FROM studies ORDER BY name") == [("spec a",), ("spec b",)]
+    assert store.existing_run_ids([runs[0].run_id, "r1-nope"]) == {runs[0].run_id}
+
+
+def _claim_all(url: str, owner: str) -> list[str]:
+    store = Store.open(url)
+    won: list[str] = []
+    while claims := store.claim(owner, 600, limit=2):
+        won.extend(c.run_id for c in claims)
+    store.close()
+    return won
+
+
+def test_concurrent_claims_never_give_a_run_twice(store: Store, store_url: str) -> None:
+    runs = [tiny_run(seed) for seed in range(200)]
+    store.submit("big", "", runs)
+    store.close()
+    with multiprocessing.get_context("fork").Pool(4) as pool:
+        results = pool.starmap(_claim_all, [(store_url, f"owner{i}") for i in range(4)])
+    claimed = [run_id for result in results for run_id in result]
+    assert len(claimed) == 200 and set(claimed) == {r.run_id for r in runs}
+    assert sum(1 for result in results if result) >= 2  # the owners really competed
+    reopened = Store.open(store_url)
+    assert sql(reopened, "SELECT count(*), count(DISTINCT run_id), max(number) FROM attempts") == [(200, 200, 1)]
+    assert sql(reopened, "SELECT count(*) FROM runs WHERE status = 'running'") == [(200,)]
+    reopened.close()
+
+
+def test_expired_lease_requeues_and_the_lost_attempt_is_refused(store: Store) -> None:
+    store.submit("s", "", [tiny_run(0)])
+    [first] = store.claim("a", 60)
+    assert store.claim("b", 60) == []  # leased: nobody else gets it
+    store.heartbeat("a", 60)
+    sql(store, "UPDATE runs SET lease_expires_at = lease_expires_at - 3600")  # a killed, no sleeping
+    [second] = store.claim("b", 60)
+    assert (second.run_id, second.attempt_number) == (first.run_id, 2)
+    assert sql(store, "SELECT number, outcome FROM attempts ORDER BY number") == [(1, "lost"), (2, "running")]
+    assert sql(store, "SELECT failures, lease_owner FROM runs") == [(1, "b")]
+    with pytest.raises(StoreError, match="ended as 'lost'"):
+        store.write_records(first.attempt_id, [EpisodeRecord(1000, 500, 0, 1.0, 1000)])
+    with pytest.raises(StoreError, match="already ended as 'lost'"):
+        store.finish_attempt(first.attempt_id, "done")
+
+
+def test_heartbeat_keeps_a_lease_alive(store: Store) -> None:
+    store.submit("s", "", [tiny_run(0)])
+    store.claim("a", 60)
+    sql(store, "UPDATE runs SET lease_expires_at = lease_expires_at - 59.5")  # half a second left
+    store.heartbeat("a", 60)
+    assert store.claim("b", 60) == []
+    [(left,)] = sql(store, "SELECT lease_expires_at - started_at FROM runs")
+    assert 59 < left < 70
+
+
+def test_failures_count_up_to_max_attempts_then_fail_with_the_last_error(store: Store) -> None:
+    store.submit("s", "", [tiny_run(0)], max_attempts=2)
+    [claim] = store.claim("a", 60)
+    store.finish_attempt(claim.attempt_id, "stopped")  # no failure counted
+    [claim] = store.claim("a", 60)
+    store.finish_attempt(claim.attempt_id, "failed", error="Traceback: first")
+    assert sql(store, "SELECT status, failures FROM runs") == [("queued", 1)]
+    [claim] = store.claim("a", 60)
+    store.finish_attempt(claim.attempt_id, "failed", error="Traceback: second")
+    assert sql(store, "SELECT status, failures, attempts, error FROM runs") == [("failed", 2, 3, "Traceback: second")]
+    assert store.claim("a", 60) == []
+    assert store.retry_failed("s") == 1
+    [claim] = store.claim("a", 60)
+    assert claim.attempt_number == 4
+
+
+def test_diverged_is_terminal_and_visible(store: Store) -> None:
+    store.submit("s", "", [tiny_run(0)])
+    [claim] = store.claim("a", 60)
+    store.write_records(claim.attempt_id, [trace(0, 4000, critic_loss=math.inf)])
+    store.finish_attempt(claim.attempt_id, "diverged", error="critic_loss = inf at frame 4000")
+    assert store.claim("a", 60) == [] and store.retry_failed("s") == 0
+    assert sql(store, "SELECT status, error FROM runs") == [("diverged", "critic_loss = inf at frame 4000")]
+    assert store.load_traces("s")["critic_loss"].tolist() == [math.inf]
+
+
+def test_only_the_completed_attempt_is_visible(store: Store) -> None:
+    store.submit("s", "", [tiny_run(0)])
+    [partial] = store.claim("a", 60)
+    store.write_records(partial.attempt_id, [EvalRecord(0, 0, (1.0, 2.0)), EpisodeRecord(1000, 500, 0, 5.0, 1000),
+                                             trace(0, 4000)])
+    assert store.load_evals("s").empty  # a running attempt is not visible
+    store.finish_attempt(partial.attempt_id, "failed", error="boom")
+    [complete] = store.claim("a", 60)
+    store.write_records(complete.attempt_id, [EvalRecord(0, 0, (3.0, 4.0)), EvalRecord(2000, 1000, (5.0, 6.0)),
+                                              EpisodeRecord(1000, 500, 0, 7.0, 1000)])
+    store.write_records(complete.attempt_id, [trace(0, 4000), trace(1, 4002)])
+    store.finish_attempt(complete.attempt_id, "done", env_info={"host": "h", "frames_per_second": 12.5,
+                                                                "library_versions": {"torch": "2.13.0"}})
+    evals = store.load_evals("s")
+    assert evals[["frame", "episode", "episode_return"]].values.tolist() == [[0, 0, 3.0], [0, 1, 4.0],
+                                                                             [2000, 0, 5.0], [2000, 1, 6.0]]
+    assert store.load_episodes("s")["reward"].tolist() == [7.0]
+    assert store.load_traces("s")["update"].tolist() == [0, 1]
+    assert sql(store, "SELECT host, frames_per_second, library_versions FROM attempts WHERE id = :i",
+               i=complete.attempt_id) == [("h", 12.5, '{"torch": "2.13.0"}')]
+
+
+def test_a_resent_batch_changes_nothing(store: Store) -> None:
+    store.submit("s", "", [tiny_run(0)])
+    [claim] = store.claim("a", 60)
+    batch = [EvalRecord(0, 0, (1.0, 2.0)), EpisodeRecord(1000, 500, 0, 5.0, 1000), trace(0, 4000)]
+    store.write_records(claim.attempt_id, batch)
+    store.write_records(claim.attempt_id, batch)
+    assert sql(store, "SELECT (SELECT count(*) FROM eval_episodes), (SELECT count(*) FROM episodes), "
+                      "(SELECT count(*) FROM traces)") == [(2, 1, 1)]
+
+
+def test_carry_over_gives_the_resumed_attempt_one_complete_set(store: Store) -> None:
+    store.submit("s", "", [tiny_run(0)])
+    [dead] = store.claim("a", 60)
+    store.write_records(dead.attempt_id, [EvalRecord(f, f // 2, (float(f),)) for f in (0, 2000, 4000, 6000)])
+    store.write_records(dead.attempt_id, [EpisodeRecord(1000 * (i + 1), 500 * (i + 1), i, 1.0, 1000) for i in range(6)])
+    store.add_checkpoint(dead.attempt_id, 4000, "/ckpt/4000.pt", resumable=True)
+    store.add_checkpoint(dead.attempt_id, 2000, "/ckpt/2000.pt", resumable=True)
+    store.finish_attempt(dead.attempt_id, "lost")
+    assert store.latest_resumable_checkpoint(dead.run_id) == (dead.attempt_id, 4000, "/ckpt/4000.pt")
+    [resumed] = store.claim("a", 60)
+    copied = store.carry_over(dead.attempt_id, resumed.attempt_id, 4000)
+    assert copied == {"episodes": 4, "eval_episodes": 3, "traces": 0, "checkpoints": 2}
+    store.write_records(resumed.attempt_id, [EvalRecord(6000, 3000, (60.0,)), EvalRecord(8000, 4000, (80.0,))])
+    store.add_checkpoint(resumed.attempt_id, 8000, "/ckpt/final.pt", resumable=False)
+    store.finish_attempt(resumed.attempt_id, "done")
+    evals = store.load_evals("s")
+    assert evals[["frame", "episode_return"]].values.tolist() == [[0, 0.0], [2000, 2000.0], [4000, 4000.0],
+                                                                  [6000, 60.0], [8000, 80.0]]
+    assert store.checkpoint_path(dead.run_id, "final") == "/ckpt/final.pt"
+    assert store.checkpoint_path(dead.run_id, "frame=2000") == "/ckpt/2000.pt"
+    assert sql(store, "SELECT resumed_from_frame FROM attempts WHERE id = :i", i=resumed.attempt_id) == [(4000,)]
+
+
+def test_a_run_waits_for_its_dependencies(store: Store) -> None:
+    source = tiny_run(0, method="pretrain_source")
+    dependent = tiny_run(0, method="pretrain", depends_on=(Dependency(source.run_id, "frame=4000"),))
+    store.submit("s", "", [dependent, source])
+    [claim] = store.claim("a", 60, limit=5)
+    assert claim.run_id == source.run_id
+    assert store.checkpoint_path(source.run_id, "frame=4000") is None
+    store.add_checkpoint(claim.attempt_id, 4000, "/ckpt/enc.pt", resumable=False)
+    assert store.claim("a", 60) == []  # its dependency is running, not done
+    store.finish_attempt(claim.attempt_id, "done")
+    [second] = store.claim("a", 60)
+    assert second.run_id == dependent.run_id
+    assert second.depends_on == (Dependency(source.run_id, "frame=4000"),)
+    assert store.checkpoint_path(source.run_id, "frame=4000") == "/ckpt/enc.pt"
+    with pytest.raises(StoreError, match="neither in this submission nor in the database"):
+        store.submit("t", "", [tiny_run(5, depends_on=(Dependency("r1-missing", "final"),))])
+
+
+def test_cancel_leaves_done_runs_and_stops_queued_ones(store: Store) -> None:
+    store.submit("s", "", [tiny_run(seed) for seed in range(3)])
+    [done] = store.claim("a", 60)
+    store.finish_attempt(done.attempt_id, "done")
+    [running] = store.claim("a", 60)
+    assert store.cancel("s") == 1
+    assert store.claim("a", 60) == []
+    statuses = dict(sql(store, "SELECT run_id, status FROM runs"))
+    assert statuses[done.run_id] == "done" and statuses[running.run_id] == "running"
+    assert sorted(statuses.values()) == ["cancelled", "done", "running"]
+    assert store.retry_failed("s", include_cancelled=True) == 1
+
+
+def test_release_requeues_without_counting_a_failure(store: Store) -> None:
+    store.submit("s", "", [tiny_run(seed) for seed in range(2)])
+    claims = store.claim("a", 60, limit=2)
+    assert store.release("a") == 2
+    assert sql(store, "SELECT DISTINCT status, failures, lease_owner FROM runs") == [("queued", 0, None)]
+    assert sql(store, "SELECT DISTINCT outcome FROM attempts") == [("stopped",)]
+    assert len(store.claim("b", 60, limit=2)) == len(claims)
+
+
+def test_nan_and_inf_round_trip(store: Store) -> None:
+    store.submit("s", "", [tiny_run(0)])
+    [claim] = store.claim("a", 60)
+    store.write_records(claim.attempt_id, [
+        trace(0, 4000, ssl_loss=math.nan, critic_loss=math.inf, mean_q=-math.inf, actor_loss=-0.0),
+        EvalRecord(0, 0, (math.nan, -math.inf, 1.5)), EpisodeRecord(1000, 500, 0, math.inf, 1000)])
+    store.finish_attempt(claim.attempt_id, "done")
+    row = store.load_traces("s").iloc[0]
+    assert math.isnan(row["ssl_loss"]) and row["critic_loss"] == math.inf and row["mean_q"] == -math.inf
+    assert row["actor_loss"] == 0.0 and row["lr"] == 0.0 and row["actor_grad_norm"] == 0.0
+    returns = store.load_evals("s")["episode_return"].tolist()
+    assert math.isnan(returns[0]) and returns[1:] == [-math.inf, 1.5]
+    assert store.load_episodes("s")["reward"].tolist() == [math.inf]
+
+
+def test_bad_calls_say_what_was_expected(memory_store: Store) -> None:
+    memory_store.submit("s", "", [tiny_run(0)])
+    [claim] = memory_store.claim("a", 60)
+    with pytest.raises(StoreError, match="outcome: expected one of done, failed"):
+        memory_store.finish_attempt(claim.attempt_id, "finished")
+    with pytest.raises(StoreError, match="env_info.hostname: unknown key"):
+        memory_store.finish_attempt(claim.attempt_id, "done", env_info={"hostname": "x"})
+    with pytest.raises(StoreError, match="expected 'final' or 'frame=N'"):
+        memory_store.checkpoint_path(claim.run_id, "last")
+    with pytest.raises(StoreError, match="attempt 99 does not exist"):
+        memory_store.write_records(99, [])
