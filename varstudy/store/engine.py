@@ -90,6 +90,8 @@ def _sqlite_engine(url: URL, busy_timeout_s: float, read_only: bool) -> Engine:
 
 def _postgres_engine(url: URL, read_only: bool) -> Engine:
     connect_args: dict[str, Any] = {"connect_timeout": 5}
-    if read_only:
-        connect_args["options"] = "-c default_transaction_read_only=on"
+    if read_only:  # keep options the URL already sets (e.g. a search_path)
+        given = url.query.get("options", "")
+        given = given if isinstance(given, str) else " ".join(given)
+        connect_args["options"] = f"{given} -c default_transaction_read_only=on".strip()
     return create_engine(url, connect_args=connect_args, pool_pre_ping=True)

@@ -1,0 +1,153 @@
+"""`varstudy sql`, `import-curves` and `db upgrade/current` through typer's CliRunner, on real databases."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from agents.records import EvalRecord
+from tests.store_runs import tiny_run
+from varstudy.cli import app
+from varstudy.store import Store, StoreError
+
+pytest_plugins = ("tests.store_support",)
+CURVES = Path("/work/shared/data/drqv2-curves")
+ASSETS = Path(__file__).with_name("store_assets")
+runner = CliRunner()
+
+
+@pytest.fixture
+def filled(store_url: str) -> str:
+    """A database with one done run (two evaluations of two episodes) and one queued run."""
+    store = Store.open(store_url)
+    store.submit("s", "spec", [tiny_run(0)])
+    [claim] = store.claim("a", 60)
+    store.submit("s", "spec", [tiny_run(0), tiny_run(1)])
+    store.write_records(claim.attempt_id, [EvalRecord(0, 0, (1.0, 3.0)), EvalRecord(2000, 1000, (5.0, 9.0))])
+    store.finish_attempt(claim.attempt_id, "done")
+    store.close()
+    return store_url
+
+
+def invoke(*args: str, input: str | None = None):  # type: ignore[no-untyped-def]
+    return runner.invoke(app, list(args), input=input)
+
+
+def test_sql_prints_rows_in_each_format_with_named_parameters(filled: str) -> None:
+    query = "SELECT seed, frame, mean_return FROM eval_means WHERE seed = :seed ORDER BY frame"
+    result = invoke("sql", query, "-p", "seed", "0", "--format", "json", "--db", filled)
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.stdout) == [{"seed": 0, "frame": 0, "mean_return": 2.0},
+                                         {"seed": 0, "frame": 2000, "mean_return": 7.0}]
+    result = invoke("sql", "-", "--format", "csv", "--db", filled, input="SELECT frame, mean_return FROM final_evals;")
+    assert result.stdout.splitlines() == ["frame,mean_return", "2000,7.0"]
+    table = invoke("sql", "SELECT status, count(*) AS n FROM runs GROUP BY status ORDER BY status", "--db", filled)
+    assert "done" in table.stdout and "queued" in table.stdout and table.exit_code == 0
+
+
+WRITES = [
+    ("DELETE FROM runs", "DELETE is refused"),
+    ("UPDATE runs SET status = 'done'", "UPDATE is refused"),
+    ("DROP TABLE runs", "DROP is refused"),
+    ("ATTACH DATABASE 'other.db' AS other", "ATTACH is refused"),
+    ("PRAGMA user_version = 7", "a PRAGMA write is refused"),
+    ("PRAGMA journal_mode(DELETE)", "a PRAGMA write is refused"),  # no '=': refused by SQLite's authorizer
+    ("WITH t AS (SELECT 1) DELETE FROM runs", "is refused"),  # passes the keyword check: the database refuses
+    ("SELECT 1; DELETE FROM runs", "one statement at a time"),
+]
+
+
+@pytest.mark.parametrize(("statement", "message"), WRITES)
+def test_sql_refuses_every_write_on_sqlite(tmp_path: Path, statement: str, message: str) -> None:
+    url = f"sqlite:///{tmp_path / 'v.db'}"
+    Store.open(url).submit("s", "", [tiny_run(0)])
+    result = invoke("sql", statement, "--db", url)
+    assert result.exit_code == 1
+    assert message in result.stderr and "read-only" in result.stderr or message in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert invoke("sql", "SELECT count(*) AS n FROM runs", "-f", "csv", "--db", url).stdout == "n\n1\n"
+
+
+@pytest.mark.postgres
+@pytest.mark.parametrize(("statement", "message"), [WRITES[0], WRITES[1], WRITES[2], WRITES[6], WRITES[7],
+                                                    ("SET default_transaction_read_only = off", "SET is refused")])
+def test_sql_refuses_writes_on_postgresql(pg_database: str, statement: str, message: str) -> None:
+    from tests.store_support import fresh_pg_url
+
+    url = fresh_pg_url(pg_database)
+    Store.open(url).submit("s", "", [tiny_run(0)])
+    result = invoke("sql", statement, "--db", url)
+    assert result.exit_code == 1 and message in result.stderr, result.stderr
+    assert invoke("sql", "SELECT count(*) AS n FROM runs", "-f", "csv", "--db", url).stdout == "n\n1\n"
+
+
+def test_sql_errors_are_one_line(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'v.db'}"
+    Store.open(url).close()
+    result = invoke("sql", "SELECT nope FROM runs", "--db", url)
+    assert result.exit_code == 1 and "no such column: nope" in result.stderr
+    result = invoke("sql", "SELECT 1", "--db", "postgresql+psycopg://postgres@127.0.0.1:1/x")
+    assert result.exit_code == 1 and "cannot connect to PostgreSQL" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_import_curves_stores_the_published_drqv2_curves(store_url: str) -> None:
+    files = [str(CURVES / "dmc_walker_walk.csv"), str(CURVES / "dmc_cheetah_run.csv")]
+    result = invoke("import-curves", *files, "--study", "published", "--method", "drqv2_published", "--db", store_url)
+    assert result.exit_code == 0, result.output
+    expected = pd.concat([pd.read_csv(f) for f in files])
+    store = Store.open(store_url)
+    evals = store.load_evals("published")
+    assert len(evals) == len(expected)
+    runs = store.load_runs("published")
+    assert len(runs) == expected.groupby(["task", "seed"]).ngroups
+    assert set(runs["status"]) == {"done"} and set(runs["variant"]) == {"imported"}
+    walker = expected[(expected.task == "walker_walk") & (expected.seed == 1) & (expected.frame == 20000)]
+    mine = evals[(evals.task == "walker_walk") & (evals.seed == 1) & (evals.frame == 20000)]
+    assert mine["episode_return"].tolist() == walker["episode_reward"].tolist() == [19.84421041330733]
+    again = invoke("import-curves", *files, "--study", "published", "--method", "drqv2_published", "--db", store_url)
+    assert "imported 0 runs (0 evaluation episodes)" in again.stdout
+    assert len(store.load_evals("published")) == len(expected)
+    store.close()
+
+
+def test_import_curves_numbers_episodes_and_names_bad_lines(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'v.db'}"
+    good = tmp_path / "good.csv"
+    good.write_text("task,seed,frame,return,method\nwalker_walk,3,0,1.5,m\nwalker_walk,3,0,2.5,m\nwalker_walk,3,10000,4,m\n")
+    assert invoke("import-curves", str(good), "--study", "x", "--db", url).exit_code == 0
+    evals = Store.open(url).load_evals("x")
+    assert evals[["frame", "episode", "episode_return"]].values.tolist() == [[0, 0, 1.5], [0, 1, 2.5], [10000, 0, 4.0]]
+    bad = tmp_path / "bad.csv"
+    bad.write_text("task,seed,frame,return\nwalker_walk,3,0,1.5\nwalker_walk,x,10,2\n")
+    result = invoke("import-curves", str(bad), "--study", "y", "--method", "m", "--db", url)
+    assert result.exit_code == 1 and f"{bad}:3: column 'seed': expected a non-negative integer, found 'x'" in result.stderr
+    missing = tmp_path / "missing.csv"
+    missing.write_text("task,seed,step,return\nwalker_walk,3,0,1.5\n")
+    result = invoke("import-curves", str(missing), "--study", "y", "--method", "m", "--db", url)
+    assert result.exit_code == 1 and "missing column 'frame'" in result.stderr
+    assert Store.open(url).load_runs("y").empty  # nothing partially written
+
+
+def test_an_old_database_is_refused_then_upgraded_and_kept_in_use(tmp_path: Path) -> None:
+    shutil.copy(ASSETS / "0001_initial.db", tmp_path / "old.db")
+    url = f"sqlite:///{tmp_path / 'old.db'}"
+    with pytest.raises(StoreError, match=f"revision 0001_initial, behind .*run: varstudy db upgrade --db {url}"):
+        Store.open(url)
+    assert "0001_initial (this varstudy: 0002_views; behind" in invoke("db", "current", "--db", url).stdout
+    result = invoke("db", "upgrade", "--db", url)
+    assert result.exit_code == 0 and "0001_initial -> 0002_views" in result.stdout
+    store = Store.open(url)
+    evals = store.load_evals("old")
+    assert evals[["frame", "episode_return"]].values.tolist() == [[0, 10.0], [0, 20.0], [8000, 30.0], [8000, 50.0]]
+    final = invoke("sql", "SELECT frame, mean_return FROM final_evals", "-f", "csv", "--db", url)
+    assert final.stdout.splitlines() == ["frame,mean_return", "8000,40.0"]
+    [claim] = store.claim("new-scheduler", 60)  # the old queued run is claimable
+    assert claim.attempt_number == 1
+    assert store.checkpoint_path(evals["run_id"][0], "final") == "/old/final.pt"
+    store.close()
