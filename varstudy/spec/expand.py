@@ -93,7 +93,7 @@ class _Expander:
 
     def study(self, name: str, used_at: Source | None) -> Study:
         if name not in self.spec.studies:
-            where = used_at.loc if used_at else Loc("--study", 0, 0)
+            where = (used_at.study_loc or used_at.loc) if used_at else Loc("--study", 0, 0)
             raise SpecError(f"unknown study '{name}'" + (f" in {used_at.key_path}" if used_at else ""),
                             loc=where, key_path=used_at.key_path if used_at else "--study",
                             expected="a study name", found=name, suggestion=closest(name, self.spec.studies))

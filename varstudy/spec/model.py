@@ -125,6 +125,7 @@ class Source:
     loc: Loc
     key_path: str
     seed: int | Mapping[str, int] | None = None
+    study_loc: Loc | None = None  # where the source study is named
 
     def seed_for(self, task: str) -> int | None:
         if isinstance(self.seed, Mapping):

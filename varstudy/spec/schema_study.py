@@ -228,7 +228,8 @@ class StudyParser:
                             f"fraction=F, found {describe_value(checkpoint)}", expected="final, frame=N, fraction=F",
                             found=describe_value(checkpoint), at_value=True)
         seed = self.source_seed(body, path, pretrain)
-        return Source(study, method, checkpoint, self.doc.loc(path), dotted(path), seed)
+        return Source(study, method, checkpoint, self.doc.loc(path), dotted(path), seed,
+                      self.doc.value_loc((*path, "study")))
 
     def source_seed(self, body: Mapping[str, Any], path: Path, pretrain: bool) -> int | dict[str, int] | None:
         if not pretrain:

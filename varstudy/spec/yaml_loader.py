@@ -89,7 +89,7 @@ def load_document(text: str, file: str) -> Document:
         raise SpecError(f"{refused}: {_ALIAS_HINT}", loc=_loc(file, refused.mark)) from None
     except yaml.MarkedYAMLError as error:
         mark = error.problem_mark or error.context_mark
-        problem = error.problem or error.context or "invalid YAML"
+        problem = ", ".join(part for part in (error.context, error.problem) if part) or "invalid YAML"
         raise SpecError(f"YAML syntax error: {problem}", loc=_loc(file, mark),
                         expected="valid YAML", found=problem) from None
     except yaml.YAMLError as error:

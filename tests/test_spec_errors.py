@@ -1,0 +1,206 @@
+"""Every mistake in an experiments file gets one message naming file:line:col, the key, and a fix."""
+
+import pytest
+
+from varstudy.spec import Overrides, SpecError, expand, parse_spec
+
+BASE = """\
+version: 1
+defaults:
+  env: {obs: states}
+  agent: {num_seed_frames: 1000, hidden_dim: 32}
+  budget: {frames: 2000, eval_every_frames: 1000, eval_episodes: 1}
+methods:
+  baseline: {}
+  both_pnorm: {normalization: both_pnorm}
+  pretrain: {encoder_init: pretrained}
+tasks:
+  two: [walker_walk, hopper_hop]
+studies:
+  verify:
+    methods: [baseline]
+    tasks: two
+    seeds: 2
+  ideas:
+    methods: [baseline, both_pnorm]
+    tasks: two
+    seeds: 2
+"""
+
+
+def error_of(text: str) -> SpecError:
+    with pytest.raises(SpecError) as info:
+        parse_spec(text, "experiments.yaml")
+    return info.value
+
+
+def edit(old: str, new: str) -> str:
+    assert old in BASE
+    return BASE.replace(old, new, 1)
+
+
+def test_the_base_file_is_valid() -> None:
+    spec = parse_spec(BASE, "experiments.yaml")
+    assert len(expand(spec, "ideas").runs) == 2 * 2 * 2
+
+
+def test_unknown_method_in_a_study_is_named_with_position_and_suggestion() -> None:
+    error = error_of(edit("methods: [baseline, both_pnorm]", "methods: [baseline, both_pnrom]"))
+    assert str(error) == ("unknown method 'both_pnrom' in study 'ideas' (experiments.yaml:18:25); "
+                          "did you mean 'both_pnorm'?")
+    assert (error.key_path, error.found, error.suggestion) == ("studies.ideas.methods[1]", "both_pnrom", "both_pnorm")
+
+
+@pytest.mark.parametrize(("old", "new", "message", "line"), [
+    ("studies:", "studis:", "unknown key 'studis' at the top level; expected one of version, defaults, methods, "
+     "tasks, studies (experiments.yaml:12:1); did you mean 'studies'?", 12),
+    ("  agent: {num", "  agnet: {num", "unknown key 'agnet' in 'defaults'", 4),
+    ("budget: {frames: 2000,", "budget: {frame: 2000,", "unknown budget field 'frame' in 'defaults.budget'", 5),
+    ("both_pnorm: {normalization", "both_pnorm: {normalisation", "unknown agent field 'normalisation' in method "
+     "'both_pnorm' (experiments.yaml:8:16); did you mean 'normalization'?", 8),
+    ("    seeds: 2\n  ideas", "    seed: 2\n  ideas", "unknown key 'seed' in 'studies.verify'", 16),
+    ("env: {obs: states}", "env: {obs: states, task: walker_walk}", "env.task: tasks are chosen", 3),
+])
+def test_unknown_keys_at_every_level(old: str, new: str, message: str, line: int) -> None:
+    error = error_of(edit(old, new))
+    assert message in str(error)
+    assert error.line == line
+
+
+@pytest.mark.parametrize(("old", "new", "message"), [
+    ("    seeds: 2\n  ideas", "    seeds: ten\n  ideas", "studies.verify.seeds: expected a number of seeds, "
+     "{start, count} or a list of seeds, found 'ten' (string) (experiments.yaml:16:12)"),
+    ("hidden_dim: 32}", "hidden_dim: 32.5}", "defaults.agent.hidden_dim: expected an integer, found 32.5 (number)"),
+    ("{obs: states}", "{obs: states, fast_render: yes}", "defaults.env.fast_render: expected a boolean (true/false), "
+     "found 'yes' (string)"),
+    ("{normalization: both_pnorm}", "{normalization: both_pnrom}", "methods.both_pnorm.normalization: expected one of "
+     "none, actor_pnorm"),
+    ("tasks: two\n    seeds: 2\n  ideas", "tasks: {a: 1}\n    seeds: 2\n  ideas", "studies.verify.tasks: expected a "
+     "task name or a non-empty list of them, found a mapping"),
+    ("methods:\n  baseline", "methods: [baseline]\nx:\n  baseline", "unknown key 'x' at the top level"),
+    ("version: 1", "version: 2", "version: this varstudy reads version 1, found 2"),
+])
+def test_wrong_types_say_what_was_expected_and_found(old: str, new: str, message: str) -> None:
+    assert message in str(error_of(edit(old, new)))
+
+
+def test_enum_typo_gets_a_suggestion() -> None:
+    error = error_of(edit("{normalization: both_pnorm}", "{normalization: both_pnrom}"))
+    assert error.suggestion == "both_pnorm" and error.line == 8
+
+
+@pytest.mark.parametrize(("old", "new", "message", "line"), [
+    ("both_pnorm: {normalization: both_pnorm}", "both_pnorm: {normalization: both_pnorm, lr: -1}",
+     "methods.both_pnorm.lr: expected a positive number, found -1 (in study 'ideas')", 8),
+    ("agent: {num_seed_frames", "agent: {lr: 0, num_seed_frames", "defaults.agent.lr: expected a positive number, "
+     "found 0", 4),
+    ("    seeds: 2\n  ideas", "    seeds: {start: -1, count: 2}\n  ideas",
+     "studies.verify.seeds.start: seeds must be non-negative, found -1", 16),
+    ("    seeds: 2\n  ideas", "    seeds: [0, -3]\n  ideas", "studies.verify.seeds[1]: seeds must be non-negative", 16),
+    ("budget: {frames: 2000,", "budget: {frames: 500,", "defaults.budget.frames: 500 is below agent.num_seed_frames "
+     "(1000); the run would never update (in study 'verify') (experiments.yaml:5:12)", 5),
+    ("eval_episodes: 1}", "eval_episodes: 0}", "defaults.budget.eval_episodes: expected a positive number", 5),
+])
+def test_out_of_range_values_reuse_the_config_messages_with_a_position(old: str, new: str, message: str,
+                                                                      line: int) -> None:
+    error = error_of(edit(old, new))
+    assert message in str(error)
+    assert error.line == line
+
+
+def test_a_study_budget_below_the_seed_frames_points_at_the_study() -> None:
+    error = error_of(edit("    seeds: 2\n  ideas", "    seeds: 2\n    budget: {frames: 800}\n  ideas"))
+    assert str(error).startswith("studies.verify.budget.frames: 800 is below agent.num_seed_frames (1000)")
+    assert error.line == 17
+
+
+def test_unknown_task_and_group_names_get_suggestions() -> None:
+    error = error_of(edit("two: [walker_walk, hopper_hop]", "two: [walker_wlak, hopper_hop]"))
+    assert str(error) == "unknown task 'walker_wlak' (experiments.yaml:11:9); did you mean 'walker_walk'?"
+    error = error_of(edit("    tasks: two\n    seeds: 2\n  ideas", "    tasks: tow\n    seeds: 2\n  ideas"))
+    assert error.suggestion == "two" and error.line == 15
+
+
+@pytest.mark.parametrize(("old", "new", "message"), [
+    ("  ideas:\n    methods: [baseline, both_pnorm]", "  verify:\n    methods: [baseline, both_pnorm]",
+     "duplicate key 'verify' in 'studies' (first written at line 13)"),
+    ("  both_pnorm: {normalization: both_pnorm}", "  baseline: {normalization: both_pnorm}",
+     "duplicate key 'baseline' in 'methods'"),
+    ("[baseline, both_pnorm]", "[baseline, both_pnorm, baseline]", "method 'baseline' is listed twice in study 'ideas'"),
+    ("two: [walker_walk, hopper_hop]", "two: [walker_walk]\n  walker_walk: [hopper_hop]",
+     "task group 'walker_walk' has the name of a task"),
+    ("    seeds: 2\n  ideas", "    seeds: [1, 1]\n  ideas", "seed '1' is listed twice in study 'verify'"),
+])
+def test_duplicate_names(old: str, new: str, message: str) -> None:
+    assert message in str(error_of(edit(old, new)))
+
+
+def test_empty_expansions_are_errors() -> None:
+    error = error_of(edit("methods: [baseline, both_pnorm]", "methods: []"))
+    assert "studies.ideas.methods: the list of methods is empty, so it would expand to no runs" in str(error)
+    error = error_of(edit("two: [walker_walk, hopper_hop]", "two: []"))
+    assert "tasks.two: the list of tasks is empty" in str(error)
+    assert "seeds: expected a positive number of seeds, found 0" in str(
+        error_of(edit("    seeds: 2\n  ideas", "    seeds: 0\n  ideas")))
+
+
+def test_dependencies_on_missing_studies_methods_and_runs() -> None:
+    pretrain = "  ideas:\n    pretrained_encoder: {study: verfy, method: baseline, seed: 0}\n    methods: [baseline, pretrain]"
+    error = error_of(edit("  ideas:\n    methods: [baseline, both_pnorm]", pretrain))
+    assert str(error) == ("unknown study 'verfy' in studies.ideas.pretrained_encoder (experiments.yaml:18:33); "
+                          "did you mean 'verify'?")
+    error = error_of(edit("  ideas:\n    methods: [baseline, both_pnorm]", pretrain.replace("verfy, method: baseline",
+                                                                                      "verify, method: basline")))
+    assert "unknown method 'basline' in studies.ideas.pretrained_encoder" in str(error)
+    assert error.suggestion == "baseline"
+    error = error_of(edit("  ideas:\n    methods: [baseline, both_pnorm]", pretrain.replace("verfy", "verify")
+                          .replace("seed: 0", "seed: 7")))
+    assert "study 'verify' has no 'baseline' run of task 'walker_walk' with seed 7" in str(error)
+    error = error_of(edit("methods: [baseline, both_pnorm]", "methods: [baseline, pretrain]"))
+    assert "method 'pretrain' starts from a pretrained encoder, but study 'ideas' has no `pretrained_encoder" in str(error)
+
+
+def test_evaluate_studies_need_a_source_and_cycles_are_found() -> None:
+    evaluate = "  probe:\n    kind: evaluate\n    tasks: two\n    seeds: 2\n"
+    assert "has kind evaluate but no `source`" in str(error_of(BASE + evaluate))
+    assert "unknown study 'idea' in studies.probe.source" in str(
+        error_of(BASE + evaluate + "    source: {study: idea, method: baseline}\n"))
+    cycle = ("    source: {study: loop, method: pretrain}\n  loop:\n    methods: [pretrain]\n    tasks: two\n"
+             "    seeds: 2\n    pretrained_encoder: {study: probe, method: baseline, seed: 0}\n")
+    assert "studies depend on each other in a cycle: probe -> loop -> probe" in str(error_of(BASE + evaluate + cycle))
+
+
+def test_method_extends_unknown_or_cyclic() -> None:
+    assert "method 'both_pnorm' extends unknown method 'basline'" in str(
+        error_of(edit("{normalization: both_pnorm}", "{extends: basline}")))
+    cyclic = edit("baseline: {}", "baseline: {extends: pretrain}").replace(
+        "pretrain: {encoder_init: pretrained}", "pretrain: {extends: baseline}")
+    assert "methods extend each other in a cycle: baseline -> pretrain -> baseline" in str(error_of(cyclic))
+
+
+def test_seed_streams_and_sweeps_are_checked() -> None:
+    streams = "    seed_streams:\n      - {init_seed: 0, data_seed: 0, seeds: [5, 5]}\n"
+    error = error_of(edit("    seeds: 2\n  ideas", streams + "  ideas"))
+    assert "seed streams (0, 0, 5) appear twice" in str(error) and error.line == 17
+    sweep = "    sweep: {agent.lr: [1.0e-4, 0.0001]}\n"
+    assert "value 0.0001 is listed twice" in str(error_of(BASE + sweep))
+    assert "unknown sweep key 'agent.lrr'" in str(error_of(BASE + "    sweep: {agent.lrr: [1]}\n"))
+    assert "give exactly one of `seeds` and `seed_streams`" in str(error_of(BASE + streams))
+
+
+def test_command_line_overrides_are_checked() -> None:
+    spec = parse_spec(BASE, "experiments.yaml")
+    cases = [
+        (Overrides(sets=("agent.lrr=3e-4",)), "--set: unknown key 'agent.lrr' (--set agent.lrr=3e-4); did you mean 'agent.lr'?"),
+        (Overrides(sets=("agent.lr=-1",)), "agent.lr: expected a positive number, found -1 (in study 'ideas') (--set agent.lr=-1)"),
+        (Overrides(sets=("budget.frames=ten",)), "budget.frames: expected an integer, found 'ten' (string)"),
+        (Overrides(sets=("budget.frames",)), "expected key=value"),
+        (Overrides(sets=("env.task=cheetah_run",)), "tasks are chosen by the study"),
+        (Overrides(obs="stats"), "env.obs: expected one of pixels, states, found 'stats' (string) (--obs stats); "
+         "did you mean 'states'?"),
+        (Overrides(seeds=0), "--seeds: expected a positive integer, found 0"),
+    ]
+    for overrides, message in cases:
+        with pytest.raises(SpecError) as info:
+            expand(spec, "ideas", overrides)
+        assert message in str(info.value), (overrides, str(info.value))
