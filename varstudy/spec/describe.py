@@ -106,7 +106,8 @@ def describe_plan(plan: StudyPlan, existing: Iterable[str] = ()) -> PlanDescript
             gpu, cpu = gpu + hours[0], cpu + hours[1]
     rows = tuple({"method": k[0], "variant": k[1], "task": k[2], "kind": k[3], "runs": c["runs"], "new": c["new"],
                   "existing": c["existing"], "frames": c["frames"]} for k, c in groups.items())
-    totals = {name: sum(c[name] for c in groups.values()) for name in ("runs", "new", "existing", "frames", "new_frames")}
+    totals: dict[str, Any] = {name: sum(c[name] for c in groups.values())
+                              for name in ("runs", "new", "existing", "frames", "new_frames")}
     totals.update(gpu_hours=round(gpu, 3), cpu_hours=round(cpu, 3))
     settings = {"trace_every_updates": plan.trace_every_updates, "checkpoint_frames": list(plan.checkpoint_frames),
                 "resumable_every_frames": plan.resumable_every_frames, "overrides": list(plan.overrides)}

@@ -63,16 +63,40 @@ def expand(spec: Spec, study: str, overrides: Overrides | None = None) -> StudyP
     return _Expander(spec, overrides or Overrides()).plan(study)
 
 
-def validate_all(spec: Spec) -> dict[str, StudyPlan]:
-    """Expand every study without overrides: catches what only shows once values are combined."""
-    expander = _Expander(spec, Overrides())
+def validate_all(spec: Spec, *, hashed: bool = False) -> dict[str, StudyPlan]:
+    """Expand every study without overrides: catches what only shows once values are combined.
+
+    Validation needs every config built but not every content hash (the costly part, ~1 ms a
+    run): unless `hashed`, runs are `_Draft`s, identified by Python's hash of their frozen config.
+    """
+    expander = _Expander(spec, Overrides(), RunSpec if hashed else _Draft)
     return {name: expander.plan(name) for name in spec.studies}
 
 
+@dataclass(frozen=True, slots=True)
+class _Draft:
+    """A RunSpec stand-in for validation: the same fields, a cheap id (equal configs, equal ids)."""
+
+    config: RunConfig
+    method: str
+    variant: str = ""
+    depends_on: tuple[Dependency, ...] = ()
+    run_id: str = dataclasses.field(init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "config", dataclasses.replace(self.config, seeds=self.config.seeds.resolved()))
+        object.__setattr__(self, "run_id", f"draft-{hash((self.config, self.depends_on)):x}")
+
+    @property
+    def task(self) -> str:
+        return self.config.env.task
+
+
 class _Expander:
-    def __init__(self, spec: Spec, overrides: Overrides) -> None:
+    def __init__(self, spec: Spec, overrides: Overrides, make_run: Any = RunSpec) -> None:
         self.spec = spec
         self.overrides = overrides
+        self.make_run = make_run
         self.cli, self.cli_run = overrides.parsed()
         self.done: dict[str, tuple[list[RunSpec], list[RunSpec], set[int]]] = {}
         self.stack: list[str] = []
@@ -140,7 +164,7 @@ class _Expander:
                 for seeds in streams:
                     config = self.run_config(agent, env, budget, seeds, study, blame)
                     deps = self.pretrain_dependency(study, named, config, extra, frames)
-                    own.append(RunSpec(config, method.name, point.variant, deps))
+                    own.append(self.make_run(config, method.name, point.variant, deps))
 
     def pretrain_dependency(self, study: Study, named: Any, config: RunConfig, extra: list[RunSpec],
                             frames: set[int]) -> tuple[Dependency, ...]:
@@ -206,7 +230,7 @@ class _Expander:
                 prob = point.random_action_prob
                 config = dataclasses.replace(run.config, kind="evaluate", budget=budget,
                                              random_action_prob=prob.value if prob else 0.0)
-                own.append(RunSpec(config, run.method, point.variant, dependency))
+                own.append(self.make_run(config, run.method, point.variant, dependency))
 
     # --- building configs ----------------------------------------------------------------------
     def points(self, block: Block) -> Iterator[_Point]:

@@ -15,6 +15,7 @@ from typing import Any
 from varstudy.spec import fields as fieldtypes
 from varstudy.spec.errors import closest, describe_value
 from varstudy.spec.model import Block, Method, Named, Overlay, SeedSpec, Source, Study, Sweep
+from varstudy.spec.schema_base import BaseParser
 from varstudy.spec.yaml_loader import Path, dotted
 
 BLOCK_KEYS = ("methods", "tasks", "seeds", "seed_streams", "agent", "env", "budget", "sweep")
@@ -26,8 +27,8 @@ CHECKPOINT = re.compile(r"final|frame=[1-9][0-9]*|fraction=(0?\.[0-9]*[1-9][0-9]
 Entries = dict[str, tuple[Any, Path]]  # block key -> (value, where it was written)
 
 
-class StudyParser:
-    """Mixin of schema.Parser: the study-level parts of the format."""
+class StudyParser(BaseParser):
+    """The study-level parts of the format."""
 
     def study(self, name: str, body: Any, methods: Mapping[str, Method],
               groups: Mapping[str, tuple[str, ...]]) -> Study:

@@ -162,11 +162,13 @@ class _Converter:
         if tag == "str":
             return node.value
         value = resolve_plain(node.value)
-        wanted = {"int": int, "float": (int, float), "bool": bool, "null": type(None)}[tag]
+        kinds: dict[str, type | tuple[type, ...]] = {"int": int, "float": (int, float), "bool": bool,
+                                                     "null": type(None)}
+        wanted = kinds[tag]
         if isinstance(value, bool) and tag != "bool" or not isinstance(value, wanted):
             raise SpecError(f"value {node.value!r} does not match its tag !!{tag}",
                             loc=self.value_locs[path], key_path=_dotted(path), expected=tag, found=node.value)
-        return float(value) if tag == "float" else value
+        return float(value) if tag == "float" else value  # type: ignore[arg-type]
 
 
 def resolve_plain(text: str) -> Any:
