@@ -1,0 +1,120 @@
+"""The one frame layout the analysis reads, and the adapters every statistic starts from.
+
+The store's loaders (`Store.load_runs/load_evals/load_episodes/load_traces`) hand the analysis tidy
+pandas frames with the columns below (the README's "Querying runs" names). Everything in
+`varstudy.analysis` is a pure function of such frames: no SQL, no Ray, no torch.
+
+Final-return convention (the paper's tables): a run's score at frame F is the mean over the episodes
+of its last evaluation at or before F (F = None: its last evaluation). The frame actually used is
+kept per run, so a report can say when a run stopped before F.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+import pandas as pd
+
+RUN_COLUMNS = ("run_id", "study", "method", "variant", "task", "seed", "init_seed", "data_seed",
+               "status", "kind", "random_action_prob", "lr", "obs", "frames_done", "config")
+EVAL_COLUMNS = ("run_id", "method", "variant", "task", "seed", "init_seed", "data_seed", "frame",
+                "episode", "episode_return", "random_action_prob")
+EPISODE_COLUMNS = ("run_id", "method", "variant", "task", "seed", "frame", "step", "episode",
+                   "reward", "length")
+TRACE_METRICS = ("actor_grad_norm", "actor_grad_norm_clipped", "critic_grad_norm", "encoder_grad_norm",
+                 "mean_abs_action", "pre_tanh_norm", "actor_weight_norm", "mean_q", "q_change",
+                 "nonzero_q_target_frac", "nonzero_reward_frac", "critic_loss", "actor_loss",
+                 "ssl_loss", "lr")
+TRACE_COLUMNS = ("run_id", "method", "variant", "task", "seed", "frame", "step", "update") + TRACE_METRICS
+
+# Columns the analysis actually needs from each frame (the rest may be absent in hand-made frames).
+REQUIRED = {
+    "evals": ("run_id", "method", "task", "seed", "frame", "episode", "episode_return"),
+    "runs": ("run_id", "method", "task", "seed", "status"),
+    "traces": ("run_id", "method", "task", "seed", "frame"),
+    "episodes": ("run_id", "method", "task", "seed", "frame", "reward"),
+}
+USABLE_STATUS = ("done",)  # a run counts in a table only when it finished
+
+
+class AnalysisError(ValueError):
+    """A frame that does not have what a statistic needs; the message names the column or cell."""
+
+
+def require(frame: pd.DataFrame, kind: str, extra: Iterable[str] = ()) -> pd.DataFrame:
+    """Check that `frame` has the columns of a `kind` frame (see REQUIRED); return it unchanged."""
+    missing = [c for c in (*REQUIRED[kind], *extra) if c not in frame.columns]
+    if missing:
+        raise AnalysisError(f"{kind} frame lacks column(s) {', '.join(missing)}; "
+                            f"expected the store's load_{kind} layout: {', '.join(REQUIRED[kind])}")
+    return frame
+
+
+def with_variant(frame: pd.DataFrame) -> pd.DataFrame:
+    """Add an empty `variant` column where a hand-made frame has none (the store always has one)."""
+    if "variant" in frame.columns:
+        return frame.assign(variant=frame["variant"].fillna("").astype(str))
+    return frame.assign(variant="")
+
+
+def eval_curves(evals: pd.DataFrame, random_action_prob: float | None = 0.0) -> pd.DataFrame:
+    """One row per run x evaluation: the mean return over that evaluation's episodes.
+
+    Returns columns run_id, method, variant, task, seed, frame, n_episodes, mean_return (and
+    init_seed/data_seed when present), sorted by run and frame. `random_action_prob` keeps only the
+    evaluations with that p (None keeps all; the random-action study groups by it itself).
+    """
+    evals = with_variant(require(evals, "evals"))
+    if random_action_prob is not None and "random_action_prob" in evals.columns:
+        evals = evals[np.isclose(evals["random_action_prob"].fillna(0.0), random_action_prob)]
+    keys = [c for c in ("run_id", "method", "variant", "task", "seed", "init_seed", "data_seed", "frame")
+            if c in evals.columns]
+    grouped = evals.groupby(keys, sort=True, dropna=False)["episode_return"]
+    out = grouped.agg(n_episodes="size", mean_return="mean").reset_index()
+    return out.sort_values(["run_id", "frame"], kind="stable").reset_index(drop=True)
+
+
+def final_returns(evals: pd.DataFrame, frame: int | None = None,
+                  random_action_prob: float | None = 0.0) -> pd.DataFrame:
+    """Each run's final return: the mean over the episodes of its last evaluation at or before `frame`.
+
+    Returns one row per run with the eval_curves columns plus `frame` (the evaluation used).
+    Runs without any evaluation at or before `frame` are absent (tables count them as missing).
+    """
+    curves = eval_curves(evals, random_action_prob)
+    if frame is not None:
+        curves = curves[curves["frame"] <= frame]
+    last = curves.groupby("run_id", sort=False)["frame"].transform("max")
+    return curves[curves["frame"] == last].reset_index(drop=True)
+
+
+def usable_runs(runs: pd.DataFrame | None) -> set[str] | None:
+    """Ids of runs whose status counts in a table (None when no runs frame is given: all count)."""
+    if runs is None:
+        return None
+    runs = require(runs, "runs")
+    return set(runs.loc[runs["status"].isin(USABLE_STATUS), "run_id"])
+
+
+def to_rliable(final: pd.DataFrame, methods: Sequence[str] | None = None,
+               tasks: Sequence[str] | None = None, value: str = "mean_return") -> dict[str, np.ndarray]:
+    """rliable's score dict: {method: array (runs x tasks)} from a final-returns frame.
+
+    Runs are ordered by seed within a task. rliable needs as many runs in every task of a method;
+    a ragged method raises AnalysisError naming the counts (never silently truncated).
+    """
+    methods = list(methods) if methods is not None else sorted(final["method"].unique())
+    tasks = list(tasks) if tasks is not None else sorted(final["task"].unique())
+    scores: dict[str, np.ndarray] = {}
+    for method in methods:
+        columns = []
+        for task in tasks:
+            cell = final[(final["method"] == method) & (final["task"] == task)].sort_values("seed")
+            columns.append(cell[value].to_numpy(dtype=float))
+        counts = {task: len(c) for task, c in zip(tasks, columns, strict=True)}
+        if len(set(counts.values())) != 1 or 0 in counts.values():
+            raise AnalysisError(f"method {method!r} has unequal runs per task {counts}; rliable needs a "
+                                "(runs x tasks) array: select tasks with equal counts")
+        scores[method] = np.stack(columns, axis=1)
+    return scores
