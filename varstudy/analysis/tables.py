@@ -119,7 +119,7 @@ def _row_order(scores: pd.DataFrame, layout: Layout) -> list[str]:
     methods = order_methods(scores["method"].unique(), layout)
     pairs = scores[["method", "variant", "row"]].drop_duplicates()
     pairs = pairs.assign(rank=pairs["method"].map({m: i for i, m in enumerate(methods)}))
-    return list(pairs.sort_values(["rank", "variant"], kind="stable")["row"])
+    return list(dict.fromkeys(pairs.sort_values(["rank", "variant"], kind="stable")["row"]))
 
 
 def _expected(runs: pd.DataFrame | None, layout: Layout, rows: list[str],
