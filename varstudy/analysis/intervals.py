@@ -28,20 +28,15 @@ def pinned_global_rng(seed: int) -> Iterator[None]:
         np.random.set_state(saved)
 
 
-def _std(scores: np.ndarray) -> np.ndarray:
-    """Population std of all scores (runs x tasks flattened per task, then averaged over tasks)."""
-    return np.array([np.mean(np.std(scores, axis=0, ddof=0))])
-
-
-
-def _aggregates() -> dict[str, Callable[[np.ndarray], np.ndarray]]:
+def _aggregates(ddof: int) -> dict[str, Callable[[np.ndarray], np.ndarray]]:
+    """mean/iqm/median are rliable's; std is the across-run std per task, averaged over tasks."""
     from rliable import metrics
 
     return {
         "mean": lambda s: np.array([metrics.aggregate_mean(s)]),
         "iqm": lambda s: np.array([metrics.aggregate_iqm(s)]),
         "median": lambda s: np.array([metrics.aggregate_median(s)]),
-        "std": _std,
+        "std": lambda s: np.array([np.mean(np.std(s, axis=0, ddof=ddof))]),
     }
 
 
@@ -55,15 +50,16 @@ class Interval:
 
 
 def interval_estimates(scores: Mapping[str, np.ndarray], statistics: Sequence[str] = ("mean", "std", "iqm"),
-                       *, seed: int = 0, reps: int = DEFAULT_REPS,
-                       size: float = 0.95) -> dict[str, dict[str, Interval]]:
+                       *, seed: int = 0, reps: int = DEFAULT_REPS, size: float = 0.95,
+                       ddof: int = 0) -> dict[str, dict[str, Interval]]:
     """Stratified bootstrap CIs: {method: {statistic: Interval}} for scores {method: (runs x tasks)}.
 
-    `std` is the mean over tasks of the across-run population std; mean/iqm/median are rliable's.
+    `std` is the mean over tasks of the across-run std (ddof); mean/iqm/median are rliable's.
+    Each statistic is bootstrapped under its own pinned seed (seed + its position).
     """
     from rliable import library
 
-    functions = _aggregates()
+    functions = _aggregates(ddof)
     out: dict[str, dict[str, Interval]] = {m: {} for m in scores}
     for offset, name in enumerate(statistics):
         with pinned_global_rng(seed + offset):

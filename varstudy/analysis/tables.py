@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 
 from varstudy.analysis.frames import AnalysisError, final_returns, usable_runs, with_variant
+from varstudy.analysis.intervals import interval_estimates
 from varstudy.analysis.layouts import LAYOUTS, Layout, order_methods, order_tasks
 from varstudy.analysis.variance import relative_std
 
@@ -176,3 +177,22 @@ def rel_std_table(evals: pd.DataFrame, runs: pd.DataFrame | None = None, *, fram
     used = final.groupby(["method", "task"])["frame"].max().rename("frame").reset_index()
     out = out.merge(used, on=["method", "task"])
     return out.sort_values(["rel_std", "task"], ascending=[False, True], kind="stable").reset_index(drop=True)
+
+
+def table_intervals(table: MeanStdTable, *, seed: int = 0, reps: int = 1000,
+                    statistics: tuple[str, ...] = ("mean", "std", "iqm")) -> dict[tuple[str, str], dict]:
+    """Stratified-bootstrap CIs per cell {(row, column): {statistic: Interval}} (seeded rliable).
+
+    The avg column is a (runs x columns) bootstrap, computed only where every column of the row has
+    the same number of runs (rliable's layout); otherwise it is absent.
+    """
+    cells: dict[str, np.ndarray] = {}
+    for (row, column), cell in table.scores.groupby(["row", "column"]):
+        cells[f"{row}\x1f{column}"] = cell.sort_values("seed")["mean_return"].to_numpy()[:, None]
+    columns = [c for c in table.n.columns]
+    for row in table.n.index:
+        counts = set(table.n.loc[row, columns])
+        if AVERAGE in table.mean.columns and len(counts) == 1 and 0 not in counts:
+            cells[f"{row}\x1f{AVERAGE}"] = np.hstack([cells[f"{row}\x1f{c}"] for c in columns])
+    estimates = interval_estimates(cells, statistics, seed=seed, reps=reps, ddof=table.ddof)
+    return {tuple(key.split("\x1f")): value for key, value in estimates.items()}  # type: ignore[misc]
