@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from varstudy.analysis.layouts import task_label
-from varstudy.analysis.tables import AVERAGE, MeanStdTable
+from varstudy.analysis.tables import MeanStdTable
 
 FORMATS = ("table", "md", "markdown", "latex", "csv", "json")
 
@@ -245,7 +245,7 @@ def rel_std_grid(table: pd.DataFrame) -> Grid:
                       "table rel-std", digits=2)
     frames = sorted(set(table["frame"]))
     caption = ("tasks ranked by relative std sigma/mu of the final return; population std (ddof=0); "
-               f"score = mean return of each run's last evaluation at or before the frame shown")
+               "score = mean return of each run's last evaluation at or before the frame shown")
     notes = (f"evaluation frames used: {', '.join(map(str, frames))}",) if len(frames) > 1 else ()
     return Grid(grid.title, grid.header, grid.cells, grid.bold, caption, notes, 2,
                 {"records": json.loads(table.to_json(orient="records"))})
