@@ -154,6 +154,9 @@ def _corr_time(data: StudyData, options: Options):
 
 def _random_action(data: StudyData, options: Options):
     evals = data.evals
+    if data.runs is not None and "kind" in data.runs.columns:
+        evaluate = set(data.runs.loc[data.runs["kind"] == "evaluate", "run_id"])
+        evals = evals[evals["run_id"].isin(evaluate)]
     if "random_action_prob" not in evals.columns or evals["random_action_prob"].fillna(0).nunique() < 2:
         raise Unsupported("no evaluations with random-action probability p > 0 (the random-action study)")
     return figures.random_action(evals)
@@ -188,7 +191,7 @@ def _scores(data: StudyData, options: Options) -> dict[str, np.ndarray]:
 def _profiles(data: StudyData, options: Options):
     scores = _scores(data, options)
     top = max(float(np.max(s)) for s in scores.values())
-    taus = np.linspace(0.0, max(top, 1.0), 101)
+    taus = np.linspace(0.0, max(top, 1.0), 41)
     profiles, cis = performance_profiles(scores, taus, seed=options.seed, reps=options.reps)
     return figures.performance_profiles(profiles, cis, taus)
 

@@ -1,0 +1,64 @@
+"""Every figure returns a Figure with the expected axes and lines; unsupported ones say why."""
+
+import pytest
+from matplotlib.figure import Figure
+
+from tests.frames_helpers import synthetic_study
+from varstudy.report import figures
+from varstudy.report.study import FIGURES, Options, StudyData, Unsupported
+
+OPTIONS = Options(reps=50)
+
+
+@pytest.fixture(scope="module")
+def study():
+    return synthetic_study(seeds=6)
+
+
+def test_learning_curves_mean_band_and_individual_runs(study):
+    figure = FIGURES["learning-curves"](study, OPTIONS)
+    assert isinstance(figure, Figure) and len(figure.axes) == 4  # 2 rows x 2 tasks
+    top, bottom = figure.axes[0], figure.axes[2]  # walker... sorted tasks: hopper_hop first
+    assert len(top.lines) == 2 and len(top.collections) == 2  # a mean line and a std band per method
+    assert len(bottom.lines) == 12  # 6 runs x 2 methods
+
+
+def test_grid_has_five_rows_and_a_column_per_run(study):
+    figure = FIGURES["grid"](study, OPTIONS)
+    assert len(figure.axes) == 5 * 4  # four runs shown, as figure grid
+    assert len(FIGURES["grid-population"](study, OPTIONS).axes) == 5 * 6  # every run of the task
+    assert len(FIGURES["sparse-motivation"](study, OPTIONS).axes) == 3 * 6
+    labels = [ax.get_ylabel() for ax in figure.axes[::4]]
+    assert labels == ["reward", "actor grad norm", "log grad norm", "mean |a|", "actor weight norm"]
+
+
+def test_correlation_random_action_q_and_bars(study):
+    assert len(FIGURES["reseed"](study, OPTIONS).axes[0].patches) == 4  # 2 methods x 2 tasks, one axes
+    assert len(FIGURES["correlation-over-time"](study, OPTIONS).axes[0].lines) == 2 + 1  # tasks + zero line
+    random_action = FIGURES["random-action"](study, OPTIONS)
+    assert len(random_action.axes) == 1  # only the evaluate runs' task
+    assert len(FIGURES["qstab"](study, OPTIONS).axes) == 2  # a panel per method
+    assert len(FIGURES["qdiff"](study, OPTIONS).axes[0].lines) == 6
+    many = FIGURES["many-tasks"](study, OPTIONS)
+    assert len(many.axes) == 2 and len(many.axes[0].patches) == 4
+
+
+def test_rliable_figures(study):
+    profiles = FIGURES["perf-profiles"](study, OPTIONS)
+    assert len(profiles.axes[0].lines) == 2
+    assert len(FIGURES["interval-estimates"](study, OPTIONS).axes) == 3  # mean, iqm, std
+
+
+def test_unsupported_figures_say_why(study):
+    bare = StudyData("bare", study.runs, study.evals, study.episodes, None)
+    with pytest.raises(Unsupported, match="no traces"):
+        FIGURES["grid"](bare, OPTIONS)
+    unpaired = synthetic_study(pairs=False, traces=False, seeds=3)
+    with pytest.raises(Unsupported, match="share init_seed and data_seed"):
+        FIGURES["reseed"](unpaired, OPTIONS)
+
+
+def test_save_writes_png_and_pdf(study, tmp_path):
+    paths = figures.save(FIGURES["many-tasks"](study, OPTIONS), tmp_path, "many-tasks")
+    assert [p.name for p in paths] == ["many-tasks.png", "many-tasks.pdf"]
+    assert paths[0].read_bytes()[:4] == b"\x89PNG" and paths[1].read_bytes()[:4] == b"%PDF"
