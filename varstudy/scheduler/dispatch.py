@@ -1,0 +1,301 @@
+"""The scheduler loop: claim runs from the store, run each attempt as a Ray task, write what comes back.
+
+Data flow: store.claim (under a lease) -> a Ray streaming-generator task per attempt
+(`varstudy.worker.stream_attempt`) -> record batches, checkpoints and the outcome come back as the
+generator's items -> this process writes each batch in one store transaction (it is the only writer)
+-> store.finish_attempt applies the run's status transition.
+
+Faults: a worker that raises ends its run `failed` with the traceback; a diverged run ends
+`diverged` (the store does not retry it); a worker process or node that dies is `lost`, which the
+store requeues up to max_attempts, and the next attempt resumes from the latest resumable checkpoint
+(records up to it are carried over, later ones dropped). If this process dies, its leases expire
+and any later scheduler's claim takes the runs over. Ctrl-C (KeyboardInterrupt) releases the runs in
+flight back to the queue.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+import uuid
+from collections import Counter
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from agents.records import EpisodeRecord, EvalRecord, Record
+from varstudy.scheduler.heartbeat import lease_heartbeat
+from varstudy.scheduler.progress import NullProgress, ProgressSink, RunView
+from varstudy.worker import CheckpointSaved, Finished, Job, RecordBatch, RunFunction, Started, stream_attempt
+
+
+@dataclass(frozen=True, slots=True)
+class SchedulerOptions:
+    """How runs are executed; every field has a CLI flag of `varstudy submit`."""
+
+    artifacts: str = "artifacts"  # checkpoints root (a path every Ray node sees, on a cluster)
+    lease_seconds: float = 45.0  # a run's lease; renewed every third of it, so a dead scheduler's runs free up
+    cpus_per_run: float = 1.0  # Ray resources per run; fractions share a CPU or a GPU between runs
+    gpus_per_run: float = 0.0
+    max_parallel: int | None = None  # None: as many as the Ray cluster's resources fit
+    trace_every_updates: int = 100
+    checkpoint_frames: tuple[int, ...] = ()
+    resumable_every_frames: int | None = None  # resumable checkpoints (replay + generators) every N frames
+    flush_records: int = 200  # a worker sends a batch every N records or every `flush_seconds`
+    flush_seconds: float = 2.0
+    poll_seconds: float = 0.25  # longest wait for a worker message before the loop looks at the queue again
+
+    def __post_init__(self) -> None:
+        for name in ("lease_seconds", "cpus_per_run", "poll_seconds", "flush_seconds"):
+            if not getattr(self, name) > 0 and not (name == "cpus_per_run" and self.gpus_per_run > 0):
+                raise ValueError(f"{name}: expected a positive number, found {getattr(self, name)!r}")
+        if self.gpus_per_run < 0:
+            raise ValueError(f"gpus_per_run: expected a non-negative number, found {self.gpus_per_run!r}")
+        if self.max_parallel is not None and self.max_parallel < 1:
+            raise ValueError(f"max_parallel: expected a positive integer, found {self.max_parallel!r}")
+
+
+@dataclass(slots=True)
+class InFlight:
+    """One attempt being executed."""
+
+    claim: Any  # store Claim
+    env: dict[str, Any] = field(default_factory=dict)
+    frame: int = 0
+    last_return: float | None = None
+    resumables: list[str] = field(default_factory=list)  # resumable checkpoint files, oldest first
+
+
+@dataclass(frozen=True, slots=True)
+class SchedulerResult:
+    outcomes: Mapping[str, int]  # attempts this scheduler finished, by outcome
+    interrupted: bool = False
+    blocked: int = 0  # queued runs that can never start (a dependency did not finish)
+
+
+def new_owner() -> str:
+    """A lease owner id: unique per scheduler process, readable in `varstudy runs`."""
+    return f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:6]}"
+
+
+class Scheduler:
+    """Executes queued runs on Ray until `study` has nothing queued or running (or the queue is empty)."""
+
+    def __init__(self, store: Any, options: SchedulerOptions = SchedulerOptions(), *,
+                 progress: ProgressSink | None = None, run: RunFunction | None = None,
+                 owner: str | None = None) -> None:
+        import ray
+
+        self.store = store
+        self.options = options
+        self.progress = progress or NullProgress()
+        self.owner = owner or new_owner()
+        self._run = run
+        self._task = ray.remote(num_returns="streaming", max_retries=0)(stream_attempt).options(
+            num_cpus=options.cpus_per_run, num_gpus=options.gpus_per_run)
+        self._inflight: dict[Any, InFlight] = {}
+        self._outcomes: Counter[str] = Counter()
+        self._slots = options.max_parallel or self._cluster_slots()
+
+    def run(self, study: str | None = None) -> SchedulerResult:
+        heartbeat = lease_heartbeat(self.store, self.owner, self.options.lease_seconds)
+        heartbeat.start()
+        try:
+            blocked = self._loop(study)
+        except KeyboardInterrupt:
+            heartbeat.stop()
+            self._release_all()
+            return SchedulerResult(dict(self._outcomes), interrupted=True)
+        finally:
+            heartbeat.stop()
+        return SchedulerResult(dict(self._outcomes), blocked=blocked)
+
+    def _loop(self, study: str | None) -> int:
+        while True:
+            self._fill()
+            if self._inflight:
+                self._drain()
+                continue
+            queued, running = self._open_runs(study)
+            if running == 0:
+                return queued  # nothing claimable now and nobody else runs anything: done or blocked
+            self.progress.tick()
+            time.sleep(min(self.options.poll_seconds * 4, self.options.lease_seconds / 3))
+
+    # --- claiming and launching ---
+
+    def _fill(self) -> None:
+        free = self._slots - len(self._inflight)
+        if free <= 0:
+            return
+        for claim in self.store.claim(self.owner, self.options.lease_seconds, limit=free):
+            self._launch(claim)
+
+    def _launch(self, claim: Any) -> None:
+        paths = []
+        for dep in claim.depends_on:
+            path = self.store.checkpoint_path(dep.run_id, dep.checkpoint)
+            if path is None:
+                error = f"dependency {dep.run_id} has no checkpoint {dep.checkpoint!r}"
+                self.store.finish_attempt(claim.attempt_id, "failed", error=error)
+                self._outcomes["failed"] += 1
+                self.progress.finished(claim.run_id, "failed", error)
+                return
+            paths.append(path)
+        resume_path, resume_frame = self._resume_point(claim)
+        job = Job(
+            run_id=claim.run_id, attempt_id=claim.attempt_id, attempt_number=claim.attempt_number,
+            config=claim.config.to_dict(), artifacts=str(Path(self.options.artifacts).resolve()),
+            dependency_paths=tuple(paths), resume_path=resume_path, resume_frame=resume_frame,
+            trace_every_updates=self.options.trace_every_updates,
+            checkpoint_frames=self.options.checkpoint_frames,
+            resumable_every_frames=self.options.resumable_every_frames,
+            flush_records=self.options.flush_records, flush_seconds=self.options.flush_seconds,
+        )
+        generator = self._task.remote(job, self._run)
+        self._inflight[generator] = InFlight(claim, frame=resume_frame or 0)
+        self.progress.started(RunView.of(claim, resume_frame or 0))
+
+    def _resume_point(self, claim: Any) -> tuple[str | None, int | None]:
+        """Carry an earlier attempt's records up to its latest resumable checkpoint into this attempt."""
+        latest = self.store.latest_resumable_checkpoint(claim.run_id)
+        if latest is None:
+            return None, None
+        attempt_id, frame, path = latest
+        if attempt_id == claim.attempt_id or not Path(path).exists():
+            return None, None  # the file is gone (another machine's disk, cleaned up): start over
+        self.store.carry_over(attempt_id, claim.attempt_id, frame)
+        return path, frame
+
+    # --- receiving ---
+
+    def _drain(self) -> None:
+        import ray
+
+        generators = list(self._inflight)
+        ready, rest = ray.wait(generators, num_returns=1, timeout=self.options.poll_seconds)
+        if ready and rest:
+            more, _ = ray.wait(rest, num_returns=len(rest), timeout=0)
+            ready += more
+        for generator in ready:
+            self._receive(generator)
+        self.progress.tick()
+
+    def _receive(self, generator: Any) -> None:
+        import ray
+
+        flight = self._inflight[generator]
+        try:
+            messages = ray.get(next(generator))
+        except StopIteration:
+            self._finish(generator, Finished("lost", error="the worker ended without an outcome"))
+            return
+        except ray.exceptions.TaskCancelledError:
+            self._finish(generator, Finished("stopped", error="cancelled"))
+            return
+        except ray.exceptions.RayTaskError as error:  # the task body itself raised (not the run)
+            self._finish(generator, Finished("failed", error=str(error)))
+            return
+        except ray.exceptions.RayError as error:  # worker process, node or object lost
+            self._finish(generator, Finished("lost", error=f"{type(error).__name__}: {error}"))
+            return
+        for message in messages:
+            self._handle(generator, flight, message)
+
+    def _handle(self, generator: Any, flight: InFlight, message: Any) -> None:
+        claim = flight.claim
+        if isinstance(message, Started):
+            flight.env.update(message.env)
+        elif isinstance(message, RecordBatch):
+            self.store.write_records(claim.attempt_id, message.records)
+            self._note_progress(flight, message.records)
+        elif isinstance(message, CheckpointSaved):
+            self.store.add_checkpoint(claim.attempt_id, message.frame, message.path, message.resumable)
+            if message.resumable:
+                flight.resumables.append(message.path)
+                _remove_files(flight.resumables[:-1])  # the store now points at the newest one
+                del flight.resumables[:-1]
+        elif isinstance(message, Finished):
+            self._finish(generator, message)
+
+    def _note_progress(self, flight: InFlight, records: Any) -> None:
+        for record in records:
+            if isinstance(record, (EpisodeRecord, EvalRecord)):
+                flight.frame = max(flight.frame, record.frame)
+            if isinstance(record, EvalRecord) and record.episode_returns:
+                flight.last_return = sum(record.episode_returns) / len(record.episode_returns)
+        self.progress.advanced(flight.claim.run_id, flight.frame, flight.last_return)
+
+    def _finish(self, generator: Any, message: Finished) -> None:
+        flight = self._inflight.pop(generator)
+        env = {**flight.env, **message.env}
+        self.store.finish_attempt(flight.claim.attempt_id, message.outcome, error=message.error, env_info=env)
+        if message.outcome == "done":
+            _remove_files(flight.resumables)  # a done run is never resumed
+        self._outcomes[message.outcome] += 1
+        self.progress.finished(flight.claim.run_id, message.outcome, message.error)
+
+    # --- stopping ---
+
+    def _release_all(self) -> None:
+        """Ctrl-C: the runs in flight go back to the queue, and their workers are stopped."""
+        import ray
+
+        self.store.release(self.owner)
+        for generator, flight in list(self._inflight.items()):
+            ray.cancel(generator, force=True)
+            self.progress.finished(flight.claim.run_id, "stopped", None)
+        self._inflight.clear()
+
+    # --- queries ---
+
+    def _open_runs(self, study: str | None) -> tuple[int, int]:
+        """(queued, running) runs of `study` (of every study when None), read from the store."""
+        return open_run_counts(self.store, study)
+
+    def _cluster_slots(self) -> int:
+        import ray
+
+        resources = ray.cluster_resources()
+        slots = []
+        if self.options.cpus_per_run > 0:
+            slots.append(int(resources.get("CPU", 1) // self.options.cpus_per_run))
+        if self.options.gpus_per_run > 0:
+            slots.append(int(resources.get("GPU", 0) // self.options.gpus_per_run))
+        return max(1, min(slots))
+
+
+def open_run_counts(store: Any, study: str | None) -> tuple[int, int]:
+    """(queued, running) from `store.status`: the runs a scheduler may still wait for."""
+    frame = store.status(study)
+    counts = {status: 0 for status in ("queued", "running")}
+    for status in counts:
+        if "status" in frame.columns:
+            rows = frame[frame["status"] == status]
+            counts[status] = int(rows["runs"].sum()) if "runs" in frame.columns else len(rows)
+        elif status in frame.columns:
+            counts[status] = int(frame[status].sum())
+    return counts["queued"], counts["running"]
+
+
+def _remove_files(paths: list[str]) -> None:
+    for path in paths:
+        try:
+            os.remove(path)
+        except OSError:
+            pass
+
+
+def launcher_for_records(records: list[Record]) -> Callable[..., Any]:
+    """A run function that only reports `records` (the bench's no-op run kind)."""
+    from agents.records import RunSummary
+
+    def run(job: Job, on_record: Callable[[Record], Any]) -> RunSummary:
+        for record in records:
+            on_record(record)
+        return RunSummary(frame=records[-1].frame if records else 0, outcome="done", wall_seconds=0.0,
+                          frames_per_second=0.0)
+
+    return run

@@ -1,0 +1,200 @@
+"""What an attached `varstudy submit` shows while it runs: a rich live display, JSON lines, or nothing.
+
+The scheduler reports events (a run started, advanced to a frame, finished); a sink turns them into
+output. `RichProgress` draws overall and per-method bars (runs and frames, with an ETA), the runs in
+flight with their latest evaluation return, and failures as they happen. `JsonProgress` writes one
+JSON object per event for scripts and CI logs; `NullProgress` (`--quiet`) prints nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass
+from typing import Any, Protocol, TextIO
+
+from rich.console import Console, Group
+from rich.live import Live
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+
+@dataclass(frozen=True, slots=True)
+class RunView:
+    """A run as the display shows it."""
+
+    run_id: str
+    method: str
+    task: str
+    seed: int
+    frames: int  # the run's budget
+    attempt: int = 1
+    start_frame: int = 0  # a resumed attempt starts at its checkpoint
+
+    @classmethod
+    def of(cls, claim: Any, start_frame: int = 0) -> RunView:
+        config = claim.config
+        return cls(claim.run_id, claim.method, config.env.task, config.seeds.seed, run_frames(config),
+                   claim.attempt_number, start_frame)
+
+
+@dataclass(frozen=True, slots=True)
+class PlannedRun:
+    """A run of the study when the display starts: what the bars count towards."""
+
+    run_id: str
+    method: str
+    frames: int
+    status: str
+
+
+def run_frames(config: Any) -> int:
+    """Frames a run is counted for: its training budget (an evaluate run trains none)."""
+    return config.budget.frames if config.kind == "train" else 0
+
+
+class ProgressSink(Protocol):
+    def begin(self, runs: Iterable[PlannedRun]) -> None: ...
+
+    def started(self, run: RunView) -> None: ...
+
+    def advanced(self, run_id: str, frame: int, last_return: float | None) -> None: ...
+
+    def finished(self, run_id: str, outcome: str, error: str | None) -> None: ...
+
+    def tick(self) -> None: ...
+
+    def end(self) -> None: ...
+
+
+class NullProgress:
+    """`--quiet`: nothing."""
+
+    def begin(self, runs: Iterable[PlannedRun]) -> None: ...
+
+    def started(self, run: RunView) -> None: ...
+
+    def advanced(self, run_id: str, frame: int, last_return: float | None) -> None: ...
+
+    def finished(self, run_id: str, outcome: str, error: str | None) -> None: ...
+
+    def tick(self) -> None: ...
+
+    def end(self) -> None: ...
+
+
+class JsonProgress(NullProgress):
+    """`--json`: one JSON object per line and event; progress at most once per `interval` per run."""
+
+    def __init__(self, stream: TextIO | None = None, interval: float = 5.0) -> None:
+        self._stream = stream or sys.stdout
+        self._interval = interval
+        self._last: dict[str, float] = {}
+
+    def _emit(self, event: str, **fields: Any) -> None:
+        self._stream.write(json.dumps({"event": event, "time": round(time.time(), 3), **fields}) + "\n")
+        self._stream.flush()
+
+    def begin(self, runs: Iterable[PlannedRun]) -> None:
+        runs = list(runs)
+        self._emit("begin", runs=len(runs), done=sum(r.status == "done" for r in runs),
+                   frames=sum(r.frames for r in runs))
+
+    def started(self, run: RunView) -> None:
+        self._emit("started", **asdict(run))
+
+    def advanced(self, run_id: str, frame: int, last_return: float | None) -> None:
+        now = time.monotonic()
+        if now - self._last.get(run_id, -1e9) >= self._interval:
+            self._last[run_id] = now
+            self._emit("progress", run_id=run_id, frame=frame, last_return=last_return)
+
+    def finished(self, run_id: str, outcome: str, error: str | None) -> None:
+        self._last.pop(run_id, None)
+        self._emit("finished", run_id=run_id, outcome=outcome, error=error)
+
+
+class RichProgress(NullProgress):
+    """The live display of an attached scheduler."""
+
+    def __init__(self, console: Console | None = None, refresh_per_second: float = 4.0) -> None:
+        self.console = console or Console(stderr=True)
+        self.bars = Progress(TextColumn("{task.description:<24}"), BarColumn(), MofNCompleteColumn(),
+                             TextColumn("{task.fields[unit]}"), TimeRemainingColumn(), console=self.console)
+        self._live = Live(console=self.console, refresh_per_second=refresh_per_second, transient=False,
+                          get_renderable=self._render)
+        self._tasks: dict[tuple[str, str], TaskID] = {}  # (method or "all", "runs"|"frames") -> bar
+        self._planned: dict[str, PlannedRun] = {}
+        self._flying: dict[str, tuple[RunView, int, float | None]] = {}
+        self._failures: list[str] = []
+
+    def begin(self, runs: Iterable[PlannedRun]) -> None:
+        self._planned = {run.run_id: run for run in runs}
+        methods = sorted({run.method for run in self._planned.values()})
+        for scope in ["all", *methods]:
+            members = [r for r in self._planned.values() if scope in ("all", r.method)]
+            done = [r for r in members if r.status in ("done", "failed", "diverged", "cancelled")]
+            label = "study" if scope == "all" else scope
+            self._tasks[scope, "runs"] = self.bars.add_task(label, total=len(members), completed=len(done),
+                                                            unit="runs")
+            if scope == "all":
+                self._tasks[scope, "frames"] = self.bars.add_task(
+                    "frames", total=sum(r.frames for r in members),
+                    completed=sum(r.frames for r in done), unit="frames")
+        self._live.start()
+
+    def started(self, run: RunView) -> None:
+        self._flying[run.run_id] = (run, run.start_frame, None)
+        self._add_frames(run.run_id, run.start_frame)
+
+    def advanced(self, run_id: str, frame: int, last_return: float | None) -> None:
+        if run_id in self._flying:
+            view, before, _ = self._flying[run_id]
+            self._flying[run_id] = (view, frame, last_return)
+            self._add_frames(run_id, frame - before)
+
+    def finished(self, run_id: str, outcome: str, error: str | None) -> None:
+        view, frame, _ = self._flying.pop(run_id, (None, 0, None))
+        planned = self._planned.get(run_id)
+        if outcome in ("done", "failed", "diverged") and planned is not None:
+            for scope in ("all", planned.method):
+                self.bars.advance(self._tasks[scope, "runs"], 1)
+        if outcome == "done" and planned is not None:
+            self._add_frames(run_id, planned.frames - frame)
+        elif planned is not None:
+            self._add_frames(run_id, -frame)  # frames of a failed or requeued attempt do not count
+        if outcome not in ("done", "stopped"):
+            first_line = (error or "").strip().splitlines()[-1:] or [""]
+            self._failures.append(f"[red]{outcome}[/] {run_id} {first_line[0][:120]}")
+            self.console.print(self._failures[-1])
+
+    def _add_frames(self, run_id: str, frames: int) -> None:
+        if ("all", "frames") in self._tasks and run_id in self._planned and frames:
+            self.bars.advance(self._tasks["all", "frames"], frames)
+
+    def tick(self) -> None:
+        self._live.refresh()
+
+    def end(self) -> None:
+        self._live.stop()
+
+    def _render(self) -> Group:
+        table = Table(title=f"{len(self._flying)} runs in flight", title_justify="left", expand=False)
+        for column in ("run", "method", "task", "seed", "attempt", "frames", "last eval return"):
+            table.add_column(column)
+        for view, frame, last_return in list(self._flying.values())[:20]:
+            shown = "" if last_return is None else f"{last_return:.1f}"
+            table.add_row(view.run_id[:11], view.method, view.task, str(view.seed), str(view.attempt),
+                          f"{frame}/{view.frames}", shown)
+        return Group(self.bars, table)
+
+
+def make_progress(mode: str) -> ProgressSink:
+    """`rich` (default, attached terminal), `json` (--json) or `quiet` (--quiet)."""
+    if mode == "json":
+        return JsonProgress()
+    if mode == "quiet":
+        return NullProgress()
+    return RichProgress()
