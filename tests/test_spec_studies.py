@@ -269,3 +269,25 @@ def test_command_line_values_hash_like_file_values() -> None:
     from_file = expand(parse_spec(HASH_BASE.replace("baseline: {}", "baseline: {lr: 3.0e-4}")), "s")
     from_cli = expand(parse_spec(HASH_BASE), "s", Overrides(sets=("agent.lr=0.0003",)))
     assert ids(from_file, "baseline") == ids(from_cli, "baseline")
+
+
+def test_task_names_agree_with_the_environments() -> None:
+    from agents.envs import TASKS
+    from varstudy.spec.tasks import PAPER_TASKS
+
+    assert sorted(PAPER_TASKS) == sorted(TASKS)
+
+
+def test_a_change_to_a_parent_method_reaches_every_method_that_extends_it(spec: Spec) -> None:
+    text = spec.text.replace("    ssl_steps: 10_000\n  combined_pp:", "    ssl_steps: 12_000\n  combined_pp:")
+    assert text != spec.text
+    changed = parse_spec(text)
+    for study, method in (("main", "combined"), ("critic-ablation", "avg_actor"), ("sparse", "combined_nz")):
+        before = ids(expand(spec, study, Overrides(seeds=1)), method)
+        after = ids(expand(changed, study, Overrides(seeds=1)), method)
+        assert before and set(before).isdisjoint(after), method
+    assert ids(expand(spec, "main", Overrides(seeds=1)), "baseline") == ids(
+        expand(changed, "main", Overrides(seeds=1)), "baseline")
+    # combined_pp sets ssl_steps itself ("all"), so its runs do not move
+    assert ids(expand(spec, "more-tasks", Overrides(seeds=1)), "combined_pp") == ids(
+        expand(changed, "more-tasks", Overrides(seeds=1)), "combined_pp")

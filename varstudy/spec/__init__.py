@@ -9,6 +9,7 @@ Nothing here touches a database: `submit` (scheduler) hands a plan to the store.
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 from varstudy.spec.describe import PlanDescription, describe_plan
@@ -20,8 +21,12 @@ from varstudy.spec.schema import parse_document
 from varstudy.spec.yaml_loader import load_document
 
 
+@functools.lru_cache(maxsize=8)
 def parse_spec(text: str, file: str = "experiments.yaml") -> Spec:
-    """Parse and validate text (every study is expanded once, so cross-study mistakes are caught)."""
+    """Parse and validate text (every study is expanded once, so cross-study mistakes are caught).
+
+    Cached by (text, file): a Spec is immutable, and submit/expand/tests read the same file often.
+    """
     spec = parse_document(load_document(text, file))
     validate_all(spec)
     return spec

@@ -17,6 +17,7 @@ from varstudy.spec import fields as fieldtypes
 from varstudy.spec.errors import closest
 from varstudy.spec.model import Method, Setting, Spec
 from varstudy.spec.schema_study import StudyParser
+from varstudy.spec.tasks import is_task
 from varstudy.spec.yaml_loader import Document
 
 TOP_KEYS = ("version", "defaults", "methods", "tasks", "studies")
@@ -91,7 +92,7 @@ class Parser(StudyParser):
 
     def task_groups(self, raw: Mapping[str, Any]) -> dict[str, tuple[str, ...]]:
         for name in raw:
-            if name in self.tasks_known:
+            if is_task(name):
                 raise self.fail(("tasks", name), f"task group '{name}' has the name of a task",
                                 expected="a group name that is not a task", found=name)
             self.check_name(name, ("tasks", name), "task group")

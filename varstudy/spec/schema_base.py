@@ -9,7 +9,7 @@ from typing import Any
 from varstudy.spec import fields as fieldtypes
 from varstudy.spec.errors import SpecError, closest, describe_value
 from varstudy.spec.model import Layer, Overlay, Setting
-from varstudy.spec.tasks import known_tasks
+from varstudy.spec.tasks import is_task, known_tasks
 from varstudy.spec.yaml_loader import Document, Path, dotted
 
 NAME = re.compile(r"[A-Za-z][A-Za-z0-9_+\-]*")
@@ -21,7 +21,6 @@ class BaseParser:
 
     def __init__(self, doc: Document) -> None:
         self.doc = doc
-        self.tasks_known = known_tasks()
 
     # --- helpers -----------------------------------------------------------------------------
     def fail(self, path: Path, message: str, *, expected: str = "", found: str = "",
@@ -123,9 +122,9 @@ class BaseParser:
         return value
 
     def task(self, name: str, path: Path, groups: Mapping[str, Any]) -> str:
-        if name not in self.tasks_known:
+        if not is_task(name):
             raise self.fail(path, f"unknown task '{name}'", expected="a task or task group name", found=name,
-                            suggestion=closest(name, [*self.tasks_known, *groups]), at_value=True)
+                            suggestion=closest(name, [*known_tasks(), *groups]), at_value=True)
         return name
 
     def resolve_tasks(self, value: Any, path: Path, groups: Mapping[str, tuple[str, ...]]) -> tuple[str, ...]:

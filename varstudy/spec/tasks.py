@@ -1,10 +1,14 @@
-"""Valid task names: the 21 dm-control tasks of the paper's appendix table (in its order).
+"""Valid task names: the tasks agents/envs.py can build (`agents.envs.TASKS`, the paper's 21).
 
-agents/envs.py (owner agent-loop) is expected to publish the tasks it can build as `TASKS`; when it
-exists on main that list is used, so that the spec never accepts a task the worker cannot make.
+The 21 names are also kept here, in the order of the paper's appendix table, so that checking a
+well-spelt file does not import the environment module (numpy, ctypes: ~1.5 s on a busy machine).
+A name not in this list is looked up in agents.envs.TASKS before it is rejected, so a task the
+agent side adds is accepted at once; tests/test_spec_studies.py checks the two lists agree.
 """
 
 from __future__ import annotations
+
+import functools
 
 PAPER_TASKS: tuple[str, ...] = (
     "finger_turn_hard", "walker_walk", "hopper_hop", "finger_turn_easy", "acrobot_swingup",
@@ -14,10 +18,15 @@ PAPER_TASKS: tuple[str, ...] = (
 )
 
 
+@functools.cache
 def known_tasks() -> tuple[str, ...]:
-    """Tasks the agent side can build (agents.envs.TASKS once it lands), else the paper's 21."""
+    """Every task the agent side can build (agents.envs.TASKS), paper tasks first."""
     try:
-        from agents.envs import TASKS  # type: ignore[attr-defined]
-    except ImportError:
+        from agents.envs import TASKS
+    except ImportError:  # the agents package without its environments
         return PAPER_TASKS
-    return tuple(TASKS)
+    return tuple(dict.fromkeys((*PAPER_TASKS, *TASKS)))
+
+
+def is_task(name: str) -> bool:
+    return name in PAPER_TASKS or name in known_tasks()
