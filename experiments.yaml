@@ -128,34 +128,32 @@ methods:
 
   # --- sparse-task ablation (appendix table "three fixes for sparse tasks") ---
   # Each row adds fixes to combined (the row "baseline" is `combined`): ac = asymmetrically clipped
-  # double Q (= avg_critic, the same runs), nz = no updates before the first non-zero reward,
-  # ssl = self-supervised learning for the whole run. ssl+ac is what became combined++.
-  combined_ac:
-    label: ac
-    extends: avg_critic
-  combined_nz:
-    label: nz
+  # double Q, which is `avg_critic` above (the same runs: one method name, since the database keeps
+  # one label per run), nz = no updates before the first non-zero reward, ssl = self-supervised
+  # learning for the whole run. ssl+ac is what the paper then calls combined++.
+  nz:
+    doc: combined + no gradient updates before the first non-zero reward
     extends: combined
     wait_for_nonzero_reward: true
-  combined_ssl:
-    label: ssl
+  ssl:
+    doc: combined + self-supervised learning for the whole run
     extends: combined
     ssl_steps: all
-  combined_ssl_ac:
+  ssl_ac:
     label: ssl+ac
-    extends: combined_ac
+    extends: avg_critic
     ssl_steps: all
-  combined_ssl_nz:
+  ssl_nz:
     label: ssl+nz
-    extends: combined_nz
+    extends: nz
     ssl_steps: all
-  combined_ac_nz:
+  ac_nz:
     label: ac+nz
-    extends: combined_ac
+    extends: avg_critic
     wait_for_nonzero_reward: true
-  combined_ssl_nz_ac:
+  ssl_nz_ac:
     label: ssl+nz+ac
-    extends: combined_ssl_ac
+    extends: ssl_ac
     wait_for_nonzero_reward: true
 
 tasks:
@@ -251,8 +249,8 @@ studies:
 
   sparse:
     doc: appendix table "three fixes for sparse tasks" - the fixes added to combined, 10 seeds
-    methods: [combined, combined_ssl_ac, combined_ssl_nz, combined_ac_nz, combined_nz, combined_ac, combined_ssl,
-              combined_ssl_nz_ac]
+    # rows in the paper's order: baseline (= combined), ssl+ac, ssl+nz, ac+nz, nz, ac (= avg_critic), ssl, ssl+nz+ac
+    methods: [combined, ssl_ac, ssl_nz, ac_nz, nz, avg_critic, ssl, ssl_nz_ac]
     tasks: sparse
     seeds: {start: 200, count: 10}
 
@@ -260,7 +258,7 @@ studies:
     doc: appendix table "various types of clipped double q-learning" (row "baseline" = combined)
     methods: [combined, avg_actor, avg_both, avg_critic]
     tasks: sparse
-    seeds: {start: 200, count: 10}  # the same runs as sparse's combined and ac rows
+    seeds: {start: 200, count: 10}  # the same runs as sparse's combined and ac (avg_critic) rows
 
   critic-norm:
     doc: appendix "Normalization for the critic" - Q-values and |dQ| traces on reacher hard, 10 new seeds

@@ -204,3 +204,20 @@ def test_command_line_overrides_are_checked() -> None:
         with pytest.raises(SpecError) as info:
             expand(spec, "ideas", overrides)
         assert message in str(info.value), (overrides, str(info.value))
+
+
+def test_one_run_reached_under_two_names_is_an_error() -> None:
+    text = edit("  pretrain: {encoder_init: pretrained}", "  pretrain: {encoder_init: pretrained}\n"
+                "  pnorm_again: {normalization: both_pnorm}") + "  copy:\n    methods: [pnorm_again]\n    tasks: two\n    seeds: 1\n"
+    error = error_of(text)
+    assert str(error).startswith("study 'copy' labels a run 'pnorm_again' that study 'ideas' labels 'both_pnorm'")
+    assert error.line == 22
+
+
+def test_sweep_variants_name_only_values_that_differ_from_the_unswept_run() -> None:
+    text = BASE + "    sweep: {agent.lr: [1.0e-4, 1.0e-3]}\n"
+    runs = expand(parse_spec(text), "ideas").runs
+    assert sorted({r.variant for r in runs}) == ["", "lr=0.001"]
+    assert {r.run_id for r in runs if r.variant == ""} == set(expand(parse_spec(BASE), "ideas").run_ids)
+    collapsed = expand(parse_spec(text), "ideas", Overrides(sets=("agent.lr=3e-4",)))
+    assert len(collapsed.runs) == 8 and {r.variant for r in collapsed.runs} == {""}  # the command line wins

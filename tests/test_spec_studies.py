@@ -82,8 +82,8 @@ def test_baseline_runs_are_shared_across_tables(plans: dict[str, StudyPlan]) -> 
     for study in ("ideas", "features", "eval-variance"):
         assert set(ids(plans[study], "baseline")) == first_ten, study
     assert set(ids(plans["eval-variance"])) <= verify
-    assert set(ids(plans["lr"], "baseline", variant="lr=0.0001")) == set(ids(plans["verify"], task="walker_walk")) & first_ten
-    assert set(ids(plans["lr"], "combined", variant="lr=0.0001")) <= set(ids(plans["main"], "combined"))
+    assert set(ids(plans["lr"], "baseline", variant="")) == set(ids(plans["verify"], task="walker_walk")) & first_ten
+    assert set(ids(plans["lr"], "combined", variant="")) <= set(ids(plans["main"], "combined"))
     more = plans["more-tasks"]
     assert set(ids(plans["main"])) <= set(more.run_ids)
     assert set(ids(plans["high-lr"], "combined")).isdisjoint(ids(plans["main"]))
@@ -92,15 +92,15 @@ def test_baseline_runs_are_shared_across_tables(plans: dict[str, StudyPlan]) -> 
 def test_the_sparse_and_critic_tables_share_their_common_rows(plans: dict[str, StudyPlan]) -> None:
     sparse, critic = plans["sparse"], plans["critic-ablation"]
     assert ids(sparse, "combined") == ids(critic, "combined")
-    assert ids(sparse, "combined_ac") == ids(critic, "avg_critic")
-    assert set(sparse.run_ids) & set(critic.run_ids) == set(ids(sparse, "combined")) | set(ids(sparse, "combined_ac"))
+    assert set(sparse.run_ids) & set(critic.run_ids) == set(ids(sparse, "combined")) | set(ids(sparse, "avg_critic"))
+    assert len(set(sparse.run_ids) & set(critic.run_ids)) == 2 * 4 * 10
     some = select(critic, "avg_critic")[0].config.agent
     assert (some.critic_target_q, some.actor_q, some.normalization.value) == (QReduce.avg, QReduce.min, "both_pnorm")
 
 
 def test_combined_pp_is_ssl_plus_ac_on_independent_seeds(plans: dict[str, StudyPlan]) -> None:
     pp = select(plans["more-tasks"], "combined_pp")
-    ssl_ac = select(plans["sparse"], "combined_ssl_ac")
+    ssl_ac = select(plans["sparse"], "ssl_ac")
     assert pp[0].config.agent == ssl_ac[0].config.agent
     assert {r.config.seeds.seed for r in pp} == set(range(10))
     assert set(ids(plans["more-tasks"])).isdisjoint(plans["sparse"].run_ids)
@@ -152,7 +152,8 @@ def test_pretrain_depends_on_a_verify_run_at_episode_500(plans: dict[str, StudyP
 
 def test_lr_sweep_variants(plans: dict[str, StudyPlan]) -> None:
     lrs = Counter((r.variant, r.config.agent.lr) for r in plans["lr"].runs)
-    assert lrs == {("lr=0.0001", 1e-4): 20, ("lr=0.0003", 3e-4): 20, ("lr=0.001", 1e-3): 20, ("lr=0.003", 3e-3): 20}
+    # the default lr is labelled like main's runs (they are main's runs); the others name their lr
+    assert lrs == {("", 1e-4): 20, ("lr=0.0003", 3e-4): 20, ("lr=0.001", 1e-3): 20, ("lr=0.003", 3e-3): 20}
     assert {r.config.agent.lr for r in plans["high-lr"].runs} == {1e-3}
 
 
@@ -282,7 +283,7 @@ def test_a_change_to_a_parent_method_reaches_every_method_that_extends_it(spec: 
     text = spec.text.replace("    ssl_steps: 10_000\n  combined_pp:", "    ssl_steps: 12_000\n  combined_pp:")
     assert text != spec.text
     changed = parse_spec(text)
-    for study, method in (("main", "combined"), ("critic-ablation", "avg_actor"), ("sparse", "combined_nz")):
+    for study, method in (("main", "combined"), ("critic-ablation", "avg_actor"), ("sparse", "nz")):
         before = ids(expand(spec, study, Overrides(seeds=1)), method)
         after = ids(expand(changed, study, Overrides(seeds=1)), method)
         assert before and set(before).isdisjoint(after), method

@@ -11,6 +11,7 @@ resolved to the source runs' ids, and those runs are part of the plan, so a plan
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import re
 from collections.abc import Iterator, Mapping, Sequence
@@ -51,11 +52,17 @@ class StudyPlan:
 
 @dataclass(frozen=True, slots=True)
 class _Point:
-    """One sweep point: its settings by section and its variant label."""
+    """One sweep point: its settings by section, its variant label and that label's parts.
+
+    A train run's variant names only the swept values that differ from what the run would have
+    without the sweep: lr study's lr=1e-4 runs are main's runs (the default lr), and one run has
+    one label in the database, so they are labelled like main's (variant "").
+    """
 
     overlay: Overlay
     random_action_prob: Setting | None
     variant: str
+    parts: tuple[tuple[str, str], ...] = ()  # (swept path, "label=value")
 
 
 def expand(spec: Spec, study: str, overrides: Overrides | None = None) -> StudyPlan:
@@ -70,7 +77,28 @@ def validate_all(spec: Spec, *, hashed: bool = False) -> dict[str, StudyPlan]:
     run): unless `hashed`, runs are `_Draft`s, identified by Python's hash of their frozen config.
     """
     expander = _Expander(spec, Overrides(), RunSpec if hashed else _Draft)
-    return {name: expander.plan(name) for name in spec.studies}
+    plans = {name: expander.plan(name) for name in spec.studies}
+    check_shared_labels(spec, plans)
+    return plans
+
+
+def check_shared_labels(spec: Spec, plans: Mapping[str, StudyPlan]) -> None:
+    """A run reached from two studies must carry one method and variant: the database keeps one per run."""
+    first: dict[str, tuple[str, str, str]] = {}
+    for name, plan in plans.items():
+        for run in plan.runs:
+            seen = first.setdefault(run.run_id, (name, run.method, run.variant))
+            if seen[1:] != (run.method, run.variant):
+                study = spec.studies[name]
+                raise SpecError(
+                    f"study '{name}' labels a run '{_label(run.method, run.variant)}' that study '{seen[0]}' "
+                    f"labels '{_label(*seen[1:])}' (the same config, task and seeds); the database keeps one "
+                    "label per run, so use one method name for both", loc=study.loc, key_path=f"studies.{name}",
+                    expected=_label(*seen[1:]), found=_label(run.method, run.variant))
+
+
+def _label(method: str, variant: str) -> str:
+    return f"{method} {variant}".strip()
 
 
 @dataclass(frozen=True, slots=True)
@@ -152,6 +180,7 @@ class _Expander:
                     frames: set[int]) -> None:
         block.seeds.check_limit(self.overrides.seeds)
         streams = block.seeds.resolve(self.overrides.seeds)
+        unswept = _Point(Overlay(), None, "")
         for named, point in itertools.product(block.methods, self.points(block)):
             method = self.spec.methods[named.name]
             agent_layers = [self.spec.defaults.agent, method.agent, block.overlay.agent, point.overlay.agent,
@@ -161,10 +190,30 @@ class _Expander:
             blame = {**_prefixed("agent", agent_layers), **self.budget_layers(block, point)}
             for task in block.tasks:
                 env = self.env(task, block, point, study)
+                variant = self.variant(point, {"agent": agent, "env": env, "budget": budget},
+                                       functools.partial(self.sections, study, block, method, unswept, task))
                 for seeds in streams:
                     config = self.run_config(agent, env, budget, seeds, study, blame)
                     deps = self.pretrain_dependency(study, named, config, extra, frames)
-                    own.append(self.make_run(config, method.name, point.variant, deps))
+                    own.append(self.make_run(config, method.name, variant, deps))
+
+    def sections(self, study: Study, block: Block, method: Method, point: _Point, task: str) -> dict[str, Any]:
+        """The agent, env and budget a method's run of `task` has at sweep point `point`."""
+        layers = [self.spec.defaults.agent, method.agent, block.overlay.agent, point.overlay.agent, self.cli.agent]
+        return {"agent": self.section("agent", layers, study, block.loc), "env": self.env(task, block, point, study),
+                "budget": self.budget(study, block, point, block.loc)}
+
+    @staticmethod
+    def variant(point: _Point, effective: Mapping[str, Any], unswept: Any) -> str:
+        if not point.parts:
+            return point.variant
+        base = unswept()
+        differing = []
+        for path, text in point.parts:
+            section, _, name = path.partition(".")
+            if getattr(effective[section], name) != getattr(base[section], name):
+                differing.append(text)
+        return ",".join(differing)
 
     def pretrain_dependency(self, study: Study, named: Any, config: RunConfig, extra: list[RunSpec],
                             frames: set[int]) -> tuple[Dependency, ...]:
@@ -245,8 +294,8 @@ class _Expander:
                 else:
                     section, _, name = sweep.path.partition(".")
                     sections[section][name] = setting
-            variant = ",".join(f"{sweep.label}={_format(value)}" for sweep, value in combo)
-            yield _Point(Overlay(**sections), prob, variant)
+            parts = tuple((sweep.path, f"{sweep.label}={_format(value)}") for sweep, value in combo)
+            yield _Point(Overlay(**sections), prob, ",".join(text for _, text in parts), parts)
 
     def budget_layers(self, block: Block, point: _Point) -> Layer:
         return {f"budget.{k}": v for layer in (self.spec.defaults.budget, block.overlay.budget,
