@@ -221,3 +221,27 @@ def test_sweep_variants_name_only_values_that_differ_from_the_unswept_run() -> N
     assert {r.run_id for r in runs if r.variant == ""} == set(expand(parse_spec(BASE), "ideas").run_ids)
     collapsed = expand(parse_spec(text), "ideas", Overrides(sets=("agent.lr=3e-4",)))
     assert len(collapsed.runs) == 8 and {r.variant for r in collapsed.runs} == {""}  # the command line wins
+
+
+@pytest.mark.parametrize(("extra", "message", "suggestion"), [
+    ("    blocks:\n      - {methods: [baseline], tasks: two, seed: 1}\n", "unknown key 'seed' in 'studies.ideas.blocks[0]'",
+     "seeds"),
+    ("    run: {trace_every_update: 5}\n", "unknown key 'trace_every_update' in 'studies.ideas.run'", "trace_every_updates"),
+    ("    pretrained_encoder: {study: verify, method: baseline, seed: 0, chekpoint: final}\n",
+     "unknown key 'chekpoint' in 'studies.ideas.pretrained_encoder'", "checkpoint"),
+    ("    budget: {frames: 2000, eval_episode: 1}\n", "unknown budget field 'eval_episode' in 'studies.ideas.budget'",
+     "eval_episodes"),
+    ("    kind: evalute\n", "studies.ideas.kind: expected train or evaluate, found 'evalute' (string)", "evaluate"),
+])
+def test_unknown_keys_inside_studies(extra: str, message: str, suggestion: str) -> None:
+    error = error_of(BASE + extra)
+    assert message in str(error)
+    assert error.suggestion == suggestion
+
+
+def test_unknown_keys_in_seed_ranges_and_streams() -> None:
+    error = error_of(edit("    seeds: 2\n  ideas", "    seeds: {start: 0, cuont: 2}\n  ideas"))
+    assert "unknown key 'cuont' in 'studies.verify.seeds'" in str(error) and error.suggestion == "count"
+    streams = "    seed_streams:\n      - {init_seed: 0, data_sed: 0, seeds: [1]}\n"
+    error = error_of(edit("    seeds: 2\n  ideas", streams + "  ideas"))
+    assert "unknown key 'data_sed' in 'studies.verify.seed_streams[0]'" in str(error) and error.suggestion == "data_seed"
