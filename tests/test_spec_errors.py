@@ -91,7 +91,7 @@ def test_enum_typo_gets_a_suggestion() -> None:
 
 @pytest.mark.parametrize(("old", "new", "message", "line"), [
     ("both_pnorm: {normalization: both_pnorm}", "both_pnorm: {normalization: both_pnorm, lr: -1}",
-     "methods.both_pnorm.lr: expected a positive number, found -1 (in study 'ideas')", 8),
+     "methods.both_pnorm.lr: expected a positive number, found -1.0 (in study 'ideas')", 8),
     ("agent: {num_seed_frames", "agent: {lr: 0, num_seed_frames", "defaults.agent.lr: expected a positive number, "
      "found 0", 4),
     ("    seeds: 2\n  ideas", "    seeds: {start: -1, count: 2}\n  ideas",
@@ -192,7 +192,7 @@ def test_command_line_overrides_are_checked() -> None:
     spec = parse_spec(BASE, "experiments.yaml")
     cases = [
         (Overrides(sets=("agent.lrr=3e-4",)), "--set: unknown key 'agent.lrr' (--set agent.lrr=3e-4); did you mean 'agent.lr'?"),
-        (Overrides(sets=("agent.lr=-1",)), "agent.lr: expected a positive number, found -1 (in study 'ideas') (--set agent.lr=-1)"),
+        (Overrides(sets=("agent.lr=-1",)), "agent.lr: expected a positive number, found -1.0 (in study 'ideas') (--set agent.lr=-1)"),
         (Overrides(sets=("budget.frames=ten",)), "budget.frames: expected an integer, found 'ten' (string)"),
         (Overrides(sets=("budget.frames",)), "expected key=value"),
         (Overrides(sets=("env.task=cheetah_run",)), "tasks are chosen by the study"),

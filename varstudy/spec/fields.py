@@ -36,7 +36,8 @@ def field_types(cls: type) -> dict[str, Any]:
 
 
 def coerce_field(cls: type, name: str, value: Any) -> Any:
-    """The value converted for field `name` of `cls` (ints for floats are kept: the hash normalises)."""
+    """The value converted for field `name` of `cls`: ints become floats for float fields, integral
+    floats ints for int fields (`frames: 1e6`); the run hash normalises numbers either way."""
     annotation = field_types(cls)[name]
     ok, converted = _accept(annotation, value)
     if ok:
@@ -69,7 +70,7 @@ def _accept_one(annotation: Any, value: Any) -> tuple[bool, Any]:
             return True, int(value)
         return isinstance(value, int), value
     if annotation is float:
-        return isinstance(value, (int, float)), value
+        return isinstance(value, (int, float)), float(value) if isinstance(value, (int, float)) else None
     if annotation is str:
         return isinstance(value, str), value
     if annotation is LinearSchedule:
