@@ -74,12 +74,18 @@ class PlanDescription:
         summary = Text(
             f"tasks ({len(tasks)}): {', '.join(tasks)}\n"
             f"total frames {t['frames']:,} (new: {t['new_frames']:,}); estimated compute for the new runs: "
-            f"{t['gpu_hours']:,.1f} GPU-hours (pixels), {t['cpu_hours']:,.1f} CPU-hours (states)\n"
+            f"{_hours(t['gpu_hours'], 'GPU')} (pixels), {_hours(t['cpu_hours'], 'CPU')} (states)\n"
             f"worker: trace every {self.settings['trace_every_updates']} updates, checkpoints at frames "
             f"{list(self.settings['checkpoint_frames'])}, resumable every "
             f"{self.settings['resumable_every_frames']} frames")
         notes = Text("assumptions: " + "; ".join(self.assumptions), style="dim")
         return Group(table, summary, notes)
+
+
+def _hours(hours: float, unit: str) -> str:
+    if hours == 0 or hours >= 10:
+        return f"{hours:,.0f} {unit}-hours"
+    return f"{hours:.2f} {unit}-hours (~{hours * 60:.0f} min)" if hours < 1 else f"{hours:.1f} {unit}-hours"
 
 
 def _by_method(rows: Iterable[dict[str, Any]]) -> dict[tuple[str, str, str], list[dict[str, Any]]]:
