@@ -4,8 +4,9 @@ Compute is an estimate, with its assumptions stated in the output:
 - pixels (the paper's setup): GPU-hours at the paper's scale, PIXEL_GPU_HOURS_PER_MILLION_FRAMES per
   million training frames (DrQ-v2 on one V100-class GPU, evaluation included), and
   PIXEL_EVAL_GPU_SECONDS_PER_FRAME for the frames of evaluate-only runs;
-- states: CPU-hours from the update cost measured on this project's machine (~70 ms per update at
-  batch 256 and hidden width 1024), scaled by batch x hidden^2, plus a per-frame acting cost.
+- states: CPU-hours from the update cost measured on this project's (busy, 2-core) machine with one
+  torch thread: about 23 ms + 2.6e-6 ms x batch x hidden^2 per update (hidden 1024 / batch 256:
+  ~710 ms; hidden 256 / batch 128: ~45 ms; hidden 32 / batch 32: ~23 ms), plus a per-frame acting cost.
 Only new runs count: runs already in the database are not trained again.
 """
 
@@ -27,16 +28,16 @@ from varstudy.spec.expand import StudyPlan
 EPISODE_FRAMES = 1000  # dm-control episodes: 1000 physics steps = 500 agent steps at action repeat 2
 PIXEL_GPU_HOURS_PER_MILLION_FRAMES = 8.0
 PIXEL_EVAL_GPU_SECONDS_PER_FRAME = 0.004
-STATES_SECONDS_PER_UPDATE = 0.070  # at batch 256, hidden 1024 on one core of this machine
-STATES_MIN_SECONDS_PER_UPDATE = 0.002
+STATES_UPDATE_OVERHEAD_SECONDS = 0.023  # per update, whatever the size (measured, one thread, busy machine)
+STATES_UPDATE_SECONDS_PER_UNIT = 2.6e-9  # per update and per batch x hidden^2
 STATES_SECONDS_PER_FRAME = 0.0005  # physics + acting
 
 ASSUMPTIONS = (
     f"pixels: {PIXEL_GPU_HOURS_PER_MILLION_FRAMES:g} GPU-hours per 1M training frames (DrQ-v2, one V100-class "
     f"GPU, evaluation included); evaluate runs {PIXEL_EVAL_GPU_SECONDS_PER_FRAME * 1000:g} GPU-ms per frame",
-    f"states: {STATES_SECONDS_PER_UPDATE * 1000:g} ms per update at batch 256 / hidden 1024 scaled by "
-    f"batch x hidden^2 (at least {STATES_MIN_SECONDS_PER_UPDATE * 1000:g} ms), plus "
-    f"{STATES_SECONDS_PER_FRAME * 1000:g} ms per frame acting and physics, on one CPU core",
+    f"states: {STATES_UPDATE_OVERHEAD_SECONDS * 1000:g} ms + {STATES_UPDATE_SECONDS_PER_UNIT * 1000:g} ms x batch "
+    f"x hidden^2 per update, plus {STATES_SECONDS_PER_FRAME * 1000:g} ms per frame acting and physics, on one "
+    "CPU core (measured on a busy 2-core machine)",
     f"an episode is {EPISODE_FRAMES} frames; only new runs are counted",
 )
 
@@ -141,6 +142,5 @@ def compute_hours(run: RunSpec) -> tuple[float, float]:
     evals = (budget.frames // budget.eval_every_frames + 1) * budget.eval_episodes * EPISODE_FRAMES
     frames_per_update = config.env.action_repeat * agent.update_every_steps
     updates = max(budget.frames - agent.num_seed_frames, 0) / frames_per_update
-    scale = (agent.batch_size / 256) * (agent.hidden_dim / 1024) ** 2
-    per_update = max(STATES_SECONDS_PER_UPDATE * scale, STATES_MIN_SECONDS_PER_UPDATE)
+    per_update = STATES_UPDATE_OVERHEAD_SECONDS + STATES_UPDATE_SECONDS_PER_UNIT * agent.batch_size * agent.hidden_dim**2
     return 0.0, (updates * per_update + acting + evals * STATES_SECONDS_PER_FRAME) / 3600
