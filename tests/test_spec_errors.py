@@ -245,3 +245,9 @@ def test_unknown_keys_in_seed_ranges_and_streams() -> None:
     streams = "    seed_streams:\n      - {init_seed: 0, data_sed: 0, seeds: [1]}\n"
     error = error_of(edit("    seeds: 2\n  ideas", streams + "  ideas"))
     assert "unknown key 'data_sed' in 'studies.verify.seed_streams[0]'" in str(error) and error.suggestion == "data_seed"
+
+
+def test_one_run_reached_twice_within_a_study_under_two_names() -> None:
+    text = edit("  pretrain: {encoder_init: pretrained}", "  pretrain: {encoder_init: pretrained}\n"
+                "  pnorm_again: {normalization: both_pnorm}").replace("[baseline, both_pnorm]", "[baseline, both_pnorm, pnorm_again]")
+    assert "study 'ideas' reaches one run as 'both_pnorm' and as 'pnorm_again'" in str(error_of(text))

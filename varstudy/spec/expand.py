@@ -132,7 +132,16 @@ class _Expander:
     def plan(self, name: str) -> StudyPlan:
         study = self.study(name, None)
         own, extra, frames = self.runs(name)
-        runs = tuple({r.run_id: r for r in [*own, *extra][::-1]}.values())[::-1]  # first occurrence wins
+        unique: dict[str, RunSpec] = {}
+        for run in [*own, *extra]:
+            first = unique.setdefault(run.run_id, run)
+            if (first.method, first.variant) != (run.method, run.variant):
+                raise SpecError(f"study '{name}' reaches one run as '{_label(first.method, first.variant)}' and as "
+                                f"'{_label(run.method, run.variant)}' (the same config, task and seeds); the database "
+                                "keeps one label per run, so use one method name", loc=study.loc,
+                                key_path=f"studies.{name}", expected=_label(first.method, first.variant),
+                                found=_label(run.method, run.variant))
+        runs = tuple(unique.values())
         if not runs:
             raise SpecError(f"study '{name}' expands to no runs", loc=study.loc, key_path=f"studies.{name}",
                             expected="at least one run", found="none")
