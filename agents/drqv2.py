@@ -7,7 +7,7 @@ switches of `AgentConfig` are each read in one function here (grep the field nam
 
 - normalization, output_norm_beta, final_layer_scale, ssl_head_dim: `build_networks`
 - critic_target_q: `update_critic`;  actor_q, action_penalty: `update_actor`
-- lr_warmup_updates: `_apply_lr`;  grad_clip_norm: `_clip`;  ssl_steps: `_ssl_active`
+- lr_warmup_updates: `_apply_lr`;  grad_clip_norm: `_clip`;  ssl_steps: `ssl_active`
 - encoder_init, pretrained_encoder_lr_scale: `load_pretrained_encoder`
 - device: `resolve_device`;  precision: `_autocast`
 
@@ -23,8 +23,9 @@ from __future__ import annotations
 import contextlib
 import copy
 import math
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
-from typing import Any, Iterator, Mapping, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -34,7 +35,15 @@ from torch import Tensor, nn
 from agents.augment import RandomShift
 from agents.config import AgentConfig, Normalization, ObsMode, QReduce
 from agents.nets import (
-    Actor, Critic, Encoder, Penultimate, SSLHead, byol_loss, finish_head, init_weights, parameter_norm,
+    Actor,
+    Critic,
+    Encoder,
+    Penultimate,
+    SSLHead,
+    byol_loss,
+    finish_head,
+    init_weights,
+    parameter_norm,
     truncated_normal_sample,
 )
 
@@ -68,7 +77,7 @@ def resolve_device(config: AgentConfig) -> torch.device:
 
 def _penultimate_choice(normalization: Normalization) -> tuple[Penultimate, Penultimate]:
     """(actor, critic) penultimate modification for a normalization value."""
-    return {
+    choices: dict[Normalization, tuple[Penultimate, Penultimate]] = {
         Normalization.none: ("none", "none"),
         Normalization.output_norm: ("none", "none"),
         Normalization.actor_pnorm: ("pnorm", "none"),
@@ -76,29 +85,40 @@ def _penultimate_choice(normalization: Normalization) -> tuple[Penultimate, Penu
         Normalization.both_pnorm: ("pnorm", "pnorm"),
         Normalization.layer_norm: ("layer_norm", "layer_norm"),
         Normalization.spectral: ("spectral", "spectral"),
-    }[normalization]
+    }
+    return choices[normalization]
 
 
 def build_networks(config: AgentConfig, obs_shape: tuple[int, ...], action_dim: int, pixels: bool,
                    generator: torch.Generator) -> Networks:
-    """Every network, initialised from `generator` in a fixed order (encoder, actor, critic, SSL)."""
+    """Every network, initialised from `generator` in a fixed order (encoder, actor, critic, SSL).
+
+    Module constructors draw torch's default init from the global RNG before we overwrite it;
+    they run on a forked global RNG so that building an agent leaves the global state untouched.
+    """
     actor_pen, critic_pen = _penultimate_choice(config.normalization)
     beta = config.output_norm_beta if config.normalization == Normalization.output_norm else None
-    encoder = Encoder(obs_shape, config.encoder_channels, pixels)
-    actor = Actor(encoder.repr_dim, action_dim, config.feature_dim, config.hidden_dim, actor_pen, beta)
-    critic = Critic(encoder.repr_dim, action_dim, config.feature_dim, config.hidden_dim, critic_pen)
+    with torch.random.fork_rng(devices=[]):
+        encoder = Encoder(obs_shape, config.encoder_channels, pixels)
+        actor = Actor(encoder.repr_dim, action_dim, config.feature_dim, config.hidden_dim, actor_pen, beta)
+        critic = Critic(encoder.repr_dim, action_dim, config.feature_dim, config.hidden_dim, critic_pen)
+        ssl_head = SSLHead(config.feature_dim, config.ssl_head_dim) if ssl_active(config, step=0) else None
     for module in (encoder, actor, critic):
         init_weights(module, generator)
     finish_head(actor.policy, actor_pen, config.final_layer_scale, generator)
     for head in (critic.Q1, critic.Q2):
         finish_head(head, critic_pen, config.final_layer_scale, generator)
-    ssl_head, encoder_target = None, None
-    if config.ssl_steps == "all" or config.ssl_steps > 0:
-        ssl_head = SSLHead(config.feature_dim, config.ssl_head_dim)
+    encoder_target = None
+    if ssl_head is not None:
         init_weights(ssl_head, generator)
         encoder_target = copy.deepcopy(encoder).requires_grad_(False)
     critic_target = copy.deepcopy(critic).requires_grad_(False)
     return Networks(encoder, actor, critic, critic_target, ssl_head, encoder_target)
+
+
+def ssl_active(config: AgentConfig, step: int) -> bool:
+    """The self-supervised loss is on for the first `ssl_steps` agent steps ("all": always)."""
+    return config.ssl_steps == "all" or step < config.ssl_steps
 
 
 def _reduce(q1: Tensor, q2: Tensor, how: QReduce) -> Tensor:
@@ -127,7 +147,7 @@ class DrQV2Agent:
         if self.pixels:
             for enc in (self.nets.encoder, self.nets.encoder_target):
                 if enc is not None:
-                    enc.to(memory_format=torch.channels_last)
+                    enc.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
         self.aug = RandomShift(pad=4) if self.pixels else None
         self.opts = {name: self._adam(getattr(self.nets, name)) for name in ("encoder", "actor", "critic")}
         if self.nets.ssl_head is not None:
@@ -152,10 +172,6 @@ class DrQV2Agent:
         if self.config.precision == "bf16":
             return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
-
-    def _ssl_active(self, step: int) -> bool:
-        steps = self.config.ssl_steps
-        return self.nets.ssl_head is not None and (steps == "all" or step < steps)
 
     def _apply_lr(self) -> float:
         """Linear warm-up from 0: update u (0-based) uses base_lr * min(1, (u + 1) / N)."""
@@ -213,7 +229,7 @@ class DrQV2Agent:
             feature = self.nets.encoder(obs)
             with torch.no_grad():
                 next_feature = self.nets.encoder(next_obs)
-        ssl = self._ssl_loss(feature, next_obs) if self._ssl_active(step) else None
+        ssl = self._ssl_loss(feature, next_obs) if ssl_active(self.config, step) else None
         metrics = self.update_critic(feature, action, reward, discount, next_feature, step, generator,
                                      ssl=ssl, obs=obs if trace else None)
         metrics.update(self.update_actor(feature.detach(), step, generator, trace))
@@ -265,7 +281,7 @@ class DrQV2Agent:
             if name != "actor":
                 opt.step()
         metrics: dict[str, Tensor] = {"critic_loss": critic_loss.detach()}
-        if trace:
+        if obs is not None:
             a1, a2 = self._evaluate_critic(obs, action)
             change = 0.5 * ((a1.float() - q1.detach().float()).abs() + (a2.float() - q2.detach().float()).abs())
             metrics.update(
@@ -317,14 +333,14 @@ class DrQV2Agent:
     def _soft_updates(self, ssl_on: bool) -> None:
         """target <- tau * online + (1 - tau) * target (critic always; SSL encoder while SSL is on)."""
         tau = self.config.critic_target_tau
-        pairs = [(self.nets.critic, self.nets.critic_target)]
+        pairs: list[tuple[nn.Module, nn.Module]] = [(self.nets.critic, self.nets.critic_target)]
         if ssl_on and self.nets.encoder_target is not None:
             pairs.append((self.nets.encoder, self.nets.encoder_target))
         with torch.no_grad():
             for online, target in pairs:
-                target_params = list(target.parameters())
+                target_params: list[Tensor] = list(target.parameters())
                 torch._foreach_mul_(target_params, 1.0 - tau)
-                torch._foreach_add_(target_params, list(online.parameters()), alpha=tau)
+                torch._foreach_add_(target_params, [p.detach() for p in online.parameters()], alpha=tau)
 
     # --- checkpoints and pretrain ------------------------------------------------------------
 

@@ -87,9 +87,11 @@ def _trunk(repr_dim: int, feature_dim: int) -> nn.Sequential:
 
 def _head(in_dim: int, hidden_dim: int, out_dim: int, penultimate: Penultimate) -> nn.Sequential:
     """Linear-ReLU-Linear-ReLU-[penultimate]-Linear, drqv2's policy MLP and Q head."""
-    place: nn.Module = {"pnorm": L2Normalize, "layer_norm": lambda: nn.LayerNorm(hidden_dim)}.get(
-        penultimate, nn.Identity
-    )()
+    place: nn.Module = nn.Identity()
+    if penultimate == "pnorm":
+        place = L2Normalize()
+    elif penultimate == "layer_norm":
+        place = nn.LayerNorm(hidden_dim)
     return nn.Sequential(
         nn.Linear(in_dim, hidden_dim), nn.ReLU(inplace=True),
         nn.Linear(hidden_dim, hidden_dim), nn.ReLU(inplace=True),
@@ -106,12 +108,14 @@ def finish_head(head: nn.Sequential, penultimate: Penultimate, final_layer_scale
     forked global RNG seeded from `generator`, so the global state is untouched and the result is
     a function of `generator` alone.
     """
-    head[-1].weight.data.mul_(final_layer_scale)
+    final, penultimate_layer = head[-1], head[2]
+    assert isinstance(final, nn.Linear) and isinstance(penultimate_layer, nn.Linear)
+    final.weight.data.mul_(final_layer_scale)
     if penultimate == "spectral":
         seed = int(torch.randint(0, 2**62, (1,), generator=generator))
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
-            spectral_norm(head[2])
+            spectral_norm(penultimate_layer)
 
 
 class Actor(nn.Module):

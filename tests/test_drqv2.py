@@ -11,7 +11,6 @@ import torch
 import torch.nn.functional as F
 
 from agents.augment import RandomShift, random_shifts, shift_crop
-from agents.config import AgentConfig
 from agents.drqv2 import DrQV2Agent
 from agents.nets import Actor, Critic, Encoder, truncated_normal_sample
 from agents.records import TraceRecord

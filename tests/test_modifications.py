@@ -1,0 +1,264 @@
+"""Each paper modification of AgentConfig, checked numerically on tiny hand-built cases."""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+import pytest
+import torch
+
+from agents.drqv2 import DrQV2Agent
+from agents.nets import Actor, L2Normalize, byol_loss
+from tests.agent_helpers import ACTION_DIM, clone_gen, gen, make_agent, make_batch
+
+STEP = 1000
+
+
+def _capture(module: torch.nn.Module) -> list[torch.Tensor]:
+    out: list[torch.Tensor] = []
+    module.register_forward_hook(lambda _m, _i, o: out.append(o.detach()))
+    return out
+
+
+@pytest.mark.parametrize(("normalization", "actor_on", "critic_on"), [
+    ("actor_pnorm", True, False), ("critic_pnorm", False, True), ("both_pnorm", True, True)])
+def test_penultimate_normalisation_gives_unit_norm_features_and_keeps_the_trunk(
+        normalization: str, actor_on: bool, critic_on: bool) -> None:
+    agent, base = make_agent("pixels", normalization=normalization), make_agent("pixels")
+    heads = [(agent.nets.actor.policy, actor_on), (agent.nets.critic.Q1, critic_on),
+             (agent.nets.critic.Q2, critic_on), (agent.nets.critic_target.Q1, critic_on)]
+    for head, on in heads:
+        assert isinstance(head[4], L2Normalize) == on
+    captured = [_capture(head[4]) for head, _ in heads]
+    before = _capture(agent.nets.actor.policy[3])  # the last hidden ReLU
+    trunks = [_capture(agent.nets.actor.trunk), _capture(base.nets.actor.trunk)]
+    agent.update(make_batch("pixels"), STEP, gen(), trace=False)
+    base.update(make_batch("pixels"), STEP, gen(), trace=False)
+    for (_, on), outs in zip(heads, captured, strict=True):
+        norms = outs[0].norm(dim=-1)
+        assert torch.allclose(norms, torch.ones_like(norms), atol=1e-5) == on
+    if actor_on:
+        x = before[0]
+        assert torch.allclose(captured[0][0], x / x.norm(dim=-1, keepdim=True), atol=1e-6)  # no mean, no gain
+    assert torch.equal(trunks[0][0], trunks[1][0])  # same init: the trunk is unchanged
+
+
+def test_layer_norm_at_the_penultimate_place() -> None:
+    agent = make_agent(normalization="layer_norm")
+    for head in (agent.nets.actor.policy, agent.nets.critic.Q1, agent.nets.critic.Q2):
+        assert isinstance(head[4], torch.nn.LayerNorm)
+    out = _capture(agent.nets.actor.policy[4])
+    agent.update(make_batch(), STEP, gen(), trace=False)
+    assert torch.allclose(out[0].mean(-1), torch.zeros(16), atol=1e-5)
+
+
+def test_spectral_norm_of_the_penultimate_layer_is_near_one_after_updates() -> None:
+    agent = make_agent(normalization="spectral", lr=1e-2)
+    for i in range(5):
+        agent.update(make_batch(seed=i), STEP, gen(i), trace=False)
+    for head in (agent.nets.actor.policy, agent.nets.critic.Q1, agent.nets.critic.Q2):
+        head.eval()
+        sigma = torch.linalg.matrix_norm(head[2].weight.detach(), ord=2)
+        assert sigma == pytest.approx(1.0, abs=0.05)
+        raw = torch.linalg.matrix_norm(head[2].parametrizations.weight.original.detach(), ord=2)
+        assert abs(float(raw) - 1.0) > 0.1  # orthogonal init starts at 1; training moved the raw weight
+    # the spectral-norm vectors come from the init generator; the global RNG is untouched
+    state = torch.random.get_rng_state()
+    a, b = make_agent(normalization="spectral"), make_agent(normalization="spectral")
+    assert torch.equal(torch.random.get_rng_state(), state)
+    assert torch.equal(a.nets.critic.Q1[2].parametrizations.weight[0]._u, b.nets.critic.Q1[2].parametrizations.weight[0]._u)
+
+
+def test_output_norm_divides_the_pre_tanh_mean_by_g_when_g_at_least_one() -> None:
+    torch.manual_seed(0)  # module construction only; values below are recomputed by hand
+    actor = Actor(4, 3, 4, 8, "none", output_norm_beta=0.5)
+    actor.policy[-1].weight.data.mul_(20.0)
+    x = torch.randn(32, 4)
+    normed = actor(x)
+    actor.output_norm_beta = None
+    raw = actor(x)
+    g = raw.abs().mean(-1, keepdim=True) / 0.5
+    expected = torch.where(g >= 1, raw / g, raw)
+    assert torch.allclose(normed, expected)
+    big = (g >= 1).squeeze(-1)
+    assert big.any() and (~big).any()
+    assert torch.allclose(normed[big].abs().mean(-1), torch.full((int(big.sum()),), 0.5), atol=1e-6)
+    agent = make_agent(normalization="output_norm", output_norm_beta=0.7)
+    assert agent.nets.actor.output_norm_beta == 0.7 and make_agent().nets.actor.output_norm_beta is None
+
+
+def _actor_loss(agent: DrQV2Agent, feature: torch.Tensor, g: torch.Generator) -> float:
+    return float(agent.update_actor(feature, STEP, g, trace=False)["actor_loss"])
+
+
+def test_action_penalty_adds_lambda_times_mean_squared_pre_tanh() -> None:
+    lam = 0.25
+    agent, base = make_agent(action_penalty=lam), make_agent()
+    feature = torch.randn(16, agent.nets.encoder.repr_dim, generator=gen(3))
+    with torch.no_grad():
+        pre = agent.nets.actor(feature)
+    penalty = lam * float(pre.pow(2).mean())  # mean over action dims and batch (the authors' convention)
+    assert _actor_loss(agent, feature, gen(4)) == pytest.approx(_actor_loss(base, feature, gen(4)) + penalty,
+                                                                rel=1e-6)
+
+
+def _expected_actor_loss(agent: DrQV2Agent, feature: torch.Tensor, g: torch.Generator, reduce: str) -> float:
+    with torch.no_grad():
+        mu = torch.tanh(agent.nets.actor(feature))
+        noise = torch.randn(mu.shape, generator=clone_gen(g))
+        action = (mu + (noise * agent.config.stddev_schedule(STEP)).clamp(-0.3, 0.3)).clamp(-1 + 1e-6, 1 - 1e-6)
+        q1, q2 = agent.nets.critic(feature, action)
+    q = torch.min(q1, q2) if reduce == "min" else (q1 + q2) / 2
+    return -float(q.mean())
+
+
+def _expected_critic_loss(agent: DrQV2Agent, batch, g: torch.Generator, reduce: str) -> float:  # noqa: ANN001
+    with torch.no_grad():
+        feat, nfeat = agent.nets.encoder(batch.obs), agent.nets.encoder(batch.next_obs)
+        mu = torch.tanh(agent.nets.actor(nfeat))
+        noise = torch.randn(mu.shape, generator=clone_gen(g))
+        nact = (mu + (noise * agent.config.stddev_schedule(STEP)).clamp(-0.3, 0.3)).clamp(-1 + 1e-6, 1 - 1e-6)
+        t1, t2 = agent.nets.critic_target(nfeat, nact)
+        v = torch.min(t1, t2) if reduce == "min" else (t1 + t2) / 2
+        target = batch.reward + batch.discount * v
+        q1, q2 = agent.nets.critic(feat, batch.action)
+    return float(((q1 - target) ** 2).mean() + ((q2 - target) ** 2).mean())
+
+
+@pytest.mark.parametrize(("target_q", "actor_q"), [("min", "min"), ("avg", "min"), ("min", "avg"), ("avg", "avg")])
+def test_q_reduction_in_the_critic_target_and_the_actor_loss(target_q: str, actor_q: str) -> None:
+    """("avg", "min") is the paper's asymmetrically clipped double Q."""
+    agent = make_agent(critic_target_q=target_q, actor_q=actor_q)
+    # make the two heads disagree so min and avg differ
+    agent.nets.critic.Q2[-1].bias.data.fill_(1.0)
+    agent.nets.critic_target.Q2[-1].bias.data.fill_(1.0)
+    batch = make_batch()
+    g = gen(5)
+    expected = _expected_critic_loss(agent, batch, g, target_q)
+    other = _expected_critic_loss(agent, batch, g, "avg" if target_q == "min" else "min")
+    assert abs(expected - other) > 1e-3
+    assert agent.update(batch, STEP, g, trace=False)["critic_loss"] == pytest.approx(expected, rel=1e-6)
+    feature = torch.randn(16, agent.nets.encoder.repr_dim, generator=gen(6))
+    g = gen(7)
+    expected = _expected_actor_loss(agent, feature, g, actor_q)
+    assert abs(expected - _expected_actor_loss(agent, feature, g, "avg" if actor_q == "min" else "min")) > 1e-3
+    assert _actor_loss(agent, feature, g) == pytest.approx(expected, rel=1e-6)
+
+
+def test_lr_warmup_is_linear_from_zero_over_the_first_updates() -> None:
+    agent = make_agent(lr=1e-3, lr_warmup_updates=4)
+    lrs = [agent.update(make_batch(seed=i), STEP, gen(i), trace=True)["lr"] for i in range(6)]
+    assert lrs == pytest.approx([2.5e-4, 5e-4, 7.5e-4, 1e-3, 1e-3, 1e-3])
+    for opt in agent.opts.values():
+        assert opt.param_groups[0]["lr"] == pytest.approx(1e-3)
+    assert make_agent(lr=1e-3).update(make_batch(), STEP, gen(), trace=True)["lr"] == 1e-3
+
+
+def _norm(module: torch.nn.Module) -> float:
+    return float(torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in module.parameters()])))
+
+
+def test_grad_clip_bounds_each_group_at_the_threshold() -> None:
+    clip = 1e-3
+    agent = make_agent("pixels", grad_clip_norm=clip)
+    m = agent.update(make_batch("pixels"), STEP, gen(), trace=True)
+    # gradients stay in .grad until the next update zeroes them
+    for module in (agent.nets.actor, agent.nets.critic, agent.nets.encoder):
+        assert _norm(module) == pytest.approx(clip, rel=1e-3)
+    assert m["actor_grad_norm"] > 10 * clip and m["critic_grad_norm"] > 10 * clip and m["encoder_grad_norm"] > clip
+    assert m["actor_grad_norm_clipped"] == pytest.approx(clip, rel=1e-3)
+    loose = make_agent("pixels", grad_clip_norm=1e6).update(make_batch("pixels"), STEP, gen(), trace=True)
+    unclipped = make_agent("pixels").update(make_batch("pixels"), STEP, gen(), trace=True)
+    assert repr(loose) == repr(unclipped)  # a threshold above the norm changes nothing
+    assert m["critic_grad_norm"] == unclipped["critic_grad_norm"]  # norms are traced before clipping
+
+
+def test_scale_down_multiplies_final_layers_at_init() -> None:
+    agent, base = make_agent(final_layer_scale=0.01), make_agent()
+    for name in ("actor", "critic", "critic_target"):
+        for ours, theirs in zip(getattr(agent.nets, name).modules(), getattr(base.nets, name).modules(), strict=True):
+            if isinstance(ours, torch.nn.Sequential) and len(ours) == 6:  # policy MLP / Q head
+                assert torch.equal(ours[-1].weight, 0.01 * theirs[-1].weight)
+                assert torch.equal(ours[0].weight, theirs[0].weight)
+    assert torch.equal(agent.nets.actor.trunk[0].weight, base.nets.actor.trunk[0].weight)
+
+
+def test_byol_loss_on_a_hand_computed_case() -> None:
+    online = torch.tensor([[3.0, 0.0], [0.0, 2.0]])
+    target = torch.tensor([[1.0, 1.0], [0.0, -5.0]])
+    assert float(byol_loss(online, target)) == pytest.approx(-(1 / math.sqrt(2) - 1) / 2)
+
+
+def test_ssl_loss_and_moving_average_encoder() -> None:
+    agent = make_agent("pixels", ssl_steps=3)
+    nets = agent.nets
+    assert nets.ssl_head is not None and nets.encoder_target is not None and "ssl_head" in agent.opts
+    for p, q in zip(nets.encoder.parameters(), nets.encoder_target.parameters(), strict=True):
+        assert torch.equal(p, q)
+    batch, g = make_batch("pixels"), gen(2)
+    aug_g = clone_gen(g)
+    obs, next_obs = agent.aug(batch.obs, aug_g), agent.aug(batch.next_obs, aug_g)
+    with torch.no_grad():
+        online = nets.ssl_head(nets.critic.trunk[0](nets.encoder(obs)))
+        target = nets.critic_target.trunk[0](nets.encoder_target(next_obs))
+        expected = -torch.nn.functional.cosine_similarity(online, target, dim=-1).mean()
+    old_target = [p.clone() for p in nets.encoder_target.parameters()]
+    head_before = [p.clone() for p in nets.ssl_head.parameters()]
+    m = agent.update(batch, 2, g, trace=True)
+    assert m["ssl_loss"] == pytest.approx(float(expected), rel=1e-5)
+    for old, p, t in zip(old_target, nets.encoder.parameters(), nets.encoder_target.parameters(), strict=True):
+        assert torch.allclose(t, 0.99 * old + 0.01 * p, atol=1e-7)
+    assert any(not torch.equal(a, b) for a, b in zip(head_before, nets.ssl_head.parameters(), strict=True))
+    frozen = [p.clone() for p in nets.encoder_target.parameters()]
+    m = agent.update(batch, 3, gen(3), trace=True)  # step 3 >= ssl_steps: off
+    assert math.isnan(m["ssl_loss"])
+    assert all(torch.equal(a, b) for a, b in zip(frozen, nets.encoder_target.parameters(), strict=True))
+    assert not math.isnan(make_agent(ssl_steps="all").update(make_batch(), 10**7, gen(), trace=True)["ssl_loss"])
+
+
+def test_pretrained_encoder_is_copied_exactly_and_its_lr_scaled() -> None:
+    source = make_agent("pixels", init_seed=7)
+    source.update(make_batch("pixels"), STEP, gen(), trace=False)
+    agent = make_agent("pixels", lr=1e-3, encoder_init="pretrained", pretrained_encoder_lr_scale=0.1, ssl_steps=5)
+    actor_before = [p.clone() for p in agent.nets.actor.parameters()]
+    agent.load_pretrained_encoder(source.encoder_state())
+    for name, value in source.encoder_state().items():
+        assert torch.equal(agent.nets.encoder.state_dict()[name], value)
+        assert torch.equal(agent.nets.encoder_target.state_dict()[name], value)
+    assert all(torch.equal(a, b) for a, b in zip(actor_before, agent.nets.actor.parameters(), strict=True))
+    assert agent.opts["encoder"].param_groups[0]["lr"] == pytest.approx(1e-4)
+    agent.update(make_batch("pixels"), STEP, gen(), trace=False)
+    assert agent.opts["encoder"].param_groups[0]["lr"] == pytest.approx(1e-4)
+    assert agent.opts["critic"].param_groups[0]["lr"] == pytest.approx(1e-3)
+    with pytest.raises(ValueError, match="encoder_init"):
+        make_agent("pixels").load_pretrained_encoder(source.encoder_state())
+
+
+@pytest.mark.parametrize("mode", ["states", "pixels"])
+@pytest.mark.parametrize("normalization", ["both_pnorm", "spectral", "output_norm"])
+def test_every_switch_at_once_completes(mode: str, normalization: str) -> None:
+    agent = make_agent(mode, normalization=normalization, action_penalty=1e-6, lr_warmup_updates=3,
+                       final_layer_scale=0.01, grad_clip_norm=1.0, ssl_steps=2, critic_target_q="avg",
+                       actor_q="min", encoder_init="pretrained", pretrained_encoder_lr_scale=0.1,
+                       precision="bf16" if normalization == "both_pnorm" else "fp32")
+    agent.load_pretrained_encoder(make_agent(mode, init_seed=3).encoder_state())
+    g = gen(0)
+    for step in range(4):
+        m = agent.update(make_batch(mode, seed=step), step, g, trace=True)
+        assert all(math.isfinite(v) for k, v in m.items() if not (k == "ssl_loss" and step >= 2))
+    assert agent.act(make_batch(mode).obs[0].numpy(), 100, False, g).shape == (ACTION_DIM,)
+
+
+SWITCHES = ["normalization", "output_norm_beta", "action_penalty", "lr_warmup_updates", "final_layer_scale",
+            "grad_clip_norm", "ssl_steps", "ssl_head_dim", "encoder_init", "pretrained_encoder_lr_scale",
+            "critic_target_q", "actor_q", "precision", "device"]
+
+
+def test_each_switch_is_read_in_exactly_one_function() -> None:
+    code = Path("agents/drqv2.py").read_text() + Path("agents/nets.py").read_text()
+    functions = re.split(r"\n\s*def ", code)
+    for field in SWITCHES:
+        readers = [f.split("(")[0] for f in functions if re.search(rf"config\.{field}\b", f)]
+        assert len(readers) == 1, (field, readers)
