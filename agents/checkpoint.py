@@ -7,8 +7,9 @@ unpickles arbitrary objects, so a checkpoint from an untrusted run cannot execut
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 import torch

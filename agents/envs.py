@@ -115,8 +115,8 @@ class Env:
         self._random.seed(seed)
 
     def random_state(self) -> dict[str, Any]:
-        name, keys, pos, has_gauss, cached = self._random.get_state()
-        return {"name": name, "keys": keys.astype(np.int64), "pos": int(pos),
+        name, keys, pos, has_gauss, cached = self._random.get_state(legacy=True)
+        return {"name": str(name), "keys": np.asarray(keys).astype(np.int64), "pos": int(pos),
                 "has_gauss": int(has_gauss), "cached_gaussian": float(cached)}
 
     def set_random_state(self, state: dict[str, Any]) -> None:

@@ -18,8 +18,9 @@ import hashlib
 import json
 import math
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, fields
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -28,7 +29,13 @@ from agents.checkpoint import to_plain
 from agents.config import ConfigError, ObsMode, RunConfig
 from agents.envs import Env, make_env
 from agents.records import (
-    CheckpointRecord, Diverged, EpisodeRecord, EvalRecord, RecordCallback, RunSummary, TraceRecord,
+    CheckpointRecord,
+    Diverged,
+    EpisodeRecord,
+    EvalRecord,
+    RecordCallback,
+    RunSummary,
+    TraceRecord,
 )
 from agents.replay import ReplayBuffer
 from agents.seeding import Generators, env_seeds, make_generators, set_deterministic

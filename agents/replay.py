@@ -52,8 +52,8 @@ class ReplayBuffer:
     def add(self, action: np.ndarray, reward: float, discount: float, frame: np.ndarray, last: bool) -> None:
         cur = self._current
         cur["action"].append(np.asarray(action, dtype=np.float32))
-        cur["reward"].append(np.float32(reward))
-        cur["discount"].append(np.float32(discount))
+        cur["reward"].append(np.array(reward, np.float32))
+        cur["discount"].append(np.array(discount, np.float32))
         cur["frames"].append(frame)
         if last:
             self._store(_Episode(np.stack(cur["frames"]), np.stack(cur["action"]),

@@ -13,7 +13,12 @@ from agents import checkpoint
 from agents.config import AgentConfig, Budget, EnvConfig, LinearSchedule, RunConfig, SeedStreams
 from agents.loop import evaluate_policy, train
 from agents.records import (
-    CheckpointRecord, Diverged, EpisodeRecord, EvalRecord, RunSummary, TraceRecord,
+    CheckpointRecord,
+    Diverged,
+    EpisodeRecord,
+    EvalRecord,
+    RunSummary,
+    TraceRecord,
 )
 
 TINY_AGENT = dict(num_seed_frames=400, num_expl_steps=200, batch_size=16, hidden_dim=32, feature_dim=16,

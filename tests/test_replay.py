@@ -102,7 +102,7 @@ def test_sampling_draws_only_from_the_passed_generator() -> None:
     np.random.seed(1)
     b = buffer.sample(32, np.random.default_rng(5), torch.device("cpu"))
     c = buffer.sample(32, np.random.default_rng(6), torch.device("cpu"))
-    assert all(torch.equal(x, y) for x, y in zip(a, b))
+    assert all(torch.equal(x, y) for x, y in zip(a, b, strict=False))
     assert not torch.equal(a.action, c.action)
 
 
@@ -116,7 +116,7 @@ def test_export_and_load_round_trip_through_a_checkpoint_file(tmp_path) -> None:
     assert len(restored) == len(buffer) == 60 and restored.nbytes() == buffer.nbytes()
     a = buffer.sample(64, np.random.default_rng(3), torch.device("cpu"))
     b = restored.sample(64, np.random.default_rng(3), torch.device("cpu"))
-    assert all(torch.equal(x, y) for x, y in zip(a, b))
+    assert all(torch.equal(x, y) for x, y in zip(a, b, strict=False))
 
 
 def test_a_pixel_time_step_costs_a_third_of_the_references() -> None:

@@ -1,0 +1,164 @@
+"""Agent-side speed and memory: updates, env steps (render default vs fast), end-to-end, replay, RSS.
+
+Run: `python bench/agent.py [--quick] [--device cpu|cuda]`. Prints a table and writes
+bench/results/agent.json. Update timings come from bench/update_speed.py (agent-net's
+`measure_updates`, the plain reference layout measured side by side in the same process).
+Targets (issue 2): fast render <= 5 ms a frame; replay <= 21.2 KB per pixel transition.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from agents.config import AgentConfig, Budget, EnvConfig, RunConfig, SeedStreams  # noqa: E402
+from agents.envs import Env, ensure_gl_backend  # noqa: E402
+from agents.replay import ReplayBuffer  # noqa: E402
+
+REFERENCE_BYTES_PER_STEP = 9 * 84 * 84 + 4 * 6 + 4 + 4  # drqv2: stacked obs + action + reward + discount (walker)
+RESULTS = Path(__file__).resolve().parent / "results" / "agent.json"
+
+
+def update_rows(quick: bool, device: str) -> list[dict[str, Any]] | str:
+    """ms per update at batch 256 and 64, pixels and states (agent-net's measure_updates)."""
+    try:
+        from bench.update_speed import measure_updates
+    except ImportError as error:  # agent-net's bench not merged yet
+        return f"missing: bench/update_speed.py ({error})"
+    return measure_updates(batch_sizes=(256, 64), precisions=("fp32", "bf16"), repeats=2 if quick else 5,
+                           warmup=1 if quick else 2, device=device)
+
+
+def env_rows(steps: int) -> list[dict[str, Any]]:
+    """Agent steps per second (action repeat 2) on walker_walk: states, pixels default, pixels fast."""
+    rows = []
+    frames: dict[bool, list[np.ndarray]] = {}
+    for label, config in (("states (no render)", EnvConfig(obs="states")),
+                          ("pixels, default render", EnvConfig(fast_render=False)),
+                          ("pixels, fast render", EnvConfig(fast_render=True))):
+        env = Env(config, seed=0)
+        env.reset()
+        actions = np.random.default_rng(0).uniform(-1, 1, (steps, env.action_dim)).astype(np.float32)
+        seen = []
+        start = time.perf_counter()
+        for action in actions:
+            seen.append(env.step(action).frame)
+        seconds = time.perf_counter() - start
+        if config.obs.value == "pixels":
+            frames[config.fast_render] = seen
+        render_ms = _render_ms(env) if config.obs.value == "pixels" else None
+        rows.append({"env": label, "agent_steps_per_s": steps / seconds, "ms_per_agent_step": 1000 * seconds / steps,
+                     "render_ms_per_frame": render_ms})
+        env.close()
+    diff = float(np.mean([np.abs(a.astype(np.int16) - b).mean() for a, b in zip(frames[False], frames[True], strict=False)]))
+    rows[-1]["mean_abs_pixel_diff_vs_default"] = diff
+    return rows
+
+
+def _render_ms(env: Env, repeats: int = 50) -> float:
+    """Wall ms of one 84x84 render alone (the physics does not move)."""
+    size = env.config.image_size
+    camera = 0
+    start = time.perf_counter()
+    for _ in range(repeats):
+        env.physics.render(height=size, width=size, camera_id=camera)
+    return 1000 * (time.perf_counter() - start) / repeats
+
+
+def end_to_end_rows(quick: bool) -> list[dict[str, Any]] | str:
+    """Frames per second of tiny training runs (real DrQV2Agent, CPU)."""
+    try:
+        import agents.drqv2  # noqa: F401
+
+        from agents.loop import train
+    except ImportError as error:
+        return f"missing: agents/drqv2.py ({error})"
+    rows = []
+    small = dict(batch_size=64, hidden_dim=256, replay_capacity=100_000, device="cpu")
+    for label, env, frames, seed_frames in (
+        ("states walker_walk, hidden 256, batch 64", EnvConfig(obs="states"), 4000 if quick else 8000, 2000),
+        ("pixels walker_walk 84px fast render, hidden 256, batch 64", EnvConfig(fast_render=True),
+         2200 if quick else 3000, 2000),
+    ):
+        agent = AgentConfig(num_seed_frames=seed_frames, num_expl_steps=seed_frames // 2, **small)
+        config = RunConfig(agent=agent, env=env, budget=Budget(frames=frames, eval_every_frames=10**9, eval_episodes=1),
+                           seeds=SeedStreams(seed=0))
+        summary = train(config, lambda record: None, trace_every_updates=10**9)
+        rows.append({"run": label, "frames": frames, "seed_frames": seed_frames, "wall_s": summary.wall_seconds,
+                     "frames_per_s": summary.frames_per_second})
+    return rows
+
+
+def replay_row() -> dict[str, Any]:
+    """Bytes of one stored 500-step walker pixel episode, per time step and per transition."""
+    buffer = ReplayBuffer(capacity=1_000_000, nstep=3, discount=0.99, frame_stack=3)
+    buffer.add_first(np.zeros((3, 84, 84), np.uint8))
+    for t in range(500):
+        buffer.add(np.zeros(6, np.float32), 1.0, 1.0, np.zeros((3, 84, 84), np.uint8), last=t == 499)
+    return {"bytes_per_time_step": buffer.nbytes() / 501, "bytes_per_transition": buffer.nbytes() / 500,
+            "reference_bytes_per_time_step": REFERENCE_BYTES_PER_STEP,
+            "ratio_vs_reference": REFERENCE_BYTES_PER_STEP / (buffer.nbytes() / 501)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer repeats (a smoke run)")
+    parser.add_argument("--device", default="cpu", help="device of the update timings (cpu or cuda)")
+    parser.add_argument("--skip-updates", action="store_true", help="leave out the update timings")
+    args = parser.parse_args()
+    ensure_gl_backend()
+    results: dict[str, Any] = {"device": args.device}
+    results["updates"] = "skipped" if args.skip_updates else update_rows(args.quick, args.device)
+    results["env"] = env_rows(60 if args.quick else 200)
+    results["replay"] = replay_row()
+    results["end_to_end"] = end_to_end_rows(args.quick)
+    results["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    results["targets"] = {
+        "fast_render_ms_per_frame<=5": results["env"][-1]["render_ms_per_frame"] <= 5.0,
+        "replay_bytes_per_time_step<=21200": results["replay"]["bytes_per_time_step"] <= 21_200,
+    }
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(results, indent=2, default=float))
+    print_tables(results)
+
+
+def print_tables(results: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    for title, rows in (("updates (ms)", results["updates"]), ("environment", results["env"]),
+                        ("end to end", results["end_to_end"]), ("replay (pixels, walker)", [results["replay"]])):
+        if isinstance(rows, str):
+            console.print(f"[bold]{title}[/bold]: {rows}")
+            continue
+        table = Table(title=title)
+        columns = [k for k in rows[0] if k != "ms_all"]
+        for row in rows[1:]:
+            columns += [k for k in row if k not in columns and k != "ms_all"]
+        for column in columns:
+            table.add_column(column)
+        for row in rows:
+            table.add_row(*(_fmt(row.get(c)) for c in columns))
+        console.print(table)
+    console.print(f"peak RSS: {results['peak_rss_mb']:.0f} MB; targets: {results['targets']}")
+    console.print(f"wrote {RESULTS}")
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.3g}" if abs(value) < 1000 else f"{value:.0f}"
+    return "" if value is None else str(value)
+
+
+if __name__ == "__main__":
+    main()
