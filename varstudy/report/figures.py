@@ -23,8 +23,12 @@ LOG_EPSILON = 1e-10  # added before the log of the gradient norm, as the paper's
 
 
 def _figure(rows: int, columns: int, width: float = 3.2, height: float = 2.4) -> tuple[Figure, np.ndarray]:
-    figure = Figure(figsize=(max(4.0, width * columns), max(3.0, height * rows)), layout="constrained")
+    # constrained layout costs seconds on a 5 x 40 grid: large grids get fixed margins instead
+    layout = "constrained" if rows * columns <= 8 else None
+    figure = Figure(figsize=(max(4.0, width * columns), max(3.0, height * rows)), layout=layout)
     axes = np.asarray(figure.subplots(rows, columns, squeeze=False))
+    if layout is None:
+        figure.subplots_adjust(left=0.08, right=0.98, bottom=0.06, top=0.95, wspace=0.35, hspace=0.3)
     return figure, axes
 
 
@@ -75,10 +79,17 @@ def run_grid(traces: pd.DataFrame, episodes: pd.DataFrame | None, run_ids: Seque
                 ax.plot(trace["frame"], np.log10(trace["actor_grad_norm"] + LOG_EPSILON), lw=0.8)
             else:
                 ax.plot(trace["frame"], trace[name], lw=0.8)
+            _sparse_ticks(ax, bottom=i == len(rows) - 1)
             if j == 0:
-                ax.set_ylabel(label)
+                ax.set_ylabel(label, fontsize="small")
         axes[0, j].set_title(f"run {j + 1}", fontsize="small")
     return figure
+
+
+def _sparse_ticks(ax, bottom: bool) -> None:
+    """Few, small tick labels (text is most of a big grid's drawing time); x labels on the last row."""
+    ax.locator_params(nbins=3)
+    ax.tick_params(labelsize=6, labelbottom=bottom)
 
 
 def reseed_bars(reseed: pd.DataFrame) -> Figure:
