@@ -58,6 +58,27 @@ def with_variant(frame: pd.DataFrame) -> pd.DataFrame:
     return frame.assign(variant="")
 
 
+META_COLUMNS = ("run_id", "method", "variant", "task", "seed", "init_seed", "data_seed")
+
+
+def _select_p(evals: pd.DataFrame, random_action_prob: float | None) -> pd.DataFrame:
+    evals = require(evals, "evals")
+    if random_action_prob is not None and "random_action_prob" in evals.columns:
+        p = evals["random_action_prob"].to_numpy(dtype=float)
+        evals = evals[np.isclose(np.nan_to_num(p), random_action_prob)]
+    return evals
+
+
+def _reduce(evals: pd.DataFrame) -> pd.DataFrame:
+    """Mean over episodes per (run, frame), then the run's metadata joined back (cheap: one row per run)."""
+    grouped = evals.groupby(["run_id", "frame"], sort=True)["episode_return"]
+    out = grouped.agg(n_episodes="size", mean_return="mean").reset_index()
+    meta = [c for c in META_COLUMNS if c in evals.columns]
+    runs = evals.drop_duplicates("run_id")[meta]
+    out = with_variant(out.merge(runs, on="run_id", how="left"))
+    return out[[*[c for c in (*META_COLUMNS,) if c in out.columns], "frame", "n_episodes", "mean_return"]]
+
+
 def eval_curves(evals: pd.DataFrame, random_action_prob: float | None = 0.0) -> pd.DataFrame:
     """One row per run x evaluation: the mean return over that evaluation's episodes.
 
@@ -65,14 +86,7 @@ def eval_curves(evals: pd.DataFrame, random_action_prob: float | None = 0.0) -> 
     init_seed/data_seed when present), sorted by run and frame. `random_action_prob` keeps only the
     evaluations with that p (None keeps all; the random-action study groups by it itself).
     """
-    evals = with_variant(require(evals, "evals"))
-    if random_action_prob is not None and "random_action_prob" in evals.columns:
-        evals = evals[np.isclose(evals["random_action_prob"].fillna(0.0), random_action_prob)]
-    keys = [c for c in ("run_id", "method", "variant", "task", "seed", "init_seed", "data_seed", "frame")
-            if c in evals.columns]
-    grouped = evals.groupby(keys, sort=True, dropna=False)["episode_return"]
-    out = grouped.agg(n_episodes="size", mean_return="mean").reset_index()
-    return out.sort_values(["run_id", "frame"], kind="stable").reset_index(drop=True)
+    return _reduce(_select_p(evals, random_action_prob))
 
 
 def final_returns(evals: pd.DataFrame, frame: int | None = None,
@@ -82,11 +96,11 @@ def final_returns(evals: pd.DataFrame, frame: int | None = None,
     Returns one row per run with the eval_curves columns plus `frame` (the evaluation used).
     Runs without any evaluation at or before `frame` are absent (tables count them as missing).
     """
-    curves = eval_curves(evals, random_action_prob)
+    evals = _select_p(evals, random_action_prob)
     if frame is not None:
-        curves = curves[curves["frame"] <= frame]
-    last = curves.groupby("run_id", sort=False)["frame"].transform("max")
-    return curves[curves["frame"] == last].reset_index(drop=True)
+        evals = evals[evals["frame"].to_numpy() <= frame]
+    last = evals.groupby("run_id", sort=False)["frame"].transform("max").to_numpy()
+    return _reduce(evals[evals["frame"].to_numpy() == last]).reset_index(drop=True)
 
 
 def usable_runs(runs: pd.DataFrame | None) -> set[str] | None:

@@ -1,0 +1,97 @@
+"""Time every report table over a full-scale 2,000-run study (target: <= 3 s per table).
+
+Full scale = 1M frames with an evaluation every 10,000 frames (101 evaluations) of 10 episodes:
+2,000 runs x 101 x 10 = 2.02M evaluation rows. The frame is built synthetically in the store's
+load_evals layout; with --db URL the study is read through the store instead (and load time is
+reported separately). Prints a rich table and writes bench/results/report.json.
+
+    /work/venv/bin/python bench/report.py [--runs 2000] [--db sqlite:///x.db --study NAME]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from rich.console import Console
+from rich.table import Table
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from varstudy.analysis.layouts import FIVE_TASKS, LAYOUTS  # noqa: E402
+from varstudy.report.study import TABLES, Options, StudyData  # noqa: E402
+
+METHODS = LAYOUTS["ideas"].methods[:10]
+TARGET_SECONDS = 3.0
+
+
+def synthetic_evals(runs: int, evaluations: int = 101, episodes: int = 10, seed: int = 0) -> pd.DataFrame:
+    """`runs` runs (10 methods x 5 tasks x runs/50 seeds), each with `evaluations` x `episodes` returns."""
+    rng = np.random.default_rng(seed)
+    seeds = runs // (len(METHODS) * len(FIVE_TASKS))
+    grid = pd.MultiIndex.from_product([METHODS, FIVE_TASKS, range(seeds)], names=["method", "task", "seed"])
+    meta = grid.to_frame(index=False)
+    meta["run_id"] = [f"r1-{i:06d}" for i in range(len(meta))]
+    rows_per_run = evaluations * episodes
+    frame = np.tile(np.repeat(np.arange(evaluations) * 10_000, episodes), len(meta))
+    level = np.repeat(rng.uniform(0, 1000, len(meta)), rows_per_run)
+    evals = pd.DataFrame({
+        "run_id": np.repeat(meta["run_id"].to_numpy(), rows_per_run),
+        "method": np.repeat(meta["method"].to_numpy(), rows_per_run),
+        "variant": "",
+        "task": np.repeat(meta["task"].to_numpy(), rows_per_run),
+        "seed": np.repeat(meta["seed"].to_numpy(), rows_per_run),
+        "init_seed": np.repeat(meta["seed"].to_numpy(), rows_per_run),
+        "data_seed": np.repeat(meta["seed"].to_numpy(), rows_per_run),
+        "frame": frame,
+        "episode": np.tile(np.arange(episodes), len(meta) * evaluations),
+        "episode_return": level * frame / frame.max() + 50 * rng.standard_normal(len(frame)),
+        "random_action_prob": 0.0,
+    })
+    runs_frame = meta.assign(variant="", study="bench", status="done", kind="train", lr=1e-4)
+    return evals, runs_frame
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=2000)
+    parser.add_argument("--db", default=None)
+    parser.add_argument("--study", default="bench")
+    args = parser.parse_args()
+    started = time.perf_counter()
+    if args.db:
+        from varstudy.report.study import load_study
+
+        data = load_study(args.study, args.db)
+        source = f"store {args.db}"
+    else:
+        evals, runs = synthetic_evals(args.runs)
+        data = StudyData("bench", runs, evals)
+        source = "synthetic frame"
+    load_seconds = time.perf_counter() - started
+    results = []
+    for name, build in TABLES.items():
+        start = time.perf_counter()
+        build(data, Options(frame=1_000_000))
+        seconds = time.perf_counter() - start
+        results.append({"table": name, "seconds": round(seconds, 3), "ok": seconds <= TARGET_SECONDS})
+    table = Table(title=f"report tables over {data.evals['run_id'].nunique()} runs, {len(data.evals):,} "
+                        f"eval rows ({source}, loaded in {load_seconds:.2f} s)")
+    for column in ("table", "seconds", f"<= {TARGET_SECONDS:g} s"):
+        table.add_column(column)
+    for row in results:
+        table.add_row(row["table"], f"{row['seconds']:.3f}", "yes" if row["ok"] else "NO")
+    Console().print(table)
+    out = Path(__file__).parent / "results" / "report.json"
+    out.write_text(json.dumps({"runs": int(data.evals["run_id"].nunique()), "eval_rows": len(data.evals),
+                               "source": source, "load_seconds": round(load_seconds, 3),
+                               "target_seconds": TARGET_SECONDS, "tables": results}, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
