@@ -110,3 +110,12 @@ def test_rel_std_reproduces_the_paper_appendix_table_from_the_published_curves()
     assert (table["frame"] == 980000).all()
     sample = rel_std_table(drqv2_evals(), frame=980000, ddof=1)
     assert round(sample.set_index("task").loc["walker_walk", "std"], 2) != 371.48  # the paper used ddof=0
+
+
+def test_variants_name_rows_only_where_a_method_has_several():
+    evals = small_study()
+    imported = mean_std_table(evals.assign(variant="imported"), name="ideas")
+    assert list(imported.mean.index) == ["baseline", "both_pnorm"]
+    mixed = evals.assign(variant=evals["seed"].map(lambda s: "x" if s == 0 else ""))
+    mixed = mixed[mixed["method"] == "baseline"]
+    assert list(mean_std_table(mixed, name="ideas").mean.index) == ["baseline", "baseline x"]

@@ -104,11 +104,17 @@ def final_returns(evals: pd.DataFrame, frame: int | None = None,
 
 
 def usable_runs(runs: pd.DataFrame | None) -> set[str] | None:
-    """Ids of runs whose status counts in a table (None when no runs frame is given: all count)."""
+    """Ids of the training runs whose status counts in a table (None without a runs frame: all count).
+
+    Evaluate-kind runs (the random-action study) are never scored as training runs.
+    """
     if runs is None:
         return None
     runs = require(runs, "runs")
-    return set(runs.loc[runs["status"].isin(USABLE_STATUS), "run_id"])
+    usable = runs["status"].isin(USABLE_STATUS)
+    if "kind" in runs.columns:
+        usable &= runs["kind"].fillna("train") == "train"
+    return set(runs.loc[usable, "run_id"])
 
 
 def to_rliable(final: pd.DataFrame, methods: Sequence[str] | None = None,

@@ -53,7 +53,9 @@ def cell_labels(final: pd.DataFrame, layout: Layout, runs: pd.DataFrame | None) 
         row = frame["method"]
     else:
         column = frame["task"]
-        row = frame["method"].where(frame["variant"] == "", frame["method"] + " " + frame["variant"])
+        # a method's variant is named in its row only where the method has several variants
+        several = frame.groupby("method")["variant"].transform("nunique") > 1
+        row = frame["method"].where(~several | (frame["variant"] == ""), frame["method"] + " " + frame["variant"])
     return frame.assign(row=row.astype(str), column=column.astype(str))
 
 
@@ -123,12 +125,18 @@ def _row_order(scores: pd.DataFrame, layout: Layout) -> list[str]:
     return list(dict.fromkeys(pairs.sort_values(["rank", "variant"], kind="stable")["row"]))
 
 
+def _train_runs(runs: pd.DataFrame) -> pd.DataFrame:
+    """The training runs of a runs frame (evaluate runs hold the random-action study)."""
+    if "kind" not in runs.columns:
+        return runs
+    return runs[runs["kind"].fillna("train") == "train"]
+
+
 def _expected(runs: pd.DataFrame | None, layout: Layout, rows: list[str],
               columns: list[str]) -> pd.DataFrame | None:
     if runs is None:
         return None
-    labelled = cell_labels(runs, layout, runs)
-    labelled = labelled[labelled.get("kind", pd.Series("train", index=labelled.index)).fillna("train") == "train"]
+    labelled = cell_labels(_train_runs(runs), layout, runs)
     counts = labelled.groupby(["row", "column"]).size().unstack()
     return counts.reindex(index=rows, columns=columns).fillna(0).astype(int)
 
@@ -139,7 +147,7 @@ def _notes(n: pd.DataFrame, expected: pd.DataFrame | None, runs: pd.DataFrame | 
     notes: list[str] = []
     statuses = None
     if runs is not None:
-        labelled = cell_labels(runs, layout, runs)
+        labelled = cell_labels(_train_runs(runs), layout, runs)
         statuses = labelled[~labelled["run_id"].isin(scores["run_id"])]
     for row in n.index:
         for column in n.columns:

@@ -10,6 +10,8 @@ from typing import Annotated
 
 import typer
 
+from varstudy.cli.options import DbOption
+
 app = typer.Typer()
 
 HELP = """Tables and figures of a study, from the database.
@@ -31,7 +33,7 @@ def report(
     figure: Annotated[str | None, typer.Option(help="figure name (see --figure list)")] = None,
     out: Annotated[Path | None, typer.Option(help="directory for --figure (PNG and PDF)")] = None,
     frame: Annotated[int | None, typer.Option(help="score each run at its last evaluation <= FRAME")] = None,
-    format: Annotated[str, typer.Option("--format", help="table|md|latex|csv|json")] = "table",
+    format: Annotated[str, typer.Option("--format", "-f", help="table|md|markdown|latex|csv|json")] = "table",
     ddof: Annotated[int, typer.Option(help="0 = population std (the paper), 1 = sample std")] = 0,
     ci: Annotated[bool, typer.Option("--ci", help="stratified bootstrap CIs (mean, std, IQM) per cell")] = False,
     seed: Annotated[int, typer.Option(help="seed of every bootstrap (same DB + seed = same intervals)")] = 0,
@@ -44,7 +46,7 @@ def report(
     reliability: Annotated[bool, typer.Option("--reliability", help="Chan et al. 2020 metrics")] = False,
     compare: Annotated[tuple[str, str] | None, typer.Option(help="compare methods A B")] = None,
     html: Annotated[Path | None, typer.Option(help="write DIR/<study>.html with every supported item")] = None,
-    db: Annotated[str | None, typer.Option(help="database URL (default $VARSTUDY_DB or sqlite:///varstudy.db)")] = None,
+    db: DbOption = None,
 ) -> None:
     from varstudy.report import run
 

@@ -61,10 +61,14 @@ def load_study(study: str, url: str | None = None) -> StudyData:
     from varstudy.store import Store  # imported late: the analysis itself never needs the store
 
     store = Store.open(url)
-    runs = store.load_runs(study)
-    if runs.empty:
-        raise Unsupported(f"study {study!r} has no runs in {url or 'the default database'}")
-    return StudyData(study, runs, store.load_evals(study), store.load_episodes(study), store.load_traces(study))
+    try:
+        runs = store.load_runs(study)
+        if runs.empty:
+            raise Unsupported(f"study {study!r} has no runs in {url or 'the default database'}")
+        return StudyData(study, runs, store.load_evals(study), store.load_episodes(study),
+                         store.load_traces(study))
+    finally:
+        store.close()
 
 
 def _need_evals(data: StudyData) -> pd.DataFrame:

@@ -217,7 +217,7 @@ def render_csv(grid: Grid) -> str:
     def plain(value: object) -> object:
         return format_cell(value, 6) if isinstance(value, tuple) else _json_number(value)
 
-    frame = pd.DataFrame([[plain(v) for v in row] for row in grid.cells], columns=list(grid.header))
+    frame = pd.DataFrame([[plain(v) for v in row] for row in grid.cells], columns=list(grid.header), dtype=object)
     return frame.to_csv(index=False)
 
 

@@ -1,0 +1,51 @@
+"""End to end through the store: import the published curves, then `varstudy report` from the DB."""
+
+import json
+
+from typer.testing import CliRunner
+
+from tests.frames_helpers import CURVES
+from tests.test_analysis_tables import PAPER_REL_STD
+from varstudy.cli import app
+
+TASKS = [task for task, *_ in PAPER_REL_STD]
+
+
+def test_import_curves_then_rel_std_reproduces_the_paper_table(tmp_path):
+    runner = CliRunner()
+    db = f"sqlite:///{tmp_path / 'golden.db'}"
+    files = [f"{CURVES}/dmc_{task}.csv" for task in TASKS]  # the paper's 21 tasks (no humanoid)
+    result = runner.invoke(app, ["import-curves", *files, "--study", "drqv2", "--method", "baseline", "--db", db])
+    assert result.exit_code == 0, result.output
+    result = runner.invoke(app, ["report", "--study", "drqv2", "--table", "rel-std", "--frame", "980000",
+                                 "--format", "json", "--db", db])
+    assert result.exit_code == 0, result.output
+    rows = json.loads(result.output)["rows"]
+    got = [(r["task"].replace(" ", "_"), round(r["sigma/mu"], 2), round(r["mu"], 2), round(r["sigma"], 2))
+           for r in rows]
+    assert got == PAPER_REL_STD
+    result = runner.invoke(app, ["report", "--study", "drqv2", "--table", "rel-std", "--frame", "980000",
+                                 "--format", "md", "--db", db])
+    assert "| finger turn hard | 0.74 | 268.90 | 198.36 | 10 | 980000 |" in result.output
+    assert "| cartpole balance | 0.01 | 993.45 | 5.00 | 10 | 980000 |" in result.output
+
+
+def test_report_main_table_and_figure_from_the_database(tmp_path):
+    runner = CliRunner()
+    db = f"sqlite:///{tmp_path / 'small.db'}"
+    files = [f"{CURVES}/dmc_{task}.csv" for task in ("walker_walk", "hopper_hop")]
+    assert runner.invoke(app, ["import-curves", *files, "--study", "s", "--method", "baseline", "--db", db]).exit_code == 0
+    result = runner.invoke(app, ["report", "--study", "s", "--table", "main", "--frame", "980000", "-f", "csv",
+                                 "--db", db])
+    assert result.exit_code == 0, result.output
+    lines = result.output.splitlines()
+    assert lines[0] == "metric,method,hopper hop,walker walk,avg"
+    mean = dict(zip(lines[0].split(","), lines[1].split(","), strict=True))
+    assert round(float(mean["walker walk"]), 2) == 769.66 and round(float(mean["hopper hop"]), 2) == 221.13
+    assert lines[-1] == "n,baseline,9,10,"
+    result = runner.invoke(app, ["report", "--study", "s", "--figure", "learning-curves", "--out",
+                                 str(tmp_path / "figs"), "--db", db])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "figs" / "learning-curves.png").exists() and (tmp_path / "figs" / "learning-curves.pdf").exists()
+    result = runner.invoke(app, ["report", "--study", "nope", "--table", "main", "--db", db])
+    assert result.exit_code == 1 and "study 'nope' has no runs" in result.output
