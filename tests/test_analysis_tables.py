@@ -119,3 +119,18 @@ def test_variants_name_rows_only_where_a_method_has_several():
     mixed = evals.assign(variant=evals["seed"].map(lambda s: "x" if s == 0 else ""))
     mixed = mixed[mixed["method"] == "baseline"]
     assert list(mean_std_table(mixed, name="ideas").mean.index) == ["baseline", "baseline x"]
+
+
+def test_rows_follow_the_papers_order_with_experiments_yaml_names():
+    from varstudy.analysis.layouts import LAYOUTS, order_methods
+
+    sparse = ["combined_ssl", "combined_ac", "combined", "combined_ssl_nz_ac", "combined_ssl_ac", "combined_nz",
+              "combined_ac_nz", "combined_ssl_nz"]
+    assert order_methods(sparse, LAYOUTS["sparse"]) == [
+        "combined", "combined_ssl_ac", "combined_ssl_nz", "combined_ac_nz", "combined_nz", "combined_ac",
+        "combined_ssl", "combined_ssl_nz_ac"]  # tab:sparse_tasks_ablation
+    features = ["pretrain_small_lr", "self_supervised_20k", "zeta", "baseline", "pretrain", "self_supervised_10k"]
+    assert order_methods(features, LAYOUTS["features"]) == [
+        "baseline", "self_supervised_10k", "self_supervised_20k", "pretrain", "pretrain_small_lr", "zeta"]
+    assert order_methods(["combined_pp", "combined", "baseline"], LAYOUTS["main"]) == ["baseline", "combined",
+                                                                                     "combined_pp"]

@@ -2,7 +2,9 @@
 
 A table's rows are the methods present in the study, ordered as in the paper (unknown methods after,
 alphabetically); its columns are the tasks present, in the paper's order. Method names are matched
-loosely (`both_pnorm`, `both pnorm` and `Both-PNorm` are the same method) through ALIASES.
+loosely (`both_pnorm`, `both pnorm` and `Both-PNorm` are the same method) through ALIASES, which
+also know experiments.yaml's names (`self_supervised_10k`, `combined_ssl_ac`, ...). In the sparse and
+critic-ablation tables the paper's "baseline" row is `combined`.
 """
 
 from __future__ import annotations
@@ -33,13 +35,13 @@ ALIASES: dict[str, tuple[str, ...]] = {
     "pretrainsmalllr": ("pretrain + small lr", "pretrainsmalllr"),
     "combined": ("combined",),
     "combinedpp": ("combined++", "combinedpp", "combinedplusplus"),
-    "sslac": ("ssl+ac", "sslac"),
-    "sslnz": ("ssl+nz", "sslnz"),
-    "acnz": ("ac+nz", "acnz"),
-    "nz": ("nz",),
-    "ac": ("ac",),
-    "ssl": ("ssl", "sslall"),
-    "sslnzac": ("ssl+nz+ac", "sslnzac"),
+    "sslac": ("ssl+ac", "sslac", "combinedsslac"),
+    "sslnz": ("ssl+nz", "sslnz", "combinedsslnz"),
+    "acnz": ("ac+nz", "acnz", "combinedacnz"),
+    "nz": ("nz", "combinednz"),
+    "ac": ("ac", "combinedac"),
+    "ssl": ("ssl", "sslall", "combinedssl"),
+    "sslnzac": ("ssl+nz+ac", "sslnzac", "combinedsslnzac"),
     "avgactor": ("avg actor", "avgactor"),
     "avgboth": ("avg both", "avgboth"),
     "avgcritic": ("avg critic", "avgcritic"),
@@ -63,9 +65,9 @@ LAYOUTS: dict[str, Layout] = {
     "features": Layout("features", ("baseline", "ssl10k", "ssl20k", "pretrain", "pretrainsmalllr"),
                        FIVE_TASKS),
     "main": Layout("main", ("baseline", "combined", "combinedpp"), FIVE_TASKS),
-    "sparse": Layout("sparse", ("baseline", "sslac", "sslnz", "acnz", "nz", "ac", "ssl", "sslnzac"),
+    "sparse": Layout("sparse", ("baseline", "combined", "sslac", "sslnz", "acnz", "nz", "ac", "ssl", "sslnzac"),
                      SPARSE_TASKS, average=False),
-    "critic-ablation": Layout("critic-ablation", ("baseline", "avgactor", "avgboth", "avgcritic"),
+    "critic-ablation": Layout("critic-ablation", ("baseline", "combined", "avgactor", "avgboth", "avgcritic"),
                               SPARSE_TASKS),
     "lr": Layout("lr", ("baseline", "combined", "combinedpp"), ("walker_walk",), average=False,
                  columns_by_lr=True),

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Literal
 
 import matplotlib
 
@@ -17,6 +18,7 @@ import pandas as pd  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 from varstudy.analysis.frames import eval_curves  # noqa: E402
+from varstudy.analysis.intervals import Interval  # noqa: E402
 from varstudy.analysis.layouts import task_label  # noqa: E402
 
 LOG_EPSILON = 1e-10  # added before the log of the gradient norm, as the paper's grid population
@@ -24,7 +26,7 @@ LOG_EPSILON = 1e-10  # added before the log of the gradient norm, as the paper's
 
 def _figure(rows: int, columns: int, width: float = 3.2, height: float = 2.4) -> tuple[Figure, np.ndarray]:
     # constrained layout costs seconds on a 5 x 40 grid: large grids get fixed margins instead
-    layout = "constrained" if rows * columns <= 8 else None
+    layout: Literal["constrained"] | None = "constrained" if rows * columns <= 8 else None
     figure = Figure(figsize=(max(4.0, width * columns), max(3.0, height * rows)), layout=layout)
     axes = np.asarray(figure.subplots(rows, columns, squeeze=False))
     if layout is None:
@@ -182,7 +184,7 @@ def performance_profiles(profiles: Mapping[str, np.ndarray], cis: Mapping[str, n
     return figure
 
 
-def interval_estimates(estimates: Mapping[str, Mapping[str, object]]) -> Figure:
+def interval_estimates(estimates: Mapping[str, Mapping[str, Interval]]) -> Figure:
     """rliable-style interval estimates: a panel per statistic, a bar (point, CI) per method."""
     statistics = list(next(iter(estimates.values())).keys())
     methods = list(estimates)

@@ -9,7 +9,11 @@ from __future__ import annotations
 import base64
 import html
 import io
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
+
+from matplotlib.figure import Figure
 
 from varstudy.analysis.frames import AnalysisError
 from varstudy.report.study import (
@@ -46,7 +50,7 @@ def grid_html(grid: Grid) -> str:
             f"</tbody></table><p class=\"c\">{html.escape(grid.caption)}{notes}</p>")
 
 
-def figure_html(name: str, figure) -> str:
+def figure_html(name: str, figure: Figure) -> str:
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=80)
     encoded = base64.b64encode(buffer.getvalue()).decode("ascii")
@@ -60,18 +64,19 @@ def page_sections(data: StudyData, options: Options) -> tuple[list[str], list[st
     tables = [best_layout(data), "rel-std", "eval-variance"]
     if data.evals["variant"].fillna("").astype(str).str.startswith("lr=").any() and "lr" not in tables:
         tables.insert(1, "lr")
-    builders = [(f"table {name}", lambda name=name: TABLES[name](data, options)) for name in tables]
-    builders += [("reliability", lambda: reliability_grid(data, options)),
-                 ("seeds needed", lambda: seeds_grid(data, options)),
-                 ("outliers", lambda: outliers_grid(data, options))]
+    builders: list[tuple[str, Callable[[], Grid]]]
+    builders = [(f"table {name}", partial(TABLES[name], data, options)) for name in tables]
+    builders += [("reliability", partial(reliability_grid, data, options)),
+                 ("seeds needed", partial(seeds_grid, data, options)),
+                 ("outliers", partial(outliers_grid, data, options))]
     for label, build in builders:
         try:
             sections.append(grid_html(build()))
         except (Unsupported, AnalysisError) as error:
             skipped.append(f"{label}: {error}")
-    for name, build in FIGURES.items():
+    for name, make in FIGURES.items():
         try:
-            sections.append(figure_html(name, build(data, options)))
+            sections.append(figure_html(name, make(data, options)))
         except (Unsupported, AnalysisError) as error:
             skipped.append(f"figure {name}: {error}")
     return sections, skipped

@@ -96,7 +96,7 @@ def _produce(request: Request, options: Options, data: StudyData, console: Conso
         path = html_page.write_study_page(data, request.html, options)
         console.print(f"wrote {path}")
         return 0
-    if request.figure is not None:
+    if request.figure is not None and request.out is not None:
         figure = FIGURES[request.figure](data, options)
         for path in figures.save(figure, request.out, request.figure):
             console.print(f"wrote {path}")
@@ -110,7 +110,8 @@ def _produce(request: Request, options: Options, data: StudyData, console: Conso
     elif request.reliability:
         grid = reliability_grid(data, options)
     else:
-        grid = compare_grid(data, options, *request.compare)
+        assert request.compare is not None  # validate() admits exactly one action
+        grid = compare_grid(data, options, request.compare[0], request.compare[1])
     if request.fmt == "table":
         console.print(rich_table(grid))
     else:

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+from matplotlib.figure import Figure
 
 from varstudy.analysis import correlation, frames, tables, variance
 from varstudy.analysis.intervals import interval_estimates, performance_profiles
@@ -136,27 +137,27 @@ def _task_runs(data: StudyData, options: Options, limit: int | None) -> list[str
     return ids
 
 
-def _grid(rows: dict[str, str], limit: int | None) -> Callable[[StudyData, Options], object]:
-    def build(data: StudyData, options: Options):
+def _grid(rows: dict[str, str], limit: int | None) -> Callable[[StudyData, Options], Figure]:
+    def build(data: StudyData, options: Options) -> Figure:
         return figures.run_grid(data.traces, data.episodes, _task_runs(data, options, limit), rows)
     return build
 
 
-def _reseed(data: StudyData, options: Options):
+def _reseed(data: StudyData, options: Options) -> Figure:
     summary = correlation.reseed_correlation(_need_evals(data))
     if summary.empty:
         raise Unsupported("no runs share init_seed and data_seed (the reseed study's pairs)")
     return figures.reseed_bars(summary)
 
 
-def _corr_time(data: StudyData, options: Options):
+def _corr_time(data: StudyData, options: Options) -> Figure:
     over_time = correlation.correlation_over_time(_need_evals(data)).dropna(subset=["r"])
     if over_time.empty:
         raise Unsupported("no runs share init_seed and data_seed (the reseed study's pairs)")
     return figures.correlation_over_time(over_time)
 
 
-def _random_action(data: StudyData, options: Options):
+def _random_action(data: StudyData, options: Options) -> Figure:
     evals = data.evals
     if data.runs is not None and "kind" in data.runs.columns:
         evaluate = set(data.runs.loc[data.runs["kind"] == "evaluate", "run_id"])
@@ -166,15 +167,15 @@ def _random_action(data: StudyData, options: Options):
     return figures.random_action(evals)
 
 
-def _trace_metric(metric: str):
-    def build(data: StudyData, options: Options):
+def _trace_metric(metric: str) -> Callable[[StudyData, Options], Figure]:
+    def build(data: StudyData, options: Options) -> Figure:
         traces = _need(data.traces, "traces", data)
         task = options.task or sorted(traces["task"].unique())[0]
         return figures.trace_by_method(traces, metric, task)
     return build
 
 
-def _many_tasks(data: StudyData, options: Options):
+def _many_tasks(data: StudyData, options: Options) -> Figure:
     table = tables.mean_std_table(_need_evals(data), data.runs, name=best_layout(data), frame=options.frame,
                                   ddof=options.ddof)
     return figures.many_tasks(table.mean, table.std)
@@ -192,7 +193,7 @@ def _scores(data: StudyData, options: Options) -> dict[str, np.ndarray]:
         raise Unsupported(str(error)) from error
 
 
-def _profiles(data: StudyData, options: Options):
+def _profiles(data: StudyData, options: Options) -> Figure:
     scores = _scores(data, options)
     top = max(float(np.max(s)) for s in scores.values())
     taus = np.linspace(0.0, max(top, 1.0), 41)
@@ -200,13 +201,13 @@ def _profiles(data: StudyData, options: Options):
     return figures.performance_profiles(profiles, cis, taus)
 
 
-def _intervals(data: StudyData, options: Options):
+def _intervals(data: StudyData, options: Options) -> Figure:
     estimates = interval_estimates(_scores(data, options), ("mean", "iqm", "std"), seed=options.seed,
                                    reps=options.reps, ddof=options.ddof)
     return figures.interval_estimates(estimates)
 
 
-FIGURES: dict[str, Callable[[StudyData, Options], object]] = {
+FIGURES: dict[str, Callable[[StudyData, Options], Figure]] = {
     "learning-curves": lambda data, options: figures.learning_curves(_need_evals(data)),
     "grid": _grid(figures.GRID_ROWS, 4),
     "grid-population": _grid(figures.GRID_ROWS, None),

@@ -164,9 +164,10 @@ def rich_table(grid: Grid):
 def render_rich(grid: Grid) -> str:
     from rich.console import Console
 
-    console = Console(file=io.StringIO(), width=max(100, 14 * len(grid.header)), color_system=None)
+    buffer = io.StringIO()
+    console = Console(file=buffer, width=max(100, 14 * len(grid.header)), color_system=None)
     console.print(rich_table(grid))
-    return console.file.getvalue()
+    return buffer.getvalue()
 
 
 def _caption(grid: Grid) -> str:
