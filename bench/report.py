@@ -2,10 +2,12 @@
 
 Full scale = 1M frames with an evaluation every 10,000 frames (101 evaluations) of 10 episodes:
 2,000 runs x 101 x 10 = 2.02M evaluation rows. The frame is built synthetically in the store's
-load_evals layout; with --db URL the study is read through the store instead (and load time is
-reported separately). Prints a rich table and writes bench/results/report.json.
+load_evals layout; with --store the same runs are first written into a fresh SQLite file through the
+store (`import_curves`, one transaction) and read back with the store's loaders, and the load time
+is reported beside the table times; --db URL --study NAME reads an existing study instead.
+Prints a rich table and writes bench/results/report.json.
 
-    /work/venv/bin/python bench/report.py [--runs 2000] [--db sqlite:///x.db --study NAME]
+    /work/venv/bin/python bench/report.py [--runs 2000] [--store | --db sqlite:///x.db --study NAME]
 """
 
 from __future__ import annotations
@@ -57,12 +59,42 @@ def synthetic_evals(runs: int, evaluations: int = 101, episodes: int = 10, seed:
     return evals, runs_frame
 
 
+BUILD_SECONDS: list[float] = []
+
+
+def build_database(runs: int) -> str:
+    """A fresh SQLite file holding the synthetic runs, written through the store's import."""
+    import tempfile
+
+    from varstudy.store import Store
+    from varstudy.store.imports import import_curves
+    from varstudy.store.session import session_scope
+
+    directory = Path(tempfile.mkdtemp(prefix="bench-report-"))
+    evals, _ = synthetic_evals(runs)
+    csv = directory / "curves.csv"
+    evals[["method", "task", "seed", "frame", "episode", "episode_return"]].to_csv(csv, index=False)
+    url = f"sqlite:///{directory / 'bench.db'}"
+    start = time.perf_counter()
+    store = Store.open(url)
+    with session_scope(store.engine, write=True) as session:
+        import_curves(session, [csv], "bench", None)
+    store.close()
+    BUILD_SECONDS.append(round(time.perf_counter() - start, 3))
+    return url
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=2000)
     parser.add_argument("--db", default=None)
     parser.add_argument("--study", default="bench")
+    parser.add_argument("--store", action="store_true", help="write the synthetic runs through the store first")
     args = parser.parse_args()
+    build_seconds = None
+    if args.store:
+        args.db = build_database(args.runs)
+        build_seconds = BUILD_SECONDS[0]
     started = time.perf_counter()
     if args.db:
         from varstudy.report.study import load_study
@@ -90,6 +122,7 @@ def main() -> None:
     out = Path(__file__).parent / "results" / "report.json"
     out.write_text(json.dumps({"runs": int(data.evals["run_id"].nunique()), "eval_rows": len(data.evals),
                                "source": source, "load_seconds": round(load_seconds, 3),
+                               "store_write_seconds": build_seconds,
                                "target_seconds": TARGET_SECONDS, "tables": results}, indent=2) + "\n")
 
 
