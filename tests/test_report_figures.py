@@ -62,3 +62,15 @@ def test_save_writes_png_and_pdf(study, tmp_path):
     paths = figures.save(FIGURES["many-tasks"](study, OPTIONS), tmp_path, "many-tasks")
     assert [p.name for p in paths] == ["many-tasks.png", "many-tasks.pdf"]
     assert paths[0].read_bytes()[:4] == b"\x89PNG" and paths[1].read_bytes()[:4] == b"%PDF"
+
+
+def test_rliable_figures_use_the_largest_rectangular_task_set():
+    import pandas as pd
+
+    study = synthetic_study(seeds=6, traces=False)
+    # drop two runs of one method on one task: that task no longer has 6 runs of every method
+    evals = study.evals[~study.evals["run_id"].isin(["both_pnorm-hopper_hop-0", "both_pnorm-hopper_hop-1"])]
+    runs = study.runs[~study.runs["run_id"].isin(["both_pnorm-hopper_hop-0", "both_pnorm-hopper_hop-1"])]
+    figure = FIGURES["interval-estimates"](StudyData("s", pd.DataFrame(runs), evals), OPTIONS)
+    title = figure.get_suptitle()
+    assert "1 task(s)" in title and "left out: hopper_hop" in title and "baseline 6, both_pnorm 6" in title

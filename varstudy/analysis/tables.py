@@ -155,7 +155,8 @@ def _notes(n: pd.DataFrame, expected: pd.DataFrame | None, runs: pd.DataFrame | 
             total = int(expected.loc[row, column]) if expected is not None else used
             if used < total and statuses is not None:
                 cell = statuses[(statuses["row"] == row) & (statuses["column"] == column)]
-                why = ", ".join(f"{k} {v}" for k, v in sorted(cell["status"].value_counts().items()))
+                counts = cell["status"].replace({"done": "done without an evaluation in range"}).value_counts()
+                why = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
                 notes.append(f"{row} / {column}: {used} of {total} runs ({why or 'no evaluation'})")
     counts = {int(v) for v in n.to_numpy().ravel() if v > 0}
     if len(counts) > 1:

@@ -181,30 +181,43 @@ def _many_tasks(data: StudyData, options: Options) -> Figure:
     return figures.many_tasks(table.mean, table.std)
 
 
-def _scores(data: StudyData, options: Options) -> dict[str, np.ndarray]:
+def _scores(data: StudyData, options: Options) -> tuple[dict[str, np.ndarray], str]:
+    """rliable's {method: runs x tasks} over the largest set of tasks on which every method has the same
+    number of runs on each task (rliable's layout), and a line saying which tasks that is."""
     final = frames.final_returns(_need_evals(data), options.frame)
     usable = frames.usable_runs(data.runs)
     final = final if usable is None else final[final["run_id"].isin(usable)]
     counts = final.groupby(["method", "task"]).size().unstack()
-    tasks = [t for t in counts.columns if counts[t].notna().all()]
-    try:
-        return frames.to_rliable(final, list(counts.index), tasks)
-    except frames.AnalysisError as error:
-        raise Unsupported(str(error)) from error
+    complete = counts.loc[:, counts.notna().all()].astype(int)
+    if complete.empty:
+        raise Unsupported("no task has runs of every method")
+    groups: dict[tuple[int, ...], list[str]] = {}
+    for task in complete.columns:
+        groups.setdefault(tuple(complete[task]), []).append(task)
+    signature, tasks = max(groups.items(), key=lambda item: (len(item[1]), sum(item[0])))
+    left_out = sorted(set(counts.columns) - set(tasks))
+    runs = ", ".join(f"{m} {n}" for m, n in zip(complete.index, signature, strict=True))
+    line = f"{len(tasks)} task(s), runs per task: {runs}" + (f"; left out: {', '.join(left_out)}" if left_out else "")
+    return frames.to_rliable(final, list(complete.index), tasks), line
 
 
 def _profiles(data: StudyData, options: Options) -> Figure:
-    scores = _scores(data, options)
+    scores, line = _scores(data, options)
     top = max(float(np.max(s)) for s in scores.values())
     taus = np.linspace(0.0, max(top, 1.0), 41)
     profiles, cis = performance_profiles(scores, taus, seed=options.seed, reps=options.reps)
-    return figures.performance_profiles(profiles, cis, taus)
+    figure = figures.performance_profiles(profiles, cis, taus)
+    figure.suptitle(line, fontsize="small")
+    return figure
 
 
 def _intervals(data: StudyData, options: Options) -> Figure:
-    estimates = interval_estimates(_scores(data, options), ("mean", "iqm", "std"), seed=options.seed,
-                                   reps=options.reps, ddof=options.ddof)
-    return figures.interval_estimates(estimates)
+    scores, line = _scores(data, options)
+    estimates = interval_estimates(scores, ("mean", "iqm", "std"), seed=options.seed, reps=options.reps,
+                                   ddof=options.ddof)
+    figure = figures.interval_estimates(estimates)
+    figure.suptitle(line, fontsize="small")
+    return figure
 
 
 FIGURES: dict[str, Callable[[StudyData, Options], Figure]] = {
