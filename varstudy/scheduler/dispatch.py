@@ -155,7 +155,8 @@ class Scheduler:
             flush_records=self.options.flush_records, flush_seconds=self.options.flush_seconds,
         )
         generator = self._task.remote(job, self._run)
-        self._inflight[generator] = InFlight(claim, frame=resume_frame or 0)
+        self._inflight[generator] = InFlight(claim, frame=resume_frame or 0,
+                                             resumables=[resume_path] if resume_path else [])
         self.progress.started(RunView.of(claim, resume_frame or 0))
 
     def _resume_point(self, claim: Any) -> tuple[str | None, int | None]:
@@ -230,7 +231,7 @@ class Scheduler:
 
     def _finish(self, generator: Any, message: Finished) -> None:
         flight = self._inflight.pop(generator)
-        env = {**flight.env, **message.env}
+        env = attempt_row({**flight.env, **message.env})
         self.store.finish_attempt(flight.claim.attempt_id, message.outcome, error=message.error, env_info=env)
         if message.outcome == "done":
             _remove_files(flight.resumables)  # a done run is never resumed
@@ -278,6 +279,18 @@ def open_run_counts(store: Any, study: str | None) -> tuple[int, int]:
         elif status in frame.columns:
             counts[status] = int(frame[status].sum())
     return counts["queued"], counts["running"]
+
+
+def attempt_row(env: Mapping[str, Any]) -> dict[str, Any]:
+    """The worker's environment report in the attempts row's terms; host names the Ray node's IP too
+    (two nodes of one machine differ only there)."""
+    host = env.get("host")
+    if host and env.get("node_ip"):
+        host = f"{host}@{env['node_ip']}"
+    row = {"host": host, "device": env.get("device"), "library_versions": env.get("versions"),
+           "code_version": env.get("code_version"), "frames_per_second": env.get("frames_per_second"),
+           "wall_seconds": env.get("wall_seconds"), "frames_done": env.get("frames")}
+    return {key: value for key, value in row.items() if value is not None}
 
 
 def _remove_files(paths: list[str]) -> None:

@@ -1,0 +1,180 @@
+"""The scheduler's own logic on real Ray and a real SQLite store, with run functions injected.
+
+The run function is the worker's one pluggable part (the bench's no-op runs use it too); here it
+stands for runs that raise, report checkpoints, or whose process dies, so each fault path of the
+dispatch loop is checked against the rows it leaves in the database. End-to-end runs of the real
+agent are in test_scheduler_e2e.py.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import threading
+import time
+
+import pytest
+import ray.cloudpickle
+
+from agents.config import RunConfig
+from agents.records import CheckpointRecord, EpisodeRecord, EvalRecord, RunSummary
+from tests.scheduler_support import count, local_ray, rows, tiny_spec  # noqa: F401 - fixture
+from varstudy.scheduler import Scheduler, SchedulerOptions
+from varstudy.scheduler.heartbeat import LeaseHeartbeat, NullHeartbeat
+from varstudy.store import Store
+from varstudy.worker import CheckpointSaved, Finished, Job, RecordBatch, Started, stream_attempt
+
+
+ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # Ray workers do not import tests/
+
+
+@pytest.fixture
+def store(tmp_path):  # type: ignore[no-untyped-def]
+    opened = Store.open(f"sqlite:///{tmp_path / 'varstudy.db'}")
+    yield opened
+    opened.close()
+
+
+def episodes(job: Job, on_record, n: int = 3, start: int = 0) -> RunSummary:  # type: ignore[no-untyped-def]
+    for i in range(start, n):
+        on_record(EpisodeRecord(frame=(i + 1) * 1000, step=(i + 1) * 500, episode=i, reward=float(i), length=1000))
+    return RunSummary(frame=n * 1000, outcome="done", wall_seconds=0.01, frames_per_second=1.0)
+
+
+def raise_for_seed_one(job: Job, on_record):  # type: ignore[no-untyped-def]
+    if RunConfig.from_dict(job.config).seeds.seed == 1:
+        raise RuntimeError("seed one is cursed")
+    return episodes(job, on_record)
+
+
+def die_once_after_checkpoint(job: Job, on_record):  # type: ignore[no-untyped-def]
+    """Attempt 1: two episodes, a resumable checkpoint at frame 2000, then the process dies."""
+    if job.attempt_number == 1:
+        episodes(job, on_record, n=2)
+        on_record(CheckpointRecord(2000, True, {"frame": 2000}))
+        on_record(EpisodeRecord(frame=3000, step=1500, episode=2, reward=-99.0, length=1000))  # lost with the process
+        time.sleep(1.0)  # let the scheduler write the batches before the process dies
+        os._exit(1)
+    assert job.resume_path is not None and job.resume_frame == 2000
+    return episodes(job, on_record, n=4, start=2)
+
+
+# --- heartbeat and worker, no Ray ---
+
+def test_heartbeat_renews_until_stopped_and_survives_errors() -> None:
+    calls: list[float] = []
+
+    def renew() -> None:
+        calls.append(time.monotonic())
+        if len(calls) == 2:
+            raise RuntimeError("database is locked")
+
+    beat = LeaseHeartbeat(renew, interval=0.02)
+    with beat:
+        time.sleep(0.2)
+    stopped_at = len(calls)
+    time.sleep(0.06)
+    assert stopped_at >= 4 and len(calls) == stopped_at  # kept beating past the error, then stopped
+    assert isinstance(beat.last_error, RuntimeError) and beat.beats == stopped_at - 1
+    assert threading.active_count() >= 1 and not any(t.name == "varstudy-heartbeat" for t in threading.enumerate())
+    NullHeartbeat().start()
+    with pytest.raises(ValueError, match="interval"):
+        LeaseHeartbeat(renew, interval=0)
+
+
+def test_worker_batches_records_and_puts_checkpoints_after_their_records(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    def run(job: Job, on_record):  # type: ignore[no-untyped-def]
+        for i in range(5):
+            on_record(EvalRecord(frame=i, step=i, episode_returns=(1.0,)))
+        on_record(CheckpointRecord(4, True, {"frame": 4}))
+        on_record(EvalRecord(frame=5, step=5, episode_returns=(2.0,)))
+        return RunSummary(frame=5, outcome="done", wall_seconds=0.5, frames_per_second=10.0)
+
+    job = Job("r1-x", 7, 2, {}, str(tmp_path), flush_records=2, flush_seconds=30.0)
+    items = list(stream_attempt(job, run))
+    kinds = [[type(m).__name__ for m in item] for item in items]
+    assert kinds == [["Started"], ["RecordBatch"], ["RecordBatch"], ["RecordBatch", "CheckpointSaved"],
+                     ["RecordBatch", "Finished"]]
+    assert [len(item[0].records) for item in items[1:] if isinstance(item[0], RecordBatch)] == [2, 2, 1, 1]
+    saved = items[3][1]
+    assert isinstance(saved, CheckpointSaved) and saved.path == str(tmp_path / "r1-x/attempt-2/frame-4.resume.pt")
+    assert os.path.exists(saved.path)
+    finished = items[-1][-1]
+    assert isinstance(finished, Finished) and finished.outcome == "done"
+    assert finished.env["frames_per_second"] == 10.0 and finished.env["code_version"]
+    assert isinstance(items[0][0], Started) and items[0][0].env["pid"] == os.getpid()
+
+
+def test_worker_reports_a_raising_run_as_failed_with_its_traceback(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    job = Job("r1-x", 1, 1, RunConfig().to_dict() | {"seeds": {"seed": 1}}, str(tmp_path))
+    finished = list(stream_attempt(job, raise_for_seed_one))[-1][-1]
+    assert finished.outcome == "failed"
+    assert "Traceback" in finished.error and "seed one is cursed" in finished.error
+
+
+def test_worker_flushes_a_partial_batch_after_flush_seconds(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    def slow(job: Job, on_record):  # type: ignore[no-untyped-def]
+        on_record(EvalRecord(frame=0, step=0, episode_returns=(1.0,)))
+        time.sleep(0.3)
+        return RunSummary(frame=0, outcome="done", wall_seconds=0.3, frames_per_second=0.0)
+
+    job = Job("r1-x", 1, 1, {}, str(tmp_path), flush_records=100, flush_seconds=0.05)
+    items = list(stream_attempt(job, slow))
+    assert [type(m).__name__ for m in items[1]] == ["RecordBatch"]  # sent before the run ended
+    assert [type(m).__name__ for m in items[2]] == ["Finished"]
+
+
+# --- dispatch on Ray with the real store ---
+
+def test_a_raising_run_fails_with_its_traceback_and_the_others_finish(local_ray, store, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    specs = [tiny_spec(seed) for seed in range(3)]
+    store.submit("s", "spec", specs, max_attempts=2)
+    options = SchedulerOptions(artifacts=str(tmp_path), lease_seconds=5, cpus_per_run=0.5, flush_seconds=0.05)
+    result = Scheduler(store, options, run=raise_for_seed_one).run("s")
+    assert result.outcomes == {"done": 2, "failed": 2}  # seed 1 fails max_attempts (2) times
+    status = dict(rows(store, "SELECT run_id, status FROM runs"))
+    assert status[specs[1].run_id] == "failed" and {status[specs[0].run_id], status[specs[2].run_id]} == {"done"}
+    error = rows(store, "SELECT error FROM runs WHERE run_id = :r", r=specs[1].run_id)[0][0]
+    assert "Traceback" in error and "seed one is cursed" in error
+    assert count(store, "episodes", "run_id = :r", r=specs[0].run_id) == 3
+    host, versions, code = rows(store, "SELECT host, library_versions, code_version FROM attempts "
+                                       "WHERE run_id = :r", r=specs[0].run_id)[0]
+    assert host.endswith("@127.0.0.2") and '"torch"' in versions and code
+
+
+def test_a_dead_worker_is_retried_and_resumes_from_its_checkpoint(local_ray, store, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    spec = tiny_spec(0)
+    store.submit("s", "spec", [spec])
+    options = SchedulerOptions(artifacts=str(tmp_path), lease_seconds=5, flush_seconds=0.05)
+    result = Scheduler(store, options, run=die_once_after_checkpoint).run("s")
+    assert result.outcomes == {"lost": 1, "done": 1}
+    attempts = rows(store, "SELECT number, outcome, resumed_from_frame FROM attempts ORDER BY number")
+    assert attempts == [(1, "lost", None), (2, "done", 2000)]
+    visible = store.load_episodes("s")
+    assert list(visible["episode"]) == [0, 1, 2, 3] and -99.0 not in set(visible["reward"])
+    # the dead attempt's resumable file is what attempt 2 started from; once done, it is removed
+    assert not os.path.exists(tmp_path / spec.run_id / "attempt-1" / "frame-2000.resume.pt")
+
+
+def test_ctrl_c_returns_runs_in_flight_to_the_queue(local_ray, store, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    specs = [tiny_spec(seed) for seed in range(2)]
+    store.submit("s", "spec", specs)
+
+    def slow(job: Job, on_record):  # type: ignore[no-untyped-def]
+        time.sleep(30)
+        return episodes(job, on_record)
+
+    scheduler = Scheduler(store, SchedulerOptions(artifacts=str(tmp_path), cpus_per_run=0.5), run=slow)
+    timer = threading.Timer(1.5, lambda: _interrupt_main())
+    timer.start()
+    result = scheduler.run("s")
+    assert result.interrupted
+    assert rows(store, "SELECT DISTINCT status FROM runs") == [("queued",)]
+    assert rows(store, "SELECT DISTINCT outcome FROM attempts") == [("stopped",)]
+    assert count(store, "runs", "lease_owner IS NOT NULL") == 0
+
+
+def _interrupt_main() -> None:
+    import _thread
+
+    _thread.interrupt_main()
