@@ -15,15 +15,14 @@ import time
 
 import pytest
 import ray.cloudpickle
+from varstudy.store import Store
 
 from agents.config import RunConfig
 from agents.records import CheckpointRecord, EpisodeRecord, EvalRecord, RunSummary
 from tests.scheduler_support import count, local_ray, rows, tiny_spec  # noqa: F401 - fixture
 from varstudy.scheduler import Scheduler, SchedulerOptions
 from varstudy.scheduler.heartbeat import LeaseHeartbeat, NullHeartbeat
-from varstudy.store import Store
 from varstudy.worker import CheckpointSaved, Finished, Job, RecordBatch, Started, stream_attempt
-
 
 ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # Ray workers do not import tests/
 
@@ -126,7 +125,8 @@ def test_worker_flushes_a_partial_batch_after_flush_seconds(tmp_path) -> None:  
 
 # --- dispatch on Ray with the real store ---
 
-def test_a_raising_run_fails_with_its_traceback_and_the_others_finish(local_ray, store, tmp_path) -> None:  # type: ignore[no-untyped-def]
+@pytest.mark.usefixtures("local_ray")
+def test_a_raising_run_fails_with_its_traceback_and_the_others_finish(store, tmp_path) -> None:  # type: ignore[no-untyped-def]
     specs = [tiny_spec(seed) for seed in range(3)]
     store.submit("s", "spec", specs, max_attempts=2)
     options = SchedulerOptions(artifacts=str(tmp_path), lease_seconds=5, cpus_per_run=0.5, flush_seconds=0.05)
@@ -142,7 +142,8 @@ def test_a_raising_run_fails_with_its_traceback_and_the_others_finish(local_ray,
     assert host.endswith("@127.0.0.2") and '"torch"' in versions and code
 
 
-def test_a_dead_worker_is_retried_and_resumes_from_its_checkpoint(local_ray, store, tmp_path) -> None:  # type: ignore[no-untyped-def]
+@pytest.mark.usefixtures("local_ray")
+def test_a_dead_worker_is_retried_and_resumes_from_its_checkpoint(store, tmp_path) -> None:  # type: ignore[no-untyped-def]
     spec = tiny_spec(0)
     store.submit("s", "spec", [spec])
     options = SchedulerOptions(artifacts=str(tmp_path), lease_seconds=5, flush_seconds=0.05)
@@ -156,7 +157,8 @@ def test_a_dead_worker_is_retried_and_resumes_from_its_checkpoint(local_ray, sto
     assert not os.path.exists(tmp_path / spec.run_id / "attempt-1" / "frame-2000.resume.pt")
 
 
-def test_ctrl_c_returns_runs_in_flight_to_the_queue(local_ray, store, tmp_path) -> None:  # type: ignore[no-untyped-def]
+@pytest.mark.usefixtures("local_ray")
+def test_ctrl_c_returns_runs_in_flight_to_the_queue(store, tmp_path) -> None:  # type: ignore[no-untyped-def]
     specs = [tiny_spec(seed) for seed in range(2)]
     store.submit("s", "spec", specs)
 
