@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import functools
 import importlib.metadata
+import json
 import os
 import platform
 import queue
@@ -51,6 +52,7 @@ class Job:
     resumable_every_frames: int | None = None
     flush_records: int = 200
     flush_seconds: float = 2.0
+    torch_threads: int = 1  # the run's whole CPUs: runs sharing a machine do not oversubscribe it
 
     @property
     def attempt_dir(self) -> Path:
@@ -97,6 +99,7 @@ def stream_attempt(job: Job, run: RunFunction | None = None) -> Iterator[list[Me
     """
     started = time.time()
     env = attempt_environment()
+    _write_worker_file(job, env)
     yield [Started(env)]
     outbox: queue.Queue = queue.Queue()
     thread = threading.Thread(target=_run_in_thread, args=(run or execute, job, outbox), daemon=True)
@@ -121,6 +124,13 @@ def stream_attempt(job: Job, run: RunFunction | None = None) -> Iterator[list[Me
             out.append(item)
         if out:
             yield out
+
+
+def _write_worker_file(job: Job, env: Mapping[str, Any]) -> None:
+    """<attempt dir>/worker.json: which host and process run this attempt (for operators and fault tests)."""
+    job.attempt_dir.mkdir(parents=True, exist_ok=True)
+    info = {key: env.get(key) for key in ("host", "pid", "node_ip", "node_id")}
+    (job.attempt_dir / "worker.json").write_text(json.dumps({**info, "started": time.time()}))
 
 
 def _next_item(outbox: queue.Queue, deadline: float) -> Any:
@@ -159,9 +169,12 @@ def save_checkpoint(job: Job, record: CheckpointRecord) -> CheckpointSaved:
 
 def execute(job: Job, on_record: Callable[[Record], bool | None]) -> RunSummary:
     """The real run: train (possibly resumed, possibly from a pretrained encoder) or evaluate a policy."""
+    import torch
+
     from agents import checkpoint, loop
     from agents.config import RunConfig
 
+    torch.set_num_threads(job.torch_threads)
     config = RunConfig.from_dict(job.config)
     if config.kind == "evaluate":
         if not job.dependency_paths:

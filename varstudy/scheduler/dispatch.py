@@ -153,6 +153,7 @@ class Scheduler:
             checkpoint_frames=self.options.checkpoint_frames,
             resumable_every_frames=self.options.resumable_every_frames,
             flush_records=self.options.flush_records, flush_seconds=self.options.flush_seconds,
+            torch_threads=max(1, int(self.options.cpus_per_run)),
         )
         generator = self._task.remote(job, self._run)
         self._inflight[generator] = InFlight(claim, frame=resume_frame or 0,

@@ -41,7 +41,10 @@ def connect(target: RayTarget) -> bool:
         ray.init(_node_ip_address=LOCAL_NODE_IP, include_dashboard=False, num_cpus=target.num_cpus,
                  num_gpus=target.num_gpus, log_to_driver=False, runtime_env=runtime_env)
         return True
-    ray.init(address=target.address, log_to_driver=False, runtime_env=runtime_env)
+    host = target.address.rsplit(":", 1)[0]
+    # a loopback cluster (tests, one machine): this driver's node is the head's loopback address
+    node_ip = {"_node_ip_address": host} if host.startswith("127.") else {}
+    ray.init(address=target.address, log_to_driver=False, runtime_env=runtime_env, **node_ip)
     return True
 
 

@@ -1,0 +1,223 @@
+"""`varstudy submit` end to end: real Ray, real dm-control, the real agent, real databases.
+
+The `smoke` study (2 methods x 2 seeds, 2,000 states-mode frames each) runs once per module, with
+one worker process killed (SIGKILL) mid-run after its resumable checkpoint; the other tests reuse
+its rows as the uninterrupted reference. Faults are judged by what the database holds.
+"""
+
+# ruff: noqa: F811 - `local_ray` is a fixture imported from scheduler_support, requested by name
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from tests.scheduler_support import count, local_ray, rows, tiny_spec  # noqa: F401 - fixture
+from varstudy.cli import app
+from varstudy.scheduler import Scheduler, SchedulerOptions
+from varstudy.spec import Overrides, expand, load_spec
+from varstudy.store import Store
+
+ROOT = Path(__file__).resolve().parent.parent
+SPEC = ROOT / "experiments.yaml"
+RECORD_TABLES = ("episodes", "eval_episodes", "traces")
+
+
+def visible_records(store: Store, run_id: str) -> dict[str, list[tuple]]:
+    """Every stored value of a run's visible records (these tables hold no timings)."""
+    out = {}
+    for table in RECORD_TABLES:
+        columns = ", ".join(f"x.{c}" for c in _columns(store, table) if c != "attempt_id")
+        out[table] = sorted(rows(store, f"SELECT {columns} FROM {table} x JOIN runs r "
+                                        "ON r.visible_attempt_id = x.attempt_id WHERE r.run_id = :r", r=run_id))
+    return out
+
+
+def _columns(store: Store, table: str) -> list[str]:
+    with store.engine.connect() as connection:
+        from sqlalchemy import inspect
+
+        return [c["name"] for c in inspect(connection).get_columns(table)]
+
+
+def expected_counts(plan_run, trace_every: int) -> dict[str, int]:  # type: ignore[no-untyped-def]
+    """Rows one run leaves, from its budget: episodes, evaluation episodes, traces."""
+    config = plan_run.config
+    repeat, agent, budget = config.env.action_repeat, config.agent, config.budget
+    steps, seed_steps = budget.frames // repeat, agent.num_seed_frames // repeat
+    updates = sum(1 for step in range(seed_steps, steps) if step % agent.update_every_steps == 0)
+    evals = len(range(0, steps, budget.eval_every_frames // repeat)) * budget.eval_episodes
+    return {"episodes": budget.frames // 1000, "eval_episodes": evals,
+            "traces": math.ceil(updates / trace_every)}
+
+
+def smoke_plan(seeds: int | None = None):  # type: ignore[no-untyped-def]
+    return expand(load_spec(SPEC), "smoke", Overrides(seeds=seeds))
+
+
+def wait_for(predicate, timeout: float, what: str) -> None:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+@pytest.fixture(scope="module")
+def smoke(local_ray, tmp_path_factory):  # type: ignore[no-untyped-def]
+    """The smoke study through `varstudy submit`, one worker killed -9 after its first checkpoint."""
+    workdir = tmp_path_factory.mktemp("smoke")
+    url, artifacts = f"sqlite:///{workdir / 'varstudy.db'}", workdir / "artifacts"
+    victim = smoke_plan().runs[0].run_id
+    store = Store.open(url)
+    killed: list[int] = []
+    threading.Thread(target=_kill_after_checkpoint, args=(store, artifacts, victim, killed), daemon=True).start()
+    result = CliRunner().invoke(app, ["submit", str(SPEC), "--study", "smoke", "--db", url, "--artifacts",
+                                      str(artifacts), "--cpus-per-run", "1", "--quiet", "--lease", "10"])
+    yield store, result, victim, killed, artifacts
+    store.close()
+
+
+def _kill_after_checkpoint(store: Store, artifacts: Path, run_id: str, killed: list[int]) -> None:
+    worker_file = artifacts / run_id / "attempt-1" / "worker.json"
+    wait_for(lambda: store.latest_resumable_checkpoint(run_id) is not None, 600, "a resumable checkpoint")
+    pid = json.loads(worker_file.read_text())["pid"]
+    os.kill(pid, signal.SIGKILL)
+    killed.append(pid)
+
+
+def test_smoke_study_end_to_end_with_a_killed_worker(smoke) -> None:  # type: ignore[no-untyped-def]
+    store, result, victim, killed, _ = smoke
+    assert result.exit_code == 0, result.output
+    plan = smoke_plan()
+    assert rows(store, "SELECT DISTINCT status FROM runs") == [("done",)] and count(store, "runs") == 4
+    for run in plan.runs:
+        expected = expected_counts(run, plan.trace_every_updates)
+        for table, n in expected.items():
+            got = count(store, table, "attempt_id = (SELECT visible_attempt_id FROM runs WHERE run_id = :r)",
+                        r=run.run_id)
+            assert got == n, (run.method, table)
+        # resumable checkpoint every 1,000 frames and the final one
+        assert {(f, bool(r)) for f, r in rows(store, "SELECT frame, resumable FROM checkpoints c JOIN runs r "
+               "ON r.visible_attempt_id = c.attempt_id WHERE r.run_id = :r", r=run.run_id)} >= {(1000, True),
+                                                                                                 (2000, False)}
+    assert len(store.load_evals("smoke")) == sum(expected_counts(r, 100)["eval_episodes"] for r in plan.runs)
+    # the killed worker: attempt 1 lost, attempt 2 resumed from frame 1,000 and completed
+    assert killed, "the worker was never killed"
+    assert rows(store, "SELECT number, outcome, resumed_from_frame FROM attempts WHERE run_id = :r ORDER BY number",
+                r=victim) == [(1, "lost", None), (2, "done", 1000)]
+    assert count(store, "attempts", "run_id != :r", r=victim) == 3  # the others ran once
+    for host, device, versions, code, fps, wall in rows(
+            store, "SELECT host, device, library_versions, code_version, frames_per_second, wall_seconds "
+                   "FROM attempts WHERE outcome = 'done'"):
+        assert host.endswith("@127.0.0.2") and device == "cpu" and code
+        assert json.loads(versions)["torch"].startswith("2.13.0") and fps > 0 and wall > 0
+
+
+def test_diverging_and_raising_runs(local_ray, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """lr=1e30 ends `diverged` (once, not retried); a task that does not exist fails with its traceback."""
+    store = Store.open(f"sqlite:///{tmp_path / 'v.db'}")
+    diverging, raising = tiny_spec(0, method="diverge", lr=1e30), tiny_spec(0, task="walker_moonwalk")
+    store.submit("faults", "", [diverging, raising], max_attempts=2)
+    options = SchedulerOptions(artifacts=str(tmp_path), lease_seconds=10, flush_seconds=0.2)
+    result = Scheduler(store, options).run("faults")
+    assert result.outcomes == {"diverged": 1, "failed": 2}
+    status = dict(rows(store, "SELECT run_id, status FROM runs"))
+    assert status == {diverging.run_id: "diverged", raising.run_id: "failed"}
+    assert count(store, "attempts", "run_id = :r", r=diverging.run_id) == 1
+    error = rows(store, "SELECT error FROM runs WHERE run_id = :r", r=raising.run_id)[0][0]
+    assert "Traceback" in error and "walker_moonwalk" in error
+    assert rows(store, "SELECT error FROM attempts WHERE run_id = :r", r=raising.run_id)[0][0] == error
+    store.close()
+
+
+def submit_process(url: str, artifacts: Path, address: str, *extra: str) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.Popen([sys.executable, "-m", "varstudy", "submit", str(SPEC), "--study", "smoke",
+                             "--db", url, "--artifacts", str(artifacts), "--address", address,
+                             "--cpus-per-run", "1", "--quiet", *extra],
+                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+
+def test_ctrl_c_puts_runs_in_flight_back_in_the_queue(local_ray, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    url = f"sqlite:///{tmp_path / 'v.db'}"
+    process = submit_process(url, tmp_path / "artifacts", local_ray)
+    store = Store.open(url)
+    try:
+        wait_for(lambda: _table_ready(store) and count(store, "attempts") >= 2, 120, "two runs in flight")
+        process.send_signal(signal.SIGINT)
+        output = process.communicate(timeout=60)[0].decode()
+    finally:
+        process.kill()
+    assert process.returncode == 130, output
+    assert rows(store, "SELECT DISTINCT status FROM runs") == [("queued",)]
+    assert count(store, "runs", "lease_owner IS NOT NULL") == 0
+    assert rows(store, "SELECT DISTINCT outcome FROM attempts") == [("stopped",)]
+    assert store.load_episodes("smoke").empty  # no attempt completed, so no records are visible
+    store.close()
+
+
+def _table_ready(store: Store) -> bool:
+    try:
+        return count(store, "runs") > 0
+    except Exception:  # noqa: BLE001 - the subprocess has not created the schema yet
+        return False
+
+
+@pytest.fixture
+def e2e_url(tmp_path):  # type: ignore[no-untyped-def]
+    """PostgreSQL (a database of its own) when the server answers, else a SQLite file."""
+    import uuid
+
+    from sqlalchemy import create_engine, text
+    from sqlalchemy.exc import OperationalError
+
+    server = "postgresql+psycopg://postgres@127.0.0.1:5432"
+    name = f"vs_{uuid.uuid4().hex[:12]}"
+    admin = create_engine(f"{server}/test", isolation_level="AUTOCOMMIT", connect_args={"connect_timeout": 3})
+    try:
+        with admin.connect() as connection:
+            connection.execute(text(f"CREATE DATABASE {name}"))
+    except OperationalError:
+        yield f"sqlite:///{tmp_path / 'v.db'}"
+        return
+    yield f"{server}/{name}"
+    with admin.connect() as connection:
+        connection.execute(text(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)"))
+    admin.dispose()
+
+
+def test_scheduler_killed_then_resumed(local_ray, smoke, e2e_url, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """kill -9 of `varstudy submit` mid-study, then `varstudy resume`: all done, nothing doubled,
+    records equal to the smoke study's (on PostgreSQL when it is up)."""
+    reference = smoke[0]
+    artifacts = tmp_path / "artifacts"
+    process = submit_process(e2e_url, artifacts, local_ray, "--seeds", "1", "--lease", "2")
+    store = Store.open(e2e_url)
+    try:
+        wait_for(lambda: _table_ready(store) and count(store, "episodes") >= 1, 300, "the first episode rows")
+        process.kill()  # SIGKILL: no cleanup, leases left to expire
+        process.wait(timeout=30)
+    finally:
+        process.kill()
+    assert count(store, "runs", "status = 'running'") >= 1
+    result = CliRunner().invoke(app, ["resume", "smoke", "--db", e2e_url, "--artifacts", str(artifacts),
+                                      "--cpus-per-run", "1", "--quiet", "--lease", "10"])
+    assert result.exit_code == 0, result.output
+    assert rows(store, "SELECT DISTINCT status FROM runs") == [("done",)]
+    for (run_id,) in rows(store, "SELECT run_id FROM runs"):
+        outcomes = [o for (o,) in rows(store, "SELECT outcome FROM attempts WHERE run_id = :r ORDER BY number",
+                                       r=run_id)]
+        assert outcomes.count("done") == 1 and outcomes[-1] == "done"  # never trained again once done
+        assert visible_records(store, run_id) == visible_records(reference, run_id)
+    store.close()
