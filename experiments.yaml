@@ -339,3 +339,41 @@ studies:
       num_expl_steps: 500
     budget: {frames: 2_000, eval_every_frames: 1_000, eval_episodes: 1}
     run: {trace_every_updates: 10, checkpoint_frames: [], resumable_every_frames: 1_000}
+
+  # --- reduced reproductions that run in the background on a CPU (docs/results/) -----------------
+  lr-cpu:
+    doc: >-
+      the learning-rate table at CPU scale (docs/results/lr-cpu): walker walk from proprioceptive
+      states, baseline vs combined at lr 1e-4 and 1e-3, 5 seeds, 100k frames. The networks are
+      narrowed (hidden 256) because a states update at hidden 1024 costs ~70 ms here, and the
+      exploration schedule is scaled to the budget as the paper's spans its whole run.
+    methods: [baseline, combined]
+    tasks: [walker_walk]
+    seeds: 5
+    env: {obs: states}
+    agent:
+      hidden_dim: 256
+      replay_capacity: 100_000
+      stddev_schedule: linear(1.0,0.1,50000)
+    budget: {frames: 100_000, eval_every_frames: 10_000, eval_episodes: 5}
+    sweep:
+      agent.lr: [1.0e-4, 1.0e-3]
+    run: {trace_every_updates: 50, checkpoint_frames: [], resumable_every_frames: 20_000}
+
+  pnorm-cpu:
+    doc: >-
+      a first look at penultimate normalisation at a high learning rate (docs/results/pnorm-cpu):
+      baseline vs both pnorm at lr 1e-3, 3 seeds, the lr-cpu settings (the baseline runs are
+      lr-cpu's seeds 0..2, trained once)
+    methods: [baseline, both_pnorm]
+    tasks: [walker_walk]
+    seeds: 3
+    env: {obs: states}
+    agent:
+      hidden_dim: 256
+      replay_capacity: 100_000
+      stddev_schedule: linear(1.0,0.1,50000)
+    budget: {frames: 100_000, eval_every_frames: 10_000, eval_episodes: 5}
+    sweep:
+      agent.lr: [1.0e-3]
+    run: {trace_every_updates: 50, checkpoint_frames: [], resumable_every_frames: 20_000}

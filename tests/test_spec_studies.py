@@ -30,6 +30,8 @@ PAPER_COUNTS = {
     "eval-variance": (5 * 10, 0),
     "quick": (2 * 3, 0),
     "smoke": (2 * 2, 0),
+    "lr-cpu": (2 * 2 * 5, 0),  # docs/results: baseline, combined x lr 1e-4, 1e-3 x 5 seeds, states
+    "pnorm-cpu": (2 * 3, 0),  # baseline vs both pnorm at lr 1e-3, 3 seeds
 }
 
 
@@ -292,3 +294,9 @@ def test_a_change_to_a_parent_method_reaches_every_method_that_extends_it(spec: 
     # combined_pp sets ssl_steps itself ("all"), so its runs do not move
     assert ids(expand(spec, "more-tasks", Overrides(seeds=1)), "combined_pp") == ids(
         expand(changed, "more-tasks", Overrides(seeds=1)), "combined_pp")
+
+
+def test_cpu_studies_share_their_baseline_runs(plans: dict[str, StudyPlan]) -> None:
+    lr_ids = {r.run_id for r in plans["lr-cpu"].runs if r.method == "baseline" and r.variant == "lr=0.001"}
+    pnorm_ids = {r.run_id for r in plans["pnorm-cpu"].runs if r.method == "baseline"}
+    assert len(pnorm_ids) == 3 and pnorm_ids < lr_ids
