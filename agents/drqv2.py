@@ -42,6 +42,7 @@ from agents.nets import (
     SSLHead,
     byol_loss,
     finish_head,
+    hwc_columns,
     init_weights,
     parameter_norm,
     truncated_normal_sample,
@@ -105,6 +106,9 @@ def build_networks(config: AgentConfig, obs_shape: tuple[int, ...], action_dim: 
         ssl_head = SSLHead(config.feature_dim, config.ssl_head_dim) if ssl_active(config, step=0) else None
     for module in (encoder, actor, critic):
         init_weights(module, generator)
+    if pixels:
+        for trunk in (actor.trunk[0], critic.trunk[0]):
+            hwc_columns(trunk, encoder.out_shape)  # the encoder flattens channels-last maps as (H, W, C)
     finish_head(actor.policy, actor_pen, config.final_layer_scale, generator)
     for head in (critic.Q1, critic.Q2):
         finish_head(head, critic_pen, config.final_layer_scale, generator)

@@ -50,7 +50,12 @@ class Encoder(nn.Module):
     """Pixels: four 3x3 convs (32 ch, strides 2,1,1,1) on obs/255 - 0.5; states: a two-layer MLP.
 
     `repr_dim` comes from a dummy forward pass, so any image size works (drqv2 hard-codes 32x35x35).
-    Pixel inputs may be uint8 or float in [0, 255]; channels-last inputs stay channels-last.
+    Two exact rewrites make the pixel path faster on CPU without changing the function:
+    - obs/255 - 0.5 is folded into the first convolution (conv(x/255 - 0.5, W, b) =
+      conv(x, W/255, b - 0.5 * sum W); the convolutions have no padding), saving two passes;
+    - the feature map is flattened in (H, W, C) order, a free view of a channels-last tensor,
+      and the trunks' first Linear stores its columns in that order (`hwc_columns`), so
+      trunk(features) equals drqv2's trunk on its (C, H, W) flattening.
     """
 
     def __init__(self, obs_shape: tuple[int, ...], channels: int, pixels: bool) -> None:
@@ -72,13 +77,31 @@ class Encoder(nn.Module):
                 nn.Linear(obs_shape[0], channels), nn.ReLU(), nn.Linear(channels, channels), nn.ReLU()
             )
         with torch.no_grad():
-            self.repr_dim = int(self.net(torch.zeros(1, *obs_shape)).numel())
+            out = self.net(torch.zeros(1, *obs_shape))
+        self.out_shape = tuple(out.shape[1:])  # (C, H, W) of the last feature map, or (channels,)
+        self.repr_dim = int(out.numel())
 
     def forward(self, obs: Tensor) -> Tensor:
-        if self.pixels:
-            obs = obs.float() / 255.0 - 0.5
-        h = self.net(obs)
-        return h.reshape(h.shape[0], -1)
+        if not self.pixels:
+            return self.net(obs)
+        conv1 = self.net[0]
+        weight = conv1.weight / 255.0
+        bias = conv1.bias - 0.5 * conv1.weight.sum(dim=(1, 2, 3))
+        h = self.net[1:](F.conv2d(obs.float(), weight, bias, stride=conv1.stride))
+        return h.permute(0, 2, 3, 1).reshape(h.shape[0], -1)
+
+
+def hwc_columns(linear: nn.Linear, chw: tuple[int, ...]) -> None:
+    """Reorder a Linear's input columns from (C, H, W) to (H, W, C) flattening, in place."""
+    c, h, w = chw
+    out = linear.weight.shape[0]
+    linear.weight.data = linear.weight.data.view(out, c, h, w).permute(0, 2, 3, 1).reshape(out, -1).contiguous()
+
+
+def chw_columns(weight: Tensor, chw: tuple[int, ...]) -> Tensor:
+    """The inverse of `hwc_columns`: a trunk weight in drqv2's (C, H, W) column order."""
+    c, h, w = chw
+    return weight.view(weight.shape[0], h, w, c).permute(0, 3, 1, 2).reshape(weight.shape[0], -1)
 
 
 def _trunk(repr_dim: int, feature_dim: int) -> nn.Sequential:

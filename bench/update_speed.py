@@ -58,14 +58,15 @@ def _reference(mode: str, device: torch.device) -> Callable[[BatchLike, torch.Ge
 
 
 def _time_once(fn: Callable[[BatchLike, torch.Generator], Any], batch: BatchLike, g: torch.Generator,
-               device: torch.device) -> float:
+               device: torch.device) -> tuple[float, float]:
+    """(wall ms, process CPU ms) of one update; CPU time is less hurt by other processes' load."""
     if device.type == "cuda":
         torch.cuda.synchronize()
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     fn(batch, g)
     if device.type == "cuda":
         torch.cuda.synchronize()
-    return (time.perf_counter() - start) * 1000.0
+    return (time.perf_counter() - start) * 1000.0, (time.process_time() - cpu) * 1000.0
 
 
 def measure_updates(modes: Sequence[str] = ("pixels", "states"), batch_sizes: Sequence[int] = (256, 64),
@@ -73,8 +74,9 @@ def measure_updates(modes: Sequence[str] = ("pixels", "states"), batch_sizes: Se
                     device: str | torch.device = "cpu") -> list[dict[str, Any]]:
     """Median ms per update for each (mode, batch, implementation); the reference runs in fp32.
 
-    Returns rows: mode, batch_size, impl ("reference" | "ours"), precision, ms (median), ms_all,
-    speedup (reference median / this median; 1.0 for the reference).
+    Returns rows: mode, batch_size, impl ("reference" | "ours"), precision, device, ms (median wall),
+    cpu_ms (median process CPU time, both threads), ms_all, speedup and cpu_speedup (reference
+    median / this median; 1.0 for the reference).
     """
     device = torch.device(device)
     rows: list[dict[str, Any]] = []
@@ -84,26 +86,37 @@ def measure_updates(modes: Sequence[str] = ("pixels", "states"), batch_sizes: Se
             impls = {("reference", "fp32"): _reference(mode, device)}
             for precision in precisions:
                 impls[("ours", precision)] = _ours(mode, precision, device)
-            times: dict[tuple[str, str], list[float]] = {key: [] for key in impls}
-            g = torch.Generator().manual_seed(1)
-            for i in range(warmup + repeats):
-                for key, fn in impls.items():  # interleaved: every repeat times each implementation
-                    ms = _time_once(fn, batch, g, device)
-                    if i >= warmup:
-                        times[key].append(ms)
-            base = statistics.median(times[("reference", "fp32")])
-            for (impl, precision), values in times.items():
-                median = statistics.median(values)
-                rows.append({"mode": mode, "batch_size": batch_size, "impl": impl, "precision": precision,
-                             "device": device.type, "ms": median, "ms_all": values, "speedup": base / median})
+            rows.extend(_interleaved(impls, batch, mode, device, warmup, repeats))
+    return rows
+
+
+def _interleaved(impls: dict[tuple[str, str], Callable[[BatchLike, torch.Generator], Any]], batch: BatchLike,
+                 mode: str, device: torch.device, warmup: int, repeats: int) -> list[dict[str, Any]]:
+    times: dict[tuple[str, str], list[tuple[float, float]]] = {key: [] for key in impls}
+    g = torch.Generator().manual_seed(1)
+    for i in range(warmup + repeats):
+        for key, fn in impls.items():  # interleaved: every repeat times each implementation
+            measured = _time_once(fn, batch, g, device)
+            if i >= warmup:
+                times[key].append(measured)
+    base = statistics.median(w for w, _ in times[("reference", "fp32")])
+    base_cpu = statistics.median(c for _, c in times[("reference", "fp32")])
+    rows = []
+    for (impl, precision), values in times.items():
+        wall = statistics.median(w for w, _ in values)
+        cpu = statistics.median(c for _, c in values)
+        rows.append({"mode": mode, "batch_size": batch.obs.shape[0], "impl": impl, "precision": precision,
+                     "device": device.type, "ms": wall, "cpu_ms": cpu, "ms_all": [w for w, _ in values],
+                     "speedup": base / wall, "cpu_speedup": base_cpu / cpu})
     return rows
 
 
 def _table(rows: list[dict[str, Any]]) -> str:
-    lines = [f"{'mode':7} {'batch':>5} {'impl':10} {'prec':5} {'ms (median)':>12} {'speedup':>8}"]
+    lines = [f"{'mode':7} {'batch':>5} {'impl':10} {'prec':5} {'wall ms':>9} {'speedup':>8} {'cpu ms':>9} "
+             f"{'speedup':>8}"]
     for r in rows:
         lines.append(f"{r['mode']:7} {r['batch_size']:>5} {r['impl']:10} {r['precision']:5} "
-                     f"{r['ms']:>12.1f} {r['speedup']:>7.2f}x")
+                     f"{r['ms']:>9.1f} {r['speedup']:>7.2f}x {r['cpu_ms']:>9.1f} {r['cpu_speedup']:>7.2f}x")
     return "\n".join(lines)
 
 
@@ -114,9 +127,14 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--modes", nargs="+", default=["pixels", "states"])
+    parser.add_argument("--batch-sizes", nargs="+", type=int, default=[256, 64])
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "update_speed.json"))
     args = parser.parse_args()
-    rows = measure_updates(modes=args.modes, repeats=args.repeats, device=args.device)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    rows = measure_updates(modes=args.modes, batch_sizes=args.batch_sizes, repeats=args.repeats,
+                           device=args.device)
     print(_table(rows))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

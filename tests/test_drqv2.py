@@ -11,8 +11,8 @@ import torch
 import torch.nn.functional as F
 
 from agents.augment import RandomShift, random_shifts, shift_crop
-from agents.drqv2 import DrQV2Agent
-from agents.nets import Actor, Critic, Encoder, truncated_normal_sample
+from agents.drqv2 import DrQV2Agent, resolve_device
+from agents.nets import Actor, Critic, Encoder, chw_columns, truncated_normal_sample
 from agents.records import TraceRecord
 from bench.reference_drqv2 import GridSampleShift, PlainDrQV2
 from tests.agent_helpers import ACTION_DIM, PIXEL_SHAPE, clone_gen, gen, make_agent, make_batch, tiny_config
@@ -122,17 +122,33 @@ def test_truncated_normal_clips_noise_and_clamps_with_straight_through_gradient(
                           torch.tensor([[0.5, 0.4]]))
 
 
+def _reference_order(agent: DrQV2Agent, module: torch.nn.Module) -> list[torch.Tensor]:
+    """Parameters with trunk columns back in drqv2's (C, H, W) order (ours are (H, W, C) for pixels)."""
+    out = []
+    for name, p in module.named_parameters():
+        if agent.pixels and name == "trunk.0.weight":
+            p = chw_columns(p.detach(), agent.nets.encoder.out_shape)
+        out.append(p.detach())
+    return out
+
+
 @pytest.mark.parametrize("mode", ["states", "pixels"])
 def test_update_matches_the_plain_reference_layout(mode: str) -> None:
-    """Same init and same draws: our update equals drqv2's structure (fused Adam, crop vs grid_sample)."""
+    """Same init and same draws: our update equals drqv2's structure (fused Adam, crop vs grid_sample,
+    normalisation folded into conv1, (H, W, C) flattening)."""
     shape = PIXEL_SHAPE if mode == "pixels" else (5,)
     config = tiny_config(encoder_channels=32)
     agent = DrQV2Agent(config, shape, ACTION_DIM, obs_mode=mode, init_generator=gen(0),
                        device=torch.device("cpu"))
     plain = PlainDrQV2(shape, ACTION_DIM, mode == "pixels", gen(0), feature_dim=8, hidden_dim=32)
-    for ours, ref in [(agent.nets.encoder, plain.encoder), (agent.nets.critic, plain.critic)]:
-        for p, q in zip(ours.parameters(), ref.parameters(), strict=True):
+    for ours, ref in [(agent.nets.encoder, plain.encoder), (agent.nets.critic, plain.critic),
+                      (agent.nets.actor, plain.actor)]:
+        for p, q in zip(_reference_order(agent, ours), ref.parameters(), strict=True):
             assert torch.equal(p, q)
+    with torch.no_grad():
+        obs = make_batch(mode).obs
+        assert torch.allclose(agent.nets.critic.trunk(agent.nets.encoder(obs)),
+                              plain.critic.trunk(plain.encoder(obs.float())), atol=1e-5)
     step = 300_000
     for i in range(3):
         batch = make_batch(mode, seed=i)
@@ -140,8 +156,9 @@ def test_update_matches_the_plain_reference_layout(mode: str) -> None:
         r = plain.update(*batch, gen(10 + i), std=config.stddev_schedule(step))
         assert m["critic_loss"] == pytest.approx(r["critic_loss"], rel=1e-4)
         assert m["actor_loss"] == pytest.approx(r["actor_loss"], rel=1e-4, abs=1e-6)
-    for ours, ref in [(agent.nets.actor, plain.actor), (agent.nets.critic_target, plain.critic_target)]:
-        for p, q in zip(ours.parameters(), ref.parameters(), strict=True):
+    for ours, ref in [(agent.nets.actor, plain.actor), (agent.nets.critic_target, plain.critic_target),
+                      (agent.nets.encoder, plain.encoder)]:
+        for p, q in zip(_reference_order(agent, ours), ref.parameters(), strict=True):
             assert torch.allclose(p, q, atol=1e-5)
 
 
@@ -240,3 +257,20 @@ def test_encoder_state_is_a_copy() -> None:
     state = agent.encoder_state()
     state["net.0.weight"].zero_()
     assert agent.nets.encoder.net[0].weight.abs().sum() > 0
+
+
+def test_state_dict_loads_with_weights_only(tmp_path) -> None:  # noqa: ANN001
+    agent = make_agent("states", ssl_steps=5, normalization="spectral")
+    agent.update(make_batch(), 1, gen(), trace=False)
+    path = tmp_path / "agent.pt"
+    torch.save(agent.state_dict(), path)
+    restored = make_agent("states", init_seed=3, ssl_steps=5, normalization="spectral")
+    restored.load_state_dict(torch.load(path, weights_only=True))
+    assert all(torch.equal(x, y) for x, y in zip(_params(agent), _params(restored), strict=True))
+    assert restored.num_updates == 1
+
+
+def test_resolve_device() -> None:
+    assert resolve_device(tiny_config(device="cpu")) == torch.device("cpu")
+    expected = "cuda" if torch.cuda.is_available() else "cpu"
+    assert resolve_device(tiny_config(device="auto")).type == expected
