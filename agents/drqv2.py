@@ -132,7 +132,7 @@ def _reduce(q1: Tensor, q2: Tensor, how: QReduce) -> Tensor:
 def _grad_norm(params: list[nn.Parameter]) -> Tensor:
     grads = [p.grad for p in params if p.grad is not None]
     if not grads:
-        return torch.zeros(())
+        return torch.zeros(())  # no gradient reached this group
     return torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads]))
 
 
@@ -189,7 +189,7 @@ class DrQV2Agent:
     def _clip(self, params: list[nn.Parameter], trace: bool) -> tuple[Tensor, Tensor]:
         """Clip one parameter group's gradient norm; (norm before, norm after) when traced."""
         max_norm = self.config.grad_clip_norm
-        nan = torch.tensor(math.nan)
+        nan = torch.tensor(math.nan, device=self.device)
         if max_norm is None:
             norm = _grad_norm(params) if trace else nan
             return norm, norm
@@ -242,7 +242,7 @@ class DrQV2Agent:
         if not trace:
             metrics = {k: metrics[k] for k in ("critic_loss", "actor_loss")}
         keys = list(metrics)
-        values = torch.stack([metrics[k].float().cpu() for k in keys]).tolist()  # one sync
+        values = torch.stack([metrics[k].float().to(self.device) for k in keys]).tolist()  # one sync
         out = dict(zip(keys, values, strict=True))
         if trace:
             out["lr"] = lr
@@ -292,7 +292,7 @@ class DrQV2Agent:
                 critic_grad_norm=critic_norm, encoder_grad_norm=encoder_norm, q_change=change.mean(),
                 nonzero_q_target_frac=(target_q != 0).float().mean(),
                 nonzero_reward_frac=(reward != 0).float().mean(),
-                ssl_loss=ssl.detach() if ssl is not None else torch.tensor(math.nan),
+                ssl_loss=ssl.detach() if ssl is not None else torch.tensor(math.nan, device=self.device),
             )
         return metrics
 

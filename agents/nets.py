@@ -87,7 +87,9 @@ class Encoder(nn.Module):
         conv1 = self.net[0]
         weight = conv1.weight / 255.0
         bias = conv1.bias - 0.5 * conv1.weight.sum(dim=(1, 2, 3))
-        h = self.net[1:](F.conv2d(obs.float(), weight, bias, stride=conv1.stride))
+        # uint8 -> the autocast dtype directly (0..255 is exact in bf16), else float32
+        dtype = torch.get_autocast_dtype(obs.device.type) if torch.is_autocast_enabled(obs.device.type) else None
+        h = self.net[1:](F.conv2d(obs.to(dtype or torch.float32), weight, bias, stride=conv1.stride))
         return h.permute(0, 2, 3, 1).reshape(h.shape[0], -1)
 
 
