@@ -42,6 +42,7 @@ from agents.nets import (
     SSLHead,
     byol_loss,
     finish_head,
+    hwc_columns,
     init_weights,
     parameter_norm,
     truncated_normal_sample,
@@ -105,6 +106,9 @@ def build_networks(config: AgentConfig, obs_shape: tuple[int, ...], action_dim: 
         ssl_head = SSLHead(config.feature_dim, config.ssl_head_dim) if ssl_active(config, step=0) else None
     for module in (encoder, actor, critic):
         init_weights(module, generator)
+    if pixels:
+        for trunk in (actor.trunk[0], critic.trunk[0]):
+            hwc_columns(trunk, encoder.out_shape)  # the encoder flattens channels-last maps as (H, W, C)
     finish_head(actor.policy, actor_pen, config.final_layer_scale, generator)
     for head in (critic.Q1, critic.Q2):
         finish_head(head, critic_pen, config.final_layer_scale, generator)
@@ -128,7 +132,7 @@ def _reduce(q1: Tensor, q2: Tensor, how: QReduce) -> Tensor:
 def _grad_norm(params: list[nn.Parameter]) -> Tensor:
     grads = [p.grad for p in params if p.grad is not None]
     if not grads:
-        return torch.zeros(())
+        return torch.zeros(())  # no gradient reached this group
     return torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads]))
 
 
@@ -185,7 +189,7 @@ class DrQV2Agent:
     def _clip(self, params: list[nn.Parameter], trace: bool) -> tuple[Tensor, Tensor]:
         """Clip one parameter group's gradient norm; (norm before, norm after) when traced."""
         max_norm = self.config.grad_clip_norm
-        nan = torch.tensor(math.nan)
+        nan = torch.tensor(math.nan, device=self.device)
         if max_norm is None:
             norm = _grad_norm(params) if trace else nan
             return norm, norm
@@ -238,7 +242,7 @@ class DrQV2Agent:
         if not trace:
             metrics = {k: metrics[k] for k in ("critic_loss", "actor_loss")}
         keys = list(metrics)
-        values = torch.stack([metrics[k].float().cpu() for k in keys]).tolist()  # one sync
+        values = torch.stack([metrics[k].float().to(self.device) for k in keys]).tolist()  # one sync
         out = dict(zip(keys, values, strict=True))
         if trace:
             out["lr"] = lr
@@ -288,7 +292,7 @@ class DrQV2Agent:
                 critic_grad_norm=critic_norm, encoder_grad_norm=encoder_norm, q_change=change.mean(),
                 nonzero_q_target_frac=(target_q != 0).float().mean(),
                 nonzero_reward_frac=(reward != 0).float().mean(),
-                ssl_loss=ssl.detach() if ssl is not None else torch.tensor(math.nan),
+                ssl_loss=ssl.detach() if ssl is not None else torch.tensor(math.nan, device=self.device),
             )
         return metrics
 
