@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import numpy as np
@@ -23,6 +24,15 @@ from agents.records import (
 
 TINY_AGENT = dict(num_seed_frames=400, num_expl_steps=200, batch_size=16, hidden_dim=32, feature_dim=16,
                   encoder_channels=8, replay_capacity=10_000, ssl_head_dim=16, device="cpu")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """Tiny networks run fastest on one thread (and the machine's cores are shared); restored after."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 def tiny(task: str = "cartpole_balance", obs: str = "states", frames: int = 800, episode_frames: int = 200,
@@ -48,6 +58,8 @@ def comparable(record: Any) -> Any:
         return ("summary", record.frame, record.outcome)
     if isinstance(record, CheckpointRecord):
         return ("checkpoint", record.frame, record.resumable, _tensor_bytes(record.payload["agent"]))
+    if isinstance(record, TraceRecord):  # NaN (ssl_loss when off) != NaN: compare the bits
+        return ("trace", *(np.float64(v).tobytes() for v in dataclasses.astuple(record)))
     return record
 
 
@@ -61,44 +73,59 @@ def _tensor_bytes(value: Any) -> Any:
     return value
 
 
+BASELINE = dict(trace_every_updates=25, checkpoint_frames=(0,), resumable_every_frames=600)
+
+
+@functools.lru_cache(maxsize=None)
+def baseline_run(config: RunConfig) -> tuple[tuple[Any, ...], RunSummary]:
+    """Runs shared by several tests (the machine is small): tiny(eval_every=600) with BASELINE's kwargs."""
+    records, summary = run(config, **BASELINE)
+    return tuple(records), summary
+
+
 def test_tiny_states_run_reports_the_expected_records() -> None:
-    # 800 frames = 400 agent steps = 4 episodes of 200 frames; evals at frames 0 and 400; updates at
-    # even steps from step 200 (frame 400): 100 updates, traced every 25 -> updates 0, 25, 50, 75.
-    records, summary = run(tiny(), trace_every_updates=25)
+    # 800 frames = 400 agent steps = 4 episodes of 200 frames; evals at frames 0 and 600; updates at
+    # even steps from step 200 (frame 400): 100 updates, traced every 25 -> updates 0, 25, 50, 75;
+    # a resumable checkpoint at the episode boundary of frame 600, the final one at 800.
+    records, summary = baseline_run(tiny(eval_every=600))
     kinds = [(type(r).__name__, r.frame) for r in records]
-    assert [k for k in kinds if k[0] == "EpisodeRecord"] == [("EpisodeRecord", f) for f in (200, 400, 600, 800)]
-    assert [k for k in kinds if k[0] == "EvalRecord"] == [("EvalRecord", 0), ("EvalRecord", 400)]
+    assert kinds == [
+        ("CheckpointRecord", 0), ("EvalRecord", 0), ("EpisodeRecord", 200), ("EpisodeRecord", 400),
+        ("TraceRecord", 400), ("TraceRecord", 500), ("EpisodeRecord", 600), ("CheckpointRecord", 600),
+        ("EvalRecord", 600), ("TraceRecord", 600), ("TraceRecord", 700), ("EpisodeRecord", 800),
+        ("CheckpointRecord", 800), ("RunSummary", 800),
+    ]
     traces = [r for r in records if isinstance(r, TraceRecord)]
-    assert [(t.update, t.step, t.frame) for t in traces] == [(0, 200, 400), (25, 250, 500), (50, 300, 600), (75, 350, 700)]
-    assert all(np.isfinite(t.critic_loss) and np.isfinite(t.actor_grad_norm) and 0 <= t.mean_abs_action <= 1 for t in traces)
-    assert kinds[:4] == [("EvalRecord", 0), ("EpisodeRecord", 200), ("EpisodeRecord", 400), ("EvalRecord", 400)]
+    assert [(t.update, t.step) for t in traces] == [(0, 200), (25, 250), (50, 300), (75, 350)]
+    assert all(np.isfinite(t.critic_loss) and t.actor_grad_norm > 0 and 0 <= t.mean_abs_action <= 1 for t in traces)
     episodes = [r for r in records if isinstance(r, EpisodeRecord)]
     assert [(e.episode, e.step, e.length) for e in episodes] == [(0, 100, 200), (1, 200, 200), (2, 300, 200), (3, 400, 200)]
     assert all(len(r.episode_returns) == 2 for r in records if isinstance(r, EvalRecord))
-    final = [r for r in records if isinstance(r, CheckpointRecord)]
-    assert [(c.frame, c.resumable) for c in final] == [(800, False)] and final[0].payload["step"] == 400
+    checkpoints = [r for r in records if isinstance(r, CheckpointRecord)]
+    assert [(c.frame, c.resumable, c.payload["step"]) for c in checkpoints] == [(0, False, 0), (600, True, 300), (800, False, 400)]
     assert records[-1] == summary and summary.outcome == "done" and summary.frame == 800
     assert summary.wall_seconds > 0 and summary.frames_per_second > 0
 
 
 def test_tiny_pixel_run_reports_the_expected_records() -> None:
-    # 300 frames at 100-frame episodes: 3 episodes; evals at 0 and 200; updates from step 50 to 148: 50.
-    config = tiny(obs="pixels", frames=300, episode_frames=100, image_size=32, eval_every=200, eval_episodes=1,
+    # 200 frames at 100-frame episodes: 2 episodes; one eval at 0; updates at even steps 50..98: 25.
+    config = tiny(obs="pixels", frames=200, episode_frames=100, image_size=32, eval_every=200, eval_episodes=1,
                   num_seed_frames=100, num_expl_steps=50, batch_size=8)
+    config = dataclasses.replace(config, env=dataclasses.replace(config.env, fast_render=True))
     records, summary = run(config, trace_every_updates=10)
-    assert [r.frame for r in records if isinstance(r, EpisodeRecord)] == [100, 200, 300]
-    assert [r.frame for r in records if isinstance(r, EvalRecord)] == [0, 200]
-    assert [r.update for r in records if isinstance(r, TraceRecord)] == [0, 10, 20, 30, 40]
-    assert summary.outcome == "done" and summary.frame == 300
+    assert [r.frame for r in records if isinstance(r, EpisodeRecord)] == [100, 200]
+    assert [r.frame for r in records if isinstance(r, EvalRecord)] == [0]
+    assert [r.update for r in records if isinstance(r, TraceRecord)] == [0, 10, 20]
+    assert summary.outcome == "done" and summary.frame == 200
     payload = next(r.payload for r in records if isinstance(r, CheckpointRecord))
     assert payload["obs_shape"] == [9, 32, 32]
 
 
 def test_same_streams_give_identical_records_and_seed_changes_only_the_rest() -> None:
-    a, _ = run(tiny(seed=1), trace_every_updates=20, checkpoint_frames=(0,))
-    b, _ = run(tiny(seed=1), trace_every_updates=20, checkpoint_frames=(0,))
+    a, _ = baseline_run(tiny(eval_every=600))
+    b, _ = run(tiny(eval_every=600), **BASELINE)
     assert [comparable(r) for r in a] == [comparable(r) for r in b]
-    c, _ = run(tiny(seed=2, init_seed=1, data_seed=1), trace_every_updates=20, checkpoint_frames=(0,))
+    c, _ = run(tiny(eval_every=600, seed=1, init_seed=0, data_seed=0), **BASELINE)
     # same init_seed and data_seed: initial weights and the seed-frame experience (frames < 400) agree
     assert isinstance(a[0], CheckpointRecord) and a[0].frame == 0
     assert comparable(a[0]) == comparable(c[0])  # the frame-0 checkpoint: same initial weights
@@ -106,39 +133,39 @@ def test_same_streams_give_identical_records_and_seed_changes_only_the_rest() ->
     assert episodes(a)[:2] == episodes(c)[:2]
     assert episodes(a)[2:] != episodes(c)[2:]  # after the seed phase everything comes from `seed`
     assert [r for r in a if isinstance(r, EvalRecord)] != [r for r in c if isinstance(r, EvalRecord)]
-    d, _ = run(tiny(seed=1, init_seed=5), trace_every_updates=20, checkpoint_frames=(0,))
+    d, _ = run(tiny(eval_every=600, frames=400, init_seed=5), **BASELINE)
     assert comparable(a[0]) != comparable(d[0]) and episodes(a)[:2] == episodes(d)[:2]
 
 
 def test_resume_from_a_checkpoint_continues_bit_for_bit(tmp_path) -> None:
-    config = tiny(frames=1200, eval_every=400)
-    straight, _ = run(config, trace_every_updates=15, resumable_every_frames=600)
-    resumable = [r for r in straight if isinstance(r, CheckpointRecord) and r.resumable]
-    assert [r.frame for r in resumable] == [600]  # at an episode boundary; none at the end
-    checkpoint.save(tmp_path / "resume.pt", resumable[0].payload)
+    config = tiny(eval_every=600)
+    straight, _ = baseline_run(config)
+    (resumable,) = [r for r in straight if isinstance(r, CheckpointRecord) and r.resumable]
+    checkpoint.save(tmp_path / "resume.pt", resumable.payload)
     payload = checkpoint.load(tmp_path / "resume.pt")  # weights_only=True
-    resumed, summary = run(config, trace_every_updates=15, resumable_every_frames=600, resume_from=payload)
-    after = straight[straight.index(resumable[0]) + 1:]
+    resumed, summary = run(config, **BASELINE, resume_from=payload)
+    after = straight[straight.index(resumable) + 1:]
     assert [comparable(r) for r in resumed] == [comparable(r) for r in after]
-    assert any(isinstance(r, TraceRecord) for r in resumed) and summary.frame == 1200
+    assert [type(r).__name__ for r in resumed][:2] == ["EvalRecord", "TraceRecord"] and summary.frame == 800
 
 
 def test_resume_refuses_a_checkpoint_of_another_config(tmp_path) -> None:
-    records, _ = run(tiny(frames=800), resumable_every_frames=400)
+    records, _ = baseline_run(tiny(eval_every=600))
     payload = next(r.payload for r in records if isinstance(r, CheckpointRecord) and r.resumable)
     with pytest.raises(ValueError, match="different config"):
-        train(tiny(frames=800, seed=9), lambda r: None, resume_from=payload)
+        train(tiny(eval_every=600, seed=9), lambda r: None, resume_from=payload)
 
 
 def test_nz_blocks_updates_until_the_first_nonzero_reward() -> None:
-    waiting, _ = run(tiny(task="cartpole_swingup_sparse", wait_for_nonzero_reward=True), trace_every_updates=1)
-    eager, _ = run(tiny(task="cartpole_swingup_sparse"), trace_every_updates=1)
+    waiting, _ = run(tiny(task="cartpole_swingup_sparse", frames=600, wait_for_nonzero_reward=True),
+                     trace_every_updates=1)
+    eager, _ = run(tiny(task="cartpole_swingup_sparse", frames=600), trace_every_updates=1)
     assert all(r.reward == 0 for r in waiting if isinstance(r, EpisodeRecord))  # random swinging never scores
     assert not [r for r in waiting if isinstance(r, TraceRecord)]
-    assert len([r for r in eager if isinstance(r, TraceRecord)]) == 100
+    assert len([r for r in eager if isinstance(r, TraceRecord)]) == 50  # even steps 200..298
     # a dense task pays from the first step, so nz changes nothing there
-    dense_nz, _ = run(tiny(wait_for_nonzero_reward=True), trace_every_updates=10)
-    dense, _ = run(tiny(), trace_every_updates=10)
+    dense_nz, _ = run(tiny(eval_every=600, wait_for_nonzero_reward=True), **BASELINE)
+    dense, _ = baseline_run(tiny(eval_every=600))
     assert [comparable(r) for r in dense_nz] == [comparable(r) for r in dense]
 
 
@@ -164,9 +191,9 @@ def test_a_non_finite_loss_ends_the_run_as_diverged() -> None:
 
 
 def test_evaluate_policy_replaces_actions_with_probability_p(tmp_path) -> None:
-    first, _ = run(tiny(frames=400), checkpoint_frames=(0,))
+    first, _ = baseline_run(tiny(eval_every=600))
     saved = {r.frame: r.payload for r in first if isinstance(r, CheckpointRecord)}
-    checkpoint.save(tmp_path / "final.pt", saved[400])
+    checkpoint.save(tmp_path / "final.pt", saved[800])
     final = checkpoint.load(tmp_path / "final.pt")
     outcomes = {}
     for name, payload in (("init", saved[0]), ("final", final)):
