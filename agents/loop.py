@@ -196,7 +196,8 @@ class _Run:
             "version": PAYLOAD_VERSION, "frame": self.frame, "step": self.counters.step,
             "config": self.config.to_dict(), "config_hash": config_hash(self.config),
             "obs_shape": list(self.train_env.obs_shape), "action_dim": self.train_env.action_dim,
-            "agent": _clone(self.agent.state_dict()), "resumable": resumable,
+            "agent": _clone(self.agent.state_dict()), "encoder": _clone(self.agent.encoder_state()),
+            "resumable": resumable,
         }
         if resumable:
             payload.update(

@@ -14,6 +14,7 @@ Nothing here touches global RNG state; `set_deterministic` is the one place for 
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import Any
 
@@ -84,8 +85,15 @@ def env_seeds(seeds: SeedStreams) -> EnvSeeds:
 
 
 def set_deterministic(enabled: bool = True) -> None:
-    """Torch's determinism switches, in one place; the loop calls it, importing never does."""
-    torch.use_deterministic_algorithms(enabled, warn_only=False)
+    """Torch's determinism switches, in one place; the loop calls it, importing never does.
+
+    On CUDA, cuBLAS needs CUBLAS_WORKSPACE_CONFIG before its first use; ops without a deterministic
+    kernel warn rather than fail, so a GPU run is not refused for lack of one.
+    """
+    if enabled:
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+    if torch.are_deterministic_algorithms_enabled() != enabled:  # the first call imports torch._inductor
+        torch.use_deterministic_algorithms(enabled, warn_only=True)
     torch.backends.cudnn.deterministic = enabled
     torch.backends.cudnn.benchmark = not enabled
 

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from agents import checkpoint
-from agents.config import AgentConfig, Budget, EnvConfig, LinearSchedule, RunConfig, SeedStreams
+from agents.config import AgentConfig, ConfigError, Budget, EnvConfig, LinearSchedule, RunConfig, SeedStreams
 from agents.loop import evaluate_policy, train
 from agents.records import (
     CheckpointRecord,
@@ -169,6 +169,17 @@ def test_nz_blocks_updates_until_the_first_nonzero_reward() -> None:
     assert [comparable(r) for r in dense_nz] == [comparable(r) for r in dense]
 
 
+def test_pretrained_encoder_is_copied_into_the_new_run() -> None:
+    source, _ = baseline_run(tiny(eval_every=600))
+    encoder = next(r.payload["encoder"] for r in source if isinstance(r, CheckpointRecord) and r.frame == 800)
+    config = tiny(frames=400, seed=4, encoder_init="pretrained")
+    records, _ = run(config, checkpoint_frames=(0,), pretrained_encoder=encoder)
+    start = next(r.payload["encoder"] for r in records if isinstance(r, CheckpointRecord) and r.frame == 0)
+    assert start.keys() == encoder.keys() and all(torch.equal(start[k], encoder[k]) for k in encoder)
+    with pytest.raises(ConfigError, match="encoder_init"):
+        train(tiny(frames=400), lambda r: None, pretrained_encoder=encoder)
+
+
 def test_callback_can_stop_the_run() -> None:
     records: list[Any] = []
 
@@ -222,3 +233,20 @@ def test_a_short_states_run_clearly_beats_a_random_policy() -> None:
         evaluate_policy(final, dataclasses.replace(config, kind="evaluate", random_action_prob=p), evaluations.append)
         returns[p] = float(np.mean(evaluations[0].episode_returns))
     assert returns[0.0] > 2 * returns[1.0] and returns[0.0] > 500, returns
+
+
+def test_seed_streams_are_distinct_and_generator_states_survive_a_checkpoint_file(tmp_path) -> None:
+    from agents.seeding import env_seeds, make_generators
+
+    seeds = SeedStreams(seed=3)  # init_seed and data_seed default to 3 too: the generators still differ
+    gens = make_generators(seeds, torch.device("cpu"))
+    draws = [torch.rand(4, generator=g) for g in (gens.init, gens.data, gens.run)]
+    assert not torch.equal(draws[0], draws[1]) and not torch.equal(draws[1], draws[2])
+    streams = env_seeds(seeds)
+    assert len({streams.train_seed_phase, streams.train, streams.eval}) == 3
+    checkpoint.save(tmp_path / "g.pt", {"generators": gens.state()})
+    expected = [torch.rand(3, generator=gens.run), gens.sample.integers(0, 10**9, 5)]
+    restored = make_generators(SeedStreams(seed=99), torch.device("cpu"))
+    restored.load_state(checkpoint.load(tmp_path / "g.pt")["generators"])
+    assert torch.equal(torch.rand(3, generator=restored.run), expected[0])
+    assert np.array_equal(restored.sample.integers(0, 10**9, 5), expected[1])
