@@ -241,3 +241,34 @@ def test_bad_calls_say_what_was_expected(memory_store: Store) -> None:
         memory_store.checkpoint_path(claim.run_id, "last")
     with pytest.raises(StoreError, match="attempt 99 does not exist"):
         memory_store.write_records(99, [])
+
+
+def _die_mid_batch(url: str, attempt_id: int) -> None:
+    """Write half a batch inside the store's transaction, then die without committing."""
+    import os
+
+    from varstudy.store.attempts import insert_ignoring_duplicates
+    from varstudy.store.records import episode_rows
+    from varstudy.store.session import session_scope
+
+    store = Store.open(url)
+    with session_scope(store.engine, write=True) as session:
+        rows = episode_rows(attempt_id, session.execute(text("SELECT run_id FROM attempts")).scalar_one(),
+                            [EpisodeRecord(1000, 500, 0, 1.0, 1000)])
+        insert_ignoring_duplicates(session, "episodes", rows)
+        os._exit(0)
+
+
+def test_a_batch_lands_whole_or_not_at_all(store: Store, store_url: str) -> None:
+    store.submit("s", "", [tiny_run(0)])
+    [claim] = store.claim("a", 60)
+    bad = TraceRecord(4000, 2000, 0, **{name: 1.0 for name in TRACE_METRICS} | {"mean_q": "not a number"})  # type: ignore[arg-type]
+    with pytest.raises(ValueError):
+        store.write_records(claim.attempt_id, [EpisodeRecord(1000, 500, 0, 1.0, 1000), EvalRecord(0, 0, (1.0,)), bad])
+    process = multiprocessing.get_context("fork").Process(target=_die_mid_batch, args=(store_url, claim.attempt_id))
+    process.start()
+    process.join(60)
+    assert process.exitcode == 0
+    assert sql(store, "SELECT (SELECT count(*) FROM episodes), (SELECT count(*) FROM eval_episodes)") == [(0, 0)]
+    store.write_records(claim.attempt_id, [EpisodeRecord(1000, 500, 0, 1.0, 1000)])  # the store still works
+    assert sql(store, "SELECT count(*) FROM episodes") == [(1,)]

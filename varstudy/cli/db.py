@@ -46,7 +46,8 @@ class _PairsCommand(TyperCommand):
         super().__init__(*args, **kwargs)
         for param in self.params:
             if param.name == "param":
-                param.type, param.nargs = click.Tuple([click.STRING, click.STRING]), 2
+                setattr(param, "type", click.Tuple([click.STRING, click.STRING]))  # noqa: B010
+                param.nargs = 2
 
 
 @app.command("sql", cls=_PairsCommand)

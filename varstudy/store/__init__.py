@@ -139,14 +139,14 @@ class Store:
         with session_scope(self.engine) as session:
             return loaders.load_runs(session, study)
 
-    def load_evals(self, study: str) -> pd.DataFrame:
+    def load_evals(self, study: str, *, last_only: bool = False) -> pd.DataFrame:
         with session_scope(self.engine) as session:
-            return loaders.load_evals(session, study)
+            return loaders.load_evals(session, study, last_only)
 
     def load_episodes(self, study: str) -> pd.DataFrame:
         with session_scope(self.engine) as session:
             return loaders.load_episodes(session, study)
 
-    def load_traces(self, study: str) -> pd.DataFrame:
+    def load_traces(self, study: str, metrics: Sequence[str] | None = None) -> pd.DataFrame:
         with session_scope(self.engine) as session:
-            return loaders.load_traces(session, study)
+            return loaders.load_traces(session, study, metrics)

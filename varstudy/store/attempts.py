@@ -8,11 +8,12 @@ run may write; a lost attempt's late batches are refused.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import Any
+import functools
+from collections.abc import Callable, Sequence
+from typing import Any, cast
 
 from sqlalchemy import Table, func, insert, literal, select, update
-from sqlalchemy.dialects import postgresql, sqlite
+from sqlalchemy.engine import Dialect
 from sqlalchemy.orm import Session
 
 from agents.records import (
@@ -27,56 +28,77 @@ from agents.records import (
 from varstudy.store.clock import db_now
 from varstudy.store.errors import StoreError
 from varstudy.store.models import Attempt, Checkpoint, Episode, EvalEpisode, Run, Trace
-from varstudy.store.records import episode_rows, eval_rows, trace_rows
+from varstudy.store.records import ROW_COLUMNS, Row, episode_rows, eval_rows, trace_rows
 
 RECORD_TABLES: tuple[Table, ...] = (Episode.__table__, EvalEpisode.__table__, Trace.__table__)  # type: ignore[assignment]
 
 
-def insert_ignoring_duplicates(session: Session, table: Table) -> Any:
-    """INSERT that skips rows whose key exists: a re-sent batch is a no-op, on either backend."""
-    dialect = session.get_bind().dialect.name
-    module = postgresql if dialect == "postgresql" else sqlite
-    return module.insert(table).on_conflict_do_nothing()
+def insert_ignoring_duplicates(session: Session, table: str, rows: Sequence[Row]) -> None:
+    """Bulk INSERT of row tuples (ROW_COLUMNS order) that skips rows whose key exists, on either backend.
+
+    A re-sent batch is a no-op. This is the hot path (millions of rows per study), so it hands
+    the driver one executemany of plain tuples instead of letting the ORM build a dict per row.
+    """
+    connection = session.connection()
+    connection.exec_driver_sql(_insert_sql(connection.dialect, table), list(rows))
 
 
-def running_attempt(session: Session, attempt_id: int) -> Attempt:
-    attempt = session.get(Attempt, attempt_id)
-    if attempt is None:
+@functools.cache
+def _insert_sql(dialect: Dialect, table: str) -> str:
+    quote = dialect.identifier_preparer.quote
+    columns = ", ".join(quote(c) for c in ROW_COLUMNS[table])
+    if dialect.name == "sqlite":
+        return f"INSERT OR IGNORE INTO {table} ({columns}) VALUES ({', '.join('?' * len(ROW_COLUMNS[table]))})"
+    marks = ", ".join(["%s"] * len(ROW_COLUMNS[table]))
+    return f"INSERT INTO {table} ({columns}) VALUES ({marks}) ON CONFLICT DO NOTHING"
+
+
+def running_attempt(session: Session, attempt_id: int) -> tuple[str, str]:
+    """(run_id, owner) of a running attempt; a missing or ended attempt is refused."""
+    row = session.connection().execute(select(Attempt.run_id, Attempt.outcome, Attempt.owner)
+                                       .where(Attempt.id == attempt_id)).first()
+    if row is None:
         raise StoreError(f"attempt {attempt_id} does not exist")
-    if attempt.outcome != "running":
-        raise StoreError(f"attempt {attempt_id} of run {attempt.run_id} ended as {attempt.outcome!r}; "
+    if row.outcome != "running":
+        raise StoreError(f"attempt {attempt_id} of run {row.run_id} ended as {row.outcome!r}; "
                          "its records are refused (the run was reclaimed or finished)")
-    return attempt
+    return row.run_id, row.owner
+
+
+_BUILDERS: dict[type, tuple[str, Callable[..., list[Row]]]] = {
+    EpisodeRecord: ("episodes", episode_rows), EvalRecord: ("eval_episodes", eval_rows),
+    TraceRecord: ("traces", trace_rows),
+}
 
 
 def write_records(session: Session, attempt_id: int, records: Sequence[Record]) -> None:
-    """Write one batch of the loop's records for a running attempt."""
-    attempt = running_attempt(session, attempt_id)
-    by_type: dict[type, list[Any]] = {EpisodeRecord: [], EvalRecord: [], TraceRecord: []}
-    last_frame = 0
+    """Write one batch of the loop's records for a running attempt (Core statements: this is the hot path)."""
+    run_id, _ = running_attempt(session, attempt_id)
+    buckets: dict[type, list[Any]] = {kind: [] for kind in _BUILDERS}
+    frames = [0]
     for record in records:
-        if isinstance(record, CheckpointRecord):
+        bucket = buckets.get(type(record))
+        if bucket is not None:
+            bucket.append(record)
+        elif isinstance(record, (Diverged, RunSummary)):
+            frames.append(record.frame)
+        elif isinstance(record, CheckpointRecord):
             raise StoreError("write_records: a CheckpointRecord holds a payload, not a row; "
                              "save it and call add_checkpoint(attempt_id, frame, path, resumable)")
-        if type(record) in by_type:
-            by_type[type(record)].append(record)
-        elif not isinstance(record, (Diverged, RunSummary)):
+        else:
             raise StoreError(f"write_records: unknown record type {type(record).__name__}")
-        last_frame = max(last_frame, record.frame)
-    run_id = attempt.run_id
-    for table, rows in ((Episode.__table__, episode_rows(attempt_id, run_id, by_type[EpisodeRecord])),
-                        (EvalEpisode.__table__, eval_rows(attempt_id, run_id, by_type[EvalRecord])),
-                        (Trace.__table__, trace_rows(attempt_id, run_id, by_type[TraceRecord]))):
-        if rows:
-            session.execute(insert_ignoring_duplicates(session, table), rows)  # type: ignore[arg-type]
-    if last_frame:
-        session.execute(update(Run).where(Run.run_id == run_id, Run.frames_done < last_frame)
-                        .values(frames_done=last_frame))
+    for kind, bucket in buckets.items():
+        if bucket:
+            table, builder = _BUILDERS[kind]
+            insert_ignoring_duplicates(session, table, builder(attempt_id, run_id, bucket))
+            frames.append(max(bucket[0].frame, bucket[-1].frame))  # records come in frame order
+    session.connection().execute(update(Run).where(Run.run_id == run_id, Run.frames_done < max(frames))
+                                 .values(frames_done=max(frames)))
 
 
 def add_checkpoint(session: Session, attempt_id: int, frame: int, path: str, resumable: bool) -> None:
-    attempt = running_attempt(session, attempt_id)
-    session.execute(insert(Checkpoint).values(attempt_id=attempt_id, run_id=attempt.run_id, frame=frame,
+    run_id, _ = running_attempt(session, attempt_id)
+    session.execute(insert(Checkpoint).values(attempt_id=attempt_id, run_id=run_id, frame=frame,
                                               path=path, resumable=resumable, created_at=db_now()))
 
 
@@ -105,16 +127,16 @@ def checkpoint_path(session: Session, run_id: str, checkpoint: str) -> str | Non
 
 def carry_over(session: Session, from_attempt: int, to_attempt: int, up_to_frame: int) -> dict[str, int]:
     """Copy a dead attempt's records and checkpoints with frame <= up_to_frame into a resumed attempt."""
-    source, target = session.get(Attempt, from_attempt), running_attempt(session, to_attempt)
-    if source is None or source.run_id != target.run_id:
-        raise StoreError(f"carry_over: attempt {from_attempt} is not an attempt of run {target.run_id}")
+    source, (run_id, _) = session.get(Attempt, from_attempt), running_attempt(session, to_attempt)
+    if source is None or source.run_id != run_id:
+        raise StoreError(f"carry_over: attempt {from_attempt} is not an attempt of run {run_id}")
     copied = {}
-    for table in (*RECORD_TABLES, Checkpoint.__table__):
+    for table in (*RECORD_TABLES, cast(Table, Checkpoint.__table__)):
         names = [c.name for c in table.columns if c.name not in ("attempt_id", "id")]  # type: ignore[union-attr]
         chosen = select(literal(to_attempt), *[table.c[n] for n in names]).where(  # type: ignore[union-attr]
             table.c.attempt_id == from_attempt, table.c.frame <= up_to_frame)  # type: ignore[union-attr]
         session.execute(insert(table).from_select(["attempt_id", *names], chosen))  # type: ignore[arg-type]
-        copied[table.name] = session.scalar(  # psycopg reports no rowcount for INSERT ... SELECT
-            select(func.count()).select_from(table).where(table.c.attempt_id == to_attempt))  # type: ignore[union-attr]
+        copied[table.name] = int(session.scalar(  # psycopg reports no rowcount for INSERT ... SELECT
+            select(func.count()).select_from(table).where(table.c.attempt_id == to_attempt)) or 0)
     session.execute(update(Attempt).where(Attempt.id == to_attempt).values(resumed_from_frame=up_to_frame))
     return copied

@@ -51,6 +51,7 @@ def read_curves(path: Path, method: str | None) -> pd.DataFrame:
     if missing:
         raise StoreError(f"{path}: missing column {missing[0]!r}; expected task, seed, frame and one of "
                          f"{', '.join(RETURN_COLUMNS)} (found {', '.join(map(str, frame.columns))})")
+    assert returns is not None
     if method is None and "method" not in frame.columns:
         raise StoreError(f"{path}: no method column; pass --method NAME")
     for column in ("seed", "frame", returns):

@@ -16,12 +16,14 @@ run_id then frame (then episode / update). Non-finite values come back as NaN / 
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Sequence
 
+import numpy as np
 import pandas as pd
-from sqlalchemy import Select, Table, func, select
+from sqlalchemy import Executable, Table, func, select
 from sqlalchemy.orm import Session
 
+from varstudy.store.errors import StoreError
 from varstudy.store.models import TRACE_METRICS, Episode, EvalEpisode, Run, StudyRun, Trace
 from varstudy.store.records import FLOAT_COLUMNS, restore_nonfinite
 
@@ -34,9 +36,9 @@ TRACE_COLUMNS = ("run_id", "method", "variant", "task", "seed", "frame", "step",
 _META = ("run_id", "method", "variant", "task", "seed", "init_seed", "data_seed")
 
 
-def _frame(session: Session, query: Select[Any]) -> pd.DataFrame:
-    result = session.execute(query)
-    return pd.DataFrame(result.fetchall(), columns=list(result.keys()))
+def _frame(session: Session, query: Executable) -> pd.DataFrame:
+    result = session.connection().execute(query)  # Core rows: the ORM's per-row loading is 5x slower
+    return pd.DataFrame.from_records(result.fetchall(), columns=list(result.keys()), coerce_float=False)
 
 
 def load_runs(session: Session, study: str | None) -> pd.DataFrame:
@@ -49,36 +51,55 @@ def load_runs(session: Session, study: str | None) -> pd.DataFrame:
 
 
 def _visible_meta(session: Session, study: str) -> pd.DataFrame:
-    """Run labels keyed by the visible attempt id, for the study's completed runs."""
+    """Run labels keyed by the visible attempt id, for the study's completed runs, sorted by run_id."""
     query = (select(Run.visible_attempt_id.label("attempt_id"), *[Run.__table__.c[n] for n in _META])
              .join(StudyRun, StudyRun.run_id == Run.run_id)
-             .where(StudyRun.study == study, Run.visible_attempt_id.is_not(None)))
+             .where(StudyRun.study == study, Run.visible_attempt_id.is_not(None)).order_by(Run.run_id))
     return _frame(session, query)
 
 
 def _load_records(session: Session, study: str, table: Table, columns: tuple[str, ...],
-                  order: tuple[str, ...]) -> pd.DataFrame:
+                  order: tuple[str, ...], last_only: bool = False) -> pd.DataFrame:
     meta = _visible_meta(session, study)
     own = [c for c in columns if c not in _META]
-    query = (select(table.c.attempt_id, *[table.c[c] for c in own], table.c.nonfinite)
-             .join(Run, Run.visible_attempt_id == table.c.attempt_id)
-             .join(StudyRun, StudyRun.run_id == Run.run_id).where(StudyRun.study == study))
-    rows = restore_nonfinite(_frame(session, query), FLOAT_COLUMNS[table.name])
-    frame = meta.merge(rows, on="attempt_id", how="inner", sort=False)
-    frame = frame.sort_values(["run_id", *order], kind="stable", ignore_index=True)
-    return frame.reindex(columns=list(columns))
+    visible = (select(Run.visible_attempt_id).join(StudyRun, StudyRun.run_id == Run.run_id)
+               .where(StudyRun.study == study))
+    if last_only:  # each run's last evaluation: one index lookup per run, then its rows by key
+        last = select(func.max(table.c.frame)).where(table.c.attempt_id == Run.visible_attempt_id).scalar_subquery()
+        lasts = visible.add_columns(last.label("frame")).subquery()
+        query = (select(table.c.attempt_id, *[table.c[c] for c in own], table.c.nonfinite)
+                 .join(lasts, (lasts.c.visible_attempt_id == table.c.attempt_id) & (lasts.c.frame == table.c.frame)))
+    else:
+        query = (select(table.c.attempt_id, *[table.c[c] for c in own], table.c.nonfinite)
+                 .where(table.c.attempt_id.in_(visible)))
+    floats = [c for c in FLOAT_COLUMNS[table.name] if c in own]
+    rows = restore_nonfinite(_frame(session, query), floats, FLOAT_COLUMNS[table.name])
+    run_of = meta["attempt_id"].to_numpy()
+    position = pd.Index(run_of).get_indexer(rows["attempt_id"].to_numpy())  # rank of the run in run_id order
+    sort = np.lexsort([rows[c].to_numpy() for c in reversed(order)] + [position])
+    frame = {name: meta[name].to_numpy()[position[sort]] for name in _META if name in columns}
+    frame.update({name: rows[name].to_numpy()[sort] for name in own})
+    return pd.DataFrame(frame, columns=list(columns))
 
 
-def load_evals(session: Session, study: str) -> pd.DataFrame:
-    return _load_records(session, study, EvalEpisode.__table__, EVAL_COLUMNS, ("frame", "episode"))  # type: ignore[arg-type]
+def load_evals(session: Session, study: str, last_only: bool = False) -> pd.DataFrame:
+    """Every evaluation episode of the study's completed runs; `last_only`: only each run's last evaluation."""
+    return _load_records(session, study, EvalEpisode.__table__, EVAL_COLUMNS, ("frame", "episode"),  # type: ignore[arg-type]
+                         last_only)
 
 
 def load_episodes(session: Session, study: str) -> pd.DataFrame:
     return _load_records(session, study, Episode.__table__, EPISODE_COLUMNS, ("episode",))  # type: ignore[arg-type]
 
 
-def load_traces(session: Session, study: str) -> pd.DataFrame:
-    return _load_records(session, study, Trace.__table__, TRACE_COLUMNS, ("update",))  # type: ignore[arg-type]
+def load_traces(session: Session, study: str, metrics: Sequence[str] | None = None) -> pd.DataFrame:
+    """Trace rows; `metrics` picks some TraceRecord metrics (all by default) for a smaller, faster frame."""
+    chosen = TRACE_METRICS if metrics is None else tuple(metrics)
+    unknown = sorted(set(chosen) - set(TRACE_METRICS))
+    if unknown:
+        raise StoreError(f"metrics: unknown trace metric {unknown[0]!r}; expected some of {', '.join(TRACE_METRICS)}")
+    columns = tuple(c for c in TRACE_COLUMNS if c not in TRACE_METRICS or c in chosen)
+    return _load_records(session, study, Trace.__table__, columns, ("update",))  # type: ignore[arg-type]
 
 
 def status(session: Session, study: str | None) -> pd.DataFrame:

@@ -12,8 +12,9 @@ from __future__ import annotations
 import json
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any, cast
 
-from sqlalchemy import and_, case, exists, func, insert, select, update
+from sqlalchemy import ColumnElement, CursorResult, Select, and_, case, exists, func, insert, select, update
 from sqlalchemy.orm import Session, aliased
 
 from agents.config import RunConfig
@@ -123,12 +124,12 @@ def reap_expired(session: Session) -> list[str]:
     return list(expired)
 
 
-def _failed_or_queued() -> object:
+def _failed_or_queued() -> ColumnElement[str]:
     """After one more failure: `failed` once max_attempts failures are reached, else back to the queue."""
     return case((Run.failures + 1 >= Run.max_attempts, "failed"), else_="queued")
 
 
-def _claimable() -> object:
+def _claimable() -> ColumnElement[bool]:
     dependency, target = aliased(RunDependency), aliased(Run)
     blocked = exists().where(dependency.run_id == Run.run_id, target.run_id == dependency.depends_on_run_id,
                              target.status != "done")
@@ -172,8 +173,9 @@ def _new_attempt(session: Session, run_id: str, number: int, owner: str) -> Clai
 
 def heartbeat(session: Session, owner: str, lease_seconds: float) -> int:
     """Renew every lease `owner` holds; returns how many."""
-    result = session.execute(update(Run).where(Run.lease_owner == owner, Run.status == "running")
-                             .values(lease_expires_at=db_now() + lease_seconds))
+    statement = (update(Run).where(Run.lease_owner == owner, Run.status == "running")
+                 .values(lease_expires_at=db_now() + lease_seconds))
+    result = cast(CursorResult[Any], session.execute(statement))
     return int(result.rowcount)
 
 
@@ -220,22 +222,24 @@ def _env_values(env_info: Mapping[str, object]) -> dict[str, object]:
     return values
 
 
-def study_run_ids(study: str) -> object:
+def study_run_ids(study: str) -> Select[Any]:
     return select(StudyRun.run_id).where(StudyRun.study == study)
 
 
 def cancel(session: Session, study: str) -> int:
     """Queued runs of the study become cancelled (never claimed); running and finished runs are untouched."""
-    result = session.execute(update(Run).where(Run.status == "queued", Run.run_id.in_(study_run_ids(study)))
-                             .values(status="cancelled", ended_at=db_now()))
+    statement = (update(Run).where(Run.status == "queued", Run.run_id.in_(study_run_ids(study)))
+                 .values(status="cancelled", ended_at=db_now()))
+    result = cast(CursorResult[Any], session.execute(statement))
     return int(result.rowcount)
 
 
 def retry_failed(session: Session, study: str, *, include_cancelled: bool = False) -> int:
     """Failed runs of the study (and cancelled ones, if asked) go back to the queue with fresh failures."""
     statuses = ("failed", "cancelled") if include_cancelled else ("failed",)
-    result = session.execute(update(Run).where(Run.status.in_(statuses), Run.run_id.in_(study_run_ids(study)))
-                             .values(status="queued", failures=0, ended_at=None))
+    statement = (update(Run).where(Run.status.in_(statuses), Run.run_id.in_(study_run_ids(study)))
+                 .values(status="queued", failures=0, ended_at=None))
+    result = cast(CursorResult[Any], session.execute(statement))
     return int(result.rowcount)
 
 

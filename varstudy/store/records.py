@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import operator
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -29,7 +29,6 @@ FLOAT_COLUMNS: dict[str, tuple[str, ...]] = {
 _CODE = {"nan": 1, "inf": 2, "-inf": 3}
 _VALUE = {1: math.nan, 2: math.inf, 3: -math.inf}
 _TRACE_GETTER = operator.attrgetter(*TRACE_METRICS)
-_TRACE_COLUMNS = ("frame", "step", "update", *TRACE_METRICS)
 
 
 def value_to_stored(values: Sequence[float]) -> tuple[list[float | None], int | None]:
@@ -54,13 +53,15 @@ def stored_to_value(stored: Sequence[float | None], mask: int | None) -> list[fl
     return values
 
 
-def restore_nonfinite(frame: pd.DataFrame, columns: Sequence[str]) -> pd.DataFrame:
-    """Vectorised stored_to_value over a frame that has `columns` and `nonfinite`; drops `nonfinite`."""
+def restore_nonfinite(frame: pd.DataFrame, present: Sequence[str], order: Sequence[str]) -> pd.DataFrame:
+    """Vectorised stored_to_value: restore the `present` float columns (bit positions from the table's
+    float-column `order`) of a frame that has a `nonfinite` column, which is dropped."""
     masks = frame.pop("nonfinite")
     flagged = masks.notna().to_numpy()
     if flagged.any():
         bits = masks.to_numpy()[flagged].astype(np.int64)
-        for position, name in enumerate(columns):
+        for name in present:
+            position = order.index(name)
             codes = (bits >> (2 * position)) & 3
             column = frame[name].to_numpy(dtype=float, copy=True)
             selected = column[flagged]
@@ -71,32 +72,53 @@ def restore_nonfinite(frame: pd.DataFrame, columns: Sequence[str]) -> pd.DataFra
     return frame
 
 
-def episode_rows(attempt_id: int, run_id: str, records: Iterable[EpisodeRecord]) -> list[dict[str, Any]]:
-    rows = []
-    for r in records:
-        (reward,), mask = value_to_stored((r.reward,))
-        rows.append({"attempt_id": attempt_id, "run_id": run_id, "frame": r.frame, "step": r.step,
-                     "episode": r.episode, "reward": reward, "length": r.length, "nonfinite": mask})
-    return rows
+def values_to_stored(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """value_to_stored over the rows of an (n, k) float array at once (the batch path); same encoding.
+
+    Returns an (n, k) object array of Python floats and None, and an (n,) object array of masks.
+    """
+    finite = np.isfinite(matrix)
+    stored = matrix.astype(object)
+    masks = np.full(len(matrix), None, dtype=object)
+    if not finite.all():
+        codes = np.where(np.isnan(matrix), 1, np.where(matrix > 0, 2, 3)) * ~finite
+        bits = (codes << (2 * np.arange(matrix.shape[1]))).sum(axis=1)
+        stored[~finite] = None
+        flagged = bits != 0
+        masks[flagged] = bits[flagged].tolist()
+    return stored, masks
 
 
-def eval_rows(attempt_id: int, run_id: str, records: Iterable[EvalRecord]) -> list[dict[str, Any]]:
+# Row layouts: each builder returns tuples in the order of its table's ROW_COLUMNS.
+ROW_COLUMNS: dict[str, tuple[str, ...]] = {
+    "episodes": ("attempt_id", "run_id", "frame", "step", "episode", "length", "reward", "nonfinite"),
+    "eval_episodes": ("attempt_id", "run_id", "frame", "step", "episode", "random_action_prob",
+                      "episode_return", "nonfinite"),
+    "traces": ("attempt_id", "run_id", "frame", "step", "update", *TRACE_METRICS, "nonfinite"),
+}
+Row = tuple[Any, ...]
+
+
+def _rows(attempt_id: int, run_id: str, keys: Sequence[tuple[Any, ...]], values: np.ndarray) -> list[Row]:
+    """(attempt_id, run_id, *key, *stored values, mask) per row."""
+    stored, masks = values_to_stored(values)
+    return [(attempt_id, run_id, *key, *value, mask)
+            for key, value, mask in zip(keys, stored.tolist(), masks.tolist(), strict=True)]
+
+
+def episode_rows(attempt_id: int, run_id: str, records: Sequence[EpisodeRecord]) -> list[Row]:
+    keys = [(r.frame, r.step, r.episode, r.length) for r in records]
+    return _rows(attempt_id, run_id, keys, np.array([r.reward for r in records], dtype=float).reshape(-1, 1))
+
+
+def eval_rows(attempt_id: int, run_id: str, records: Sequence[EvalRecord]) -> list[Row]:
     """One row per evaluation episode (episode = 0..n-1 within the evaluation)."""
-    rows = []
-    for r in records:
-        for episode, value in enumerate(r.episode_returns):
-            (stored,), mask = value_to_stored((value,))
-            rows.append({"attempt_id": attempt_id, "run_id": run_id, "frame": r.frame, "step": r.step,
-                         "episode": episode, "episode_return": stored,
-                         "random_action_prob": r.random_action_prob, "nonfinite": mask})
-    return rows
+    keys = [(r.frame, r.step, episode, r.random_action_prob) for r in records for episode in range(len(r.episode_returns))]
+    values = np.array([v for r in records for v in r.episode_returns], dtype=float).reshape(-1, 1)
+    return _rows(attempt_id, run_id, keys, values)
 
 
-def trace_rows(attempt_id: int, run_id: str, records: Iterable[TraceRecord]) -> list[dict[str, Any]]:
-    rows = []
-    for r in records:
-        stored, mask = value_to_stored(_TRACE_GETTER(r))
-        row = dict(zip(_TRACE_COLUMNS, (r.frame, r.step, r.update, *stored), strict=True))
-        row.update(attempt_id=attempt_id, run_id=run_id, nonfinite=mask)
-        rows.append(row)
-    return rows
+def trace_rows(attempt_id: int, run_id: str, records: Sequence[TraceRecord]) -> list[Row]:
+    keys = [(r.frame, r.step, r.update) for r in records]
+    matrix = np.array([_TRACE_GETTER(r) for r in records], dtype=float).reshape(-1, len(TRACE_METRICS))
+    return _rows(attempt_id, run_id, keys, matrix)

@@ -1,0 +1,245 @@
+"""Store benchmark: the records of a full-scale study written in batches, versus one insert per row.
+
+Per run at full scale (1M frames, action repeat 2, an update every 2 steps, a trace every 100
+updates): 1,000 training episodes, 100 evaluations of 10 episodes, 5,000 trace rows; 2,000 runs
+make 14M rows. Written through `Store.write_records` (one transaction per batch, as the scheduler
+writes), into SQLite and PostgreSQL (a database of its own, dropped at the end). Then the queries
+a report makes are timed over the full database. The one-insert-per-row rate is measured in the
+same run on `--per-row-runs` runs (a hundredth of each of their records), both as one transaction
+per row (a worker that commits each record) and as one statement per row in one transaction.
+
+    python bench/store.py                 # 2,000 runs (long: run it in the background)
+    python bench/store.py --runs 50       # a quick look
+Targets: >= 100,000 trace rows/s into SQLite, >= 50x the one-insert-per-row rate, and every report
+query over the 2,000-run database under a second. Results: bench/results/store.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+import uuid
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.progress import Progress
+from rich.table import Table
+from sqlalchemy import create_engine, text
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from agents.config import Budget, EnvConfig, ObsMode, RunConfig, SeedStreams  # noqa: E402
+from agents.records import EpisodeRecord, EvalRecord, Record, TraceRecord  # noqa: E402
+from varstudy.runspec import RunSpec  # noqa: E402
+from varstudy.store import Store  # noqa: E402
+from varstudy.store.attempts import write_records  # noqa: E402
+from varstudy.store.models import TRACE_METRICS  # noqa: E402
+from varstudy.store.session import session_scope  # noqa: E402
+
+PG_SERVER = "postgresql+psycopg://postgres@127.0.0.1:5432"
+TABLES = ("episodes", "eval_episodes", "traces")
+BATCH = 1000  # records per write_records call (a worker's batch)
+PER_ROW_FRACTION = 100  # the one-row-at-a-time writes take this fraction of each run's records
+console = Console()
+
+
+def run_records(seed: int) -> dict[str, list[Record]]:
+    """One full-scale run's records (the values are random; only their shapes matter here)."""
+    rng = np.random.default_rng(seed)
+    episodes = [EpisodeRecord(1000 * (i + 1), 500 * (i + 1), i, float(rng.uniform(0, 1000)), 1000)
+                for i in range(1000)]
+    evals = [EvalRecord(10_000 * i, 5_000 * i, tuple(float(v) for v in rng.uniform(0, 1000, 10)))
+             for i in range(100)]
+    metrics = rng.normal(size=(5000, len(TRACE_METRICS)))
+    metrics[:, TRACE_METRICS.index("ssl_loss")] = math.nan  # SSL off: NaN, as the baseline records it
+    traces = [TraceRecord(4000 + 200 * i, 2000 + 100 * i, 100 * i, *map(float, row)) for i, row in enumerate(metrics)]
+    return {"episodes": episodes, "eval_episodes": evals, "traces": traces}
+
+
+def rows_of(table: str, records: Sequence[Record]) -> int:
+    return sum(len(r.episode_returns) for r in records) if table == "eval_episodes" else len(records)  # type: ignore[attr-defined]
+
+
+def specs(study: str, count: int, first_seed: int) -> list[RunSpec]:
+    config = RunConfig(env=EnvConfig(obs=ObsMode.states), budget=Budget(frames=1_000_000))
+    return [RunSpec(RunConfig(agent=config.agent, env=config.env, budget=config.budget,
+                              seeds=SeedStreams(seed)), study) for seed in range(first_seed, first_seed + count)]
+
+
+def claim_all(store: Store, study: str, count: int, first_seed: int = 0) -> list[int]:
+    store.submit(study, f"bench {study}", specs(study, count, first_seed))
+    attempts: list[int] = []
+    while claims := store.claim("bench", 3600, limit=200):
+        attempts.extend(c.attempt_id for c in claims)
+    return attempts
+
+
+def write_batched(store: Store, attempts: Sequence[int], records: dict[str, list[Record]]) -> dict[str, float]:
+    seconds: dict[str, float] = defaultdict(float)
+    with Progress(console=console, transient=True) as progress:
+        task = progress.add_task(f"batched writes ({len(attempts)} runs)", total=len(attempts))
+        for attempt_id in attempts:
+            for table in TABLES:
+                chunk = records[table]
+                size = BATCH // 10 if table == "eval_episodes" else BATCH
+                start = time.perf_counter()
+                for i in range(0, len(chunk), size):
+                    store.write_records(attempt_id, chunk[i:i + size])
+                seconds[table] += time.perf_counter() - start
+            store.finish_attempt(attempt_id, "done")
+            progress.advance(task)
+    return seconds
+
+
+def write_per_row(store: Store, attempts: Sequence[int], records: dict[str, list[Record]],
+                  one_transaction: bool) -> dict[str, float]:
+    seconds: dict[str, float] = defaultdict(float)
+    for attempt_id in attempts:
+        for table in TABLES:
+            sample = records[table][: len(records[table]) // PER_ROW_FRACTION]
+            start = time.perf_counter()
+            if one_transaction:
+                with session_scope(store.engine, write=True) as session:
+                    for record in sample:
+                        write_records(session, attempt_id, [record])
+            else:
+                for record in sample:
+                    store.write_records(attempt_id, [record])
+            seconds[table] += time.perf_counter() - start
+    return seconds
+
+
+def report_queries(store: Store, study: str) -> dict[str, Callable[[], object]]:
+    def sql(query: str) -> Callable[[], object]:
+        def run() -> object:
+            with store.engine.connect() as connection:
+                return connection.execute(text(query), {"study": study}).fetchall()
+        return run
+
+    members = "run_id IN (SELECT run_id FROM study_runs WHERE study = :study)"
+    return {
+        "load_runs(study)": lambda: store.load_runs(study),
+        "status(study)": lambda: store.status(study),
+        "final_evals: mean per method x task": sql(
+            f"SELECT method, task, avg(mean_return), count(*) FROM final_evals WHERE {members} GROUP BY method, task"),
+        "final_evals: all rows": sql(f"SELECT * FROM final_evals WHERE {members}"),
+        "eval_means: curves (all rows)": sql(f"SELECT * FROM eval_means WHERE {members}"),
+        "load_evals(study, last_only)": lambda: store.load_evals(study, last_only=True),
+        "load_evals(study)": lambda: store.load_evals(study),
+        "load_episodes(study)": lambda: store.load_episodes(study),
+        "load_traces(study, 3 metrics)": lambda: store.load_traces(
+            study, metrics=("actor_grad_norm", "mean_q", "critic_loss")),
+        "load_traces(study)": lambda: store.load_traces(study),
+    }
+
+
+def time_queries(store: Store, study: str) -> dict[str, dict[str, float]]:
+    timings = {}
+    for name, query in report_queries(store, study).items():
+        query()  # warm the page cache once, as a report run after a study would find it
+        start = time.perf_counter()
+        result = query()
+        timings[name] = {"seconds": time.perf_counter() - start, "rows": len(result)}  # type: ignore[arg-type]
+    return timings
+
+
+def database_size(store: Store, path: Path | None) -> int:
+    if path is not None:
+        return sum(p.stat().st_size for p in path.parent.glob(path.name + "*"))
+    with store.engine.connect() as connection:
+        return int(connection.execute(text("SELECT pg_database_size(current_database())")).scalar_one())
+
+
+def bench_backend(url: str, path: Path | None, runs: int, per_row_runs: int,
+                  records: dict[str, list[Record]]) -> dict[str, object]:
+    store = Store.open(url)
+    attempts = claim_all(store, "full", runs)
+    batched = write_batched(store, attempts, records)
+    per_row_attempts = claim_all(store, "per_row", per_row_runs, first_seed=10**6)
+    per_row = write_per_row(store, per_row_attempts[: per_row_runs // 2 or 1], records, one_transaction=False)
+    per_row_tx = write_per_row(store, per_row_attempts[per_row_runs // 2:] or per_row_attempts, records,
+                               one_transaction=True)
+    n_commit = len(per_row_attempts[: per_row_runs // 2 or 1])
+    n_tx = len(per_row_attempts[per_row_runs // 2:] or per_row_attempts)
+    result: dict[str, object] = {"tables": {}, "queries": time_queries(store, "full"),
+                                 "size_bytes": database_size(store, path)}
+    for table in TABLES:
+        rows = rows_of(table, records[table])
+        sample = rows_of(table, records[table][: len(records[table]) // PER_ROW_FRACTION])
+        result["tables"][table] = {  # type: ignore[index]
+            "rows": rows * runs, "batched_rows_per_s": rows * runs / batched[table],
+            "per_row_commit_rows_per_s": sample * n_commit / per_row[table],
+            "per_row_statement_rows_per_s": sample * n_tx / per_row_tx[table]}
+    store.close()
+    return result
+
+
+def show(backend: str, result: dict[str, object]) -> None:
+    table = Table(title=f"{backend}: writes (size {result['size_bytes'] / 2**20:,.0f} MiB)")
+    for column in ("table", "rows", "batched rows/s", "per-row commit rows/s", "x", "per-row stmt rows/s", "x"):
+        table.add_column(column, justify="right")
+    for name, t in result["tables"].items():  # type: ignore[attr-defined]
+        batched = t["batched_rows_per_s"]
+        table.add_row(name, f"{t['rows']:,}", f"{batched:,.0f}", f"{t['per_row_commit_rows_per_s']:,.0f}",
+                      f"{batched / t['per_row_commit_rows_per_s']:,.0f}x",
+                      f"{t['per_row_statement_rows_per_s']:,.0f}",
+                      f"{batched / t['per_row_statement_rows_per_s']:,.1f}x")
+    console.print(table)
+    queries = Table(title=f"{backend}: report queries over the study")
+    for column in ("query", "rows", "seconds", "< 1 s"):
+        queries.add_column(column, justify="right")
+    for name, q in result["queries"].items():  # type: ignore[attr-defined]
+        queries.add_row(name, f"{q['rows']:,}", f"{q['seconds']:.3f}", "yes" if q["seconds"] < 1 else "NO")
+    console.print(queries)
+
+
+def with_postgres(body: Callable[[str], dict[str, object]]) -> dict[str, object]:
+    name = f"vs_bench_{uuid.uuid4().hex[:8]}"
+    admin = create_engine(f"{PG_SERVER}/test", isolation_level="AUTOCOMMIT")
+    with admin.connect() as connection:
+        connection.execute(text(f"CREATE DATABASE {name}"))
+    try:
+        return body(f"{PG_SERVER}/{name}")
+    finally:
+        with admin.connect() as connection:
+            connection.execute(text(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)"))
+        admin.dispose()
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--runs", type=int, default=2000, help="runs in the study (default 2,000: full scale)")
+    parser.add_argument("--per-row-runs", type=int, default=20, help="runs written one row at a time")
+    parser.add_argument("--backends", default="sqlite,postgresql", help="comma-separated: sqlite, postgresql")
+    parser.add_argument("--out", type=Path, default=Path(__file__).with_name("results") / "store.json")
+    args = parser.parse_args(argv)
+    records = run_records(0)
+    results: dict[str, object] = {"runs": args.runs, "per_row_runs": args.per_row_runs, "batch_records": BATCH,
+                                  "rows_per_run": {t: rows_of(t, records[t]) for t in TABLES},
+                                  "cpus": os.cpu_count(), "load_average_at_start": os.getloadavg(), "backends": {}}
+    for backend in args.backends.split(","):
+        console.print(f"[bold]{backend}[/bold]: {args.runs} runs")
+        if backend == "sqlite":
+            with tempfile.TemporaryDirectory(dir=os.environ.get("BENCH_TMP")) as folder:
+                path = Path(folder) / "bench.db"
+                result = bench_backend(f"sqlite:///{path}", path, args.runs, args.per_row_runs, records)
+        else:
+            result = with_postgres(lambda url: bench_backend(url, None, args.runs, args.per_row_runs, records))
+        result["load_average_at_end"] = os.getloadavg()
+        results["backends"][backend] = result  # type: ignore[index]
+        show(backend, result)
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(results, indent=2))  # after each backend, so a cut run keeps its part
+        console.print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
