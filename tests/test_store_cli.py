@@ -62,28 +62,37 @@ WRITES = [
 ]
 
 
-@pytest.mark.parametrize(("statement", "message"), WRITES)
-def test_sql_refuses_every_write_on_sqlite(tmp_path: Path, statement: str, message: str) -> None:
-    url = f"sqlite:///{tmp_path / 'v.db'}"
+@pytest.fixture(scope="module")
+def sqlite_with_a_run(tmp_path_factory: pytest.TempPathFactory) -> str:
+    url = f"sqlite:///{tmp_path_factory.mktemp('refusals') / 'v.db'}"
     Store.open(url).submit("s", "", [tiny_run(0)])
-    result = invoke("sql", statement, "--db", url)
+    return url
+
+
+@pytest.fixture(scope="module")
+def postgres_with_a_run(pg_database: str) -> str:
+    from tests.store_support import fresh_pg_url
+
+    url = fresh_pg_url(pg_database)
+    Store.open(url).submit("s", "", [tiny_run(0)])
+    return url
+
+
+@pytest.mark.parametrize(("statement", "message"), WRITES)
+def test_sql_refuses_every_write_on_sqlite(sqlite_with_a_run: str, statement: str, message: str) -> None:
+    result = invoke("sql", statement, "--db", sqlite_with_a_run)
     assert result.exit_code == 1
-    assert message in result.stderr and "read-only" in result.stderr or message in result.stderr
-    assert len(result.stderr.strip().splitlines()) == 1
-    assert invoke("sql", "SELECT count(*) AS n FROM runs", "-f", "csv", "--db", url).stdout == "n\n1\n"
+    assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert invoke("sql", "SELECT count(*) AS n FROM runs", "-f", "csv", "--db", sqlite_with_a_run).stdout == "n\n1\n"
 
 
 @pytest.mark.postgres
 @pytest.mark.parametrize(("statement", "message"), [WRITES[0], WRITES[1], WRITES[2], WRITES[6], WRITES[7],
                                                     ("SET default_transaction_read_only = off", "SET is refused")])
-def test_sql_refuses_writes_on_postgresql(pg_database: str, statement: str, message: str) -> None:
-    from tests.store_support import fresh_pg_url
-
-    url = fresh_pg_url(pg_database)
-    Store.open(url).submit("s", "", [tiny_run(0)])
-    result = invoke("sql", statement, "--db", url)
+def test_sql_refuses_writes_on_postgresql(postgres_with_a_run: str, statement: str, message: str) -> None:
+    result = invoke("sql", statement, "--db", postgres_with_a_run)
     assert result.exit_code == 1 and message in result.stderr, result.stderr
-    assert invoke("sql", "SELECT count(*) AS n FROM runs", "-f", "csv", "--db", url).stdout == "n\n1\n"
+    assert invoke("sql", "SELECT count(*) AS n FROM runs", "-f", "csv", "--db", postgres_with_a_run).stdout == "n\n1\n"
 
 
 def test_sql_errors_are_one_line(tmp_path: Path) -> None:

@@ -47,7 +47,7 @@ def test_submit_is_idempotent_and_joins_existing_runs(store: Store) -> None:
 def _claim_all(url: str, owner: str) -> list[str]:
     store = Store.open(url)
     won: list[str] = []
-    while claims := store.claim(owner, 600, limit=2):
+    while claims := store.claim(owner, 600, limit=4):
         won.extend(c.run_id for c in claims)
     store.close()
     return won

@@ -13,7 +13,7 @@ from alembic import command
 from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
-from sqlalchemy import Connection, Engine, inspect
+from sqlalchemy import Connection, Engine, inspect, text
 
 from varstudy.store.engine import WRITE, describe
 from varstudy.store.errors import StoreError
@@ -42,6 +42,8 @@ def current_revision(engine: Engine) -> str | None:
 def upgrade(engine: Engine, revision: str = "head") -> None:
     """Migrate to `revision` in one transaction (PostgreSQL; SQLite batch steps commit as they go)."""
     with engine.execution_options(**{WRITE: True}).begin() as connection:
+        if connection.dialect.name == "postgresql":  # two processes opening a blank database: one migrates
+            connection.execute(text("SELECT pg_advisory_xact_lock(7327301)"))
         command.upgrade(alembic_config(connection), revision)
 
 

@@ -9,13 +9,27 @@ functions here take a Session opened by the store's session scope.
 
 from __future__ import annotations
 
+import functools
 import json
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, cast
 
-from sqlalchemy import ColumnElement, CursorResult, Select, and_, case, exists, func, insert, select, update
-from sqlalchemy.orm import Session, aliased
+from sqlalchemy import (
+    ColumnElement,
+    Connection,
+    CursorResult,
+    Select,
+    Table,
+    and_,
+    case,
+    exists,
+    func,
+    insert,
+    select,
+    update,
+)
+from sqlalchemy.orm import Session
 
 from agents.config import RunConfig
 from varstudy.runspec import Dependency, RunSpec
@@ -129,46 +143,62 @@ def _failed_or_queued() -> ColumnElement[str]:
     return case((Run.failures + 1 >= Run.max_attempts, "failed"), else_="queued")
 
 
+@functools.cache
 def _claimable() -> ColumnElement[bool]:
-    dependency, target = aliased(RunDependency), aliased(Run)
-    blocked = exists().where(dependency.run_id == Run.run_id, target.run_id == dependency.depends_on_run_id,
-                             target.status != "done")
+    """Queued, and every dependency done (built once: Core aliases, no ORM adaptation per call)."""
+    dependency = cast(Table, RunDependency.__table__).alias("dependency")
+    target = cast(Table, Run.__table__).alias("target")
+    blocked = exists().where(dependency.c.run_id == Run.run_id, target.c.run_id == dependency.c.depends_on_run_id,
+                             target.c.status != "done")
     return and_(Run.status == "queued", ~blocked)
 
 
 def claim(session: Session, owner: str, lease_seconds: float, limit: int) -> list[Claim]:
-    """Claim up to `limit` runs for `owner`, oldest first, each with one guarded UPDATE."""
+    """Claim up to `limit` runs for `owner`, oldest first, each with one guarded UPDATE.
+
+    Candidates another owner wins in the meantime are skipped, and the next candidates tried, so
+    an empty list means that nothing claimable is left, not that this owner lost a race.
+    """
     reap_expired(session)
-    candidates = session.scalars(
-        select(Run.run_id).where(_claimable()).order_by(Run.created_at, Run.run_id).limit(limit * 4 + 8)
-    ).all()
-    claims: list[Claim] = []
-    for run_id in candidates:
-        won = session.execute(
-            update(Run).where(Run.run_id == run_id, _claimable())
-            .values(status="running", lease_owner=owner, lease_expires_at=db_now() + lease_seconds,
-                    attempts=Run.attempts + 1, started_at=func.coalesce(Run.started_at, db_now()))
-            .returning(Run.attempts)
-        ).scalar_one_or_none()
-        if won is not None:
-            claims.append(_new_attempt(session, run_id, won, owner))
-        if len(claims) == limit:
+    connection = session.connection()  # Core statements: the ORM's bulk-update bookkeeping is not needed
+    won: list[tuple[str, int, str, str, str]] = []  # run_id, attempt number, config, method, variant
+    tried: set[str] = set()
+    while len(won) < limit:
+        candidates = [run_id for run_id in connection.scalars(
+            select(Run.run_id).where(_claimable()).order_by(Run.created_at, Run.run_id)
+            .limit(len(tried) + 2 * limit + 8)) if run_id not in tried]
+        if not candidates:
             break
+        for run_id in candidates[: limit - len(won)]:
+            tried.add(run_id)
+            row = connection.execute(
+                update(Run).where(Run.run_id == run_id, _claimable())
+                .values(status="running", lease_owner=owner, lease_expires_at=db_now() + lease_seconds,
+                        attempts=Run.attempts + 1, started_at=func.coalesce(Run.started_at, db_now()))
+                .returning(Run.attempts, Run.config, Run.method, Run.variant)
+            ).first()
+            if row is not None:  # this owner won the run
+                won.append((run_id, *row))
+    return _start_attempts(connection, owner, won)
+
+
+def _start_attempts(connection: Connection, owner: str, won: list[tuple[str, int, str, str, str]]) -> list[Claim]:
+    deps: dict[str, list[Dependency]] = {run_id: [] for run_id, *_ in won}
+    if won:
+        for run_id, target, checkpoint in connection.execute(
+                select(RunDependency.run_id, RunDependency.depends_on_run_id, RunDependency.checkpoint)
+                .where(RunDependency.run_id.in_(deps))):
+            deps[run_id].append(Dependency(target, checkpoint))
+    claims = []
+    for run_id, number, config, method, variant in won:
+        attempt_id = connection.execute(
+            insert(Attempt).values(run_id=run_id, number=number, owner=owner, started_at=db_now(), outcome="running")
+            .returning(Attempt.id)).scalar_one()
+        claims.append(Claim(run_id=run_id, attempt_id=attempt_id, attempt_number=number,
+                            config=RunConfig.from_dict(json.loads(config)), method=method,
+                            depends_on=tuple(sorted(deps[run_id], key=lambda d: (d.run_id, d.checkpoint))),
+                            variant=variant))
     return claims
-
-
-def _new_attempt(session: Session, run_id: str, number: int, owner: str) -> Claim:
-    attempt_id = session.execute(
-        insert(Attempt).values(run_id=run_id, number=number, owner=owner, started_at=db_now(), outcome="running")
-        .returning(Attempt.id)
-    ).scalar_one()
-    run = session.get(Run, run_id)
-    assert run is not None
-    deps = session.execute(select(RunDependency.depends_on_run_id, RunDependency.checkpoint)
-                           .where(RunDependency.run_id == run_id)).all()
-    return Claim(run_id=run_id, attempt_id=attempt_id, attempt_number=number,
-                 config=RunConfig.from_dict(json.loads(run.config)), method=run.method,
-                 depends_on=tuple(Dependency(r, c) for r, c in deps), variant=run.variant)
 
 
 def heartbeat(session: Session, owner: str, lease_seconds: float) -> int:
