@@ -48,6 +48,9 @@ def test_sql_prints_rows_in_each_format_with_named_parameters(filled: str) -> No
     assert result.stdout.splitlines() == ["frame,mean_return", "2000,7.0"]
     table = invoke("sql", "SELECT status, count(*) AS n FROM runs GROUP BY status ORDER BY status", "--db", filled)
     assert "done" in table.stdout and "queued" in table.stdout and table.exit_code == 0
+    if filled.startswith("sqlite"):  # reading pragmas work
+        pragma = invoke("sql", "PRAGMA table_info(studies)", "-f", "csv", "--db", filled)
+        assert pragma.exit_code == 0 and "spec_text" in pragma.stdout
 
 
 WRITES = [
@@ -58,6 +61,8 @@ WRITES = [
     ("PRAGMA user_version = 7", "a PRAGMA write is refused"),
     ("PRAGMA journal_mode(DELETE)", "a PRAGMA write is refused"),  # no '=': refused by SQLite's authorizer
     ("WITH t AS (SELECT 1) DELETE FROM runs", "is refused"),  # passes the keyword check: the database refuses
+    ("WITH t AS (SELECT 1) DELETE FROM runs RETURNING run_id", "DELETE is refused"),  # SQLite's authorizer
+    ("PRAGMA foreign_keys = OFF", "a PRAGMA write is refused"),
     ("SELECT 1; DELETE FROM runs", "one statement at a time"),
 ]
 
@@ -87,7 +92,7 @@ def test_sql_refuses_every_write_on_sqlite(sqlite_with_a_run: str, statement: st
 
 
 @pytest.mark.postgres
-@pytest.mark.parametrize(("statement", "message"), [WRITES[0], WRITES[1], WRITES[2], WRITES[6], WRITES[7],
+@pytest.mark.parametrize(("statement", "message"), [WRITES[0], WRITES[1], WRITES[2], WRITES[6], WRITES[9],
                                                     ("SET default_transaction_read_only = off", "SET is refused")])
 def test_sql_refuses_writes_on_postgresql(postgres_with_a_run: str, statement: str, message: str) -> None:
     result = invoke("sql", statement, "--db", postgres_with_a_run)

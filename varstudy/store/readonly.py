@@ -24,13 +24,20 @@ from varstudy.store.session import driver_error
 
 READING = ("SELECT", "WITH", "VALUES", "EXPLAIN", "PRAGMA", "SHOW", "TABLE")
 REFUSAL = "varstudy sql is read-only: {what} is refused (change the database with varstudy commands: submit, cancel, retry)"
-READ_PRAGMAS = {"table_info", "table_xinfo", "table_list", "index_list", "index_info", "index_xinfo",
-                "foreign_key_list", "foreign_key_check", "database_list", "compile_options", "journal_mode",
-                "user_version", "schema_version", "page_count", "page_size", "freelist_count", "encoding",
-                "integrity_check", "quick_check", "function_list", "pragma_list", "collation_list",
-                "busy_timeout", "foreign_keys"}
-_ACTIONS = {getattr(sqlite3, name): name.removeprefix("SQLITE_").replace("_", " ")
-            for name in dir(sqlite3) if name.startswith("SQLITE_") and name.isupper()}
+SETTING_PRAGMAS = {"journal_mode", "user_version", "schema_version", "page_size", "busy_timeout", "foreign_keys",
+                   "encoding", "application_id", "synchronous", "cache_size"}  # read without an argument only
+LOOKUP_PRAGMAS = {"table_info", "table_xinfo", "table_list", "index_list", "index_info", "index_xinfo",
+                  "foreign_key_list", "foreign_key_check", "database_list", "compile_options", "page_count",
+                  "freelist_count", "integrity_check", "quick_check", "function_list", "pragma_list",
+                  "collation_list"}  # their argument names a table or index, not a new value
+_ACTION_NAMES = ("CREATE_INDEX", "CREATE_TABLE", "CREATE_TEMP_INDEX", "CREATE_TEMP_TABLE", "CREATE_TEMP_TRIGGER",
+                 "CREATE_TEMP_VIEW", "CREATE_TRIGGER", "CREATE_VIEW", "DELETE", "DROP_INDEX", "DROP_TABLE",
+                 "DROP_TEMP_INDEX", "DROP_TEMP_TABLE", "DROP_TEMP_TRIGGER", "DROP_TEMP_VIEW", "DROP_TRIGGER",
+                 "DROP_VIEW", "INSERT", "PRAGMA", "READ", "SELECT", "TRANSACTION", "UPDATE", "ATTACH", "DETACH",
+                 "ALTER_TABLE", "REINDEX", "ANALYZE", "CREATE_VTABLE", "DROP_VTABLE", "FUNCTION", "SAVEPOINT",
+                 "RECURSIVE")
+_ACTIONS = {getattr(sqlite3, f"SQLITE_{name}"): name.replace("_", " ") for name in _ACTION_NAMES
+            if hasattr(sqlite3, f"SQLITE_{name}")}
 _ALLOWED = {sqlite3.SQLITE_SELECT, sqlite3.SQLITE_READ, sqlite3.SQLITE_FUNCTION, sqlite3.SQLITE_RECURSIVE,
             sqlite3.SQLITE_TRANSACTION}
 
@@ -85,7 +92,8 @@ def _install_authorizer(connection: Connection, denied: list[str]) -> None:
     def authorize(action: int, arg1: str | None, arg2: str | None, *_: object) -> int:
         if action in _ALLOWED:
             return sqlite3.SQLITE_OK
-        if action == sqlite3.SQLITE_PRAGMA and arg2 is None and (arg1 or "").lower() in READ_PRAGMAS:
+        pragma = (arg1 or "").lower()
+        if action == sqlite3.SQLITE_PRAGMA and (pragma in LOOKUP_PRAGMAS or (pragma in SETTING_PRAGMAS and arg2 is None)):
             return sqlite3.SQLITE_OK
         denied.append("a PRAGMA write" if action == sqlite3.SQLITE_PRAGMA else _ACTIONS.get(action, str(action)))
         return sqlite3.SQLITE_DENY
