@@ -77,7 +77,8 @@ def test_expired_lease_requeues_and_the_lost_attempt_is_refused(store: Store) ->
     [second] = store.claim("b", 60)
     assert (second.run_id, second.attempt_number) == (first.run_id, 2)
     assert sql(store, "SELECT number, outcome FROM attempts ORDER BY number") == [(1, "lost"), (2, "running")]
-    assert sql(store, "SELECT failures, lease_owner FROM runs") == [(1, "b")]
+    assert sql(store, "SELECT failures, lease_owner, error FROM runs") == [
+        (1, "b", "lease expired: scheduler a stopped heartbeating")]
     with pytest.raises(StoreError, match="ended as 'lost'"):
         store.write_records(first.attempt_id, [EpisodeRecord(1000, 500, 0, 1.0, 1000)])
     with pytest.raises(StoreError, match="already ended as 'lost'"):

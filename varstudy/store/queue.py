@@ -124,17 +124,18 @@ def _run_row(run: RunSpec, max_attempts: int) -> dict[str, object]:
 
 def reap_expired(session: Session) -> list[str]:
     """Runs whose lease expired go back to the queue (or fail after max_attempts); attempts -> lost."""
-    expired = session.execute(
+    connection = session.connection()
+    message = "lease expired: scheduler " + func.coalesce(Run.lease_owner, "?") + " stopped heartbeating"
+    expired = connection.execute(
         update(Run)
         .where(Run.status == "running", Run.lease_expires_at < db_now())
-        .values(status=_failed_or_queued(), failures=Run.failures + 1,
-                lease_owner=None, lease_expires_at=None,
-                error=func.coalesce(Run.error, "lease expired: the scheduler holding it stopped heartbeating"))
+        .values(status=_failed_or_queued(), failures=Run.failures + 1, lease_owner=None, lease_expires_at=None,
+                error=message)
         .returning(Run.run_id)
     ).scalars().all()
     if expired:
-        session.execute(update(Attempt).where(Attempt.run_id.in_(expired), Attempt.outcome == "running")
-                        .values(outcome="lost", ended_at=db_now()))
+        connection.execute(update(Attempt).where(Attempt.run_id.in_(expired), Attempt.outcome == "running")
+                           .values(outcome="lost", ended_at=db_now(), error="lease expired"))
     return list(expired)
 
 
