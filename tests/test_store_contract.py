@@ -47,7 +47,7 @@ def test_submit_is_idempotent_and_joins_existing_runs(store: Store) -> None:
 def _claim_all(url: str, owner: str) -> list[str]:
     store = Store.open(url)
     won: list[str] = []
-    while claims := store.claim(owner, 600, limit=2):
+    while claims := store.claim(owner, 600, limit=4):
         won.extend(c.run_id for c in claims)
     store.close()
     return won
@@ -77,7 +77,8 @@ def test_expired_lease_requeues_and_the_lost_attempt_is_refused(store: Store) ->
     [second] = store.claim("b", 60)
     assert (second.run_id, second.attempt_number) == (first.run_id, 2)
     assert sql(store, "SELECT number, outcome FROM attempts ORDER BY number") == [(1, "lost"), (2, "running")]
-    assert sql(store, "SELECT failures, lease_owner FROM runs") == [(1, "b")]
+    assert sql(store, "SELECT failures, lease_owner, error FROM runs") == [
+        (1, "b", "lease expired: scheduler a stopped heartbeating")]
     with pytest.raises(StoreError, match="ended as 'lost'"):
         store.write_records(first.attempt_id, [EpisodeRecord(1000, 500, 0, 1.0, 1000)])
     with pytest.raises(StoreError, match="already ended as 'lost'"):
@@ -241,3 +242,34 @@ def test_bad_calls_say_what_was_expected(memory_store: Store) -> None:
         memory_store.checkpoint_path(claim.run_id, "last")
     with pytest.raises(StoreError, match="attempt 99 does not exist"):
         memory_store.write_records(99, [])
+
+
+def _die_mid_batch(url: str, attempt_id: int) -> None:
+    """Write half a batch inside the store's transaction, then die without committing."""
+    import os
+
+    from varstudy.store.attempts import insert_ignoring_duplicates
+    from varstudy.store.records import episode_rows
+    from varstudy.store.session import session_scope
+
+    store = Store.open(url)
+    with session_scope(store.engine, write=True) as session:
+        rows = episode_rows(attempt_id, session.execute(text("SELECT run_id FROM attempts")).scalar_one(),
+                            [EpisodeRecord(1000, 500, 0, 1.0, 1000)])
+        insert_ignoring_duplicates(session, "episodes", rows)
+        os._exit(0)
+
+
+def test_a_batch_lands_whole_or_not_at_all(store: Store, store_url: str) -> None:
+    store.submit("s", "", [tiny_run(0)])
+    [claim] = store.claim("a", 60)
+    bad = TraceRecord(4000, 2000, 0, **{name: 1.0 for name in TRACE_METRICS} | {"mean_q": "not a number"})  # type: ignore[arg-type]
+    with pytest.raises(ValueError):
+        store.write_records(claim.attempt_id, [EpisodeRecord(1000, 500, 0, 1.0, 1000), EvalRecord(0, 0, (1.0,)), bad])
+    process = multiprocessing.get_context("fork").Process(target=_die_mid_batch, args=(store_url, claim.attempt_id))
+    process.start()
+    process.join(60)
+    assert process.exitcode == 0
+    assert sql(store, "SELECT (SELECT count(*) FROM episodes), (SELECT count(*) FROM eval_episodes)") == [(0, 0)]
+    store.write_records(claim.attempt_id, [EpisodeRecord(1000, 500, 0, 1.0, 1000)])  # the store still works
+    assert sql(store, "SELECT count(*) FROM episodes") == [(1,)]
