@@ -49,3 +49,23 @@ def test_report_main_table_and_figure_from_the_database(tmp_path):
     assert (tmp_path / "figs" / "learning-curves.png").exists() and (tmp_path / "figs" / "learning-curves.pdf").exists()
     result = runner.invoke(app, ["report", "--study", "nope", "--table", "main", "--db", db])
     assert result.exit_code == 1 and "study 'nope' has no runs" in result.output
+
+
+def test_two_report_runs_give_identical_intervals_and_the_html_page(tmp_path):
+    runner = CliRunner()
+    db = f"sqlite:///{tmp_path / 'ci.db'}"
+    files = [f"{CURVES}/dmc_{task}.csv" for task in ("walker_walk", "hopper_hop")]
+    assert runner.invoke(app, ["import-curves", *files, "--study", "s", "--method", "baseline", "--db", db]).exit_code == 0
+    command = ["report", "--study", "s", "--table", "main", "--frame", "980000", "--ci", "--reps", "40",
+               "--seed", "7", "-f", "json", "--db", db]
+    first, second = runner.invoke(app, command), runner.invoke(app, command)
+    assert first.exit_code == 0, first.output
+    assert first.output == second.output
+    walker = json.loads(first.output)["rows"][0]["walker walk"]
+    assert walker["low"] < walker["point"] < walker["high"] and round(walker["point"], 2) == 769.66
+    result = runner.invoke(app, ["report", "--study", "s", "--html", str(tmp_path / "site"), "--reps", "20",
+                                 "--frame", "980000", "--db", db])
+    assert result.exit_code == 0, result.output
+    page = (tmp_path / "site" / "s.html").read_text()
+    assert "<h2>table ideas</h2>" in page and 'alt="learning-curves"' in page
+    assert "figure grid: study &#x27;s&#x27; has no traces" in page
