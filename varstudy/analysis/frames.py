@@ -61,12 +61,18 @@ def with_variant(frame: pd.DataFrame) -> pd.DataFrame:
 META_COLUMNS = ("run_id", "method", "variant", "task", "seed", "init_seed", "data_seed")
 
 
+def _p_mask(evals: pd.DataFrame, random_action_prob: float | None) -> np.ndarray:
+    """Rows whose random-action probability is `random_action_prob` (None: every row)."""
+    if random_action_prob is None or "random_action_prob" not in evals.columns:
+        return np.ones(len(evals), dtype=bool)
+    p = evals["random_action_prob"].to_numpy(dtype=float)
+    return np.isclose(np.nan_to_num(p), random_action_prob)
+
+
 def _select_p(evals: pd.DataFrame, random_action_prob: float | None) -> pd.DataFrame:
     evals = require(evals, "evals")
-    if random_action_prob is not None and "random_action_prob" in evals.columns:
-        p = evals["random_action_prob"].to_numpy(dtype=float)
-        evals = evals[np.isclose(np.nan_to_num(p), random_action_prob)]
-    return evals
+    mask = _p_mask(evals, random_action_prob)
+    return evals if mask.all() else evals[mask]
 
 
 def _reduce(evals: pd.DataFrame) -> pd.DataFrame:
@@ -96,11 +102,15 @@ def final_returns(evals: pd.DataFrame, frame: int | None = None,
     Returns one row per run with the eval_curves columns plus `frame` (the evaluation used).
     Runs without any evaluation at or before `frame` are absent (tables count them as missing).
     """
-    evals = _select_p(evals, random_action_prob)
+    evals = require(evals, "evals")
+    mask = _p_mask(evals, random_action_prob)
     if frame is not None:
-        evals = evals[evals["frame"].to_numpy() <= frame]
-    last = evals.groupby("run_id", sort=False)["frame"].transform("max").to_numpy()
-    return _reduce(evals[evals["frame"].to_numpy() == last]).reset_index(drop=True)
+        mask &= evals["frame"].to_numpy() <= frame
+    # pick the rows on three columns only: copying every column of a 2M-row frame is the slow part
+    small = evals.loc[mask, ["run_id", "frame"]]
+    last = small.groupby("run_id", sort=False)["frame"].transform("max").to_numpy()
+    chosen = evals.loc[small.index[small["frame"].to_numpy() == last]]
+    return _reduce(chosen).reset_index(drop=True)
 
 
 def usable_runs(runs: pd.DataFrame | None) -> set[str] | None:

@@ -21,12 +21,15 @@ from varstudy.analysis.frames import AnalysisError, require, usable_runs
 def last_evaluation(evals: pd.DataFrame, frame: int | None = None) -> pd.DataFrame:
     """Each run's episodes of its last evaluation at or before `frame` (p = 0 evaluations only)."""
     evals = require(evals, "evals")
+    mask = np.ones(len(evals), dtype=bool)
     if "random_action_prob" in evals.columns:
-        evals = evals[np.isclose(evals["random_action_prob"].fillna(0.0), 0.0)]
+        mask = np.isclose(np.nan_to_num(evals["random_action_prob"].to_numpy(dtype=float)), 0.0)
     if frame is not None:
-        evals = evals[evals["frame"] <= frame]
-    last = evals.groupby("run_id")["frame"].transform("max")
-    return evals[evals["frame"] == last]
+        mask &= evals["frame"].to_numpy() <= frame
+    small = evals.loc[mask, ["run_id", "frame"]]  # filter on two columns: the frame may be 2M rows
+    last = small.groupby("run_id", sort=False)["frame"].transform("max").to_numpy()
+    return evals.loc[small.index[small["frame"].to_numpy() == last], ["run_id", "method", "task", "frame",
+                                                                       "episode_return"]]
 
 
 def decompose(returns: pd.DataFrame, ddof: int = 1) -> dict[str, float]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import pandas as pd
@@ -38,10 +39,16 @@ class StudyData:
 
     def train_evals(self) -> pd.DataFrame:
         """Evaluations of training runs (evaluate-kind runs hold the random-action study)."""
+        return self._train_evals
+
+    @cached_property
+    def _train_evals(self) -> pd.DataFrame:
         if self.runs is None or "kind" not in self.runs.columns:
             return self.evals
-        train = set(self.runs.loc[self.runs["kind"].fillna("train") == "train", "run_id"])
-        return self.evals[self.evals["run_id"].isin(train)]
+        evaluate = set(self.runs.loc[self.runs["kind"].fillna("train") != "train", "run_id"])
+        if not evaluate:
+            return self.evals
+        return self.evals[~self.evals["run_id"].isin(evaluate)]
 
 
 @dataclass(frozen=True)
