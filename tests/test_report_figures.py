@@ -29,7 +29,7 @@ def test_grid_has_five_rows_and_a_column_per_run(study):
     assert len(FIGURES["grid-population"](study, OPTIONS).axes) == 5 * 6  # every run of the task
     assert len(FIGURES["sparse-motivation"](study, OPTIONS).axes) == 3 * 6
     labels = [ax.get_ylabel() for ax in figure.axes[::4]]
-    assert labels == ["reward", "actor grad norm", "log grad norm", "mean |a|", "actor weight norm"]
+    assert labels == ["reward", "actor grad norm", "log10 grad norm", "mean |a|", "actor weight norm"]
 
 
 def test_correlation_random_action_q_and_bars(study):

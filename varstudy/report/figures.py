@@ -27,10 +27,12 @@ LOG_EPSILON = 1e-10  # added before the log of the gradient norm, as the paper's
 def _figure(rows: int, columns: int, width: float = 3.2, height: float = 2.4) -> tuple[Figure, np.ndarray]:
     # constrained layout costs seconds on a 5 x 40 grid: large grids get fixed margins instead
     layout: Literal["constrained"] | None = "constrained" if rows * columns <= 8 else None
-    figure = Figure(figsize=(max(4.0, width * columns), max(3.0, height * rows)), layout=layout)
+    size = (max(4.0, width * columns), max(3.0, height * rows))
+    figure = Figure(figsize=size, layout=layout)
     axes = np.asarray(figure.subplots(rows, columns, squeeze=False))
-    if layout is None:
-        figure.subplots_adjust(left=0.08, right=0.98, bottom=0.06, top=0.95, wspace=0.35, hspace=0.3)
+    if layout is None:  # margins in inches, so labels fit whatever the grid's size
+        figure.subplots_adjust(left=0.9 / size[0], right=1 - 0.15 / size[0], bottom=0.45 / size[1],
+                               top=1 - 0.35 / size[1], wspace=0.45, hspace=0.3)
     return figure, axes
 
 
@@ -56,7 +58,7 @@ def learning_curves(evals: pd.DataFrame, tasks: Sequence[str] | None = None) -> 
     return figure
 
 
-GRID_ROWS = {"reward": "reward", "actor_grad_norm": "actor grad norm", "log_actor_grad_norm": "log grad norm",
+GRID_ROWS = {"reward": "reward", "actor_grad_norm": "actor grad norm", "log_actor_grad_norm": "log10 grad norm",
              "mean_abs_action": "mean |a|", "actor_weight_norm": "actor weight norm"}
 SPARSE_ROWS = {"reward": "reward", "nonzero_q_target_frac": "fnz(Q target)",
                "nonzero_reward_frac": "fnz(reward)"}
