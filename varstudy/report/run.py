@@ -12,6 +12,8 @@ from varstudy.report import figures
 from varstudy.report import html as html_page
 from varstudy.report.study import (
     FIGURES,
+    NEEDS_EPISODES,
+    NEEDS_TRACES,
     TABLES,
     Options,
     StudyData,
@@ -84,11 +86,19 @@ def execute(request: Request, options: Options, data: StudyData | None = None,
         console.print("\n".join(FIGURES))
         return 0
     try:
-        data = data if data is not None else load_study(request.study, request.db)
+        data = data if data is not None else _load(request)
         return _produce(request, options, data, console)
     except (Unsupported, AnalysisError) as error:
         errors.print(f"error: {error}")
         return UNSUPPORTED if isinstance(error, Unsupported) else BAD_INPUT
+
+
+def _load(request: Request) -> StudyData:
+    """The study's frames that this request needs (episodes and traces only for the figures using them)."""
+    everything = request.html is not None
+    traces = everything or request.outliers or request.figure in NEEDS_TRACES
+    episodes = everything or request.figure in NEEDS_EPISODES
+    return load_study(request.study, request.db, episodes=episodes, traces=traces)
 
 
 def _produce(request: Request, options: Options, data: StudyData, console: Console) -> int:

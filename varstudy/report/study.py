@@ -64,8 +64,16 @@ class Options:
     method: str | None = None
 
 
-def load_study(study: str, url: str | None = None) -> StudyData:
-    """Read a study's frames through the store's loaders (the only way the report touches the DB)."""
+NEEDS_TRACES = frozenset({"grid", "grid-population", "sparse-motivation", "qstab", "qdiff"})
+NEEDS_EPISODES = frozenset({"grid", "grid-population", "sparse-motivation"})
+
+
+def load_study(study: str, url: str | None = None, *, episodes: bool = True, traces: bool = True) -> StudyData:
+    """Read a study's frames through the store's loaders (the only way the report touches the DB).
+
+    Tables need only runs and evals: episodes and traces (millions of rows at full scale) are read
+    only when asked for.
+    """
     from varstudy.store import Store  # imported late: the analysis itself never needs the store
 
     store = Store.open(url)
@@ -73,8 +81,9 @@ def load_study(study: str, url: str | None = None) -> StudyData:
         runs = store.load_runs(study)
         if runs.empty:
             raise Unsupported(f"study {study!r} has no runs in {url or 'the default database'}")
-        return StudyData(study, runs, store.load_evals(study), store.load_episodes(study),
-                         store.load_traces(study))
+        return StudyData(study, runs, store.load_evals(study),
+                         store.load_episodes(study) if episodes else None,
+                         store.load_traces(study) if traces else None)
     finally:
         store.close()
 
