@@ -105,3 +105,13 @@ def test_cli_rejects_bad_flags_before_touching_the_database(tmp_path):
     result = runner.invoke(app, ["report", "--study", "s", "--db", db])
     assert result.exit_code == 2 and "exactly one" in result.output
     assert not (tmp_path / "none.db").exists()
+
+
+def test_cell_formatting():
+    from varstudy.report.tables import format_cell
+
+    assert format_cell(1.05e-5, 2, small_as_scientific=True) == "1.0e-05"  # diagnostics keep tiny values
+    assert format_cell(0.04, 1) == "0.0"  # paper tables round as the paper does
+    assert format_cell((20.0, 15.25, 24.75), 1) == "20.0 [15.2, 24.8]"
+    assert format_cell(float("nan"), 1) == "" and format_cell(None, 1) == "" and format_cell(3, 1) == "3"
+    assert format_cell(True, 1) == "yes"

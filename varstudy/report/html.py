@@ -41,7 +41,7 @@ def grid_html(grid: Grid) -> str:
     for row, mask in zip(grid.cells, grid.bold, strict=True):
         cells = []
         for value, bold in zip(row, mask, strict=True):
-            text = html.escape(format_cell(value, grid.digits))
+            text = html.escape(format_cell(value, grid.digits, grid.small_as_scientific))
             klass = ' class="l"' if isinstance(value, str) else ""
             cells.append(f"<td{klass}>{'<b>' + text + '</b>' if bold else text}</td>")
         body.append("<tr>" + "".join(cells) + "</tr>")

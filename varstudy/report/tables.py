@@ -35,6 +35,7 @@ class Grid:
     notes: tuple[str, ...] = ()
     digits: int = 1
     extra: Mapping[str, object] = field(default_factory=dict)  # JSON-only structured content
+    small_as_scientific: bool = False  # 1.2e-05 instead of 0.00 (diagnostics; never in paper tables)
 
 
 def best_mask(values: np.ndarray, maximize: bool) -> np.ndarray:
@@ -99,7 +100,8 @@ def frame_grid(frame: pd.DataFrame, title: str, caption: str = "", notes: Sequen
     """Any result frame as a grid (eval-variance, rel-std, reliability, outliers, seeds, compare)."""
     cells = tuple(tuple(_plain(v) for v in row) for row in frame.itertuples(index=False))
     bold = tuple((False,) * len(frame.columns) for _ in cells)
-    return Grid(title, tuple(map(str, frame.columns)), cells, bold, caption, tuple(notes), digits)
+    return Grid(title, tuple(map(str, frame.columns)), cells, bold, caption, tuple(notes), digits,
+                small_as_scientific=True)
 
 
 def _plain(value: object) -> object:
@@ -123,8 +125,11 @@ def _json_number(value: object) -> object:
     return value
 
 
-def format_cell(value: object, digits: int) -> str:
-    """A number with `digits` decimals; (point, low, high) as 'point [low, high]'; None/NaN as ''."""
+def format_cell(value: object, digits: int, small_as_scientific: bool = False) -> str:
+    """A number with `digits` decimals; (point, low, high) as 'point [low, high]'; None/NaN as ''.
+
+    With `small_as_scientific`, a non-zero value that would print as 0 gets two significant digits.
+    """
     if value is None:
         return ""
     if isinstance(value, tuple):
@@ -135,6 +140,8 @@ def format_cell(value: object, digits: int) -> str:
     if isinstance(value, int):
         return str(value)
     if isinstance(value, float):
+        if small_as_scientific and value != 0 and abs(value) < 0.5 * 10 ** -digits:
+            return f"{value:.1e}"
         return "" if math.isnan(value) else f"{value:.{digits}f}"
     return str(value)
 
@@ -156,7 +163,7 @@ def rich_table(grid: Grid):
     for name in grid.header:
         table.add_column(name, justify="left" if name in ("metric", "method", "task") else "right")
     for row, mask in zip(grid.cells, grid.bold, strict=True):
-        table.add_row(*(f"[bold]{format_cell(v, grid.digits)}[/bold]" if b else format_cell(v, grid.digits)
+        table.add_row(*(f"[bold]{_text(grid, v)}[/bold]" if b else _text(grid, v)
                         for v, b in zip(row, mask, strict=True)))
     return table
 
@@ -174,10 +181,13 @@ def _caption(grid: Grid) -> str:
     return "\n".join([grid.caption, *(f"note: {n}" for n in grid.notes)]).strip()
 
 
+def _text(grid: Grid, value: object) -> str:
+    return format_cell(value, grid.digits, grid.small_as_scientific)
+
+
 def _cells(grid: Grid, bold_open: str, bold_close: str, escape=lambda s: s) -> list[list[str]]:
-    return [[f"{bold_open}{escape(format_cell(v, grid.digits))}{bold_close}" if b
-             else escape(format_cell(v, grid.digits)) for v, b in zip(row, mask, strict=True)]
-            for row, mask in zip(grid.cells, grid.bold, strict=True)]
+    return [[f"{bold_open}{escape(_text(grid, v))}{bold_close}" if b else escape(_text(grid, v))
+             for v, b in zip(row, mask, strict=True)] for row, mask in zip(grid.cells, grid.bold, strict=True)]
 
 
 def render_markdown(grid: Grid) -> str:
