@@ -30,7 +30,7 @@ def test_page_holds_every_supported_item_inline(page):
     images = re.findall(r'<img alt="([^"]+)" src="data:image/png;base64,', text)
     assert images == list(FIGURES)  # the synthetic study supports every figure
     for title in ("table ideas", "table rel-std", "table eval-variance", "reliability", "seeds needed",
-                  "outliers"):
+                  "outliers", "compare both_pnorm vs baseline"):
         assert f"<h2>{title}</h2>" in text
     assert "http://" not in text and "https://" not in text  # self-contained
     assert "<b>" in text  # the best values are bold

@@ -23,6 +23,7 @@ from varstudy.report.study import (
     StudyData,
     Unsupported,
     best_layout,
+    compare_grid,
     outliers_grid,
     reliability_grid,
     seeds_grid,
@@ -69,6 +70,7 @@ def page_sections(data: StudyData, options: Options) -> tuple[list[str], list[st
     builders += [("reliability", partial(reliability_grid, data, options)),
                  ("seeds needed", partial(seeds_grid, data, options)),
                  ("outliers", partial(outliers_grid, data, options))]
+    builders += [(f"compare {a} vs {b}", partial(compare_grid, data, options, a, b)) for a, b in _pairs(data)]
     for label, build in builders:
         try:
             sections.append(grid_html(build()))
@@ -80,6 +82,14 @@ def page_sections(data: StudyData, options: Options) -> tuple[list[str], list[st
         except (Unsupported, AnalysisError) as error:
             skipped.append(f"figure {name}: {error}")
     return sections, skipped
+
+
+def _pairs(data: StudyData, most: int = 3) -> list[tuple[str, str]]:
+    """Each other method against baseline, for studies of at most `most` methods (bootstraps cost)."""
+    methods = sorted(data.train_evals()["method"].unique())
+    if "baseline" not in methods or len(methods) > most:
+        return []
+    return [(m, "baseline") for m in methods if m != "baseline"]
 
 
 def write_study_page(data: StudyData, directory: Path, options: Options) -> Path:
