@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import pandas as pd
@@ -38,10 +39,16 @@ class StudyData:
 
     def train_evals(self) -> pd.DataFrame:
         """Evaluations of training runs (evaluate-kind runs hold the random-action study)."""
+        return self._train_evals
+
+    @cached_property
+    def _train_evals(self) -> pd.DataFrame:
         if self.runs is None or "kind" not in self.runs.columns:
             return self.evals
-        train = set(self.runs.loc[self.runs["kind"].fillna("train") == "train", "run_id"])
-        return self.evals[self.evals["run_id"].isin(train)]
+        evaluate = set(self.runs.loc[self.runs["kind"].fillna("train") != "train", "run_id"])
+        if not evaluate:
+            return self.evals
+        return self.evals[~self.evals["run_id"].isin(evaluate)]
 
 
 @dataclass(frozen=True)
@@ -57,8 +64,16 @@ class Options:
     method: str | None = None
 
 
-def load_study(study: str, url: str | None = None) -> StudyData:
-    """Read a study's frames through the store's loaders (the only way the report touches the DB)."""
+NEEDS_TRACES = frozenset({"grid", "grid-population", "sparse-motivation", "qstab", "qdiff"})
+NEEDS_EPISODES = frozenset({"grid", "grid-population", "sparse-motivation"})
+
+
+def load_study(study: str, url: str | None = None, *, episodes: bool = True, traces: bool = True) -> StudyData:
+    """Read a study's frames through the store's loaders (the only way the report touches the DB).
+
+    Tables need only runs and evals: episodes and traces (millions of rows at full scale) are read
+    only when asked for.
+    """
     from varstudy.store import Store  # imported late: the analysis itself never needs the store
 
     store = Store.open(url)
@@ -66,8 +81,9 @@ def load_study(study: str, url: str | None = None) -> StudyData:
         runs = store.load_runs(study)
         if runs.empty:
             raise Unsupported(f"study {study!r} has no runs in {url or 'the default database'}")
-        return StudyData(study, runs, store.load_evals(study), store.load_episodes(study),
-                         store.load_traces(study))
+        return StudyData(study, runs, store.load_evals(study),
+                         store.load_episodes(study) if episodes else None,
+                         store.load_traces(study) if traces else None)
     finally:
         store.close()
 
