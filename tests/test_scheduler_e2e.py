@@ -36,7 +36,7 @@ def visible_records(store: Store, run_id: str) -> dict[str, list[tuple]]:
     """Every stored value of a run's visible records (these tables hold no timings)."""
     out = {}
     for table in RECORD_TABLES:
-        columns = ", ".join(f"x.{c}" for c in _columns(store, table) if c != "attempt_id")
+        columns = ", ".join(f'x."{c}"' for c in _columns(store, table) if c != "attempt_id")
         out[table] = sorted(rows(store, f"SELECT {columns} FROM {table} x JOIN runs r "
                                         "ON r.visible_attempt_id = x.attempt_id WHERE r.run_id = :r", r=run_id))
     return out
