@@ -1,0 +1,106 @@
+"""`varstudy submit --address` on a real two-node Ray cluster started on loopback by the test.
+
+Head on 127.0.0.2 and a second node on 127.0.0.3, one CPU each, so the two runs of `smoke --seeds 1`
+at one CPU per run must land on different nodes; the attempt rows say where each ran. The nodes run
+with `ray start --block` in their own temp dirs, and only their processes are stopped at the end
+(`ray stop` would stop every Ray instance on the machine, other users' included).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from tests.scheduler_support import count, free_port, rows
+from varstudy.store import Store
+
+pytestmark = pytest.mark.cluster
+ROOT = Path(__file__).resolve().parent.parent
+RAY = str(Path(sys.executable).with_name("ray"))
+
+
+def _start_node(temp_dir: str, *args: str) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "RAY_USAGE_STATS_ENABLED": "0"}
+    return subprocess.Popen([RAY, "start", "--block", "--num-cpus=1", "--disable-usage-stats",
+                             f"--temp-dir={temp_dir}", f"--ray-client-server-port={free_port()}",
+                             f"--dashboard-agent-listen-port={free_port()}", *args],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+
+
+def _stop(nodes: list[subprocess.Popen], temp_dirs: list[str]) -> None:
+    for node in nodes:
+        if node.poll() is None:
+            node.send_signal(signal.SIGTERM)
+    for node in nodes:
+        try:
+            node.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            node.kill()
+    for pid in _pids_mentioning(temp_dirs):  # leftovers of our nodes only, by pid
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+def _pids_mentioning(words: list[str]) -> list[int]:
+    pids = []
+    for entry in Path("/proc").iterdir():
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except (OSError, ValueError):
+            continue
+        if entry.name.isdigit() and any(word in cmdline for word in words):
+            pids.append(int(entry.name))
+    return pids
+
+
+def _nodes_alive(address: str, expected: int) -> bool:
+    out = subprocess.run([sys.executable, "-c", "import ray, sys; ray.init(address=sys.argv[1], "
+                          "_node_ip_address='127.0.0.2'); print(sum(n['Alive'] for n in ray.nodes()))", address],
+                         capture_output=True, text=True, timeout=120, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    return out.returncode == 0 and out.stdout.strip().endswith(str(expected))
+
+
+@pytest.fixture(scope="module")
+def cluster() -> Iterator[str]:
+    port = free_port()
+    address = f"127.0.0.2:{port}"
+    temp_dirs = [f"/tmp/rvs_{uuid.uuid4().hex[:8]}" for _ in range(2)]
+    nodes = [_start_node(temp_dirs[0], "--head", "--node-ip-address=127.0.0.2", f"--port={port}",
+                         "--include-dashboard=false")]
+    try:
+        time.sleep(3)
+        nodes.append(_start_node(temp_dirs[1], f"--address={address}", "--node-ip-address=127.0.0.3"))
+        deadline = time.monotonic() + 180
+        while not _nodes_alive(address, 2):
+            assert time.monotonic() < deadline, "the two-node cluster did not come up"
+            assert all(node.poll() is None for node in nodes), "a `ray start` exited"
+            time.sleep(2)
+        yield address
+    finally:
+        _stop(nodes, temp_dirs)
+
+
+def test_runs_are_placed_on_both_nodes(cluster: str, tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'v.db'}"
+    result = subprocess.run(
+        [sys.executable, "-m", "varstudy", "submit", str(ROOT / "experiments.yaml"), "--study", "smoke",
+         "--seeds", "1", "--address", cluster, "--cpus-per-run", "1", "--db", url,
+         "--artifacts", str(tmp_path / "artifacts"), "--quiet"],
+        cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True, timeout=900)
+    assert result.returncode == 0, result.stdout + result.stderr
+    store = Store.open(url)
+    assert rows(store, "SELECT DISTINCT status FROM runs") == [("done",)] and count(store, "runs") == 2
+    hosts = {host.rsplit("@", 1)[1] for (host,) in rows(store, "SELECT host FROM attempts WHERE outcome = 'done'")}
+    assert hosts == {"127.0.0.2", "127.0.0.3"}
+    assert count(store, "episodes") == 4 and count(store, "eval_episodes") == 4
+    store.close()
