@@ -20,12 +20,12 @@ import socket
 import time
 import uuid
 from collections import Counter
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agents.records import EpisodeRecord, EvalRecord, Record
+from agents.records import EpisodeRecord, EvalRecord
 from varstudy.scheduler.heartbeat import lease_heartbeat
 from varstudy.scheduler.progress import NullProgress, ProgressSink, RunView
 from varstudy.worker import CheckpointSaved, Finished, Job, RecordBatch, RunFunction, Started, stream_attempt
@@ -162,6 +162,8 @@ class Scheduler:
 
     def _resume_point(self, claim: Any) -> tuple[str | None, int | None]:
         """Carry an earlier attempt's records up to its latest resumable checkpoint into this attempt."""
+        if claim.attempt_number == 1:
+            return None, None  # no earlier attempt, no checkpoint: skip the query
         latest = self.store.latest_resumable_checkpoint(claim.run_id)
         if latest is None:
             return None, None
@@ -300,16 +302,3 @@ def _remove_files(paths: list[str]) -> None:
             os.remove(path)
         except OSError:
             pass
-
-
-def launcher_for_records(records: list[Record]) -> Callable[..., Any]:
-    """A run function that only reports `records` (the bench's no-op run kind)."""
-    from agents.records import RunSummary
-
-    def run(job: Job, on_record: Callable[[Record], Any]) -> RunSummary:
-        for record in records:
-            on_record(record)
-        return RunSummary(frame=records[-1].frame if records else 0, outcome="done", wall_seconds=0.0,
-                          frames_per_second=0.0)
-
-    return run
