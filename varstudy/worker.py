@@ -225,7 +225,10 @@ def library_versions() -> dict[str, str]:
 
 @functools.cache
 def code_version() -> str:
-    """`git describe` of the checkout the code runs from, else the package version (once per process)."""
+    """$VARSTUDY_CODE_VERSION (images: set at build), else `git describe` of the checkout, else the package
+    version (once per process)."""
+    if os.environ.get("VARSTUDY_CODE_VERSION", "unknown") != "unknown":
+        return os.environ["VARSTUDY_CODE_VERSION"]
     root = Path(__file__).resolve().parent.parent
     try:
         out = subprocess.run(["git", "-C", str(root), "describe", "--always", "--dirty", "--tags"],
