@@ -15,13 +15,13 @@ import time
 
 import pytest
 import ray.cloudpickle
-from varstudy.store import Store
 
 from agents.config import RunConfig
 from agents.records import CheckpointRecord, EpisodeRecord, EvalRecord, RunSummary
 from tests.scheduler_support import count, local_ray, rows, tiny_spec  # noqa: F401 - fixture
 from varstudy.scheduler import Scheduler, SchedulerOptions
 from varstudy.scheduler.heartbeat import LeaseHeartbeat, NullHeartbeat
+from varstudy.store import Store
 from varstudy.worker import CheckpointSaved, Finished, Job, RecordBatch, Started, stream_attempt
 
 ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # Ray workers do not import tests/
@@ -180,3 +180,51 @@ def _interrupt_main() -> None:
     import _thread
 
     _thread.interrupt_main()
+
+
+# --- progress display ---
+
+def test_rich_progress_counts_runs_and_frames_and_uncounts_a_retried_run() -> None:
+    import io
+
+    from rich.console import Console
+
+    from varstudy.scheduler.progress import PlannedRun, RichProgress, RunView
+
+    console = Console(file=io.StringIO(), force_terminal=True, width=120)
+    progress = RichProgress(console=console)
+    progress.begin([PlannedRun("r1-a", "baseline", 2000, "queued"), PlannedRun("r1-b", "combined", 2000, "done"),
+                    PlannedRun("r1-c", "combined", 2000, "queued")])
+    bars = {task.description: task for task in progress.bars.tasks}
+    assert (bars["study"].completed, bars["frames"].completed, bars["combined"].completed) == (1, 2000, 1)
+    progress.started(RunView("r1-a", "baseline", "walker_walk", 0, 2000))
+    progress.advanced("r1-a", 1000, 22.5)
+    progress.started(RunView("r1-c", "combined", "walker_walk", 1, 2000))
+    assert bars["frames"].completed == 3000
+    progress.finished("r1-c", "failed", "Traceback ...\nValueError: no task walker_moonwalk")
+    assert (bars["study"].completed, bars["frames"].completed) == (2, 5000)
+    progress.started(RunView("r1-c", "combined", "walker_walk", 1, 2000, attempt=2))  # retried: not settled
+    assert (bars["study"].completed, bars["frames"].completed) == (1, 3000)
+    progress.finished("r1-c", "done", None)
+    progress.finished("r1-a", "done", None)
+    progress.end()
+    assert (bars["study"].completed, bars["frames"].completed, bars["baseline"].completed) == (3, 6000, 1)
+    assert "no task walker_moonwalk" in console.file.getvalue() and len(progress.failures) == 1
+
+
+def test_json_progress_writes_one_object_per_event() -> None:
+    import io
+    import json
+
+    from varstudy.scheduler.progress import JsonProgress, PlannedRun, RunView
+
+    out = io.StringIO()
+    progress = JsonProgress(out, interval=60)
+    progress.begin([PlannedRun("r1-a", "baseline", 2000, "queued")])
+    progress.started(RunView("r1-a", "baseline", "walker_walk", 0, 2000))
+    progress.advanced("r1-a", 1000, 1.5)
+    progress.advanced("r1-a", 1500, 1.5)  # within the interval: not written
+    progress.finished("r1-a", "done", None)
+    events = [json.loads(line) for line in out.getvalue().splitlines()]
+    assert [e["event"] for e in events] == ["begin", "started", "progress", "finished"]
+    assert events[0]["frames"] == 2000 and events[2]["frame"] == 1000 and events[3]["outcome"] == "done"

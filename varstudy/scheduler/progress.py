@@ -20,6 +20,8 @@ from rich.live import Live
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+SETTLED = ("done", "failed", "diverged", "cancelled")  # a run the bars count as finished
+
 
 @dataclass(frozen=True, slots=True)
 class RunView:
@@ -123,29 +125,31 @@ class RichProgress(NullProgress):
         self.console = console or Console(stderr=True)
         self.bars = Progress(TextColumn("{task.description:<24}"), BarColumn(), MofNCompleteColumn(),
                              TextColumn("{task.fields[unit]}"), TimeRemainingColumn(), console=self.console)
-        self._live = Live(console=self.console, refresh_per_second=refresh_per_second, transient=False,
-                          get_renderable=self._render)
         self._tasks: dict[tuple[str, str], TaskID] = {}  # (method or "all", "runs"|"frames") -> bar
         self._planned: dict[str, PlannedRun] = {}
         self._flying: dict[str, tuple[RunView, int, float | None]] = {}
-        self._failures: list[str] = []
+        self._settled: set[str] = set()
+        self.failures: list[str] = []
+        self._live = Live(console=self.console, refresh_per_second=refresh_per_second, transient=False,
+                          get_renderable=self._render)
 
     def begin(self, runs: Iterable[PlannedRun]) -> None:
         self._planned = {run.run_id: run for run in runs}
         methods = sorted({run.method for run in self._planned.values()})
         for scope in ["all", *methods]:
             members = [r for r in self._planned.values() if scope in ("all", r.method)]
-            done = [r for r in members if r.status in ("done", "failed", "diverged", "cancelled")]
             label = "study" if scope == "all" else scope
-            self._tasks[scope, "runs"] = self.bars.add_task(label, total=len(members), completed=len(done),
-                                                            unit="runs")
-            if scope == "all":
-                self._tasks[scope, "frames"] = self.bars.add_task(
-                    "frames", total=sum(r.frames for r in members),
-                    completed=sum(r.frames for r in done), unit="frames")
+            self._tasks[scope, "runs"] = self.bars.add_task(label, total=len(members), unit="runs")
+        self._tasks["all", "frames"] = self.bars.add_task(
+            "frames", total=sum(r.frames for r in self._planned.values()), unit="frames")
+        for run in self._planned.values():
+            if run.status in SETTLED:
+                self._settle(run.run_id, +1)
         self._live.start()
 
     def started(self, run: RunView) -> None:
+        if run.run_id in self._settled:  # a retried run is not settled any more
+            self._settle(run.run_id, -1)
         self._flying[run.run_id] = (run, run.start_frame, None)
         self._add_frames(run.run_id, run.start_frame)
 
@@ -156,22 +160,27 @@ class RichProgress(NullProgress):
             self._add_frames(run_id, frame - before)
 
     def finished(self, run_id: str, outcome: str, error: str | None) -> None:
-        view, frame, _ = self._flying.pop(run_id, (None, 0, None))
-        planned = self._planned.get(run_id)
-        if outcome in ("done", "failed", "diverged") and planned is not None:
-            for scope in ("all", planned.method):
-                self.bars.advance(self._tasks[scope, "runs"], 1)
-        if outcome == "done" and planned is not None:
-            self._add_frames(run_id, planned.frames - frame)
-        elif planned is not None:
-            self._add_frames(run_id, -frame)  # frames of a failed or requeued attempt do not count
+        _, frame, _ = self._flying.pop(run_id, (None, 0, None))
+        self._add_frames(run_id, -frame)  # the live count goes; a settled run counts its whole budget
+        if outcome in SETTLED:
+            self._settle(run_id, +1)
         if outcome not in ("done", "stopped"):
-            first_line = (error or "").strip().splitlines()[-1:] or [""]
-            self._failures.append(f"[red]{outcome}[/] {run_id} {first_line[0][:120]}")
-            self.console.print(self._failures[-1])
+            last_line = (error or "").strip().splitlines()[-1:] or [""]
+            self.failures.append(f"[red]{outcome}[/] {run_id} {last_line[0][:120]}")
+            self.console.print(self.failures[-1])
+
+    def _settle(self, run_id: str, sign: int) -> None:
+        """Count a finished run (sign +1) or un-count it when it starts again (-1)."""
+        planned = self._planned.get(run_id)
+        if planned is None:
+            return
+        for scope in ("all", planned.method):
+            self.bars.advance(self._tasks[scope, "runs"], sign)
+        self._add_frames(run_id, sign * planned.frames)
+        (self._settled.add if sign > 0 else self._settled.discard)(run_id)
 
     def _add_frames(self, run_id: str, frames: int) -> None:
-        if ("all", "frames") in self._tasks and run_id in self._planned and frames:
+        if run_id in self._planned and frames:
             self.bars.advance(self._tasks["all", "frames"], frames)
 
     def tick(self) -> None:
