@@ -1,0 +1,72 @@
+"""`varstudy submit/resume/status/runs/cancel/retry` on a real SQLite file, without training.
+
+Bad input exits 2 with a message naming what is wrong and changes nothing; the queue commands read
+and guardedly update the store only (they work with no scheduler attached).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from typer.testing import CliRunner
+
+from tests.scheduler_support import count, rows
+from varstudy.cli import app
+from varstudy.spec import Overrides, expand, load_spec
+from varstudy.store import Store
+
+ROOT = Path(__file__).resolve().parent.parent
+SPEC = str(ROOT / "experiments.yaml")
+runner = CliRunner()
+
+
+def test_submit_rejects_bad_input_before_touching_the_database(tmp_path: Path) -> None:
+    db = tmp_path / "v.db"
+    url = f"sqlite:///{db}"
+    result = runner.invoke(app, ["submit", SPEC, "--study", "smokey", "--db", url])
+    assert result.exit_code == 2 and "smokey" in result.output
+    result = runner.invoke(app, ["submit", SPEC, "--study", "smoke", "--set", "budget.framez=10", "--db", url])
+    assert result.exit_code == 2 and "framez" in result.output
+    result = runner.invoke(app, ["submit", SPEC, "--study", "smoke", "--cpus-per-run", "-1", "--db", url])
+    assert result.exit_code == 2 and "cpus_per_run" in result.output
+    assert not db.exists()
+    result = runner.invoke(app, ["resume", "nothing", "--db", url])
+    assert result.exit_code == 2 and "no study named 'nothing'" in result.output
+
+
+def test_dry_run_queues_nothing(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'v.db'}"
+    result = runner.invoke(app, ["submit", SPEC, "--study", "smoke", "--dry-run", "--db", url])
+    assert result.exit_code == 0 and "4 runs" in result.output
+    assert count(Store.open(url), "runs") == 0
+
+
+def test_status_runs_cancel_retry_read_the_store(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'v.db'}"
+    store = Store.open(url)
+    plan = expand(load_spec(SPEC), "smoke", Overrides())
+    store.submit("smoke", plan.spec_text, plan.runs, max_attempts=1)
+    claimed = store.claim("someone", 60, limit=2)
+    store.write_records(claimed[0].attempt_id, [])
+    store.finish_attempt(claimed[0].attempt_id, "done", env_info={"frames_done": 2000})
+    result = runner.invoke(app, ["status", "smoke", "--db", url, "--json"])
+    assert result.exit_code == 0, result.output
+    status = json.loads(result.output)
+    assert status["frames_total"] == 8000 and status["frames_done"] == 2000
+    by_method = {(r["method"], r["done"], r["running"], r["queued"]) for r in status["rows"]}
+    assert sum(r["done"] for r in status["rows"]) == 1 and sum(r["running"] for r in status["rows"]) == 1
+    assert sum(r["queued"] for r in status["rows"]) == 2 and len(by_method) == 2
+    table = runner.invoke(app, ["status", "smoke", "--db", url])
+    assert "frames 2,000/8,000" in table.output and "ETA" in table.output
+    listed = json.loads(runner.invoke(app, ["runs", "--study", "smoke", "--status", "done", "--db", url,
+                                            "--json"]).output)
+    assert [r["run_id"] for r in listed] == [claimed[0].run_id]
+    bad = runner.invoke(app, ["runs", "--status", "finished", "--db", url])
+    assert bad.exit_code == 2 and "expected one of" in bad.output
+    assert "2 queued runs cancelled" in runner.invoke(app, ["cancel", "smoke", "--db", url]).output
+    store.finish_attempt(claimed[1].attempt_id, "failed", error="boom")
+    assert "1 failed runs queued again" in runner.invoke(app, ["retry", "smoke", "--db", url]).output
+    assert dict(rows(store, "SELECT status, count(*) FROM runs GROUP BY status")) == {
+        "done": 1, "queued": 1, "cancelled": 2}
+    assert runner.invoke(app, ["cancel", "nope", "--db", url]).exit_code == 2
