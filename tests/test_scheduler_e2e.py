@@ -167,6 +167,29 @@ def test_ctrl_c_puts_runs_in_flight_back_in_the_queue(local_ray, tmp_path) -> No
     store.close()
 
 
+def test_detach_leaves_a_scheduler_that_sigterm_stops_cleanly(local_ray, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    url, artifacts = f"sqlite:///{tmp_path / 'v.db'}", tmp_path / "artifacts"
+    result = CliRunner().invoke(app, ["submit", str(SPEC), "--study", "smoke", "--db", url, "--artifacts",
+                                      str(artifacts), "--address", local_ray, "--cpus-per-run", "1", "--detach"])
+    assert result.exit_code == 0, result.output
+    pid = int(result.output.split("(pid ")[1].split(",")[0])
+    store = Store.open(url)
+    try:
+        wait_for(lambda: count(store, "attempts") >= 1, 120, "the detached scheduler's first claim")
+        status = CliRunner().invoke(app, ["status", "smoke", "--db", url, "--json"])
+        assert sum(r["running"] for r in json.loads(status.output)["rows"]) >= 1
+    finally:
+        os.kill(pid, signal.SIGTERM)
+    _, code = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(code) == 130
+    assert rows(store, "SELECT DISTINCT status FROM runs") == [("queued",)]
+    assert rows(store, "SELECT DISTINCT outcome FROM attempts") == [("stopped",)]
+    (log,) = (artifacts / "logs").iterdir()
+    events = [json.loads(line) for line in log.read_text().splitlines() if line.startswith("{")]
+    assert events[0]["event"] == "begin" and events[0]["runs"] == 4
+    store.close()
+
+
 def _table_ready(store: Store) -> bool:
     try:
         return count(store, "runs") > 0

@@ -104,19 +104,19 @@ def execute_study(store: Any, study: str, options: SchedulerOptions, target: Ray
                   progress: ProgressSink) -> StudyOutcome:
     """Run the study's queued runs on Ray until none is queued or running; Ctrl-C requeues runs in flight."""
     connected = False
-    with sigterm_as_interrupt():
-        try:
-            connected = connect(target)
+    try:
+        connected = connect(target)
+        with sigterm_as_interrupt():  # after ray.init, which installs a SIGTERM handler of its own
             scheduler = Scheduler(store, options, progress=progress)
             progress.begin(planned_runs(store, study))
             try:
                 result = scheduler.run(study)
             finally:
                 progress.end()
-        except KeyboardInterrupt:  # before the loop had runs: nothing to release
-            result = SchedulerResult({}, interrupted=True)
-        finally:
-            disconnect(connected)
+    except KeyboardInterrupt:  # before the loop had runs: nothing to release
+        result = SchedulerResult({}, interrupted=True)
+    finally:
+        disconnect(connected)
     return StudyOutcome(result, status_counts(store, study))
 
 
