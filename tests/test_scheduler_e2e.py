@@ -36,7 +36,7 @@ def visible_records(store: Store, run_id: str) -> dict[str, list[tuple]]:
     """Every stored value of a run's visible records (these tables hold no timings)."""
     out = {}
     for table in RECORD_TABLES:
-        columns = ", ".join(f"x.{c}" for c in _columns(store, table) if c != "attempt_id")
+        columns = ", ".join(f'x."{c}"' for c in _columns(store, table) if c != "attempt_id")
         out[table] = sorted(rows(store, f"SELECT {columns} FROM {table} x JOIN runs r "
                                         "ON r.visible_attempt_id = x.attempt_id WHERE r.run_id = :r", r=run_id))
     return out
@@ -164,6 +164,29 @@ def test_ctrl_c_puts_runs_in_flight_back_in_the_queue(local_ray, tmp_path) -> No
     assert count(store, "runs", "lease_owner IS NOT NULL") == 0
     assert rows(store, "SELECT DISTINCT outcome FROM attempts") == [("stopped",)]
     assert store.load_episodes("smoke").empty  # no attempt completed, so no records are visible
+    store.close()
+
+
+def test_detach_leaves_a_scheduler_that_sigterm_stops_cleanly(local_ray, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    url, artifacts = f"sqlite:///{tmp_path / 'v.db'}", tmp_path / "artifacts"
+    result = CliRunner().invoke(app, ["submit", str(SPEC), "--study", "smoke", "--db", url, "--artifacts",
+                                      str(artifacts), "--address", local_ray, "--cpus-per-run", "1", "--detach"])
+    assert result.exit_code == 0, result.output
+    pid = int(result.output.split("(pid ")[1].split(",")[0])
+    store = Store.open(url)
+    try:
+        wait_for(lambda: count(store, "attempts") >= 1, 120, "the detached scheduler's first claim")
+        status = CliRunner().invoke(app, ["status", "smoke", "--db", url, "--json"])
+        assert sum(r["running"] for r in json.loads(status.output)["rows"]) >= 1
+    finally:
+        os.kill(pid, signal.SIGTERM)
+    _, code = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(code) == 130
+    assert rows(store, "SELECT DISTINCT status FROM runs") == [("queued",)]
+    assert rows(store, "SELECT DISTINCT outcome FROM attempts") == [("stopped",)]
+    (log,) = (artifacts / "logs").iterdir()
+    events = [json.loads(line) for line in log.read_text().splitlines() if line.startswith("{")]
+    assert events[0]["event"] == "begin" and events[0]["runs"] == 4
     store.close()
 
 
