@@ -27,7 +27,7 @@ Examples:
 
 @app.command("report", help=HELP)
 def report(
-    study: Annotated[str, typer.Option(help="study name (as given to submit / import-curves)")],
+    study: Annotated[str | None, typer.Option(help="study name (as given to submit / import-curves)")] = None,
     table: Annotated[str | None, typer.Option(help="ideas, features, main, sparse, critic-ablation, lr, "
                                                    "high-lr, eval-variance, rel-std")] = None,
     figure: Annotated[str | None, typer.Option(help="figure name (see --figure list)")] = None,

@@ -34,7 +34,7 @@ BAD_INPUT, UNSUPPORTED = 2, 1
 class Request:
     """One report invocation: the study and exactly one thing to produce."""
 
-    study: str
+    study: str | None
     table: str | None = None
     figure: str | None = None
     out: Path | None = None
@@ -56,6 +56,8 @@ def validate(request: Request, options: Options) -> str | None:
                                     ("--html", request.html)) if on]
     if len(chosen) != 1:
         return f"give exactly one of --table, --figure, --outliers, --seeds-needed, --reliability, --compare, --html (got {', '.join(chosen) or 'none'})"
+    if request.study is None and request.figure != "list":
+        return "--study NAME is required (the study the runs were submitted or imported into)"
     if request.table is not None and request.table not in TABLES:
         return f"--table {request.table!r} is not a table; expected one of: {', '.join(TABLES)}"
     if request.figure is not None and request.figure != "list" and request.figure not in FIGURES:
@@ -98,6 +100,7 @@ def _load(request: Request) -> StudyData:
     everything = request.html is not None
     traces = everything or request.outliers or request.figure in NEEDS_TRACES
     episodes = everything or request.figure in NEEDS_EPISODES
+    assert request.study is not None  # validate() asks for it
     return load_study(request.study, request.db, episodes=episodes, traces=traces)
 
 
