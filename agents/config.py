@@ -89,9 +89,9 @@ class AgentConfig:
     stddev_clip: float = 0.3  # clip of the noise in target and actor-loss samples
     num_expl_steps: int = 2000  # uniform random actions for the first N agent steps
     num_seed_frames: int = 4000  # frames of random experience before the first update
-    batch_size: int = 256
+    batch_size: int = 256  # minibatch of every update
     nstep: int = 3  # n-step returns
-    discount: float = 0.99
+    discount: float = 0.99  # gamma
     feature_dim: int = 50  # trunk output (after Linear -> LayerNorm -> Tanh)
     hidden_dim: int = 1024  # actor and critic MLP width
     replay_capacity: int = 1_000_000  # transitions
@@ -141,10 +141,10 @@ class EnvConfig:
     """The environment of a run: a dm-control task and how the agent sees it."""
 
     task: str = "walker_walk"  # dm-control `domain_task`, or reach_duplo (dm_control.manipulation)
-    obs: ObsMode = ObsMode.pixels
-    image_size: int = 84
-    frame_stack: int = 3
-    action_repeat: int = 2
+    obs: ObsMode = ObsMode.pixels  # pixels (the paper) or states (proprioceptive, fast on a CPU)
+    image_size: int = 84  # pixels: square RGB frames
+    frame_stack: int = 3  # pixels: frames stacked into one observation
+    action_repeat: int = 2  # each action is applied for N frames, rewards summed
     fast_render: bool = False  # opt-in: no multisampling and a small shadow map (measured in bench/agent.py)
     episode_frames: int | None = None  # None = the task's own episodes (1000 frames); smaller truncates (tests)
 
