@@ -147,10 +147,9 @@ class _Run:
 
     def agent_step(self, current: Any) -> Any:
         c = self.counters
-        while self.checkpoint_frames and self.checkpoint_frames[0] <= self.frame:
-            frame = self.checkpoint_frames.pop(0)
-            if frame == self.frame:
-                self.emit(CheckpointRecord(frame, False, self.payload(resumable=False)))
+        if self.checkpoint_frames and self.checkpoint_frames[0] <= self.frame:  # first step at or past it
+            self.checkpoint_frames = [f for f in self.checkpoint_frames if f > self.frame]
+            self.emit(CheckpointRecord(self.frame, False, self.payload(resumable=False)))
         if c.step % self.eval_every_steps == 0:
             self.emit(EvalRecord(self.frame, c.step, evaluate(self.agent, self.eval_env,
                                                               self.config.budget.eval_episodes, c.step, self.gens)))
@@ -218,6 +217,7 @@ class _Run:
         self.eval_env.set_random_state(payload["eval_env"])
         self.replay.load(payload["replay"])
         self.counters = _Counters(**payload["counters"])
+        self.checkpoint_frames = [f for f in self.checkpoint_frames if f >= self.frame]
 
 
 def evaluate(agent: Any, env: Env, episodes: int, step: int, gens: Generators,

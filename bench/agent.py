@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import sys
 import time
@@ -34,7 +35,8 @@ def update_rows(quick: bool, device: str) -> list[dict[str, Any]] | str:
         from bench.update_speed import measure_updates
     except ImportError as error:  # agent-net's bench not merged yet
         return f"missing: bench/update_speed.py ({error})"
-    return measure_updates(batch_sizes=(256, 64), precisions=("fp32", "bf16"), repeats=2 if quick else 5,
+    return measure_updates(modes=("pixels", "states"), batch_sizes=(256, 64), precisions=("fp32", "bf16"),
+                           repeats=2 if quick else 5,
                            warmup=1 if quick else 2, device=device)
 
 
@@ -55,23 +57,26 @@ def env_rows(steps: int) -> list[dict[str, Any]]:
         seconds = time.perf_counter() - start
         if config.obs.value == "pixels":
             frames[config.fast_render] = seen
-        render_ms = _render_ms(env) if config.obs.value == "pixels" else None
+        wall_ms, cpu_ms = _render_ms(env) if config.obs.value == "pixels" else (None, None)
         rows.append({"env": label, "agent_steps_per_s": steps / seconds, "ms_per_agent_step": 1000 * seconds / steps,
-                     "render_ms_per_frame": render_ms})
+                     "render_ms_per_frame": wall_ms, "render_cpu_ms_per_frame": cpu_ms})
         env.close()
     diff = float(np.mean([np.abs(a.astype(np.int16) - b).mean() for a, b in zip(frames[False], frames[True], strict=False)]))
     rows[-1]["mean_abs_pixel_diff_vs_default"] = diff
     return rows
 
 
-def _render_ms(env: Env, repeats: int = 50) -> float:
-    """Wall ms of one 84x84 render alone (the physics does not move)."""
+def _render_ms(env: Env, repeats: int = 50) -> tuple[float, float]:
+    """Wall and process-CPU ms of one 84x84 render alone (Mesa's llvmpipe renders on all cores).
+
+    The CPU figure is what the render costs the machine; the wall figure depends on how busy the
+    machine is, since Mesa's threads compete with everything else running.
+    """
     size = env.config.image_size
-    camera = 0
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     for _ in range(repeats):
-        env.physics.render(height=size, width=size, camera_id=camera)
-    return 1000 * (time.perf_counter() - start) / repeats
+        env.physics.render(height=size, width=size, camera_id=0)
+    return 1000 * (time.perf_counter() - start) / repeats, 1000 * (time.process_time() - cpu) / repeats
 
 
 def end_to_end_rows(quick: bool) -> list[dict[str, Any]] | str:
@@ -122,6 +127,7 @@ def main() -> None:
     results["replay"] = replay_row()
     results["end_to_end"] = end_to_end_rows(args.quick)
     results["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    results["load_average"] = os.getloadavg()  # the machine is shared: timings scale with its load
     results["targets"] = {
         "fast_render_ms_per_frame<=5": results["env"][-1]["render_ms_per_frame"] <= 5.0,
         "replay_bytes_per_time_step<=21200": results["replay"]["bytes_per_time_step"] <= 21_200,

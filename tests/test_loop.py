@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from agents import checkpoint
-from agents.config import AgentConfig, ConfigError, Budget, EnvConfig, LinearSchedule, RunConfig, SeedStreams
+from agents.config import AgentConfig, Budget, ConfigError, EnvConfig, LinearSchedule, RunConfig, SeedStreams
 from agents.loop import evaluate_policy, train
 from agents.records import (
     CheckpointRecord,
@@ -76,7 +76,7 @@ def _tensor_bytes(value: Any) -> Any:
 BASELINE = dict(trace_every_updates=25, checkpoint_frames=(0,), resumable_every_frames=600)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def baseline_run(config: RunConfig) -> tuple[tuple[Any, ...], RunSummary]:
     """Runs shared by several tests (the machine is small): tiny(eval_every=600) with BASELINE's kwargs."""
     records, summary = run(config, **BASELINE)
