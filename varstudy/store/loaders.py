@@ -36,9 +36,18 @@ TRACE_COLUMNS = ("run_id", "method", "variant", "task", "seed", "frame", "step",
 _META = ("run_id", "method", "variant", "task", "seed", "init_seed", "data_seed")
 
 
+CHUNK_ROWS = 200_000  # rows turned into arrays at a time: a 10M-row load never holds 10M Python tuples
+
+
 def _frame(session: Session, query: Executable) -> pd.DataFrame:
-    result = session.connection().execute(query)  # Core rows: the ORM's per-row loading is 5x slower
-    return pd.DataFrame.from_records(result.fetchall(), columns=list(result.keys()), coerce_float=False)
+    """Rows of `query` as a frame, streamed in chunks (Core rows: the ORM's per-row loading is 5x slower)."""
+    result = session.connection().execution_options(stream_results=True, max_row_buffer=CHUNK_ROWS).execute(query)
+    columns = list(result.keys())
+    chunks = [pd.DataFrame.from_records(rows, columns=columns, coerce_float=False)
+              for rows in result.partitions(CHUNK_ROWS)]
+    if not chunks:
+        return pd.DataFrame(columns=columns)
+    return chunks[0] if len(chunks) == 1 else pd.concat(chunks, ignore_index=True)
 
 
 def load_runs(session: Session, study: str | None) -> pd.DataFrame:
