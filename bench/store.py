@@ -142,12 +142,18 @@ def report_queries(store: Store, study: str) -> dict[str, Callable[[], object]]:
 
 
 def time_queries(store: Store, study: str) -> dict[str, dict[str, float]]:
+    """Each query's time: best of two runs (warm cache), or the one run when it takes over 5 s."""
     timings = {}
     for name, query in report_queries(store, study).items():
-        query()  # warm the page cache once, as a report run after a study would find it
-        start = time.perf_counter()
-        result = query()
-        timings[name] = {"seconds": time.perf_counter() - start, "rows": len(result)}  # type: ignore[arg-type]
+        runs = []
+        for _ in range(2):
+            start = time.perf_counter()
+            result = query()
+            runs.append(time.perf_counter() - start)
+            if runs[0] > 5:
+                break
+        timings[name] = {"seconds": min(runs), "rows": len(result)}  # type: ignore[arg-type]
+        console.print(f"  {name}: {len(result):,} rows in {min(runs):.3f} s")  # type: ignore[arg-type]
     return timings
 
 
@@ -183,6 +189,17 @@ def bench_backend(url: str, path: Path | None, runs: int, per_row_runs: int,
 
 
 def show(backend: str, result: dict[str, object]) -> None:
+    if result["tables"]:
+        show_writes(backend, result)
+    queries = Table(title=f"{backend}: report queries over the study")
+    for column in ("query", "rows", "seconds", "< 1 s"):
+        queries.add_column(column, justify="right")
+    for name, q in result["queries"].items():  # type: ignore[attr-defined]
+        queries.add_row(name, f"{q['rows']:,}", f"{q['seconds']:.3f}", "yes" if q["seconds"] < 1 else "NO")
+    console.print(queries)
+
+
+def show_writes(backend: str, result: dict[str, object]) -> None:
     table = Table(title=f"{backend}: writes (size {result['size_bytes'] / 2**20:,.0f} MiB)")
     for column in ("table", "rows", "batched rows/s", "per-row commit rows/s", "x", "per-row stmt rows/s", "x"):
         table.add_column(column, justify="right")
@@ -193,12 +210,6 @@ def show(backend: str, result: dict[str, object]) -> None:
                       f"{t['per_row_statement_rows_per_s']:,.0f}",
                       f"{batched / t['per_row_statement_rows_per_s']:,.1f}x")
     console.print(table)
-    queries = Table(title=f"{backend}: report queries over the study")
-    for column in ("query", "rows", "seconds", "< 1 s"):
-        queries.add_column(column, justify="right")
-    for name, q in result["queries"].items():  # type: ignore[attr-defined]
-        queries.add_row(name, f"{q['rows']:,}", f"{q['seconds']:.3f}", "yes" if q["seconds"] < 1 else "NO")
-    console.print(queries)
 
 
 def with_postgres(body: Callable[[str], dict[str, object]]) -> dict[str, object]:
@@ -220,7 +231,16 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--per-row-runs", type=int, default=20, help="runs written one row at a time")
     parser.add_argument("--backends", default="sqlite,postgresql", help="comma-separated: sqlite, postgresql")
     parser.add_argument("--out", type=Path, default=Path(__file__).with_name("results") / "store.json")
+    parser.add_argument("--queries-only", metavar="URL", help="only time the report queries over study 'full' "
+                        "of an existing benchmark database")
     args = parser.parse_args(argv)
+    if args.queries_only:
+        store = Store.open(args.queries_only)
+        timings = time_queries(store, "full")
+        show("queries", {"tables": {}, "queries": timings, "size_bytes": 0})
+        args.out.write_text(json.dumps({"url": args.queries_only, "queries": timings,
+                                        "load_average": os.getloadavg()}, indent=2))
+        return
     records = run_records(0)
     results: dict[str, object] = {"runs": args.runs, "per_row_runs": args.per_row_runs, "batch_records": BATCH,
                                   "rows_per_run": {t: rows_of(t, records[t]) for t in TABLES},
