@@ -141,6 +141,31 @@ def test_diverging_and_raising_runs(local_ray, tmp_path) -> None:  # type: ignor
     store.close()
 
 
+def test_dependent_runs_read_their_dependency_checkpoints(local_ray, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """pretrain takes the source's encoder at frame 1,000; an evaluate run plays its final policy."""
+    from agents.config import RunConfig
+    from varstudy.runspec import Dependency, RunSpec
+
+    source = tiny_spec(3)
+    pretrain = RunSpec(tiny_spec(3, encoder_init="pretrained").config, "pretrain",
+                       depends_on=(Dependency(source.run_id, "frame=1000"),))
+    base = source.config
+    evaluate = RunSpec(RunConfig(base.agent, base.env, base.budget, base.seeds, kind="evaluate",
+                                 random_action_prob=0.5), "random_action", "p=0.5",
+                       depends_on=(Dependency(source.run_id, "final"),))
+    store = Store.open(f"sqlite:///{tmp_path / 'v.db'}")
+    store.submit("deps", "", [source, pretrain, evaluate])
+    options = SchedulerOptions(artifacts=str(tmp_path), lease_seconds=10, checkpoint_frames=(1000,))
+    assert Scheduler(store, options).run("deps").outcomes == {"done": 3}
+    order = [r for (r,) in rows(store, "SELECT run_id FROM attempts ORDER BY started_at, id")]
+    assert order[0] == source.run_id  # the dependants waited for it
+    evals = store.load_evals("deps")
+    played = evals[evals["run_id"] == evaluate.run_id]
+    assert list(played["random_action_prob"]) == [0.5] and list(played["frame"]) == [2000]
+    assert count(store, "episodes", "run_id = :r", r=pretrain.run_id) == 2
+    store.close()
+
+
 def submit_process(url: str, artifacts: Path, address: str, *extra: str) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     return subprocess.Popen([sys.executable, "-m", "varstudy", "submit", str(SPEC), "--study", "smoke",

@@ -194,14 +194,11 @@ def execute(job: Job, on_record: Callable[[Record], bool | None]) -> RunSummary:
 
 
 def encoder_state(payload: Mapping[str, Any]) -> Mapping[str, Any]:
-    """The encoder's state dict inside a checkpoint payload."""
-    for key in ("encoder", "encoder_state"):
-        if key in payload:
-            return payload[key]
-    agent = payload.get("agent", {})
-    if isinstance(agent, Mapping) and "encoder" in agent:
-        return agent["encoder"]
-    raise KeyError(f"checkpoint has no encoder state (keys: {', '.join(sorted(payload))})")
+    """The encoder's state dict inside a checkpoint payload (agents.loop: payload["agent"]["nets"])."""
+    try:
+        return payload["agent"]["nets"]["encoder"]
+    except (KeyError, TypeError):
+        raise ValueError("the dependency's checkpoint holds no encoder state (agent.nets.encoder)") from None
 
 
 def attempt_environment() -> dict[str, Any]:
