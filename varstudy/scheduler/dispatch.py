@@ -46,7 +46,7 @@ class SchedulerOptions:
     flush_records: int = 200  # a worker sends a batch every N records or every `flush_seconds`
     flush_seconds: float = 2.0
     poll_seconds: float = 0.25  # longest wait for a worker message before the loop looks at the queue again
-    claim_wait_seconds: float = 0.5  # longest a free slot waits for a batch claim
+    claim_wait_seconds: float = 0.5  # after the queue ran short, wait this long before claiming again
 
     def __post_init__(self) -> None:
         for name in ("lease_seconds", "cpus_per_run", "poll_seconds", "flush_seconds"):
@@ -99,7 +99,6 @@ class Scheduler:
         self._inflight: dict[Any, InFlight] = {}
         self._outcomes: Counter[str] = Counter()
         self._slots = options.max_parallel or self._cluster_slots()
-        self._free_since: float | None = None  # when a slot first stood free since the last claim
         self._next_claim = 0.0  # no claim before this (monotonic seconds) after the queue ran short
 
     def run(self, study: str | None = None) -> SchedulerResult:
@@ -130,22 +129,13 @@ class Scheduler:
     # --- claiming and launching ---
 
     def _fill(self) -> None:
-        """Claim runs for the free slots, in batches: a claim costs a database round per call.
-
-        With runs in flight, claim once half the slots are free or a slot has been free for
-        `claim_wait_seconds`; after a claim that found the queue short, wait as long again.
-        """
+        """Claim runs for every free slot in one call; after a claim that found the queue short, wait
+        `claim_wait_seconds` before asking again while runs are in flight (no busy polling at the end)."""
         free = self._slots - len(self._inflight)
         now = time.monotonic()
         if free <= 0 or (self._inflight and now < self._next_claim):
             return
-        if self._free_since is None:
-            self._free_since = now
-        waited = now - self._free_since >= self.options.claim_wait_seconds
-        if self._inflight and free < max(1, self._slots // 2) and not waited:
-            return
         claims = self.store.claim(self.owner, self.options.lease_seconds, limit=free)
-        self._free_since = None
         if len(claims) < free:
             self._next_claim = now + self.options.claim_wait_seconds
         for claim in claims:
