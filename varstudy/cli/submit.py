@@ -140,14 +140,11 @@ def resume(
 
     options = _options(artifacts, lease, cpus_per_run, gpus_per_run, max_parallel)
     store = _open_store(db)
-    if status_total(store, study) == 0:
+    from varstudy.scheduler.status import status_counts
+
+    if not status_counts(store, study):
         console.print(f"[red]error:[/] no study named {study!r} in {store.url}; "
                       f"queue it first: varstudy submit FILE --study {study}")
         raise typer.Exit(2)
     _run_attached(store, study, with_settings(options, load_settings(artifacts, study)), address,
                   _progress_mode(quiet, json_lines))
-
-
-def status_total(store, study: str) -> int:  # noqa: ANN001
-    frame = store.status(study)
-    return int(frame["runs"].sum()) if len(frame) else 0

@@ -28,6 +28,7 @@ from typing import Any
 from agents.records import EpisodeRecord, EvalRecord
 from varstudy.scheduler.heartbeat import lease_heartbeat
 from varstudy.scheduler.progress import NullProgress, ProgressSink, RunView
+from varstudy.scheduler.status import status_counts
 from varstudy.worker import CheckpointSaved, Finished, Job, RecordBatch, RunFunction, Started, stream_attempt
 
 
@@ -120,9 +121,9 @@ class Scheduler:
             if self._inflight:
                 self._drain()
                 continue
-            queued, running = self._open_runs(study)
-            if running == 0:
-                return queued  # nothing claimable now and nobody else runs anything: done or blocked
+            counts = status_counts(self.store, study)
+            if counts.get("running", 0) == 0:
+                return counts.get("queued", 0)  # nothing claimable now and nobody else runs anything: done or blocked
             self.progress.tick()
             time.sleep(min(self.options.poll_seconds * 4, self.options.lease_seconds / 3))
 
@@ -163,7 +164,7 @@ class Scheduler:
             flush_records=self.options.flush_records, flush_seconds=self.options.flush_seconds,
             torch_threads=max(1, int(self.options.cpus_per_run)),
         )
-        generator = self._task.remote(job, self._run)
+        generator = self._task.remote(job, self._run)  # type: ignore[call-arg]  # ray's stubs miss .options()
         self._inflight[generator] = InFlight(claim, frame=resume_frame or 0,
                                              resumables=[resume_path] if resume_path else [])
         self.progress.started(RunView.of(claim, resume_frame or 0))
@@ -261,12 +262,6 @@ class Scheduler:
             self.progress.finished(flight.claim.run_id, "stopped", None)
         self._inflight.clear()
 
-    # --- queries ---
-
-    def _open_runs(self, study: str | None) -> tuple[int, int]:
-        """(queued, running) runs of `study` (of every study when None), read from the store."""
-        return open_run_counts(self.store, study)
-
     def _cluster_slots(self) -> int:
         import ray
 
@@ -277,19 +272,6 @@ class Scheduler:
         if self.options.gpus_per_run > 0:
             slots.append(int(resources.get("GPU", 0) // self.options.gpus_per_run))
         return max(1, min(slots))
-
-
-def open_run_counts(store: Any, study: str | None) -> tuple[int, int]:
-    """(queued, running) from `store.status`: the runs a scheduler may still wait for."""
-    frame = store.status(study)
-    counts = {status: 0 for status in ("queued", "running")}
-    for status in counts:
-        if "status" in frame.columns:
-            rows = frame[frame["status"] == status]
-            counts[status] = int(rows["runs"].sum()) if "runs" in frame.columns else len(rows)
-        elif status in frame.columns:
-            counts[status] = int(frame[status].sum())
-    return counts["queued"], counts["running"]
 
 
 def attempt_row(env: Mapping[str, Any]) -> dict[str, Any]:

@@ -22,6 +22,7 @@ from typing import Any
 from varstudy.scheduler.dispatch import Scheduler, SchedulerOptions, SchedulerResult
 from varstudy.scheduler.progress import PlannedRun, ProgressSink
 from varstudy.scheduler.ray_setup import RayTarget, connect, disconnect
+from varstudy.scheduler.status import status_counts
 
 SETTING_KEYS = ("trace_every_updates", "checkpoint_frames", "resumable_every_frames")
 
@@ -80,11 +81,6 @@ def planned_runs(store: Any, study: str) -> list[PlannedRun]:
         frames = config["budget"]["frames"] if config.get("kind", "train") == "train" else 0
         runs.append(PlannedRun(row.run_id, row.method, int(frames), row.status))
     return runs
-
-
-def status_counts(store: Any, study: str) -> dict[str, int]:
-    frame = store.status(study)
-    return {str(k): int(v) for k, v in frame.groupby("status")["runs"].sum().items()} if len(frame) else {}
 
 
 @contextmanager

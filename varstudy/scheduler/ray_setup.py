@@ -43,8 +43,8 @@ def connect(target: RayTarget) -> bool:
         return True
     host = target.address.rsplit(":", 1)[0]
     # a loopback cluster (tests, one machine): this driver's node is the head's loopback address
-    node_ip = {"_node_ip_address": host} if host.startswith("127.") else {}
-    ray.init(address=target.address, log_to_driver=False, runtime_env=runtime_env, **node_ip)
+    node_ip = host if host.startswith("127.") else None
+    ray.init(address=target.address, log_to_driver=False, runtime_env=runtime_env, _node_ip_address=node_ip)
     return True
 
 

@@ -39,6 +39,12 @@ class StudyStatus:
         return None if rate is None or not self.running else left / rate
 
 
+def status_counts(store: Any, study: str | None) -> dict[str, int]:
+    """Runs of the study (of every study when None) by status."""
+    frame = store.status(study)
+    return {str(k): int(v) for k, v in frame.groupby("status")["runs"].sum().items()} if len(frame) else {}
+
+
 def study_status(store: Any, study: str | None) -> StudyStatus:
     """Counts per method and task, and the study's throughput and ETA."""
     raw = store.status(study)
