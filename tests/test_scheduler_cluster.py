@@ -9,6 +9,7 @@ with `ray start --block` in their own temp dirs, and only their processes are st
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -49,6 +50,8 @@ def _stop(nodes: list[subprocess.Popen], temp_dirs: list[str]) -> None:
             os.kill(pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
+    for temp_dir in temp_dirs:
+        shutil.rmtree(temp_dir, ignore_errors=True)
 
 
 def _pids_mentioning(words: list[str]) -> list[int]:
