@@ -93,7 +93,7 @@ class JsonProgress(NullProgress):
     def __init__(self, stream: TextIO | None = None, interval: float = 5.0) -> None:
         self._stream = stream or sys.stdout
         self._interval = interval
-        self._last: dict[str, float] = {}
+        self._last: dict[str, tuple[float, Any]] = {}  # run -> (time, (frame, return)) last written
 
     def _emit(self, event: str, **fields: Any) -> None:
         self._stream.write(json.dumps({"event": event, "time": round(time.time(), 3), **fields}) + "\n")
@@ -109,8 +109,9 @@ class JsonProgress(NullProgress):
 
     def advanced(self, run_id: str, frame: int, last_return: float | None) -> None:
         now = time.monotonic()
-        if now - self._last.get(run_id, -1e9) >= self._interval:
-            self._last[run_id] = now
+        last_time, last_seen = self._last.get(run_id, (-1e9, None))
+        if now - last_time >= self._interval and last_seen != (frame, last_return):
+            self._last[run_id] = (now, (frame, last_return))
             self._emit("progress", run_id=run_id, frame=frame, last_return=last_return)
 
     def finished(self, run_id: str, outcome: str, error: str | None) -> None:
