@@ -28,6 +28,7 @@ from typing import Any
 from agents.records import EpisodeRecord, EvalRecord
 from varstudy.scheduler.heartbeat import lease_heartbeat
 from varstudy.scheduler.progress import NullProgress, ProgressSink, RunView
+from varstudy.scheduler.status import status_counts
 from varstudy.worker import CheckpointSaved, Finished, Job, RecordBatch, RunFunction, Started, stream_attempt
 
 
@@ -46,6 +47,7 @@ class SchedulerOptions:
     flush_records: int = 200  # a worker sends a batch every N records or every `flush_seconds`
     flush_seconds: float = 2.0
     poll_seconds: float = 0.25  # longest wait for a worker message before the loop looks at the queue again
+    claim_wait_seconds: float = 0.5  # after the queue ran short, wait this long before claiming again
 
     def __post_init__(self) -> None:
         for name in ("lease_seconds", "cpus_per_run", "poll_seconds", "flush_seconds"):
@@ -98,6 +100,7 @@ class Scheduler:
         self._inflight: dict[Any, InFlight] = {}
         self._outcomes: Counter[str] = Counter()
         self._slots = options.max_parallel or self._cluster_slots()
+        self._next_claim = 0.0  # no claim before this (monotonic seconds) after the queue ran short
 
     def run(self, study: str | None = None) -> SchedulerResult:
         heartbeat = lease_heartbeat(self.store, self.owner, self.options.lease_seconds)
@@ -118,19 +121,25 @@ class Scheduler:
             if self._inflight:
                 self._drain()
                 continue
-            queued, running = self._open_runs(study)
-            if running == 0:
-                return queued  # nothing claimable now and nobody else runs anything: done or blocked
+            counts = status_counts(self.store, study)
+            if counts.get("running", 0) == 0:
+                return counts.get("queued", 0)  # nothing claimable now and nobody else runs anything: done or blocked
             self.progress.tick()
             time.sleep(min(self.options.poll_seconds * 4, self.options.lease_seconds / 3))
 
     # --- claiming and launching ---
 
     def _fill(self) -> None:
+        """Claim runs for every free slot in one call; after a claim that found the queue short, wait
+        `claim_wait_seconds` before asking again while runs are in flight (no busy polling at the end)."""
         free = self._slots - len(self._inflight)
-        if free <= 0:
+        now = time.monotonic()
+        if free <= 0 or (self._inflight and now < self._next_claim):
             return
-        for claim in self.store.claim(self.owner, self.options.lease_seconds, limit=free):
+        claims = self.store.claim(self.owner, self.options.lease_seconds, limit=free)
+        if len(claims) < free:
+            self._next_claim = now + self.options.claim_wait_seconds
+        for claim in claims:
             self._launch(claim)
 
     def _launch(self, claim: Any) -> None:
@@ -155,7 +164,7 @@ class Scheduler:
             flush_records=self.options.flush_records, flush_seconds=self.options.flush_seconds,
             torch_threads=max(1, int(self.options.cpus_per_run)),
         )
-        generator = self._task.remote(job, self._run)
+        generator = self._task.remote(job, self._run)  # type: ignore[call-arg]  # ray's stubs miss .options()
         self._inflight[generator] = InFlight(claim, frame=resume_frame or 0,
                                              resumables=[resume_path] if resume_path else [])
         self.progress.started(RunView.of(claim, resume_frame or 0))
@@ -253,12 +262,6 @@ class Scheduler:
             self.progress.finished(flight.claim.run_id, "stopped", None)
         self._inflight.clear()
 
-    # --- queries ---
-
-    def _open_runs(self, study: str | None) -> tuple[int, int]:
-        """(queued, running) runs of `study` (of every study when None), read from the store."""
-        return open_run_counts(self.store, study)
-
     def _cluster_slots(self) -> int:
         import ray
 
@@ -269,19 +272,6 @@ class Scheduler:
         if self.options.gpus_per_run > 0:
             slots.append(int(resources.get("GPU", 0) // self.options.gpus_per_run))
         return max(1, min(slots))
-
-
-def open_run_counts(store: Any, study: str | None) -> tuple[int, int]:
-    """(queued, running) from `store.status`: the runs a scheduler may still wait for."""
-    frame = store.status(study)
-    counts = {status: 0 for status in ("queued", "running")}
-    for status in counts:
-        if "status" in frame.columns:
-            rows = frame[frame["status"] == status]
-            counts[status] = int(rows["runs"].sum()) if "runs" in frame.columns else len(rows)
-        elif status in frame.columns:
-            counts[status] = int(frame[status].sum())
-    return counts["queued"], counts["running"]
 
 
 def attempt_row(env: Mapping[str, Any]) -> dict[str, Any]:
