@@ -182,6 +182,44 @@ def _interrupt_main() -> None:
     _thread.interrupt_main()
 
 
+@pytest.mark.usefixtures("local_ray")
+def test_an_attempt_whose_run_was_taken_over_is_abandoned(store, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A scheduler that lost its lease (stalled past it) gets its late batches refused and stops that
+    attempt; it does not crash, and the run's new holder finishes it."""
+    spec = tiny_spec(0)
+    store.submit("s", "spec", [spec])
+    taken: list = []
+
+    def take_over() -> None:
+        while not count(store, "episodes"):
+            time.sleep(0.05)
+        rows_before = count(store, "attempts")
+        with store.engine.begin() as connection:  # the lease runs out (as if heartbeats stalled)
+            from sqlalchemy import text
+
+            connection.execute(text("UPDATE runs SET lease_expires_at = 0"))
+        taken.extend(store.claim("another-scheduler", 60))
+        assert rows_before == 1 and taken
+        time.sleep(1.0)
+        store.finish_attempt(taken[0].attempt_id, "done")
+
+    def slow(job: Job, on_record):  # type: ignore[no-untyped-def]
+        episodes(job, on_record, n=1)
+        time.sleep(1.0)
+        return episodes(job, on_record, n=3, start=1)
+
+    thread = threading.Thread(target=take_over)
+    thread.start()
+    options = SchedulerOptions(artifacts=str(tmp_path), lease_seconds=30, flush_seconds=0.05, poll_seconds=0.05)
+    result = Scheduler(store, options, run=slow).run("s")
+    thread.join()
+    assert result.outcomes == {"abandoned": 1}
+    attempts = rows(store, "SELECT number, owner, outcome FROM attempts ORDER BY number")
+    assert [(n, o) for n, _, o in attempts] == [(1, "lost"), (2, "done")]
+    assert attempts[0][1] != "another-scheduler" and attempts[1][1] == "another-scheduler"
+    assert count(store, "episodes", "attempt_id = :a", a=taken[0].attempt_id) == 0  # nothing of attempt 1 moved
+
+
 # --- progress display ---
 
 def test_rich_progress_counts_runs_and_frames_and_uncounts_a_retried_run() -> None:

@@ -29,6 +29,7 @@ from agents.records import EpisodeRecord, EvalRecord
 from varstudy.scheduler.heartbeat import lease_heartbeat
 from varstudy.scheduler.progress import NullProgress, ProgressSink, RunView
 from varstudy.scheduler.status import status_counts
+from varstudy.store.errors import StoreError
 from varstudy.worker import CheckpointSaved, Finished, Job, RecordBatch, RunFunction, Started, stream_attempt
 
 
@@ -215,7 +216,20 @@ class Scheduler:
             self._finish(generator, Finished("lost", error=f"{type(error).__name__}: {error}"))
             return
         for message in messages:
-            self._handle(generator, flight, message)
+            try:
+                self._handle(generator, flight, message)
+            except StoreError as error:  # the attempt is not ours any more (lease taken over, run ended)
+                self._abandon(generator, flight, error)
+                return
+
+    def _abandon(self, generator: Any, flight: InFlight, error: StoreError) -> None:
+        """Stop an attempt the store refuses: whoever holds the run now finishes it."""
+        import ray
+
+        ray.cancel(generator, force=True)
+        self._inflight.pop(generator, None)
+        self._outcomes["abandoned"] += 1
+        self.progress.finished(flight.claim.run_id, "stopped", f"abandoned: {error}")
 
     def _handle(self, generator: Any, flight: InFlight, message: Any) -> None:
         claim = flight.claim
