@@ -247,6 +247,7 @@ def test_rich_progress_counts_runs_and_frames_and_uncounts_a_retried_run() -> No
     progress.finished("r1-a", "done", None)
     progress.end()
     assert (bars["study"].completed, bars["frames"].completed, bars["baseline"].completed) == (3, 6000, 1)
+    assert (bars["combined frames"].completed, bars["combined frames"].total) == (4000, 4000)
     assert "no task walker_moonwalk" in console.file.getvalue() and len(progress.failures) == 1
 
 

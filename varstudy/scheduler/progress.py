@@ -141,8 +141,9 @@ class RichProgress(NullProgress):
             members = [r for r in self._planned.values() if scope in ("all", r.method)]
             label = "study" if scope == "all" else scope
             self._tasks[scope, "runs"] = self.bars.add_task(label, total=len(members), unit="runs")
-        self._tasks["all", "frames"] = self.bars.add_task(
-            "frames", total=sum(r.frames for r in self._planned.values()), unit="frames")
+            self._tasks[scope, "frames"] = self.bars.add_task(
+                "frames" if scope == "all" else f"{scope} frames", total=sum(r.frames for r in members),
+                unit="frames")
         for run in self._planned.values():
             if run.status in SETTLED:
                 self._settle(run.run_id, +1)
@@ -181,8 +182,10 @@ class RichProgress(NullProgress):
         (self._settled.add if sign > 0 else self._settled.discard)(run_id)
 
     def _add_frames(self, run_id: str, frames: int) -> None:
-        if run_id in self._planned and frames:
-            self.bars.advance(self._tasks["all", "frames"], frames)
+        planned = self._planned.get(run_id)
+        if planned is not None and frames:
+            for scope in ("all", planned.method):
+                self.bars.advance(self._tasks[scope, "frames"], frames)
 
     def tick(self) -> None:
         self._live.refresh()
