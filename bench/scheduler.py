@@ -68,6 +68,28 @@ def time_plain(n: int, cpus: float) -> float:
     return time.perf_counter() - start
 
 
+def time_plain_generator(n: int, cpus: float) -> float:
+    """Plain Ray streaming generators yielding what a worker yields ([started], [records, finished]):
+    the cost of the streaming protocol itself, with no store and no scheduler loop."""
+    import ray
+
+    @ray.remote(num_cpus=cpus, max_retries=0, num_returns="streaming")
+    def plain_stream():  # type: ignore[no-untyped-def]
+        yield ["started"]
+        yield [noop_records(), "finished"]
+
+    start = time.perf_counter()
+    pending = {plain_stream.remote() for _ in range(n)}
+    while pending:
+        ready, _ = ray.wait(list(pending), num_returns=1)
+        for generator in ready:
+            try:
+                ray.get(next(generator))
+            except StopIteration:
+                pending.discard(generator)
+    return time.perf_counter() - start
+
+
 class TimedStore:
     """The real store with the time of each scheduler-facing call added up (where a run's ms go)."""
 
@@ -118,14 +140,16 @@ def time_varstudy(n: int, cpus: float, offset: int, workdir: Path, spent: dict |
 def overhead(n: int, cpus: float, repeats: int, workdir: Path) -> dict:
     time_plain(n // 5, cpus)  # warm-up: start the worker processes both paths use
     time_varstudy(n // 5, cpus, 10_000_000, workdir)
-    plain, ours, spent = [], [], {}
+    plain, streams, ours, spent = [], [], [], {}
     for i in range(repeats):
         plain.append(time_plain(n, cpus))
+        streams.append(time_plain_generator(n, cpus))
         ours.append(time_varstudy(n, cpus, i * n, workdir, spent))
     p, v = statistics.median(plain), statistics.median(ours)
     store_ms = {name: statistics.median(values) for name, values in spent.items()}
     return {"runs": n, "cpus_per_run": cpus, "plain_seconds": plain, "varstudy_seconds": ours,
-            "store_ms_per_run": store_ms,
+            "store_ms_per_run": store_ms, "plain_generator_seconds": streams,
+            "plain_generator_ms_per_run": 1000 * statistics.median(streams) / n,
             "scheduler_ms_per_run_excluding_store": 1000 * (v - p) / n - sum(store_ms.values()),
             "plain_ms_per_run": 1000 * p / n, "varstudy_ms_per_run": 1000 * v / n,
             "overhead_ms_per_run": 1000 * (v - p) / n, "plain_runs_per_s": n / p, "varstudy_runs_per_s": n / v}
@@ -189,6 +213,8 @@ def show(r: dict) -> None:
     for column in ("path", "ms per run", "runs/s"):
         table.add_column(column, justify="right")
     table.add_row("plain Ray tasks", f"{r['plain_ms_per_run']:.2f}", f"{r['plain_runs_per_s']:.0f}")
+    table.add_row("plain Ray streaming generators", f"{r['plain_generator_ms_per_run']:.2f}",
+                  f"{1000 / r['plain_generator_ms_per_run']:.0f}")
     table.add_row("varstudy", f"{r['varstudy_ms_per_run']:.2f}", f"{r['varstudy_runs_per_s']:.0f}")
     table.add_row("overhead", f"{r['overhead_ms_per_run']:.2f}", "target <= 5 ms")
     for name, ms in r["store_ms_per_run"].items():
