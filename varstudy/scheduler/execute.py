@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from varstudy.scheduler.dispatch import Scheduler, SchedulerOptions, SchedulerResult
-from varstudy.scheduler.progress import PlannedRun, ProgressSink
+from varstudy.scheduler.progress import PlannedRun, ProgressSink, run_frames
 from varstudy.scheduler.ray_setup import RayTarget, connect, disconnect
 from varstudy.scheduler.status import status_counts
 
@@ -74,13 +74,11 @@ def load_settings(artifacts: str | Path, study: str) -> dict[str, Any]:
 
 def planned_runs(store: Any, study: str) -> list[PlannedRun]:
     """The study's runs as the progress bars count them (train runs count their frame budget)."""
+    from agents.config import RunConfig
+
     frame = store.load_runs(study)
-    runs = []
-    for row in frame.itertuples(index=False):
-        config = json.loads(row.config)
-        frames = config["budget"]["frames"] if config.get("kind", "train") == "train" else 0
-        runs.append(PlannedRun(row.run_id, row.method, int(frames), row.status))
-    return runs
+    return [PlannedRun(row.run_id, row.method, run_frames(RunConfig.from_dict(json.loads(row.config))), row.status)
+            for row in frame.itertuples(index=False)]
 
 
 @contextmanager

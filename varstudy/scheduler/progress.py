@@ -13,7 +13,7 @@ import sys
 import time
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass
-from typing import Any, Protocol, TextIO
+from typing import Any, TextIO
 
 from rich.console import Console, Group
 from rich.live import Live
@@ -57,22 +57,8 @@ def run_frames(config: Any) -> int:
     return config.budget.frames if config.kind == "train" else 0
 
 
-class ProgressSink(Protocol):
-    def begin(self, runs: Iterable[PlannedRun]) -> None: ...
-
-    def started(self, run: RunView) -> None: ...
-
-    def advanced(self, run_id: str, frame: int, last_return: float | None) -> None: ...
-
-    def finished(self, run_id: str, outcome: str, error: str | None) -> None: ...
-
-    def tick(self) -> None: ...
-
-    def end(self) -> None: ...
-
-
-class NullProgress:
-    """`--quiet`: nothing."""
+class ProgressSink:
+    """What the scheduler reports; every event is a no-op here, so this is also `--quiet`."""
 
     def begin(self, runs: Iterable[PlannedRun]) -> None: ...
 
@@ -87,7 +73,10 @@ class NullProgress:
     def end(self) -> None: ...
 
 
-class JsonProgress(NullProgress):
+NullProgress = ProgressSink
+
+
+class JsonProgress(ProgressSink):
     """`--json`: one JSON object per line and event; progress at most once per `interval` per run."""
 
     def __init__(self, stream: TextIO | None = None, interval: float = 5.0) -> None:
@@ -119,7 +108,7 @@ class JsonProgress(NullProgress):
         self._emit("finished", run_id=run_id, outcome=outcome, error=error)
 
 
-class RichProgress(NullProgress):
+class RichProgress(ProgressSink):
     """The live display of an attached scheduler."""
 
     def __init__(self, console: Console | None = None, refresh_per_second: float = 4.0) -> None:
