@@ -18,7 +18,8 @@ runner = CliRunner()
 def test_validate_accepts_the_repository_file() -> None:
     result = runner.invoke(app, ["validate", EXPERIMENTS])
     assert result.exit_code == 0, result.output
-    assert "16 studies - valid" in result.output and "ideas" in result.output
+    studies = len(load_spec(ROOT / "experiments.yaml").studies)
+    assert studies >= 16 and f"{studies} studies - valid" in result.output and "ideas" in result.output
 
 
 def test_validate_exits_2_with_the_position_of_the_mistake(tmp_path: Path) -> None:
