@@ -153,9 +153,9 @@ def test_an_old_database_is_refused_then_upgraded_and_kept_in_use(tmp_path: Path
     url = f"sqlite:///{tmp_path / 'old.db'}"
     with pytest.raises(StoreError, match=f"revision 0001_initial, behind .*run: varstudy db upgrade --db {url}"):
         Store.open(url)
-    assert "0001_initial (this varstudy: 0002_views; behind" in invoke("db", "current", "--db", url).stdout
+    assert "0001_initial (this varstudy: 0003_evaluations; behind" in invoke("db", "current", "--db", url).stdout
     result = invoke("db", "upgrade", "--db", url)
-    assert result.exit_code == 0 and "0001_initial -> 0002_views" in result.stdout
+    assert result.exit_code == 0 and "0001_initial -> 0003_evaluations" in result.stdout
     store = Store.open(url)
     evals = store.load_evals("old")
     assert evals[["frame", "episode_return"]].values.tolist() == [[0, 10.0], [0, 20.0], [8000, 30.0], [8000, 50.0]]

@@ -164,13 +164,14 @@ def test_carry_over_gives_the_resumed_attempt_one_complete_set(store: Store) -> 
     assert store.latest_resumable_checkpoint(dead.run_id) == (dead.attempt_id, 4000, "/ckpt/4000.pt")
     [resumed] = store.claim("a", 60)
     copied = store.carry_over(dead.attempt_id, resumed.attempt_id, 4000)
-    assert copied == {"episodes": 4, "eval_episodes": 3, "traces": 0, "checkpoints": 2}
+    assert copied == {"episodes": 4, "eval_episodes": 3, "evaluations": 3, "traces": 0, "checkpoints": 2}
     store.write_records(resumed.attempt_id, [EvalRecord(6000, 3000, (60.0,)), EvalRecord(8000, 4000, (80.0,))])
     store.add_checkpoint(resumed.attempt_id, 8000, "/ckpt/final.pt", resumable=False)
     store.finish_attempt(resumed.attempt_id, "done")
     evals = store.load_evals("s")
     assert evals[["frame", "episode_return"]].values.tolist() == [[0, 0.0], [2000, 2000.0], [4000, 4000.0],
                                                                   [6000, 60.0], [8000, 80.0]]
+    assert store.load_eval_means("s")["mean_return"].tolist() == [0.0, 2000.0, 4000.0, 60.0, 80.0]
     assert store.checkpoint_path(dead.run_id, "final") == "/ckpt/final.pt"
     assert store.checkpoint_path(dead.run_id, "frame=2000") == "/ckpt/2000.pt"
     assert sql(store, "SELECT resumed_from_frame FROM attempts WHERE id = :i", i=resumed.attempt_id) == [(4000,)]
@@ -221,13 +222,21 @@ def test_nan_and_inf_round_trip(store: Store) -> None:
     [claim] = store.claim("a", 60)
     store.write_records(claim.attempt_id, [
         trace(0, 4000, ssl_loss=math.nan, critic_loss=math.inf, mean_q=-math.inf, actor_loss=-0.0),
-        EvalRecord(0, 0, (math.nan, -math.inf, 1.5)), EpisodeRecord(1000, 500, 0, math.inf, 1000)])
+        EvalRecord(0, 0, (math.nan, -math.inf, 1.5)), EpisodeRecord(1000, 500, 0, math.inf, 1000),
+        EvalRecord(2000, 1000, (math.inf, 1.0)), EvalRecord(4000, 2000, (math.inf, -math.inf)),
+        EvalRecord(6000, 3000, (2.0, 3.0))])
     store.finish_attempt(claim.attempt_id, "done")
     row = store.load_traces("s").iloc[0]
     assert math.isnan(row["ssl_loss"]) and row["critic_loss"] == math.inf and row["mean_q"] == -math.inf
     assert row["actor_loss"] == 0.0 and row["lr"] == 0.0 and row["actor_grad_norm"] == 0.0
     returns = store.load_evals("s")["episode_return"].tolist()
-    assert math.isnan(returns[0]) and returns[1:] == [-math.inf, 1.5]
+    assert math.isnan(returns[0]) and returns[1:3] == [-math.inf, 1.5] and returns[3:] == [math.inf, 1.0,
+                                                                                         math.inf, -math.inf, 2.0, 3.0]
+    means = store.load_eval_means("s")  # the mean of an evaluation with a non-finite episode is not finite
+    assert means["episodes"].tolist() == [3, 2, 2, 2]
+    assert math.isnan(means["mean_return"][0]) and means["mean_return"][1] == math.inf
+    assert math.isnan(means["mean_return"][2]) and means["mean_return"][3] == 2.5
+    assert sql(store, "SELECT frame, mean_return FROM final_evals") == [(6000, 2.5)]
     assert store.load_episodes("s")["reward"].tolist() == [math.inf]
 
 

@@ -61,6 +61,8 @@ def test_load_traces_picks_metrics_and_load_evals_the_last_evaluation(memory_sto
         memory_store.load_traces("s", metrics=["q"])
     last = memory_store.load_evals("s", last_only=True)
     assert last[["frame", "episode", "episode_return"]].values.tolist() == [[2000, 0, 3.0], [2000, 1, 4.0]]
+    assert memory_store.load_eval_means("s", last_only=True)[["frame", "episodes", "mean_return"]].values.tolist() == [
+        [2000, 2, 3.5]]
     assert memory_store.load_evals("nope").empty and list(memory_store.load_evals("nope").columns)[0] == "run_id"
 
 

@@ -143,6 +143,10 @@ class Store:
         with session_scope(self.engine) as session:
             return loaders.load_evals(session, study, last_only)
 
+    def load_eval_means(self, study: str, *, last_only: bool = False) -> pd.DataFrame:
+        with session_scope(self.engine) as session:
+            return loaders.load_eval_means(session, study, last_only)
+
     def load_episodes(self, study: str) -> pd.DataFrame:
         with session_scope(self.engine) as session:
             return loaders.load_episodes(session, study)

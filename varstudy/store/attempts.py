@@ -12,7 +12,8 @@ import functools
 from collections.abc import Callable, Sequence
 from typing import Any, cast
 
-from sqlalchemy import Table, func, insert, literal, select, update
+from sqlalchemy import Table, case, func, insert, literal, select, update
+from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.engine import Dialect
 from sqlalchemy.orm import Session
 
@@ -27,10 +28,11 @@ from agents.records import (
 )
 from varstudy.store.clock import db_now
 from varstudy.store.errors import StoreError
-from varstudy.store.models import Attempt, Checkpoint, Episode, EvalEpisode, Run, Trace
+from varstudy.store.models import Attempt, Checkpoint, Episode, EvalEpisode, Evaluation, Run, Trace
 from varstudy.store.records import ROW_COLUMNS, Row, episode_rows, eval_rows, trace_rows
 
-RECORD_TABLES: tuple[Table, ...] = (Episode.__table__, EvalEpisode.__table__, Trace.__table__)  # type: ignore[assignment]
+RECORD_TABLES: tuple[Table, ...] = (Episode.__table__, EvalEpisode.__table__, Evaluation.__table__,  # type: ignore[assignment]
+                                    Trace.__table__)
 
 
 def insert_ignoring_duplicates(session: Session, table: str, rows: Sequence[Row]) -> None:
@@ -91,9 +93,34 @@ def write_records(session: Session, attempt_id: int, records: Sequence[Record]) 
         if bucket:
             table, builder = _BUILDERS[kind]
             insert_ignoring_duplicates(session, table, builder(attempt_id, run_id, bucket))
+            if kind is EvalRecord:
+                summarise_evaluations(session, attempt_id, sorted({r.frame for r in bucket}))
             frames.append(max(bucket[0].frame, bucket[-1].frame))  # records come in frame order
     session.connection().execute(update(Run).where(Run.run_id == run_id, Run.frames_done < max(frames))
                                  .values(frames_done=max(frames)))
+
+
+def summarise_evaluations(session: Session, attempt_id: int, frames: Sequence[int] | None = None) -> None:
+    """Insert the `evaluations` rows (episodes' mean, by the database) of an attempt's evaluations at `frames`.
+
+    The mean is non-finite when an episode is: NaN if any is NaN or both infinities occur, else
+    that infinity (the encoding of records.py). 0003_evaluations computes the same for old rows.
+    """
+    e = EvalEpisode.__table__.c
+    flagged = [func.sum(case((e.nonfinite == code, 1), else_=0)) for code in (1, 2, 3)]
+    mask = case((func.count(e.nonfinite) == 0, None),
+                ((flagged[0] > 0) | ((flagged[1] > 0) & (flagged[2] > 0)), 1),
+                (flagged[1] > 0, 2), else_=3)
+    summary = (select(e.attempt_id, func.min(e.run_id), e.frame, func.min(e.step), func.count(),
+                      case((func.count(e.nonfinite) == 0, func.avg(e.episode_return)), else_=None),
+                      func.min(e.random_action_prob), mask)
+               .where(e.attempt_id == attempt_id).group_by(e.attempt_id, e.frame))
+    if frames is not None:
+        summary = summary.where(e.frame.in_(frames))
+    module = postgresql if session.get_bind().dialect.name == "postgresql" else sqlite
+    columns = ["attempt_id", "run_id", "frame", "step", "episodes", "mean_return", "random_action_prob", "nonfinite"]
+    statement = module.insert(Evaluation.__table__).from_select(columns, summary).on_conflict_do_nothing()
+    session.connection().execute(statement)
 
 
 def add_checkpoint(session: Session, attempt_id: int, frame: int, path: str, resumable: bool) -> None:

@@ -24,6 +24,7 @@ from sqlalchemy.orm import Session
 from agents.config import AgentConfig, Budget, EnvConfig, RunConfig, SeedStreams
 from varstudy.runspec import RunSpec, canonical_json
 from varstudy.store import queue
+from varstudy.store.attempts import summarise_evaluations
 from varstudy.store.clock import db_now
 from varstudy.store.errors import StoreError
 from varstudy.store.models import Attempt, EvalEpisode, Run, Study
@@ -120,6 +121,7 @@ def _store_curve(session: Session, spec: RunSpec, curve: pd.DataFrame, source: s
                      "step": int(frame) // spec.config.env.action_repeat, "episode": int(episode), "episode_return": stored, "random_action_prob": 0.0,
                      "nonfinite": mask})
     session.execute(insert(EvalEpisode), rows)
+    summarise_evaluations(session, attempt_id)
     hours = curve["hour"].max()
     session.execute(update(Run).where(Run.run_id == spec.run_id).values(
         status="done", attempts=1, visible_attempt_id=attempt_id, frames_done=int(curve["frame"].max()),

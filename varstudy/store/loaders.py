@@ -6,6 +6,8 @@ Layouts (columns in this order; README "Querying runs" documents each):
             random_action_prob, lr, obs, frames_done, config (JSON text)
 - evals:    run_id, method, variant, task, seed, init_seed, data_seed, frame, episode (0..n-1 within
             the evaluation), episode_return, random_action_prob
+- eval_means: run_id, method, variant, task, seed, init_seed, data_seed, frame, episodes (how many),
+            mean_return (their mean; NaN/inf when an episode is), random_action_prob
 - episodes: run_id, method, variant, task, seed, frame, step, episode, reward, length
 - traces:   run_id, method, variant, task, seed, frame, step, update, <every TraceRecord metric>
 
@@ -24,13 +26,15 @@ from sqlalchemy import Executable, Table, func, select
 from sqlalchemy.orm import Session
 
 from varstudy.store.errors import StoreError
-from varstudy.store.models import TRACE_METRICS, Episode, EvalEpisode, Run, StudyRun, Trace
+from varstudy.store.models import TRACE_METRICS, Episode, EvalEpisode, Evaluation, Run, StudyRun, Trace
 from varstudy.store.records import FLOAT_COLUMNS, restore_nonfinite
 
 RUN_COLUMNS = ("run_id", "study", "method", "variant", "task", "seed", "init_seed", "data_seed", "status", "kind",
                "random_action_prob", "lr", "obs", "frames_done", "config")
 EVAL_COLUMNS = ("run_id", "method", "variant", "task", "seed", "init_seed", "data_seed", "frame", "episode",
                 "episode_return", "random_action_prob")
+EVAL_MEAN_COLUMNS = ("run_id", "method", "variant", "task", "seed", "init_seed", "data_seed", "frame", "episodes",
+                     "mean_return", "random_action_prob")
 EPISODE_COLUMNS = ("run_id", "method", "variant", "task", "seed", "frame", "step", "episode", "reward", "length")
 TRACE_COLUMNS = ("run_id", "method", "variant", "task", "seed", "frame", "step", "update", *TRACE_METRICS)
 _META = ("run_id", "method", "variant", "task", "seed", "init_seed", "data_seed")
@@ -94,6 +98,12 @@ def _load_records(session: Session, study: str, table: Table, columns: tuple[str
 def load_evals(session: Session, study: str, last_only: bool = False) -> pd.DataFrame:
     """Every evaluation episode of the study's completed runs; `last_only`: only each run's last evaluation."""
     return _load_records(session, study, EvalEpisode.__table__, EVAL_COLUMNS, ("frame", "episode"),  # type: ignore[arg-type]
+                         last_only)
+
+
+def load_eval_means(session: Session, study: str, last_only: bool = False) -> pd.DataFrame:
+    """One row per evaluation (its episodes' mean): learning curves, or with `last_only` final results."""
+    return _load_records(session, study, Evaluation.__table__, EVAL_MEAN_COLUMNS, ("frame",),  # type: ignore[arg-type]
                          last_only)
 
 

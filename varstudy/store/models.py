@@ -161,6 +161,24 @@ class EvalEpisode(Base):
     nonfinite: Mapped[int | None] = mapped_column(Integer)
 
 
+class Evaluation(Base):
+    """One evaluation's summary (its episodes' mean), computed by the database from eval_episodes.
+
+    Written in the same transaction as the episodes (attempts.summarise_evaluations), so curves
+    and final results read 100x fewer rows than the per-episode table.
+    """
+
+    __tablename__ = "evaluations"
+    attempt_id: Mapped[int] = mapped_column(ForeignKey("attempts.id"), primary_key=True)
+    frame: Mapped[int] = mapped_column(Integer, primary_key=True)
+    run_id: Mapped[str] = mapped_column(ForeignKey("runs.run_id"))
+    step: Mapped[int] = mapped_column(Integer)
+    episodes: Mapped[int] = mapped_column(Integer)
+    mean_return: Mapped[float | None] = mapped_column(Float)  # NULL: not finite (see nonfinite)
+    random_action_prob: Mapped[float] = mapped_column(Float)
+    nonfinite: Mapped[int | None] = mapped_column(Integer)
+
+
 class Trace(Base):
     """One trace point (every K updates); one column per TraceRecord metric."""
 

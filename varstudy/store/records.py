@@ -24,6 +24,7 @@ from varstudy.store.models import TRACE_METRICS
 FLOAT_COLUMNS: dict[str, tuple[str, ...]] = {
     "episodes": ("reward",),
     "eval_episodes": ("episode_return",),
+    "evaluations": ("mean_return",),
     "traces": TRACE_METRICS,
 }
 _CODE = {"nan": 1, "inf": 2, "-inf": 3}
