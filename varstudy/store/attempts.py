@@ -47,11 +47,10 @@ def insert_ignoring_duplicates(session: Session, table: str, rows: Sequence[Row]
 
 @functools.cache
 def _insert_sql(dialect: Dialect, table: str) -> str:
+    """Only a duplicate key is skipped (not INSERT OR IGNORE, which would also drop NOT NULL violations)."""
     quote = dialect.identifier_preparer.quote
     columns = ", ".join(quote(c) for c in ROW_COLUMNS[table])
-    if dialect.name == "sqlite":
-        return f"INSERT OR IGNORE INTO {table} ({columns}) VALUES ({', '.join('?' * len(ROW_COLUMNS[table]))})"
-    marks = ", ".join(["%s"] * len(ROW_COLUMNS[table]))
+    marks = ", ".join(["?" if dialect.name == "sqlite" else "%s"] * len(ROW_COLUMNS[table]))
     return f"INSERT INTO {table} ({columns}) VALUES ({marks}) ON CONFLICT DO NOTHING"
 
 
