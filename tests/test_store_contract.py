@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+from typing import Any
 
 import pytest
 from sqlalchemy import text
@@ -44,21 +45,28 @@ def test_submit_is_idempotent_and_joins_existing_runs(store: Store) -> None:
     assert store.existing_run_ids([runs[0].run_id, "r1-nope"]) == {runs[0].run_id}
 
 
-def _claim_all(url: str, owner: str) -> list[str]:
+def _claim_all(url: str, owner: str, start: Any, results: Any) -> None:
     store = Store.open(url)
+    start.wait(60)  # every process is connected before any claims: they really compete
     won: list[str] = []
     while claims := store.claim(owner, 600, limit=4):
         won.extend(c.run_id for c in claims)
     store.close()
-    return won
+    results.put(won)
 
 
 def test_concurrent_claims_never_give_a_run_twice(store: Store, store_url: str) -> None:
     runs = [tiny_run(seed) for seed in range(200)]
     store.submit("big", "", runs)
     store.close()
-    with multiprocessing.get_context("fork").Pool(4) as pool:
-        results = pool.starmap(_claim_all, [(store_url, f"owner{i}") for i in range(4)])
+    context = multiprocessing.get_context("fork")
+    start, queue = context.Barrier(4), context.Queue()
+    processes = [context.Process(target=_claim_all, args=(store_url, f"owner{i}", start, queue)) for i in range(4)]
+    for process in processes:
+        process.start()
+    results = [queue.get(timeout=300) for _ in processes]
+    for process in processes:
+        process.join(60)
     claimed = [run_id for result in results for run_id in result]
     assert len(claimed) == 200 and set(claimed) == {r.run_id for r in runs}
     assert sum(1 for result in results if result) >= 2  # the owners really competed
