@@ -16,7 +16,8 @@ from varstudy.cli import app
 from varstudy.store import Store, StoreError
 
 pytest_plugins = ("tests.store_support",)
-CURVES = Path("/work/shared/data/drqv2-curves")
+CURVES = next((p for p in (Path(__file__).resolve().parents[2] / "shared/data/drqv2-curves",
+                           Path("/work/shared/data/drqv2-curves")) if p.is_dir()), None)
 ASSETS = Path(__file__).with_name("store_assets")
 runner = CliRunner()
 
@@ -111,6 +112,8 @@ def test_sql_errors_are_one_line(tmp_path: Path) -> None:
 
 
 def test_import_curves_stores_the_published_drqv2_curves(store_url: str) -> None:
+    if CURVES is None:
+        pytest.skip("the published DrQ-v2 curves (../shared/data/drqv2-curves) are not on this machine")
     files = [str(CURVES / "dmc_walker_walk.csv"), str(CURVES / "dmc_cheetah_run.csv")]
     result = invoke("import-curves", *files, "--study", "published", "--method", "drqv2_published", "--db", store_url)
     assert result.exit_code == 0, result.output
@@ -153,9 +156,9 @@ def test_an_old_database_is_refused_then_upgraded_and_kept_in_use(tmp_path: Path
     url = f"sqlite:///{tmp_path / 'old.db'}"
     with pytest.raises(StoreError, match=f"revision 0001_initial, behind .*run: varstudy db upgrade --db {url}"):
         Store.open(url)
-    assert "0001_initial (this varstudy: 0002_views; behind" in invoke("db", "current", "--db", url).stdout
+    assert "0001_initial (this varstudy: 0003_evaluations; behind" in invoke("db", "current", "--db", url).stdout
     result = invoke("db", "upgrade", "--db", url)
-    assert result.exit_code == 0 and "0001_initial -> 0002_views" in result.stdout
+    assert result.exit_code == 0 and "0001_initial -> 0003_evaluations" in result.stdout
     store = Store.open(url)
     evals = store.load_evals("old")
     assert evals[["frame", "episode_return"]].values.tolist() == [[0, 10.0], [0, 20.0], [8000, 30.0], [8000, 50.0]]
