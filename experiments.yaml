@@ -344,7 +344,8 @@ studies:
   lr-cpu:
     doc: >-
       the learning-rate table at CPU scale (docs/results/lr-cpu): walker walk from proprioceptive
-      states, baseline vs combined at lr 1e-4 and 1e-3, 5 seeds, 100k frames. The networks are
+      states, baseline vs combined at lr 1e-4 and 1e-3, 5 seeds, 30k frames (what fits in an hour
+      of a 2-core CPU). The networks are
       narrowed (hidden 256) because a states update at hidden 1024 costs ~70 ms here, and the
       exploration schedule is scaled to the budget as the paper's spans its whole run.
     methods: [baseline, combined]
@@ -354,11 +355,11 @@ studies:
     agent:
       hidden_dim: 256
       replay_capacity: 100_000
-      stddev_schedule: linear(1.0,0.1,50000)
-    budget: {frames: 100_000, eval_every_frames: 10_000, eval_episodes: 5}
+      stddev_schedule: linear(1.0,0.1,15000)
+    budget: {frames: 30_000, eval_every_frames: 10_000, eval_episodes: 5}
     sweep:
       agent.lr: [1.0e-4, 1.0e-3]
-    run: {trace_every_updates: 50, checkpoint_frames: [], resumable_every_frames: 20_000}
+    run: {trace_every_updates: 50, checkpoint_frames: [], resumable_every_frames: 10_000}
 
   pnorm-cpu:
     doc: >-
@@ -372,8 +373,8 @@ studies:
     agent:
       hidden_dim: 256
       replay_capacity: 100_000
-      stddev_schedule: linear(1.0,0.1,50000)
-    budget: {frames: 100_000, eval_every_frames: 10_000, eval_episodes: 5}
+      stddev_schedule: linear(1.0,0.1,15000)
+    budget: {frames: 30_000, eval_every_frames: 10_000, eval_episodes: 5}
     sweep:
       agent.lr: [1.0e-3]
-    run: {trace_every_updates: 50, checkpoint_frames: [], resumable_every_frames: 20_000}
+    run: {trace_every_updates: 50, checkpoint_frames: [], resumable_every_frames: 10_000}
