@@ -93,7 +93,7 @@ def time_plain_generator(n: int, cpus: float) -> float:
 class TimedStore:
     """The real store with the time of each scheduler-facing call added up (where a run's ms go)."""
 
-    CALLS = ("claim", "write_records", "finish_attempt", "heartbeat", "status")
+    CALLS = ("claim", "write_records", "finish_attempt", "finish_attempts", "heartbeat", "status")
 
     def __init__(self, store) -> None:  # type: ignore[no-untyped-def]
         self._store = store

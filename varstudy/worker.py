@@ -53,6 +53,7 @@ class Job:
     flush_records: int = 200
     flush_seconds: float = 2.0
     torch_threads: int = 1  # the run's whole CPUs: runs sharing a machine do not oversubscribe it
+    hold_started_seconds: float = 0.0  # send `Started` with the first output if that comes this soon
 
     @property
     def attempt_dir(self) -> Path:
@@ -95,26 +96,32 @@ def stream_attempt(job: Job, run: RunFunction | None = None) -> Iterator[list[Me
 
     Each item is a list of messages, so a batch and the checkpoint or outcome behind it cross Ray as one
     object: `Started` alone first, then `[RecordBatch]`, `[RecordBatch, CheckpointSaved]`, ...,
-    and finally `[RecordBatch, Finished]`.
+    and finally `[RecordBatch, Finished]`. With `job.hold_started_seconds`, `Started` waits that long
+    for company: a run that ends by then crosses Ray as one item, `[Started, RecordBatch, Finished]`
+    (each item costs the scheduler a round of Ray's streaming protocol).
     """
     started = time.time()
     env = attempt_environment()
     _write_worker_file(job, env)
-    yield [Started(env)]
+    held: list[Message] = [Started(env)]
+    if job.hold_started_seconds <= 0:
+        yield held
+        held = []
+    hold_until = time.monotonic() + job.hold_started_seconds
     outbox: queue.Queue = queue.Queue()
     thread = threading.Thread(target=_run_in_thread, args=(run or execute, job, outbox), daemon=True)
     thread.start()
     buffer: list[Record] = []
     deadline = time.monotonic() + job.flush_seconds
     while True:
-        item = _next_item(outbox, deadline)
+        item = _next_item(outbox, min(deadline, hold_until) if held else deadline)
         if item is not None and not isinstance(item, (CheckpointSaved, Finished)):
             buffer.append(item)
             if len(buffer) < job.flush_records:
                 continue
         # a full batch, a quiet spell, or a checkpoint/end that must follow its records
-        out: list[Message] = [RecordBatch(tuple(buffer))] if buffer else []
-        buffer = []
+        out: list[Message] = [*held, RecordBatch(tuple(buffer))] if buffer else [*held]
+        buffer, held = [], []
         deadline = time.monotonic() + job.flush_seconds
         if isinstance(item, Finished):
             env = {**env, **item.env, "device": _device(), "wall_seconds": time.time() - started}

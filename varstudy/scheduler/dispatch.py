@@ -30,6 +30,7 @@ from varstudy.scheduler.heartbeat import lease_heartbeat
 from varstudy.scheduler.progress import NullProgress, ProgressSink, RunView
 from varstudy.scheduler.status import status_counts
 from varstudy.store.errors import StoreError
+from varstudy.store.queue import Ending
 from varstudy.worker import CheckpointSaved, Finished, Job, RecordBatch, RunFunction, Started, stream_attempt
 
 
@@ -49,6 +50,7 @@ class SchedulerOptions:
     flush_seconds: float = 2.0
     poll_seconds: float = 0.25  # longest wait for a worker message before the loop looks at the queue again
     claim_wait_seconds: float = 0.5  # after the queue ran short, wait this long before claiming again
+    hold_started_seconds: float = 1.0  # a run that ends this soon crosses Ray as one item (worker.Job)
 
     def __post_init__(self) -> None:
         for name in ("lease_seconds", "cpus_per_run", "poll_seconds", "flush_seconds"):
@@ -164,6 +166,7 @@ class Scheduler:
             resumable_every_frames=self.options.resumable_every_frames,
             flush_records=self.options.flush_records, flush_seconds=self.options.flush_seconds,
             torch_threads=max(1, int(self.options.cpus_per_run)),
+            hold_started_seconds=self.options.hold_started_seconds,
         )
         generator = self._task.remote(job, self._run)  # type: ignore[call-arg]  # ray's stubs miss .options()
         self._inflight[generator] = InFlight(claim, frame=resume_frame or 0,
@@ -186,6 +189,7 @@ class Scheduler:
     # --- receiving ---
 
     def _drain(self) -> None:
+        """Take every message that is ready; the attempts that ended are finished in one transaction."""
         import ray
 
         generators = list(self._inflight)
@@ -193,34 +197,45 @@ class Scheduler:
         if ready and rest:
             more, _ = ray.wait(rest, num_returns=len(rest), timeout=0)
             ready += more
+        endings: list[tuple[Any, Finished, tuple[Any, ...]]] = []
         for generator in ready:
-            self._receive(generator)
+            ending = self._receive(generator)
+            if ending is not None:
+                endings.append(ending)
+        if endings:
+            self._finish_all(endings)
         self.progress.tick()
 
-    def _receive(self, generator: Any) -> None:
+    def _receive(self, generator: Any) -> tuple[Any, Finished, tuple[Any, ...]] | None:
+        """Handle the generator's next item; an attempt's end comes back with the records of its last batch."""
         import ray
 
         flight = self._inflight[generator]
         try:
-            messages = ray.get(next(generator))
+            messages = list(ray.get(next(generator)))
         except StopIteration:
-            self._finish(generator, Finished("lost", error="the worker ended without an outcome"))
-            return
+            return generator, Finished("lost", error="the worker ended without an outcome"), ()
         except ray.exceptions.TaskCancelledError:
-            self._finish(generator, Finished("stopped", error="cancelled"))
-            return
+            return generator, Finished("stopped", error="cancelled"), ()
         except ray.exceptions.RayTaskError as error:  # the task body itself raised (not the run)
-            self._finish(generator, Finished("failed", error=str(error)))
-            return
+            return generator, Finished("failed", error=str(error)), ()
         except ray.exceptions.RayError as error:  # worker process, node or object lost
-            self._finish(generator, Finished("lost", error=f"{type(error).__name__}: {error}"))
-            return
+            return generator, Finished("lost", error=f"{type(error).__name__}: {error}"), ()
+        finished = messages.pop() if messages and isinstance(messages[-1], Finished) else None
+        last: list[Any] = []
+        while finished is not None and messages and isinstance(messages[-1], RecordBatch):
+            last[:0] = messages.pop().records  # the last batch is written with the finish
         for message in messages:
             try:
-                self._handle(generator, flight, message)
+                self._handle(flight, message)
             except StoreError as error:  # the attempt is not ours any more (lease taken over, run ended)
                 self._abandon(generator, flight, error)
-                return
+                return None
+        if finished is None:
+            return None
+        if last:
+            self._note_progress(flight, last)
+        return generator, finished, tuple(last)
 
     def _abandon(self, generator: Any, flight: InFlight, error: StoreError) -> None:
         """Stop an attempt the store refuses: whoever holds the run now finishes it."""
@@ -231,7 +246,7 @@ class Scheduler:
         self._outcomes["abandoned"] += 1
         self.progress.finished(flight.claim.run_id, "stopped", f"abandoned: {error}")
 
-    def _handle(self, generator: Any, flight: InFlight, message: Any) -> None:
+    def _handle(self, flight: InFlight, message: Any) -> None:
         claim = flight.claim
         if isinstance(message, Started):
             flight.env.update(message.env)
@@ -244,8 +259,6 @@ class Scheduler:
                 flight.resumables.append(message.path)
                 _remove_files(flight.resumables[:-1])  # the store now points at the newest one
                 del flight.resumables[:-1]
-        elif isinstance(message, Finished):
-            self._finish(generator, message)
 
     def _note_progress(self, flight: InFlight, records: Any) -> None:
         for record in records:
@@ -255,14 +268,22 @@ class Scheduler:
                 flight.last_return = sum(record.episode_returns) / len(record.episode_returns)
         self.progress.advanced(flight.claim.run_id, flight.frame, flight.last_return)
 
-    def _finish(self, generator: Any, message: Finished) -> None:
-        flight = self._inflight.pop(generator)
-        env = attempt_row({**flight.env, **message.env})
-        self.store.finish_attempt(flight.claim.attempt_id, message.outcome, error=message.error, env_info=env)
-        if message.outcome == "done":
-            _remove_files(flight.resumables)  # a done run is never resumed
-        self._outcomes[message.outcome] += 1
-        self.progress.finished(flight.claim.run_id, message.outcome, message.error)
+    def _finish_all(self, endings: list[tuple[Any, Finished, tuple[Any, ...]]]) -> None:
+        """One store transaction for every attempt that ended in this round, each with its last batch."""
+        flights = [self._inflight[generator] for generator, _, _ in endings]
+        refusals = self.store.finish_attempts([
+            Ending(flight.claim.attempt_id, message.outcome, message.error,
+                   attempt_row({**flight.env, **message.env}), records)
+            for flight, (_, message, records) in zip(flights, endings, strict=True)])
+        for flight, (generator, message, _), refusal in zip(flights, endings, refusals, strict=True):
+            if refusal is not None:
+                self._abandon(generator, flight, refusal)
+                continue
+            self._inflight.pop(generator)
+            if message.outcome == "done":
+                _remove_files(flight.resumables)  # a done run is never resumed
+            self._outcomes[message.outcome] += 1
+            self.progress.finished(flight.claim.run_id, message.outcome, message.error)
 
     # --- stopping ---
 

@@ -36,16 +36,27 @@ from collections.abc import Iterable, Mapping, Sequence
 import pandas as pd
 from sqlalchemy import Engine
 from sqlalchemy.exc import SQLAlchemyError
+from sqlalchemy.orm import Session
 
 from agents.records import Record
 from varstudy.runspec import RunSpec
 from varstudy.store import attempts, loaders, migrate, queue
 from varstudy.store.engine import describe, make_engine, resolve_url
 from varstudy.store.errors import StoreError
-from varstudy.store.queue import Claim, SubmitResult
+from varstudy.store.queue import Claim, Ending, SubmitResult
 from varstudy.store.session import driver_error, session_scope
 
-__all__ = ["Claim", "Store", "StoreError", "SubmitResult"]
+__all__ = ["Claim", "Ending", "Store", "StoreError", "SubmitResult"]
+
+
+def _refusal(session: Session, ending: Ending) -> StoreError | None:
+    """Finish one attempt of a group; a refusal (raised before anything of it was written) is returned."""
+    try:
+        queue.finish_attempt(session, ending.attempt_id, ending.outcome, ending.error, ending.env_info,
+                             ending.records)
+    except StoreError as error:
+        return error
+    return None
 
 
 class Store:
@@ -86,16 +97,37 @@ class Store:
 
     def claim(self, owner: str, lease_seconds: float, limit: int = 1) -> list[Claim]:
         with session_scope(self.engine, write=True) as session:
-            return queue.claim(session, owner, lease_seconds, limit)
+            won = queue.claim_runs(session, owner, lease_seconds, limit)
+        return [run.claim() for run in won]  # configs parsed after the commit
 
     def heartbeat(self, owner: str, lease_seconds: float) -> None:
         with session_scope(self.engine, write=True) as session:
             queue.heartbeat(session, owner, lease_seconds)
 
     def finish_attempt(self, attempt_id: int, outcome: str, *, error: str | None = None,
-                       env_info: Mapping[str, object] | None = None) -> None:
+                       env_info: Mapping[str, object] | None = None, records: Sequence[Record] = ()) -> None:
+        """`records`: the attempt's last batch, written in the same transaction (one instead of two)."""
         with session_scope(self.engine, write=True) as session:
-            queue.finish_attempt(session, attempt_id, outcome, error, env_info)
+            queue.finish_attempt(session, attempt_id, outcome, error, env_info, records)
+
+    def finish_attempts(self, endings: Sequence[Ending]) -> list[StoreError | None]:
+        """End several attempts (each with its last batch) in one transaction; per ending, None or the
+        StoreError that refused it (the attempt ended already, a bad outcome): a refused ending writes
+        nothing and the others still land. A database error retries the endings one by one."""
+        try:
+            with session_scope(self.engine, write=True) as session:
+                return [_refusal(session, ending) for ending in endings]
+        except StoreError:
+            if len(endings) == 1:
+                raise
+        return [self._finish_alone(ending) for ending in endings]
+
+    def _finish_alone(self, ending: Ending) -> StoreError | None:
+        try:
+            self.finish_attempts([ending])
+        except StoreError as error:
+            return error
+        return None
 
     def cancel(self, study: str) -> int:
         with session_scope(self.engine, write=True) as session:

@@ -19,9 +19,14 @@ from sqlalchemy import (
     ColumnElement,
     Connection,
     CursorResult,
+    Float,
+    Integer,
     Select,
+    String,
     Table,
+    Update,
     and_,
+    bindparam,
     case,
     exists,
     func,
@@ -33,6 +38,7 @@ from sqlalchemy.orm import Session
 
 from agents.config import RunConfig
 from varstudy.runspec import Dependency, RunSpec
+from varstudy.store import attempts
 from varstudy.store.clock import db_now
 from varstudy.store.errors import StoreError
 from varstudy.store.models import Attempt, Run, RunDependency, Study, StudyRun
@@ -125,18 +131,22 @@ def _run_row(run: RunSpec, max_attempts: int) -> dict[str, object]:
 def reap_expired(session: Session) -> list[str]:
     """Runs whose lease expired go back to the queue (or fail after max_attempts); attempts -> lost."""
     connection = session.connection()
-    message = "lease expired: scheduler " + func.coalesce(Run.lease_owner, "?") + " stopped heartbeating"
-    expired = connection.execute(
-        update(Run)
-        .where(Run.status == "running", Run.lease_expires_at < db_now())
-        .values(status=_failed_or_queued(), failures=Run.failures + 1, lease_owner=None, lease_expires_at=None,
-                error=message)
-        .returning(Run.run_id)
-    ).scalars().all()
+    expired = connection.execute(_reap_statement()).scalars().all()
     if expired:
         connection.execute(update(Attempt).where(Attempt.run_id.in_(expired), Attempt.outcome == "running")
                            .values(outcome="lost", ended_at=db_now(), error="lease expired"))
     return list(expired)
+
+
+@functools.cache
+def _reap_statement() -> Update:
+    """Built once: the reaper runs at every claim, and building a statement costs more than running it."""
+    message = "lease expired: scheduler " + func.coalesce(Run.lease_owner, "?") + " stopped heartbeating"
+    return (update(Run)
+            .where(Run.status == "running", Run.lease_expires_at < db_now())
+            .values(status=_failed_or_queued(), failures=Run.failures + 1, lease_owner=None, lease_expires_at=None,
+                    error=message)
+            .returning(Run.run_id))
 
 
 def _failed_or_queued() -> ColumnElement[str]:
@@ -144,62 +154,111 @@ def _failed_or_queued() -> ColumnElement[str]:
     return case((Run.failures + 1 >= Run.max_attempts, "failed"), else_="queued")
 
 
+def _claimable_on(runs: Any) -> ColumnElement[bool]:
+    """`runs` (the runs table or an alias of it) is queued, and every dependency is done."""
+    dependency = cast(Table, RunDependency.__table__).alias()
+    target = cast(Table, Run.__table__).alias()
+    blocked = exists().where(dependency.c.run_id == runs.c.run_id, target.c.run_id == dependency.c.depends_on_run_id,
+                             target.c.status != "done")
+    return and_(runs.c.status == "queued", ~blocked)
+
+
 @functools.cache
 def _claimable() -> ColumnElement[bool]:
     """Queued, and every dependency done (built once: Core aliases, no ORM adaptation per call)."""
-    dependency = cast(Table, RunDependency.__table__).alias("dependency")
-    target = cast(Table, Run.__table__).alias("target")
-    blocked = exists().where(dependency.c.run_id == Run.run_id, target.c.run_id == dependency.c.depends_on_run_id,
-                             target.c.status != "done")
-    return and_(Run.status == "queued", ~blocked)
+    return _claimable_on(Run.__table__)
+
+
+@functools.cache
+def _claim_statement() -> Update:
+    """One guarded UPDATE for up to :wanted runs, oldest first: the subquery picks candidates, and the
+    outer WHERE repeats the guard on each row, so a row another owner took in between is not updated
+    (and not returned): RETURNING lists exactly the runs this owner won."""
+    runs = cast(Table, Run.__table__)
+    candidate = runs.alias("candidate")
+    pick = (select(candidate.c.run_id).where(_claimable_on(candidate))
+            .order_by(candidate.c.created_at, candidate.c.run_id).limit(bindparam("p_wanted", type_=Integer)))
+    return (update(runs).where(runs.c.run_id.in_(pick), _claimable())
+            .values(status="running", lease_owner=bindparam("p_owner"),
+                    lease_expires_at=db_now() + bindparam("p_lease", type_=Float),
+                    attempts=runs.c.attempts + 1, started_at=func.coalesce(runs.c.started_at, db_now()))
+            .returning(runs.c.run_id, runs.c.attempts, runs.c.config, runs.c.method, runs.c.variant,
+                       runs.c.created_at))
+
+
+@functools.cache
+def _any_claimable() -> Select[Any]:
+    return select(Run.run_id).where(_claimable()).limit(1)
+
+
+@dataclass(frozen=True, slots=True)
+class Won:
+    """A run this owner won and the attempt started for it, before its config is parsed."""
+
+    run_id: str
+    attempt_id: int
+    attempt_number: int
+    config: str  # JSON
+    method: str
+    variant: str
+    depends_on: tuple[Dependency, ...]
+
+    def claim(self) -> Claim:
+        return Claim(run_id=self.run_id, attempt_id=self.attempt_id, attempt_number=self.attempt_number,
+                     config=RunConfig.from_dict(json.loads(self.config)), method=self.method,
+                     depends_on=self.depends_on, variant=self.variant)
 
 
 def claim(session: Session, owner: str, lease_seconds: float, limit: int) -> list[Claim]:
-    """Claim up to `limit` runs for `owner`, oldest first, each with one guarded UPDATE.
+    return [won.claim() for won in claim_runs(session, owner, lease_seconds, limit)]
 
-    Candidates another owner wins in the meantime are skipped, and the next candidates tried, so
-    an empty list means that nothing claimable is left, not that this owner lost a race.
+
+def claim_runs(session: Session, owner: str, lease_seconds: float, limit: int) -> list[Won]:
+    """Claim up to `limit` runs for `owner`, oldest first, with one guarded UPDATE per round.
+
+    A round that wins fewer runs than asked is followed by a check that nothing claimable is left
+    (else another round), so an empty list means that nothing claimable is left, not that this
+    owner lost a race. Configs are parsed by `Won.claim`, after the commit: the write lock is held
+    for SQL only.
     """
+    statements = (_claim_statement(), _any_claimable(), _dependencies_of(), _attempt_insert())  # built before BEGIN
     reap_expired(session)
     connection = session.connection()  # Core statements: the ORM's bulk-update bookkeeping is not needed
-    won: list[tuple[str, int, str, str, str]] = []  # run_id, attempt number, config, method, variant
-    tried: set[str] = set()
+    won: list[Any] = []  # rows of run_id, attempt number, config, method, variant, created_at
     while len(won) < limit:
-        candidates = [run_id for run_id in connection.scalars(
-            select(Run.run_id).where(_claimable()).order_by(Run.created_at, Run.run_id)
-            .limit(len(tried) + 2 * limit + 8)) if run_id not in tried]
-        if not candidates:
+        wanted = limit - len(won)
+        rows = connection.execute(statements[0], {"p_wanted": wanted, "p_owner": owner,
+                                                  "p_lease": float(lease_seconds)}).all()
+        won.extend(rows)
+        if len(rows) < wanted and connection.execute(statements[1]).first() is None:
             break
-        for run_id in candidates[: limit - len(won)]:
-            tried.add(run_id)
-            row = connection.execute(
-                update(Run).where(Run.run_id == run_id, _claimable())
-                .values(status="running", lease_owner=owner, lease_expires_at=db_now() + lease_seconds,
-                        attempts=Run.attempts + 1, started_at=func.coalesce(Run.started_at, db_now()))
-                .returning(Run.attempts, Run.config, Run.method, Run.variant)
-            ).first()
-            if row is not None:  # this owner won the run
-                won.append((run_id, *row))
-    return _start_attempts(connection, owner, won)
+    won.sort(key=lambda row: (row[5], row[0]))
+    return _start_attempts(connection, owner, [tuple(row[:5]) for row in won])
 
 
-def _start_attempts(connection: Connection, owner: str, won: list[tuple[str, int, str, str, str]]) -> list[Claim]:
+@functools.cache
+def _attempt_insert() -> Any:
+    return (insert(Attempt).values(started_at=db_now(), outcome="running")
+            .returning(Attempt.id, sort_by_parameter_order=True))
+
+
+@functools.cache
+def _dependencies_of() -> Select[Any]:
+    return (select(RunDependency.run_id, RunDependency.depends_on_run_id, RunDependency.checkpoint)
+            .where(RunDependency.run_id.in_(bindparam("p_runs", expanding=True))))
+
+
+def _start_attempts(connection: Connection, owner: str, won: list[tuple[str, int, str, str, str]]) -> list[Won]:
+    if not won:
+        return []
     deps: dict[str, list[Dependency]] = {run_id: [] for run_id, *_ in won}
-    if won:
-        for run_id, target, checkpoint in connection.execute(
-                select(RunDependency.run_id, RunDependency.depends_on_run_id, RunDependency.checkpoint)
-                .where(RunDependency.run_id.in_(deps))):
-            deps[run_id].append(Dependency(target, checkpoint))
-    claims = []
-    for run_id, number, config, method, variant in won:
-        attempt_id = connection.execute(
-            insert(Attempt).values(run_id=run_id, number=number, owner=owner, started_at=db_now(), outcome="running")
-            .returning(Attempt.id)).scalar_one()
-        claims.append(Claim(run_id=run_id, attempt_id=attempt_id, attempt_number=number,
-                            config=RunConfig.from_dict(json.loads(config)), method=method,
-                            depends_on=tuple(sorted(deps[run_id], key=lambda d: (d.run_id, d.checkpoint))),
-                            variant=variant))
-    return claims
+    for run_id, target, checkpoint in connection.execute(_dependencies_of(), {"p_runs": list(deps)}):
+        deps[run_id].append(Dependency(target, checkpoint))
+    ids = connection.execute(_attempt_insert(), [{"run_id": run_id, "number": number, "owner": owner}
+                                                 for run_id, number, *_ in won]).scalars().all()
+    return [Won(run_id, attempt_id, number, config, method, variant,
+                tuple(sorted(deps[run_id], key=lambda d: (d.run_id, d.checkpoint))))
+            for attempt_id, (run_id, number, config, method, variant) in zip(ids, won, strict=True)]
 
 
 def heartbeat(session: Session, owner: str, lease_seconds: float) -> int:
@@ -210,30 +269,72 @@ def heartbeat(session: Session, owner: str, lease_seconds: float) -> int:
     return int(result.rowcount)
 
 
+@dataclass(frozen=True, slots=True)
+class Ending:
+    """How one attempt ended, with the records of its last batch (written in the same transaction)."""
+
+    attempt_id: int
+    outcome: str
+    error: str | None = None
+    env_info: Mapping[str, object] | None = None
+    records: Sequence[Any] = ()
+
+
 def finish_attempt(session: Session, attempt_id: int, outcome: str, error: str | None,
-                   env_info: Mapping[str, object] | None) -> None:
-    """End an attempt and move its run: done/diverged are terminal, failed/lost count, stopped requeues."""
+                   env_info: Mapping[str, object] | None, records: Sequence[Any] = ()) -> None:
+    """End an attempt and move its run: done/diverged are terminal, failed/lost count, stopped requeues.
+
+    `records` (the attempt's last batch) are written first, in this transaction, so a short run costs
+    one transaction instead of two; the attempt is checked before anything is written.
+    """
     if outcome not in FINISH_OUTCOMES:
         raise StoreError(f"outcome: expected one of {', '.join(FINISH_OUTCOMES)}, found {outcome!r}")
-    attempt = session.get(Attempt, attempt_id)
+    info = _env_values(env_info or {})
+    connection = session.connection()
+    attempt = connection.execute(_attempt_row(), {"p_id": attempt_id}).first()
     if attempt is None:
         raise StoreError(f"attempt {attempt_id} does not exist")
     if attempt.outcome != "running":
         raise StoreError(f"attempt {attempt_id} of run {attempt.run_id} already ended as {attempt.outcome!r}")
-    info = _env_values(env_info or {})
+    if records:
+        attempts.write_records(session, attempt_id, records)
     frames_done = info.pop("frames_done", None)
-    session.execute(update(Attempt).where(Attempt.id == attempt_id)
-                    .values(outcome=outcome, ended_at=db_now(), error=error, **info))
-    guard = and_(Run.run_id == attempt.run_id, Run.status == "running", Run.lease_owner == attempt.owner)
-    values = _run_transition(outcome, attempt_id, error)
-    if frames_done is not None:
-        values["frames_done"] = frames_done
-    if info.get("wall_seconds") is not None:
-        values["wall_seconds"] = Run.wall_seconds + info["wall_seconds"]
-    session.execute(update(Run).where(guard).values(lease_owner=None, lease_expires_at=None, **values))
+    attempt_update, run_update = _finish_statements(outcome, tuple(sorted(info)), frames_done is not None)
+    connection.execute(attempt_update, {"p_id": attempt_id, "p_outcome": outcome, "p_error": error,
+                                        **{f"p_{key}": value for key, value in info.items()}})
+    params = {"p_id": attempt_id, "p_run": attempt.run_id, "p_owner": attempt.owner, "p_error": error,
+              "p_frames_done": frames_done, "p_wall": info.get("wall_seconds")}
+    connection.execute(run_update, {key: params[key] for key in _param_names(run_update)})
 
 
-def _run_transition(outcome: str, attempt_id: int, error: str | None) -> dict[str, object]:
+@functools.cache
+def _attempt_row() -> Select[Any]:
+    return select(Attempt.run_id, Attempt.outcome, Attempt.owner).where(Attempt.id == bindparam("p_id"))
+
+
+@functools.cache
+def _finish_statements(outcome: str, info_keys: tuple[str, ...], frames_done: bool) -> tuple[Update, Update]:
+    """The attempt's and the run's UPDATE for one outcome and set of env keys (built once each)."""
+    attempt = (update(Attempt).where(Attempt.id == bindparam("p_id"))
+               .values(outcome=bindparam("p_outcome"), ended_at=db_now(), error=bindparam("p_error"),
+                       **{key: bindparam(f"p_{key}") for key in info_keys}))
+    guard = and_(Run.run_id == bindparam("p_run"), Run.status == "running", Run.lease_owner == bindparam("p_owner"))
+    values = _run_transition(outcome, bindparam("p_id", type_=Integer), bindparam("p_error", type_=String))
+    if frames_done:
+        values["frames_done"] = bindparam("p_frames_done", type_=Integer)
+    if "wall_seconds" in info_keys:
+        values["wall_seconds"] = Run.wall_seconds + bindparam("p_wall", type_=Float)
+    run = update(Run).where(guard).values(lease_owner=None, lease_expires_at=None, **values)
+    return attempt, run
+
+
+@functools.cache
+def _param_names(statement: Update) -> frozenset[str]:
+    """The bound parameters a cached statement takes (a done run's UPDATE takes no error, say)."""
+    return frozenset(name for name in statement.compile().params if name.startswith("p_"))
+
+
+def _run_transition(outcome: str, attempt_id: Any, error: Any) -> dict[str, object]:
     if outcome in ("done", "diverged"):
         return {"status": outcome, "visible_attempt_id": attempt_id, "ended_at": db_now(),
                 "error": error if outcome == "diverged" else None}
