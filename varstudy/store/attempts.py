@@ -12,7 +12,7 @@ import functools
 from collections.abc import Callable, Sequence
 from typing import Any, cast
 
-from sqlalchemy import Table, case, func, insert, literal, select, update
+from sqlalchemy import Integer, Select, Table, Update, bindparam, case, func, insert, literal, select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.engine import Dialect
 from sqlalchemy.orm import Session
@@ -54,10 +54,15 @@ def _insert_sql(dialect: Dialect, table: str) -> str:
     return f"INSERT INTO {table} ({columns}) VALUES ({marks}) ON CONFLICT DO NOTHING"
 
 
+@functools.cache
+def _attempt_state() -> Select[Any]:
+    """Built once (as the statements below): building a statement costs more than running it."""
+    return select(Attempt.run_id, Attempt.outcome, Attempt.owner).where(Attempt.id == bindparam("p_attempt"))
+
+
 def running_attempt(session: Session, attempt_id: int) -> tuple[str, str]:
     """(run_id, owner) of a running attempt; a missing or ended attempt is refused."""
-    row = session.connection().execute(select(Attempt.run_id, Attempt.outcome, Attempt.owner)
-                                       .where(Attempt.id == attempt_id)).first()
+    row = session.connection().execute(_attempt_state(), {"p_attempt": attempt_id}).first()
     if row is None:
         raise StoreError(f"attempt {attempt_id} does not exist")
     if row.outcome != "running":
@@ -95,8 +100,13 @@ def write_records(session: Session, attempt_id: int, records: Sequence[Record]) 
             if kind is EvalRecord:
                 summarise_evaluations(session, attempt_id, sorted({r.frame for r in bucket}))
             frames.append(max(bucket[0].frame, bucket[-1].frame))  # records come in frame order
-    session.connection().execute(update(Run).where(Run.run_id == run_id, Run.frames_done < max(frames))
-                                 .values(frames_done=max(frames)))
+    session.connection().execute(_frames_done_update(), {"p_run": run_id, "p_frames": max(frames)})
+
+
+@functools.cache
+def _frames_done_update() -> Update:
+    frames = bindparam("p_frames", type_=Integer)
+    return update(Run).where(Run.run_id == bindparam("p_run"), Run.frames_done < frames).values(frames_done=frames)
 
 
 def summarise_evaluations(session: Session, attempt_id: int, frames: Sequence[int] | None = None) -> None:
@@ -105,6 +115,14 @@ def summarise_evaluations(session: Session, attempt_id: int, frames: Sequence[in
     The mean is non-finite when an episode is: NaN if any is NaN or both infinities occur, else
     that infinity (the encoding of records.py). 0003_evaluations computes the same for old rows.
     """
+    parameters: dict[str, Any] = {"p_attempt": attempt_id}
+    if frames is not None:
+        parameters["p_frames"] = list(frames)
+    session.connection().execute(_summary_insert(session.get_bind().dialect.name, frames is not None), parameters)
+
+
+@functools.cache
+def _summary_insert(dialect: str, some_frames: bool) -> Any:
     e = EvalEpisode.__table__.c
     flagged = [func.sum(case((e.nonfinite == code, 1), else_=0)) for code in (1, 2, 3)]
     mask = case((func.count(e.nonfinite) == 0, None),
@@ -113,13 +131,12 @@ def summarise_evaluations(session: Session, attempt_id: int, frames: Sequence[in
     summary = (select(e.attempt_id, func.min(e.run_id), e.frame, func.min(e.step), func.count(),
                       case((func.count(e.nonfinite) == 0, func.avg(e.episode_return)), else_=None),
                       func.min(e.random_action_prob), mask)
-               .where(e.attempt_id == attempt_id).group_by(e.attempt_id, e.frame))
-    if frames is not None:
-        summary = summary.where(e.frame.in_(frames))
-    module = postgresql if session.get_bind().dialect.name == "postgresql" else sqlite
+               .where(e.attempt_id == bindparam("p_attempt")).group_by(e.attempt_id, e.frame))
+    if some_frames:
+        summary = summary.where(e.frame.in_(bindparam("p_frames", expanding=True)))
+    module = postgresql if dialect == "postgresql" else sqlite
     columns = ["attempt_id", "run_id", "frame", "step", "episodes", "mean_return", "random_action_prob", "nonfinite"]
-    statement = module.insert(Evaluation.__table__).from_select(columns, summary).on_conflict_do_nothing()
-    session.connection().execute(statement)
+    return module.insert(Evaluation.__table__).from_select(columns, summary).on_conflict_do_nothing()
 
 
 def add_checkpoint(session: Session, attempt_id: int, frame: int, path: str, resumable: bool) -> None:
