@@ -170,25 +170,22 @@ def _claimable() -> ColumnElement[bool]:
 
 
 @functools.cache
-def _claim_statement() -> Update:
-    """One guarded UPDATE for up to :wanted runs, oldest first: the subquery picks candidates, and the
-    outer WHERE repeats the guard on each row, so a row another owner took in between is not updated
-    (and not returned): RETURNING lists exactly the runs this owner won."""
-    runs = cast(Table, Run.__table__)
-    candidate = runs.alias("candidate")
-    pick = (select(candidate.c.run_id).where(_claimable_on(candidate))
-            .order_by(candidate.c.created_at, candidate.c.run_id).limit(bindparam("p_wanted", type_=Integer)))
-    return (update(runs).where(runs.c.run_id.in_(pick), _claimable())
-            .values(status="running", lease_owner=bindparam("p_owner"),
-                    lease_expires_at=db_now() + bindparam("p_lease", type_=Float),
-                    attempts=runs.c.attempts + 1, started_at=func.coalesce(runs.c.started_at, db_now()))
-            .returning(runs.c.run_id, runs.c.attempts, runs.c.config, runs.c.method, runs.c.variant,
-                       runs.c.created_at))
+def _candidates() -> Select[Any]:
+    """Up to :p_wanted claimable runs, oldest first."""
+    return (select(Run.run_id).where(_claimable()).order_by(Run.created_at, Run.run_id)
+            .limit(bindparam("p_wanted", type_=Integer)))
 
 
 @functools.cache
-def _any_claimable() -> Select[Any]:
-    return select(Run.run_id).where(_claimable()).limit(1)
+def _claim_statement() -> Update:
+    """One guarded UPDATE for the candidates: the WHERE repeats the guard on each row, so a row another
+    owner took in between is not updated (and not returned): RETURNING lists exactly the runs won.
+    (The candidates come as a list, not a subquery: SQLite would then scan every queued run.)"""
+    return (update(Run).where(Run.run_id.in_(bindparam("p_runs", expanding=True)), _claimable())
+            .values(status="running", lease_owner=bindparam("p_owner"),
+                    lease_expires_at=db_now() + bindparam("p_lease", type_=Float),
+                    attempts=Run.attempts + 1, started_at=func.coalesce(Run.started_at, db_now()))
+            .returning(Run.run_id, Run.attempts, Run.config, Run.method, Run.variant, Run.created_at))
 
 
 @dataclass(frozen=True, slots=True)
@@ -216,22 +213,24 @@ def claim(session: Session, owner: str, lease_seconds: float, limit: int) -> lis
 def claim_runs(session: Session, owner: str, lease_seconds: float, limit: int) -> list[Won]:
     """Claim up to `limit` runs for `owner`, oldest first, with one guarded UPDATE per round.
 
-    A round that wins fewer runs than asked is followed by a check that nothing claimable is left
-    (else another round), so an empty list means that nothing claimable is left, not that this
-    owner lost a race. Configs are parsed by `Won.claim`, after the commit: the write lock is held
+    A round's candidates that another owner won in the meantime are not updated, and the next round
+    picks others, so an empty list means that nothing claimable is left, not that this owner lost
+    a race. Configs are parsed by `Won.claim`, after the commit: the write lock is held
     for SQL only.
     """
-    statements = (_claim_statement(), _any_claimable(), _dependencies_of(), _attempt_insert())  # built before BEGIN
+    statements = (_candidates(), _claim_statement(), _dependencies_of(), _attempt_insert())  # built before BEGIN
     reap_expired(session)
     connection = session.connection()  # Core statements: the ORM's bulk-update bookkeeping is not needed
     won: list[Any] = []  # rows of run_id, attempt number, config, method, variant, created_at
     while len(won) < limit:
         wanted = limit - len(won)
-        rows = connection.execute(statements[0], {"p_wanted": wanted, "p_owner": owner,
-                                                  "p_lease": float(lease_seconds)}).all()
-        won.extend(rows)
-        if len(rows) < wanted and connection.execute(statements[1]).first() is None:
-            break
+        candidates = connection.execute(statements[0], {"p_wanted": wanted}).scalars().all()
+        if not candidates:
+            break  # nothing claimable is left
+        won.extend(connection.execute(statements[1], {"p_runs": candidates, "p_owner": owner,
+                                                      "p_lease": float(lease_seconds)}).all())
+        if len(candidates) < wanted:
+            break  # the queue ran short (candidates lost to another owner leave it short too: asked again)
     won.sort(key=lambda row: (row[5], row[0]))
     return _start_attempts(connection, owner, [tuple(row[:5]) for row in won])
 
