@@ -1,7 +1,7 @@
 """A study's progress read from the store alone, so `varstudy status` works with or without a scheduler.
 
 Counts come from `store.status` (runs per method, task and status, frames done and budgeted);
-throughput is the frames done by the study's runs since its first run started, over the time
+throughput is the frames done by the study's runs since its first attempt started, over the time
 since then on the database's clock, and the ETA is the frames left at that rate.
 """
 
@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import pandas as pd
-from sqlalchemy import func, select
+from sqlalchemy import case, func, select
 
 STATUSES = ("queued", "running", "done", "failed", "diverged", "cancelled")
 
@@ -50,8 +50,8 @@ def study_status(store: Any, study: str | None) -> StudyStatus:
     raw = store.status(study)
     if raw.empty:
         return StudyStatus(pd.DataFrame(columns=["method", "task", *STATUSES]), 0, 0, None, 0)
-    counts = raw.pivot_table(index=["method", "task"], columns="status", values="runs", aggfunc="sum",
-                             fill_value=0).reindex(columns=list(STATUSES), fill_value=0)
+    counts = (raw.groupby(["method", "task", "status"])["runs"].sum().unstack("status", fill_value=0)
+              .reindex(columns=list(STATUSES), fill_value=0))  # pivot_table costs 10x more
     frames = raw.groupby(["method", "task"])[["frames_done", "budget_frames"]].sum()
     # finished runs count their whole budget (a diverged or failed run will train no more frames)
     finished = raw[raw["status"].isin(["done", "failed", "diverged", "cancelled"])]
@@ -64,15 +64,19 @@ def study_status(store: Any, study: str | None) -> StudyStatus:
 
 
 def _elapsed(store: Any, study: str | None) -> float | None:
-    """Seconds from the study's first run start to its last end (or now, while runs are running)."""
+    """Seconds from the study's first attempt start to its last attempt end (or now, while one runs).
+
+    Read from the attempts (small rows, indexed by run), not the runs, whose rows carry each config:
+    scanning 10,000 of those cost as much as the status query itself.
+    """
     from varstudy.store.clock import db_now
-    from varstudy.store.models import Run, StudyRun
+    from varstudy.store.models import Attempt, StudyRun
     from varstudy.store.session import session_scope
 
-    query = select(func.min(Run.started_at), func.max(Run.ended_at), db_now(),
-                   func.sum(Run.status == "running"))
+    query = select(func.min(Attempt.started_at), func.max(Attempt.ended_at), db_now(),
+                   func.sum(case((Attempt.outcome == "running", 1), else_=0)))
     if study is not None:
-        query = query.where(Run.run_id.in_(select(StudyRun.run_id).where(StudyRun.study == study)))
+        query = query.join(StudyRun, StudyRun.run_id == Attempt.run_id).where(StudyRun.study == study)
     with session_scope(store.engine) as session:
         first, last, now, running = session.execute(query).one()
     if first is None:
