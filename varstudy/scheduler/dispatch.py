@@ -3,7 +3,10 @@
 Data flow: store.claim (under a lease) -> a Ray streaming-generator task per attempt
 (`varstudy.worker.stream_attempt`) -> record batches, checkpoints and the outcome come back as the
 generator's items -> this process writes each batch in one store transaction (it is the only writer)
--> store.finish_attempt applies the run's status transition.
+-> store.finish_attempts applies the run's status transition, with the attempt's last batch, for
+every attempt that ended in one loop round, in one transaction. A run that ends within
+`hold_started_seconds` crosses Ray as one item (`[Started, RecordBatch, Finished]`), so a short
+run costs one Ray round, one claim share and one finish share (bench/scheduler.py).
 
 Faults: a worker that raises ends its run `failed` with the traceback; a diverged run ends
 `diverged` (the store does not retry it); a worker process or node that dies is `lost`, which the
@@ -15,6 +18,7 @@ flight back to the queue.
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import time
@@ -159,7 +163,7 @@ class Scheduler:
         resume_path, resume_frame = self._resume_point(claim)
         job = Job(
             run_id=claim.run_id, attempt_id=claim.attempt_id, attempt_number=claim.attempt_number,
-            config=claim.config.to_dict(), artifacts=str(Path(self.options.artifacts).resolve()),
+            config=_job_config(claim), artifacts=str(Path(self.options.artifacts).resolve()),
             dependency_paths=tuple(paths), resume_path=resume_path, resume_frame=resume_frame,
             trace_every_updates=self.options.trace_every_updates,
             checkpoint_frames=self.options.checkpoint_frames,
@@ -319,6 +323,12 @@ def attempt_row(env: Mapping[str, Any]) -> dict[str, Any]:
            "code_version": env.get("code_version"), "frames_per_second": env.get("frames_per_second"),
            "wall_seconds": env.get("wall_seconds"), "frames_done": env.get("frames")}
     return {key: value for key, value in row.items() if value is not None}
+
+
+def _job_config(claim: Any) -> dict[str, Any]:
+    """The run's config as the worker takes it (to_dict() form); the stored JSON is that, and parses 5x faster."""
+    text = getattr(claim, "config_json", "")
+    return json.loads(text) if text else claim.config.to_dict()
 
 
 def _remove_files(paths: list[str]) -> None:

@@ -11,11 +11,12 @@ The contract (the same on every backend; tests/test_store_contract.py checks eac
   study; a run that exists is only joined (its status, records and config are untouched), so a
   study submitted twice creates nothing, and done runs are reused by later studies.
 - Status moves `queued -> running -> done | failed | diverged | cancelled`, only by guarded UPDATEs:
-  `claim` takes a queued run whose dependencies are all done, with one UPDATE per run that only
-  one owner can win, and starts a new attempt (numbered 1, 2, ... per run). A lease is renewed by
+  `claim` takes queued runs whose dependencies are all done, with a guarded UPDATE whose
+  RETURNING lists the runs this owner won (no run is won twice), and starts a new attempt (numbered 1, 2, ... per run). A lease is renewed by
   `heartbeat`; leases are compared on the database's clock. At the next claim, a run whose lease
   expired is requeued and its attempt becomes `lost`.
-- `finish_attempt`: done and diverged are terminal (diverged is never retried); failed and lost
+- `finish_attempt` (optionally with the attempt's last record batch, in the same transaction;
+  `finish_attempts` ends several in one transaction, each refused or landing on its own): done and diverged are terminal (diverged is never retried); failed and lost
   count as failures, and the run is `failed` with the last error once it has failed
   `max_attempts` times, else it is queued again; stopped puts it back in the queue without
   counting. `release(owner)` stops all of an owner's attempts that way (Ctrl-C).

@@ -55,7 +55,7 @@ def _insert_sql(dialect: Dialect, table: str) -> str:
 
 
 @functools.cache
-def _attempt_state() -> Select[Any]:
+def _attempt_state() -> Select[str, str, str]:
     """Built once (as the statements below): building a statement costs more than running it."""
     return select(Attempt.run_id, Attempt.outcome, Attempt.owner).where(Attempt.id == bindparam("p_attempt"))
 

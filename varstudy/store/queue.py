@@ -1,8 +1,9 @@
 """The job queue: the runs table, moved between states only by guarded UPDATEs.
 
-Claiming is one UPDATE per run, `WHERE status = 'queued'` (and every dependency done), and the
-row count says whether this owner won, so two schedulers never run the same run (optuna's
-`set_trial_state_values`). Leases are epoch seconds on the database's clock; an expired lease
+Claiming is one guarded UPDATE for a round of candidate runs, `WHERE status = 'queued'` (and
+every dependency done) on each row, and RETURNING says which rows this owner won, so two schedulers
+never run the same run (optuna's `set_trial_state_values`). Hot statements are built once per
+process (`functools.cache`, bound parameters): building one costs more than running it. Leases are epoch seconds on the database's clock; an expired lease
 is reaped at the next claim: its attempt becomes `lost`, which counts as a failure. All
 functions here take a Session opened by the store's session scope.
 """
@@ -64,6 +65,7 @@ class Claim:
     method: str
     depends_on: tuple[Dependency, ...]
     variant: str = ""
+    config_json: str = ""  # `config` as stored (JSON of to_dict()): a worker's Job takes it without a to_dict()
 
 
 def existing_run_ids(session: Session, ids: Iterable[str]) -> set[str]:
@@ -203,7 +205,7 @@ class Won:
     def claim(self) -> Claim:
         return Claim(run_id=self.run_id, attempt_id=self.attempt_id, attempt_number=self.attempt_number,
                      config=RunConfig.from_dict(json.loads(self.config)), method=self.method,
-                     depends_on=self.depends_on, variant=self.variant)
+                     depends_on=self.depends_on, variant=self.variant, config_json=self.config)
 
 
 def claim(session: Session, owner: str, lease_seconds: float, limit: int) -> list[Claim]:
@@ -242,7 +244,7 @@ def _attempt_insert() -> Any:
 
 
 @functools.cache
-def _dependencies_of() -> Select[Any]:
+def _dependencies_of() -> Select[str, str, str]:
     return (select(RunDependency.run_id, RunDependency.depends_on_run_id, RunDependency.checkpoint)
             .where(RunDependency.run_id.in_(bindparam("p_runs", expanding=True))))
 
@@ -307,7 +309,7 @@ def finish_attempt(session: Session, attempt_id: int, outcome: str, error: str |
 
 
 @functools.cache
-def _attempt_row() -> Select[Any]:
+def _attempt_row() -> Select[str, str, str]:
     return select(Attempt.run_id, Attempt.outcome, Attempt.owner).where(Attempt.id == bindparam("p_id"))
 
 
