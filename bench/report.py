@@ -5,9 +5,12 @@ Full scale = 1M frames with an evaluation every 10,000 frames (101 evaluations) 
 load_evals layout; with --store the same runs are first written into a fresh SQLite file through the
 store (`import_curves`, one transaction) and read back with the store's loaders, and the load time
 is reported beside the table times; --db URL --study NAME reads an existing study instead.
-Prints a rich table and writes bench/results/report.json.
+Read from a database, the tables are built from what `varstudy report --table` loads (each run's
+last evaluation at or before --frame, chosen in SQL), and "end to end" is that load plus the table;
+--full-load also times the previous behaviour (every evaluation loaded, selected in pandas) side by
+side. Prints a rich table and writes bench/results/report.json.
 
-    /work/venv/bin/python bench/report.py [--runs 2000] [--store | --db sqlite:///x.db --study NAME]
+    /work/venv/bin/python bench/report.py [--runs 2000] [--store | --db sqlite:///x.db --study NAME] [--full-load]
 """
 
 from __future__ import annotations
@@ -90,17 +93,27 @@ def main() -> None:
     parser.add_argument("--db", default=None)
     parser.add_argument("--study", default="bench")
     parser.add_argument("--store", action="store_true", help="write the synthetic runs through the store first")
+    parser.add_argument("--full-load", action="store_true", help="also time loading every evaluation (the old path)")
+    parser.add_argument("--frame", type=int, default=1_000_000, help="the tables' --frame (default 1,000,000)")
     args = parser.parse_args()
     build_seconds = None
     if args.store:
         args.db = build_database(args.runs)
         build_seconds = BUILD_SECONDS[0]
+    full_seconds = None
+    if args.db and args.full_load:
+        from varstudy.report.study import load_study
+
+        started = time.perf_counter()
+        full = load_study(args.study, args.db, episodes=False, traces=False)
+        full_seconds = round(time.perf_counter() - started, 3)
+        del full
     started = time.perf_counter()
     if args.db:
         from varstudy.report.study import load_study
 
-        data = load_study(args.study, args.db)
-        source = f"store {args.db}"
+        data = load_study(args.study, args.db, episodes=False, traces=False, final_only=True, frame=args.frame)
+        source = f"store {args.db}, last evaluations"
     else:
         evals, runs = synthetic_evals(args.runs)
         data = StudyData("bench", runs, evals)
@@ -109,19 +122,26 @@ def main() -> None:
     results = []
     for name, build in TABLES.items():
         start = time.perf_counter()
-        build(data, Options(frame=1_000_000))
+        build(data, Options(frame=args.frame))
         seconds = time.perf_counter() - start
-        results.append({"table": name, "seconds": round(seconds, 3), "ok": seconds <= TARGET_SECONDS})
-    table = Table(title=f"report tables over {data.evals['run_id'].nunique()} runs, {len(data.evals):,} "
-                        f"eval rows ({source}, loaded in {load_seconds:.2f} s)")
-    for column in ("table", "seconds", f"<= {TARGET_SECONDS:g} s"):
+        total = seconds + (load_seconds if args.db else 0.0)
+        results.append({"table": name, "seconds": round(seconds, 3), "end_to_end_seconds": round(total, 3),
+                         "ok": total <= TARGET_SECONDS})
+    runs_count = data.runs["run_id"].nunique() if data.runs is not None else data.evals["run_id"].nunique()
+    title = (f"report tables over {runs_count} runs, {len(data.evals):,} eval rows ({source}, loaded in "
+             f"{load_seconds:.2f} s" + (f"; every evaluation: {full_seconds:.2f} s" if full_seconds else "") + ")")
+    table = Table(title=title)
+    for column in ("table", "seconds", "end to end", f"<= {TARGET_SECONDS:g} s"):
         table.add_column(column)
     for row in results:
-        table.add_row(row["table"], f"{row['seconds']:.3f}", "yes" if row["ok"] else "NO")
+        table.add_row(row["table"], f"{row['seconds']:.3f}", f"{row['end_to_end_seconds']:.3f}",
+                      "yes" if row["ok"] else "NO")
     Console().print(table)
     out = Path(__file__).parent / "results" / "report.json"
-    out.write_text(json.dumps({"runs": int(data.evals["run_id"].nunique()), "eval_rows": len(data.evals),
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(json.dumps({"runs": int(runs_count), "eval_rows": len(data.evals),
                                "source": source, "load_seconds": round(load_seconds, 3),
+                               "full_load_seconds": full_seconds,
                                "store_write_seconds": build_seconds,
                                "target_seconds": TARGET_SECONDS, "tables": results}, indent=2) + "\n")
 

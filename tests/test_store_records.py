@@ -63,6 +63,10 @@ def test_load_traces_picks_metrics_and_load_evals_the_last_evaluation(memory_sto
     assert last[["frame", "episode", "episode_return"]].values.tolist() == [[2000, 0, 3.0], [2000, 1, 4.0]]
     assert memory_store.load_eval_means("s", last_only=True)[["frame", "episodes", "mean_return"]].values.tolist() == [
         [2000, 2, 3.5]]
+    at = memory_store.load_evals("s", last_only=True, up_to_frame=1999)  # the analysis' "at or before F"
+    assert at[["frame", "episode", "episode_return"]].values.tolist() == [[0, 0, 1.0], [0, 1, 2.0]]
+    assert at["run_id"].tolist() == [claim.run_id] * 2 and at["random_action_prob"].tolist() == [0.0, 0.0]
+    assert memory_store.load_evals("s", last_only=True, up_to_frame=-1).empty
     assert memory_store.load_evals("nope").empty and list(memory_store.load_evals("nope").columns)[0] == "run_id"
 
 

@@ -88,20 +88,22 @@ def execute(request: Request, options: Options, data: StudyData | None = None,
         console.print("\n".join(FIGURES))
         return 0
     try:
-        data = data if data is not None else _load(request)
+        data = data if data is not None else _load(request, options)
         return _produce(request, options, data, console)
     except (Unsupported, AnalysisError) as error:
         errors.print(f"error: {error}")
         return UNSUPPORTED if isinstance(error, Unsupported) else BAD_INPUT
 
 
-def _load(request: Request) -> StudyData:
-    """The study's frames that this request needs (episodes and traces only for the figures using them)."""
+def _load(request: Request, options: Options) -> StudyData:
+    """The study's frames that this request needs (episodes and traces only for the figures using them;
+    a --table only each run's last evaluation at or before --frame)."""
     everything = request.html is not None
     traces = everything or request.outliers or request.figure in NEEDS_TRACES
     episodes = everything or request.figure in NEEDS_EPISODES
     assert request.study is not None  # validate() asks for it
-    return load_study(request.study, request.db, episodes=episodes, traces=traces)
+    return load_study(request.study, request.db, episodes=episodes, traces=traces,
+                      final_only=request.table is not None, frame=options.frame)
 
 
 def _produce(request: Request, options: Options, data: StudyData, console: Console) -> int:

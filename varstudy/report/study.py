@@ -68,11 +68,14 @@ NEEDS_TRACES = frozenset({"grid", "grid-population", "sparse-motivation", "qstab
 NEEDS_EPISODES = frozenset({"grid", "grid-population", "sparse-motivation"})
 
 
-def load_study(study: str, url: str | None = None, *, episodes: bool = True, traces: bool = True) -> StudyData:
+def load_study(study: str, url: str | None = None, *, episodes: bool = True, traces: bool = True,
+               final_only: bool = False, frame: int | None = None) -> StudyData:
     """Read a study's frames through the store's loaders (the only way the report touches the DB).
 
     Tables need only runs and evals: episodes and traces (millions of rows at full scale) are read
-    only when asked for.
+    only when asked for. `final_only` (the TABLES: they score each run by its last evaluation at or
+    before `frame`, see analysis.frames) reads only those evaluations' episodes, chosen in SQL: 1% of
+    a full-scale study's rows. Figures and analyses over whole curves keep the full load.
     """
     from varstudy.store import Store  # imported late: the analysis itself never needs the store
 
@@ -81,7 +84,8 @@ def load_study(study: str, url: str | None = None, *, episodes: bool = True, tra
         runs = store.load_runs(study)
         if runs.empty:
             raise Unsupported(f"study {study!r} has no runs in {url or 'the default database'}")
-        return StudyData(study, runs, store.load_evals(study),
+        evals = store.load_evals(study, last_only=final_only, up_to_frame=frame if final_only else None)
+        return StudyData(study, runs, evals,
                          store.load_episodes(study) if episodes else None,
                          store.load_traces(study) if traces else None)
     finally:

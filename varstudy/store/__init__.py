@@ -139,13 +139,13 @@ class Store:
         with session_scope(self.engine) as session:
             return loaders.load_runs(session, study)
 
-    def load_evals(self, study: str, *, last_only: bool = False) -> pd.DataFrame:
+    def load_evals(self, study: str, *, last_only: bool = False, up_to_frame: int | None = None) -> pd.DataFrame:
         with session_scope(self.engine) as session:
-            return loaders.load_evals(session, study, last_only)
+            return loaders.load_evals(session, study, last_only, up_to_frame)
 
-    def load_eval_means(self, study: str, *, last_only: bool = False) -> pd.DataFrame:
+    def load_eval_means(self, study: str, *, last_only: bool = False, up_to_frame: int | None = None) -> pd.DataFrame:
         with session_scope(self.engine) as session:
-            return loaders.load_eval_means(session, study, last_only)
+            return loaders.load_eval_means(session, study, last_only, up_to_frame)
 
     def load_episodes(self, study: str) -> pd.DataFrame:
         with session_scope(self.engine) as session:

@@ -18,16 +18,17 @@ run_id then frame (then episode / update). Non-finite values come back as NaN / 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from typing import Any
 
 import numpy as np
 import pandas as pd
-from sqlalchemy import Executable, Table, func, select
+from sqlalchemy import Executable, Select, Subquery, Table, func, select
 from sqlalchemy.orm import Session
 
 from varstudy.store.errors import StoreError
 from varstudy.store.models import TRACE_METRICS, Episode, EvalEpisode, Evaluation, Run, StudyRun, Trace
-from varstudy.store.records import FLOAT_COLUMNS, restore_nonfinite
+from varstudy.store.records import FLOAT_COLUMNS, decode_nonfinite
 
 RUN_COLUMNS = ("run_id", "study", "method", "variant", "task", "seed", "init_seed", "data_seed", "status", "kind",
                "random_action_prob", "lr", "obs", "frames_done", "config")
@@ -45,13 +46,55 @@ CHUNK_ROWS = 200_000  # rows turned into arrays at a time: a 10M-row load never 
 
 def _frame(session: Session, query: Executable) -> pd.DataFrame:
     """Rows of `query` as a frame, streamed in chunks (Core rows: the ORM's per-row loading is 5x slower)."""
-    result = session.connection().execution_options(stream_results=True, max_row_buffer=CHUNK_ROWS).execute(query)
+    result = session.connection().execute(query, execution_options={"stream_results": True,
+                                                                    "max_row_buffer": CHUNK_ROWS})
     columns = list(result.keys())
     chunks = [pd.DataFrame.from_records(rows, columns=columns, coerce_float=False)
               for rows in result.partitions(CHUNK_ROWS)]
     if not chunks:
         return pd.DataFrame(columns=columns)
     return chunks[0] if len(chunks) == 1 else pd.concat(chunks, ignore_index=True)
+
+
+def _arrays(session: Session, query: Executable, floats: Sequence[str]) -> dict[str, np.ndarray]:
+    """The columns of `query` as numpy arrays, read off the driver's cursor (the record tables' hot path).
+
+    SQLAlchemy's per-row Row objects and `DataFrame.from_records` cost as much again as the driver's
+    own fetch, so chunks of plain tuples are transposed (`zip`) straight into one array per column.
+    `floats` are read as float64 (a NULL, i.e. a non-finite value or a missing mask, becomes NaN);
+    the other columns are ints (or whatever numpy makes of them).
+    """
+    parts: list[list[np.ndarray]] = []
+    names: list[str] = []
+    for rows in _chunks(session, query, names):
+        parts = parts or [[] for _ in names]
+        for part, name, values in zip(parts, names, zip(*rows), strict=True):
+            part.append(np.array(values, dtype=float if name in floats else None))
+    parts = parts or [[] for _ in names]
+    return {name: (np.concatenate(part) if part else np.empty(0, dtype=float if name in floats else np.int64))
+            for name, part in zip(names, parts, strict=True)}
+
+
+def _chunks(session: Session, query: Executable, names: list[str]) -> Iterator[Sequence[Sequence[Any]]]:
+    """Chunks of `query`'s rows as plain tuples; fills `names` with its column names.
+
+    SQLite's cursor steps through the result lazily, so its tuples are read off the driver's cursor
+    directly. PostgreSQL streams through a server-side cursor (stream_results), whose prefetched rows
+    SQLAlchemy holds, so they come through its (slower, bounded-memory) partitions.
+    """
+    connection = session.connection()
+    if connection.dialect.name == "sqlite":
+        result = connection.execute(query)
+        names.extend(result.keys())
+        try:
+            while rows := result.cursor.fetchmany(CHUNK_ROWS):
+                yield rows
+        finally:
+            result.close()
+    else:
+        result = connection.execute(query, execution_options={"stream_results": True, "max_row_buffer": CHUNK_ROWS})
+        names.extend(result.keys())
+        yield from result.partitions(CHUNK_ROWS)
 
 
 def load_runs(session: Session, study: str | None) -> pd.DataFrame:
@@ -72,39 +115,58 @@ def _visible_meta(session: Session, study: str) -> pd.DataFrame:
 
 
 def _load_records(session: Session, study: str, table: Table, columns: tuple[str, ...],
-                  order: tuple[str, ...], last_only: bool = False) -> pd.DataFrame:
+                  order: tuple[str, ...], last_only: bool = False, up_to_frame: int | None = None) -> pd.DataFrame:
     meta = _visible_meta(session, study)
     own = [c for c in columns if c not in _META]
     visible = (select(Run.visible_attempt_id).join(StudyRun, StudyRun.run_id == Run.run_id)
                .where(StudyRun.study == study))
-    if last_only:  # each run's last evaluation: one index lookup per run, then its rows by key
-        last = select(func.max(table.c.frame)).where(table.c.attempt_id == Run.visible_attempt_id).scalar_subquery()
-        lasts = visible.add_columns(last.label("frame")).subquery()
+    if last_only:  # each run's last evaluation (at or before up_to_frame): one index lookup per run
+        lasts = _last_evaluations(visible, up_to_frame)
         query = (select(table.c.attempt_id, *[table.c[c] for c in own], table.c.nonfinite)
                  .join(lasts, (lasts.c.visible_attempt_id == table.c.attempt_id) & (lasts.c.frame == table.c.frame)))
     else:
         query = (select(table.c.attempt_id, *[table.c[c] for c in own], table.c.nonfinite)
                  .where(table.c.attempt_id.in_(visible)))
     floats = [c for c in FLOAT_COLUMNS[table.name] if c in own]
-    rows = restore_nonfinite(_frame(session, query), floats, FLOAT_COLUMNS[table.name])
+    rows = decode_nonfinite(_arrays(session, query, (*_FLOAT_KEYS, *floats, "nonfinite")), floats,
+                            FLOAT_COLUMNS[table.name])
     run_of = meta["attempt_id"].to_numpy()
-    position = pd.Index(run_of).get_indexer(rows["attempt_id"].to_numpy())  # rank of the run in run_id order
-    sort = np.lexsort([rows[c].to_numpy() for c in reversed(order)] + [position])
+    position = pd.Index(run_of).get_indexer(rows["attempt_id"])  # rank of the run in run_id order
+    sort = np.lexsort([rows[c] for c in reversed(order)] + [position])
     frame = {name: meta[name].to_numpy()[position[sort]] for name in _META if name in columns}
-    frame.update({name: rows[name].to_numpy()[sort] for name in own})
+    frame.update({name: rows[name][sort] for name in own})
     return pd.DataFrame(frame, columns=list(columns))
 
 
-def load_evals(session: Session, study: str, last_only: bool = False) -> pd.DataFrame:
-    """Every evaluation episode of the study's completed runs; `last_only`: only each run's last evaluation."""
+_FLOAT_KEYS = ("random_action_prob",)  # float columns that are not metrics (NULL = not recorded)
+
+
+def _last_evaluations(visible: Select[Any], up_to_frame: int | None) -> Subquery:
+    """(visible_attempt_id, frame) of each visible attempt's last evaluation at or before `up_to_frame`.
+
+    Read off the `evaluations` summary (one row per evaluation, keyed by attempt and frame), so it
+    is one index probe per run whichever eval table the caller reads.
+    """
+    e = Evaluation.__table__.c
+    last = select(func.max(e.frame)).where(e.attempt_id == Run.visible_attempt_id)
+    if up_to_frame is not None:
+        last = last.where(e.frame <= up_to_frame)
+    return visible.add_columns(last.scalar_subquery().label("frame")).subquery()
+
+
+def load_evals(session: Session, study: str, last_only: bool = False,
+               up_to_frame: int | None = None) -> pd.DataFrame:
+    """Every evaluation episode of the study's completed runs; `last_only`: only the episodes of each run's
+    last evaluation at or before `up_to_frame` (None: its last one), the analysis' final-return rows."""
     return _load_records(session, study, EvalEpisode.__table__, EVAL_COLUMNS, ("frame", "episode"),  # type: ignore[arg-type]
-                         last_only)
+                         last_only, up_to_frame)
 
 
-def load_eval_means(session: Session, study: str, last_only: bool = False) -> pd.DataFrame:
+def load_eval_means(session: Session, study: str, last_only: bool = False,
+                    up_to_frame: int | None = None) -> pd.DataFrame:
     """One row per evaluation (its episodes' mean): learning curves, or with `last_only` final results."""
     return _load_records(session, study, Evaluation.__table__, EVAL_MEAN_COLUMNS, ("frame",),  # type: ignore[arg-type]
-                         last_only)
+                         last_only, up_to_frame)
 
 
 def load_episodes(session: Session, study: str) -> pd.DataFrame:

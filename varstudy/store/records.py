@@ -4,15 +4,16 @@ Non-finite values (a diverged run's losses, `ssl_loss` when SSL is off) are stor
 bit mask in the row's `nonfinite` column: two bits per float column, in the table's float-column
 order (FLOAT_COLUMNS), 1 = NaN, 2 = +inf, 3 = -inf; NULL when every value is finite. The pair
 `value_to_stored` / `stored_to_value` is the only place that encodes this (optuna's
-`value_to_stored_repr`); `restore_nonfinite` is its vectorised reading for the loaders, tested
-against it. In SQL a NULL metric therefore reads as "not a finite number".
+`value_to_stored_repr`); `decode_nonfinite` (`restore_nonfinite` on a frame) is its vectorised reading for the
+loaders, tested against it. In SQL a NULL metric therefore reads as "not a finite number".
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import operator
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import numpy as np
@@ -54,22 +55,30 @@ def stored_to_value(stored: Sequence[float | None], mask: int | None) -> list[fl
     return values
 
 
-def restore_nonfinite(frame: pd.DataFrame, present: Sequence[str], order: Sequence[str]) -> pd.DataFrame:
-    """Vectorised stored_to_value: restore the `present` float columns (bit positions from the table's
-    float-column `order`) of a frame that has a `nonfinite` column, which is dropped."""
-    masks = frame.pop("nonfinite")
-    flagged = masks.notna().to_numpy()
+def decode_nonfinite(columns: dict[str, np.ndarray], present: Sequence[str],
+                     order: Sequence[str]) -> dict[str, np.ndarray]:
+    """Vectorised stored_to_value over column arrays: restore the `present` float columns (bit positions
+    from the table's float-column `order`) from the float `nonfinite` array (NaN = every value finite),
+    which is removed. Numpy masks only: no per-row Python."""
+    masks = np.asarray(columns.pop("nonfinite"), dtype=float)
+    flagged = ~np.isnan(masks)
     if flagged.any():
-        bits = masks.to_numpy()[flagged].astype(np.int64)
+        bits = masks[flagged].astype(np.int64)
         for name in present:
-            position = order.index(name)
-            codes = (bits >> (2 * position)) & 3
-            column = frame[name].to_numpy(dtype=float, copy=True)
-            selected = column[flagged]
-            for code, value in _VALUE.items():
-                selected[codes == code] = value
-            column[flagged] = selected
-            frame[name] = column
+            codes = (bits >> (2 * order.index(name))) & 3
+            column = np.array(columns[name], dtype=float)  # a copy: the caller's array stays as read
+            column[flagged] = np.choose(codes, (column[flagged], math.nan, math.inf, -math.inf))
+            columns[name] = column
+    return columns
+
+
+def restore_nonfinite(frame: pd.DataFrame, present: Sequence[str], order: Sequence[str]) -> pd.DataFrame:
+    """decode_nonfinite on a frame with a `nonfinite` column (ints or None), which is dropped."""
+    masks = pd.to_numeric(frame.pop("nonfinite"), errors="raise").to_numpy(dtype=float, na_value=math.nan)
+    decoded = decode_nonfinite({**{name: frame[name].to_numpy() for name in present}, "nonfinite": masks},
+                               present, order)
+    for name in present:
+        frame[name] = decoded[name]
     return frame
 
 
@@ -98,18 +107,29 @@ ROW_COLUMNS: dict[str, tuple[str, ...]] = {
     "traces": ("attempt_id", "run_id", "frame", "step", "update", *TRACE_METRICS, "nonfinite"),
 }
 Row = tuple[Any, ...]
+_EPISODE_KEY = operator.attrgetter("frame", "step", "episode", "length")
+_TRACE_KEY = operator.attrgetter("frame", "step", "update")
 
 
-def _rows(attempt_id: int, run_id: str, keys: Sequence[tuple[Any, ...]], values: np.ndarray) -> list[Row]:
-    """(attempt_id, run_id, *key, *stored values, mask) per row."""
+def _rows(attempt_id: int, run_id: str, keys: Iterable[tuple[Any, ...]], values: np.ndarray) -> list[Row]:
+    """(attempt_id, run_id, *key, *stored values, mask) per row, for the driver's executemany.
+
+    The encoding is vectorised (values_to_stored); what is left per row is one tuple display.
+    """
     stored, masks = values_to_stored(values)
     return [(attempt_id, run_id, *key, *value, mask)
             for key, value, mask in zip(keys, stored.tolist(), masks.tolist(), strict=True)]
 
 
+def _matrix(records: Sequence[Any], getter: Callable[[Any], tuple[float, ...]], width: int) -> np.ndarray:
+    """The records' float fields as an (n, width) array (fromiter: a third faster than np.array of tuples)."""
+    flat = np.fromiter(itertools.chain.from_iterable(map(getter, records)), dtype=float, count=len(records) * width)
+    return flat.reshape(len(records), width)
+
+
 def episode_rows(attempt_id: int, run_id: str, records: Sequence[EpisodeRecord]) -> list[Row]:
-    keys = [(r.frame, r.step, r.episode, r.length) for r in records]
-    return _rows(attempt_id, run_id, keys, np.array([r.reward for r in records], dtype=float).reshape(-1, 1))
+    rewards = np.fromiter((r.reward for r in records), dtype=float, count=len(records)).reshape(-1, 1)
+    return _rows(attempt_id, run_id, map(_EPISODE_KEY, records), rewards)
 
 
 def eval_rows(attempt_id: int, run_id: str, records: Sequence[EvalRecord]) -> list[Row]:
@@ -120,6 +140,4 @@ def eval_rows(attempt_id: int, run_id: str, records: Sequence[EvalRecord]) -> li
 
 
 def trace_rows(attempt_id: int, run_id: str, records: Sequence[TraceRecord]) -> list[Row]:
-    keys = [(r.frame, r.step, r.update) for r in records]
-    matrix = np.array([_TRACE_GETTER(r) for r in records], dtype=float).reshape(-1, len(TRACE_METRICS))
-    return _rows(attempt_id, run_id, keys, matrix)
+    return _rows(attempt_id, run_id, map(_TRACE_KEY, records), _matrix(records, _TRACE_GETTER, len(TRACE_METRICS)))
