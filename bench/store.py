@@ -10,6 +10,8 @@ per row (a worker that commits each record) and as one statement per row in one 
 
     python bench/store.py                 # 2,000 runs (long: run it in the background)
     python bench/store.py --runs 50       # a quick look
+"rows/CPU-s" divides by this process's CPU time instead of wall time: on a shared, loaded machine
+the wall rate is the CPU rate times the share of a core the process gets.
 Targets: >= 100,000 trace rows/s into SQLite, >= 50x the one-insert-per-row rate, and every report
 query over the 2,000-run database under a second. Results: bench/results/store.json.
 """
@@ -90,10 +92,11 @@ def write_batched(store: Store, attempts: Sequence[int], records: dict[str, list
             for table in TABLES:
                 chunk = records[table]
                 size = BATCH // 10 if table == "eval_episodes" else BATCH
-                start = time.perf_counter()
+                start, cpu = time.perf_counter(), time.process_time()
                 for i in range(0, len(chunk), size):
                     store.write_records(attempt_id, chunk[i:i + size])
                 seconds[table] += time.perf_counter() - start
+                seconds[f"{table}:cpu"] += time.process_time() - cpu  # this process only (not the PG server)
             store.finish_attempt(attempt_id, "done")
             progress.advance(task)
     return seconds
@@ -182,6 +185,7 @@ def bench_backend(url: str, path: Path | None, runs: int, per_row_runs: int,
         sample = rows_of(table, records[table][: len(records[table]) // PER_ROW_FRACTION])
         result["tables"][table] = {  # type: ignore[index]
             "rows": rows * runs, "batched_rows_per_s": rows * runs / batched[table],
+            "batched_rows_per_cpu_s": rows * runs / batched[f"{table}:cpu"],
             "per_row_commit_rows_per_s": sample * n_commit / per_row[table],
             "per_row_statement_rows_per_s": sample * n_tx / per_row_tx[table]}
     store.close()
@@ -201,11 +205,13 @@ def show(backend: str, result: dict[str, object]) -> None:
 
 def show_writes(backend: str, result: dict[str, object]) -> None:
     table = Table(title=f"{backend}: writes (size {result['size_bytes'] / 2**20:,.0f} MiB)")
-    for column in ("table", "rows", "batched rows/s", "per-row commit rows/s", "x", "per-row stmt rows/s", "x"):
+    for column in ("table", "rows", "batched rows/s", "rows/CPU-s", "per-row commit rows/s", "x",
+                   "per-row stmt rows/s", "x"):
         table.add_column(column, justify="right")
     for name, t in result["tables"].items():  # type: ignore[attr-defined]
         batched = t["batched_rows_per_s"]
-        table.add_row(name, f"{t['rows']:,}", f"{batched:,.0f}", f"{t['per_row_commit_rows_per_s']:,.0f}",
+        table.add_row(name, f"{t['rows']:,}", f"{batched:,.0f}", f"{t.get('batched_rows_per_cpu_s', 0):,.0f}",
+                      f"{t['per_row_commit_rows_per_s']:,.0f}",
                       f"{batched / t['per_row_commit_rows_per_s']:,.0f}x",
                       f"{t['per_row_statement_rows_per_s']:,.0f}",
                       f"{batched / t['per_row_statement_rows_per_s']:,.1f}x")

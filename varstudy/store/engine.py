@@ -1,7 +1,10 @@
 """Which database, and how to connect to it: URL resolution and per-backend connection settings.
 
 `None` means `$VARSTUDY_DB`, else `sqlite:///varstudy.db` in the working directory. SQLite files are
-opened with WAL (readers never block the writer), foreign keys on and a busy timeout; write
+opened with WAL (readers never block the writer), `synchronous=NORMAL`, foreign keys on and a busy
+timeout. NORMAL under WAL syncs at checkpoints instead of at every commit (the record batches'
+write rate): a crashed process loses no committed batch and the file is never corrupted, but a
+power loss or OS crash may roll back the last transactions committed before it. Write
 transactions start with BEGIN IMMEDIATE so two writers queue on the lock instead of failing on a
 stale snapshot. PostgreSQL goes through psycopg 3 on the same code path. Every way of getting
 the URL wrong is a one-line StoreError.

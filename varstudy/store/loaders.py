@@ -68,7 +68,7 @@ def _arrays(session: Session, query: Executable, floats: Sequence[str]) -> dict[
     names: list[str] = []
     for rows in _chunks(session, query, names):
         parts = parts or [[] for _ in names]
-        for part, name, values in zip(parts, names, zip(*rows), strict=True):
+        for part, name, values in zip(parts, names, zip(*rows, strict=True), strict=True):
             part.append(np.array(values, dtype=float if name in floats else None))
     parts = parts or [[] for _ in names]
     return {name: (np.concatenate(part) if part else np.empty(0, dtype=float if name in floats else np.int64))
