@@ -54,16 +54,28 @@ def _insert_sql(dialect: Dialect, table: str) -> str:
     return f"INSERT INTO {table} ({columns}) VALUES ({marks}) ON CONFLICT DO NOTHING"
 
 
+def _driver_sql(session: Session, statement: str, parameters: tuple[Any, ...]) -> Any:
+    """A fixed statement written with `?` marks, run as the driver's SQL (psycopg takes `%s`).
+
+    The per-batch statements of the hot path go this way: SQLAlchemy's Core execution of even a
+    cached statement costs ~0.3 ms each, which is most of a small batch's time.
+    """
+    connection = session.connection()
+    if connection.dialect.name != "sqlite":
+        statement = statement.replace("?", "%s")
+    return connection.exec_driver_sql(statement, parameters)
+
+
 def running_attempt(session: Session, attempt_id: int) -> tuple[str, str]:
     """(run_id, owner) of a running attempt; a missing or ended attempt is refused."""
-    row = session.connection().execute(select(Attempt.run_id, Attempt.outcome, Attempt.owner)
-                                       .where(Attempt.id == attempt_id)).first()
+    row = _driver_sql(session, "SELECT run_id, outcome, owner FROM attempts WHERE id = ?", (attempt_id,)).first()
     if row is None:
         raise StoreError(f"attempt {attempt_id} does not exist")
-    if row.outcome != "running":
-        raise StoreError(f"attempt {attempt_id} of run {row.run_id} ended as {row.outcome!r}; "
+    run_id, outcome, owner = row
+    if outcome != "running":
+        raise StoreError(f"attempt {attempt_id} of run {run_id} ended as {outcome!r}; "
                          "its records are refused (the run was reclaimed or finished)")
-    return row.run_id, row.owner
+    return run_id, owner
 
 
 _BUILDERS: dict[type, tuple[str, Callable[..., list[Row]]]] = {
@@ -95,8 +107,8 @@ def write_records(session: Session, attempt_id: int, records: Sequence[Record]) 
             if kind is EvalRecord:
                 summarise_evaluations(session, attempt_id, sorted({r.frame for r in bucket}))
             frames.append(max(bucket[0].frame, bucket[-1].frame))  # records come in frame order
-    session.connection().execute(update(Run).where(Run.run_id == run_id, Run.frames_done < max(frames))
-                                 .values(frames_done=max(frames)))
+    _driver_sql(session, "UPDATE runs SET frames_done = ? WHERE run_id = ? AND frames_done < ?",
+                (max(frames), run_id, max(frames)))
 
 
 def summarise_evaluations(session: Session, attempt_id: int, frames: Sequence[int] | None = None) -> None:
