@@ -15,15 +15,16 @@ import dataclasses
 import enum
 import math
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
-from typing import Any, Literal, Mapping
+from typing import Any, Literal
 
 
 class ConfigError(ValueError):
     """A configuration value is not allowed; the message names the field, the value and what is allowed."""
 
 
-class Normalization(str, enum.Enum):
+class Normalization(enum.StrEnum):
     """Where the networks normalise; the options exclude one another (paper section "Improving stability")."""
 
     none = "none"
@@ -35,14 +36,14 @@ class Normalization(str, enum.Enum):
     output_norm = "output_norm"  # Wang et al. 2020: pre-tanh mean / G when G = mean|mu|/beta >= 1
 
 
-class QReduce(str, enum.Enum):
+class QReduce(enum.StrEnum):
     """How the two Q heads are combined (clipped double Q = min; the paper's 'avg' alternative)."""
 
     min = "min"
     avg = "avg"
 
 
-class ObsMode(str, enum.Enum):
+class ObsMode(enum.StrEnum):
     pixels = "pixels"  # 84x84 RGB, frame stack 3 (the paper)
     states = "states"  # proprioceptive vectors and an MLP encoder (fast CPU studies)
 
@@ -60,7 +61,7 @@ class LinearSchedule:
         return (1.0 - mix) * self.init + mix * self.final
 
     @classmethod
-    def parse(cls, text: str) -> "LinearSchedule":
+    def parse(cls, text: str) -> LinearSchedule:
         match = re.fullmatch(r"\s*linear\(\s*([^,]+),\s*([^,]+),\s*([^)]+)\)\s*", text)
         if match is None:
             try:
@@ -181,7 +182,7 @@ class SeedStreams:
             if value is not None and (not isinstance(value, int) or isinstance(value, bool) or value < 0):
                 raise ConfigError(f"{name}: expected a non-negative integer, found {value!r}")
 
-    def resolved(self) -> "SeedStreams":
+    def resolved(self) -> SeedStreams:
         """Fill derived streams so that the stored form says exactly what was used."""
         return SeedStreams(
             seed=self.seed,
@@ -220,7 +221,7 @@ class RunConfig:
         return _to_plain(self)
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> "RunConfig":
+    def from_dict(cls, data: Mapping[str, Any]) -> RunConfig:
         return cls(
             agent=build(AgentConfig, data.get("agent", {}), "agent"),
             env=build(EnvConfig, data.get("env", {}), "env"),

@@ -7,8 +7,9 @@ stop the run (cancellation); a non-finite loss ends the run with a `Diverged` re
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping, Union
+from typing import Any
 
 
 @dataclass(frozen=True, slots=True)
@@ -89,5 +90,5 @@ class RunSummary:
     frames_per_second: float
 
 
-Record = Union[EpisodeRecord, EvalRecord, TraceRecord, CheckpointRecord, Diverged, RunSummary]
+Record = EpisodeRecord | EvalRecord | TraceRecord | CheckpointRecord | Diverged | RunSummary
 RecordCallback = Callable[[Record], "bool | None"]  # return True to stop the run
