@@ -14,6 +14,12 @@ switches of `AgentConfig` are each read in one function here (grep the field nam
 The action penalty is lambda * mean over action dimensions (and the batch) of a_pre^2, the
 authors' convention (their code averages); the paper writes lambda * ||a_pre||^2.
 
+Trace metrics (update(trace=True)) follow agents.records.TraceRecord. q_change is the mean over the
+batch and both heads of |Q_after - Q_before| on the same augmented obs and replayed action, Q_after
+from the encoder and critic after their step; mean_q is the mean of the actor loss's Q (reduced
+by actor_q) at the actor's sampled actions; gradient norms are before clipping, except
+actor_grad_norm_clipped.
+
 Randomness comes only from the generators passed in: `init_generator` at construction, the
 `generator` argument of `act` and `update` for noise and augmentation.
 """
@@ -107,8 +113,8 @@ def build_networks(config: AgentConfig, obs_shape: tuple[int, ...], action_dim: 
     for module in (encoder, actor, critic):
         init_weights(module, generator)
     if pixels:
-        for trunk in (actor.trunk[0], critic.trunk[0]):
-            hwc_columns(trunk, encoder.out_shape)  # the encoder flattens channels-last maps as (H, W, C)
+        for trunk in (actor.trunk, critic.trunk):
+            hwc_columns(trunk[0], encoder.out_shape)  # type: ignore[arg-type]  # the encoder flattens channels-last maps as (H, W, C)
     finish_head(actor.policy, actor_pen, config.final_layer_scale, generator)
     for head in (critic.Q1, critic.Q2):
         finish_head(head, critic_pen, config.final_layer_scale, generator)

@@ -85,6 +85,7 @@ class Encoder(nn.Module):
         if not self.pixels:
             return self.net(obs)
         conv1 = self.net[0]
+        assert isinstance(conv1, nn.Conv2d) and conv1.bias is not None
         weight = conv1.weight / 255.0
         bias = conv1.bias - 0.5 * conv1.weight.sum(dim=(1, 2, 3))
         # uint8 -> the autocast dtype directly (0..255 is exact in bf16), else float32

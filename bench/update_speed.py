@@ -18,7 +18,7 @@ from typing import Any
 
 import torch
 
-from agents.config import AgentConfig
+from agents.config import AgentConfig, ObsMode
 from agents.drqv2 import BatchLike, DrQV2Agent
 from bench.reference_drqv2 import PlainDrQV2
 
@@ -42,9 +42,9 @@ def make_batch(mode: str, batch_size: int, device: torch.device, seed: int = 0) 
 
 
 def _ours(mode: str, precision: str, device: torch.device) -> Callable[[BatchLike, torch.Generator], Any]:
-    config = AgentConfig(precision=precision)
+    config = AgentConfig(precision=precision)  # type: ignore[arg-type]
     shape = PIXEL_SHAPE if mode == "pixels" else STATE_SHAPE
-    agent = DrQV2Agent(config, shape, ACTION_DIM, obs_mode=mode, init_generator=torch.Generator().manual_seed(0),
+    agent = DrQV2Agent(config, shape, ACTION_DIM, obs_mode=ObsMode(mode), init_generator=torch.Generator().manual_seed(0),
                        device=device)
     return lambda batch, g: agent.update(batch, 10_000, g, trace=False)
 
