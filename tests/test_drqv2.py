@@ -274,3 +274,15 @@ def test_resolve_device() -> None:
     assert resolve_device(tiny_config(device="cpu")) == torch.device("cpu")
     expected = "cuda" if torch.cuda.is_available() else "cpu"
     assert resolve_device(tiny_config(device="auto")).type == expected
+
+
+@pytest.mark.parametrize("mode", ["states", "pixels"])
+def test_bf16_update_is_close_to_fp32(mode: str) -> None:
+    """bf16 autocast is opt-in; it computes the same update to bf16 precision, and stays fp32 at rest."""
+    fp32, bf16 = make_agent(mode), make_agent(mode, precision="bf16")
+    a = fp32.update(make_batch(mode), 1000, gen(), trace=True)
+    b = bf16.update(make_batch(mode), 1000, gen(), trace=True)
+    for key in ("critic_loss", "mean_q", "mean_abs_action"):
+        assert b[key] == pytest.approx(a[key], rel=0.05, abs=1e-3)
+    assert all(p.dtype == torch.float32 for m in bf16._modules() for p in m.parameters())
+    assert bf16.act(make_batch(mode).obs[0].numpy(), 100, True, gen()).dtype == np.float32
