@@ -113,8 +113,8 @@ def build_networks(config: AgentConfig, obs_shape: tuple[int, ...], action_dim: 
     for module in (encoder, actor, critic):
         init_weights(module, generator)
     if pixels:
-        for trunk in (actor.trunk, critic.trunk):
-            hwc_columns(trunk[0], encoder.out_shape)  # type: ignore[arg-type]  # the encoder flattens channels-last maps as (H, W, C)
+        for trunk in (actor.trunk, critic.trunk):  # the encoder flattens channels-last maps as (H, W, C)
+            hwc_columns(trunk[0], encoder.out_shape)  # type: ignore[arg-type]
     finish_head(actor.policy, actor_pen, config.final_layer_scale, generator)
     for head in (critic.Q1, critic.Q2):
         finish_head(head, critic_pen, config.final_layer_scale, generator)
