@@ -1,0 +1,142 @@
+"""What an attempt leaves behind: record batches, checkpoints, and the carry-over of a dead attempt.
+
+A batch is written in one transaction, so it lands whole or not at all. Rows are keyed by attempt
+(episodes by episode index, evaluations by frame and episode, traces by update), and a batch that
+is sent twice changes nothing (INSERT ... ON CONFLICT DO NOTHING). Only the running attempt of a
+run may write; a lost attempt's late batches are refused.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Sequence
+from typing import Any, cast
+
+from sqlalchemy import Table, func, insert, literal, select, update
+from sqlalchemy.engine import Dialect
+from sqlalchemy.orm import Session
+
+from agents.records import (
+    CheckpointRecord,
+    Diverged,
+    EpisodeRecord,
+    EvalRecord,
+    Record,
+    RunSummary,
+    TraceRecord,
+)
+from varstudy.store.clock import db_now
+from varstudy.store.errors import StoreError
+from varstudy.store.models import Attempt, Checkpoint, Episode, EvalEpisode, Run, Trace
+from varstudy.store.records import ROW_COLUMNS, Row, episode_rows, eval_rows, trace_rows
+
+RECORD_TABLES: tuple[Table, ...] = (Episode.__table__, EvalEpisode.__table__, Trace.__table__)  # type: ignore[assignment]
+
+
+def insert_ignoring_duplicates(session: Session, table: str, rows: Sequence[Row]) -> None:
+    """Bulk INSERT of row tuples (ROW_COLUMNS order) that skips rows whose key exists, on either backend.
+
+    A re-sent batch is a no-op. This is the hot path (millions of rows per study), so it hands
+    the driver one executemany of plain tuples instead of letting the ORM build a dict per row.
+    """
+    connection = session.connection()
+    connection.exec_driver_sql(_insert_sql(connection.dialect, table), list(rows))
+
+
+@functools.cache
+def _insert_sql(dialect: Dialect, table: str) -> str:
+    quote = dialect.identifier_preparer.quote
+    columns = ", ".join(quote(c) for c in ROW_COLUMNS[table])
+    if dialect.name == "sqlite":
+        return f"INSERT OR IGNORE INTO {table} ({columns}) VALUES ({', '.join('?' * len(ROW_COLUMNS[table]))})"
+    marks = ", ".join(["%s"] * len(ROW_COLUMNS[table]))
+    return f"INSERT INTO {table} ({columns}) VALUES ({marks}) ON CONFLICT DO NOTHING"
+
+
+def running_attempt(session: Session, attempt_id: int) -> tuple[str, str]:
+    """(run_id, owner) of a running attempt; a missing or ended attempt is refused."""
+    row = session.connection().execute(select(Attempt.run_id, Attempt.outcome, Attempt.owner)
+                                       .where(Attempt.id == attempt_id)).first()
+    if row is None:
+        raise StoreError(f"attempt {attempt_id} does not exist")
+    if row.outcome != "running":
+        raise StoreError(f"attempt {attempt_id} of run {row.run_id} ended as {row.outcome!r}; "
+                         "its records are refused (the run was reclaimed or finished)")
+    return row.run_id, row.owner
+
+
+_BUILDERS: dict[type, tuple[str, Callable[..., list[Row]]]] = {
+    EpisodeRecord: ("episodes", episode_rows), EvalRecord: ("eval_episodes", eval_rows),
+    TraceRecord: ("traces", trace_rows),
+}
+
+
+def write_records(session: Session, attempt_id: int, records: Sequence[Record]) -> None:
+    """Write one batch of the loop's records for a running attempt (Core statements: this is the hot path)."""
+    run_id, _ = running_attempt(session, attempt_id)
+    buckets: dict[type, list[Any]] = {kind: [] for kind in _BUILDERS}
+    frames = [0]
+    for record in records:
+        bucket = buckets.get(type(record))
+        if bucket is not None:
+            bucket.append(record)
+        elif isinstance(record, (Diverged, RunSummary)):
+            frames.append(record.frame)
+        elif isinstance(record, CheckpointRecord):
+            raise StoreError("write_records: a CheckpointRecord holds a payload, not a row; "
+                             "save it and call add_checkpoint(attempt_id, frame, path, resumable)")
+        else:
+            raise StoreError(f"write_records: unknown record type {type(record).__name__}")
+    for kind, bucket in buckets.items():
+        if bucket:
+            table, builder = _BUILDERS[kind]
+            insert_ignoring_duplicates(session, table, builder(attempt_id, run_id, bucket))
+            frames.append(max(bucket[0].frame, bucket[-1].frame))  # records come in frame order
+    session.connection().execute(update(Run).where(Run.run_id == run_id, Run.frames_done < max(frames))
+                                 .values(frames_done=max(frames)))
+
+
+def add_checkpoint(session: Session, attempt_id: int, frame: int, path: str, resumable: bool) -> None:
+    run_id, _ = running_attempt(session, attempt_id)
+    session.execute(insert(Checkpoint).values(attempt_id=attempt_id, run_id=run_id, frame=frame,
+                                              path=path, resumable=resumable, created_at=db_now()))
+
+
+def latest_resumable_checkpoint(session: Session, run_id: str) -> tuple[int, int, str] | None:
+    """(attempt_id, frame, path) of the run's latest resumable checkpoint from any attempt."""
+    row = session.execute(
+        select(Checkpoint.attempt_id, Checkpoint.frame, Checkpoint.path)
+        .where(Checkpoint.run_id == run_id, Checkpoint.resumable.is_(True))
+        .order_by(Checkpoint.frame.desc(), Checkpoint.attempt_id.desc()).limit(1)
+    ).first()
+    return None if row is None else (int(row[0]), int(row[1]), str(row[2]))
+
+
+def checkpoint_path(session: Session, run_id: str, checkpoint: str) -> str | None:
+    """Path of checkpoint "final" (the last non-resumable one) or "frame=N" of the run's completed attempt."""
+    query = (select(Checkpoint.path).join(Run, Run.visible_attempt_id == Checkpoint.attempt_id)
+             .where(Run.run_id == run_id))
+    if checkpoint == "final":
+        query = query.where(Checkpoint.resumable.is_(False)).order_by(Checkpoint.frame.desc())
+    elif checkpoint.startswith("frame=") and checkpoint[6:].isdigit():
+        query = query.where(Checkpoint.frame == int(checkpoint[6:])).order_by(Checkpoint.resumable)
+    else:
+        raise StoreError(f"checkpoint: expected 'final' or 'frame=N', found {checkpoint!r}")
+    return session.scalars(query.limit(1)).first()
+
+
+def carry_over(session: Session, from_attempt: int, to_attempt: int, up_to_frame: int) -> dict[str, int]:
+    """Copy a dead attempt's records and checkpoints with frame <= up_to_frame into a resumed attempt."""
+    source, (run_id, _) = session.get(Attempt, from_attempt), running_attempt(session, to_attempt)
+    if source is None or source.run_id != run_id:
+        raise StoreError(f"carry_over: attempt {from_attempt} is not an attempt of run {run_id}")
+    copied = {}
+    for table in (*RECORD_TABLES, cast(Table, Checkpoint.__table__)):
+        names = [c.name for c in table.columns if c.name not in ("attempt_id", "id")]  # type: ignore[union-attr]
+        chosen = select(literal(to_attempt), *[table.c[n] for n in names]).where(  # type: ignore[union-attr]
+            table.c.attempt_id == from_attempt, table.c.frame <= up_to_frame)  # type: ignore[union-attr]
+        session.execute(insert(table).from_select(["attempt_id", *names], chosen))  # type: ignore[arg-type]
+        copied[table.name] = int(session.scalar(  # psycopg reports no rowcount for INSERT ... SELECT
+            select(func.count()).select_from(table).where(table.c.attempt_id == to_attempt)) or 0)
+    session.execute(update(Attempt).where(Attempt.id == to_attempt).values(resumed_from_frame=up_to_frame))
+    return copied

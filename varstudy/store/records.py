@@ -1,0 +1,124 @@
+"""Record batches into rows: the loop's typed records become rows of episodes, eval_episodes and traces.
+
+Non-finite values (a diverged run's losses, `ssl_loss` when SSL is off) are stored as NULL with a
+bit mask in the row's `nonfinite` column: two bits per float column, in the table's float-column
+order (FLOAT_COLUMNS), 1 = NaN, 2 = +inf, 3 = -inf; NULL when every value is finite. The pair
+`value_to_stored` / `stored_to_value` is the only place that encodes this (optuna's
+`value_to_stored_repr`); `restore_nonfinite` is its vectorised reading for the loaders, tested
+against it. In SQL a NULL metric therefore reads as "not a finite number".
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from agents.records import EpisodeRecord, EvalRecord, TraceRecord
+from varstudy.store.models import TRACE_METRICS
+
+FLOAT_COLUMNS: dict[str, tuple[str, ...]] = {
+    "episodes": ("reward",),
+    "eval_episodes": ("episode_return",),
+    "traces": TRACE_METRICS,
+}
+_CODE = {"nan": 1, "inf": 2, "-inf": 3}
+_VALUE = {1: math.nan, 2: math.inf, 3: -math.inf}
+_TRACE_GETTER = operator.attrgetter(*TRACE_METRICS)
+
+
+def value_to_stored(values: Sequence[float]) -> tuple[list[float | None], int | None]:
+    """Floats as stored: non-finite ones become None, flagged in the returned mask (None if all finite)."""
+    stored: list[float | None] = list(values)
+    mask = 0
+    for position, value in enumerate(values):
+        if not math.isfinite(value):
+            code = 1 if math.isnan(value) else (2 if value > 0 else 3)
+            mask |= code << (2 * position)
+            stored[position] = None
+    return stored, (mask or None)
+
+
+def stored_to_value(stored: Sequence[float | None], mask: int | None) -> list[float]:
+    """The inverse of value_to_stored."""
+    values = [math.nan if value is None else float(value) for value in stored]
+    for position in range(len(values)):
+        code = ((mask or 0) >> (2 * position)) & 3
+        if code:
+            values[position] = _VALUE[code]
+    return values
+
+
+def restore_nonfinite(frame: pd.DataFrame, present: Sequence[str], order: Sequence[str]) -> pd.DataFrame:
+    """Vectorised stored_to_value: restore the `present` float columns (bit positions from the table's
+    float-column `order`) of a frame that has a `nonfinite` column, which is dropped."""
+    masks = frame.pop("nonfinite")
+    flagged = masks.notna().to_numpy()
+    if flagged.any():
+        bits = masks.to_numpy()[flagged].astype(np.int64)
+        for name in present:
+            position = order.index(name)
+            codes = (bits >> (2 * position)) & 3
+            column = frame[name].to_numpy(dtype=float, copy=True)
+            selected = column[flagged]
+            for code, value in _VALUE.items():
+                selected[codes == code] = value
+            column[flagged] = selected
+            frame[name] = column
+    return frame
+
+
+def values_to_stored(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """value_to_stored over the rows of an (n, k) float array at once (the batch path); same encoding.
+
+    Returns an (n, k) object array of Python floats and None, and an (n,) object array of masks.
+    """
+    finite = np.isfinite(matrix)
+    stored = matrix.astype(object)
+    masks = np.full(len(matrix), None, dtype=object)
+    if not finite.all():
+        codes = np.where(np.isnan(matrix), 1, np.where(matrix > 0, 2, 3)) * ~finite
+        bits = (codes << (2 * np.arange(matrix.shape[1]))).sum(axis=1)
+        stored[~finite] = None
+        flagged = bits != 0
+        masks[flagged] = bits[flagged].tolist()
+    return stored, masks
+
+
+# Row layouts: each builder returns tuples in the order of its table's ROW_COLUMNS.
+ROW_COLUMNS: dict[str, tuple[str, ...]] = {
+    "episodes": ("attempt_id", "run_id", "frame", "step", "episode", "length", "reward", "nonfinite"),
+    "eval_episodes": ("attempt_id", "run_id", "frame", "step", "episode", "random_action_prob",
+                      "episode_return", "nonfinite"),
+    "traces": ("attempt_id", "run_id", "frame", "step", "update", *TRACE_METRICS, "nonfinite"),
+}
+Row = tuple[Any, ...]
+
+
+def _rows(attempt_id: int, run_id: str, keys: Sequence[tuple[Any, ...]], values: np.ndarray) -> list[Row]:
+    """(attempt_id, run_id, *key, *stored values, mask) per row."""
+    stored, masks = values_to_stored(values)
+    return [(attempt_id, run_id, *key, *value, mask)
+            for key, value, mask in zip(keys, stored.tolist(), masks.tolist(), strict=True)]
+
+
+def episode_rows(attempt_id: int, run_id: str, records: Sequence[EpisodeRecord]) -> list[Row]:
+    keys = [(r.frame, r.step, r.episode, r.length) for r in records]
+    return _rows(attempt_id, run_id, keys, np.array([r.reward for r in records], dtype=float).reshape(-1, 1))
+
+
+def eval_rows(attempt_id: int, run_id: str, records: Sequence[EvalRecord]) -> list[Row]:
+    """One row per evaluation episode (episode = 0..n-1 within the evaluation)."""
+    keys = [(r.frame, r.step, episode, r.random_action_prob) for r in records for episode in range(len(r.episode_returns))]
+    values = np.array([v for r in records for v in r.episode_returns], dtype=float).reshape(-1, 1)
+    return _rows(attempt_id, run_id, keys, values)
+
+
+def trace_rows(attempt_id: int, run_id: str, records: Sequence[TraceRecord]) -> list[Row]:
+    keys = [(r.frame, r.step, r.update) for r in records]
+    matrix = np.array([_TRACE_GETTER(r) for r in records], dtype=float).reshape(-1, len(TRACE_METRICS))
+    return _rows(attempt_id, run_id, keys, matrix)
