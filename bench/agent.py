@@ -83,7 +83,6 @@ def end_to_end_rows(quick: bool) -> list[dict[str, Any]] | str:
     """Frames per second of tiny training runs (real DrQV2Agent, CPU)."""
     try:
         import agents.drqv2  # noqa: F401
-
         from agents.loop import train
     except ImportError as error:
         return f"missing: agents/drqv2.py ({error})"
