@@ -88,10 +88,12 @@ def end_to_end_rows(quick: bool) -> list[dict[str, Any]] | str:
         return f"missing: agents/drqv2.py ({error})"
     rows = []
     small = dict(batch_size=64, hidden_dim=256, replay_capacity=100_000, device="cpu")
+    episode = 500 if quick else None  # quick: shorter episodes, so the frame-0 evaluation is shorter too
     for label, env, frames, seed_frames in (
-        ("states walker_walk, hidden 256, batch 64", EnvConfig(obs="states"), 4000 if quick else 8000, 2000),
-        ("pixels walker_walk 84px fast render, hidden 256, batch 64", EnvConfig(fast_render=True),
-         2200 if quick else 3000, 2000),
+        ("states walker_walk, hidden 256, batch 64", EnvConfig(obs="states", episode_frames=episode),
+         4000 if quick else 8000, 2000),
+        ("pixels walker_walk 84px fast render, hidden 256, batch 64",
+         EnvConfig(fast_render=True, episode_frames=episode), 2200 if quick else 3000, 2000),
     ):
         agent = AgentConfig(num_seed_frames=seed_frames, num_expl_steps=seed_frames // 2, **small)
         config = RunConfig(agent=agent, env=env, budget=Budget(frames=frames, eval_every_frames=10**9, eval_episodes=1),
@@ -120,20 +122,30 @@ def main() -> None:
     parser.add_argument("--skip-updates", action="store_true", help="leave out the update timings")
     args = parser.parse_args()
     ensure_gl_backend()
+    from rich.console import Console
+
+    status = Console(stderr=True)
     results: dict[str, Any] = {"device": args.device}
-    results["updates"] = "skipped" if args.skip_updates else update_rows(args.quick, args.device)
-    results["env"] = env_rows(60 if args.quick else 200)
-    results["replay"] = replay_row()
-    results["end_to_end"] = end_to_end_rows(args.quick)
+    sections = (("replay", replay_row), ("env", lambda: env_rows(60 if args.quick else 200)),
+                ("end_to_end", lambda: end_to_end_rows(args.quick)),
+                ("updates", lambda: "skipped" if args.skip_updates else update_rows(args.quick, args.device)))
+    for name, measure in sections:
+        with status.status(f"measuring {name}"):
+            results[name] = measure()
+        _write(results)  # partial results survive an interrupted run
     results["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     results["load_average"] = os.getloadavg()  # the machine is shared: timings scale with its load
     results["targets"] = {
         "fast_render_ms_per_frame<=5": results["env"][-1]["render_ms_per_frame"] <= 5.0,
         "replay_bytes_per_time_step<=21200": results["replay"]["bytes_per_time_step"] <= 21_200,
     }
+    _write(results)
+    print_tables(results)
+
+
+def _write(results: dict[str, Any]) -> None:
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(results, indent=2, default=float))
-    print_tables(results)
 
 
 def print_tables(results: dict[str, Any]) -> None:
