@@ -91,7 +91,7 @@ def test_enum_typo_gets_a_suggestion() -> None:
 
 @pytest.mark.parametrize(("old", "new", "message", "line"), [
     ("both_pnorm: {normalization: both_pnorm}", "both_pnorm: {normalization: both_pnorm, lr: -1}",
-     "methods.both_pnorm.lr: expected a positive number, found -1 (in study 'ideas')", 8),
+     "methods.both_pnorm.lr: expected a positive number, found -1.0 (in study 'ideas')", 8),
     ("agent: {num_seed_frames", "agent: {lr: 0, num_seed_frames", "defaults.agent.lr: expected a positive number, "
      "found 0", 4),
     ("    seeds: 2\n  ideas", "    seeds: {start: -1, count: 2}\n  ideas",
@@ -192,7 +192,7 @@ def test_command_line_overrides_are_checked() -> None:
     spec = parse_spec(BASE, "experiments.yaml")
     cases = [
         (Overrides(sets=("agent.lrr=3e-4",)), "--set: unknown key 'agent.lrr' (--set agent.lrr=3e-4); did you mean 'agent.lr'?"),
-        (Overrides(sets=("agent.lr=-1",)), "agent.lr: expected a positive number, found -1 (in study 'ideas') (--set agent.lr=-1)"),
+        (Overrides(sets=("agent.lr=-1",)), "agent.lr: expected a positive number, found -1.0 (in study 'ideas') (--set agent.lr=-1)"),
         (Overrides(sets=("budget.frames=ten",)), "budget.frames: expected an integer, found 'ten' (string)"),
         (Overrides(sets=("budget.frames",)), "expected key=value"),
         (Overrides(sets=("env.task=cheetah_run",)), "tasks are chosen by the study"),
@@ -204,3 +204,50 @@ def test_command_line_overrides_are_checked() -> None:
         with pytest.raises(SpecError) as info:
             expand(spec, "ideas", overrides)
         assert message in str(info.value), (overrides, str(info.value))
+
+
+def test_one_run_reached_under_two_names_is_an_error() -> None:
+    text = edit("  pretrain: {encoder_init: pretrained}", "  pretrain: {encoder_init: pretrained}\n"
+                "  pnorm_again: {normalization: both_pnorm}") + "  copy:\n    methods: [pnorm_again]\n    tasks: two\n    seeds: 1\n"
+    error = error_of(text)
+    assert str(error).startswith("study 'copy' labels a run 'pnorm_again' that study 'ideas' labels 'both_pnorm'")
+    assert error.line == 22
+
+
+def test_sweep_variants_name_only_values_that_differ_from_the_unswept_run() -> None:
+    text = BASE + "    sweep: {agent.lr: [1.0e-4, 1.0e-3]}\n"
+    runs = expand(parse_spec(text), "ideas").runs
+    assert sorted({r.variant for r in runs}) == ["", "lr=0.001"]
+    assert {r.run_id for r in runs if r.variant == ""} == set(expand(parse_spec(BASE), "ideas").run_ids)
+    collapsed = expand(parse_spec(text), "ideas", Overrides(sets=("agent.lr=3e-4",)))
+    assert len(collapsed.runs) == 8 and {r.variant for r in collapsed.runs} == {""}  # the command line wins
+
+
+@pytest.mark.parametrize(("extra", "message", "suggestion"), [
+    ("    blocks:\n      - {methods: [baseline], tasks: two, seed: 1}\n", "unknown key 'seed' in 'studies.ideas.blocks[0]'",
+     "seeds"),
+    ("    run: {trace_every_update: 5}\n", "unknown key 'trace_every_update' in 'studies.ideas.run'", "trace_every_updates"),
+    ("    pretrained_encoder: {study: verify, method: baseline, seed: 0, chekpoint: final}\n",
+     "unknown key 'chekpoint' in 'studies.ideas.pretrained_encoder'", "checkpoint"),
+    ("    budget: {frames: 2000, eval_episode: 1}\n", "unknown budget field 'eval_episode' in 'studies.ideas.budget'",
+     "eval_episodes"),
+    ("    kind: evalute\n", "studies.ideas.kind: expected train or evaluate, found 'evalute' (string)", "evaluate"),
+])
+def test_unknown_keys_inside_studies(extra: str, message: str, suggestion: str) -> None:
+    error = error_of(BASE + extra)
+    assert message in str(error)
+    assert error.suggestion == suggestion
+
+
+def test_unknown_keys_in_seed_ranges_and_streams() -> None:
+    error = error_of(edit("    seeds: 2\n  ideas", "    seeds: {start: 0, cuont: 2}\n  ideas"))
+    assert "unknown key 'cuont' in 'studies.verify.seeds'" in str(error) and error.suggestion == "count"
+    streams = "    seed_streams:\n      - {init_seed: 0, data_sed: 0, seeds: [1]}\n"
+    error = error_of(edit("    seeds: 2\n  ideas", streams + "  ideas"))
+    assert "unknown key 'data_sed' in 'studies.verify.seed_streams[0]'" in str(error) and error.suggestion == "data_seed"
+
+
+def test_one_run_reached_twice_within_a_study_under_two_names() -> None:
+    text = edit("  pretrain: {encoder_init: pretrained}", "  pretrain: {encoder_init: pretrained}\n"
+                "  pnorm_again: {normalization: both_pnorm}").replace("[baseline, both_pnorm]", "[baseline, both_pnorm, pnorm_again]")
+    assert "study 'ideas' reaches one run as 'both_pnorm' and as 'pnorm_again'" in str(error_of(text))

@@ -16,7 +16,8 @@ from varstudy.cli import app
 from varstudy.store import Store, StoreError
 
 pytest_plugins = ("tests.store_support",)
-CURVES = Path("/work/shared/data/drqv2-curves")
+CURVES = next((p for p in (Path(__file__).resolve().parents[2] / "shared/data/drqv2-curves",
+                           Path("/work/shared/data/drqv2-curves")) if p.is_dir()), None)
 ASSETS = Path(__file__).with_name("store_assets")
 runner = CliRunner()
 
@@ -48,6 +49,9 @@ def test_sql_prints_rows_in_each_format_with_named_parameters(filled: str) -> No
     assert result.stdout.splitlines() == ["frame,mean_return", "2000,7.0"]
     table = invoke("sql", "SELECT status, count(*) AS n FROM runs GROUP BY status ORDER BY status", "--db", filled)
     assert "done" in table.stdout and "queued" in table.stdout and table.exit_code == 0
+    if filled.startswith("sqlite"):  # reading pragmas work
+        pragma = invoke("sql", "PRAGMA table_info(studies)", "-f", "csv", "--db", filled)
+        assert pragma.exit_code == 0 and "spec_text" in pragma.stdout
 
 
 WRITES = [
@@ -58,32 +62,43 @@ WRITES = [
     ("PRAGMA user_version = 7", "a PRAGMA write is refused"),
     ("PRAGMA journal_mode(DELETE)", "a PRAGMA write is refused"),  # no '=': refused by SQLite's authorizer
     ("WITH t AS (SELECT 1) DELETE FROM runs", "is refused"),  # passes the keyword check: the database refuses
+    ("WITH t AS (SELECT 1) DELETE FROM runs RETURNING run_id", "DELETE is refused"),  # SQLite's authorizer
+    ("PRAGMA foreign_keys = OFF", "a PRAGMA write is refused"),
     ("SELECT 1; DELETE FROM runs", "one statement at a time"),
 ]
 
 
-@pytest.mark.parametrize(("statement", "message"), WRITES)
-def test_sql_refuses_every_write_on_sqlite(tmp_path: Path, statement: str, message: str) -> None:
-    url = f"sqlite:///{tmp_path / 'v.db'}"
+@pytest.fixture(scope="module")
+def sqlite_with_a_run(tmp_path_factory: pytest.TempPathFactory) -> str:
+    url = f"sqlite:///{tmp_path_factory.mktemp('refusals') / 'v.db'}"
     Store.open(url).submit("s", "", [tiny_run(0)])
-    result = invoke("sql", statement, "--db", url)
-    assert result.exit_code == 1
-    assert message in result.stderr and "read-only" in result.stderr or message in result.stderr
-    assert len(result.stderr.strip().splitlines()) == 1
-    assert invoke("sql", "SELECT count(*) AS n FROM runs", "-f", "csv", "--db", url).stdout == "n\n1\n"
+    return url
 
 
-@pytest.mark.postgres
-@pytest.mark.parametrize(("statement", "message"), [WRITES[0], WRITES[1], WRITES[2], WRITES[6], WRITES[7],
-                                                    ("SET default_transaction_read_only = off", "SET is refused")])
-def test_sql_refuses_writes_on_postgresql(pg_database: str, statement: str, message: str) -> None:
+@pytest.fixture(scope="module")
+def postgres_with_a_run(pg_database: str) -> str:
     from tests.store_support import fresh_pg_url
 
     url = fresh_pg_url(pg_database)
     Store.open(url).submit("s", "", [tiny_run(0)])
-    result = invoke("sql", statement, "--db", url)
+    return url
+
+
+@pytest.mark.parametrize(("statement", "message"), WRITES)
+def test_sql_refuses_every_write_on_sqlite(sqlite_with_a_run: str, statement: str, message: str) -> None:
+    result = invoke("sql", statement, "--db", sqlite_with_a_run)
+    assert result.exit_code == 1
+    assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert invoke("sql", "SELECT count(*) AS n FROM runs", "-f", "csv", "--db", sqlite_with_a_run).stdout == "n\n1\n"
+
+
+@pytest.mark.postgres
+@pytest.mark.parametrize(("statement", "message"), [WRITES[0], WRITES[1], WRITES[2], WRITES[6], WRITES[9],
+                                                    ("SET default_transaction_read_only = off", "SET is refused")])
+def test_sql_refuses_writes_on_postgresql(postgres_with_a_run: str, statement: str, message: str) -> None:
+    result = invoke("sql", statement, "--db", postgres_with_a_run)
     assert result.exit_code == 1 and message in result.stderr, result.stderr
-    assert invoke("sql", "SELECT count(*) AS n FROM runs", "-f", "csv", "--db", url).stdout == "n\n1\n"
+    assert invoke("sql", "SELECT count(*) AS n FROM runs", "-f", "csv", "--db", postgres_with_a_run).stdout == "n\n1\n"
 
 
 def test_sql_errors_are_one_line(tmp_path: Path) -> None:
@@ -97,6 +112,8 @@ def test_sql_errors_are_one_line(tmp_path: Path) -> None:
 
 
 def test_import_curves_stores_the_published_drqv2_curves(store_url: str) -> None:
+    if CURVES is None:
+        pytest.skip("the published DrQ-v2 curves (../shared/data/drqv2-curves) are not on this machine")
     files = [str(CURVES / "dmc_walker_walk.csv"), str(CURVES / "dmc_cheetah_run.csv")]
     result = invoke("import-curves", *files, "--study", "published", "--method", "drqv2_published", "--db", store_url)
     assert result.exit_code == 0, result.output
@@ -139,9 +156,9 @@ def test_an_old_database_is_refused_then_upgraded_and_kept_in_use(tmp_path: Path
     url = f"sqlite:///{tmp_path / 'old.db'}"
     with pytest.raises(StoreError, match=f"revision 0001_initial, behind .*run: varstudy db upgrade --db {url}"):
         Store.open(url)
-    assert "0001_initial (this varstudy: 0002_views; behind" in invoke("db", "current", "--db", url).stdout
+    assert "0001_initial (this varstudy: 0003_evaluations; behind" in invoke("db", "current", "--db", url).stdout
     result = invoke("db", "upgrade", "--db", url)
-    assert result.exit_code == 0 and "0001_initial -> 0002_views" in result.stdout
+    assert result.exit_code == 0 and "0001_initial -> 0003_evaluations" in result.stdout
     store = Store.open(url)
     evals = store.load_evals("old")
     assert evals[["frame", "episode_return"]].values.tolist() == [[0, 10.0], [0, 20.0], [8000, 30.0], [8000, 50.0]]

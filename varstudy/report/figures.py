@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Literal
 
 import matplotlib
 
@@ -17,14 +18,21 @@ import pandas as pd  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 from varstudy.analysis.frames import eval_curves  # noqa: E402
+from varstudy.analysis.intervals import Interval  # noqa: E402
 from varstudy.analysis.layouts import task_label  # noqa: E402
 
 LOG_EPSILON = 1e-10  # added before the log of the gradient norm, as the paper's grid population
 
 
 def _figure(rows: int, columns: int, width: float = 3.2, height: float = 2.4) -> tuple[Figure, np.ndarray]:
-    figure = Figure(figsize=(max(4.0, width * columns), max(3.0, height * rows)), layout="constrained")
+    # constrained layout costs seconds on a 5 x 40 grid: large grids get fixed margins instead
+    layout: Literal["constrained"] | None = "constrained" if rows * columns <= 8 else None
+    size = (max(4.0, width * columns), max(3.0, height * rows))
+    figure = Figure(figsize=size, layout=layout)
     axes = np.asarray(figure.subplots(rows, columns, squeeze=False))
+    if layout is None:  # margins in inches, so labels fit whatever the grid's size
+        figure.subplots_adjust(left=0.9 / size[0], right=1 - 0.15 / size[0], bottom=0.45 / size[1],
+                               top=1 - 0.35 / size[1], wspace=0.45, hspace=0.3)
     return figure, axes
 
 
@@ -50,7 +58,7 @@ def learning_curves(evals: pd.DataFrame, tasks: Sequence[str] | None = None) -> 
     return figure
 
 
-GRID_ROWS = {"reward": "reward", "actor_grad_norm": "actor grad norm", "log_actor_grad_norm": "log grad norm",
+GRID_ROWS = {"reward": "reward", "actor_grad_norm": "actor grad norm", "log_actor_grad_norm": "log10 grad norm",
              "mean_abs_action": "mean |a|", "actor_weight_norm": "actor weight norm"}
 SPARSE_ROWS = {"reward": "reward", "nonzero_q_target_frac": "fnz(Q target)",
                "nonzero_reward_frac": "fnz(reward)"}
@@ -75,10 +83,17 @@ def run_grid(traces: pd.DataFrame, episodes: pd.DataFrame | None, run_ids: Seque
                 ax.plot(trace["frame"], np.log10(trace["actor_grad_norm"] + LOG_EPSILON), lw=0.8)
             else:
                 ax.plot(trace["frame"], trace[name], lw=0.8)
+            _sparse_ticks(ax, bottom=i == len(rows) - 1)
             if j == 0:
-                ax.set_ylabel(label)
+                ax.set_ylabel(label, fontsize="small")
         axes[0, j].set_title(f"run {j + 1}", fontsize="small")
     return figure
+
+
+def _sparse_ticks(ax, bottom: bool) -> None:
+    """Few, small tick labels (text is most of a big grid's drawing time); x labels on the last row."""
+    ax.locator_params(nbins=3)
+    ax.tick_params(labelsize=6, labelbottom=bottom)
 
 
 def reseed_bars(reseed: pd.DataFrame) -> Figure:
@@ -171,7 +186,7 @@ def performance_profiles(profiles: Mapping[str, np.ndarray], cis: Mapping[str, n
     return figure
 
 
-def interval_estimates(estimates: Mapping[str, Mapping[str, object]]) -> Figure:
+def interval_estimates(estimates: Mapping[str, Mapping[str, Interval]]) -> Figure:
     """rliable-style interval estimates: a panel per statistic, a bar (point, CI) per method."""
     statistics = list(next(iter(estimates.values())).keys())
     methods = list(estimates)

@@ -9,7 +9,11 @@ from __future__ import annotations
 import base64
 import html
 import io
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
+
+from matplotlib.figure import Figure
 
 from varstudy.analysis.frames import AnalysisError
 from varstudy.report.study import (
@@ -19,6 +23,7 @@ from varstudy.report.study import (
     StudyData,
     Unsupported,
     best_layout,
+    compare_grid,
     outliers_grid,
     reliability_grid,
     seeds_grid,
@@ -37,7 +42,7 @@ def grid_html(grid: Grid) -> str:
     for row, mask in zip(grid.cells, grid.bold, strict=True):
         cells = []
         for value, bold in zip(row, mask, strict=True):
-            text = html.escape(format_cell(value, grid.digits))
+            text = html.escape(format_cell(value, grid.digits, grid.small_as_scientific))
             klass = ' class="l"' if isinstance(value, str) else ""
             cells.append(f"<td{klass}>{'<b>' + text + '</b>' if bold else text}</td>")
         body.append("<tr>" + "".join(cells) + "</tr>")
@@ -46,7 +51,7 @@ def grid_html(grid: Grid) -> str:
             f"</tbody></table><p class=\"c\">{html.escape(grid.caption)}{notes}</p>")
 
 
-def figure_html(name: str, figure) -> str:
+def figure_html(name: str, figure: Figure) -> str:
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=80)
     encoded = base64.b64encode(buffer.getvalue()).decode("ascii")
@@ -60,21 +65,31 @@ def page_sections(data: StudyData, options: Options) -> tuple[list[str], list[st
     tables = [best_layout(data), "rel-std", "eval-variance"]
     if data.evals["variant"].fillna("").astype(str).str.startswith("lr=").any() and "lr" not in tables:
         tables.insert(1, "lr")
-    builders = [(f"table {name}", lambda name=name: TABLES[name](data, options)) for name in tables]
-    builders += [("reliability", lambda: reliability_grid(data, options)),
-                 ("seeds needed", lambda: seeds_grid(data, options)),
-                 ("outliers", lambda: outliers_grid(data, options))]
+    builders: list[tuple[str, Callable[[], Grid]]]
+    builders = [(f"table {name}", partial(TABLES[name], data, options)) for name in tables]
+    builders += [("reliability", partial(reliability_grid, data, options)),
+                 ("seeds needed", partial(seeds_grid, data, options)),
+                 ("outliers", partial(outliers_grid, data, options))]
+    builders += [(f"compare {a} vs {b}", partial(compare_grid, data, options, a, b)) for a, b in _pairs(data)]
     for label, build in builders:
         try:
             sections.append(grid_html(build()))
         except (Unsupported, AnalysisError) as error:
             skipped.append(f"{label}: {error}")
-    for name, build in FIGURES.items():
+    for name, make in FIGURES.items():
         try:
-            sections.append(figure_html(name, build(data, options)))
+            sections.append(figure_html(name, make(data, options)))
         except (Unsupported, AnalysisError) as error:
             skipped.append(f"figure {name}: {error}")
     return sections, skipped
+
+
+def _pairs(data: StudyData, most: int = 3) -> list[tuple[str, str]]:
+    """Each other method against baseline, for studies of at most `most` methods (bootstraps cost)."""
+    methods = sorted(data.train_evals()["method"].unique())
+    if "baseline" not in methods or len(methods) > most:
+        return []
+    return [(m, "baseline") for m in methods if m != "baseline"]
 
 
 def write_study_page(data: StudyData, directory: Path, options: Options) -> Path:

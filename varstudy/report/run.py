@@ -12,6 +12,8 @@ from varstudy.report import figures
 from varstudy.report import html as html_page
 from varstudy.report.study import (
     FIGURES,
+    NEEDS_EPISODES,
+    NEEDS_TRACES,
     TABLES,
     Options,
     StudyData,
@@ -32,7 +34,7 @@ BAD_INPUT, UNSUPPORTED = 2, 1
 class Request:
     """One report invocation: the study and exactly one thing to produce."""
 
-    study: str
+    study: str | None
     table: str | None = None
     figure: str | None = None
     out: Path | None = None
@@ -54,6 +56,8 @@ def validate(request: Request, options: Options) -> str | None:
                                     ("--html", request.html)) if on]
     if len(chosen) != 1:
         return f"give exactly one of --table, --figure, --outliers, --seeds-needed, --reliability, --compare, --html (got {', '.join(chosen) or 'none'})"
+    if request.study is None and request.figure != "list":
+        return "--study NAME is required (the study the runs were submitted or imported into)"
     if request.table is not None and request.table not in TABLES:
         return f"--table {request.table!r} is not a table; expected one of: {', '.join(TABLES)}"
     if request.figure is not None and request.figure != "list" and request.figure not in FIGURES:
@@ -84,11 +88,20 @@ def execute(request: Request, options: Options, data: StudyData | None = None,
         console.print("\n".join(FIGURES))
         return 0
     try:
-        data = data if data is not None else load_study(request.study, request.db)
+        data = data if data is not None else _load(request)
         return _produce(request, options, data, console)
     except (Unsupported, AnalysisError) as error:
         errors.print(f"error: {error}")
         return UNSUPPORTED if isinstance(error, Unsupported) else BAD_INPUT
+
+
+def _load(request: Request) -> StudyData:
+    """The study's frames that this request needs (episodes and traces only for the figures using them)."""
+    everything = request.html is not None
+    traces = everything or request.outliers or request.figure in NEEDS_TRACES
+    episodes = everything or request.figure in NEEDS_EPISODES
+    assert request.study is not None  # validate() asks for it
+    return load_study(request.study, request.db, episodes=episodes, traces=traces)
 
 
 def _produce(request: Request, options: Options, data: StudyData, console: Console) -> int:
@@ -96,7 +109,7 @@ def _produce(request: Request, options: Options, data: StudyData, console: Conso
         path = html_page.write_study_page(data, request.html, options)
         console.print(f"wrote {path}")
         return 0
-    if request.figure is not None:
+    if request.figure is not None and request.out is not None:
         figure = FIGURES[request.figure](data, options)
         for path in figures.save(figure, request.out, request.figure):
             console.print(f"wrote {path}")
@@ -110,7 +123,8 @@ def _produce(request: Request, options: Options, data: StudyData, console: Conso
     elif request.reliability:
         grid = reliability_grid(data, options)
     else:
-        grid = compare_grid(data, options, *request.compare)
+        assert request.compare is not None  # validate() admits exactly one action
+        grid = compare_grid(data, options, request.compare[0], request.compare[1])
     if request.fmt == "table":
         console.print(rich_table(grid))
     else:

@@ -10,9 +10,11 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import pandas as pd
+from matplotlib.figure import Figure
 
 from varstudy.analysis import correlation, frames, tables, variance
 from varstudy.analysis.intervals import interval_estimates, performance_profiles
@@ -37,10 +39,16 @@ class StudyData:
 
     def train_evals(self) -> pd.DataFrame:
         """Evaluations of training runs (evaluate-kind runs hold the random-action study)."""
+        return self._train_evals
+
+    @cached_property
+    def _train_evals(self) -> pd.DataFrame:
         if self.runs is None or "kind" not in self.runs.columns:
             return self.evals
-        train = set(self.runs.loc[self.runs["kind"].fillna("train") == "train", "run_id"])
-        return self.evals[self.evals["run_id"].isin(train)]
+        evaluate = set(self.runs.loc[self.runs["kind"].fillna("train") != "train", "run_id"])
+        if not evaluate:
+            return self.evals
+        return self.evals[~self.evals["run_id"].isin(evaluate)]
 
 
 @dataclass(frozen=True)
@@ -56,15 +64,28 @@ class Options:
     method: str | None = None
 
 
-def load_study(study: str, url: str | None = None) -> StudyData:
-    """Read a study's frames through the store's loaders (the only way the report touches the DB)."""
+NEEDS_TRACES = frozenset({"grid", "grid-population", "sparse-motivation", "qstab", "qdiff"})
+NEEDS_EPISODES = frozenset({"grid", "grid-population", "sparse-motivation"})
+
+
+def load_study(study: str, url: str | None = None, *, episodes: bool = True, traces: bool = True) -> StudyData:
+    """Read a study's frames through the store's loaders (the only way the report touches the DB).
+
+    Tables need only runs and evals: episodes and traces (millions of rows at full scale) are read
+    only when asked for.
+    """
     from varstudy.store import Store  # imported late: the analysis itself never needs the store
 
     store = Store.open(url)
-    runs = store.load_runs(study)
-    if runs.empty:
-        raise Unsupported(f"study {study!r} has no runs in {url or 'the default database'}")
-    return StudyData(study, runs, store.load_evals(study), store.load_episodes(study), store.load_traces(study))
+    try:
+        runs = store.load_runs(study)
+        if runs.empty:
+            raise Unsupported(f"study {study!r} has no runs in {url or 'the default database'}")
+        return StudyData(study, runs, store.load_evals(study),
+                         store.load_episodes(study) if episodes else None,
+                         store.load_traces(study) if traces else None)
+    finally:
+        store.close()
 
 
 def _need_evals(data: StudyData) -> pd.DataFrame:
@@ -132,27 +153,27 @@ def _task_runs(data: StudyData, options: Options, limit: int | None) -> list[str
     return ids
 
 
-def _grid(rows: dict[str, str], limit: int | None) -> Callable[[StudyData, Options], object]:
-    def build(data: StudyData, options: Options):
+def _grid(rows: dict[str, str], limit: int | None) -> Callable[[StudyData, Options], Figure]:
+    def build(data: StudyData, options: Options) -> Figure:
         return figures.run_grid(data.traces, data.episodes, _task_runs(data, options, limit), rows)
     return build
 
 
-def _reseed(data: StudyData, options: Options):
+def _reseed(data: StudyData, options: Options) -> Figure:
     summary = correlation.reseed_correlation(_need_evals(data))
     if summary.empty:
         raise Unsupported("no runs share init_seed and data_seed (the reseed study's pairs)")
     return figures.reseed_bars(summary)
 
 
-def _corr_time(data: StudyData, options: Options):
+def _corr_time(data: StudyData, options: Options) -> Figure:
     over_time = correlation.correlation_over_time(_need_evals(data)).dropna(subset=["r"])
     if over_time.empty:
         raise Unsupported("no runs share init_seed and data_seed (the reseed study's pairs)")
     return figures.correlation_over_time(over_time)
 
 
-def _random_action(data: StudyData, options: Options):
+def _random_action(data: StudyData, options: Options) -> Figure:
     evals = data.evals
     if data.runs is not None and "kind" in data.runs.columns:
         evaluate = set(data.runs.loc[data.runs["kind"] == "evaluate", "run_id"])
@@ -162,47 +183,60 @@ def _random_action(data: StudyData, options: Options):
     return figures.random_action(evals)
 
 
-def _trace_metric(metric: str):
-    def build(data: StudyData, options: Options):
+def _trace_metric(metric: str) -> Callable[[StudyData, Options], Figure]:
+    def build(data: StudyData, options: Options) -> Figure:
         traces = _need(data.traces, "traces", data)
         task = options.task or sorted(traces["task"].unique())[0]
         return figures.trace_by_method(traces, metric, task)
     return build
 
 
-def _many_tasks(data: StudyData, options: Options):
+def _many_tasks(data: StudyData, options: Options) -> Figure:
     table = tables.mean_std_table(_need_evals(data), data.runs, name=best_layout(data), frame=options.frame,
                                   ddof=options.ddof)
     return figures.many_tasks(table.mean, table.std)
 
 
-def _scores(data: StudyData, options: Options) -> dict[str, np.ndarray]:
+def _scores(data: StudyData, options: Options) -> tuple[dict[str, np.ndarray], str]:
+    """rliable's {method: runs x tasks} over the largest set of tasks on which every method has the same
+    number of runs on each task (rliable's layout), and a line saying which tasks that is."""
     final = frames.final_returns(_need_evals(data), options.frame)
     usable = frames.usable_runs(data.runs)
     final = final if usable is None else final[final["run_id"].isin(usable)]
     counts = final.groupby(["method", "task"]).size().unstack()
-    tasks = [t for t in counts.columns if counts[t].notna().all()]
-    try:
-        return frames.to_rliable(final, list(counts.index), tasks)
-    except frames.AnalysisError as error:
-        raise Unsupported(str(error)) from error
+    complete = counts.loc[:, counts.notna().all()].astype(int)
+    if complete.empty:
+        raise Unsupported("no task has runs of every method")
+    groups: dict[tuple[int, ...], list[str]] = {}
+    for task in complete.columns:
+        groups.setdefault(tuple(complete[task]), []).append(task)
+    signature, tasks = max(groups.items(), key=lambda item: (len(item[1]), sum(item[0])))
+    left_out = sorted(set(counts.columns) - set(tasks))
+    runs = ", ".join(f"{m} {n}" for m, n in zip(complete.index, signature, strict=True))
+    line = f"{len(tasks)} task(s), runs per task: {runs}" + (f"; left out: {', '.join(left_out)}" if left_out else "")
+    return frames.to_rliable(final, list(complete.index), tasks), line
 
 
-def _profiles(data: StudyData, options: Options):
-    scores = _scores(data, options)
+def _profiles(data: StudyData, options: Options) -> Figure:
+    scores, line = _scores(data, options)
     top = max(float(np.max(s)) for s in scores.values())
     taus = np.linspace(0.0, max(top, 1.0), 41)
     profiles, cis = performance_profiles(scores, taus, seed=options.seed, reps=options.reps)
-    return figures.performance_profiles(profiles, cis, taus)
+    figure = figures.performance_profiles(profiles, cis, taus)
+    figure.suptitle(line, fontsize="small")
+    return figure
 
 
-def _intervals(data: StudyData, options: Options):
-    estimates = interval_estimates(_scores(data, options), ("mean", "iqm", "std"), seed=options.seed,
-                                   reps=options.reps, ddof=options.ddof)
-    return figures.interval_estimates(estimates)
+def _intervals(data: StudyData, options: Options) -> Figure:
+    scores, line = _scores(data, options)
+    estimates = interval_estimates(scores, ("mean", "iqm", "std"), seed=options.seed, reps=options.reps,
+                                   ddof=options.ddof)
+    figure = figures.interval_estimates(estimates)
+    figure.suptitle(line, fontsize="small")
+    return figure
 
 
-FIGURES: dict[str, Callable[[StudyData, Options], object]] = {
+FIGURES: dict[str, Callable[[StudyData, Options], Figure]] = {
     "learning-curves": lambda data, options: figures.learning_curves(_need_evals(data)),
     "grid": _grid(figures.GRID_ROWS, 4),
     "grid-population": _grid(figures.GRID_ROWS, None),

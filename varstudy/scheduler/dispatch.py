@@ -20,14 +20,16 @@ import socket
 import time
 import uuid
 from collections import Counter
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agents.records import EpisodeRecord, EvalRecord, Record
+from agents.records import EpisodeRecord, EvalRecord
 from varstudy.scheduler.heartbeat import lease_heartbeat
 from varstudy.scheduler.progress import NullProgress, ProgressSink, RunView
+from varstudy.scheduler.status import status_counts
+from varstudy.store.errors import StoreError
 from varstudy.worker import CheckpointSaved, Finished, Job, RecordBatch, RunFunction, Started, stream_attempt
 
 
@@ -46,6 +48,7 @@ class SchedulerOptions:
     flush_records: int = 200  # a worker sends a batch every N records or every `flush_seconds`
     flush_seconds: float = 2.0
     poll_seconds: float = 0.25  # longest wait for a worker message before the loop looks at the queue again
+    claim_wait_seconds: float = 0.5  # after the queue ran short, wait this long before claiming again
 
     def __post_init__(self) -> None:
         for name in ("lease_seconds", "cpus_per_run", "poll_seconds", "flush_seconds"):
@@ -98,6 +101,7 @@ class Scheduler:
         self._inflight: dict[Any, InFlight] = {}
         self._outcomes: Counter[str] = Counter()
         self._slots = options.max_parallel or self._cluster_slots()
+        self._next_claim = 0.0  # no claim before this (monotonic seconds) after the queue ran short
 
     def run(self, study: str | None = None) -> SchedulerResult:
         heartbeat = lease_heartbeat(self.store, self.owner, self.options.lease_seconds)
@@ -118,19 +122,25 @@ class Scheduler:
             if self._inflight:
                 self._drain()
                 continue
-            queued, running = self._open_runs(study)
-            if running == 0:
-                return queued  # nothing claimable now and nobody else runs anything: done or blocked
+            counts = status_counts(self.store, study)
+            if counts.get("running", 0) == 0:
+                return counts.get("queued", 0)  # nothing claimable now and nobody else runs anything: done or blocked
             self.progress.tick()
             time.sleep(min(self.options.poll_seconds * 4, self.options.lease_seconds / 3))
 
     # --- claiming and launching ---
 
     def _fill(self) -> None:
+        """Claim runs for every free slot in one call; after a claim that found the queue short, wait
+        `claim_wait_seconds` before asking again while runs are in flight (no busy polling at the end)."""
         free = self._slots - len(self._inflight)
-        if free <= 0:
+        now = time.monotonic()
+        if free <= 0 or (self._inflight and now < self._next_claim):
             return
-        for claim in self.store.claim(self.owner, self.options.lease_seconds, limit=free):
+        claims = self.store.claim(self.owner, self.options.lease_seconds, limit=free)
+        if len(claims) < free:
+            self._next_claim = now + self.options.claim_wait_seconds
+        for claim in claims:
             self._launch(claim)
 
     def _launch(self, claim: Any) -> None:
@@ -153,13 +163,17 @@ class Scheduler:
             checkpoint_frames=self.options.checkpoint_frames,
             resumable_every_frames=self.options.resumable_every_frames,
             flush_records=self.options.flush_records, flush_seconds=self.options.flush_seconds,
+            torch_threads=max(1, int(self.options.cpus_per_run)),
         )
-        generator = self._task.remote(job, self._run)
-        self._inflight[generator] = InFlight(claim, frame=resume_frame or 0)
+        generator = self._task.remote(job, self._run)  # type: ignore[call-arg]  # ray's stubs miss .options()
+        self._inflight[generator] = InFlight(claim, frame=resume_frame or 0,
+                                             resumables=[resume_path] if resume_path else [])
         self.progress.started(RunView.of(claim, resume_frame or 0))
 
     def _resume_point(self, claim: Any) -> tuple[str | None, int | None]:
         """Carry an earlier attempt's records up to its latest resumable checkpoint into this attempt."""
+        if claim.attempt_number == 1:
+            return None, None  # no earlier attempt, no checkpoint: skip the query
         latest = self.store.latest_resumable_checkpoint(claim.run_id)
         if latest is None:
             return None, None
@@ -202,7 +216,20 @@ class Scheduler:
             self._finish(generator, Finished("lost", error=f"{type(error).__name__}: {error}"))
             return
         for message in messages:
-            self._handle(generator, flight, message)
+            try:
+                self._handle(generator, flight, message)
+            except StoreError as error:  # the attempt is not ours any more (lease taken over, run ended)
+                self._abandon(generator, flight, error)
+                return
+
+    def _abandon(self, generator: Any, flight: InFlight, error: StoreError) -> None:
+        """Stop an attempt the store refuses: whoever holds the run now finishes it."""
+        import ray
+
+        ray.cancel(generator, force=True)
+        self._inflight.pop(generator, None)
+        self._outcomes["abandoned"] += 1
+        self.progress.finished(flight.claim.run_id, "stopped", f"abandoned: {error}")
 
     def _handle(self, generator: Any, flight: InFlight, message: Any) -> None:
         claim = flight.claim
@@ -230,7 +257,7 @@ class Scheduler:
 
     def _finish(self, generator: Any, message: Finished) -> None:
         flight = self._inflight.pop(generator)
-        env = {**flight.env, **message.env}
+        env = attempt_row({**flight.env, **message.env})
         self.store.finish_attempt(flight.claim.attempt_id, message.outcome, error=message.error, env_info=env)
         if message.outcome == "done":
             _remove_files(flight.resumables)  # a done run is never resumed
@@ -249,12 +276,6 @@ class Scheduler:
             self.progress.finished(flight.claim.run_id, "stopped", None)
         self._inflight.clear()
 
-    # --- queries ---
-
-    def _open_runs(self, study: str | None) -> tuple[int, int]:
-        """(queued, running) runs of `study` (of every study when None), read from the store."""
-        return open_run_counts(self.store, study)
-
     def _cluster_slots(self) -> int:
         import ray
 
@@ -267,17 +288,16 @@ class Scheduler:
         return max(1, min(slots))
 
 
-def open_run_counts(store: Any, study: str | None) -> tuple[int, int]:
-    """(queued, running) from `store.status`: the runs a scheduler may still wait for."""
-    frame = store.status(study)
-    counts = {status: 0 for status in ("queued", "running")}
-    for status in counts:
-        if "status" in frame.columns:
-            rows = frame[frame["status"] == status]
-            counts[status] = int(rows["runs"].sum()) if "runs" in frame.columns else len(rows)
-        elif status in frame.columns:
-            counts[status] = int(frame[status].sum())
-    return counts["queued"], counts["running"]
+def attempt_row(env: Mapping[str, Any]) -> dict[str, Any]:
+    """The worker's environment report in the attempts row's terms; host names the Ray node's IP too
+    (two nodes of one machine differ only there)."""
+    host = env.get("host")
+    if host and env.get("node_ip"):
+        host = f"{host}@{env['node_ip']}"
+    row = {"host": host, "device": env.get("device"), "library_versions": env.get("versions"),
+           "code_version": env.get("code_version"), "frames_per_second": env.get("frames_per_second"),
+           "wall_seconds": env.get("wall_seconds"), "frames_done": env.get("frames")}
+    return {key: value for key, value in row.items() if value is not None}
 
 
 def _remove_files(paths: list[str]) -> None:
@@ -286,16 +306,3 @@ def _remove_files(paths: list[str]) -> None:
             os.remove(path)
         except OSError:
             pass
-
-
-def launcher_for_records(records: list[Record]) -> Callable[..., Any]:
-    """A run function that only reports `records` (the bench's no-op run kind)."""
-    from agents.records import RunSummary
-
-    def run(job: Job, on_record: Callable[[Record], Any]) -> RunSummary:
-        for record in records:
-            on_record(record)
-        return RunSummary(frame=records[-1].frame if records else 0, outcome="done", wall_seconds=0.0,
-                          frames_per_second=0.0)
-
-    return run

@@ -20,8 +20,9 @@ from pathlib import Path
 from typing import Any
 
 from varstudy.scheduler.dispatch import Scheduler, SchedulerOptions, SchedulerResult
-from varstudy.scheduler.progress import PlannedRun, ProgressSink
+from varstudy.scheduler.progress import PlannedRun, ProgressSink, run_frames
 from varstudy.scheduler.ray_setup import RayTarget, connect, disconnect
+from varstudy.scheduler.status import status_counts
 
 SETTING_KEYS = ("trace_every_updates", "checkpoint_frames", "resumable_every_frames")
 
@@ -73,18 +74,11 @@ def load_settings(artifacts: str | Path, study: str) -> dict[str, Any]:
 
 def planned_runs(store: Any, study: str) -> list[PlannedRun]:
     """The study's runs as the progress bars count them (train runs count their frame budget)."""
+    from agents.config import RunConfig
+
     frame = store.load_runs(study)
-    runs = []
-    for row in frame.itertuples(index=False):
-        config = json.loads(row.config)
-        frames = config["budget"]["frames"] if config.get("kind", "train") == "train" else 0
-        runs.append(PlannedRun(row.run_id, row.method, int(frames), row.status))
-    return runs
-
-
-def status_counts(store: Any, study: str) -> dict[str, int]:
-    frame = store.status(study)
-    return {str(k): int(v) for k, v in frame.groupby("status")["runs"].sum().items()} if len(frame) else {}
+    return [PlannedRun(row.run_id, row.method, run_frames(RunConfig.from_dict(json.loads(row.config))), row.status)
+            for row in frame.itertuples(index=False)]
 
 
 @contextmanager
@@ -104,19 +98,19 @@ def execute_study(store: Any, study: str, options: SchedulerOptions, target: Ray
                   progress: ProgressSink) -> StudyOutcome:
     """Run the study's queued runs on Ray until none is queued or running; Ctrl-C requeues runs in flight."""
     connected = False
-    with sigterm_as_interrupt():
-        try:
-            connected = connect(target)
+    try:
+        connected = connect(target)
+        with sigterm_as_interrupt():  # after ray.init, which installs a SIGTERM handler of its own
             scheduler = Scheduler(store, options, progress=progress)
             progress.begin(planned_runs(store, study))
             try:
                 result = scheduler.run(study)
             finally:
                 progress.end()
-        except KeyboardInterrupt:  # before the loop had runs: nothing to release
-            result = SchedulerResult({}, interrupted=True)
-        finally:
-            disconnect(connected)
+    except KeyboardInterrupt:  # before the loop had runs: nothing to release
+        result = SchedulerResult({}, interrupted=True)
+    finally:
+        disconnect(connected)
     return StudyOutcome(result, status_counts(store, study))
 
 
