@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# The CPU-scale reproduction committed under docs/results/: train the lr-cpu and pnorm-cpu studies
+# (states mode, walker walk; about an hour on 2 cores) and write their tables and figures.
+#   bash scripts/cpu_results.sh [DB_URL]      # default sqlite:///cpu-results.db
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+export MUJOCO_GL=${MUJOCO_GL:-egl} RAY_USAGE_STATS_ENABLED=0
+DB=${1:-sqlite:///cpu-results.db}
+VS=.venv/bin/varstudy
+$VS submit experiments.yaml --study lr-cpu --db "$DB" --quiet
+$VS submit experiments.yaml --study pnorm-cpu --db "$DB" --quiet
+bash scripts/write_cpu_results.sh "$DB"
