@@ -5,6 +5,12 @@ three seeds each of the baseline and of both_pnorm, a reduced network and budget
 runs fit in ~20 minutes of background CPU. Prints, per run, the final evaluation return and the
 mean |tanh(mu)| over training (trace records), and writes bench/results/first_look_pnorm.json.
 Run: `python bench/first_look_pnorm.py [--frames 20000]`.
+
+Measured here (20k frames, hidden 256, batch 128, 3 eval episodes; machine heavily shared):
+baseline final returns 30.0 / 33.8 / 14.6 with mean |a| 0.989 over training (1.000 at the end:
+tanh saturated in every seed); both pnorm 40.9 / 134.5 / 57.0 with mean |a| 0.78-0.81. As the paper
+says, at lr 1e-3 the baseline saturates and pnorm does not; the budget is far too short to say
+anything about final performance beyond that.
 """
 
 from __future__ import annotations
