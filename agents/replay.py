@@ -84,24 +84,26 @@ class ReplayBuffer:
             raise RuntimeError("replay: no completed episode to sample from yet")
         episodes = [e for e in self._episodes if len(e.reward) >= self.nstep]
         which = rng.integers(0, len(episodes), size=batch_size)
-        obs, next_obs, action, reward, discount = [], [], [], [], []
+        obs, next_obs, action, rewards, discounts = [], [], [], [], []
         for e_index in which:
             ep = episodes[e_index]
             idx = int(rng.integers(0, len(ep.reward) - self.nstep + 1)) + 1  # +1: the reset time step
             obs.append(self._stack(ep.frames, idx - 1))
             next_obs.append(self._stack(ep.frames, idx + self.nstep - 1))
             action.append(ep.action[idx - 1])
-            r, d = self._nstep(ep, idx - 1)
-            reward.append(r)
-            discount.append(d)
-        return Batch(*(torch.from_numpy(np.stack(x)).to(device) for x in (obs, action, reward, discount, next_obs)))
+            rewards.append(ep.reward[idx - 1:idx - 1 + self.nstep])
+            discounts.append(ep.discount[idx - 1:idx - 1 + self.nstep])
+        reward, discount = self._nstep(np.stack(rewards), np.stack(discounts))
+        return Batch(*(torch.from_numpy(np.ascontiguousarray(x)).to(device)
+                       for x in (np.stack(obs), np.stack(action), reward, discount, np.stack(next_obs))))
 
-    def _nstep(self, ep: _Episode, start: int) -> tuple[np.ndarray, np.ndarray]:
-        reward = np.zeros(1, np.float32)
-        discount = np.ones(1, np.float32)
+    def _nstep(self, rewards: np.ndarray, discounts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """drqv2's loop over i < n, on (B, n) float32 arrays: the same elementwise float32 operations."""
+        reward = np.zeros((len(rewards), 1), np.float32)
+        discount = np.ones((len(rewards), 1), np.float32)
         for i in range(self.nstep):
-            reward += discount * ep.reward[start + i]
-            discount *= ep.discount[start + i] * self.gamma
+            reward += discount * rewards[:, i:i + 1]
+            discount *= discounts[:, i:i + 1] * self.gamma
         return reward, discount
 
     def _stack(self, frames: np.ndarray, t: int) -> np.ndarray:
