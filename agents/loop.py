@@ -27,6 +27,7 @@ import torch
 
 from agents.checkpoint import to_plain
 from agents.config import ConfigError, ObsMode, RunConfig
+from agents.drqv2 import resolve_device
 from agents.envs import Env, make_env
 from agents.records import (
     CheckpointRecord,
@@ -68,13 +69,6 @@ def config_hash(config: RunConfig) -> str:
     return hashlib.sha256(json.dumps(config.to_dict(), sort_keys=True).encode()).hexdigest()
 
 
-def resolve_device(config: RunConfig) -> torch.device:
-    wanted = config.agent.device
-    if wanted == "auto":
-        wanted = "cuda" if torch.cuda.is_available() else "cpu"
-    return torch.device(wanted)
-
-
 def build_agent(config: RunConfig, obs_shape: tuple[int, ...], action_dim: int,
                 init_generator: torch.Generator, device: torch.device) -> Any:
     from agents.drqv2 import DrQV2Agent
@@ -91,7 +85,7 @@ class _Run:
         set_deterministic(True)
         self.config, self.on_record = config, on_record
         self.trace_every = trace_every_updates
-        self.device = resolve_device(config)
+        self.device = resolve_device(config.agent)
         self.gens: Generators = make_generators(config.seeds, self.device)
         self.env_seeds = env_seeds(config.seeds)
         self.train_env = make_env(config.env, self.env_seeds.train_seed_phase)
@@ -265,7 +259,7 @@ def evaluate_policy(checkpoint: Mapping, config: RunConfig, on_record: RecordCal
     """Evaluate a saved policy with each action replaced by a uniform one w.p. config.random_action_prob."""
     start = time.perf_counter()
     set_deterministic(True)
-    device = resolve_device(config)
+    device = resolve_device(config.agent)
     trained = RunConfig.from_dict(checkpoint["config"])
     gens = make_generators(config.seeds, device)
     env = make_env(config.env, env_seeds(config.seeds).eval)
