@@ -127,6 +127,16 @@ def usable_runs(runs: pd.DataFrame | None) -> set[str] | None:
     return set(runs.loc[usable, "run_id"])
 
 
+def scored_runs(final: pd.DataFrame, runs: pd.DataFrame | None, frame: int | None) -> pd.DataFrame:
+    """Keep the rows of runs whose status counts (see `usable_runs`); an empty result is an error."""
+    usable = usable_runs(runs)
+    if usable is not None:
+        final = final[final["run_id"].isin(usable)]
+    if final.empty:
+        raise AnalysisError(f"no finished run has an evaluation at or before frame {frame}")
+    return final
+
+
 def to_rliable(final: pd.DataFrame, methods: Sequence[str] | None = None,
                tasks: Sequence[str] | None = None, value: str = "mean_return") -> dict[str, np.ndarray]:
     """rliable's score dict: {method: array (runs x tasks)} from a final-returns frame.

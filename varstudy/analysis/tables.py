@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from varstudy.analysis.frames import AnalysisError, final_returns, usable_runs, with_variant
+from varstudy.analysis.frames import AnalysisError, final_returns, scored_runs, with_variant
 from varstudy.analysis.intervals import interval_estimates
 from varstudy.analysis.layouts import LAYOUTS, Layout, order_methods, order_tasks
 from varstudy.analysis.variance import relative_std
@@ -90,12 +90,7 @@ def mean_std_table(evals: pd.DataFrame, runs: pd.DataFrame | None = None, *, nam
     if ddof not in (0, 1):
         raise AnalysisError(f"ddof must be 0 or 1, got {ddof}")
     layout = LAYOUTS[name]
-    final = final_returns(evals, frame)
-    usable = usable_runs(runs)
-    if usable is not None:
-        final = final[final["run_id"].isin(usable)]
-    if final.empty:
-        raise AnalysisError(f"no finished run has an evaluation at or before frame {frame}")
+    final = scored_runs(final_returns(evals, frame), runs, frame)
     scores = cell_labels(final, layout, runs)
     rows = _row_order(scores, layout)
     columns = _column_order(list(scores["column"].unique()), layout)
@@ -176,12 +171,7 @@ def rel_std_table(evals: pd.DataFrame, runs: pd.DataFrame | None = None, *, fram
     Returns one row per (method, task): method, task, rel_std, mean, std, n, frame (the latest
     evaluation frame used), sorted by rel_std descending.
     """
-    final = final_returns(evals, frame)
-    usable = usable_runs(runs)
-    if usable is not None:
-        final = final[final["run_id"].isin(usable)]
-    if final.empty:
-        raise AnalysisError(f"no finished run has an evaluation at or before frame {frame}")
+    final = scored_runs(final_returns(evals, frame), runs, frame)
     out = relative_std(final, ddof)
     used = final.groupby(["method", "task"])["frame"].max().rename("frame").reset_index()
     out = out.merge(used, on=["method", "task"])

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from varstudy.analysis.frames import AnalysisError, require, usable_runs
+from varstudy.analysis.frames import AnalysisError, require, scored_runs
 
 
 def last_evaluation(evals: pd.DataFrame, frame: int | None = None) -> pd.DataFrame:
@@ -65,12 +65,7 @@ def gain_from_more_episodes(alg: float, sample: float, few: int = 10, many: int 
 def eval_variance_table(evals: pd.DataFrame, runs: pd.DataFrame | None = None, *,
                         frame: int | None = None, ddof: int = 1) -> pd.DataFrame:
     """One row per (method, task): sample, alg, alg_raw, total, runs, episodes, gain."""
-    final = last_evaluation(evals, frame)
-    usable = usable_runs(runs)
-    if usable is not None:
-        final = final[final["run_id"].isin(usable)]
-    if final.empty:
-        raise AnalysisError(f"no finished run has an evaluation at or before frame {frame}")
+    final = scored_runs(last_evaluation(evals, frame), runs, frame)
     rows = [{"method": method, "task": task, **decompose(group, ddof)}
             for (method, task), group in final.groupby(["method", "task"])]
     return pd.DataFrame(rows)
