@@ -6,7 +6,9 @@ import glob
 
 import pandas as pd
 
-CURVES = "/work/shared/data/drqv2-curves"
+from tests import paths
+
+CURVES = str(paths.CURVES)
 
 
 def evals_frame(rows: list[tuple]) -> pd.DataFrame:

@@ -11,11 +11,12 @@ import typer.main
 from typer.testing import CliRunner
 
 from agents.fielddocs import readme_tables
+from tests import paths
 from varstudy.cli import app
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
-CURVES = ROOT.parent / "shared" / "data" / "drqv2-curves"
+CURVES = paths.CURVES
 
 
 def _command_names() -> list[str]:

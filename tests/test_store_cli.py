@@ -11,13 +11,13 @@ import pytest
 from typer.testing import CliRunner
 
 from agents.records import EvalRecord
+from tests import paths
 from tests.store_runs import tiny_run
 from varstudy.cli import app
 from varstudy.store import Store, StoreError
 
 pytest_plugins = ("tests.store_support",)
-CURVES = next((p for p in (Path(__file__).resolve().parents[2] / "shared/data/drqv2-curves",
-                           Path("/work/shared/data/drqv2-curves")) if p.is_dir()), None)
+CURVES = paths.CURVES if paths.CURVES.is_dir() else None
 ASSETS = Path(__file__).with_name("store_assets")
 runner = CliRunner()
 
