@@ -4,10 +4,14 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 DB=${1:-sqlite:///cpu-results.db}
 VS=${VS:-.venv/bin/varstudy}
+export COLUMNS=200  # wide tables in the text files
 for study in lr-cpu pnorm-cpu; do
   out=docs/results/$study
+  if ! table=$($VS report --study "$study" --table lr --format md --db "$DB"); then
+    echo "[results] $study: no runs in $DB yet, skipped"; continue
+  fi
   mkdir -p "$out"
-  $VS report --study "$study" --table lr --format md --db "$DB" > "$out/table.md"
+  printf '%s\n' "$table" > "$out/table.md"
   $VS report --study "$study" --outliers --db "$DB" > "$out/outliers.txt" || true
   $VS sql "SELECT r.method, r.variant, r.seed, ROUND(AVG(t.mean_abs_action), 3) AS mean_abs_action,
                   ROUND(AVG(t.actor_grad_norm), 4) AS actor_grad_norm, MAX(f.mean_return) AS final_return
