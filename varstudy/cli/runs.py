@@ -13,6 +13,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from varstudy.output import Format, format_frame, rich_table
+
 app = typer.Typer()
 console = Console()
 
@@ -95,13 +97,10 @@ def list_runs(
     frame = frame.drop_duplicates("run_id")
     columns = ["run_id", "study", "method", "variant", "task", "seed", "status", "frames_done"]
     if json_out:
-        print(frame[columns].to_json(orient="records"))
+        print(format_frame(frame[columns], Format.json), end="")
         return
-    table = Table(title=f"{len(frame)} runs", title_justify="left")
-    for column in columns:
-        table.add_column(column)
-    for row in frame[columns].itertuples(index=False):
-        table.add_row(*[str(value) for value in row])
+    table = rich_table(frame[columns].reset_index(drop=True))
+    table.title, table.title_justify = f"{len(frame)} runs", "left"
     console.print(table)
 
 
