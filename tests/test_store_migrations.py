@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import os
 import sqlite3
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
 
 import pytest
 from alembic.autogenerate import compare_metadata
@@ -87,3 +92,25 @@ def test_a_locked_file_says_so(tmp_path) -> None:  # type: ignore[no-untyped-def
         holder.execute("ROLLBACK")
         holder.close()
         store.close()
+
+
+def test_a_wheel_carries_the_migrations_and_migrates_a_new_database(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A non-editable install (a wheel, as `pip install git+...` makes) must find the alembic scripts."""
+    root = Path(__file__).resolve().parents[1]
+    build = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
+                            "-w", str(tmp_path / "dist"), str(root)], capture_output=True, text=True)
+    assert build.returncode == 0, build.stderr
+    (wheel,) = (tmp_path / "dist").glob("varstudy-*.whl")
+    with zipfile.ZipFile(wheel) as archive:
+        names = set(archive.namelist())
+        assert {"varstudy/migrations/env.py", "varstudy/migrations/script.py.mako",
+                "varstudy/migrations/versions/0001_initial.py"} <= names
+        archive.extractall(tmp_path / "site")
+    database = tmp_path / "fresh.db"
+    code = ("from varstudy.store.migrate import MIGRATIONS; from varstudy.store import Store; "
+            f"print(MIGRATIONS); Store.open('sqlite:///{database}').close()")
+    opened = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True,
+                            env={**os.environ, "PYTHONPATH": str(tmp_path / "site")})
+    assert opened.returncode == 0, opened.stderr
+    assert opened.stdout.strip() == str(tmp_path / "site" / "varstudy" / "migrations")
+    assert sqlite3.connect(database).execute("SELECT version_num FROM alembic_version").fetchone() == (head_revision(),)

@@ -37,10 +37,13 @@ def test_the_batch_and_frame_paths_agree_with_the_scalar_pair() -> None:
     matrix[rng.random(matrix.shape) < 0.1] = math.inf
     matrix[rng.random(matrix.shape) < 0.1] = -math.inf
     stored, masks = values_to_stored(matrix)
-    for row, stored_row, mask in zip(matrix, stored.tolist(), masks.tolist(), strict=True):
+    rows = [list(row) for row in zip(*stored, strict=True)]
+    for row, stored_row, mask in zip(matrix, rows, masks, strict=True):
         assert (stored_row, mask) == value_to_stored(row.tolist())
+    finite = matrix[np.isfinite(matrix).all(axis=1)]  # the all-finite fast path encodes the same
+    assert finite.size and values_to_stored(finite) == (finite.T.tolist(), [None] * len(finite))
     columns = [f"c{i}" for i in range(len(ODD))]
-    frame = pd.DataFrame(stored.tolist(), columns=columns).assign(nonfinite=masks)
+    frame = pd.DataFrame(rows, columns=columns).assign(nonfinite=masks)
     restored = restore_nonfinite(frame, columns[2:], columns)  # a subset of columns, positions by full order
     np.testing.assert_array_equal(restored[columns[2:]].to_numpy(dtype=float), matrix[:, 2:])
     assert "nonfinite" not in restored

@@ -1,6 +1,6 @@
 """Schema versions: alembic run from code, so it works from any directory and without an alembic.ini.
 
-Opening a store compares the database's revision with the head of `migrations/versions` (optuna's
+Opening a store compares the database's revision with the head of `varstudy/migrations/versions` (optuna's
 `_VersionManager`): a blank database is migrated to head; one behind head raises a StoreError that
 says the exact command to run; one from a newer varstudy (an unknown revision) is refused.
 """
@@ -18,7 +18,7 @@ from sqlalchemy import Connection, Engine, inspect, text
 from varstudy.store.engine import WRITE, describe
 from varstudy.store.errors import StoreError
 
-MIGRATIONS = Path(__file__).resolve().parents[2] / "migrations"
+MIGRATIONS = Path(__file__).resolve().parents[1] / "migrations"  # package data: found in wheels too
 
 
 def alembic_config(connection: Connection | None = None) -> Config:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import itertools
 import math
 import operator
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -30,7 +30,6 @@ FLOAT_COLUMNS: dict[str, tuple[str, ...]] = {
 }
 _CODE = {"nan": 1, "inf": 2, "-inf": 3}
 _VALUE = {1: math.nan, 2: math.inf, 3: -math.inf}
-_TRACE_GETTER = operator.attrgetter(*TRACE_METRICS)
 
 
 def value_to_stored(values: Sequence[float]) -> tuple[list[float | None], int | None]:
@@ -82,21 +81,33 @@ def restore_nonfinite(frame: pd.DataFrame, present: Sequence[str], order: Sequen
     return frame
 
 
-def values_to_stored(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """value_to_stored over the rows of an (n, k) float array at once (the batch path); same encoding.
+def columns_to_stored(columns: Sequence[Sequence[float]]) -> tuple[list[Sequence[float | None]], list[int | None]]:
+    """value_to_stored over float columns at once (the batch path); same encoding.
 
-    Returns an (n, k) object array of Python floats and None, and an (n,) object array of masks.
+    Returns the stored columns (a finite column is passed through as it is; None replaces the
+    non-finite values of the others) and one mask per row. The finiteness test is vectorised, so
+    per-row Python runs only over the columns that hold a non-finite value.
     """
-    finite = np.isfinite(matrix)
-    stored = matrix.astype(object)
-    masks = np.full(len(matrix), None, dtype=object)
-    if not finite.all():
-        codes = np.where(np.isnan(matrix), 1, np.where(matrix > 0, 2, 3)) * ~finite
-        bits = (codes << (2 * np.arange(matrix.shape[1]))).sum(axis=1)
-        stored[~finite] = None
-        flagged = bits != 0
-        masks[flagged] = bits[flagged].tolist()
+    count = len(columns[0]) if columns else 0
+    stored: list[Sequence[float | None]] = []
+    bits: np.ndarray | None = None
+    for position, column in enumerate(columns):
+        values = np.fromiter(column, dtype=float, count=count)
+        finite = np.isfinite(values)
+        if finite.all():  # passed through when it holds Python floats (the loop's records do)
+            stored.append(column if count and type(column[0]) is float else values.tolist())
+            continue
+        codes = np.where(np.isnan(values), 1, np.where(values > 0, 2, 3)) * ~finite
+        shifted = codes.astype(np.int64) << (2 * position)
+        bits = shifted if bits is None else bits | shifted
+        stored.append([None if code else value for value, code in zip(column, codes.tolist(), strict=True)])
+    masks = [None] * count if bits is None else [mask or None for mask in bits.tolist()]
     return stored, masks
+
+
+def values_to_stored(matrix: np.ndarray) -> tuple[list[Sequence[float | None]], list[int | None]]:
+    """columns_to_stored of an (n, k) float array's columns."""
+    return columns_to_stored(matrix.T.tolist())
 
 
 # Row layouts: each builder returns tuples in the order of its table's ROW_COLUMNS.
@@ -108,36 +119,37 @@ ROW_COLUMNS: dict[str, tuple[str, ...]] = {
 }
 Row = tuple[Any, ...]
 _EPISODE_KEY = operator.attrgetter("frame", "step", "episode", "length")
-_TRACE_KEY = operator.attrgetter("frame", "step", "update")
+_TRACE_FIELDS = operator.attrgetter("frame", "step", "update", *TRACE_METRICS)
 
 
-def _rows(attempt_id: int, run_id: str, keys: Iterable[tuple[Any, ...]], values: np.ndarray) -> list[Row]:
+def _rows(attempt_id: int, run_id: str, keys: Sequence[Sequence[Any]], values: Sequence[Sequence[float]]) -> list[Row]:
     """(attempt_id, run_id, *key, *stored values, mask) per row, for the driver's executemany.
 
-    The encoding is vectorised (values_to_stored); what is left per row is one tuple display.
+    `keys` and `values` are columns: the rows are zipped from them in C, with no per-row Python
+    (building each tuple by unpacking took three times as long).
     """
-    stored, masks = values_to_stored(values)
-    return [(attempt_id, run_id, *key, *value, mask)
-            for key, value, mask in zip(keys, stored.tolist(), masks.tolist(), strict=True)]
+    stored, masks = columns_to_stored(values)
+    count = len(masks)
+    return list(zip(itertools.repeat(attempt_id, count), itertools.repeat(run_id, count), *keys, *stored, masks,
+                    strict=True))
 
 
-def _matrix(records: Sequence[Any], getter: Callable[[Any], tuple[float, ...]], width: int) -> np.ndarray:
-    """The records' float fields as an (n, width) array (fromiter: a third faster than np.array of tuples)."""
-    flat = np.fromiter(itertools.chain.from_iterable(map(getter, records)), dtype=float, count=len(records) * width)
-    return flat.reshape(len(records), width)
+def _columns(records: Sequence[Any], getter: Callable[[Any], tuple[Any, ...]], width: int) -> list[tuple[Any, ...]]:
+    """The records' `getter` fields as `width` columns (one transpose in C)."""
+    return list(zip(*map(getter, records), strict=True)) if records else [() for _ in range(width)]
 
 
 def episode_rows(attempt_id: int, run_id: str, records: Sequence[EpisodeRecord]) -> list[Row]:
-    rewards = np.fromiter((r.reward for r in records), dtype=float, count=len(records)).reshape(-1, 1)
-    return _rows(attempt_id, run_id, map(_EPISODE_KEY, records), rewards)
+    return _rows(attempt_id, run_id, _columns(records, _EPISODE_KEY, 4), [[float(r.reward) for r in records]])
 
 
 def eval_rows(attempt_id: int, run_id: str, records: Sequence[EvalRecord]) -> list[Row]:
     """One row per evaluation episode (episode = 0..n-1 within the evaluation)."""
-    keys = [(r.frame, r.step, episode, r.random_action_prob) for r in records for episode in range(len(r.episode_returns))]
-    values = np.array([v for r in records for v in r.episode_returns], dtype=float).reshape(-1, 1)
-    return _rows(attempt_id, run_id, keys, values)
+    keys = _columns([(r.frame, r.step, episode, r.random_action_prob) for r in records
+                     for episode in range(len(r.episode_returns))], tuple, 4)
+    return _rows(attempt_id, run_id, keys, [[float(v) for r in records for v in r.episode_returns]])
 
 
 def trace_rows(attempt_id: int, run_id: str, records: Sequence[TraceRecord]) -> list[Row]:
-    return _rows(attempt_id, run_id, map(_TRACE_KEY, records), _matrix(records, _TRACE_GETTER, len(TRACE_METRICS)))
+    columns = _columns(records, _TRACE_FIELDS, 3 + len(TRACE_METRICS))
+    return _rows(attempt_id, run_id, columns[:3], columns[3:])

@@ -1,0 +1,304 @@
+"""The agent's and the run's configuration: frozen dataclasses, one field per switch.
+
+Defaults are DrQ-v2's medium benchmark (the paper's appendix table). Every modification that
+"Is High Variance Unavoidable in RL?" studies is one field here, with the baseline's value as its
+default, and is read in exactly one function of `agents/` (grep the field name to find its whole
+effect). A method of the paper is nothing but a set of field overrides (see experiments.yaml).
+
+These objects are the contract between the spec (which builds them), the store (which keeps their
+`to_dict()` form in the runs row) and the worker (which rebuilds them with `from_dict`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any, Literal
+
+
+class ConfigError(ValueError):
+    """A configuration value is not allowed; the message names the field, the value and what is allowed."""
+
+
+class Normalization(enum.StrEnum):
+    """Where the networks normalise; the options exclude one another (paper section "Improving stability")."""
+
+    none = "none"
+    actor_pnorm = "actor_pnorm"  # penultimate features of the actor divided by their L2 norm
+    critic_pnorm = "critic_pnorm"  # the same in each Q head (and so in the target critic)
+    both_pnorm = "both_pnorm"  # actor and critic
+    layer_norm = "layer_norm"  # LayerNorm at the penultimate place in actor and critic
+    spectral = "spectral"  # spectral normalisation of the penultimate layer
+    output_norm = "output_norm"  # Wang et al. 2020: pre-tanh mean / G when G = mean|mu|/beta >= 1
+
+
+class QReduce(enum.StrEnum):
+    """How the two Q heads are combined (clipped double Q = min; the paper's 'avg' alternative)."""
+
+    min = "min"
+    avg = "avg"
+
+
+class ObsMode(enum.StrEnum):
+    pixels = "pixels"  # 84x84 RGB, frame stack 3 (the paper)
+    states = "states"  # proprioceptive vectors and an MLP encoder (fast CPU studies)
+
+
+@dataclass(frozen=True, slots=True)
+class LinearSchedule:
+    """drqv2's `linear(init,final,duration)`: parsed once at the spec boundary, evaluated per step."""
+
+    init: float
+    final: float
+    duration: int
+
+    def __call__(self, step: int) -> float:
+        mix = min(max(step / self.duration, 0.0), 1.0)
+        return (1.0 - mix) * self.init + mix * self.final
+
+    @classmethod
+    def parse(cls, text: str) -> LinearSchedule:
+        match = re.fullmatch(r"\s*linear\(\s*([^,]+),\s*([^,]+),\s*([^)]+)\)\s*", text)
+        if match is None:
+            try:
+                value = float(text)
+            except ValueError:
+                raise ConfigError(
+                    f"stddev_schedule: expected 'linear(init,final,steps)' or a number, found {text!r}"
+                ) from None
+            return cls(value, value, 1)
+        init, final, duration = match.groups()
+        return cls(float(init), float(final), int(float(duration)))
+
+    def __str__(self) -> str:
+        return f"linear({self.init:g},{self.final:g},{self.duration})"
+
+
+@dataclass(frozen=True, slots=True)
+class AgentConfig:
+    """DrQ-v2 and every modification of the paper, as switches on one implementation."""
+
+    # --- DrQ-v2 medium benchmark (paper appendix table) ---
+    lr: float = 1e-4  # learning rate of the three Adam optimisers (encoder, actor, critic)
+    critic_target_tau: float = 0.01  # soft update of the target critic (critic only)
+    update_every_steps: int = 2  # an update every N agent steps
+    stddev_schedule: LinearSchedule = LinearSchedule(1.0, 0.1, 500_000)  # exploration std, agent steps
+    stddev_clip: float = 0.3  # clip of the noise in target and actor-loss samples
+    num_expl_steps: int = 2000  # uniform random actions for the first N agent steps
+    num_seed_frames: int = 4000  # frames of random experience before the first update
+    batch_size: int = 256  # minibatch of every update
+    nstep: int = 3  # n-step returns
+    discount: float = 0.99  # gamma
+    feature_dim: int = 50  # trunk output (after Linear -> LayerNorm -> Tanh)
+    hidden_dim: int = 1024  # actor and critic MLP width
+    replay_capacity: int = 1_000_000  # transitions
+    encoder_channels: int = 32  # 3x3 conv channels (pixels); hidden width of the MLP encoder (states)
+
+    # --- the paper's modifications (baseline values as defaults) ---
+    normalization: Normalization = Normalization.none  # actor/critic/both pnorm, layer norm, spectral, output norm
+    output_norm_beta: float = 1.0  # beta of output norm (Wang et al. 2020)
+    action_penalty: float = 0.0  # penalty: lambda * mean_k(a_pre_k^2); the paper's lambda is 1e-6
+    lr_warmup_updates: int = 0  # lr warmup: linear from 0 over the first N updates (paper: 10,000)
+    final_layer_scale: float = 1.0  # scale down: final-layer weights of actor and critic times this (paper: 0.01)
+    grad_clip_norm: float | None = None  # grad clip 1 / 10: max norm, separately for actor, critic, encoder
+    ssl_steps: int | Literal["all"] = 0  # self-supervised (BYOL) loss for the first N agent steps; "all" = whole run
+    ssl_head_dim: int = 512  # hidden width of the SSL online head
+    encoder_init: Literal["random", "pretrained"] = "random"  # pretrain: encoder from another run's checkpoint
+    pretrained_encoder_lr_scale: float = 1.0  # pretrain + small lr: 0.1
+    critic_target_q: QReduce = QReduce.min  # Q reduction in the critic target ("avg critic")
+    actor_q: QReduce = QReduce.min  # Q reduction in the actor loss ("avg actor")
+    wait_for_nonzero_reward: bool = False  # nz: no gradient updates until the first non-zero reward
+
+    # --- plumbing (not part of the paper's methods) ---
+    device: Literal["auto", "cpu", "cuda"] = "auto"  # auto = CUDA when present
+    precision: Literal["fp32", "bf16"] = "fp32"  # bf16 autocast is an opt-in speed switch
+
+    def __post_init__(self) -> None:
+        _coerce_enums(self)
+        _check_positive(self, "lr", "batch_size", "nstep", "feature_dim", "hidden_dim", "replay_capacity",
+                        "update_every_steps", "encoder_channels", "ssl_head_dim", "output_norm_beta")
+        _check_range(self, "critic_target_tau", 0.0, 1.0)
+        _check_range(self, "discount", 0.0, 1.0)
+        _check_nonnegative(self, "action_penalty", "lr_warmup_updates", "num_expl_steps", "num_seed_frames",
+                           "stddev_clip")
+        _check_positive(self, "final_layer_scale", "pretrained_encoder_lr_scale")
+        if self.grad_clip_norm is not None and not self.grad_clip_norm > 0:
+            raise ConfigError(f"grad_clip_norm: expected a positive number or null, found {self.grad_clip_norm!r}")
+        if self.ssl_steps != "all" and (not isinstance(self.ssl_steps, int) or self.ssl_steps < 0):
+            raise ConfigError(f"ssl_steps: expected a non-negative integer or 'all', found {self.ssl_steps!r}")
+        if self.pretrained_encoder_lr_scale != 1.0 and self.encoder_init != "pretrained":
+            raise ConfigError("pretrained_encoder_lr_scale: only meaningful with encoder_init: pretrained")
+        _check_choice(self, "encoder_init", ("random", "pretrained"))
+        _check_choice(self, "device", ("auto", "cpu", "cuda"))
+        _check_choice(self, "precision", ("fp32", "bf16"))
+
+
+@dataclass(frozen=True, slots=True)
+class EnvConfig:
+    """The environment of a run: a dm-control task and how the agent sees it."""
+
+    task: str = "walker_walk"  # dm-control `domain_task`, or reach_duplo (dm_control.manipulation)
+    obs: ObsMode = ObsMode.pixels  # pixels (the paper) or states (proprioceptive, fast on a CPU)
+    image_size: int = 84  # pixels: square RGB frames
+    frame_stack: int = 3  # pixels: frames stacked into one observation
+    action_repeat: int = 2  # each action is applied for N frames, rewards summed
+    fast_render: bool = False  # opt-in: no multisampling and a small shadow map (measured in bench/agent.py)
+    episode_frames: int | None = None  # None = the task's own episodes (1000 frames); smaller truncates (tests)
+
+    def __post_init__(self) -> None:
+        _coerce_enums(self)
+        _check_positive(self, "image_size", "frame_stack", "action_repeat")
+        if self.episode_frames is not None:
+            _check_positive(self, "episode_frames")
+
+
+@dataclass(frozen=True, slots=True)
+class Budget:
+    """How long a run trains and how it is evaluated."""
+
+    frames: int = 1_000_000  # environment frames (action repeat included)
+    eval_every_frames: int = 10_000  # an evaluation at frame 0 and every N frames
+    eval_episodes: int = 10  # episodes per evaluation, acting with the mean action
+
+    def __post_init__(self) -> None:
+        _check_positive(self, "frames", "eval_every_frames", "eval_episodes")
+
+
+@dataclass(frozen=True, slots=True)
+class SeedStreams:
+    """Three independent streams: networks, seed-frame experience, everything else."""
+
+    seed: int
+    init_seed: int | None = None  # network initialisation; derived from `seed` when None
+    data_seed: int | None = None  # the random seed-frame experience; derived from `seed` when None
+
+    def __post_init__(self) -> None:
+        for name in ("seed", "init_seed", "data_seed"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, int) or isinstance(value, bool) or value < 0):
+                raise ConfigError(f"{name}: expected a non-negative integer, found {value!r}")
+
+    def resolved(self) -> SeedStreams:
+        """Fill derived streams so that the stored form says exactly what was used."""
+        return SeedStreams(
+            seed=self.seed,
+            init_seed=self.seed if self.init_seed is None else self.init_seed,
+            data_seed=self.seed if self.data_seed is None else self.data_seed,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class RunConfig:
+    """Everything that determines what one run computes; its canonical dict is what run ids hash.
+
+    `kind` is "train" (the usual run) or "evaluate" (evaluate a dependency's saved policy with each
+    action replaced by a uniform random one with probability `random_action_prob`; the paper's
+    sensitivity figure).
+    """
+
+    agent: AgentConfig = field(default_factory=AgentConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    budget: Budget = field(default_factory=Budget)
+    seeds: SeedStreams = field(default_factory=lambda: SeedStreams(seed=0))
+    kind: Literal["train", "evaluate"] = "train"
+    random_action_prob: float = 0.0  # evaluate runs only
+
+    def __post_init__(self) -> None:
+        _check_range(self, "random_action_prob", 0.0, 1.0)
+        _check_choice(self, "kind", ("train", "evaluate"))
+        if self.kind == "train" and self.budget.frames < self.agent.num_seed_frames:
+            raise ConfigError(
+                f"budget.frames: {self.budget.frames} is below agent.num_seed_frames "
+                f"({self.agent.num_seed_frames}); the run would never update"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able form (enums as strings, the schedule as drqv2's text)."""
+        return _to_plain(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> RunConfig:
+        return cls(
+            agent=build(AgentConfig, data.get("agent", {}), "agent"),
+            env=build(EnvConfig, data.get("env", {}), "env"),
+            budget=build(Budget, data.get("budget", {}), "budget"),
+            seeds=build(SeedStreams, data.get("seeds", {"seed": 0}), "seeds"),
+            kind=data.get("kind", "train"),
+            random_action_prob=float(data.get("random_action_prob", 0.0)),
+        )
+
+
+def build(cls: type, values: Mapping[str, Any], where: str = "") -> Any:
+    """Build a config dataclass from plain values, naming the key on any error."""
+    known = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(values) - set(known))
+    if unknown:
+        prefix = f"{where}." if where else ""
+        raise ConfigError(f"{prefix}{unknown[0]}: unknown field; expected one of {', '.join(known)}")
+    kwargs = {}
+    for name, value in values.items():
+        if name == "stddev_schedule" and isinstance(value, (str, int, float)):
+            value = LinearSchedule.parse(str(value))
+        kwargs[name] = value
+    try:
+        return cls(**kwargs)
+    except ConfigError as error:
+        raise ConfigError(f"{where}.{error}" if where else str(error)) from None
+
+
+def _to_plain(value: Any) -> Any:
+    if isinstance(value, LinearSchedule):
+        return str(value)
+    if dataclasses.is_dataclass(value):
+        return {f.name: _to_plain(getattr(value, f.name)) for f in fields(value)}
+    if isinstance(value, enum.Enum):
+        return value.value
+    return value
+
+
+def _coerce_enums(obj: Any) -> None:
+    """Accept the string form of enum fields (YAML gives strings) and reject unknown values."""
+    for f in fields(obj):
+        current = getattr(obj, f.name)
+        enum_type = next((t for t in (Normalization, QReduce, ObsMode) if t.__name__ in str(f.type)), None)
+        if enum_type is None or isinstance(current, enum_type):
+            continue
+        try:
+            object.__setattr__(obj, f.name, enum_type(current))
+        except ValueError:
+            allowed = ", ".join(member.value for member in enum_type)
+            raise ConfigError(f"{f.name}: expected one of {allowed}, found {current!r}") from None
+
+
+def _number(obj: Any, name: str) -> float:
+    value = getattr(obj, name)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"{name}: expected a number, found {value!r}")
+    return value
+
+
+def _check_positive(obj: Any, *names: str) -> None:
+    for name in names:
+        if not _number(obj, name) > 0:
+            raise ConfigError(f"{name}: expected a positive number, found {getattr(obj, name)!r}")
+
+
+def _check_nonnegative(obj: Any, *names: str) -> None:
+    for name in names:
+        if _number(obj, name) < 0:
+            raise ConfigError(f"{name}: expected a non-negative number, found {getattr(obj, name)!r}")
+
+
+def _check_range(obj: Any, name: str, low: float, high: float) -> None:
+    value = _number(obj, name)
+    if not low <= value <= high:
+        raise ConfigError(f"{name}: expected a number in [{low:g}, {high:g}], found {value!r}")
+
+
+def _check_choice(obj: Any, name: str, allowed: tuple[str, ...]) -> None:
+    if getattr(obj, name) not in allowed:
+        raise ConfigError(f"{name}: expected one of {', '.join(allowed)}, found {getattr(obj, name)!r}")

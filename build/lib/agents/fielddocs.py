@@ -1,0 +1,47 @@
+"""Field documentation read from the comments beside each config default (one source for the docs).
+
+`python -m agents.fielddocs` prints the README's table of agent switches; a test keeps the README
+equal to it, so the documentation cannot drift from the defaults.
+"""
+
+from __future__ import annotations
+
+import inspect
+import re
+from dataclasses import MISSING, fields
+
+from agents.config import AgentConfig, Budget, EnvConfig
+
+_FIELD_LINE = re.compile(r"^\s+(\w+):[^=]+=\s*(.+?)\s*(?:#\s*(.*))?$")
+
+
+def field_docs(cls: type) -> list[tuple[str, str, str]]:
+    """(name, default as written, comment) for every field of a config dataclass."""
+    comments: dict[str, str] = {}
+    for line in inspect.getsource(cls).splitlines():
+        match = _FIELD_LINE.match(line)
+        if match:
+            comments[match.group(1)] = match.group(3) or ""
+    rows = []
+    for f in fields(cls):
+        default = f.default if f.default is not MISSING else f.default_factory()  # type: ignore[misc]
+        shown = default.value if hasattr(default, "value") else repr(default) if isinstance(default, str) else default
+        rows.append((f.name, str(shown), comments.get(f.name, "")))
+    return rows
+
+
+def markdown_table(cls: type) -> str:
+    lines = ["| field | default | meaning |", "| --- | --- | --- |"]
+    lines += [f"| `{name}` | `{default}` | {doc} |" for name, default, doc in field_docs(cls)]
+    return "\n".join(lines)
+
+
+def readme_tables() -> str:
+    parts = []
+    for title, cls in (("agent", AgentConfig), ("env", EnvConfig), ("budget", Budget)):
+        parts.append(f"`{title}.*` ({cls.__name__}):\n\n{markdown_table(cls)}")
+    return "\n\n".join(parts)
+
+
+if __name__ == "__main__":
+    print(readme_tables())

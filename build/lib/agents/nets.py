@@ -1,0 +1,213 @@
+"""DrQ-v2's networks (Encoder, Actor, Critic) and their initialisation, with the paper's switches.
+
+The layout is facebookresearch/drqv2's `drqv2.py`: an encoder of four 3x3 convolutions (or a small
+MLP in `states` mode), and actor and critic that each start with a trunk Linear -> LayerNorm ->
+Tanh. The only additions are where the paper changes the networks: something at the penultimate
+place of each MLP head (after the last hidden ReLU, before the final Linear), output normalisation
+of the actor, and scaled-down final layers. Which of these a network gets is decided once, in
+`agents.drqv2.build_networks`; the modules here only take plain arguments.
+
+All initialisation draws from an explicit `torch.Generator`, never from the global RNG.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+from torch.nn.utils.parametrizations import spectral_norm
+
+Penultimate = Literal["none", "pnorm", "layer_norm", "spectral"]
+
+
+def weight_init(module: nn.Module, generator: torch.Generator) -> None:
+    """drqv2's `utils.weight_init`: orthogonal weights (conv gain sqrt 2), zero biases."""
+    if isinstance(module, nn.Linear):
+        nn.init.orthogonal_(module.weight.data, generator=generator)
+        if module.bias is not None:
+            module.bias.data.fill_(0.0)
+    elif isinstance(module, nn.Conv2d):
+        nn.init.orthogonal_(module.weight.data, nn.init.calculate_gain("relu"), generator=generator)
+        if module.bias is not None:
+            module.bias.data.fill_(0.0)
+
+
+def init_weights(root: nn.Module, generator: torch.Generator) -> None:
+    """Initialise every Linear/Conv2d of `root` in `Module.apply` order (children first)."""
+    root.apply(lambda module: weight_init(module, generator))
+
+
+class L2Normalize(nn.Module):
+    """Penultimate normalisation: features divided by their L2 norm (no mean subtraction, no gain)."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        return x / x.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+
+
+class Encoder(nn.Module):
+    """Pixels: four 3x3 convs (32 ch, strides 2,1,1,1) on obs/255 - 0.5; states: a two-layer MLP.
+
+    `repr_dim` comes from a dummy forward pass, so any image size works (drqv2 hard-codes 32x35x35).
+    Two exact rewrites make the pixel path faster on CPU without changing the function:
+    - obs/255 - 0.5 is folded into the first convolution (conv(x/255 - 0.5, W, b) =
+      conv(x, W/255, b - 0.5 * sum W); the convolutions have no padding), saving two passes;
+    - the feature map is flattened in (H, W, C) order, a free view of a channels-last tensor,
+      and the trunks' first Linear stores its columns in that order (`hwc_columns`), so
+      trunk(features) equals drqv2's trunk on its (C, H, W) flattening.
+    """
+
+    def __init__(self, obs_shape: tuple[int, ...], channels: int, pixels: bool) -> None:
+        super().__init__()
+        self.pixels = pixels
+        if pixels:
+            if len(obs_shape) != 3:
+                raise ValueError(f"pixel obs_shape must be (C, H, W), found {obs_shape}")
+            self.net = nn.Sequential(
+                nn.Conv2d(obs_shape[0], channels, 3, stride=2), nn.ReLU(),
+                nn.Conv2d(channels, channels, 3, stride=1), nn.ReLU(),
+                nn.Conv2d(channels, channels, 3, stride=1), nn.ReLU(),
+                nn.Conv2d(channels, channels, 3, stride=1), nn.ReLU(),
+            )
+        else:
+            if len(obs_shape) != 1:
+                raise ValueError(f"state obs_shape must be (D,), found {obs_shape}")
+            self.net = nn.Sequential(
+                nn.Linear(obs_shape[0], channels), nn.ReLU(), nn.Linear(channels, channels), nn.ReLU()
+            )
+        with torch.no_grad():
+            out = self.net(torch.zeros(1, *obs_shape))
+        self.out_shape = tuple(out.shape[1:])  # (C, H, W) of the last feature map, or (channels,)
+        self.repr_dim = int(out.numel())
+
+    def forward(self, obs: Tensor) -> Tensor:
+        if not self.pixels:
+            return self.net(obs)
+        conv1 = self.net[0]
+        assert isinstance(conv1, nn.Conv2d) and conv1.bias is not None
+        weight = conv1.weight / 255.0
+        bias = conv1.bias - 0.5 * conv1.weight.sum(dim=(1, 2, 3))
+        # uint8 -> the autocast dtype directly (0..255 is exact in bf16), else float32
+        dtype = torch.get_autocast_dtype(obs.device.type) if torch.is_autocast_enabled(obs.device.type) else None
+        h = self.net[1:](F.conv2d(obs.to(dtype or torch.float32), weight, bias, stride=conv1.stride))
+        return h.permute(0, 2, 3, 1).reshape(h.shape[0], -1)
+
+
+def hwc_columns(linear: nn.Linear, chw: tuple[int, ...]) -> None:
+    """Reorder a Linear's input columns from (C, H, W) to (H, W, C) flattening, in place."""
+    c, h, w = chw
+    out = linear.weight.shape[0]
+    linear.weight.data = linear.weight.data.view(out, c, h, w).permute(0, 2, 3, 1).reshape(out, -1).contiguous()
+
+
+def chw_columns(weight: Tensor, chw: tuple[int, ...]) -> Tensor:
+    """The inverse of `hwc_columns`: a trunk weight in drqv2's (C, H, W) column order."""
+    c, h, w = chw
+    return weight.view(weight.shape[0], h, w, c).permute(0, 3, 1, 2).reshape(weight.shape[0], -1)
+
+
+def _trunk(repr_dim: int, feature_dim: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(repr_dim, feature_dim), nn.LayerNorm(feature_dim), nn.Tanh())
+
+
+def _head(in_dim: int, hidden_dim: int, out_dim: int, penultimate: Penultimate) -> nn.Sequential:
+    """Linear-ReLU-Linear-ReLU-[penultimate]-Linear, drqv2's policy MLP and Q head."""
+    place: nn.Module = nn.Identity()
+    if penultimate == "pnorm":
+        place = L2Normalize()
+    elif penultimate == "layer_norm":
+        place = nn.LayerNorm(hidden_dim)
+    return nn.Sequential(
+        nn.Linear(in_dim, hidden_dim), nn.ReLU(inplace=True),
+        nn.Linear(hidden_dim, hidden_dim), nn.ReLU(inplace=True),
+        place,
+        nn.Linear(hidden_dim, out_dim),
+    )
+
+
+def finish_head(head: nn.Sequential, penultimate: Penultimate, final_layer_scale: float,
+                generator: torch.Generator) -> None:
+    """After orthogonal init: scale the final layer and add spectral norm to the penultimate layer.
+
+    torch's spectral_norm draws its power-iteration vectors from the global RNG; we run it on a
+    forked global RNG seeded from `generator`, so the global state is untouched and the result is
+    a function of `generator` alone.
+    """
+    final, penultimate_layer = head[-1], head[2]
+    assert isinstance(final, nn.Linear) and isinstance(penultimate_layer, nn.Linear)
+    final.weight.data.mul_(final_layer_scale)
+    if penultimate == "spectral":
+        seed = int(torch.randint(0, 2**62, (1,), generator=generator))
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            spectral_norm(penultimate_layer)
+
+
+class Actor(nn.Module):
+    """Trunk, then the policy MLP giving the pre-tanh mean a_pre (tanh is applied by the agent).
+
+    `output_norm_beta` (Wang et al. 2020): a_pre / G where G = mean_k |a_pre_k| / beta, when G >= 1.
+    """
+
+    def __init__(self, repr_dim: int, action_dim: int, feature_dim: int, hidden_dim: int,
+                 penultimate: Penultimate, output_norm_beta: float | None) -> None:
+        super().__init__()
+        self.trunk = _trunk(repr_dim, feature_dim)
+        self.policy = _head(feature_dim, hidden_dim, action_dim, penultimate)
+        self.output_norm_beta = output_norm_beta
+
+    def forward(self, feature: Tensor) -> Tensor:
+        pre = self.policy(self.trunk(feature))
+        if self.output_norm_beta is not None:
+            g = pre.abs().mean(dim=-1, keepdim=True) / self.output_norm_beta
+            pre = torch.where(g >= 1.0, pre / g, pre)
+        return pre
+
+
+class Critic(nn.Module):
+    """Trunk, then two Q heads on (trunk features, action), as drqv2."""
+
+    def __init__(self, repr_dim: int, action_dim: int, feature_dim: int, hidden_dim: int,
+                 penultimate: Penultimate) -> None:
+        super().__init__()
+        self.trunk = _trunk(repr_dim, feature_dim)
+        self.Q1 = _head(feature_dim + action_dim, hidden_dim, 1, penultimate)
+        self.Q2 = _head(feature_dim + action_dim, hidden_dim, 1, penultimate)
+
+    def forward(self, feature: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
+        h = self.trunk(feature)
+        h_action = torch.cat([h, action.to(h.dtype)], dim=-1)
+        return self.Q1(h_action), self.Q2(h_action)
+
+
+class SSLHead(nn.Module):
+    """BYOL online head: Linear(feature, 512) - ReLU - Linear(512, feature)."""
+
+    def __init__(self, feature_dim: int, hidden_dim: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(feature_dim, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, feature_dim))
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.net(x)
+
+
+def byol_loss(online: Tensor, target: Tensor) -> Tensor:
+    """Negative cosine similarity of L2-normalised vectors, averaged over the batch."""
+    return -(F.normalize(online, dim=-1) * F.normalize(target, dim=-1)).sum(-1).mean()
+
+
+def truncated_normal_sample(mu: Tensor, std: float, clip: float | None, noise: Tensor) -> Tensor:
+    """drqv2's `TruncatedNormal.sample`: mu + clip(std * noise), clamped to [-1+1e-6, 1-1e-6]
+    with a straight-through gradient to mu. `noise` is a standard normal draw shaped like mu."""
+    eps = noise * std
+    if clip is not None:
+        eps = eps.clamp(-clip, clip)
+    x = mu + eps
+    clamped = x.clamp(-1.0 + 1e-6, 1.0 - 1e-6)
+    return x - x.detach() + clamped.detach()
+
+
+def parameter_norm(module: nn.Module) -> Tensor:
+    """L2 norm of all parameters of `module` together."""
+    return torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(p.detach()) for p in module.parameters()]))

@@ -1,0 +1,3 @@
+from varstudy.cli import main
+
+main()

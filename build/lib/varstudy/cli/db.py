@@ -1,0 +1,141 @@
+"""Database commands: read-only SQL, importing published curves, and schema upgrades.
+
+    varstudy sql "SELECT method, avg(mean_return) FROM final_evals GROUP BY method"
+    varstudy sql - --format csv < query.sql
+    varstudy import-curves ../shared/data/drqv2-curves/*.csv --study published --method drqv2_published
+    varstudy db upgrade          # migrate the database to this varstudy's schema
+    varstudy db current          # which schema revision the database is at
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from typer.core import TyperCommand
+
+from varstudy.cli.options import DbOption
+from varstudy.output import Format, FormatOption, print_frame
+from varstudy.store import Store, StoreError, migrate
+from varstudy.store.engine import describe, make_engine, resolve_url
+from varstudy.store.imports import import_curves
+from varstudy.store.readonly import run_query
+from varstudy.store.session import session_scope
+
+app = typer.Typer()
+db_app = typer.Typer(help="Schema of the database: upgrade it, or show its revision.", no_args_is_help=True)
+app.add_typer(db_app, name="db")
+errors = Console(stderr=True, soft_wrap=True)
+
+
+def fail(error: StoreError, code: int = 1) -> typer.Exit:
+    errors.print(f"[red]error:[/red] {error}", highlight=False)
+    return typer.Exit(code)
+
+
+class _PairsCommand(TyperCommand):
+    """Lets `-p NAME VALUE` take two values per use (sqlite-utils' query parameters)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        import click
+
+        super().__init__(*args, **kwargs)
+        for param in self.params:
+            if param.name == "param":
+                setattr(param, "type", click.Tuple([click.STRING, click.STRING]))  # noqa: B010
+                param.nargs = 2
+
+
+@app.command("sql", cls=_PairsCommand)
+def sql(
+    query: Annotated[str, typer.Argument(help="One read-only SQL statement, or - to read it from stdin.")],
+    param: Annotated[list[Any] | None, typer.Option("--param", "-p", metavar="NAME VALUE", parser=lambda v: v,
+                                                    help="A named parameter, used as :NAME in the query.")] = None,
+    fmt: FormatOption = Format.table,
+    db: DbOption = None,
+) -> None:
+    """Run a read-only SQL query and print its rows.
+
+    Example: varstudy sql "SELECT task, avg(mean_return) FROM final_evals WHERE method = :m GROUP BY task" -p m baseline
+    """
+    text = sys.stdin.read() if query == "-" else query
+    try:
+        frame = run_query(db, text, {name: _typed(value) for name, value in param or []})
+    except StoreError as error:
+        raise fail(error) from None
+    print_frame(frame, fmt)
+
+
+def _typed(value: str) -> int | float | str:
+    """A parameter that reads as a number is bound as one (so `seed = :s` matches on PostgreSQL too)."""
+    if re.fullmatch(r"[+-]?\d+", value):
+        return int(value)
+    if re.fullmatch(r"[+-]?(\d+\.\d*|\.\d+|\d+)([eE][+-]?\d+)?", value):
+        return float(value)
+    return value
+
+
+@app.command("import-curves")
+def import_curves_command(
+    files: Annotated[list[Path], typer.Argument(help="CSV files in long format (task, seed, frame, return).",
+                                                exists=True, dir_okay=False, readable=True)],
+    study: Annotated[str, typer.Option("--study", help="The study the imported runs join.")],
+    method: Annotated[str | None, typer.Option("--method", help="Method name (else the files' method column).")] = None,
+    db: DbOption = None,
+) -> None:
+    """Import published learning curves as evaluation records of done runs.
+
+    Example: varstudy import-curves curves/dmc_walker_walk.csv --study published --method drqv2_published
+    """
+    try:
+        store = Store.open(db)
+        with session_scope(store.engine, write=True) as session:
+            result = import_curves(session, files, study, method)
+    except StoreError as error:
+        raise fail(error) from None
+    store.close()
+    typer.echo(f"imported {result.runs_new} runs ({result.eval_rows} evaluation episodes) into study {study!r}; "
+               f"{result.runs_existing} runs were already there")
+
+
+@db_app.command("upgrade")
+def upgrade(db: DbOption = None) -> None:
+    """Migrate the database to this varstudy's schema (a blank database is created).
+
+    Example: varstudy db upgrade --db sqlite:///varstudy.db
+    """
+    try:
+        engine = make_engine(resolve_url(db))
+        with session_scope(engine):  # maps a connection failure to a one-line error
+            pass
+        before = migrate.current_revision(engine)
+        migrate.upgrade(engine)
+    except StoreError as error:
+        raise fail(error) from None
+    after = migrate.current_revision(engine)
+    typer.echo(f"{describe(engine.url)}: {before or 'blank'} -> {after}" if before != after
+               else f"{describe(engine.url)}: already at {after}")
+    engine.dispose()
+
+
+@db_app.command("current")
+def current(db: DbOption = None) -> None:
+    """Show the database's schema revision and this varstudy's.
+
+    Example: varstudy db current
+    """
+    try:
+        engine = make_engine(resolve_url(db))
+        with session_scope(engine):
+            pass
+        revision = migrate.current_revision(engine)
+    except StoreError as error:
+        raise fail(error) from None
+    head = migrate.head_revision()
+    state = "up to date" if revision == head else "behind: run varstudy db upgrade"
+    typer.echo(f"{describe(engine.url)}: {revision or 'blank'} (this varstudy: {head}; {state})")
+    engine.dispose()

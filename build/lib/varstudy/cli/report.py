@@ -1,0 +1,57 @@
+"""`varstudy report`: the paper's tables and figures, and the statistics beyond them, for one study.
+
+Thin: parse, load the study's frames through the store, call one builder, format.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from varstudy.cli.options import DbOption
+
+app = typer.Typer()
+
+HELP = """Tables and figures of a study, from the database.
+
+Examples:
+  varstudy report --study ideas --table ideas --frame 1000000 --format md
+  varstudy report --study drqv2 --table rel-std --frame 980000
+  varstudy report --study ideas --figure learning-curves --out figs/
+  varstudy report --study main --compare combined baseline --seed 1
+  varstudy report --study ideas --html site/
+"""
+
+
+@app.command("report", help=HELP)
+def report(
+    study: Annotated[str | None, typer.Option(help="study name (as given to submit / import-curves)")] = None,
+    table: Annotated[str | None, typer.Option(help="ideas, features, main, sparse, critic-ablation, lr, "
+                                                   "high-lr, eval-variance, rel-std")] = None,
+    figure: Annotated[str | None, typer.Option(help="figure name (see --figure list)")] = None,
+    out: Annotated[Path | None, typer.Option(help="directory for --figure (PNG and PDF)")] = None,
+    frame: Annotated[int | None, typer.Option(help="score each run at its last evaluation <= FRAME")] = None,
+    format: Annotated[str, typer.Option("--format", "-f", help="table|md|markdown|latex|csv|json")] = "table",
+    ddof: Annotated[int, typer.Option(help="0 = population std (the paper), 1 = sample std")] = 0,
+    ci: Annotated[bool, typer.Option("--ci", help="stratified bootstrap CIs (mean, std, IQM) per cell")] = False,
+    seed: Annotated[int, typer.Option(help="seed of every bootstrap (same DB + seed = same intervals)")] = 0,
+    reps: Annotated[int, typer.Option(help="bootstrap replications")] = 1000,
+    task: Annotated[str | None, typer.Option(help="task of the per-task figures (grid, qstab, ...)")] = None,
+    method: Annotated[str | None, typer.Option(help="method of the grid figures")] = None,
+    outliers: Annotated[bool, typer.Option("--outliers", help="runs that failed to learn, with evidence")] = False,
+    seeds_needed: Annotated[bool, typer.Option("--seeds-needed", help="seeds for an interval width")] = False,
+    width: Annotated[float, typer.Option(help="total width of the mean's 95% interval (--seeds-needed)")] = 50.0,
+    reliability: Annotated[bool, typer.Option("--reliability", help="Chan et al. 2020 metrics")] = False,
+    compare: Annotated[tuple[str, str] | None, typer.Option(help="compare methods A B")] = None,
+    html: Annotated[Path | None, typer.Option(help="write DIR/<study>.html with every supported item")] = None,
+    db: DbOption = None,
+) -> None:
+    from varstudy.report import run
+
+    request = run.Request(study=study, table=table, figure=figure, out=out, fmt=format, outliers=outliers,
+                          seeds_needed=seeds_needed, width=width, reliability=reliability, compare=compare,
+                          html=html, db=db)
+    options = run.Options(frame=frame, ddof=ddof, ci=ci, seed=seed, reps=reps, task=task, method=method)
+    raise typer.Exit(run.execute(request, options))

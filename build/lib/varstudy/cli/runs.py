@@ -1,0 +1,129 @@
+"""`varstudy status`, `runs`, `cancel`, `retry`: the queue as the database holds it.
+
+These read (or guardedly update) the store only, so they work while a scheduler runs elsewhere
+(`submit --detach`, another machine) and after it stopped.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from varstudy.output import Format, format_frame, rich_table
+
+app = typer.Typer()
+console = Console()
+
+Db = Annotated[str | None, typer.Option("--db", help="Database URL (default $VARSTUDY_DB or sqlite:///varstudy.db).")]
+Json = Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")]
+
+
+def _store(db: str | None):  # noqa: ANN202
+    from varstudy.store import Store, StoreError
+
+    try:
+        return Store.open(db)
+    except StoreError as error:
+        Console(stderr=True).print(f"[red]error:[/] {error}")
+        raise typer.Exit(2) from None
+
+
+def _known_study(store, study: str) -> None:  # noqa: ANN001
+    if study not in set(store.load_runs(None)["study"]):
+        Console(stderr=True).print(f"[red]error:[/] no study named {study!r} in {store.url}")
+        raise typer.Exit(2)
+
+
+@app.command()
+def status(
+    study: Annotated[str | None, typer.Argument(help="A study (default: every run in the database).")] = None,
+    db: Db = None, json_out: Json = False,
+) -> None:
+    """Runs per status, method and task; frames done, throughput and ETA.
+
+    Example: varstudy status smoke
+    """
+    from varstudy.scheduler.status import STATUSES, format_duration, study_status
+
+    store = _store(db)
+    if study is not None:
+        _known_study(store, study)
+    state = study_status(store, study)
+    if json_out:
+        print(json.dumps({"study": study, "rows": state.table.to_dict(orient="records"),
+                          "frames_done": state.frames_done, "frames_total": state.frames_total,
+                          "frames_per_second": state.frames_per_second, "eta_seconds": state.eta_seconds}))
+        return
+    table = Table(title=f"study {study}" if study else "all runs", title_justify="left")
+    for column in ("method", "task", *STATUSES, "frames done"):
+        table.add_column(column, justify="left" if column in ("method", "task") else "right")
+    for row in state.table.to_dict(orient="records"):
+        cells = [str(row[s]) if row[s] else "" for s in STATUSES]
+        table.add_row(row["method"], row["task"], *cells, f"{row['frames_done']:,}/{row['budget_frames']:,}")
+    console.print(table)
+    rate = state.frames_per_second
+    console.print(f"frames {state.frames_done:,}/{state.frames_total:,}; "
+                  f"throughput {'unknown' if rate is None else f'{rate:,.0f} frames/s'}; "
+                  f"ETA {format_duration(state.eta_seconds)}")
+
+
+@app.command("runs")
+def list_runs(
+    study: Annotated[str | None, typer.Option("--study", help="Only this study's runs.")] = None,
+    status_: Annotated[str | None, typer.Option("--status", help="queued, running, done, failed, diverged, "
+                                                "cancelled.")] = None,
+    method: Annotated[str | None, typer.Option("--method", help="Only this method.")] = None,
+    task: Annotated[str | None, typer.Option("--task", help="Only this task.")] = None,
+    db: Db = None, json_out: Json = False,
+) -> None:
+    """List runs, filtered.
+
+    Example: varstudy runs --study smoke --status failed
+    """
+    from varstudy.scheduler.status import STATUSES
+
+    if status_ is not None and status_ not in STATUSES:
+        Console(stderr=True).print(f"[red]error:[/] --status: expected one of {', '.join(STATUSES)}, "
+                                   f"found {status_!r}")
+        raise typer.Exit(2)
+    frame = _store(db).load_runs(study)
+    for column, value in (("status", status_), ("method", method), ("task", task)):
+        if value is not None:
+            frame = frame[frame[column] == value]
+    frame = frame.drop_duplicates("run_id")
+    columns = ["run_id", "study", "method", "variant", "task", "seed", "status", "frames_done"]
+    if json_out:
+        print(format_frame(frame[columns], Format.json), end="")
+        return
+    table = rich_table(frame[columns].reset_index(drop=True))
+    table.title, table.title_justify = f"{len(frame)} runs", "left"
+    console.print(table)
+
+
+@app.command()
+def cancel(study: Annotated[str, typer.Argument(help="The study whose queued runs to cancel.")],
+           db: Db = None) -> None:
+    """Cancel a study's queued runs (running and finished runs are untouched).
+
+    Example: varstudy cancel smoke
+    """
+    store = _store(db)
+    _known_study(store, study)
+    console.print(f"study {study}: {store.cancel(study)} queued runs cancelled")
+
+
+@app.command()
+def retry(study: Annotated[str, typer.Argument(help="The study whose failed runs to queue again.")],
+          db: Db = None) -> None:
+    """Queue a study's failed runs again (then `varstudy resume STUDY` runs them).
+
+    Example: varstudy retry smoke
+    """
+    store = _store(db)
+    _known_study(store, study)
+    console.print(f"study {study}: {store.retry_failed(study)} failed runs queued again; "
+                  f"run them with: varstudy resume {study}")

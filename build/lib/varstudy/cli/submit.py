@@ -1,0 +1,150 @@
+"""`varstudy submit` and `varstudy resume`: queue a study and execute it on Ray.
+
+Thin layer: parse the flags, expand the spec (varstudy.spec), queue the plan (varstudy.store),
+then hand over to varstudy.scheduler.execute.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+
+from varstudy.scheduler.dispatch import SchedulerOptions
+from varstudy.scheduler.ray_setup import RayTarget
+
+app = typer.Typer()
+console = Console(stderr=True)
+
+Address = Annotated[str | None, typer.Option("--address", help="Join a Ray cluster (HOST:PORT or auto) "
+                                             "instead of starting Ray on this machine.")]
+CpusPerRun = Annotated[float, typer.Option("--cpus-per-run", help="Ray CPUs per run (fractions share a CPU).")]
+GpusPerRun = Annotated[float, typer.Option("--gpus-per-run", help="Ray GPUs per run; 0.25 puts 4 runs on a GPU.")]
+MaxParallel = Annotated[int | None, typer.Option("--max-parallel", help="Most runs at once (default: what the "
+                                                 "cluster's resources fit).")]
+Artifacts = Annotated[Path, typer.Option("--artifacts", help="Checkpoints and logs root; on a cluster a path "
+                                         "every node sees.")]
+Lease = Annotated[float, typer.Option("--lease", help="Seconds a run stays claimed without a heartbeat.")]
+Detach = Annotated[bool, typer.Option("--detach", help="Run the scheduler in the background and return; "
+                                      "follow it with `varstudy status`.")]
+Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")]
+Json = Annotated[bool, typer.Option("--json", help="Progress as JSON lines on stdout (scripts, CI logs).")]
+Db = Annotated[str | None, typer.Option("--db", help="Database URL (default $VARSTUDY_DB or sqlite:///varstudy.db).")]
+
+
+def _options(artifacts: Path, lease: float, cpus: float, gpus: float, max_parallel: int | None) -> SchedulerOptions:
+    try:
+        return SchedulerOptions(artifacts=str(artifacts), lease_seconds=lease, cpus_per_run=cpus,
+                                gpus_per_run=gpus, max_parallel=max_parallel)
+    except ValueError as error:
+        console.print(f"[red]error:[/] {error}")
+        raise typer.Exit(2) from None
+
+
+def _execution_args(address: str | None, cpus: float, gpus: float, max_parallel: int | None, artifacts: Path,
+                    lease: float, db: str | None) -> list[str]:
+    """The flags a detached `varstudy resume` needs to run as this command would have."""
+    args = ["--cpus-per-run", str(cpus), "--gpus-per-run", str(gpus), "--artifacts", str(artifacts.resolve()),
+            "--lease", str(lease), "--json"]
+    args += ["--address", address] if address else []
+    args += ["--max-parallel", str(max_parallel)] if max_parallel else []
+    args += ["--db", db] if db else []
+    return args
+
+
+def _open_store(db: str | None):  # noqa: ANN202 - the store's type stays inside the store package
+    from varstudy.store import Store, StoreError
+
+    try:
+        return Store.open(db)
+    except StoreError as error:
+        console.print(f"[red]error:[/] {error}")
+        raise typer.Exit(2) from None
+
+
+def _progress_mode(quiet: bool, json_lines: bool) -> str:
+    return "json" if json_lines else "quiet" if quiet else "rich"
+
+
+def _run_attached(store, study: str, options: SchedulerOptions, address: str | None, mode: str) -> None:  # noqa: ANN001
+    from varstudy.scheduler.execute import execute_study
+    from varstudy.scheduler.progress import make_progress
+
+    outcome = execute_study(store, study, options, RayTarget(address=address), make_progress(mode))
+    if mode != "json":
+        summary = ", ".join(f"{n} {status}" for status, n in sorted(outcome.counts.items()))
+        note = " (interrupted: runs in flight are queued again)" if outcome.result.interrupted else ""
+        console.print(f"study {study}: {summary}{note}")
+        if outcome.result.blocked:
+            console.print(f"[yellow]{outcome.result.blocked} runs wait on dependencies that did not finish[/]")
+    raise typer.Exit(outcome.exit_code)
+
+
+@app.command()
+def submit(
+    file: Annotated[Path, typer.Argument(help="The experiments file (e.g. experiments.yaml).")],
+    study: Annotated[str, typer.Option("--study", help="Which study of the file to run.")],
+    sets: Annotated[list[str] | None, typer.Option("--set", help="Override a value: --set budget.frames=20000.")] = None,
+    seeds: Annotated[int | None, typer.Option("--seeds", help="Keep the first N seeds of every block.")] = None,
+    obs: Annotated[str | None, typer.Option("--obs", help="pixels or states (fast CPU studies).")] = None,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Show runs, frames and compute; queue nothing.")] = False,
+    address: Address = None, cpus_per_run: CpusPerRun = 1.0, gpus_per_run: GpusPerRun = 0.0,
+    max_parallel: MaxParallel = None, artifacts: Artifacts = Path("artifacts"), lease: Lease = 45.0,
+    detach: Detach = False, quiet: Quiet = False, json_lines: Json = False, db: Db = None,
+) -> None:
+    """Queue a study and train its runs on Ray, with live progress.
+
+    Example: varstudy submit experiments.yaml --study smoke --obs states --set budget.frames=4000
+    """
+    from varstudy.scheduler.execute import detach as start_detached
+    from varstudy.scheduler.execute import plan_settings, save_settings, with_settings
+    from varstudy.spec import Overrides, SpecError, describe_plan, expand, load_spec
+
+    options = _options(artifacts, lease, cpus_per_run, gpus_per_run, max_parallel)
+    try:
+        plan = expand(load_spec(file), study, Overrides(tuple(sets or ()), seeds, obs))
+    except SpecError as error:
+        console.print(f"[red]error:[/] {error}")
+        raise typer.Exit(2) from None
+    store = _open_store(db)
+    if dry_run:
+        Console().print(describe_plan(plan, store.existing_run_ids(plan.run_ids)))
+        return
+    queued = store.submit(study, plan.spec_text, plan.runs)
+    save_settings(artifacts, study, plan)
+    console.print(f"study {study}: {queued.new} runs queued, {queued.existing} already in the database")
+    if detach:
+        args = _execution_args(address, cpus_per_run, gpus_per_run, max_parallel, artifacts, lease, db)
+        pid, log = start_detached(args, artifacts, study)
+        console.print(f"scheduler running in the background (pid {pid}, log {log}); "
+                      f"follow it with: varstudy status {study}")
+        return
+    _run_attached(store, study, with_settings(options, plan_settings(plan)), address,
+                  _progress_mode(quiet, json_lines))
+
+
+@app.command()
+def resume(
+    study: Annotated[str, typer.Argument(help="The study to finish.")],
+    address: Address = None, cpus_per_run: CpusPerRun = 1.0, gpus_per_run: GpusPerRun = 0.0,
+    max_parallel: MaxParallel = None, artifacts: Artifacts = Path("artifacts"), lease: Lease = 45.0,
+    quiet: Quiet = False, json_lines: Json = False, db: Db = None,
+) -> None:
+    """Finish a study whose scheduler stopped (killed, Ctrl-C, machine lost): expired leases are reclaimed.
+
+    Example: varstudy resume smoke
+    """
+    from varstudy.scheduler.execute import load_settings, with_settings
+
+    options = _options(artifacts, lease, cpus_per_run, gpus_per_run, max_parallel)
+    store = _open_store(db)
+    from varstudy.scheduler.status import status_counts
+
+    if not status_counts(store, study):
+        console.print(f"[red]error:[/] no study named {study!r} in {store.url}; "
+                      f"queue it first: varstudy submit FILE --study {study}")
+        raise typer.Exit(2)
+    _run_attached(store, study, with_settings(options, load_settings(artifacts, study)), address,
+                  _progress_mode(quiet, json_lines))

@@ -1,0 +1,1 @@
+"""Formatting of analysis results: tables (terminal/markdown/latex/csv/json), figures, HTML pages."""

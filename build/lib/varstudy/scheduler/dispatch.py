@@ -1,0 +1,339 @@
+"""The scheduler loop: claim runs from the store, run each attempt as a Ray task, write what comes back.
+
+Data flow: store.claim (under a lease) -> a Ray streaming-generator task per attempt
+(`varstudy.worker.stream_attempt`) -> record batches, checkpoints and the outcome come back as the
+generator's items -> this process writes each batch in one store transaction (it is the only writer)
+-> store.finish_attempts applies the run's status transition, with the attempt's last batch, for
+every attempt that ended in one loop round, in one transaction. A run that ends within
+`hold_started_seconds` crosses Ray as one item (`[Started, RecordBatch, Finished]`), so a short
+run costs one Ray round, one claim share and one finish share (bench/scheduler.py).
+
+Faults: a worker that raises ends its run `failed` with the traceback; a diverged run ends
+`diverged` (the store does not retry it); a worker process or node that dies is `lost`, which the
+store requeues up to max_attempts, and the next attempt resumes from the latest resumable checkpoint
+(records up to it are carried over, later ones dropped). If this process dies, its leases expire
+and any later scheduler's claim takes the runs over. Ctrl-C (KeyboardInterrupt) releases the runs in
+flight back to the queue.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import time
+import uuid
+from collections import Counter
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from agents.records import EpisodeRecord, EvalRecord
+from varstudy.scheduler.heartbeat import lease_heartbeat
+from varstudy.scheduler.progress import NullProgress, ProgressSink, RunView
+from varstudy.scheduler.status import status_counts
+from varstudy.store.errors import StoreError
+from varstudy.store.queue import Ending
+from varstudy.worker import CheckpointSaved, Finished, Job, RecordBatch, RunFunction, Started, stream_attempt
+
+
+@dataclass(frozen=True, slots=True)
+class SchedulerOptions:
+    """How runs are executed; every field has a CLI flag of `varstudy submit`."""
+
+    artifacts: str = "artifacts"  # checkpoints root (a path every Ray node sees, on a cluster)
+    lease_seconds: float = 45.0  # a run's lease; renewed every third of it, so a dead scheduler's runs free up
+    cpus_per_run: float = 1.0  # Ray resources per run; fractions share a CPU or a GPU between runs
+    gpus_per_run: float = 0.0
+    max_parallel: int | None = None  # None: as many as the Ray cluster's resources fit
+    trace_every_updates: int = 100
+    checkpoint_frames: tuple[int, ...] = ()
+    resumable_every_frames: int | None = None  # resumable checkpoints (replay + generators) every N frames
+    flush_records: int = 200  # a worker sends a batch every N records or every `flush_seconds`
+    flush_seconds: float = 2.0
+    poll_seconds: float = 0.25  # longest wait for a worker message before the loop looks at the queue again
+    claim_wait_seconds: float = 0.5  # after the queue ran short, wait this long before claiming again
+    hold_started_seconds: float = 1.0  # a run that ends this soon crosses Ray as one item (worker.Job)
+
+    def __post_init__(self) -> None:
+        for name in ("lease_seconds", "cpus_per_run", "poll_seconds", "flush_seconds"):
+            if not getattr(self, name) > 0 and not (name == "cpus_per_run" and self.gpus_per_run > 0):
+                raise ValueError(f"{name}: expected a positive number, found {getattr(self, name)!r}")
+        if self.gpus_per_run < 0:
+            raise ValueError(f"gpus_per_run: expected a non-negative number, found {self.gpus_per_run!r}")
+        if self.max_parallel is not None and self.max_parallel < 1:
+            raise ValueError(f"max_parallel: expected a positive integer, found {self.max_parallel!r}")
+
+
+@dataclass(slots=True)
+class InFlight:
+    """One attempt being executed."""
+
+    claim: Any  # store Claim
+    env: dict[str, Any] = field(default_factory=dict)
+    frame: int = 0
+    last_return: float | None = None
+    resumables: list[str] = field(default_factory=list)  # resumable checkpoint files, oldest first
+
+
+@dataclass(frozen=True, slots=True)
+class SchedulerResult:
+    outcomes: Mapping[str, int]  # attempts this scheduler finished, by outcome
+    interrupted: bool = False
+    blocked: int = 0  # queued runs that can never start (a dependency did not finish)
+
+
+def new_owner() -> str:
+    """A lease owner id: unique per scheduler process, readable in `varstudy runs`."""
+    return f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:6]}"
+
+
+class Scheduler:
+    """Executes queued runs on Ray until `study` has nothing queued or running (or the queue is empty)."""
+
+    def __init__(self, store: Any, options: SchedulerOptions = SchedulerOptions(), *,
+                 progress: ProgressSink | None = None, run: RunFunction | None = None,
+                 owner: str | None = None) -> None:
+        import ray
+
+        self.store = store
+        self.options = options
+        self.progress = progress or NullProgress()
+        self.owner = owner or new_owner()
+        self._run = run
+        self._task = ray.remote(num_returns="streaming", max_retries=0)(stream_attempt).options(
+            num_cpus=options.cpus_per_run, num_gpus=options.gpus_per_run)
+        self._inflight: dict[Any, InFlight] = {}
+        self._outcomes: Counter[str] = Counter()
+        self._slots = options.max_parallel or self._cluster_slots()
+        self._next_claim = 0.0  # no claim before this (monotonic seconds) after the queue ran short
+
+    def run(self, study: str | None = None) -> SchedulerResult:
+        heartbeat = lease_heartbeat(self.store, self.owner, self.options.lease_seconds)
+        heartbeat.start()
+        try:
+            blocked = self._loop(study)
+        except KeyboardInterrupt:
+            heartbeat.stop()
+            self._release_all()
+            return SchedulerResult(dict(self._outcomes), interrupted=True)
+        finally:
+            heartbeat.stop()
+        return SchedulerResult(dict(self._outcomes), blocked=blocked)
+
+    def _loop(self, study: str | None) -> int:
+        while True:
+            self._fill()
+            if self._inflight:
+                self._drain()
+                continue
+            counts = status_counts(self.store, study)
+            if counts.get("running", 0) == 0:
+                return counts.get("queued", 0)  # nothing claimable now and nobody else runs anything: done or blocked
+            self.progress.tick()
+            time.sleep(min(self.options.poll_seconds * 4, self.options.lease_seconds / 3))
+
+    # --- claiming and launching ---
+
+    def _fill(self) -> None:
+        """Claim runs for every free slot in one call; after a claim that found the queue short, wait
+        `claim_wait_seconds` before asking again while runs are in flight (no busy polling at the end)."""
+        free = self._slots - len(self._inflight)
+        now = time.monotonic()
+        if free <= 0 or (self._inflight and now < self._next_claim):
+            return
+        claims = self.store.claim(self.owner, self.options.lease_seconds, limit=free)
+        if len(claims) < free:
+            self._next_claim = now + self.options.claim_wait_seconds
+        for claim in claims:
+            self._launch(claim)
+
+    def _launch(self, claim: Any) -> None:
+        paths = []
+        for dep in claim.depends_on:
+            path = self.store.checkpoint_path(dep.run_id, dep.checkpoint)
+            if path is None:
+                error = f"dependency {dep.run_id} has no checkpoint {dep.checkpoint!r}"
+                self.store.finish_attempt(claim.attempt_id, "failed", error=error)
+                self._outcomes["failed"] += 1
+                self.progress.finished(claim.run_id, "failed", error)
+                return
+            paths.append(path)
+        resume_path, resume_frame = self._resume_point(claim)
+        job = Job(
+            run_id=claim.run_id, attempt_id=claim.attempt_id, attempt_number=claim.attempt_number,
+            config=_job_config(claim), artifacts=str(Path(self.options.artifacts).resolve()),
+            dependency_paths=tuple(paths), resume_path=resume_path, resume_frame=resume_frame,
+            trace_every_updates=self.options.trace_every_updates,
+            checkpoint_frames=self.options.checkpoint_frames,
+            resumable_every_frames=self.options.resumable_every_frames,
+            flush_records=self.options.flush_records, flush_seconds=self.options.flush_seconds,
+            torch_threads=max(1, int(self.options.cpus_per_run)),
+            hold_started_seconds=self.options.hold_started_seconds,
+        )
+        generator = self._task.remote(job, self._run)  # type: ignore[call-arg]  # ray's stubs miss .options()
+        self._inflight[generator] = InFlight(claim, frame=resume_frame or 0,
+                                             resumables=[resume_path] if resume_path else [])
+        self.progress.started(RunView.of(claim, resume_frame or 0))
+
+    def _resume_point(self, claim: Any) -> tuple[str | None, int | None]:
+        """Carry an earlier attempt's records up to its latest resumable checkpoint into this attempt."""
+        if claim.attempt_number == 1:
+            return None, None  # no earlier attempt, no checkpoint: skip the query
+        latest = self.store.latest_resumable_checkpoint(claim.run_id)
+        if latest is None:
+            return None, None
+        attempt_id, frame, path = latest
+        if attempt_id == claim.attempt_id or not Path(path).exists():
+            return None, None  # the file is gone (another machine's disk, cleaned up): start over
+        self.store.carry_over(attempt_id, claim.attempt_id, frame)
+        return path, frame
+
+    # --- receiving ---
+
+    def _drain(self) -> None:
+        """Take every message that is ready; the attempts that ended are finished in one transaction."""
+        import ray
+
+        generators = list(self._inflight)
+        ready, rest = ray.wait(generators, num_returns=1, timeout=self.options.poll_seconds)
+        if ready and rest:
+            more, _ = ray.wait(rest, num_returns=len(rest), timeout=0)
+            ready += more
+        endings: list[tuple[Any, Finished, tuple[Any, ...]]] = []
+        for generator in ready:
+            ending = self._receive(generator)
+            if ending is not None:
+                endings.append(ending)
+        if endings:
+            self._finish_all(endings)
+        self.progress.tick()
+
+    def _receive(self, generator: Any) -> tuple[Any, Finished, tuple[Any, ...]] | None:
+        """Handle the generator's next item; an attempt's end comes back with the records of its last batch."""
+        import ray
+
+        flight = self._inflight[generator]
+        try:
+            messages = list(ray.get(next(generator)))
+        except StopIteration:
+            return generator, Finished("lost", error="the worker ended without an outcome"), ()
+        except ray.exceptions.TaskCancelledError:
+            return generator, Finished("stopped", error="cancelled"), ()
+        except ray.exceptions.RayTaskError as error:  # the task body itself raised (not the run)
+            return generator, Finished("failed", error=str(error)), ()
+        except ray.exceptions.RayError as error:  # worker process, node or object lost
+            return generator, Finished("lost", error=f"{type(error).__name__}: {error}"), ()
+        finished = messages.pop() if messages and isinstance(messages[-1], Finished) else None
+        last: list[Any] = []
+        while finished is not None and messages and isinstance(messages[-1], RecordBatch):
+            last[:0] = messages.pop().records  # the last batch is written with the finish
+        for message in messages:
+            try:
+                self._handle(flight, message)
+            except StoreError as error:  # the attempt is not ours any more (lease taken over, run ended)
+                self._abandon(generator, flight, error)
+                return None
+        if finished is None:
+            return None
+        if last:
+            self._note_progress(flight, last)
+        return generator, finished, tuple(last)
+
+    def _abandon(self, generator: Any, flight: InFlight, error: StoreError) -> None:
+        """Stop an attempt the store refuses: whoever holds the run now finishes it."""
+        import ray
+
+        ray.cancel(generator, force=True)
+        self._inflight.pop(generator, None)
+        self._outcomes["abandoned"] += 1
+        self.progress.finished(flight.claim.run_id, "stopped", f"abandoned: {error}")
+
+    def _handle(self, flight: InFlight, message: Any) -> None:
+        claim = flight.claim
+        if isinstance(message, Started):
+            flight.env.update(message.env)
+        elif isinstance(message, RecordBatch):
+            self.store.write_records(claim.attempt_id, message.records)
+            self._note_progress(flight, message.records)
+        elif isinstance(message, CheckpointSaved):
+            self.store.add_checkpoint(claim.attempt_id, message.frame, message.path, message.resumable)
+            if message.resumable:
+                flight.resumables.append(message.path)
+                _remove_files(flight.resumables[:-1])  # the store now points at the newest one
+                del flight.resumables[:-1]
+
+    def _note_progress(self, flight: InFlight, records: Any) -> None:
+        for record in records:
+            if isinstance(record, (EpisodeRecord, EvalRecord)):
+                flight.frame = max(flight.frame, record.frame)
+            if isinstance(record, EvalRecord) and record.episode_returns:
+                flight.last_return = sum(record.episode_returns) / len(record.episode_returns)
+        self.progress.advanced(flight.claim.run_id, flight.frame, flight.last_return)
+
+    def _finish_all(self, endings: list[tuple[Any, Finished, tuple[Any, ...]]]) -> None:
+        """One store transaction for every attempt that ended in this round, each with its last batch."""
+        flights = [self._inflight[generator] for generator, _, _ in endings]
+        refusals = self.store.finish_attempts([
+            Ending(flight.claim.attempt_id, message.outcome, message.error,
+                   attempt_row({**flight.env, **message.env}), records)
+            for flight, (_, message, records) in zip(flights, endings, strict=True)])
+        for flight, (generator, message, _), refusal in zip(flights, endings, refusals, strict=True):
+            if refusal is not None:
+                self._abandon(generator, flight, refusal)
+                continue
+            self._inflight.pop(generator)
+            if message.outcome == "done":
+                _remove_files(flight.resumables)  # a done run is never resumed
+            self._outcomes[message.outcome] += 1
+            self.progress.finished(flight.claim.run_id, message.outcome, message.error)
+
+    # --- stopping ---
+
+    def _release_all(self) -> None:
+        """Ctrl-C: the runs in flight go back to the queue, and their workers are stopped."""
+        import ray
+
+        self.store.release(self.owner)
+        for generator, flight in list(self._inflight.items()):
+            ray.cancel(generator, force=True)
+            self.progress.finished(flight.claim.run_id, "stopped", None)
+        self._inflight.clear()
+
+    def _cluster_slots(self) -> int:
+        import ray
+
+        resources = ray.cluster_resources()
+        slots = []
+        if self.options.cpus_per_run > 0:
+            slots.append(int(resources.get("CPU", 1) // self.options.cpus_per_run))
+        if self.options.gpus_per_run > 0:
+            slots.append(int(resources.get("GPU", 0) // self.options.gpus_per_run))
+        return max(1, min(slots))
+
+
+def attempt_row(env: Mapping[str, Any]) -> dict[str, Any]:
+    """The worker's environment report in the attempts row's terms; host names the Ray node's IP too
+    (two nodes of one machine differ only there)."""
+    host = env.get("host")
+    if host and env.get("node_ip"):
+        host = f"{host}@{env['node_ip']}"
+    row = {"host": host, "device": env.get("device"), "library_versions": env.get("versions"),
+           "code_version": env.get("code_version"), "frames_per_second": env.get("frames_per_second"),
+           "wall_seconds": env.get("wall_seconds"), "frames_done": env.get("frames")}
+    return {key: value for key, value in row.items() if value is not None}
+
+
+def _job_config(claim: Any) -> dict[str, Any]:
+    """The run's config as the worker takes it (to_dict() form); the stored JSON is that, and parses 5x faster."""
+    text = getattr(claim, "config_json", "")
+    return json.loads(text) if text else claim.config.to_dict()
+
+
+def _remove_files(paths: list[str]) -> None:
+    for path in paths:
+        try:
+            os.remove(path)
+        except OSError:
+            pass

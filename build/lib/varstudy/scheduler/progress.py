@@ -1,0 +1,202 @@
+"""What an attached `varstudy submit` shows while it runs: a rich live display, JSON lines, or nothing.
+
+The scheduler reports events (a run started, advanced to a frame, finished); a sink turns them into
+output. `RichProgress` draws overall and per-method bars (runs and frames, with an ETA), the runs in
+flight with their latest evaluation return, and failures as they happen. `JsonProgress` writes one
+JSON object per event for scripts and CI logs; `NullProgress` (`--quiet`) prints nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass
+from typing import Any, TextIO
+
+from rich.console import Console, Group
+from rich.live import Live
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+SETTLED = ("done", "failed", "diverged", "cancelled")  # a run the bars count as finished
+
+
+@dataclass(frozen=True, slots=True)
+class RunView:
+    """A run as the display shows it."""
+
+    run_id: str
+    method: str
+    task: str
+    seed: int
+    frames: int  # the run's budget
+    attempt: int = 1
+    start_frame: int = 0  # a resumed attempt starts at its checkpoint
+
+    @classmethod
+    def of(cls, claim: Any, start_frame: int = 0) -> RunView:
+        config = claim.config
+        return cls(claim.run_id, claim.method, config.env.task, config.seeds.seed, run_frames(config),
+                   claim.attempt_number, start_frame)
+
+
+@dataclass(frozen=True, slots=True)
+class PlannedRun:
+    """A run of the study when the display starts: what the bars count towards."""
+
+    run_id: str
+    method: str
+    frames: int
+    status: str
+
+
+def run_frames(config: Any) -> int:
+    """Frames a run is counted for: its training budget (an evaluate run trains none)."""
+    return config.budget.frames if config.kind == "train" else 0
+
+
+class ProgressSink:
+    """What the scheduler reports; every event is a no-op here, so this is also `--quiet`."""
+
+    def begin(self, runs: Iterable[PlannedRun]) -> None: ...
+
+    def started(self, run: RunView) -> None: ...
+
+    def advanced(self, run_id: str, frame: int, last_return: float | None) -> None: ...
+
+    def finished(self, run_id: str, outcome: str, error: str | None) -> None: ...
+
+    def tick(self) -> None: ...
+
+    def end(self) -> None: ...
+
+
+NullProgress = ProgressSink
+
+
+class JsonProgress(ProgressSink):
+    """`--json`: one JSON object per line and event; progress at most once per `interval` per run."""
+
+    def __init__(self, stream: TextIO | None = None, interval: float = 5.0) -> None:
+        self._stream = stream or sys.stdout
+        self._interval = interval
+        self._last: dict[str, tuple[float, Any]] = {}  # run -> (time, (frame, return)) last written
+
+    def _emit(self, event: str, **fields: Any) -> None:
+        self._stream.write(json.dumps({"event": event, "time": round(time.time(), 3), **fields}) + "\n")
+        self._stream.flush()
+
+    def begin(self, runs: Iterable[PlannedRun]) -> None:
+        runs = list(runs)
+        self._emit("begin", runs=len(runs), done=sum(r.status == "done" for r in runs),
+                   frames=sum(r.frames for r in runs))
+
+    def started(self, run: RunView) -> None:
+        self._emit("started", **asdict(run))
+
+    def advanced(self, run_id: str, frame: int, last_return: float | None) -> None:
+        now = time.monotonic()
+        last_time, last_seen = self._last.get(run_id, (-1e9, None))
+        if now - last_time >= self._interval and last_seen != (frame, last_return):
+            self._last[run_id] = (now, (frame, last_return))
+            self._emit("progress", run_id=run_id, frame=frame, last_return=last_return)
+
+    def finished(self, run_id: str, outcome: str, error: str | None) -> None:
+        self._last.pop(run_id, None)
+        self._emit("finished", run_id=run_id, outcome=outcome, error=error)
+
+
+class RichProgress(ProgressSink):
+    """The live display of an attached scheduler."""
+
+    def __init__(self, console: Console | None = None, refresh_per_second: float = 4.0) -> None:
+        self.console = console or Console(stderr=True)
+        self.bars = Progress(TextColumn("{task.description:<24}"), BarColumn(), MofNCompleteColumn(),
+                             TextColumn("{task.fields[unit]}"), TimeRemainingColumn(), console=self.console)
+        self._tasks: dict[tuple[str, str], TaskID] = {}  # (method or "all", "runs"|"frames") -> bar
+        self._planned: dict[str, PlannedRun] = {}
+        self._flying: dict[str, tuple[RunView, int, float | None]] = {}
+        self._settled: set[str] = set()
+        self.failures: list[str] = []
+        self._live = Live(console=self.console, refresh_per_second=refresh_per_second, transient=False,
+                          get_renderable=self._render)
+
+    def begin(self, runs: Iterable[PlannedRun]) -> None:
+        self._planned = {run.run_id: run for run in runs}
+        methods = sorted({run.method for run in self._planned.values()})
+        for scope in ["all", *methods]:
+            members = [r for r in self._planned.values() if scope in ("all", r.method)]
+            label = "study" if scope == "all" else scope
+            self._tasks[scope, "runs"] = self.bars.add_task(label, total=len(members), unit="runs")
+            self._tasks[scope, "frames"] = self.bars.add_task(
+                "frames" if scope == "all" else f"{scope} frames", total=sum(r.frames for r in members),
+                unit="frames")
+        for run in self._planned.values():
+            if run.status in SETTLED:
+                self._settle(run.run_id, +1)
+        self._live.start()
+
+    def started(self, run: RunView) -> None:
+        if run.run_id in self._settled:  # a retried run is not settled any more
+            self._settle(run.run_id, -1)
+        self._flying[run.run_id] = (run, run.start_frame, None)
+        self._add_frames(run.run_id, run.start_frame)
+
+    def advanced(self, run_id: str, frame: int, last_return: float | None) -> None:
+        if run_id in self._flying:
+            view, before, _ = self._flying[run_id]
+            self._flying[run_id] = (view, frame, last_return)
+            self._add_frames(run_id, frame - before)
+
+    def finished(self, run_id: str, outcome: str, error: str | None) -> None:
+        _, frame, _ = self._flying.pop(run_id, (None, 0, None))
+        self._add_frames(run_id, -frame)  # the live count goes; a settled run counts its whole budget
+        if outcome in SETTLED:
+            self._settle(run_id, +1)
+        if outcome not in ("done", "stopped"):
+            last_line = (error or "").strip().splitlines()[-1:] or [""]
+            self.failures.append(f"[red]{outcome}[/] {run_id} {last_line[0][:120]}")
+            self.console.print(self.failures[-1])
+
+    def _settle(self, run_id: str, sign: int) -> None:
+        """Count a finished run (sign +1) or un-count it when it starts again (-1)."""
+        planned = self._planned.get(run_id)
+        if planned is None:
+            return
+        for scope in ("all", planned.method):
+            self.bars.advance(self._tasks[scope, "runs"], sign)
+        self._add_frames(run_id, sign * planned.frames)
+        (self._settled.add if sign > 0 else self._settled.discard)(run_id)
+
+    def _add_frames(self, run_id: str, frames: int) -> None:
+        planned = self._planned.get(run_id)
+        if planned is not None and frames:
+            for scope in ("all", planned.method):
+                self.bars.advance(self._tasks[scope, "frames"], frames)
+
+    def tick(self) -> None:
+        self._live.refresh()
+
+    def end(self) -> None:
+        self._live.stop()
+
+    def _render(self) -> Group:
+        table = Table(title=f"{len(self._flying)} runs in flight", title_justify="left", expand=False)
+        for column in ("run", "method", "task", "seed", "attempt", "frames", "last eval return"):
+            table.add_column(column)
+        for view, frame, last_return in list(self._flying.values())[:20]:
+            shown = "" if last_return is None else f"{last_return:.1f}"
+            table.add_row(view.run_id[:11], view.method, view.task, str(view.seed), str(view.attempt),
+                          f"{frame}/{view.frames}", shown)
+        return Group(self.bars, table)
+
+
+def make_progress(mode: str) -> ProgressSink:
+    """`rich` (default, attached terminal), `json` (--json) or `quiet` (--quiet)."""
+    if mode == "json":
+        return JsonProgress()
+    if mode == "quiet":
+        return NullProgress()
+    return RichProgress()

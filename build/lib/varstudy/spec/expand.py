@@ -1,0 +1,372 @@
+"""Studies -> content-addressed run specs.
+
+Each run's config is built in layers, later ones winning: the config dataclasses' defaults (the
+paper's appendix values), the file's `defaults`, the method's overrides (after `extends`), the
+study's (or block's) overrides, the sweep point, then the command line. The resolved config is what
+RunSpec hashes, so the same run reached from two studies (the paper's shared baseline runs) has one
+id. Dependencies (pretrain's encoder source, the random-action study's evaluated policies) are
+resolved to the source runs' ids, and those runs are part of the plan, so a plan is self-contained.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import itertools
+import re
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from agents.config import Budget, ConfigError, RunConfig, SeedStreams, build
+from varstudy.runspec import Dependency, RunSpec
+from varstudy.spec import fields as fieldtypes
+from varstudy.spec.errors import Loc, SpecError, closest
+from varstudy.spec.model import Block, Layer, Method, Overlay, Setting, Source, Spec, Study
+from varstudy.spec.overrides import Overrides
+
+RUN_DEFAULTS: dict[str, Any] = {"trace_every_updates": 100, "checkpoint_frames": (), "resumable_every_frames": None}
+
+
+@dataclass(frozen=True, slots=True)
+class StudyPlan:
+    """What `submit` hands the store: the runs of one study and how the worker should run them.
+
+    `checkpoint_frames` are the frames at which every run of the plan saves a (non-resumable)
+    checkpoint, including those its dependants need; `spec_text` is the file as written and
+    `overrides` the command-line words that changed it.
+    """
+
+    study: str
+    runs: tuple[RunSpec, ...]
+    spec_text: str
+    trace_every_updates: int
+    checkpoint_frames: tuple[int, ...]
+    resumable_every_frames: int | None
+    overrides: tuple[str, ...] = ()
+
+    @property
+    def run_ids(self) -> tuple[str, ...]:
+        return tuple(run.run_id for run in self.runs)
+
+
+@dataclass(frozen=True, slots=True)
+class _Point:
+    """One sweep point: its settings by section, its variant label and that label's parts.
+
+    A train run's variant names only the swept values that differ from what the run would have
+    without the sweep: lr study's lr=1e-4 runs are main's runs (the default lr), and one run has
+    one label in the database, so they are labelled like main's (variant "").
+    """
+
+    overlay: Overlay
+    random_action_prob: Setting | None
+    variant: str
+    parts: tuple[tuple[str, str], ...] = ()  # (swept path, "label=value")
+
+
+def expand(spec: Spec, study: str, overrides: Overrides | None = None) -> StudyPlan:
+    """The plan of `study` with `overrides` applied; SpecError names the file position at fault."""
+    return _Expander(spec, overrides or Overrides()).plan(study)
+
+
+def validate_all(spec: Spec, *, hashed: bool = False) -> dict[str, StudyPlan]:
+    """Expand every study without overrides: catches what only shows once values are combined.
+
+    Validation needs every config built but not every content hash (the costly part, ~1 ms a
+    run): unless `hashed`, runs are `_Draft`s, identified by Python's hash of their frozen config.
+    """
+    expander = _Expander(spec, Overrides(), RunSpec if hashed else _Draft)
+    plans = {name: expander.plan(name) for name in spec.studies}
+    check_shared_labels(spec, plans)
+    return plans
+
+
+def check_shared_labels(spec: Spec, plans: Mapping[str, StudyPlan]) -> None:
+    """A run reached from two studies must carry one method and variant: the database keeps one per run."""
+    first: dict[str, tuple[str, str, str]] = {}
+    for name, plan in plans.items():
+        for run in plan.runs:
+            seen = first.setdefault(run.run_id, (name, run.method, run.variant))
+            if seen[1:] != (run.method, run.variant):
+                study = spec.studies[name]
+                raise SpecError(
+                    f"study '{name}' labels a run '{_label(run.method, run.variant)}' that study '{seen[0]}' "
+                    f"labels '{_label(*seen[1:])}' (the same config, task and seeds); the database keeps one "
+                    "label per run, so use one method name for both", loc=study.loc, key_path=f"studies.{name}",
+                    expected=_label(*seen[1:]), found=_label(run.method, run.variant))
+
+
+def _label(method: str, variant: str) -> str:
+    return f"{method} {variant}".strip()
+
+
+@dataclass(frozen=True, slots=True)
+class _Draft:
+    """A RunSpec stand-in for validation: the same fields, a cheap id (equal configs, equal ids)."""
+
+    config: RunConfig
+    method: str
+    variant: str = ""
+    depends_on: tuple[Dependency, ...] = ()
+    run_id: str = dataclasses.field(init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "config", dataclasses.replace(self.config, seeds=self.config.seeds.resolved()))
+        object.__setattr__(self, "run_id", f"draft-{hash((self.config, self.depends_on)):x}")
+
+    @property
+    def task(self) -> str:
+        return self.config.env.task
+
+
+class _Expander:
+    def __init__(self, spec: Spec, overrides: Overrides, make_run: Any = RunSpec) -> None:
+        self.spec = spec
+        self.overrides = overrides
+        self.make_run = make_run
+        self.cli, self.cli_run = overrides.parsed()
+        self.done: dict[str, tuple[list[RunSpec], list[RunSpec], set[int]]] = {}
+        self.stack: list[str] = []
+
+    def plan(self, name: str) -> StudyPlan:
+        study = self.study(name, None)
+        own, extra, frames = self.runs(name)
+        unique: dict[str, RunSpec] = {}
+        for run in [*own, *extra]:
+            first = unique.setdefault(run.run_id, run)
+            if (first.method, first.variant) != (run.method, run.variant):
+                raise SpecError(f"study '{name}' reaches one run as '{_label(first.method, first.variant)}' and as "
+                                f"'{_label(run.method, run.variant)}' (the same config, task and seeds); the database "
+                                "keeps one label per run, so use one method name", loc=study.loc,
+                                key_path=f"studies.{name}", expected=_label(first.method, first.variant),
+                                found=_label(run.method, run.variant))
+        runs = tuple(unique.values())
+        if not runs:
+            raise SpecError(f"study '{name}' expands to no runs", loc=study.loc, key_path=f"studies.{name}",
+                            expected="at least one run", found="none")
+        settings = {**RUN_DEFAULTS, **_values(self.spec.run), **_values(study.run), **_values(self.cli_run)}
+        longest = max(r.config.budget.frames for r in runs)
+        wanted = set(settings["checkpoint_frames"]) | frames
+        return StudyPlan(name, runs, self.spec.text, settings["trace_every_updates"],
+                         tuple(sorted(f for f in wanted if f < longest)), settings["resumable_every_frames"],
+                         self.overrides.arguments())
+
+    def study(self, name: str, used_at: Source | None) -> Study:
+        if name not in self.spec.studies:
+            where = (used_at.study_loc or used_at.loc) if used_at else Loc("--study", 0, 0)
+            raise SpecError(f"unknown study '{name}'" + (f" in {used_at.key_path}" if used_at else ""),
+                            loc=where, key_path=used_at.key_path if used_at else "--study",
+                            expected="a study name", found=name, suggestion=closest(name, self.spec.studies))
+        return self.spec.studies[name]
+
+    def runs(self, name: str) -> tuple[list[RunSpec], list[RunSpec], set[int]]:
+        """(the study's own runs, the source runs they depend on, checkpoint frames they need)."""
+        if name in self.done:
+            return self.done[name]
+        study = self.spec.studies[name]
+        if name in self.stack:
+            cycle = " -> ".join([*self.stack[self.stack.index(name):], name])
+            raise SpecError(f"studies depend on each other in a cycle: {cycle}", loc=study.loc,
+                            key_path=f"studies.{name}", expected="no cycle", found=cycle)
+        self.stack.append(name)
+        try:
+            own: list[RunSpec] = []
+            extra: list[RunSpec] = []
+            frames: set[int] = set()
+            for block in study.blocks:
+                if study.kind == "evaluate":
+                    self.evaluate_block(study, block, own, extra)
+                else:
+                    self.train_block(study, block, own, extra, frames)
+        finally:
+            self.stack.pop()
+        self.done[name] = (own, extra, frames)
+        return self.done[name]
+
+    # --- train studies -------------------------------------------------------------------------
+    def train_block(self, study: Study, block: Block, own: list[RunSpec], extra: list[RunSpec],
+                    frames: set[int]) -> None:
+        block.seeds.check_limit(self.overrides.seeds)
+        streams = block.seeds.resolve(self.overrides.seeds)
+        unswept = _Point(Overlay(), None, "")
+        for named, point in itertools.product(block.methods, self.points(block)):
+            method = self.spec.methods[named.name]
+            agent_layers = [self.spec.defaults.agent, method.agent, block.overlay.agent, point.overlay.agent,
+                            self.cli.agent]
+            agent = self.section("agent", agent_layers, study, named.loc)
+            budget = self.budget(study, block, point, named.loc)
+            blame = {**_prefixed("agent", agent_layers), **self.budget_layers(block, point)}
+            for task in block.tasks:
+                env = self.env(task, block, point, study)
+                variant = self.variant(point, {"agent": agent, "env": env, "budget": budget},
+                                       functools.partial(self.sections, study, block, method, unswept, task))
+                for seeds in streams:
+                    config = self.run_config(agent, env, budget, seeds, study, blame)
+                    deps = self.pretrain_dependency(study, named, config, extra, frames)
+                    own.append(self.make_run(config, method.name, variant, deps))
+
+    def sections(self, study: Study, block: Block, method: Method, point: _Point, task: str) -> dict[str, Any]:
+        """The agent, env and budget a method's run of `task` has at sweep point `point`."""
+        layers = [self.spec.defaults.agent, method.agent, block.overlay.agent, point.overlay.agent, self.cli.agent]
+        return {"agent": self.section("agent", layers, study, block.loc), "env": self.env(task, block, point, study),
+                "budget": self.budget(study, block, point, block.loc)}
+
+    @staticmethod
+    def variant(point: _Point, effective: Mapping[str, Any], unswept: Any) -> str:
+        if not point.parts:
+            return point.variant
+        base = unswept()
+        differing = []
+        for path, text in point.parts:
+            section, _, name = path.partition(".")
+            if getattr(effective[section], name) != getattr(base[section], name):
+                differing.append(text)
+        return ",".join(differing)
+
+    def pretrain_dependency(self, study: Study, named: Any, config: RunConfig, extra: list[RunSpec],
+                            frames: set[int]) -> tuple[Dependency, ...]:
+        if config.agent.encoder_init != "pretrained":
+            return ()
+        source = study.pretrained_encoder
+        if source is None:
+            raise SpecError(f"method '{named.name}' starts from a pretrained encoder, but study '{study.name}' "
+                            "has no `pretrained_encoder: {study, method, seed, checkpoint}`", loc=named.loc,
+                            key_path=named.key_path, expected="pretrained_encoder", found="nothing")
+        task = config.env.task
+        seed = source.seed_for(task)
+        if seed is None:
+            raise SpecError(f"{source.key_path}.seed names no source seed for task '{task}'", loc=source.loc,
+                            key_path=f"{source.key_path}.seed", expected=f"a seed for {task}", found="nothing")
+        run = self.source_run(source, task, seed)
+        checkpoint = self.checkpoint(source, run)
+        if checkpoint.startswith("frame="):
+            frames.add(int(checkpoint.removeprefix("frame=")))
+        extra.append(run)
+        return (Dependency(run.run_id, checkpoint),)
+
+    def source_run(self, source: Source, task: str, seed: int) -> RunSpec:
+        self.study(source.study, source)
+        own, _, _ = self.runs(source.study)
+        matches = [r for r in own if r.method == source.method and r.task == task and r.config.seeds.seed == seed
+                   and r.config.kind == "train"]
+        if len(matches) != 1:
+            problem = "has no" if not matches else f"has {len(matches)} (one per variant): ambiguous"
+            raise SpecError(f"{source.key_path}: study '{source.study}' {problem} '{source.method}' run of task "
+                            f"'{task}' with seed {seed}", loc=source.loc, key_path=source.key_path,
+                            expected="exactly one source run", found=str(len(matches)))
+        return matches[0]
+
+    def checkpoint(self, source: Source, run: RunSpec) -> str:
+        if source.checkpoint == "final":
+            return "final"
+        frames, repeat = run.config.budget.frames, run.config.env.action_repeat
+        if source.checkpoint.startswith("fraction="):
+            frame = int(float(source.checkpoint.removeprefix("fraction=")) * frames) // repeat * repeat
+        else:
+            frame = int(source.checkpoint.removeprefix("frame="))
+        if frame >= frames:
+            raise SpecError(f"{source.key_path}.checkpoint: frame {frame} is not before the end of the source run "
+                            f"({frames} frames); use 'final' or a fraction", loc=source.loc,
+                            key_path=f"{source.key_path}.checkpoint", expected=f"a frame below {frames}",
+                            found=str(frame))
+        return "final" if frame <= 0 else f"frame={frame}"
+
+    # --- evaluate studies ----------------------------------------------------------------------
+    def evaluate_block(self, study: Study, block: Block, own: list[RunSpec], extra: list[RunSpec]) -> None:
+        source = study.source
+        assert source is not None
+        block.seeds.check_limit(self.overrides.seeds)
+        streams = block.seeds.resolve(self.overrides.seeds)
+        for task, seeds in itertools.product(block.tasks, streams):
+            run = self.source_run(source, task, seeds.seed)
+            extra.append(run)
+            dependency = (Dependency(run.run_id, self.checkpoint(source, run)),)
+            for point in self.points(block):
+                layers = [_as_layer(run.config.budget, source), block.overlay.budget, point.overlay.budget]
+                budget = self.section("budget", layers, study, block.loc)
+                prob = point.random_action_prob
+                config = dataclasses.replace(run.config, kind="evaluate", budget=budget,
+                                             random_action_prob=prob.value if prob else 0.0)
+                own.append(self.make_run(config, run.method, point.variant, dependency))
+
+    # --- building configs ----------------------------------------------------------------------
+    def points(self, block: Block) -> Iterator[_Point]:
+        grids = [[(sweep, value) for value in sweep.values] for sweep in block.sweeps]
+        for combo in itertools.product(*grids):
+            sections: dict[str, dict[str, Setting]] = {"agent": {}, "env": {}, "budget": {}}
+            prob = None
+            for sweep, value in combo:
+                setting = Setting(value, sweep.loc, sweep.key_path)
+                if sweep.path == "random_action_prob":
+                    prob = setting
+                else:
+                    section, _, name = sweep.path.partition(".")
+                    sections[section][name] = setting
+            parts = tuple((sweep.path, f"{sweep.label}={_format(value)}") for sweep, value in combo)
+            yield _Point(Overlay(**sections), prob, ",".join(text for _, text in parts), parts)
+
+    def budget_layers(self, block: Block, point: _Point) -> Layer:
+        return {f"budget.{k}": v for layer in (self.spec.defaults.budget, block.overlay.budget,
+                                                point.overlay.budget, self.cli.budget) for k, v in layer.items()}
+
+    def budget(self, study: Study, block: Block, point: _Point, at: Loc) -> Budget:
+        layers = [self.spec.defaults.budget, block.overlay.budget, point.overlay.budget, self.cli.budget]
+        return self.section("budget", layers, study, at)
+
+    def env(self, task: str, block: Block, point: _Point, study: Study) -> Any:
+        task_layer = {"task": Setting(task, block.loc, "tasks")}
+        layers = [self.spec.defaults.env, block.overlay.env, point.overlay.env, self.cli.env, task_layer]
+        return self.section("env", layers, study, block.loc)
+
+    def section(self, name: str, layers: Sequence[Layer], study: Study, at: Loc) -> Any:
+        merged: dict[str, Setting] = {}
+        for layer in layers:
+            merged.update(layer)
+        try:
+            return build(fieldtypes.SECTIONS[name], {k: s.value for k, s in merged.items()}, name)
+        except ConfigError as error:
+            raise _attributed(error, {f"{name}.{k}": s for k, s in merged.items()}, study, at) from None
+
+    def run_config(self, agent: Any, env: Any, budget: Budget, seeds: SeedStreams, study: Study,
+                   blame: Mapping[str, Setting]) -> RunConfig:
+        try:
+            return RunConfig(agent=agent, env=env, budget=budget, seeds=seeds)
+        except ConfigError as error:
+            raise _attributed(error, blame, study, study.loc) from None
+
+
+def _attributed(error: ConfigError, settings: Mapping[str, Setting], study: Study, at: Loc) -> SpecError:
+    """A ConfigError ("agent.lr: expected ...") located at the setting that gave the field its value."""
+    text = str(error)
+    match = re.match(r"([a-z_.]+): (.*)", text, re.S)
+    field, detail = (match.group(1), match.group(2)) if match else ("", text)
+    setting = settings.get(field)
+    key_path = setting.key_path if setting else field
+    loc = setting.loc if setting else at
+    return SpecError(f"{key_path}: {detail} (in study '{study.name}')", loc=loc, key_path=key_path,
+                     expected=detail, found=repr(setting.value) if setting else "")
+
+
+def _prefixed(section: str, layers: Sequence[Layer]) -> dict[str, Setting]:
+    merged: dict[str, Setting] = {}
+    for layer in layers:
+        merged.update({f"{section}.{k}": v for k, v in layer.items()})
+    return merged
+
+
+def _as_layer(budget: Budget, source: Source) -> Layer:
+    return {f.name: Setting(getattr(budget, f.name), source.loc, source.key_path) for f in dataclasses.fields(budget)}
+
+
+def _values(layer: Layer) -> dict[str, Any]:
+    return {k: s.value for k, s in layer.items()}
+
+
+def _format(value: Any) -> str:
+    if isinstance(value, float):
+        return str(int(value)) if value.is_integer() else repr(value)
+    return str(value)
+
+
+__all__ = ["Method", "StudyPlan", "expand", "validate_all"]

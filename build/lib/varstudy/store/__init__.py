@@ -1,0 +1,189 @@
+"""The store: varstudy's one SQL database, holding the studies, the job queue and every record.
+
+Only the store writes SQL (design.md); everything else calls `Store`. The database is SQLite by
+default (`varstudy.db` in the working directory, or `--db URL` / `$VARSTUDY_DB`) and PostgreSQL by
+a `postgresql+psycopg://` URL, on one code path. Its schema is created and upgraded only by the
+alembic migrations in `varstudy/migrations/`.
+
+The contract (the same on every backend; tests/test_store_contract.py checks each clause):
+
+- Runs are content-addressed. `submit` inserts the runs a study lacks and joins every run to the
+  study; a run that exists is only joined (its status, records and config are untouched), so a
+  study submitted twice creates nothing, and done runs are reused by later studies.
+- Status moves `queued -> running -> done | failed | diverged | cancelled`, only by guarded UPDATEs:
+  `claim` takes queued runs whose dependencies are all done, with a guarded UPDATE whose
+  RETURNING lists the runs this owner won (no run is won twice), and starts a new attempt (numbered 1, 2, ... per run). A lease is renewed by
+  `heartbeat`; leases are compared on the database's clock. At the next claim, a run whose lease
+  expired is requeued and its attempt becomes `lost`.
+- `finish_attempt` (optionally with the attempt's last record batch, in the same transaction;
+  `finish_attempts` ends several in one transaction, each refused or landing on its own): done and diverged are terminal (diverged is never retried); failed and lost
+  count as failures, and the run is `failed` with the last error once it has failed
+  `max_attempts` times, else it is queued again; stopped puts it back in the queue without
+  counting. `release(owner)` stops all of an owner's attempts that way (Ctrl-C).
+- `cancel(study)` cancels the study's queued runs; running and finished runs are untouched.
+  `retry_failed(study)` requeues its failed runs with their failure count reset.
+- Records are written in batches, one transaction per batch, tagged with their attempt; only the
+  running attempt may write. A run's records are visible (loaders, views) only through its
+  completed attempt (`runs.visible_attempt_id`, set when an attempt ends done or diverged), so a
+  partial attempt never shows. `carry_over` copies a dead attempt's records up to a checkpoint
+  into the attempt that resumes from it, so the completed attempt holds one complete set.
+- NaN and inf round-trip (records.py). Reads return frozen values or pandas frames, never ORM rows.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+
+import pandas as pd
+from sqlalchemy import Engine
+from sqlalchemy.exc import SQLAlchemyError
+from sqlalchemy.orm import Session
+
+from agents.records import Record
+from varstudy.runspec import RunSpec
+from varstudy.store import attempts, loaders, migrate, queue
+from varstudy.store.engine import describe, make_engine, resolve_url
+from varstudy.store.errors import StoreError
+from varstudy.store.queue import Claim, Ending, SubmitResult
+from varstudy.store.session import driver_error, session_scope
+
+__all__ = ["Claim", "Ending", "Store", "StoreError", "SubmitResult"]
+
+
+def _refusal(session: Session, ending: Ending) -> StoreError | None:
+    """Finish one attempt of a group; a refusal (raised before anything of it was written) is returned."""
+    try:
+        queue.finish_attempt(session, ending.attempt_id, ending.outcome, ending.error, ending.env_info,
+                             ending.records)
+    except StoreError as error:
+        return error
+    return None
+
+
+class Store:
+    """The results database and job queue behind one URL."""
+
+    def __init__(self, engine: Engine) -> None:
+        self.engine = engine
+
+    @classmethod
+    def open(cls, url: str | None = None, *, busy_timeout_s: float = 30.0, migrate_blank: bool = True) -> Store:
+        """Open (and, if blank, create) the database; one behind the code's schema is refused."""
+        engine = make_engine(resolve_url(url), busy_timeout_s=busy_timeout_s)
+        try:
+            migrate.check_revision(engine, migrate_blank=migrate_blank)
+        except SQLAlchemyError as error:
+            engine.dispose()
+            raise driver_error(engine, error) from None
+        except StoreError:
+            engine.dispose()
+            raise
+        return cls(engine)
+
+    @property
+    def url(self) -> str:
+        return describe(self.engine.url)
+
+    def close(self) -> None:
+        self.engine.dispose()
+
+    # --- the queue ---
+    def submit(self, study: str, spec_text: str, runs: Sequence[RunSpec], *, max_attempts: int = 3) -> SubmitResult:
+        with session_scope(self.engine, write=True) as session:
+            return queue.submit(session, study, spec_text, runs, max_attempts)
+
+    def existing_run_ids(self, ids: Iterable[str]) -> set[str]:
+        with session_scope(self.engine) as session:
+            return queue.existing_run_ids(session, ids)
+
+    def claim(self, owner: str, lease_seconds: float, limit: int = 1) -> list[Claim]:
+        with session_scope(self.engine, write=True) as session:
+            won = queue.claim_runs(session, owner, lease_seconds, limit)
+        return [run.claim() for run in won]  # configs parsed after the commit
+
+    def heartbeat(self, owner: str, lease_seconds: float) -> None:
+        with session_scope(self.engine, write=True) as session:
+            queue.heartbeat(session, owner, lease_seconds)
+
+    def finish_attempt(self, attempt_id: int, outcome: str, *, error: str | None = None,
+                       env_info: Mapping[str, object] | None = None, records: Sequence[Record] = ()) -> None:
+        """`records`: the attempt's last batch, written in the same transaction (one instead of two)."""
+        with session_scope(self.engine, write=True) as session:
+            queue.finish_attempt(session, attempt_id, outcome, error, env_info, records)
+
+    def finish_attempts(self, endings: Sequence[Ending]) -> list[StoreError | None]:
+        """End several attempts (each with its last batch) in one transaction; per ending, None or the
+        StoreError that refused it (the attempt ended already, a bad outcome): a refused ending writes
+        nothing and the others still land. A database error retries the endings one by one."""
+        try:
+            with session_scope(self.engine, write=True) as session:
+                return [_refusal(session, ending) for ending in endings]
+        except StoreError:
+            if len(endings) == 1:
+                raise
+        return [self._finish_alone(ending) for ending in endings]
+
+    def _finish_alone(self, ending: Ending) -> StoreError | None:
+        try:
+            self.finish_attempts([ending])
+        except StoreError as error:
+            return error
+        return None
+
+    def cancel(self, study: str) -> int:
+        with session_scope(self.engine, write=True) as session:
+            return queue.cancel(session, study)
+
+    def retry_failed(self, study: str, *, include_cancelled: bool = False) -> int:
+        with session_scope(self.engine, write=True) as session:
+            return queue.retry_failed(session, study, include_cancelled=include_cancelled)
+
+    def release(self, owner: str) -> int:
+        with session_scope(self.engine, write=True) as session:
+            return queue.release(session, owner)
+
+    def status(self, study: str | None = None) -> pd.DataFrame:
+        with session_scope(self.engine) as session:
+            return loaders.status(session, study)
+
+    # --- records and checkpoints ---
+    def write_records(self, attempt_id: int, records: Sequence[Record]) -> None:
+        with session_scope(self.engine, write=True) as session:
+            attempts.write_records(session, attempt_id, records)
+
+    def add_checkpoint(self, attempt_id: int, frame: int, path: str, resumable: bool) -> None:
+        with session_scope(self.engine, write=True) as session:
+            attempts.add_checkpoint(session, attempt_id, frame, path, resumable)
+
+    def latest_resumable_checkpoint(self, run_id: str) -> tuple[int, int, str] | None:
+        with session_scope(self.engine) as session:
+            return attempts.latest_resumable_checkpoint(session, run_id)
+
+    def carry_over(self, from_attempt: int, to_attempt: int, up_to_frame: int) -> dict[str, int]:
+        with session_scope(self.engine, write=True) as session:
+            return attempts.carry_over(session, from_attempt, to_attempt, up_to_frame)
+
+    def checkpoint_path(self, run_id: str, checkpoint: str) -> str | None:
+        with session_scope(self.engine) as session:
+            return attempts.checkpoint_path(session, run_id, checkpoint)
+
+    # --- loaders (analysis) ---
+    def load_runs(self, study: str | None = None) -> pd.DataFrame:
+        with session_scope(self.engine) as session:
+            return loaders.load_runs(session, study)
+
+    def load_evals(self, study: str, *, last_only: bool = False, up_to_frame: int | None = None) -> pd.DataFrame:
+        with session_scope(self.engine) as session:
+            return loaders.load_evals(session, study, last_only, up_to_frame)
+
+    def load_eval_means(self, study: str, *, last_only: bool = False, up_to_frame: int | None = None) -> pd.DataFrame:
+        with session_scope(self.engine) as session:
+            return loaders.load_eval_means(session, study, last_only, up_to_frame)
+
+    def load_episodes(self, study: str) -> pd.DataFrame:
+        with session_scope(self.engine) as session:
+            return loaders.load_episodes(session, study)
+
+    def load_traces(self, study: str, metrics: Sequence[str] | None = None) -> pd.DataFrame:
+        with session_scope(self.engine) as session:
+            return loaders.load_traces(session, study, metrics)

@@ -1,0 +1,100 @@
+"""Which database, and how to connect to it: URL resolution and per-backend connection settings.
+
+`None` means `$VARSTUDY_DB`, else `sqlite:///varstudy.db` in the working directory. SQLite files are
+opened with WAL (readers never block the writer), `synchronous=NORMAL`, foreign keys on and a busy
+timeout. NORMAL under WAL syncs at checkpoints instead of at every commit (the record batches'
+write rate): a crashed process loses no committed batch and the file is never corrupted, but a
+power loss or OS crash may roll back the last transactions committed before it. Write
+transactions start with BEGIN IMMEDIATE so two writers queue on the lock instead of failing on a
+stale snapshot. PostgreSQL goes through psycopg 3 on the same code path. Every way of getting
+the URL wrong is a one-line StoreError.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.engine import URL, make_url
+from sqlalchemy.exc import ArgumentError, NoSuchModuleError
+from sqlalchemy.pool import StaticPool
+
+from varstudy.store.errors import StoreError
+
+DEFAULT_URL = "sqlite:///varstudy.db"
+URL_HELP = "expected sqlite:///PATH, sqlite:// (in memory) or postgresql+psycopg://USER@HOST:PORT/DB"
+WRITE = "varstudy_write"  # execution option: this connection's transactions write
+
+
+def resolve_url(url: str | None) -> str:
+    """The URL given, else $VARSTUDY_DB, else a SQLite file in the working directory."""
+    return url or os.environ.get("VARSTUDY_DB") or DEFAULT_URL
+
+
+def parse_url(text: str) -> URL:
+    """Parse and check a database URL; `postgresql://` means psycopg 3."""
+    if "://" not in text:
+        raise StoreError(f"malformed database URL {text!r}: {URL_HELP} (did you mean sqlite:///{text}?)")
+    try:
+        url = make_url(text)
+    except ArgumentError:
+        raise StoreError(f"malformed database URL {text!r}: {URL_HELP}") from None
+    if url.drivername in ("postgresql", "postgres", "postgresql+psycopg"):
+        return url.set(drivername="postgresql+psycopg")
+    if url.drivername in ("sqlite", "sqlite+pysqlite"):
+        return url
+    raise StoreError(f"unknown database {url.drivername!r} in URL {text!r}: {URL_HELP}")
+
+
+def make_engine(text: str, *, busy_timeout_s: float = 30.0, read_only: bool = False) -> Engine:
+    """An engine for `text` with this project's connection settings."""
+    url = parse_url(text)
+    try:
+        if url.get_backend_name() == "sqlite":
+            return _sqlite_engine(url, busy_timeout_s, read_only)
+        return _postgres_engine(url, read_only)
+    except NoSuchModuleError as error:  # pragma: no cover - psycopg missing from the install
+        raise StoreError(f"cannot load the database driver for {text!r}: {error}") from None
+
+
+def describe(url: URL) -> str:
+    """The URL as a person reads it (password hidden)."""
+    return url.render_as_string(hide_password=True)
+
+
+def _sqlite_engine(url: URL, busy_timeout_s: float, read_only: bool) -> Engine:
+    in_memory = url.database in (None, "", ":memory:")
+    if read_only and not in_memory:
+        url = url.set(database=f"file:{url.database}", query={"mode": "ro", "uri": "true"})
+    kwargs: dict[str, Any] = {"connect_args": {"timeout": busy_timeout_s}}
+    if in_memory:  # one shared connection, or every session would see its own empty database
+        kwargs.update(poolclass=StaticPool, connect_args={"check_same_thread": False})
+    engine = create_engine(url, **kwargs)
+
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_connection: Any, record: Any) -> None:
+        dbapi_connection.isolation_level = None  # we issue BEGIN ourselves (see _on_begin)
+        cursor = dbapi_connection.cursor()
+        if not in_memory and not read_only:
+            cursor.execute("PRAGMA journal_mode=WAL")
+            cursor.execute("PRAGMA synchronous=NORMAL")  # with WAL: a crashed process loses no commit
+        cursor.execute("PRAGMA foreign_keys=ON")
+        cursor.execute(f"PRAGMA busy_timeout={int(busy_timeout_s * 1000)}")
+        cursor.close()
+
+    @event.listens_for(engine, "begin")
+    def _on_begin(connection: Any) -> None:
+        write = connection.get_execution_options().get(WRITE, False)
+        connection.exec_driver_sql("BEGIN IMMEDIATE" if write else "BEGIN")
+
+    return engine
+
+
+def _postgres_engine(url: URL, read_only: bool) -> Engine:
+    connect_args: dict[str, Any] = {"connect_timeout": 5}
+    if read_only:  # keep options the URL already sets (e.g. a search_path)
+        given = url.query.get("options", "")
+        given = given if isinstance(given, str) else " ".join(given)
+        connect_args["options"] = f"{given} -c default_transaction_read_only=on".strip()
+    return create_engine(url, connect_args=connect_args, pool_pre_ping=True)

@@ -1,0 +1,194 @@
+"""Loaders: tidy pandas frames for the analysis, one row per record, only from completed attempts.
+
+Layouts (columns in this order; README "Querying runs" documents each):
+
+- runs:     run_id, study, method, variant, task, seed, init_seed, data_seed, status, kind,
+            random_action_prob, lr, obs, frames_done, config (JSON text)
+- evals:    run_id, method, variant, task, seed, init_seed, data_seed, frame, episode (0..n-1 within
+            the evaluation), episode_return, random_action_prob
+- eval_means: run_id, method, variant, task, seed, init_seed, data_seed, frame, episodes (how many),
+            mean_return (their mean; NaN/inf when an episode is), random_action_prob
+- episodes: run_id, method, variant, task, seed, frame, step, episode, reward, length
+- traces:   run_id, method, variant, task, seed, frame, step, update, <every TraceRecord metric>
+
+Record rows are those of each run's visible attempt (runs.visible_attempt_id: the attempt that
+completed as done or diverged), so a crashed or retried attempt never shows. Rows are sorted by
+run_id then frame (then episode / update). Non-finite values come back as NaN / inf.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from sqlalchemy import Executable, Select, Subquery, Table, func, select
+from sqlalchemy.orm import Session
+
+from varstudy.store.errors import StoreError
+from varstudy.store.models import TRACE_METRICS, Episode, EvalEpisode, Evaluation, Run, StudyRun, Trace
+from varstudy.store.records import FLOAT_COLUMNS, decode_nonfinite
+
+RUN_COLUMNS = ("run_id", "study", "method", "variant", "task", "seed", "init_seed", "data_seed", "status", "kind",
+               "random_action_prob", "lr", "obs", "frames_done", "config")
+EVAL_COLUMNS = ("run_id", "method", "variant", "task", "seed", "init_seed", "data_seed", "frame", "episode",
+                "episode_return", "random_action_prob")
+EVAL_MEAN_COLUMNS = ("run_id", "method", "variant", "task", "seed", "init_seed", "data_seed", "frame", "episodes",
+                     "mean_return", "random_action_prob")
+EPISODE_COLUMNS = ("run_id", "method", "variant", "task", "seed", "frame", "step", "episode", "reward", "length")
+TRACE_COLUMNS = ("run_id", "method", "variant", "task", "seed", "frame", "step", "update", *TRACE_METRICS)
+_META = ("run_id", "method", "variant", "task", "seed", "init_seed", "data_seed")
+
+
+CHUNK_ROWS = 200_000  # rows turned into arrays at a time: a 10M-row load never holds 10M Python tuples
+
+
+def _frame(session: Session, query: Executable) -> pd.DataFrame:
+    """Rows of `query` as a frame, streamed in chunks (Core rows: the ORM's per-row loading is 5x slower)."""
+    result = session.connection().execute(query, execution_options={"stream_results": True,
+                                                                    "max_row_buffer": CHUNK_ROWS})
+    columns = list(result.keys())
+    chunks = [pd.DataFrame.from_records(rows, columns=columns, coerce_float=False)
+              for rows in result.partitions(CHUNK_ROWS)]
+    if not chunks:
+        return pd.DataFrame(columns=columns)
+    return chunks[0] if len(chunks) == 1 else pd.concat(chunks, ignore_index=True)
+
+
+def _arrays(session: Session, query: Executable, floats: Sequence[str]) -> dict[str, np.ndarray]:
+    """The columns of `query` as numpy arrays, read off the driver's cursor (the record tables' hot path).
+
+    SQLAlchemy's per-row Row objects and `DataFrame.from_records` cost as much again as the driver's
+    own fetch, so chunks of plain tuples are transposed (`zip`) straight into one array per column.
+    `floats` are read as float64 (a NULL, i.e. a non-finite value or a missing mask, becomes NaN);
+    the other columns are ints (or whatever numpy makes of them).
+    """
+    parts: list[list[np.ndarray]] = []
+    names: list[str] = []
+    for rows in _chunks(session, query, names):
+        parts = parts or [[] for _ in names]
+        for part, name, values in zip(parts, names, zip(*rows, strict=True), strict=True):
+            part.append(np.array(values, dtype=float if name in floats else None))
+    parts = parts or [[] for _ in names]
+    return {name: (np.concatenate(part) if part else np.empty(0, dtype=float if name in floats else np.int64))
+            for name, part in zip(names, parts, strict=True)}
+
+
+def _chunks(session: Session, query: Executable, names: list[str]) -> Iterator[Sequence[Sequence[Any]]]:
+    """Chunks of `query`'s rows as plain tuples; fills `names` with its column names.
+
+    SQLite's cursor steps through the result lazily, so its tuples are read off the driver's cursor
+    directly. PostgreSQL streams through a server-side cursor (stream_results), whose prefetched rows
+    SQLAlchemy holds, so they come through its (slower, bounded-memory) partitions.
+    """
+    connection = session.connection()
+    if connection.dialect.name == "sqlite":
+        result = connection.execute(query)
+        names.extend(result.keys())
+        try:
+            while rows := result.cursor.fetchmany(CHUNK_ROWS):
+                yield rows
+        finally:
+            result.close()
+    else:
+        result = connection.execute(query, execution_options={"stream_results": True, "max_row_buffer": CHUNK_ROWS})
+        names.extend(result.keys())
+        yield from result.partitions(CHUNK_ROWS)
+
+
+def load_runs(session: Session, study: str | None) -> pd.DataFrame:
+    columns = [Run.__table__.c[name] if name != "study" else StudyRun.study for name in RUN_COLUMNS]
+    query = select(*columns).join(Run, Run.run_id == StudyRun.run_id)
+    if study is not None:
+        query = query.where(StudyRun.study == study)
+    frame = _frame(session, query.order_by(StudyRun.study, Run.run_id))
+    return frame.reindex(columns=list(RUN_COLUMNS))
+
+
+def _visible_meta(session: Session, study: str) -> pd.DataFrame:
+    """Run labels keyed by the visible attempt id, for the study's completed runs, sorted by run_id."""
+    query = (select(Run.visible_attempt_id.label("attempt_id"), *[Run.__table__.c[n] for n in _META])
+             .join(StudyRun, StudyRun.run_id == Run.run_id)
+             .where(StudyRun.study == study, Run.visible_attempt_id.is_not(None)).order_by(Run.run_id))
+    return _frame(session, query)
+
+
+def _load_records(session: Session, study: str, table: Table, columns: tuple[str, ...],
+                  order: tuple[str, ...], last_only: bool = False, up_to_frame: int | None = None) -> pd.DataFrame:
+    meta = _visible_meta(session, study)
+    own = [c for c in columns if c not in _META]
+    visible = (select(Run.visible_attempt_id).join(StudyRun, StudyRun.run_id == Run.run_id)
+               .where(StudyRun.study == study))
+    if last_only:  # each run's last evaluation (at or before up_to_frame): one index lookup per run
+        lasts = _last_evaluations(visible, up_to_frame)
+        query = (select(table.c.attempt_id, *[table.c[c] for c in own], table.c.nonfinite)
+                 .join(lasts, (lasts.c.visible_attempt_id == table.c.attempt_id) & (lasts.c.frame == table.c.frame)))
+    else:
+        query = (select(table.c.attempt_id, *[table.c[c] for c in own], table.c.nonfinite)
+                 .where(table.c.attempt_id.in_(visible)))
+    floats = [c for c in FLOAT_COLUMNS[table.name] if c in own]
+    rows = decode_nonfinite(_arrays(session, query, (*_FLOAT_KEYS, *floats, "nonfinite")), floats,
+                            FLOAT_COLUMNS[table.name])
+    run_of = meta["attempt_id"].to_numpy()
+    position = pd.Index(run_of).get_indexer(rows["attempt_id"])  # rank of the run in run_id order
+    sort = np.lexsort([rows[c] for c in reversed(order)] + [position])
+    frame = {name: meta[name].to_numpy()[position[sort]] for name in _META if name in columns}
+    frame.update({name: rows[name][sort] for name in own})
+    return pd.DataFrame(frame, columns=list(columns))
+
+
+_FLOAT_KEYS = ("random_action_prob",)  # float columns that are not metrics (NULL = not recorded)
+
+
+def _last_evaluations(visible: Select[Any], up_to_frame: int | None) -> Subquery:
+    """(visible_attempt_id, frame) of each visible attempt's last evaluation at or before `up_to_frame`.
+
+    Read off the `evaluations` summary (one row per evaluation, keyed by attempt and frame), so it
+    is one index probe per run whichever eval table the caller reads.
+    """
+    e = Evaluation.__table__.c
+    last = select(func.max(e.frame)).where(e.attempt_id == Run.visible_attempt_id)
+    if up_to_frame is not None:
+        last = last.where(e.frame <= up_to_frame)
+    return visible.add_columns(last.scalar_subquery().label("frame")).subquery()
+
+
+def load_evals(session: Session, study: str, last_only: bool = False,
+               up_to_frame: int | None = None) -> pd.DataFrame:
+    """Every evaluation episode of the study's completed runs; `last_only`: only the episodes of each run's
+    last evaluation at or before `up_to_frame` (None: its last one), the analysis' final-return rows."""
+    return _load_records(session, study, EvalEpisode.__table__, EVAL_COLUMNS, ("frame", "episode"),  # type: ignore[arg-type]
+                         last_only, up_to_frame)
+
+
+def load_eval_means(session: Session, study: str, last_only: bool = False,
+                    up_to_frame: int | None = None) -> pd.DataFrame:
+    """One row per evaluation (its episodes' mean): learning curves, or with `last_only` final results."""
+    return _load_records(session, study, Evaluation.__table__, EVAL_MEAN_COLUMNS, ("frame",),  # type: ignore[arg-type]
+                         last_only, up_to_frame)
+
+
+def load_episodes(session: Session, study: str) -> pd.DataFrame:
+    return _load_records(session, study, Episode.__table__, EPISODE_COLUMNS, ("episode",))  # type: ignore[arg-type]
+
+
+def load_traces(session: Session, study: str, metrics: Sequence[str] | None = None) -> pd.DataFrame:
+    """Trace rows; `metrics` picks some TraceRecord metrics (all by default) for a smaller, faster frame."""
+    chosen = TRACE_METRICS if metrics is None else tuple(metrics)
+    unknown = sorted(set(chosen) - set(TRACE_METRICS))
+    if unknown:
+        raise StoreError(f"metrics: unknown trace metric {unknown[0]!r}; expected some of {', '.join(TRACE_METRICS)}")
+    columns = tuple(c for c in TRACE_COLUMNS if c not in TRACE_METRICS or c in chosen)
+    return _load_records(session, study, Trace.__table__, columns, ("update",))  # type: ignore[arg-type]
+
+
+def status(session: Session, study: str | None) -> pd.DataFrame:
+    """Run counts per method, variant, task and status, with frames done out of frames budgeted."""
+    query = select(Run.method, Run.variant, Run.task, Run.status, func.count().label("runs"),
+                   func.sum(Run.frames_done).label("frames_done"),
+                   func.sum(Run.budget_frames).label("budget_frames"))
+    if study is not None:
+        query = query.where(Run.run_id.in_(select(StudyRun.run_id).where(StudyRun.study == study)))
+    query = query.group_by(Run.method, Run.variant, Run.task, Run.status)
+    return _frame(session, query.order_by(Run.method, Run.variant, Run.task, Run.status))

@@ -1,0 +1,70 @@
+"""Schema versions: alembic run from code, so it works from any directory and without an alembic.ini.
+
+Opening a store compares the database's revision with the head of `varstudy/migrations/versions` (optuna's
+`_VersionManager`): a blank database is migrated to head; one behind head raises a StoreError that
+says the exact command to run; one from a newer varstudy (an unknown revision) is refused.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from alembic import command
+from alembic.config import Config
+from alembic.runtime.migration import MigrationContext
+from alembic.script import ScriptDirectory
+from sqlalchemy import Connection, Engine, inspect, text
+
+from varstudy.store.engine import WRITE, describe
+from varstudy.store.errors import StoreError
+
+MIGRATIONS = Path(__file__).resolve().parents[1] / "migrations"  # package data: found in wheels too
+
+
+def alembic_config(connection: Connection | None = None) -> Config:
+    config = Config()
+    config.set_main_option("script_location", str(MIGRATIONS))
+    config.attributes["connection"] = connection
+    return config
+
+
+def head_revision() -> str:
+    head = ScriptDirectory.from_config(alembic_config()).get_current_head()
+    assert head is not None, f"no migrations under {MIGRATIONS}"
+    return head
+
+
+def current_revision(engine: Engine) -> str | None:
+    with engine.connect() as connection:
+        return MigrationContext.configure(connection).get_current_revision()
+
+
+def upgrade(engine: Engine, revision: str = "head") -> None:
+    """Migrate to `revision` in one transaction (PostgreSQL; SQLite batch steps commit as they go)."""
+    with engine.execution_options(**{WRITE: True}).begin() as connection:
+        if connection.dialect.name == "postgresql":  # two processes opening a blank database: one migrates
+            connection.execute(text("SELECT pg_advisory_xact_lock(7327301)"))
+        command.upgrade(alembic_config(connection), revision)
+
+
+def check_revision(engine: Engine, *, migrate_blank: bool = True) -> None:
+    """Migrate a blank database; refuse one behind head or ahead of it with the command to run."""
+    current = current_revision(engine)
+    head = head_revision()
+    if current == head:
+        return
+    where = describe(engine.url)
+    if current is None:
+        tables = set(inspect(engine).get_table_names())
+        if tables:
+            raise StoreError(f"{where} is not a varstudy database (it has tables {', '.join(sorted(tables)[:3])}, "
+                             "and no alembic_version); point --db at another database")
+        if migrate_blank:
+            upgrade(engine)
+        return
+    known = {script.revision for script in ScriptDirectory.from_config(alembic_config()).walk_revisions()}
+    if current not in known:
+        raise StoreError(f"{where} is at schema revision {current}, newer than this varstudy knows "
+                         f"(head {head}); upgrade varstudy to open it")
+    raise StoreError(f"{where} is at schema revision {current}, behind this varstudy's {head}; "
+                     f"run: varstudy db upgrade --db {where}")

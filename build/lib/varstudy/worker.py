@@ -1,0 +1,264 @@
+"""Runs one attempt of one run inside a Ray task and streams what it produces back to the scheduler.
+
+Data flow: the scheduler sends a `Job` (the run's resolved config plus where its inputs lie); the
+worker trains (agents.loop.train) or evaluates (agents.loop.evaluate_policy) in a thread, batches
+the loop's records (every `flush_records` records or `flush_seconds` seconds), writes checkpoints
+under the artifacts root, and yields `Started`, `RecordBatch`, `CheckpointSaved` and one final
+`Finished` message. The worker never touches the database: the scheduler is its only writer.
+
+A checkpoint message always follows the records before it, so when the store learns of a
+checkpoint it already holds every record up to that frame (a resumed attempt keeps those).
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.metadata
+import json
+import os
+import platform
+import queue
+import socket
+import subprocess
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from agents.records import CheckpointRecord, Record, RunSummary
+
+RunFunction = Callable[["Job", Callable[[Record], "bool | None"]], RunSummary]
+LIBRARIES = ("torch", "numpy", "mujoco", "dm-control", "ray", "varstudy")
+
+
+@dataclass(frozen=True, slots=True)
+class Job:
+    """Everything a worker needs for one attempt; plain values only (it crosses Ray)."""
+
+    run_id: str
+    attempt_id: int
+    attempt_number: int
+    config: Mapping[str, Any]  # RunConfig.to_dict()
+    artifacts: str  # artifacts root (a shared path on a cluster)
+    dependency_paths: tuple[str, ...] = ()  # checkpoint files of `depends_on`, in order
+    resume_path: str | None = None  # latest resumable checkpoint of an earlier attempt
+    resume_frame: int | None = None
+    trace_every_updates: int = 100
+    checkpoint_frames: tuple[int, ...] = ()
+    resumable_every_frames: int | None = None
+    flush_records: int = 200
+    flush_seconds: float = 2.0
+    torch_threads: int = 1  # the run's whole CPUs: runs sharing a machine do not oversubscribe it
+    hold_started_seconds: float = 0.0  # send `Started` with the first output if that comes this soon
+
+    @property
+    def attempt_dir(self) -> Path:
+        return Path(self.artifacts) / self.run_id / f"attempt-{self.attempt_number}"
+
+
+@dataclass(frozen=True, slots=True)
+class Started:
+    """Where the attempt runs (recorded in the attempt row, even if the process later dies)."""
+
+    env: Mapping[str, Any]
+
+
+@dataclass(frozen=True, slots=True)
+class RecordBatch:
+    records: Sequence[Record]
+
+
+@dataclass(frozen=True, slots=True)
+class CheckpointSaved:
+    frame: int
+    path: str
+    resumable: bool
+
+
+@dataclass(frozen=True, slots=True)
+class Finished:
+    """The attempt ended: outcome done|diverged|stopped|failed; `env` adds wall time and frames/s."""
+
+    outcome: str
+    env: Mapping[str, Any] = field(default_factory=dict)
+    error: str | None = None
+
+
+Message = Started | RecordBatch | CheckpointSaved | Finished
+
+
+def stream_attempt(job: Job, run: RunFunction | None = None) -> Iterator[list[Message]]:
+    """The body of the Ray task: run `run(job, on_record)` in a thread and yield its output in batches.
+
+    Each item is a list of messages, so a batch and the checkpoint or outcome behind it cross Ray as one
+    object: `Started` alone first, then `[RecordBatch]`, `[RecordBatch, CheckpointSaved]`, ...,
+    and finally `[RecordBatch, Finished]`. With `job.hold_started_seconds`, `Started` waits that long
+    for company: a run that ends by then crosses Ray as one item, `[Started, RecordBatch, Finished]`
+    (each item costs the scheduler a round of Ray's streaming protocol).
+    """
+    started = time.time()
+    env = attempt_environment()
+    _write_worker_file(job, env)
+    held: list[Message] = [Started(env)]
+    if job.hold_started_seconds <= 0:
+        yield held
+        held = []
+    hold_until = time.monotonic() + job.hold_started_seconds
+    outbox: queue.Queue = queue.Queue()
+    thread = threading.Thread(target=_run_in_thread, args=(run or execute, job, outbox), daemon=True)
+    thread.start()
+    buffer: list[Record] = []
+    deadline = time.monotonic() + job.flush_seconds
+    while True:
+        item = _next_item(outbox, min(deadline, hold_until) if held else deadline)
+        if item is not None and not isinstance(item, (CheckpointSaved, Finished)):
+            buffer.append(item)
+            if len(buffer) < job.flush_records:
+                continue
+        # a full batch, a quiet spell, or a checkpoint/end that must follow its records
+        out: list[Message] = [*held, RecordBatch(tuple(buffer))] if buffer else [*held]
+        buffer, held = [], []
+        deadline = time.monotonic() + job.flush_seconds
+        if isinstance(item, Finished):
+            env = {**env, **item.env, "device": _device(), "wall_seconds": time.time() - started}
+            yield [*out, Finished(item.outcome, env, item.error)]
+            return
+        if isinstance(item, CheckpointSaved):
+            out.append(item)
+        if out:
+            yield out
+
+
+def _write_worker_file(job: Job, env: Mapping[str, Any]) -> None:
+    """<attempt dir>/worker.json: which host and process run this attempt (for operators and fault tests)."""
+    job.attempt_dir.mkdir(parents=True, exist_ok=True)
+    info = {key: env.get(key) for key in ("host", "pid", "node_ip", "node_id")}
+    (job.attempt_dir / "worker.json").write_text(json.dumps({**info, "started": time.time()}))
+
+
+def _next_item(outbox: queue.Queue, deadline: float) -> Any:
+    try:
+        return outbox.get(timeout=max(0.0, deadline - time.monotonic()))
+    except queue.Empty:
+        return None
+
+
+def _run_in_thread(run: RunFunction, job: Job, outbox: queue.Queue) -> None:
+    def on_record(record: Record) -> None:
+        if isinstance(record, CheckpointRecord):
+            outbox.put(save_checkpoint(job, record))
+        elif not isinstance(record, RunSummary):
+            outbox.put(record)
+
+    try:
+        summary = run(job, on_record)
+    except BaseException:  # noqa: BLE001 - any failure of the run is reported, with its traceback
+        outbox.put(Finished("failed", error=traceback.format_exc()))
+        return
+    outbox.put(Finished(summary.outcome, {"frames": summary.frame, "frames_per_second": summary.frames_per_second,
+                                          "run_seconds": summary.wall_seconds}))
+
+
+def save_checkpoint(job: Job, record: CheckpointRecord) -> CheckpointSaved:
+    """Write a checkpoint at <root>/<run_id>/attempt-<n>/frame-<F>[.resume].pt."""
+    from agents import checkpoint
+
+    suffix = ".resume.pt" if record.resumable else ".pt"
+    path = job.attempt_dir / f"frame-{record.frame}{suffix}"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    checkpoint.save(path, record.payload)
+    return CheckpointSaved(record.frame, str(path), record.resumable)
+
+
+def execute(job: Job, on_record: Callable[[Record], bool | None]) -> RunSummary:
+    """The real run: train (possibly resumed, possibly from a pretrained encoder) or evaluate a policy."""
+    import torch
+
+    from agents import checkpoint, loop
+    from agents.config import RunConfig
+
+    torch.set_num_threads(job.torch_threads)
+    config = RunConfig.from_dict(job.config)
+    if config.kind == "evaluate":
+        if not job.dependency_paths:
+            raise ValueError(f"run {job.run_id}: an evaluate run needs the checkpoint of the run it evaluates")
+        return loop.evaluate_policy(checkpoint.load(job.dependency_paths[0]), config, on_record)
+    encoder = None
+    if config.agent.encoder_init == "pretrained":
+        if not job.dependency_paths:
+            raise ValueError(f"run {job.run_id}: encoder_init: pretrained needs a dependency checkpoint")
+        encoder = encoder_state(checkpoint.load(job.dependency_paths[0]))
+    resume = checkpoint.load(job.resume_path) if job.resume_path else None
+    return loop.train(
+        config, on_record, trace_every_updates=job.trace_every_updates,
+        checkpoint_frames=job.checkpoint_frames, resumable_every_frames=job.resumable_every_frames,
+        resume_from=resume, pretrained_encoder=encoder,
+    )
+
+
+def encoder_state(payload: Mapping[str, Any]) -> Mapping[str, Any]:
+    """The encoder's state dict inside a checkpoint payload (agents.loop: payload["agent"]["nets"])."""
+    try:
+        return payload["agent"]["nets"]["encoder"]
+    except (KeyError, TypeError):
+        raise ValueError("the dependency's checkpoint holds no encoder state (agent.nets.encoder)") from None
+
+
+def attempt_environment() -> dict[str, Any]:
+    """Where and with what this attempt runs: host, Ray node, device, library and code versions."""
+    env: dict[str, Any] = {"host": socket.gethostname(), "pid": os.getpid(), "python": platform.python_version(),
+                           "code_version": code_version(), "versions": dict(library_versions())}
+    env.update(_ray_node())
+    return env
+
+
+@functools.cache
+def library_versions() -> dict[str, str]:
+    versions = {}
+    for name in LIBRARIES:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    return versions
+
+
+@functools.cache
+def code_version() -> str:
+    """$VARSTUDY_CODE_VERSION (images: set at build), else `git describe` of the checkout, else the package
+    version (once per process)."""
+    if os.environ.get("VARSTUDY_CODE_VERSION", "unknown") != "unknown":
+        return os.environ["VARSTUDY_CODE_VERSION"]
+    root = Path(__file__).resolve().parent.parent
+    try:
+        out = subprocess.run(["git", "-C", str(root), "describe", "--always", "--dirty", "--tags"],
+                             capture_output=True, text=True, timeout=5, check=True)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        from varstudy import __version__
+
+        return f"varstudy {__version__}"
+
+
+def _ray_node() -> dict[str, Any]:
+    try:
+        import ray
+
+        if not ray.is_initialized():
+            return {}
+        context = ray.get_runtime_context()
+        return {"node_id": context.get_node_id(), "node_ip": ray.util.get_node_ip_address()}
+    except Exception:  # noqa: BLE001 - outside Ray (tests, bench) there is no node
+        return {}
+
+
+def _device() -> str:
+    """The accelerator torch saw (asked after the run, so a no-op run need not import torch)."""
+    torch = sys.modules.get("torch")
+    if torch is not None and torch.cuda.is_available():
+        return f"cuda:{torch.cuda.get_device_name(0)}"
+    return "cpu"
