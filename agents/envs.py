@@ -75,6 +75,8 @@ class Env:
         self._pixels = config.obs == ObsMode.pixels
         self._stack: deque[np.ndarray] = deque(maxlen=config.frame_stack if self._pixels else 1)
         self._env, self._random, self._camera = _load(config, seed)
+        self._renderer: Any = None  # a dm_control Camera, made at the first render (see `render`)
+        self._renderer_model: Any = None  # the compiled model it was made for
         spec = self._env.action_spec()
         self._scale = (spec.maximum - spec.minimum) / 2.0
         self._offset = spec.minimum + self._scale
@@ -128,10 +130,40 @@ class Env:
     def physics(self) -> Any:
         return self._env.physics
 
+    def render(self) -> np.ndarray:
+        """The newest frame as the agent sees it: (3, size, size) uint8 from the task's camera.
+
+        The pixels are exactly `physics.render(size, size, camera_id)`'s, but dm_control's
+        `Physics.render` builds a new `Camera` (and allocates a new `MjvScene`) on every call; we keep
+        one per env and rebuild it only when the physics or its compiled model is replaced (composer
+        tasks recompile a new physics at every reset; the suite's reset keeps the same one).
+        """
+        physics = self._env.physics
+        renderer = self._renderer
+        if renderer is None or renderer._physics is not physics or self._renderer_model is not physics.model.ptr:
+            renderer = self._make_renderer(physics)
+        image = renderer.render()  # a view of the camera's buffer, flipped: copied below
+        return np.ascontiguousarray(image.transpose(2, 0, 1))
+
     def close(self) -> None:
+        self._free_renderer()
         self._env.close()
 
     # --- plumbing ---
+    def _make_renderer(self, physics: Any) -> Any:
+        from dm_control.mujoco.engine import Camera
+
+        self._free_renderer()
+        size = self.config.image_size
+        self._renderer = Camera(physics, height=size, width=size, camera_id=self._camera)
+        self._renderer_model = physics.model.ptr
+        return self._renderer
+
+    def _free_renderer(self) -> None:
+        if self._renderer is not None:
+            self._renderer.scene.free()  # as Physics.render does with its throwaway camera
+            self._renderer = self._renderer_model = None
+
     def _frame_shape(self) -> tuple[int, ...]:
         if self._pixels:
             return (3, self.config.image_size, self.config.image_size)
@@ -150,9 +182,7 @@ class Env:
     def _observe(self, time_step: Any) -> np.ndarray:
         if not self._pixels:
             return flatten_observation(time_step.observation)
-        size = self.config.image_size
-        image = self._env.physics.render(height=size, width=size, camera_id=self._camera)
-        return np.ascontiguousarray(image.transpose(2, 0, 1))
+        return self.render()
 
 
 def flatten_observation(observation: Any) -> np.ndarray:

@@ -67,15 +67,15 @@ def env_rows(steps: int) -> list[dict[str, Any]]:
 
 
 def _render_ms(env: Env, repeats: int = 50) -> tuple[float, float]:
-    """Wall and process-CPU ms of one 84x84 render alone (Mesa's llvmpipe renders on all cores).
+    """Wall and process-CPU ms of one frame of `Env.render` alone: the path `Env.step` pays.
 
     The CPU figure is what the render costs the machine; the wall figure depends on how busy the
     machine is, since Mesa's threads compete with everything else running.
     """
-    size = env.config.image_size
+    env.render()  # the first render makes the GL context and the env's camera
     start, cpu = time.perf_counter(), time.process_time()
     for _ in range(repeats):
-        env.physics.render(height=size, width=size, camera_id=0)
+        env.render()
     return 1000 * (time.perf_counter() - start) / repeats, 1000 * (time.process_time() - cpu) / repeats
 
 

@@ -107,11 +107,65 @@ def test_reach_duplo_pixels_equal_drqv2s_front_close_observation() -> None:
     assert step.last and np.isfinite(step.reward)
 
 
-def test_fast_render_is_close_to_the_default() -> None:
-    default = Env(EnvConfig(task="walker_walk", image_size=84), seed=0).reset().frame.astype(np.float64)
-    fast = Env(EnvConfig(task="walker_walk", image_size=84, fast_render=True), seed=0).reset().frame.astype(np.float64)
-    difference = np.abs(default - fast).mean()
-    assert 0 < difference < 3.0  # mean absolute difference in 0..255 pixel units (bench/agent.py reports it)
+def _physics_render(env: Env) -> np.ndarray:
+    """dm_control's own render of the env's camera (a new Camera and scene per call)."""
+    size = env.config.image_size
+    return env.physics.render(height=size, width=size, camera_id=env._camera).transpose(2, 0, 1)
+
+
+@pytest.mark.parametrize("task", ["walker_walk", "quadruped_walk"])
+def test_the_persistent_camera_gives_physics_render_pixels_bit_for_bit(task: str) -> None:
+    env = Env(EnvConfig(task=task), seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(2):  # the suite's reset keeps the physics, so the camera is kept too
+        assert np.array_equal(env.reset().frame, _physics_render(env))
+        for _ in range(4):
+            step = env.step(rng.uniform(-1, 1, env.action_dim).astype(np.float32))
+            assert np.array_equal(step.frame, _physics_render(env))
+            assert np.array_equal(env.render(), step.frame)  # rendering twice changes nothing
+    renderer = env._renderer
+    env.reset()
+    assert env._renderer is renderer
+    env.close()
+
+
+def test_the_persistent_camera_follows_composer_recompiles() -> None:
+    env = Env(EnvConfig(task="reach_duplo", episode_frames=2), seed=0)  # camera given by identifier string
+    env.reset()
+    first = env._renderer
+    for _ in range(2):  # composer builds a new physics at every reset: the camera must follow it
+        frame = env.reset().frame
+        assert env._renderer is not first and env._renderer._physics is env.physics
+        assert np.array_equal(frame, _physics_render(env))
+        assert np.array_equal(env.step(np.zeros(env.action_dim, np.float32)).frame, _physics_render(env))
+        first = env._renderer
+    env.close()
+
+
+@pytest.mark.parametrize("task", ["walker_walk", "cheetah_run"])
+def test_fast_render_is_close_to_the_default(task: str) -> None:
+    default = Env(EnvConfig(task=task), seed=0)
+    fast = Env(EnvConfig(task=task, fast_render=True), seed=0)
+    frames = [(default.reset().frame, fast.reset().frame)]
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        action = rng.uniform(-1, 1, default.action_dim).astype(np.float32)
+        for _ in range(4):
+            a, b = default.step(action), fast.step(action)
+        frames.append((a.frame, b.frame))
+    differences = [np.abs(a.astype(np.float64) - b).mean() for a, b in frames]
+    # mean absolute difference in 0..255 pixel units (bench/agent.py reports it): edges, shadow texels
+    assert 0 < np.mean(differences) < 2.0 and max(differences) < 3.0
+
+
+def test_fast_render_is_deterministic() -> None:
+    envs = [Env(EnvConfig(task="walker_walk", fast_render=True), seed=1) for _ in range(2)]
+    assert np.array_equal(envs[0].reset().frame, envs[1].reset().frame)
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        action = rng.uniform(-1, 1, envs[0].action_dim).astype(np.float32)
+        first, second = (env.step(action).frame for env in envs)
+        assert np.array_equal(first, second) and np.array_equal(envs[0].render(), first)
 
 
 def test_gl_backend_respects_the_caller(monkeypatch: pytest.MonkeyPatch) -> None:
