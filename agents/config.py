@@ -146,7 +146,7 @@ class EnvConfig:
     image_size: int = 84  # pixels: square RGB frames
     frame_stack: int = 3  # pixels: frames stacked into one observation
     action_repeat: int = 2  # each action is applied for N frames, rewards summed
-    fast_render: bool = False  # opt-in: no multisampling and a small shadow map (measured in bench/agent.py)
+    fast_render: bool = False  # opt-in: no multisampling, a small shadow map, coarser meshes (bench/agent.py)
     episode_frames: int | None = None  # None = the task's own episodes (1000 frames); smaller truncates (tests)
 
     def __post_init__(self) -> None:

@@ -32,7 +32,12 @@ SUITE_TASKS: tuple[str, ...] = (
 MANIPULATION_TASKS: tuple[str, ...] = ("reach_duplo",)
 TASKS: tuple[str, ...] = SUITE_TASKS + MANIPULATION_TASKS  # the 21 tasks of the paper's appendix table
 
-FAST_SHADOW_SIZE = 256  # fast render: shadow map side (dm-control default 2048); offsamples 0 (default 4)
+# Fast render (opt-in, EnvConfig.fast_render): Mesa's llvmpipe spends most of an 84x84 frame on
+# vertices, so the built-in shapes get coarser meshes; shadows, reflections and the skybox stay.
+# bench/README-agent-speed.md lists what was measured.
+FAST_SHADOW_SIZE = 256  # shadow map side (dm-control default 2048); offsamples 0 (default 4)
+FAST_NUM_SLICES = 16  # slices of the built-in spheres, capsules, cylinders (default 28)
+FAST_NUM_STACKS = 8  # their stacks (default 16)
 
 
 def ensure_gl_backend() -> str:
@@ -226,14 +231,18 @@ def _load_manipulation(config: EnvConfig, seed: int) -> tuple[Any, np.random.Ran
 
 
 def apply_fast_render(visual: Any, image_size: int) -> None:
-    """Opt-in fast render: no multisampling, a small shadow map, an offscreen buffer of the image's size.
+    """Opt-in fast render: no multisampling, a small shadow map, coarser built-in meshes, an offscreen
+    buffer of the image's size (at 84x84 a 16-sided capsule looks like a 28-sided one).
 
     `visual` is a compiled model's `vis` or an MJCF model's `visual`; it must be set before the first
-    render, when the rendering context is made. bench/agent.py measures the cost and the pixel change.
+    render, when the rendering context (which holds the meshes) is made. bench/agent.py measures the
+    cost and the pixel change; tests/test_envs.py bounds the change.
     """
     global_ = visual.global_ if hasattr(visual, "global_") else getattr(visual, "global")
     visual.quality.offsamples = 0
     visual.quality.shadowsize = FAST_SHADOW_SIZE
+    visual.quality.numslices = FAST_NUM_SLICES
+    visual.quality.numstacks = FAST_NUM_STACKS
     global_.offwidth = max(image_size, 1)
     global_.offheight = max(image_size, 1)
 
