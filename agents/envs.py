@@ -41,7 +41,14 @@ FAST_NUM_STACKS = 8  # their stacks (default 16)
 
 
 def ensure_gl_backend() -> str:
-    """Respect the caller's MUJOCO_GL; otherwise pick EGL, else OSMesa (both render without a display)."""
+    """Respect the caller's MUJOCO_GL; otherwise pick EGL, else OSMesa (both render without a display).
+
+    Without a GPU both are Mesa's llvmpipe. Unless the caller set LP_NUM_THREADS, llvmpipe renders
+    in the calling thread (LP_NUM_THREADS=0): an 84x84 frame is only 4 of its 64x64 tiles, and its
+    worker threads cost more than they gain on a machine whose cores are busy with training (same
+    pixels; bench/README-agent-speed.md). Like MUJOCO_GL, this only works before dm_control (and
+    so Mesa) is first imported, which is why Env calls this before loading a task.
+    """
     if "MUJOCO_GL" not in os.environ:
         if ctypes.util.find_library("EGL"):
             os.environ["MUJOCO_GL"] = "egl"
@@ -49,6 +56,7 @@ def ensure_gl_backend() -> str:
             os.environ["MUJOCO_GL"] = "osmesa"
     if os.environ.get("MUJOCO_GL") in ("egl", "osmesa"):
         os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+        os.environ.setdefault("LP_NUM_THREADS", "0")
     return os.environ.get("MUJOCO_GL", "")
 
 

@@ -170,6 +170,11 @@ def test_fast_render_is_deterministic() -> None:
 
 def test_gl_backend_respects_the_caller(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    monkeypatch.setenv("LP_NUM_THREADS", "2")
     assert ensure_gl_backend() == "osmesa" and os.environ["MUJOCO_GL"] == "osmesa"
+    assert os.environ["LP_NUM_THREADS"] == "2"  # llvmpipe's threads: the caller's choice wins
+    monkeypatch.delenv("LP_NUM_THREADS")
+    ensure_gl_backend()
+    assert os.environ["LP_NUM_THREADS"] == "0"  # else render in the calling thread
     monkeypatch.delenv("MUJOCO_GL")
     assert ensure_gl_backend() in ("egl", "osmesa")
