@@ -1,7 +1,7 @@
 """Agent-side speed and memory: updates, env steps (render default vs fast), end-to-end, replay, RSS.
 
-Run: `python bench/agent.py [--quick] [--device cpu|cuda]`. Prints a table and writes
-bench/results/agent.json. Update timings come from bench/update_speed.py (agent-net's
+Run: `python bench/agent.py [--quick] [--device cpu|cuda] [--only env]`. Prints a table and writes
+bench/results/agent.json (`--only` measures some sections and writes bench/results/agent-only.json). Update timings come from bench/update_speed.py (agent-net's
 `measure_updates`, the plain reference layout measured side by side in the same process).
 Targets (issue 2): fast render <= 5 ms a frame; replay <= 21.2 KB per pixel transition.
 """
@@ -27,6 +27,7 @@ from agents.replay import ReplayBuffer  # noqa: E402
 
 REFERENCE_BYTES_PER_STEP = 9 * 84 * 84 + 4 * 6 + 4 + 4  # drqv2: stacked obs + action + reward + discount (walker)
 RESULTS = Path(__file__).resolve().parent / "results" / "agent.json"
+SECTIONS = ("replay", "env", "end_to_end", "updates")
 
 
 def update_rows(quick: bool, device: str) -> list[dict[str, Any]] | str:
@@ -120,7 +121,11 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="fewer repeats (a smoke run)")
     parser.add_argument("--device", default="cpu", help="device of the update timings (cpu or cuda)")
     parser.add_argument("--skip-updates", action="store_true", help="leave out the update timings")
+    parser.add_argument("--only", nargs="+", choices=SECTIONS, help="measure only these sections (env: the render)")
     args = parser.parse_args()
+    global RESULTS
+    if args.only:
+        RESULTS = RESULTS.with_name("agent-only.json")  # a partial run leaves the full results alone
     ensure_gl_backend()
     from rich.console import Console
 
@@ -130,15 +135,18 @@ def main() -> None:
                 ("end_to_end", lambda: end_to_end_rows(args.quick)),
                 ("updates", lambda: "skipped" if args.skip_updates else update_rows(args.quick, args.device)))
     for name, measure in sections:
+        if args.only and name not in args.only:
+            continue
         with status.status(f"measuring {name}"):
             results[name] = measure()
         _write(results)  # partial results survive an interrupted run
     results["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     results["load_average"] = os.getloadavg()  # the machine is shared: timings scale with its load
-    results["targets"] = {
-        "fast_render_ms_per_frame<=5": results["env"][-1]["render_ms_per_frame"] <= 5.0,
-        "replay_bytes_per_time_step<=21200": results["replay"]["bytes_per_time_step"] <= 21_200,
-    }
+    results["targets"] = {}
+    if "env" in results:
+        results["targets"]["fast_render_ms_per_frame<=5"] = results["env"][-1]["render_ms_per_frame"] <= 5.0
+    if "replay" in results:
+        results["targets"]["replay_bytes_per_time_step<=21200"] = results["replay"]["bytes_per_time_step"] <= 21_200
     _write(results)
     print_tables(results)
 
@@ -153,8 +161,11 @@ def print_tables(results: dict[str, Any]) -> None:
     from rich.table import Table
 
     console = Console()
-    for title, rows in (("updates (ms)", results["updates"]), ("environment", results["env"]),
-                        ("end to end", results["end_to_end"]), ("replay (pixels, walker)", [results["replay"]])):
+    for title, rows in (("updates (ms)", results.get("updates")), ("environment", results.get("env")),
+                        ("end to end", results.get("end_to_end")),
+                        ("replay (pixels, walker)", [results["replay"]] if "replay" in results else None)):
+        if rows is None:
+            continue
         if isinstance(rows, str):
             console.print(f"[bold]{title}[/bold]: {rows}")
             continue
