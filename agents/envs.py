@@ -32,11 +32,23 @@ SUITE_TASKS: tuple[str, ...] = (
 MANIPULATION_TASKS: tuple[str, ...] = ("reach_duplo",)
 TASKS: tuple[str, ...] = SUITE_TASKS + MANIPULATION_TASKS  # the 21 tasks of the paper's appendix table
 
-FAST_SHADOW_SIZE = 256  # fast render: shadow map side (dm-control default 2048); offsamples 0 (default 4)
+# Fast render (opt-in, EnvConfig.fast_render): Mesa's llvmpipe spends most of an 84x84 frame on
+# vertices, so the built-in shapes get coarser meshes; shadows, reflections and the skybox stay.
+# bench/README-agent-speed.md lists what was measured.
+FAST_SHADOW_SIZE = 256  # shadow map side (dm-control default 2048); offsamples 0 (default 4)
+FAST_NUM_SLICES = 16  # slices of the built-in spheres, capsules, cylinders (default 28)
+FAST_NUM_STACKS = 8  # their stacks (default 16)
 
 
 def ensure_gl_backend() -> str:
-    """Respect the caller's MUJOCO_GL; otherwise pick EGL, else OSMesa (both render without a display)."""
+    """Respect the caller's MUJOCO_GL; otherwise pick EGL, else OSMesa (both render without a display).
+
+    Without a GPU both are Mesa's llvmpipe. Unless the caller set LP_NUM_THREADS, llvmpipe renders
+    in the calling thread (LP_NUM_THREADS=0): an 84x84 frame is only 4 of its 64x64 tiles, and its
+    worker threads cost more than they gain on a machine whose cores are busy with training (same
+    pixels; bench/README-agent-speed.md). Like MUJOCO_GL, this only works before dm_control (and
+    so Mesa) is first imported, which is why Env calls this before loading a task.
+    """
     if "MUJOCO_GL" not in os.environ:
         if ctypes.util.find_library("EGL"):
             os.environ["MUJOCO_GL"] = "egl"
@@ -44,6 +56,7 @@ def ensure_gl_backend() -> str:
             os.environ["MUJOCO_GL"] = "osmesa"
     if os.environ.get("MUJOCO_GL") in ("egl", "osmesa"):
         os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+        os.environ.setdefault("LP_NUM_THREADS", "0")
     return os.environ.get("MUJOCO_GL", "")
 
 
@@ -75,6 +88,8 @@ class Env:
         self._pixels = config.obs == ObsMode.pixels
         self._stack: deque[np.ndarray] = deque(maxlen=config.frame_stack if self._pixels else 1)
         self._env, self._random, self._camera = _load(config, seed)
+        self._renderer: Any = None  # a dm_control Camera, made at the first render (see `render`)
+        self._renderer_model: Any = None  # the compiled model it was made for
         spec = self._env.action_spec()
         self._scale = (spec.maximum - spec.minimum) / 2.0
         self._offset = spec.minimum + self._scale
@@ -128,10 +143,40 @@ class Env:
     def physics(self) -> Any:
         return self._env.physics
 
+    def render(self) -> np.ndarray:
+        """The newest frame as the agent sees it: (3, size, size) uint8 from the task's camera.
+
+        The pixels are exactly `physics.render(size, size, camera_id)`'s, but dm_control's
+        `Physics.render` builds a new `Camera` (and allocates a new `MjvScene`) on every call; we keep
+        one per env and rebuild it only when the physics or its compiled model is replaced (composer
+        tasks recompile a new physics at every reset; the suite's reset keeps the same one).
+        """
+        physics = self._env.physics
+        renderer = self._renderer
+        if renderer is None or renderer._physics is not physics or self._renderer_model is not physics.model.ptr:
+            renderer = self._make_renderer(physics)
+        image = renderer.render()  # a view of the camera's buffer, flipped: copied below
+        return np.ascontiguousarray(image.transpose(2, 0, 1))
+
     def close(self) -> None:
+        self._free_renderer()
         self._env.close()
 
     # --- plumbing ---
+    def _make_renderer(self, physics: Any) -> Any:
+        from dm_control.mujoco.engine import Camera
+
+        self._free_renderer()
+        size = self.config.image_size
+        self._renderer = Camera(physics, height=size, width=size, camera_id=self._camera)
+        self._renderer_model = physics.model.ptr
+        return self._renderer
+
+    def _free_renderer(self) -> None:
+        if self._renderer is not None:
+            self._renderer.scene.free()  # as Physics.render does with its throwaway camera
+            self._renderer = self._renderer_model = None
+
     def _frame_shape(self) -> tuple[int, ...]:
         if self._pixels:
             return (3, self.config.image_size, self.config.image_size)
@@ -150,9 +195,7 @@ class Env:
     def _observe(self, time_step: Any) -> np.ndarray:
         if not self._pixels:
             return flatten_observation(time_step.observation)
-        size = self.config.image_size
-        image = self._env.physics.render(height=size, width=size, camera_id=self._camera)
-        return np.ascontiguousarray(image.transpose(2, 0, 1))
+        return self.render()
 
 
 def flatten_observation(observation: Any) -> np.ndarray:
@@ -196,14 +239,18 @@ def _load_manipulation(config: EnvConfig, seed: int) -> tuple[Any, np.random.Ran
 
 
 def apply_fast_render(visual: Any, image_size: int) -> None:
-    """Opt-in fast render: no multisampling, a small shadow map, an offscreen buffer of the image's size.
+    """Opt-in fast render: no multisampling, a small shadow map, coarser built-in meshes, an offscreen
+    buffer of the image's size (at 84x84 a 16-sided capsule looks like a 28-sided one).
 
     `visual` is a compiled model's `vis` or an MJCF model's `visual`; it must be set before the first
-    render, when the rendering context is made. bench/agent.py measures the cost and the pixel change.
+    render, when the rendering context (which holds the meshes) is made. bench/agent.py measures the
+    cost and the pixel change; tests/test_envs.py bounds the change.
     """
     global_ = visual.global_ if hasattr(visual, "global_") else getattr(visual, "global")
     visual.quality.offsamples = 0
     visual.quality.shadowsize = FAST_SHADOW_SIZE
+    visual.quality.numslices = FAST_NUM_SLICES
+    visual.quality.numstacks = FAST_NUM_STACKS
     global_.offwidth = max(image_size, 1)
     global_.offheight = max(image_size, 1)
 
