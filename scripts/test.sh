@@ -7,6 +7,10 @@ if command -v pg_isready >/dev/null && ! pg_isready -q -h 127.0.0.1 -p 5432; the
   echo "[test] starting PostgreSQL"
   pg_ctlcluster --skip-systemctl-redirect "$(ls /etc/postgresql | head -1)" main start || true
 fi
+if ! command -v pg_isready >/dev/null || ! pg_isready -q -h 127.0.0.1 -p 5432; then
+  echo "[test] error: no PostgreSQL answers on 127.0.0.1:5432 (not installed, or the port is taken by" \
+       "another program): the tests marked postgres will fail; -m 'not postgres' leaves them out" >&2
+fi
 # The HTML report test renders pages in headless Chromium (Debian's package).
 if ! command -v chromium >/dev/null; then
   echo "[test] installing chromium for the HTML report test"
