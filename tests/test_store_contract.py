@@ -290,3 +290,60 @@ def test_a_batch_lands_whole_or_not_at_all(store: Store, store_url: str) -> None
     assert sql(store, "SELECT (SELECT count(*) FROM episodes), (SELECT count(*) FROM eval_episodes)") == [(0, 0)]
     store.write_records(claim.attempt_id, [EpisodeRecord(1000, 500, 0, 1.0, 1000)])  # the store still works
     assert sql(store, "SELECT count(*) FROM episodes") == [(1,)]
+
+
+def _selection_study(store: Store) -> list[str]:
+    """2 methods x 2 tasks x 2 seeds, every run done with evaluations, episodes and traces; a run of another
+    study (done too) and one more run queued (no visible attempt)."""
+    runs = [tiny_run(seed, method=method, task=task, **({"action_penalty": 1e-6} if method == "penalty" else {}))
+            for method in ("baseline", "penalty") for task in ("walker_walk", "hopper_hop") for seed in range(2)]
+    store.submit("s", "", runs)
+    store.submit("other", "", [tiny_run(9)])
+    for n, claim in enumerate(store.claim("a", 60, limit=len(runs) + 1)):
+        records = [EvalRecord(f, f // 2, (float(n + f), float(n - f), math.nan if (n, f) == (3, 2000) else 1.0))
+                   for f in (0, 2000, 4000)]
+        records += [EpisodeRecord(1000 * (i + 1), 500 * (i + 1), i, float(n * i), 1000) for i in range(4)]
+        records += [trace(u, 4000 + 2000 * u, mean_q=float(n * 10 + u)) for u in range(3)]
+        store.write_records(claim.attempt_id, records)
+        store.finish_attempt(claim.attempt_id, "done")
+    store.submit("s", "", [tiny_run(5)])  # queued: no visible attempt
+    return [r.run_id for r in runs]
+
+
+def _subset(frame: Any, column: str, values: Any) -> Any:
+    return frame[frame[column].isin(values)].reset_index(drop=True)
+
+
+def test_selected_loads_equal_the_subset_of_the_whole_frame(store: Store) -> None:
+    from pandas.testing import assert_frame_equal
+
+    ids = _selection_study(store)
+    chosen = [ids[0], ids[5], ids[6]]
+    whole = {"evals": store.load_evals("s"), "means": store.load_eval_means("s"), "episodes": store.load_episodes("s"),
+             "traces": store.load_traces("s", metrics=["mean_q", "actor_grad_norm"]),
+             "last": store.load_evals("s", last_only=True, up_to_frame=2000)}
+    assert whole["evals"]["run_id"].nunique() == 8 and len(whole["evals"]) == 8 * 3 * 3
+    loads = {"evals": lambda **kw: store.load_evals("s", **kw), "means": lambda **kw: store.load_eval_means("s", **kw),
+             "episodes": lambda **kw: store.load_episodes("s", **kw),
+             "traces": lambda **kw: store.load_traces("s", metrics=["mean_q", "actor_grad_norm"], **kw),
+             "last": lambda **kw: store.load_evals("s", last_only=True, up_to_frame=2000, **kw)}
+    for name, load in loads.items():
+        frame = whole[name]
+        assert_frame_equal(load(run_ids=chosen), _subset(frame, "run_id", chosen))
+        assert_frame_equal(load(tasks=["hopper_hop"]), _subset(frame, "task", ["hopper_hop"]))
+        assert_frame_equal(load(methods="penalty"), _subset(frame, "method", ["penalty"]))
+        both = frame[(frame["task"] == "walker_walk") & (frame["method"] == "penalty")].reset_index(drop=True)
+        assert_frame_equal(load(tasks=["walker_walk"], methods=["penalty"]), both)
+        assert len(both) and list(load(run_ids=[]).columns) == list(frame.columns) and load(run_ids=[]).empty
+    assert whole["means"]["mean_return"].isna().sum() == 1  # the evaluation that held a NaN episode
+    early = store.load_traces("s", metrics=["mean_q"], run_ids=chosen, up_to_frame=6000)
+    subset = _subset(whole["traces"], "run_id", chosen)
+    assert_frame_equal(early, subset[subset["frame"] <= 6000].drop(columns="actor_grad_norm").reset_index(drop=True))
+    assert early["frame"].tolist() == [4000, 6000] * 3
+    assert early["run_id"].tolist() == sorted(chosen * 2) and set(early["mean_q"] % 10) == {0.0, 1.0}
+    episodes = store.load_episodes("s", up_to_frame=2000, tasks=["walker_walk"])
+    assert episodes["frame"].tolist() == [1000, 2000] * 4
+    assert store.load_traces("s", run_ids=[tiny_run(9).run_id]).empty  # another study's run is not selected
+    assert store.runs_with_records("s") == sorted(ids) and store.runs_with_records("other", "episodes") == [tiny_run(9).run_id]
+    with pytest.raises(StoreError, match="not a record table"):
+        store.runs_with_records("s", "runs")
