@@ -43,11 +43,14 @@ def _across_time(curve: np.ndarray, alpha: float) -> tuple[float, float]:
 
 
 def reliability_table(evals: pd.DataFrame, runs: pd.DataFrame | None = None, *, frame: int | None = None,
-                      alpha: float = 0.1) -> pd.DataFrame:
-    """One row per (method, task): n, dispersion_runs, risk_runs, dispersion_time, risk_time."""
+                      alpha: float = 0.1, curves: pd.DataFrame | None = None) -> pd.DataFrame:
+    """One row per (method, task): n, dispersion_runs, risk_runs, dispersion_time, risk_time.
+
+    `curves`: an evals frame with every evaluation (default `evals`), when `evals` holds only the
+    final ones (each run's last evaluation at or before `frame`)."""
     usable = usable_runs(runs)
     final = final_returns(evals, frame)
-    curves = eval_curves(evals)
+    curves = eval_curves(evals if curves is None else curves)
     if frame is not None:
         curves = curves[curves["frame"] <= frame]
     if usable is not None:

@@ -15,21 +15,38 @@ import pandas as pd
 
 from varstudy.analysis.frames import eval_curves, final_returns, usable_runs
 
+EARLY_FRAMES = 100_000  # the evidence reads traces at frames up to this
+EVIDENCE_METRICS = ("mean_abs_action", "actor_grad_norm")  # the trace metrics the evidence reads
 
-def find_outliers(evals: pd.DataFrame, traces: pd.DataFrame | None = None, runs: pd.DataFrame | None = None,
-                  *, fraction: float = 0.5, early_frames: int = 100_000, saturation: float = 0.9,
-                  vanishing: float = 0.1) -> pd.DataFrame:
-    """One row per outlier run: run_id, method, task, seed, final_return, task_median,
-    early_mean_abs_action, early_actor_grad_norm, others_actor_grad_norm, saturated, vanishing_grad,
-    separated_at."""
+
+def _scored(evals: pd.DataFrame, runs: pd.DataFrame | None, fraction: float) -> pd.DataFrame:
+    """Final returns of the usable runs with their task median and whether each is an outlier."""
     final = final_returns(evals)
     usable = usable_runs(runs)
     if usable is not None:
         final = final[final["run_id"].isin(usable)]
     median = final.groupby(["method", "task"])["mean_return"].transform("median")
-    final = final.assign(task_median=median, outlier=final["mean_return"] < fraction * median)
+    return final.assign(task_median=median, outlier=final["mean_return"] < fraction * median)
+
+
+def outlier_cells(evals: pd.DataFrame, runs: pd.DataFrame | None = None, *, fraction: float = 0.5) -> list[str]:
+    """Ids of the runs in a method x task cell that holds an outlier: the only runs whose curves and
+    traces `find_outliers` reads (an outlier's evidence compares it with its cell's other runs)."""
+    final = _scored(evals, runs, fraction)
+    cells = final.loc[final["outlier"], ["method", "task"]].drop_duplicates()
+    return sorted(final.merge(cells, on=["method", "task"])["run_id"])
+
+
+def find_outliers(evals: pd.DataFrame, traces: pd.DataFrame | None = None, runs: pd.DataFrame | None = None,
+                  *, curves: pd.DataFrame | None = None, fraction: float = 0.5, early_frames: int = EARLY_FRAMES,
+                  saturation: float = 0.9, vanishing: float = 0.1) -> pd.DataFrame:
+    """One row per outlier run: run_id, method, task, seed, final_return, task_median,
+    early_mean_abs_action, early_actor_grad_norm, others_actor_grad_norm, saturated, vanishing_grad,
+    separated_at. `evals` need only hold each run's last evaluation when `curves` (an evals frame with
+    every evaluation of at least the `outlier_cells` runs) is given; `traces` need only those runs'."""
+    final = _scored(evals, runs, fraction)
     early = _early_traces(traces, early_frames)
-    curves = eval_curves(evals)
+    curves = eval_curves(evals if curves is None else curves)
     rows = []
     for _, run in final[final["outlier"]].iterrows():
         peers = final[(final["method"] == run["method"]) & (final["task"] == run["task"])]

@@ -25,6 +25,7 @@ from varstudy.report.study import (
     best_layout,
     compare_grid,
     outliers_grid,
+    prefetch_figures,
     reliability_grid,
     seeds_grid,
 )
@@ -63,7 +64,7 @@ def page_sections(data: StudyData, options: Options) -> tuple[list[str], list[st
     sections: list[str] = []
     skipped: list[str] = []
     tables = [best_layout(data), "rel-std", "eval-variance"]
-    if data.evals["variant"].fillna("").astype(str).str.startswith("lr=").any() and "lr" not in tables:
+    if data.final_evals()["variant"].fillna("").astype(str).str.startswith("lr=").any() and "lr" not in tables:
         tables.insert(1, "lr")
     builders: list[tuple[str, Callable[[], Grid]]]
     builders = [(f"table {name}", partial(TABLES[name], data, options)) for name in tables]
@@ -76,6 +77,7 @@ def page_sections(data: StudyData, options: Options) -> tuple[list[str], list[st
             sections.append(grid_html(build()))
         except (Unsupported, AnalysisError) as error:
             skipped.append(f"{label}: {error}")
+    prefetch_figures(data, options)  # the grids' runs and the q figures' task, each read once for all
     for name, make in FIGURES.items():
         try:
             sections.append(figure_html(name, make(data, options)))
@@ -95,7 +97,7 @@ def _pairs(data: StudyData, most: int = 3) -> list[tuple[str, str]]:
 def write_study_page(data: StudyData, directory: Path, options: Options) -> Path:
     """Write DIR/<study>.html and return its path."""
     sections, skipped = page_sections(data, options)
-    runs = len(data.runs) if data.runs is not None else data.evals["run_id"].nunique()
+    runs = len(data.runs) if data.runs is not None else data.final_evals()["run_id"].nunique()
     left_out = "".join(f"<li>{html.escape(s)}</li>" for s in skipped)
     page = (f"<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>varstudy: "
             f"{html.escape(data.name)}</title><style>{STYLE}</style></head><body>"

@@ -12,14 +12,12 @@ from varstudy.report import figures
 from varstudy.report import html as html_page
 from varstudy.report.study import (
     FIGURES,
-    NEEDS_EPISODES,
-    NEEDS_TRACES,
     TABLES,
     Options,
     StudyData,
     Unsupported,
     compare_grid,
-    load_study,
+    open_study,
     outliers_grid,
     reliability_grid,
     seeds_grid,
@@ -87,23 +85,18 @@ def execute(request: Request, options: Options, data: StudyData | None = None,
     if request.figure == "list":
         console.print("\n".join(FIGURES))
         return 0
+    opened = None
     try:
-        data = data if data is not None else _load(request, options)
+        if data is None:
+            assert request.study is not None  # validate() asks for it
+            data = opened = open_study(request.study, request.db)  # each builder reads only its rows
         return _produce(request, options, data, console)
     except (Unsupported, AnalysisError) as error:
         errors.print(f"error: {error}")
         return UNSUPPORTED if isinstance(error, Unsupported) else BAD_INPUT
-
-
-def _load(request: Request, options: Options) -> StudyData:
-    """The study's frames that this request needs (episodes and traces only for the figures using them;
-    a --table only each run's last evaluation at or before --frame)."""
-    everything = request.html is not None
-    traces = everything or request.outliers or request.figure in NEEDS_TRACES
-    episodes = everything or request.figure in NEEDS_EPISODES
-    assert request.study is not None  # validate() asks for it
-    return load_study(request.study, request.db, episodes=episodes, traces=traces,
-                      final_only=request.table is not None, frame=options.frame)
+    finally:
+        if opened is not None:
+            opened.close()
 
 
 def _produce(request: Request, options: Options, data: StudyData, console: Console) -> int:

@@ -1,16 +1,20 @@
 """One study's frames, and which of the paper's tables and figures they support.
 
-`StudyData` bundles the four loader frames of a study (`load_study` reads them through the store;
-tests build them by hand). `TABLES` and `FIGURES` map a name to a builder; a builder raises
-`Unsupported` with the reason when the study's runs cannot give it (no traces, no pairs, ...), so the
-CLI can say why and the HTML page can list what was left out.
+`StudyData` gives a builder the rows it asks for: each run's final evaluation (`final_evals`),
+whole curves (`curves`: one row per evaluation), training episodes and trace metrics of chosen runs
+(`episode_rows`, `trace_rows`). Built by hand (tests) it holds the four loader frames and answers
+from them; opened on a database (`open_study`) it holds a `StoreSource` that reads each selection
+once through the store's loaders, so a figure of four runs reads four runs' rows. `TABLES` and
+`FIGURES` map a name to a builder; a builder raises `Unsupported` with the reason when the study's
+runs cannot give it (no traces, no pairs, ...), so the CLI can say why and the HTML page can list what
+was left out.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
-from functools import cached_property
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -22,6 +26,9 @@ from varstudy.analysis.layouts import LAYOUTS, canonical
 from varstudy.report import figures
 from varstudy.report.tables import Grid, eval_variance_grid, mean_std_grid, rel_std_grid
 
+if TYPE_CHECKING:
+    from varstudy.report.source import StoreSource
+
 
 class Unsupported(Exception):
     """This study's runs cannot give the requested table or figure; the message says why."""
@@ -29,26 +36,77 @@ class Unsupported(Exception):
 
 @dataclass(frozen=True)
 class StudyData:
-    """The loader frames of one study (see varstudy.analysis.frames for their columns)."""
+    """One study's rows (see varstudy.analysis.frames for their columns): the loader frames given by
+    hand, or a `source` that reads what is asked for (then the frames are None)."""
 
     name: str
     runs: pd.DataFrame | None
-    evals: pd.DataFrame
+    evals: pd.DataFrame | None = None
     episodes: pd.DataFrame | None = None
     traces: pd.DataFrame | None = None
+    source: StoreSource | None = field(default=None, repr=False, compare=False)
 
-    def train_evals(self) -> pd.DataFrame:
-        """Evaluations of training runs (evaluate-kind runs hold the random-action study)."""
-        return self._train_evals
+    def final_evals(self, frame: int | None = None) -> pd.DataFrame:
+        """Evaluations enough for each run's final return at or before `frame` (analysis.frames): from a
+        source only each run's last one; by hand the whole evals frame."""
+        if self.source is not None:
+            return self.source.final_evals(frame)
+        if self.evals is None:
+            raise Unsupported(f"study {self.name!r} has no evaluations yet")
+        return self.evals
 
-    @cached_property
-    def _train_evals(self) -> pd.DataFrame:
+    def train_evals(self, frame: int | None = None) -> pd.DataFrame:
+        """`final_evals` of training runs (evaluate-kind runs hold the random-action study)."""
+        return self._train(self.final_evals(frame))
+
+    def curves(self, run_ids: Iterable[str] | None = None) -> pd.DataFrame:
+        """Every evaluation of the runs (None: all), in the evals layout; from a source one row per
+        evaluation holding its mean (what every curve and correlation over time draws)."""
+        if self.source is not None:
+            return self.source.curves(run_ids)
+        return _rows(self.final_evals(), run_ids)
+
+    def train_curves(self) -> pd.DataFrame:
+        return self._train(self.curves())
+
+    def traced_runs(self) -> list[str]:
+        """Ids of the runs that have traces (from a source without reading them)."""
+        if self.source is not None:
+            return self.source.traced_runs()
+        return [] if self.traces is None else sorted(self.traces["run_id"].unique())
+
+    def trace_rows(self, run_ids: Iterable[str] | None = None, metrics: Iterable[str] | None = None,
+                   up_to_frame: int | None = None) -> pd.DataFrame | None:
+        """Trace rows of the runs (None: all), at least the `metrics` columns, frames <= `up_to_frame`."""
+        if self.source is not None:
+            return self.source.traces(run_ids, metrics, up_to_frame)
+        if self.traces is None:
+            return None
+        rows = _rows(self.traces, run_ids)
+        return rows if up_to_frame is None else rows[rows["frame"] <= up_to_frame]
+
+    def episode_rows(self, run_ids: Iterable[str] | None = None) -> pd.DataFrame | None:
+        if self.source is not None:
+            return self.source.episodes(run_ids)
+        return None if self.episodes is None else _rows(self.episodes, run_ids)
+
+    def close(self) -> None:
+        if self.source is not None:
+            self.source.close()
+
+    def _train(self, evals: pd.DataFrame) -> pd.DataFrame:
+        evaluate = self._evaluate_runs
+        return evals if not evaluate else evals[~evals["run_id"].isin(evaluate)]
+
+    @property
+    def _evaluate_runs(self) -> set[str]:
         if self.runs is None or "kind" not in self.runs.columns:
-            return self.evals
-        evaluate = set(self.runs.loc[self.runs["kind"].fillna("train") != "train", "run_id"])
-        if not evaluate:
-            return self.evals
-        return self.evals[~self.evals["run_id"].isin(evaluate)]
+            return set()
+        return set(self.runs.loc[self.runs["kind"].fillna("train") != "train", "run_id"])
+
+
+def _rows(frame: pd.DataFrame, run_ids: Iterable[str] | None) -> pd.DataFrame:
+    return frame if run_ids is None else frame[frame["run_id"].isin(set(run_ids))]
 
 
 @dataclass(frozen=True)
@@ -68,14 +126,27 @@ NEEDS_TRACES = frozenset({"grid", "grid-population", "sparse-motivation", "qstab
 NEEDS_EPISODES = frozenset({"grid", "grid-population", "sparse-motivation"})
 
 
+def open_study(study: str, url: str | None = None) -> StudyData:
+    """The study on its database, read lazily: each builder reads only the rows it shows (close it after)."""
+    from varstudy.report.source import StoreSource  # imported late: the analysis itself never needs the store
+
+    source = StoreSource.open(study, url)
+    try:
+        runs = source.runs()
+        if runs.empty:
+            raise Unsupported(f"study {study!r} has no runs in {url or 'the default database'}")
+    except BaseException:
+        source.close()
+        raise
+    return StudyData(study, runs, source=source)
+
+
 def load_study(study: str, url: str | None = None, *, episodes: bool = True, traces: bool = True,
                final_only: bool = False, frame: int | None = None) -> StudyData:
-    """Read a study's frames through the store's loaders (the only way the report touches the DB).
+    """Read a study's whole frames through the store's loaders into a hand-style StudyData (scripts that
+    want everything in pandas; the report itself reads through `open_study`).
 
-    Tables need only runs and evals: episodes and traces (millions of rows at full scale) are read
-    only when asked for. `final_only` (the TABLES: they score each run by its last evaluation at or
-    before `frame`, see analysis.frames) reads only those evaluations' episodes, chosen in SQL: 1% of
-    a full-scale study's rows. Figures and analyses over whole curves keep the full load.
+    `final_only` reads only each run's last evaluation at or before `frame`, chosen in SQL.
     """
     from varstudy.store import Store  # imported late: the analysis itself never needs the store
 
@@ -92,8 +163,17 @@ def load_study(study: str, url: str | None = None, *, episodes: bool = True, tra
         store.close()
 
 
-def _need_evals(data: StudyData) -> pd.DataFrame:
-    evals = data.train_evals()
+def _need_evals(data: StudyData, frame: int | None) -> pd.DataFrame:
+    """The training runs' evaluations enough for final returns at or before `frame` (tables, scores)."""
+    return _nonempty(data.train_evals(frame), data)
+
+
+def _need_curves(data: StudyData) -> pd.DataFrame:
+    """The training runs' every evaluation (curves, correlation over time)."""
+    return _nonempty(data.train_curves(), data)
+
+
+def _nonempty(evals: pd.DataFrame, data: StudyData) -> pd.DataFrame:
     if evals.empty:
         raise Unsupported(f"study {data.name!r} has no evaluations yet")
     return evals
@@ -103,27 +183,27 @@ def best_layout(data: StudyData) -> str:
     """The paper table whose methods best match the study's (the study's own name when it is one)."""
     if data.name in LAYOUTS:
         return data.name
-    present = {canonical(m) for m in data.evals["method"].unique()}
+    present = {canonical(m) for m in data.final_evals()["method"].unique()}
     return max(LAYOUTS, key=lambda name: (len(present & set(LAYOUTS[name].methods)), name == "ideas"))
 
 
 def mean_std(name: str) -> Callable[[StudyData, Options], Grid]:
     def build(data: StudyData, options: Options) -> Grid:
-        table = tables.mean_std_table(_need_evals(data), data.runs, name=name, frame=options.frame,
-                                      ddof=options.ddof)
+        table = tables.mean_std_table(_need_evals(data, options.frame), data.runs, name=name,
+                                      frame=options.frame, ddof=options.ddof)
         intervals = tables.table_intervals(table, seed=options.seed, reps=options.reps) if options.ci else None
         return mean_std_grid(table, intervals)
     return build
 
 
 def rel_std(data: StudyData, options: Options) -> Grid:
-    return rel_std_grid(tables.rel_std_table(_need_evals(data), data.runs, frame=options.frame,
+    return rel_std_grid(tables.rel_std_table(_need_evals(data, options.frame), data.runs, frame=options.frame,
                                              ddof=options.ddof))
 
 
 def eval_variance(data: StudyData, options: Options) -> Grid:
     try:
-        table = variance.eval_variance_table(_need_evals(data), data.runs, frame=options.frame)
+        table = variance.eval_variance_table(_need_evals(data, options.frame), data.runs, frame=options.frame)
     except frames.AnalysisError as error:
         raise Unsupported(str(error)) from error
     return eval_variance_grid(table)
@@ -133,16 +213,18 @@ TABLES: dict[str, Callable[[StudyData, Options], Grid]] = {
     **{name: mean_std(name) for name in LAYOUTS}, "eval-variance": eval_variance, "rel-std": rel_std}
 
 
-def _need(frame: pd.DataFrame | None, what: str, data: StudyData) -> pd.DataFrame:
-    if frame is None or frame.empty:
+def _traced(data: StudyData, what: str) -> set[str]:
+    traced = set(data.traced_runs())
+    if not traced:
         raise Unsupported(f"study {data.name!r} has no {what}")
-    return frame
+    return traced
 
 
 def _task_runs(data: StudyData, options: Options, limit: int | None) -> list[str]:
-    """The runs a grid shows: one task and method (options or the first); `limit` spread by return."""
-    final = frames.final_returns(_need_evals(data), options.frame)
-    traced = set(_need(data.traces, "traces (the grid needs actor gradient norms and |a|)", data)["run_id"])
+    """The runs a grid shows: one task and method (options or the first); `limit` spread by return.
+    Chosen from the final evaluations and the list of traced runs: no trace is read to choose."""
+    final = frames.final_returns(_need_evals(data, options.frame), options.frame)
+    traced = _traced(data, "traces (the grid needs actor gradient norms and |a|)")
     final = final[final["run_id"].isin(traced)]
     if final.empty:
         raise Unsupported("no evaluated run has traces")
@@ -157,54 +239,96 @@ def _task_runs(data: StudyData, options: Options, limit: int | None) -> list[str
     return ids
 
 
+def grid_metrics(rows: dict[str, str]) -> list[str]:
+    """The trace metrics a grid's rows draw ('reward' is the episodes frame's)."""
+    names = ["actor_grad_norm" if name == "log_actor_grad_norm" else name for name in rows if name != "reward"]
+    return list(dict.fromkeys(names))
+
+
 def _grid(rows: dict[str, str], limit: int | None) -> Callable[[StudyData, Options], Figure]:
     def build(data: StudyData, options: Options) -> Figure:
-        return figures.run_grid(data.traces, data.episodes, _task_runs(data, options, limit), rows)
+        ids = _task_runs(data, options, limit)
+        traces = data.trace_rows(ids, grid_metrics(rows))
+        episodes = data.episode_rows(ids) if "reward" in rows else None
+        return figures.run_grid(traces, episodes, ids, rows)
     return build
 
 
+Q_METRICS = {"qstab": "mean_q", "qdiff": "q_change"}
+
+
+def prefetch_figures(data: StudyData, options: Options) -> None:
+    """Read at once the rows several figures share (the HTML page builds them all): the grids' task x
+    method cell with every grid and sparse-motivation metric and its episodes (grid and
+    sparse-motivation show some of its runs), and the q figures' task with both of their metrics."""
+    if data.source is None:
+        return
+    try:
+        ids = _task_runs(data, options, None)
+    except Unsupported:
+        return
+    data.trace_rows(ids, list(dict.fromkeys(grid_metrics(figures.GRID_ROWS) + grid_metrics(figures.SPARSE_ROWS))))
+    data.episode_rows(ids)
+    labels = _traced_labels(data, set(data.traced_runs()))
+    task = options.task or sorted(labels["task"].unique())[0]
+    data.trace_rows(labels.loc[labels["task"] == task, "run_id"], list(Q_METRICS.values()))
+
+
 def _reseed(data: StudyData, options: Options) -> Figure:
-    summary = correlation.reseed_correlation(_need_evals(data))
+    summary = correlation.reseed_correlation(_need_curves(data))
     if summary.empty:
         raise Unsupported("no runs share init_seed and data_seed (the reseed study's pairs)")
     return figures.reseed_bars(summary)
 
 
 def _corr_time(data: StudyData, options: Options) -> Figure:
-    over_time = correlation.correlation_over_time(_need_evals(data)).dropna(subset=["r"])
+    over_time = correlation.correlation_over_time(_need_curves(data)).dropna(subset=["r"])
     if over_time.empty:
         raise Unsupported("no runs share init_seed and data_seed (the reseed study's pairs)")
     return figures.correlation_over_time(over_time)
 
 
 def _random_action(data: StudyData, options: Options) -> Figure:
-    evals = data.evals
     if data.runs is not None and "kind" in data.runs.columns:
-        evaluate = set(data.runs.loc[data.runs["kind"] == "evaluate", "run_id"])
-        evals = evals[evals["run_id"].isin(evaluate)]
+        evals = data.curves(set(data.runs.loc[data.runs["kind"] == "evaluate", "run_id"]))
+    else:
+        evals = data.curves()
     if "random_action_prob" not in evals.columns or evals["random_action_prob"].fillna(0).nunique() < 2:
         raise Unsupported("no evaluations with random-action probability p > 0 (the random-action study)")
     return figures.random_action(evals)
 
 
 def _trace_metric(metric: str) -> Callable[[StudyData, Options], Figure]:
+    """qstab / qdiff: one task (--task or the first traced one), one metric, every traced run of it."""
     def build(data: StudyData, options: Options) -> Figure:
-        traces = _need(data.traces, "traces", data)
-        task = options.task or sorted(traces["task"].unique())[0]
+        labels = _traced_labels(data, _traced(data, "traces"))
+        task = options.task or sorted(labels["task"].unique())[0]
+        traces = data.trace_rows(labels.loc[labels["task"] == task, "run_id"], [metric])
+        assert traces is not None  # the study has traces
         return figures.trace_by_method(traces, metric, task)
     return build
 
 
+def _traced_labels(data: StudyData, traced: set[str]) -> pd.DataFrame:
+    """run_id, method, task of the traced runs (from the runs frame when there is one)."""
+    if data.runs is not None and data.source is not None:
+        labels = data.runs
+    else:
+        labels = data.trace_rows()
+        assert labels is not None
+    return labels.loc[labels["run_id"].isin(traced), ["run_id", "method", "task"]].drop_duplicates("run_id")
+
+
 def _many_tasks(data: StudyData, options: Options) -> Figure:
-    table = tables.mean_std_table(_need_evals(data), data.runs, name=best_layout(data), frame=options.frame,
-                                  ddof=options.ddof)
+    table = tables.mean_std_table(_need_evals(data, options.frame), data.runs, name=best_layout(data),
+                                  frame=options.frame, ddof=options.ddof)
     return figures.many_tasks(table.mean, table.std)
 
 
 def _scores(data: StudyData, options: Options) -> tuple[dict[str, np.ndarray], str]:
     """rliable's {method: runs x tasks} over the largest set of tasks on which every method has the same
     number of runs on each task (rliable's layout), and a line saying which tasks that is."""
-    final = frames.final_returns(_need_evals(data), options.frame)
+    final = frames.final_returns(_need_evals(data, options.frame), options.frame)
     usable = frames.usable_runs(data.runs)
     final = final if usable is None else final[final["run_id"].isin(usable)]
     counts = final.groupby(["method", "task"]).size().unstack()
@@ -241,15 +365,15 @@ def _intervals(data: StudyData, options: Options) -> Figure:
 
 
 FIGURES: dict[str, Callable[[StudyData, Options], Figure]] = {
-    "learning-curves": lambda data, options: figures.learning_curves(_need_evals(data)),
+    "learning-curves": lambda data, options: figures.learning_curves(_need_curves(data)),
     "grid": _grid(figures.GRID_ROWS, 4),
     "grid-population": _grid(figures.GRID_ROWS, None),
     "sparse-motivation": _grid(figures.SPARSE_ROWS, 10),
     "reseed": _reseed,
     "correlation-over-time": _corr_time,
     "random-action": _random_action,
-    "qstab": _trace_metric("mean_q"),
-    "qdiff": _trace_metric("q_change"),
+    "qstab": _trace_metric(Q_METRICS["qstab"]),
+    "qdiff": _trace_metric(Q_METRICS["qdiff"]),
     "many-tasks": _many_tasks,
     "perf-profiles": _profiles,
     "interval-estimates": _intervals,
@@ -257,21 +381,28 @@ FIGURES: dict[str, Callable[[StudyData, Options], Figure]] = {
 
 
 def outliers_grid(data: StudyData, options: Options) -> Grid:
-    from varstudy.analysis.outliers import find_outliers
+    """Outliers by final return (last evaluations); then curves and early traces (the two evidence
+    metrics, frames <= EARLY_FRAMES) only of the runs that share a method and task with an outlier."""
+    from varstudy.analysis.outliers import EARLY_FRAMES, EVIDENCE_METRICS, find_outliers, outlier_cells
 
-    table = find_outliers(_need_evals(data), data.traces, data.runs)
+    final = _need_evals(data, None)
+    cells = outlier_cells(final, data.runs)
+    traced = set(data.traced_runs())
+    curves = data.curves(cells) if cells else None
+    traces = data.trace_rows(sorted(set(cells) & traced), EVIDENCE_METRICS, EARLY_FRAMES) if cells and traced else None
+    table = find_outliers(final, traces, data.runs, curves=curves)
     caption = ("outlier = final return < 0.5 x its task's median (per method); evidence from traces at frames "
                "<= 100000: saturated = median mean |a| >= 0.9, vanishing_grad = median actor grad norm < 0.1 x "
                "the other runs'; separated_at = first evaluation frame from which the run stays below every "
                "non-outlier run")
-    notes = () if data.traces is not None and not data.traces.empty else ("no traces: evidence columns empty",)
+    notes = () if traced else ("no traces: evidence columns empty",)
     return _frame(table, "outliers", caption, notes)
 
 
 def seeds_grid(data: StudyData, options: Options, width: float = 50.0) -> Grid:
     from varstudy.analysis.seeds import seeds_needed_table
 
-    table = seeds_needed_table(_need_evals(data), data.runs, frame=options.frame, width=width,
+    table = seeds_needed_table(_need_evals(data, options.frame), data.runs, frame=options.frame, width=width,
                                seed=options.seed, reps=options.reps)
     caption = (f"std_low/std_high: 95% bootstrap interval of the across-run std (seed {options.seed}); "
                f"seeds_needed: runs for a 95% interval of the mean of total width {width:g} "
@@ -282,7 +413,8 @@ def seeds_grid(data: StudyData, options: Options, width: float = 50.0) -> Grid:
 def reliability_grid(data: StudyData, options: Options) -> Grid:
     from varstudy.analysis.reliability import reliability_table
 
-    table = reliability_table(_need_evals(data), data.runs, frame=options.frame)
+    table = reliability_table(_need_evals(data, options.frame), data.runs, frame=options.frame,
+                              curves=_need_curves(data))
     caption = ("Chan et al. 2020: dispersion_runs = IQR of final returns; risk_runs = CVaR(0.1) of final "
                "returns (mean of the worst 10%, at least one run); dispersion_time / risk_time = median over "
                "runs of the IQR / CVaR(0.1) of the successive differences of each run's evaluation curve")
@@ -292,7 +424,7 @@ def reliability_grid(data: StudyData, options: Options) -> Grid:
 def compare_grid(data: StudyData, options: Options, a: str, b: str) -> Grid:
     from varstudy.analysis.compare import compare_methods
 
-    result = compare_methods(_need_evals(data), a, b, data.runs, frame=options.frame, seed=options.seed,
+    result = compare_methods(_need_evals(data, options.frame), a, b, data.runs, frame=options.frame, seed=options.seed,
                              reps=options.reps)
     notes = list(result.notes)
     if result.improvement is not None:

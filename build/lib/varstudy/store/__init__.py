@@ -172,18 +172,35 @@ class Store:
         with session_scope(self.engine) as session:
             return loaders.load_runs(session, study)
 
-    def load_evals(self, study: str, *, last_only: bool = False, up_to_frame: int | None = None) -> pd.DataFrame:
+    def load_evals(self, study: str, *, last_only: bool = False, up_to_frame: int | None = None,
+                   run_ids: Sequence[str] | None = None, tasks: Sequence[str] | None = None,
+                   methods: Sequence[str] | None = None) -> pd.DataFrame:
+        """Evaluation episodes; `run_ids` / `tasks` / `methods` select runs in SQL (loaders.py)."""
         with session_scope(self.engine) as session:
-            return loaders.load_evals(session, study, last_only, up_to_frame)
+            return loaders.load_evals(session, study, last_only, up_to_frame, run_ids=run_ids, tasks=tasks,
+                                      methods=methods)
 
-    def load_eval_means(self, study: str, *, last_only: bool = False, up_to_frame: int | None = None) -> pd.DataFrame:
+    def load_eval_means(self, study: str, *, last_only: bool = False, up_to_frame: int | None = None,
+                        run_ids: Sequence[str] | None = None, tasks: Sequence[str] | None = None,
+                        methods: Sequence[str] | None = None) -> pd.DataFrame:
         with session_scope(self.engine) as session:
-            return loaders.load_eval_means(session, study, last_only, up_to_frame)
+            return loaders.load_eval_means(session, study, last_only, up_to_frame, run_ids=run_ids, tasks=tasks,
+                                           methods=methods)
 
-    def load_episodes(self, study: str) -> pd.DataFrame:
+    def load_episodes(self, study: str, *, run_ids: Sequence[str] | None = None, tasks: Sequence[str] | None = None,
+                      methods: Sequence[str] | None = None, up_to_frame: int | None = None) -> pd.DataFrame:
         with session_scope(self.engine) as session:
-            return loaders.load_episodes(session, study)
+            return loaders.load_episodes(session, study, run_ids=run_ids, tasks=tasks, methods=methods,
+                                         up_to_frame=up_to_frame)
 
-    def load_traces(self, study: str, metrics: Sequence[str] | None = None) -> pd.DataFrame:
+    def load_traces(self, study: str, metrics: Sequence[str] | None = None, *, run_ids: Sequence[str] | None = None,
+                    tasks: Sequence[str] | None = None, methods: Sequence[str] | None = None,
+                    up_to_frame: int | None = None) -> pd.DataFrame:
         with session_scope(self.engine) as session:
-            return loaders.load_traces(session, study, metrics)
+            return loaders.load_traces(session, study, metrics, run_ids=run_ids, tasks=tasks, methods=methods,
+                                       up_to_frame=up_to_frame)
+
+    def runs_with_records(self, study: str, table: str = "traces") -> list[str]:
+        """The study's completed runs whose visible attempt has rows in `table` (without reading them)."""
+        with session_scope(self.engine) as session:
+            return loaders.runs_with_records(session, study, table)

@@ -9,6 +9,7 @@ run may write; a lost attempt's late batches are refused.
 from __future__ import annotations
 
 import functools
+import itertools
 from collections.abc import Callable, Sequence
 from typing import Any, cast
 
@@ -35,23 +36,38 @@ RECORD_TABLES: tuple[Table, ...] = (Episode.__table__, EvalEpisode.__table__, Ev
                                     Trace.__table__)
 
 
+SQLITE_ROWS_PER_INSERT = 250  # rows per multi-row INSERT on SQLite (21 columns: well under its 32,766 variables)
+
+
 def insert_ignoring_duplicates(session: Session, table: str, rows: Sequence[Row]) -> None:
     """Bulk INSERT of row tuples (ROW_COLUMNS order) that skips rows whose key exists, on either backend.
 
-    A re-sent batch is a no-op. This is the hot path (millions of rows per study), so it hands
-    the driver one executemany of plain tuples instead of letting the ORM build a dict per row.
+    A re-sent batch is a no-op. This is the hot path (millions of rows per study), so the driver
+    gets plain tuples, never an ORM dict per row. On SQLite the rows go as multi-row INSERTs of
+    SQLITE_ROWS_PER_INSERT rows (one statement step per 250 rows instead of one per row: 10-30% faster
+    than executemany, bench/store.py); psycopg's executemany pipelines its statements already.
     """
     connection = session.connection()
-    connection.exec_driver_sql(_insert_sql(connection.dialect, table), list(rows))
+    dialect = connection.dialect
+    if dialect.name != "sqlite":
+        connection.exec_driver_sql(_insert_sql(dialect, table, 1), list(rows))
+        return
+    cursor = connection.connection.driver_connection.cursor()  # type: ignore[union-attr]
+    try:
+        for start in range(0, len(rows), SQLITE_ROWS_PER_INSERT):
+            chunk = rows[start:start + SQLITE_ROWS_PER_INSERT]
+            cursor.execute(_insert_sql(dialect, table, len(chunk)), list(itertools.chain.from_iterable(chunk)))
+    finally:
+        cursor.close()
 
 
 @functools.cache
-def _insert_sql(dialect: Dialect, table: str) -> str:
+def _insert_sql(dialect: Dialect, table: str, count: int) -> str:
     """Only a duplicate key is skipped (not INSERT OR IGNORE, which would also drop NOT NULL violations)."""
     quote = dialect.identifier_preparer.quote
     columns = ", ".join(quote(c) for c in ROW_COLUMNS[table])
-    marks = ", ".join(["?" if dialect.name == "sqlite" else "%s"] * len(ROW_COLUMNS[table]))
-    return f"INSERT INTO {table} ({columns}) VALUES ({marks}) ON CONFLICT DO NOTHING"
+    row = "(" + ", ".join(["?" if dialect.name == "sqlite" else "%s"] * len(ROW_COLUMNS[table])) + ")"
+    return f"INSERT INTO {table} ({columns}) VALUES {', '.join([row] * count)} ON CONFLICT DO NOTHING"
 
 
 def _driver_sql(session: Session, statement: str, parameters: tuple[Any, ...]) -> Any:

@@ -14,11 +14,16 @@ Layouts (columns in this order; README "Querying runs" documents each):
 Record rows are those of each run's visible attempt (runs.visible_attempt_id: the attempt that
 completed as done or diverged), so a crashed or retried attempt never shows. Rows are sorted by
 run_id then frame (then episode / update). Non-finite values come back as NaN / inf.
+
+Selections: every record loader takes `run_ids`, `tasks` and `methods` (None: all; several given:
+rows matching all of them), applied in SQL to the runs whose visible attempts are read, so rows of
+other runs are never fetched. A selected frame is exactly the matching rows of the unselected one.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -106,20 +111,46 @@ def load_runs(session: Session, study: str | None) -> pd.DataFrame:
     return frame.reindex(columns=list(RUN_COLUMNS))
 
 
-def _visible_meta(session: Session, study: str) -> pd.DataFrame:
-    """Run labels keyed by the visible attempt id, for the study's completed runs, sorted by run_id."""
+@dataclass(frozen=True)
+class Selection:
+    """Which of a study's runs a record loader reads (None: no condition on that label)."""
+
+    run_ids: Sequence[str] | None = None
+    tasks: Sequence[str] | None = None
+    methods: Sequence[str] | None = None
+
+    def where(self, query: Select[Any]) -> Select[Any]:
+        """`query` (over `runs`) limited to the selected runs."""
+        for column, values in ((Run.run_id, self.run_ids), (Run.task, self.tasks), (Run.method, self.methods)):
+            if values is not None:
+                query = query.where(column.in_(_values(values)))
+        return query
+
+
+ALL = Selection()
+
+
+def _values(values: Sequence[str]) -> list[str]:
+    if isinstance(values, str):  # a lone name, not its letters
+        return [values]
+    return sorted(set(values))
+
+
+def _visible_meta(session: Session, study: str, selection: Selection = ALL) -> pd.DataFrame:
+    """Run labels keyed by the visible attempt id, for the study's selected completed runs, sorted by run_id."""
     query = (select(Run.visible_attempt_id.label("attempt_id"), *[Run.__table__.c[n] for n in _META])
              .join(StudyRun, StudyRun.run_id == Run.run_id)
-             .where(StudyRun.study == study, Run.visible_attempt_id.is_not(None)).order_by(Run.run_id))
-    return _frame(session, query)
+             .where(StudyRun.study == study, Run.visible_attempt_id.is_not(None)))
+    return _frame(session, selection.where(query).order_by(Run.run_id))
 
 
 def _load_records(session: Session, study: str, table: Table, columns: tuple[str, ...],
-                  order: tuple[str, ...], last_only: bool = False, up_to_frame: int | None = None) -> pd.DataFrame:
-    meta = _visible_meta(session, study)
+                  order: tuple[str, ...], last_only: bool = False, up_to_frame: int | None = None,
+                  selection: Selection = ALL, frames_up_to: int | None = None) -> pd.DataFrame:
+    meta = _visible_meta(session, study, selection)
     own = [c for c in columns if c not in _META]
-    visible = (select(Run.visible_attempt_id).join(StudyRun, StudyRun.run_id == Run.run_id)
-               .where(StudyRun.study == study))
+    visible = selection.where(select(Run.visible_attempt_id).join(StudyRun, StudyRun.run_id == Run.run_id)
+                              .where(StudyRun.study == study))
     if last_only:  # each run's last evaluation (at or before up_to_frame): one index lookup per run
         lasts = _last_evaluations(visible, up_to_frame)
         query = (select(table.c.attempt_id, *[table.c[c] for c in own], table.c.nonfinite)
@@ -127,6 +158,8 @@ def _load_records(session: Session, study: str, table: Table, columns: tuple[str
     else:
         query = (select(table.c.attempt_id, *[table.c[c] for c in own], table.c.nonfinite)
                  .where(table.c.attempt_id.in_(visible)))
+        if frames_up_to is not None:
+            query = query.where(table.c.frame <= frames_up_to)
     floats = [c for c in FLOAT_COLUMNS[table.name] if c in own]
     rows = decode_nonfinite(_arrays(session, query, (*_FLOAT_KEYS, *floats, "nonfinite")), floats,
                             FLOAT_COLUMNS[table.name])
@@ -154,33 +187,59 @@ def _last_evaluations(visible: Select[Any], up_to_frame: int | None) -> Subquery
     return visible.add_columns(last.scalar_subquery().label("frame")).subquery()
 
 
-def load_evals(session: Session, study: str, last_only: bool = False,
-               up_to_frame: int | None = None) -> pd.DataFrame:
-    """Every evaluation episode of the study's completed runs; `last_only`: only the episodes of each run's
-    last evaluation at or before `up_to_frame` (None: its last one), the analysis' final-return rows."""
+def load_evals(session: Session, study: str, last_only: bool = False, up_to_frame: int | None = None, *,
+               run_ids: Sequence[str] | None = None, tasks: Sequence[str] | None = None,
+               methods: Sequence[str] | None = None) -> pd.DataFrame:
+    """Every evaluation episode of the study's (selected) completed runs; `last_only`: only the episodes of
+    each run's last evaluation at or before `up_to_frame` (None: its last one), the final-return rows."""
     return _load_records(session, study, EvalEpisode.__table__, EVAL_COLUMNS, ("frame", "episode"),  # type: ignore[arg-type]
-                         last_only, up_to_frame)
+                         last_only, up_to_frame, Selection(run_ids, tasks, methods))
 
 
-def load_eval_means(session: Session, study: str, last_only: bool = False,
-                    up_to_frame: int | None = None) -> pd.DataFrame:
+def load_eval_means(session: Session, study: str, last_only: bool = False, up_to_frame: int | None = None, *,
+                    run_ids: Sequence[str] | None = None, tasks: Sequence[str] | None = None,
+                    methods: Sequence[str] | None = None) -> pd.DataFrame:
     """One row per evaluation (its episodes' mean): learning curves, or with `last_only` final results."""
     return _load_records(session, study, Evaluation.__table__, EVAL_MEAN_COLUMNS, ("frame",),  # type: ignore[arg-type]
-                         last_only, up_to_frame)
+                         last_only, up_to_frame, Selection(run_ids, tasks, methods))
 
 
-def load_episodes(session: Session, study: str) -> pd.DataFrame:
-    return _load_records(session, study, Episode.__table__, EPISODE_COLUMNS, ("episode",))  # type: ignore[arg-type]
+def load_episodes(session: Session, study: str, *, run_ids: Sequence[str] | None = None,
+                  tasks: Sequence[str] | None = None, methods: Sequence[str] | None = None,
+                  up_to_frame: int | None = None) -> pd.DataFrame:
+    """Training episodes of the (selected) runs; `up_to_frame`: only those at or before that frame."""
+    return _load_records(session, study, Episode.__table__, EPISODE_COLUMNS, ("episode",),  # type: ignore[arg-type]
+                         selection=Selection(run_ids, tasks, methods), frames_up_to=up_to_frame)
 
 
-def load_traces(session: Session, study: str, metrics: Sequence[str] | None = None) -> pd.DataFrame:
-    """Trace rows; `metrics` picks some TraceRecord metrics (all by default) for a smaller, faster frame."""
+def load_traces(session: Session, study: str, metrics: Sequence[str] | None = None, *,
+                run_ids: Sequence[str] | None = None, tasks: Sequence[str] | None = None,
+                methods: Sequence[str] | None = None, up_to_frame: int | None = None) -> pd.DataFrame:
+    """Trace rows of the (selected) runs; `metrics` picks some TraceRecord metrics (all by default) for a
+    smaller, faster frame; `up_to_frame`: only the rows at or before that frame (early training)."""
     chosen = TRACE_METRICS if metrics is None else tuple(metrics)
     unknown = sorted(set(chosen) - set(TRACE_METRICS))
     if unknown:
         raise StoreError(f"metrics: unknown trace metric {unknown[0]!r}; expected some of {', '.join(TRACE_METRICS)}")
     columns = tuple(c for c in TRACE_COLUMNS if c not in TRACE_METRICS or c in chosen)
-    return _load_records(session, study, Trace.__table__, columns, ("update",))  # type: ignore[arg-type]
+    return _load_records(session, study, Trace.__table__, columns, ("update",),  # type: ignore[arg-type]
+                         selection=Selection(run_ids, tasks, methods), frames_up_to=up_to_frame)
+
+
+RECORD_TABLES = {"episodes": Episode.__table__, "eval_episodes": EvalEpisode.__table__,
+                 "evaluations": Evaluation.__table__, "traces": Trace.__table__}
+
+
+def runs_with_records(session: Session, study: str, table: str) -> list[str]:
+    """Ids (sorted) of the study's completed runs whose visible attempt has rows in `table`: one index
+    probe per run (every record table's key starts with attempt_id), no record is read."""
+    if table not in RECORD_TABLES:
+        raise StoreError(f"table: {table!r} is not a record table; expected one of {', '.join(RECORD_TABLES)}")
+    records = RECORD_TABLES[table]
+    held = select(records.c.attempt_id).where(records.c.attempt_id == Run.visible_attempt_id).exists()
+    query = (select(Run.run_id).join(StudyRun, StudyRun.run_id == Run.run_id)
+             .where(StudyRun.study == study, Run.visible_attempt_id.is_not(None), held).order_by(Run.run_id))
+    return [row[0] for row in session.connection().execute(query)]
 
 
 def status(session: Session, study: str | None) -> pd.DataFrame:
