@@ -2,11 +2,17 @@
 
 Per run at full scale (1M frames, action repeat 2, an update every 2 steps, a trace every 100
 updates): 1,000 training episodes, 100 evaluations of 10 episodes, 5,000 trace rows; 2,000 runs
-make 14M rows. Written through `Store.write_records` (one transaction per batch, as the scheduler
+make 14M rows, laid out as a study is: 5 tasks x 4 methods (the ideas table's baseline, penalty,
+both pnorm, layer norm) x 100 seeds, one baseline run in ten failing (returns x 0.05: the outliers). Written through `Store.write_records` (one transaction per batch, as the scheduler
 writes), into SQLite and PostgreSQL (a database of its own, dropped at the end). Then the queries
 a report makes are timed over the full database. The one-insert-per-row rate is measured in the
 same run on `--per-row-runs` runs (a hundredth of each of their records), both as one transaction
 per row (a worker that commits each record) and as one statement per row in one transaction.
+
+The queries: each report request ("table ...", "figure ...", "outliers", ...) is run through the
+report itself (`varstudy report`'s builders over a StoreSource) and timed as the loads it makes
+(drawing is not counted); "whole table: ..." are the loads of every row, what a researcher who
+pulls a whole table into pandas pays; the raw SQL over the views comes last.
 
     python bench/store.py                 # 2,000 runs (long: run it in the background)
     python bench/store.py --runs 50       # a quick look
@@ -28,6 +34,7 @@ import time
 import uuid
 from collections import defaultdict
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -38,8 +45,12 @@ from sqlalchemy import create_engine, text
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agents.config import Budget, EnvConfig, ObsMode, RunConfig, SeedStreams  # noqa: E402
+from agents.config import AgentConfig, Budget, EnvConfig, Normalization, ObsMode, RunConfig, SeedStreams  # noqa: E402
 from agents.records import EpisodeRecord, EvalRecord, Record, TraceRecord  # noqa: E402
+from varstudy.analysis.layouts import FIVE_TASKS  # noqa: E402
+from varstudy.report import html as html_page  # noqa: E402
+from varstudy.report import study as report  # noqa: E402
+from varstudy.report.source import StoreSource  # noqa: E402
 from varstudy.runspec import RunSpec  # noqa: E402
 from varstudy.store import Store  # noqa: E402
 from varstudy.store.attempts import write_records  # noqa: E402
@@ -70,27 +81,53 @@ def rows_of(table: str, records: Sequence[Record]) -> int:
     return sum(len(r.episode_returns) for r in records) if table == "eval_episodes" else len(records)  # type: ignore[attr-defined]
 
 
+METHODS = {"baseline": AgentConfig(), "penalty": AgentConfig(action_penalty=1e-6),
+           "both_pnorm": AgentConfig(normalization=Normalization.both_pnorm),
+           "layer_norm": AgentConfig(normalization=Normalization.layer_norm)}
+FAILING = 10  # every tenth baseline seed fails (its evaluations x 0.05)
+
+
 def specs(study: str, count: int, first_seed: int) -> list[RunSpec]:
-    config = RunConfig(env=EnvConfig(obs=ObsMode.states), budget=Budget(frames=1_000_000))
-    return [RunSpec(RunConfig(agent=config.agent, env=config.env, budget=config.budget,
-                              seeds=SeedStreams(seed)), study) for seed in range(first_seed, first_seed + count)]
+    """`count` runs spread over 5 tasks x 4 methods (seed after seed: 2,000 runs = 100 seeds per cell)."""
+    out = []
+    for i in range(count):
+        task, method = FIVE_TASKS[i % 5], list(METHODS)[i // 5 % 4]
+        config = RunConfig(agent=METHODS[method], env=EnvConfig(task=task, obs=ObsMode.states),
+                           budget=Budget(frames=1_000_000), seeds=SeedStreams(first_seed + i // 20))
+        out.append(RunSpec(config, method))
+    return out
 
 
-def claim_all(store: Store, study: str, count: int, first_seed: int = 0) -> list[int]:
-    store.submit(study, f"bench {study}", specs(study, count, first_seed))
-    attempts: list[int] = []
+def fails(spec: RunSpec) -> bool:
+    return spec.method == "baseline" and spec.config.seeds.seed % FAILING == FAILING - 1
+
+
+def claim_all(store: Store, study: str, count: int, first_seed: int = 0) -> list[tuple[int, bool]]:
+    """(attempt id, whether the run fails) of every run of the new study, claimed."""
+    runs = {spec.run_id: spec for spec in specs(study, count, first_seed)}
+    store.submit(study, f"bench {study}", list(runs.values()))
+    attempts: list[tuple[int, bool]] = []
     while claims := store.claim("bench", 3600, limit=200):
-        attempts.extend(c.attempt_id for c in claims)
+        attempts.extend((c.attempt_id, fails(runs[c.run_id])) for c in claims)
     return attempts
 
 
-def write_batched(store: Store, attempts: Sequence[int], records: dict[str, list[Record]]) -> dict[str, float]:
+def failing(records: dict[str, list[Record]]) -> dict[str, list[Record]]:
+    """The same records with every evaluation return x 0.05 (a run that did not learn)."""
+    evals = [EvalRecord(r.frame, r.step, tuple(0.05 * v for v in r.episode_returns))  # type: ignore[attr-defined]
+             for r in records["eval_episodes"]]
+    return {**records, "eval_episodes": evals}
+
+
+def write_batched(store: Store, attempts: Sequence[tuple[int, bool]],
+                  records: dict[str, list[Record]]) -> dict[str, float]:
     seconds: dict[str, float] = defaultdict(float)
+    failed = failing(records)
     with Progress(console=console, transient=True) as progress:
         task = progress.add_task(f"batched writes ({len(attempts)} runs)", total=len(attempts))
-        for attempt_id in attempts:
+        for attempt_id, fail in attempts:
             for table in TABLES:
-                chunk = records[table]
+                chunk = (failed if fail else records)[table]
                 size = BATCH // 10 if table == "eval_episodes" else BATCH
                 start, cpu = time.perf_counter(), time.process_time()
                 for i in range(0, len(chunk), size):
@@ -102,10 +139,10 @@ def write_batched(store: Store, attempts: Sequence[int], records: dict[str, list
     return seconds
 
 
-def write_per_row(store: Store, attempts: Sequence[int], records: dict[str, list[Record]],
+def write_per_row(store: Store, attempts: Sequence[tuple[int, bool]], records: dict[str, list[Record]],
                   one_transaction: bool) -> dict[str, float]:
     seconds: dict[str, float] = defaultdict(float)
-    for attempt_id in attempts:
+    for attempt_id, _ in attempts:
         for table in TABLES:
             sample = records[table][: len(records[table]) // PER_ROW_FRACTION]
             start = time.perf_counter()
@@ -120,6 +157,58 @@ def write_per_row(store: Store, attempts: Sequence[int], records: dict[str, list
     return seconds
 
 
+@dataclass(frozen=True)
+class Loaded:
+    """What a report request read: rows and seconds summed over its loads (the drawing not counted)."""
+
+    rows: int
+    seconds: float
+    loads: tuple[str, ...]
+
+    def __len__(self) -> int:
+        return self.rows
+
+
+BENCH_OPTIONS = report.Options(reps=10)  # bootstraps are not loads: as few as the analysis allows
+
+
+def report_requests(store: Store, study: str) -> dict[str, Callable[[], object]]:
+    """Each report request as `varstudy report` makes it, timed as its loads (a fresh source each time)."""
+    def request(build: Callable[[report.StudyData], object]) -> Callable[[], object]:
+        def run() -> object:
+            source = StoreSource(store, study)
+            data = report.StudyData(study, source.runs(), source=source)
+            try:
+                build(data)
+            except report.Unsupported as error:  # still timed: what it read before it could tell
+                console.print(f"    ({error})")
+            return Loaded(sum(load.rows for load in source.loads), sum(load.seconds for load in source.loads),
+                          tuple(f"{load.kind}: {load.rows:,} rows {load.seconds:.3f} s" for load in source.loads))
+        return run
+
+    def table(name: str, frame: int | None = None) -> Callable[[], object]:
+        return request(lambda data: report.TABLES[name](data, report.Options(reps=10, frame=frame)))
+
+    def figure(name: str) -> Callable[[], object]:
+        return request(lambda data: report.FIGURES[name](data, BENCH_OPTIONS))
+
+    return {
+        "table ideas": table("ideas"),
+        "table ideas --frame 500000": table("ideas", 500_000),
+        "table rel-std": table("rel-std"),
+        "table eval-variance": table("eval-variance"),
+        "reliability": request(lambda data: report.reliability_grid(data, BENCH_OPTIONS)),
+        "seeds-needed": request(lambda data: report.seeds_grid(data, BENCH_OPTIONS)),
+        "compare penalty vs baseline": request(lambda data: report.compare_grid(data, BENCH_OPTIONS, "penalty", "baseline")),
+        "outliers": request(lambda data: report.outliers_grid(data, BENCH_OPTIONS)),
+        **{f"figure {name}": figure(name) for name in ("learning-curves", "grid", "grid-population",
+                                                       "sparse-motivation", "qstab", "qdiff", "reseed",
+                                                       "correlation-over-time", "random-action", "many-tasks",
+                                                       "perf-profiles", "interval-estimates")},
+        "html page (every table and figure)": request(lambda data: html_page.page_sections(data, BENCH_OPTIONS)),
+    }
+
+
 def report_queries(store: Store, study: str) -> dict[str, Callable[[], object]]:
     def sql(query: str) -> Callable[[], object]:
         def run() -> object:
@@ -129,34 +218,45 @@ def report_queries(store: Store, study: str) -> dict[str, Callable[[], object]]:
 
     members = "run_id IN (SELECT run_id FROM study_runs WHERE study = :study)"
     return {
+        **report_requests(store, study),
         "load_runs(study)": lambda: store.load_runs(study),
         "status(study)": lambda: store.status(study),
-        "final_evals: mean per method x task": sql(
-            f"SELECT method, task, avg(mean_return), count(*) FROM final_evals WHERE {members} GROUP BY method, task"),
-        "final_evals: all rows": sql(f"SELECT * FROM final_evals WHERE {members}"),
-        "eval_means: curves (all rows)": sql(f"SELECT * FROM eval_means WHERE {members}"),
         "load_evals(study, last_only)": lambda: store.load_evals(study, last_only=True),
-        "load_evals(study)": lambda: store.load_evals(study),
-        "load_episodes(study)": lambda: store.load_episodes(study),
-        "load_traces(study, 3 metrics)": lambda: store.load_traces(
+        "whole table: load_eval_means(study)": lambda: store.load_eval_means(study),
+        "whole table: load_evals(study)": lambda: store.load_evals(study),
+        "whole table: load_episodes(study)": lambda: store.load_episodes(study),
+        "whole table: load_traces(study, 3 metrics)": lambda: store.load_traces(
             study, metrics=("actor_grad_norm", "mean_q", "critic_loss")),
-        "load_traces(study)": lambda: store.load_traces(study),
+        "whole table: load_traces(study)": lambda: store.load_traces(study),
+        "sql final_evals: mean per method x task": sql(
+            f"SELECT method, task, avg(mean_return), count(*) FROM final_evals WHERE {members} GROUP BY method, task"),
+        "sql final_evals: all rows": sql(f"SELECT * FROM final_evals WHERE {members}"),
+        "sql eval_means: curves (all rows)": sql(f"SELECT * FROM eval_means WHERE {members}"),
     }
 
 
-def time_queries(store: Store, study: str) -> dict[str, dict[str, float]]:
-    """Each query's time: best of two runs (warm cache), or the one run when it takes over 5 s."""
-    timings = {}
+def time_queries(store: Store, study: str, only: str | None = None) -> dict[str, dict[str, object]]:
+    """Each query's time: best of two runs (warm cache), or the one run when it takes over 5 s (wall,
+    drawing included). A report request's time is its loads' (`Loaded`), each load listed under it.
+    `only`: just the queries whose name holds it."""
+    timings: dict[str, dict[str, object]] = {}
     for name, query in report_queries(store, study).items():
-        runs = []
+        if only is not None and only not in name:
+            continue
+        runs, result = [], None
         for _ in range(2):
             start = time.perf_counter()
             result = query()
-            runs.append(time.perf_counter() - start)
-            if runs[0] > 5:
+            wall = time.perf_counter() - start
+            runs.append(result.seconds if isinstance(result, Loaded) else wall)
+            if wall > 5:
                 break
         timings[name] = {"seconds": min(runs), "rows": len(result)}  # type: ignore[arg-type]
         console.print(f"  {name}: {len(result):,} rows in {min(runs):.3f} s")  # type: ignore[arg-type]
+        if isinstance(result, Loaded):
+            timings[name]["loads"] = list(result.loads)
+            for line in result.loads:
+                console.print(f"      {line}")
     return timings
 
 
@@ -239,10 +339,13 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=Path(__file__).with_name("results") / "store.json")
     parser.add_argument("--queries-only", metavar="URL", help="only time the report queries over study 'full' "
                         "of an existing benchmark database")
+    parser.add_argument("--only", metavar="TEXT", help="with --queries-only: just the queries whose name holds TEXT")
+    parser.add_argument("--keep", type=Path, metavar="FILE", help="write the SQLite database to FILE (new) and keep "
+                        "it, for later --queries-only runs")
     args = parser.parse_args(argv)
     if args.queries_only:
         store = Store.open(args.queries_only)
-        timings = time_queries(store, "full")
+        timings = time_queries(store, "full", args.only)
         show("queries", {"tables": {}, "queries": timings, "size_bytes": 0})
         args.out.write_text(json.dumps({"url": args.queries_only, "queries": timings,
                                         "load_average": os.getloadavg()}, indent=2))
@@ -253,7 +356,9 @@ def main(argv: Sequence[str] | None = None) -> None:
                                   "cpus": os.cpu_count(), "load_average_at_start": os.getloadavg(), "backends": {}}
     for backend in args.backends.split(","):
         console.print(f"[bold]{backend}[/bold]: {args.runs} runs")
-        if backend == "sqlite":
+        if backend == "sqlite" and args.keep is not None:
+            result = bench_backend(f"sqlite:///{args.keep}", args.keep, args.runs, args.per_row_runs, records)
+        elif backend == "sqlite":
             with tempfile.TemporaryDirectory(dir=os.environ.get("BENCH_TMP")) as folder:
                 path = Path(folder) / "bench.db"
                 result = bench_backend(f"sqlite:///{path}", path, args.runs, args.per_row_runs, records)
