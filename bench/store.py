@@ -182,6 +182,8 @@ def report_requests(store: Store, study: str) -> dict[str, Callable[[], object]]
                 build(data)
             except report.Unsupported as error:  # still timed: what it read before it could tell
                 console.print(f"    ({error})")
+            except Exception as error:  # noqa: BLE001 - an analysis failure is not the loads' (say it, go on)
+                console.print(f"    [red]failed after its loads: {type(error).__name__}: {error}[/red]")
             return Loaded(sum(load.rows for load in source.loads), sum(load.seconds for load in source.loads),
                           tuple(f"{load.kind}: {load.rows:,} rows {load.seconds:.3f} s" for load in source.loads))
         return run

@@ -122,10 +122,6 @@ class Options:
     method: str | None = None
 
 
-NEEDS_TRACES = frozenset({"grid", "grid-population", "sparse-motivation", "qstab", "qdiff"})
-NEEDS_EPISODES = frozenset({"grid", "grid-population", "sparse-motivation"})
-
-
 def open_study(study: str, url: str | None = None) -> StudyData:
     """The study on its database, read lazily: each builder reads only the rows it shows (close it after)."""
     from varstudy.report.source import StoreSource  # imported late: the analysis itself never needs the store
