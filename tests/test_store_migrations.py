@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import sqlite3
 import subprocess
 import sys
@@ -97,8 +98,14 @@ def test_a_locked_file_says_so(tmp_path) -> None:  # type: ignore[no-untyped-def
 def test_a_wheel_carries_the_migrations_and_migrates_a_new_database(tmp_path) -> None:  # type: ignore[no-untyped-def]
     """A non-editable install (a wheel, as `pip install git+...` makes) must find the alembic scripts."""
     root = Path(__file__).resolve().parents[1]
+    source = tmp_path / "src"  # a copy: setuptools writes build/ beside the sources
+    source.mkdir()
+    for name in ("pyproject.toml", "README.md", "agents", "varstudy"):
+        copy = shutil.copytree if (root / name).is_dir() else shutil.copy
+        copy(root / name, source / name, **({"ignore": shutil.ignore_patterns("__pycache__")}
+                                             if (root / name).is_dir() else {}))
     build = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
-                            "-w", str(tmp_path / "dist"), str(root)], capture_output=True, text=True)
+                            "-w", str(tmp_path / "dist"), str(source)], capture_output=True, text=True)
     assert build.returncode == 0, build.stderr
     (wheel,) = (tmp_path / "dist").glob("varstudy-*.whl")
     with zipfile.ZipFile(wheel) as archive:

@@ -1,3 +1,0 @@
-from varstudy.cli import main
-
-main()

@@ -1,1 +1,0 @@
-"""Formatting of analysis results: tables (terminal/markdown/latex/csv/json), figures, HTML pages."""
