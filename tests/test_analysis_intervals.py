@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from tests.frames_helpers import evals_frame
-from varstudy.analysis.compare import compare_methods, rank_test
+from varstudy.analysis.compare import adastop_decision, compare_methods, rank_test
 from varstudy.analysis.intervals import interval_estimates, performance_profiles, probability_of_improvement
 
 SCORES = {"a": np.array([[1.0, 10], [2, 20], [3, 30], [4, 40]]), "b": np.array([[5.0, 50], [6, 60], [7, 70], [8, 80]])}
@@ -60,3 +60,11 @@ def test_compare_two_methods_per_task_and_overall():
     assert row["adastop"] in ("larger", "continue (more seeds needed)") or row["adastop"].startswith("unavailable")
     with pytest.raises(ValueError, match="'nope' has no finished runs"):
         compare_methods(evals_frame(rows), "nope", "base")
+
+
+def test_adastop_decides_on_a_hundred_runs_per_method():
+    """adastop overflows on blocks of more than 33 runs: the replay splits 90-100 runs into more interims."""
+    rng = np.random.default_rng(0)
+    better, worse = rng.normal(1.0, 0.3, size=100), rng.normal(0.0, 0.3, size=90)
+    assert adastop_decision(better, worse, seed=0) == "larger"
+    assert adastop_decision(worse, better, seed=0) == "smaller"

@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,13 +40,20 @@ def rank_test(x: np.ndarray, y: np.ndarray) -> dict[str, float]:
             "p_a_beats_b": common_language, "rank_biserial": 2 * common_language - 1}
 
 
+ADASTOP_MAX_BLOCK = 33  # comb(66, 33) < 2**63 <= comb(68, 34)
+
+
 def adastop_decision(x: np.ndarray, y: np.ndarray, *, interims: int = 2, alpha: float = 0.05,
                      seed: int = 0) -> str:
-    """Replay AdaStop over x, y in `interims` equal blocks: larger|smaller|equal|continue, or why not."""
+    """Replay AdaStop over x, y in `interims` equal blocks (more when a block would exceed
+    ADASTOP_MAX_BLOCK runs): larger|smaller|equal|continue, or why not."""
     try:
         from adastop import MultipleAgentsComparator
     except ImportError as error:  # an optional dependency: say why instead of failing the report
         return f"unavailable ({error})"
+    # adastop takes np.log of comb(2n, n) for a block of n runs, which overflows to a Python int that
+    # numpy cannot take the log of once n > ADASTOP_MAX_BLOCK: more runs get more interims instead
+    interims = max(interims, math.ceil(min(len(x), len(y)) / ADASTOP_MAX_BLOCK))
     per_block = min(len(x), len(y)) // interims
     if per_block < 2:
         return f"too few runs ({min(len(x), len(y))} < {2 * interims})"
