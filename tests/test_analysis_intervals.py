@@ -63,8 +63,11 @@ def test_compare_two_methods_per_task_and_overall():
 
 
 def test_adastop_decides_on_a_hundred_runs_per_method():
-    """adastop overflows on blocks of more than 33 runs: the replay splits 90-100 runs into more interims."""
+    """adastop overflows on blocks of more than 33 runs once it goes past its first interim (close
+    methods): the replay splits 90-100 runs into more interims."""
     rng = np.random.default_rng(0)
     better, worse = rng.normal(1.0, 0.3, size=100), rng.normal(0.0, 0.3, size=90)
     assert adastop_decision(better, worse, seed=0) == "larger"
     assert adastop_decision(worse, better, seed=0) == "smaller"
+    same_a, same_b = rng.normal(0.0, 1.0, size=100), rng.normal(0.0, 1.0, size=90)
+    assert adastop_decision(same_a, same_b, seed=0) in ("equal", "continue (more seeds needed)")
