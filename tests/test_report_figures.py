@@ -74,3 +74,19 @@ def test_rliable_figures_use_the_largest_rectangular_task_set():
     figure = FIGURES["interval-estimates"](StudyData("s", pd.DataFrame(runs), evals), OPTIONS)
     title = figure.get_suptitle()
     assert "1 task(s)" in title and "left out: hopper_hop" in title and "baseline 6, both_pnorm 6" in title
+
+
+def test_q_figures_draw_ten_runs_per_method_spread_by_final_return():
+    """As the paper (10 seeds per agent): the best and worst runs of each method and evenly spaced ones."""
+    many = synthetic_study(seeds=14)
+    figure = FIGURES["qstab"](many, OPTIONS)
+    assert [len(ax.lines) for ax in figure.axes] == [10, 10]
+    final = many.train_evals().query("frame == frame.max()").groupby(["method", "task", "run_id"])["episode_return"].mean()
+    task = sorted(many.traces["task"].unique())[0]
+    for ax in figure.axes:
+        method = ax.get_title().split(":")[0]
+        ranked = final.loc[method, task].sort_values(ascending=False)
+        drawn = {line.get_ydata()[-1] for line in ax.lines}
+        best, worst = (many.traces.query("run_id == @run").sort_values("frame")["mean_q"].rolling(10, min_periods=1)
+                       .mean().iloc[-1] for run in (ranked.index[0], ranked.index[-1]))
+        assert best in drawn and worst in drawn

@@ -229,10 +229,7 @@ def _task_runs(data: StudyData, options: Options, limit: int | None) -> list[str
     cell = final[(final["task"] == task) & (final["method"] == method)].sort_values("mean_return", ascending=False)
     if cell.empty:
         raise Unsupported(f"no traced runs of method {method!r} on task {task!r}")
-    ids = list(cell["run_id"])
-    if limit is not None and len(ids) > limit:  # best, worst and evenly spaced ones between
-        ids = [ids[i] for i in np.unique(np.linspace(0, len(ids) - 1, limit).round().astype(int))]
-    return ids
+    return _spread(list(cell["run_id"]), limit)
 
 
 def grid_metrics(rows: dict[str, str]) -> list[str]:
@@ -251,6 +248,7 @@ def _grid(rows: dict[str, str], limit: int | None) -> Callable[[StudyData, Optio
 
 
 Q_METRICS = {"qstab": "mean_q", "qdiff": "q_change"}
+Q_RUNS_PER_METHOD = 10
 
 
 def prefetch_figures(data: StudyData, options: Options) -> None:
@@ -265,9 +263,7 @@ def prefetch_figures(data: StudyData, options: Options) -> None:
         return
     data.trace_rows(ids, list(dict.fromkeys(grid_metrics(figures.GRID_ROWS) + grid_metrics(figures.SPARSE_ROWS))))
     data.episode_rows(ids)
-    labels = _traced_labels(data, set(data.traced_runs()))
-    task = options.task or sorted(labels["task"].unique())[0]
-    data.trace_rows(labels.loc[labels["task"] == task, "run_id"], list(Q_METRICS.values()))
+    data.trace_rows(_q_runs(data, options)[1], list(Q_METRICS.values()))
 
 
 def _reseed(data: StudyData, options: Options) -> Figure:
@@ -295,14 +291,37 @@ def _random_action(data: StudyData, options: Options) -> Figure:
 
 
 def _trace_metric(metric: str) -> Callable[[StudyData, Options], Figure]:
-    """qstab / qdiff: one task (--task or the first traced one), one metric, every traced run of it."""
+    """qstab / qdiff: one task (--task or the first traced one), one metric, up to Q_RUNS_PER_METHOD
+    runs of each method (the paper draws 10 seeds per agent)."""
     def build(data: StudyData, options: Options) -> Figure:
-        labels = _traced_labels(data, _traced(data, "traces"))
-        task = options.task or sorted(labels["task"].unique())[0]
-        traces = data.trace_rows(labels.loc[labels["task"] == task, "run_id"], [metric])
+        task, ids = _q_runs(data, options)
+        traces = data.trace_rows(ids, [metric])
         assert traces is not None  # the study has traces
         return figures.trace_by_method(traces, metric, task)
     return build
+
+
+def _spread(ids: list[str], limit: int | None) -> list[str]:
+    """`limit` of `ids` (sorted best first): the best, the worst and evenly spaced ones between."""
+    if limit is None or len(ids) <= limit:
+        return ids
+    return [ids[i] for i in np.unique(np.linspace(0, len(ids) - 1, limit).round().astype(int))]
+
+
+def _q_runs(data: StudyData, options: Options) -> tuple[str, list[str]]:
+    """The task and runs the q figures draw: per method, Q_RUNS_PER_METHOD traced runs spread by final
+    return (all of them when there are fewer; by run id when none was evaluated yet)."""
+    labels = _traced_labels(data, _traced(data, "traces"))
+    task = options.task or sorted(labels["task"].unique())[0]
+    cell = labels[labels["task"] == task]
+    evals = data.train_evals(options.frame)
+    score = (frames.final_returns(evals, options.frame).set_index("run_id")["mean_return"] if not evals.empty
+             else pd.Series(dtype=float))
+    ids: list[str] = []
+    for _, runs in cell.groupby("method"):
+        ranked = sorted(runs["run_id"], key=lambda run: (-score.get(run, -np.inf), run))
+        ids += _spread(ranked, Q_RUNS_PER_METHOD)
+    return task, ids
 
 
 def _traced_labels(data: StudyData, traced: set[str]) -> pd.DataFrame:
