@@ -95,7 +95,7 @@ def _traces(run_id, method, task, seed, frames, fails, rng):
 
     n = len(frames)
     data = {"run_id": run_id, "method": method, "variant": "", "task": task, "seed": seed, "frame": frames,
-            "step": frames // 2, "update": np.arange(n) * 100}
+            "step": frames // 2, "update_index": np.arange(n) * 100}
     data["actor_grad_norm"] = (1e-5 if fails else 0.1) * (1 + 0.1 * rng.random(n))
     data["mean_abs_action"] = np.full(n, 0.99 if fails else 0.5)
     data["actor_weight_norm"] = 10 + np.arange(n) * 0.1

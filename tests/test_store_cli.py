@@ -156,14 +156,17 @@ def test_an_old_database_is_refused_then_upgraded_and_kept_in_use(tmp_path: Path
     url = f"sqlite:///{tmp_path / 'old.db'}"
     with pytest.raises(StoreError, match=f"revision 0001_initial, behind .*run: varstudy db upgrade --db {url}"):
         Store.open(url)
-    assert "0001_initial (this varstudy: 0003_evaluations; behind" in invoke("db", "current", "--db", url).stdout
+    assert "0001_initial (this varstudy: 0004_trace_update_index; behind" in invoke("db", "current", "--db", url).stdout
     result = invoke("db", "upgrade", "--db", url)
-    assert result.exit_code == 0 and "0001_initial -> 0003_evaluations" in result.stdout
+    assert result.exit_code == 0 and "0001_initial -> 0004_trace_update_index" in result.stdout
     store = Store.open(url)
     evals = store.load_evals("old")
     assert evals[["frame", "episode_return"]].values.tolist() == [[0, 10.0], [0, 20.0], [8000, 30.0], [8000, 50.0]]
     final = invoke("sql", "SELECT frame, mean_return FROM final_evals", "-f", "csv", "--db", url)
     assert final.stdout.splitlines() == ["frame,mean_return", "8000,40.0"]
+    traced = invoke("sql", "SELECT update_index, frame FROM traces", "-f", "csv", "--db", url)  # no quoting needed
+    assert traced.exit_code == 0 and traced.stdout.splitlines()[0] == "update_index,frame"
+    assert len(traced.stdout.splitlines()) == 2  # the old database's one trace row, kept
     [claim] = store.claim("new-scheduler", 60)  # the old queued run is claimable
     assert claim.attempt_number == 1
     assert store.checkpoint_path(evals["run_id"][0], "final") == "/old/final.pt"

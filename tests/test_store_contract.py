@@ -146,7 +146,7 @@ def test_only_the_completed_attempt_is_visible(store: Store) -> None:
     assert evals[["frame", "episode", "episode_return"]].values.tolist() == [[0, 0, 3.0], [0, 1, 4.0],
                                                                              [2000, 0, 5.0], [2000, 1, 6.0]]
     assert store.load_episodes("s")["reward"].tolist() == [7.0]
-    assert store.load_traces("s")["update"].tolist() == [0, 1]
+    assert store.load_traces("s")["update_index"].tolist() == [0, 1]
     assert sql(store, "SELECT host, frames_per_second, library_versions FROM attempts WHERE id = :i",
                i=complete.attempt_id) == [("h", 12.5, '{"torch": "2.13.0"}')]
 

@@ -57,7 +57,7 @@ def test_load_traces_picks_metrics_and_load_evals_the_last_evaluation(memory_sto
                                                   EvalRecord(0, 0, (1.0, 2.0)), EvalRecord(2000, 1000, (3.0, 4.0))])
     memory_store.finish_attempt(claim.attempt_id, "done")
     traces = memory_store.load_traces("s", metrics=["mean_q", "ssl_loss"])
-    assert list(traces.columns) == ["run_id", "method", "variant", "task", "seed", "frame", "step", "update",
+    assert list(traces.columns) == ["run_id", "method", "variant", "task", "seed", "frame", "step", "update_index",
                                     "mean_q", "ssl_loss"]
     assert traces["mean_q"].tolist() == [7.0] and math.isnan(traces["ssl_loss"][0])
     with pytest.raises(StoreError, match="unknown trace metric 'q'"):

@@ -26,7 +26,7 @@ TRACE_METRICS = ("actor_grad_norm", "actor_grad_norm_clipped", "critic_grad_norm
                  "mean_abs_action", "pre_tanh_norm", "actor_weight_norm", "mean_q", "q_change",
                  "nonzero_q_target_frac", "nonzero_reward_frac", "critic_loss", "actor_loss",
                  "ssl_loss", "lr")
-TRACE_COLUMNS = ("run_id", "method", "variant", "task", "seed", "frame", "step", "update") + TRACE_METRICS
+TRACE_COLUMNS = ("run_id", "method", "variant", "task", "seed", "frame", "step", "update_index") + TRACE_METRICS
 
 # Columns the analysis actually needs from each frame (the rest may be absent in hand-made frames).
 REQUIRED = {

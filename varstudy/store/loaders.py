@@ -9,11 +9,12 @@ Layouts (columns in this order; README "Querying runs" documents each):
 - eval_means: run_id, method, variant, task, seed, init_seed, data_seed, frame, episodes (how many),
             mean_return (their mean; NaN/inf when an episode is), random_action_prob
 - episodes: run_id, method, variant, task, seed, frame, step, episode, reward, length
-- traces:   run_id, method, variant, task, seed, frame, step, update, <every TraceRecord metric>
+- traces:   run_id, method, variant, task, seed, frame, step, update_index (TraceRecord.update),
+            <every TraceRecord metric>
 
 Record rows are those of each run's visible attempt (runs.visible_attempt_id: the attempt that
 completed as done or diverged), so a crashed or retried attempt never shows. Rows are sorted by
-run_id then frame (then episode / update). Non-finite values come back as NaN / inf.
+run_id then frame (then episode / update_index). Non-finite values come back as NaN / inf.
 
 Selections: every record loader takes `run_ids`, `tasks` and `methods` (None: all; several given:
 rows matching all of them), applied in SQL to the runs whose visible attempts are read, so rows of
@@ -42,7 +43,7 @@ EVAL_COLUMNS = ("run_id", "method", "variant", "task", "seed", "init_seed", "dat
 EVAL_MEAN_COLUMNS = ("run_id", "method", "variant", "task", "seed", "init_seed", "data_seed", "frame", "episodes",
                      "mean_return", "random_action_prob")
 EPISODE_COLUMNS = ("run_id", "method", "variant", "task", "seed", "frame", "step", "episode", "reward", "length")
-TRACE_COLUMNS = ("run_id", "method", "variant", "task", "seed", "frame", "step", "update", *TRACE_METRICS)
+TRACE_COLUMNS = ("run_id", "method", "variant", "task", "seed", "frame", "step", "update_index", *TRACE_METRICS)
 _META = ("run_id", "method", "variant", "task", "seed", "init_seed", "data_seed")
 
 
@@ -222,7 +223,7 @@ def load_traces(session: Session, study: str, metrics: Sequence[str] | None = No
     if unknown:
         raise StoreError(f"metrics: unknown trace metric {unknown[0]!r}; expected some of {', '.join(TRACE_METRICS)}")
     columns = tuple(c for c in TRACE_COLUMNS if c not in TRACE_METRICS or c in chosen)
-    return _load_records(session, study, Trace.__table__, columns, ("update",),  # type: ignore[arg-type]
+    return _load_records(session, study, Trace.__table__, columns, ("update_index",),  # type: ignore[arg-type]
                          selection=Selection(run_ids, tasks, methods), frames_up_to=up_to_frame)
 
 

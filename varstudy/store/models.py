@@ -184,7 +184,7 @@ class Trace(Base):
 
     __tablename__ = "traces"
     attempt_id: Mapped[int] = mapped_column(ForeignKey("attempts.id"), primary_key=True)
-    update: Mapped[int] = mapped_column(Integer, primary_key=True)
+    update_index: Mapped[int] = mapped_column(Integer, primary_key=True)  # TraceRecord.update
     run_id: Mapped[str] = mapped_column(ForeignKey("runs.run_id"))
     frame: Mapped[int] = mapped_column(Integer)
     step: Mapped[int] = mapped_column(Integer)

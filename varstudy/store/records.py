@@ -115,7 +115,7 @@ ROW_COLUMNS: dict[str, tuple[str, ...]] = {
     "episodes": ("attempt_id", "run_id", "frame", "step", "episode", "length", "reward", "nonfinite"),
     "eval_episodes": ("attempt_id", "run_id", "frame", "step", "episode", "random_action_prob",
                       "episode_return", "nonfinite"),
-    "traces": ("attempt_id", "run_id", "frame", "step", "update", *TRACE_METRICS, "nonfinite"),
+    "traces": ("attempt_id", "run_id", "frame", "step", "update_index", *TRACE_METRICS, "nonfinite"),
 }
 Row = tuple[Any, ...]
 _EPISODE_KEY = operator.attrgetter("frame", "step", "episode", "length")
