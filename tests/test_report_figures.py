@@ -30,6 +30,8 @@ def test_grid_has_five_rows_and_a_column_per_run(study):
     assert len(FIGURES["sparse-motivation"](study, OPTIONS).axes) == 3 * 6
     labels = [ax.get_ylabel() for ax in figure.axes[::4]]
     assert labels == ["reward", "actor grad norm", "log10 grad norm", "mean |a|", "actor weight norm"]
+    titles = [ax.get_title() for ax in figure.axes[:4]]  # each column names its run's seed
+    assert all(title.startswith("seed ") for title in titles) and len(set(titles)) == 4
 
 
 def test_correlation_random_action_q_and_bars(study):

@@ -86,8 +86,17 @@ def run_grid(traces: pd.DataFrame, episodes: pd.DataFrame | None, run_ids: Seque
             _sparse_ticks(ax, bottom=i == len(rows) - 1)
             if j == 0:
                 ax.set_ylabel(label, fontsize="small")
-        axes[0, j].set_title(f"run {j + 1}", fontsize="small")
+        axes[0, j].set_title(_run_title(trace, j), fontsize="small")
     return figure
+
+
+def _run_title(trace: pd.DataFrame, j: int) -> str:
+    """'seed 3, lr=0.001' (the run's seed and variant), or 'run j' when the rows do not say."""
+    if trace.empty or "seed" not in trace.columns:
+        return f"run {j + 1}"
+    first = trace.iloc[0]
+    variant = first.get("variant")
+    return f"seed {first['seed']}" + (f", {variant}" if isinstance(variant, str) and variant else "")
 
 
 def _sparse_ticks(ax, bottom: bool) -> None:
