@@ -6,6 +6,7 @@ machine and its load, and writes bench/results/latest.json.
 
     python bench/all.py            # full scale (long: the store benchmark writes 14M rows)
     python bench/all.py --quick    # reduced sizes, a few minutes
+    python bench/all.py --only store   # rerun one; the others' entries in latest.json are kept
 """
 
 from __future__ import annotations
@@ -56,14 +57,21 @@ def main() -> None:
     parser.add_argument("--only", nargs="+", choices=sorted(BENCHMARKS), help="run only these")
     options = parser.parse_args()
     RESULTS.mkdir(exist_ok=True)
-    report: dict[str, object] = {"machine": machine(), "quick": options.quick, "started": time.time()}
+    latest = RESULTS / "latest.json"
+    # --only refreshes those entries and keeps the others' (each entry records its own machine and load)
+    report: dict[str, object] = json.loads(latest.read_text()) if options.only and latest.exists() else {}
+    report.update({"machine": machine(), "quick": options.quick, "started": time.time()})
     for name in options.only or BENCHMARKS:
         full, quick = BENCHMARKS[name]
         print(f"\n=== bench/{name}.py {' '.join(quick if options.quick else full)}", flush=True)
-        report[name] = run_one(name, quick if options.quick else full)
+        before = machine()
+        report[name] = {**run_one(name, quick if options.quick else full), "machine_before": before,
+                        "machine_after": machine(), "quick": options.quick}
+        latest.write_text(json.dumps(report, indent=2, default=str))  # what finished survives an interruption
     report["machine_after"] = machine()
-    (RESULTS / "latest.json").write_text(json.dumps(report, indent=2, default=str))
-    failed = [name for name in BENCHMARKS if isinstance(report.get(name), dict) and report[name]["exit_code"]]  # type: ignore[index]
+    latest.write_text(json.dumps(report, indent=2, default=str))
+    ran = options.only or list(BENCHMARKS)
+    failed = [name for name in ran if isinstance(report.get(name), dict) and report[name]["exit_code"]]  # type: ignore[index]
     print(f"\nwrote {RESULTS / 'latest.json'}" + (f"; failed: {', '.join(failed)}" if failed else ""))
     sys.exit(1 if failed else 0)
 
