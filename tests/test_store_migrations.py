@@ -16,6 +16,7 @@ from alembic.runtime.migration import MigrationContext
 from sqlalchemy import text
 
 from varstudy.store import Store, StoreError
+from varstudy.store.engine import WAL_CHECKPOINT_PAGES
 from varstudy.store.migrate import head_revision
 from varstudy.store.models import Base
 
@@ -35,6 +36,7 @@ def test_sqlite_files_use_wal_foreign_keys_and_a_busy_timeout(tmp_path) -> None:
         assert connection.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
         assert connection.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
         assert connection.exec_driver_sql("PRAGMA busy_timeout").scalar() == 2500
+        assert connection.exec_driver_sql("PRAGMA wal_autocheckpoint").scalar() == WAL_CHECKPOINT_PAGES
     store.close()
     assert (tmp_path / "v.db-wal").exists() or sqlite3.connect(tmp_path / "v.db").execute(
         "PRAGMA journal_mode").fetchone() == ("wal",)

@@ -6,7 +6,9 @@ timeout. NORMAL under WAL syncs at checkpoints instead of at every commit (the r
 write rate): a crashed process loses no committed batch and the file is never corrupted, but a
 power loss or OS crash may roll back the last transactions committed before it. Write
 transactions start with BEGIN IMMEDIATE so two writers queue on the lock instead of failing on a
-stale snapshot. PostgreSQL goes through psycopg 3 on the same code path. Every way of getting
+stale snapshot. The WAL is copied back into the file every WAL_CHECKPOINT_PAGES pages (40 MB)
+rather than SQLite's 1,000: ten times fewer checkpoint syncs, ~10% faster record writes
+(bench/store.py). PostgreSQL goes through psycopg 3 on the same code path. Every way of getting
 the URL wrong is a one-line StoreError.
 """
 
@@ -25,6 +27,7 @@ from varstudy.store.errors import StoreError
 DEFAULT_URL = "sqlite:///varstudy.db"
 URL_HELP = "expected sqlite:///PATH, sqlite:// (in memory) or postgresql+psycopg://USER@HOST:PORT/DB"
 WRITE = "varstudy_write"  # execution option: this connection's transactions write
+WAL_CHECKPOINT_PAGES = 10_000  # 4 KiB pages: the WAL grows to ~40 MB between checkpoints
 
 
 def resolve_url(url: str | None) -> str:
@@ -79,6 +82,7 @@ def _sqlite_engine(url: URL, busy_timeout_s: float, read_only: bool) -> Engine:
         if not in_memory and not read_only:
             cursor.execute("PRAGMA journal_mode=WAL")
             cursor.execute("PRAGMA synchronous=NORMAL")  # with WAL: a crashed process loses no commit
+            cursor.execute(f"PRAGMA wal_autocheckpoint={WAL_CHECKPOINT_PAGES}")
         cursor.execute("PRAGMA foreign_keys=ON")
         cursor.execute(f"PRAGMA busy_timeout={int(busy_timeout_s * 1000)}")
         cursor.close()
