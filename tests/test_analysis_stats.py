@@ -121,3 +121,17 @@ def test_outliers_are_flagged_with_the_papers_evidence():
     row = table.iloc[0]
     assert row["saturated"] and row["vanishing_grad"] and row["early_mean_abs_action"] == pytest.approx(0.99)
     assert row["separated_at"] == 10.0 and row["task_median"] == 300.0
+
+
+def test_a_sweeps_variants_are_separate_cells():
+    """An lr sweep's two variants of one method: seeds needed, reliability and the outliers' medians
+    are per variant, never pooled (pooled, the 10s and 100s below would make every low run an outlier)."""
+    low = evals_frame([("m", "t", s, 10, [10.0 + s]) for s in range(4)])
+    high = evals_frame([("m", "t", s, 10, [100.0 + s]) for s in range(4)])
+    high = high.assign(variant="lr=0.001", run_id=high["run_id"] + "-hi")
+    evals = pd.concat([low, high], ignore_index=True)
+    seeds = seeds_needed_table(evals, width=50.0).set_index("method")
+    assert list(seeds.index) == ["m", "m lr=0.001"] and seeds["n"].tolist() == [4, 4]
+    assert seeds["std"].tolist() == pytest.approx([np.std([0, 1, 2, 3])] * 2)
+    assert reliability_table(evals).set_index("method")["n"].to_dict() == {"m": 4, "m lr=0.001": 4}
+    assert find_outliers(evals).empty  # each variant's runs sit at their own median

@@ -113,6 +113,19 @@ def final_returns(evals: pd.DataFrame, frame: int | None = None,
     return _reduce(chosen).reset_index(drop=True)
 
 
+def by_variant(final: pd.DataFrame) -> pd.DataFrame:
+    """`method` labelled with its sweep variant ('baseline lr=0.001') where a run has one, so that
+    per-cell statistics (seeds needed, reliability, outliers) never pool a sweep's values; a run
+    without a variant keeps its method's name."""
+    if "variant" not in final.columns:
+        return final
+    variant = final["variant"].fillna("").astype(str)
+    if not (variant != "").any():
+        return final
+    labels = np.where(variant != "", final["method"].astype(str) + " " + variant, final["method"].astype(str))
+    return final.assign(method=labels)
+
+
 def usable_runs(runs: pd.DataFrame | None) -> set[str] | None:
     """Ids of the training runs whose status counts in a table (None without a runs frame: all count).
 

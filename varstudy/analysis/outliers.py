@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from varstudy.analysis.frames import eval_curves, final_returns, usable_runs
+from varstudy.analysis.frames import by_variant, eval_curves, final_returns, usable_runs
 
 EARLY_FRAMES = 100_000  # the evidence reads traces at frames up to this
 EVIDENCE_METRICS = ("mean_abs_action", "actor_grad_norm")  # the trace metrics the evidence reads
@@ -21,7 +21,7 @@ EVIDENCE_METRICS = ("mean_abs_action", "actor_grad_norm")  # the trace metrics t
 
 def _scored(evals: pd.DataFrame, runs: pd.DataFrame | None, fraction: float) -> pd.DataFrame:
     """Final returns of the usable runs with their task median and whether each is an outlier."""
-    final = final_returns(evals)
+    final = by_variant(final_returns(evals))
     usable = usable_runs(runs)
     if usable is not None:
         final = final[final["run_id"].isin(usable)]

@@ -16,7 +16,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from varstudy.analysis.frames import eval_curves, final_returns, usable_runs
+from varstudy.analysis.frames import by_variant, eval_curves, final_returns, usable_runs
 
 
 def iqr(values: np.ndarray) -> float:
@@ -49,7 +49,7 @@ def reliability_table(evals: pd.DataFrame, runs: pd.DataFrame | None = None, *, 
     `curves`: an evals frame with every evaluation (default `evals`), when `evals` holds only the
     final ones (each run's last evaluation at or before `frame`)."""
     usable = usable_runs(runs)
-    final = final_returns(evals, frame)
+    final = by_variant(final_returns(evals, frame))
     curves = eval_curves(evals if curves is None else curves)
     if frame is not None:
         curves = curves[curves["frame"] <= frame]

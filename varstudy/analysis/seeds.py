@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from varstudy.analysis.frames import final_returns, usable_runs
+from varstudy.analysis.frames import by_variant, final_returns, usable_runs
 
 
 def bootstrap_std(values: np.ndarray, *, reps: int = 2000, seed: int = 0, ddof: int = 0) -> np.ndarray:
@@ -36,7 +36,7 @@ def seeds_needed_table(evals: pd.DataFrame, runs: pd.DataFrame | None = None, *,
                        width: float = 50.0, level: float = 0.95, reps: int = 2000,
                        seed: int = 0) -> pd.DataFrame:
     """Per (method, task): n, mean, std, the std's bootstrap interval, and seeds for `width`."""
-    final = final_returns(evals, frame)
+    final = by_variant(final_returns(evals, frame))
     usable = usable_runs(runs)
     if usable is not None:
         final = final[final["run_id"].isin(usable)]
