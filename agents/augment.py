@@ -3,8 +3,8 @@
 drqv2 pads each image by 4 pixels (replicate) and samples it with `grid_sample` at a grid moved by
 an integer number of pixels, independently per sample; bilinear sampling at exact pixel centres
 is an integer crop of the padded image. We do that crop directly: replicate padding is index
-clamping, and the crop is one gather, on uint8 (exact, 4x less memory than float). The result is
-returned channels-last (NCHW shape, NHWC memory), the layout the convolutions prefer on CPU.
+clamping, and the crop is one gather, on uint8 (exact, 4x less memory than float), that writes the
+result channels-last (NCHW shape, NHWC memory), the layout the convolutions prefer on CPU.
 `tests/test_drqv2.py` checks equality with the grid_sample implementation of the reference.
 """
 
@@ -29,9 +29,13 @@ def shift_crop(x: Tensor, shift: Tensor, pad: int) -> Tensor:
     n, c, h, w = x.shape
     rows = (torch.arange(h, device=x.device) + shift[:, 1:2] - pad).clamp_(0, h - 1)  # (N, H)
     cols = (torch.arange(w, device=x.device) + shift[:, 0:1] - pad).clamp_(0, w - 1)  # (N, W)
-    flat = (rows[:, :, None] * w + cols[:, None, :]).reshape(n, 1, h * w)  # (N, 1, H*W)
-    out = torch.gather(x.reshape(n, c, h * w), 2, flat.expand(n, c, h * w))
-    return out.view(n, c, h, w).contiguous(memory_format=torch.channels_last)
+    flat = (rows[:, :, None] * w + cols[:, None, :]).reshape(n, h * w, 1)  # (N, H*W, 1)
+    # gather whole pixels (all C values) from a (N, H*W, C) view of x: the output is written
+    # channels-last directly, one pass (no separate NCHW -> NHWC copy); the view is free for an
+    # NCHW input (strided reads) and for a channels-last one (contiguous reads)
+    src = x.permute(0, 2, 3, 1).reshape(n, h * w, c)
+    out = torch.gather(src, 1, flat.expand(n, h * w, c))
+    return out.view(n, h, w, c).permute(0, 3, 1, 2)
 
 
 class RandomShift:

@@ -56,6 +56,8 @@ class Encoder(nn.Module):
     - the feature map is flattened in (H, W, C) order, a free view of a channels-last tensor,
       and the trunks' first Linear stores its columns in that order (`hwc_columns`), so
       trunk(features) equals drqv2's trunk on its (C, H, W) flattening.
+    The ReLUs are in place (a convolution's backward needs its input, not its output): no second
+    feature map per layer is allocated and written (each is 40-55 MB at batch 256).
     """
 
     def __init__(self, obs_shape: tuple[int, ...], channels: int, pixels: bool) -> None:
@@ -65,10 +67,10 @@ class Encoder(nn.Module):
             if len(obs_shape) != 3:
                 raise ValueError(f"pixel obs_shape must be (C, H, W), found {obs_shape}")
             self.net = nn.Sequential(
-                nn.Conv2d(obs_shape[0], channels, 3, stride=2), nn.ReLU(),
-                nn.Conv2d(channels, channels, 3, stride=1), nn.ReLU(),
-                nn.Conv2d(channels, channels, 3, stride=1), nn.ReLU(),
-                nn.Conv2d(channels, channels, 3, stride=1), nn.ReLU(),
+                nn.Conv2d(obs_shape[0], channels, 3, stride=2), nn.ReLU(inplace=True),
+                nn.Conv2d(channels, channels, 3, stride=1), nn.ReLU(inplace=True),
+                nn.Conv2d(channels, channels, 3, stride=1), nn.ReLU(inplace=True),
+                nn.Conv2d(channels, channels, 3, stride=1), nn.ReLU(inplace=True),
             )
         else:
             if len(obs_shape) != 1:
