@@ -12,7 +12,7 @@ All initialisation draws from an explicit `torch.Generator`, never from the glob
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 import torch.nn.functional as F
@@ -56,8 +56,9 @@ class Encoder(nn.Module):
     - the feature map is flattened in (H, W, C) order, a free view of a channels-last tensor,
       and the trunks' first Linear stores its columns in that order (`hwc_columns`), so
       trunk(features) equals drqv2's trunk on its (C, H, W) flattening.
-    The ReLUs are in place (a convolution's backward needs its input, not its output): no second
-    feature map per layer is allocated and written (each is 40-55 MB at batch 256).
+    The ReLUs are in place (a convolution's backward needs its input, not its output), and on CPU
+    in fp32 each conv+ReLU is one oneDNN primitive (`ConvReLU`): no second feature map per layer
+    is allocated and written (each is 40-55 MB at batch 256), no separate ReLU pass.
     """
 
     def __init__(self, obs_shape: tuple[int, ...], channels: int, pixels: bool) -> None:
@@ -91,9 +92,50 @@ class Encoder(nn.Module):
         weight = conv1.weight / 255.0
         bias = conv1.bias - 0.5 * conv1.weight.sum(dim=(1, 2, 3))
         # uint8 -> the autocast dtype directly (0..255 is exact in bf16), else float32
-        dtype = torch.get_autocast_dtype(obs.device.type) if torch.is_autocast_enabled(obs.device.type) else None
-        h = self.net[1:](F.conv2d(obs.to(dtype or torch.float32), weight, bias, stride=conv1.stride))
+        autocast = torch.is_autocast_enabled(obs.device.type)
+        dtype = torch.get_autocast_dtype(obs.device.type) if autocast else None
+        x = obs.to(dtype or torch.float32)
+        if not autocast and _fused_conv_relu_ok(x):
+            h = x
+            for i, conv in enumerate(self.net[::2]):
+                assert isinstance(conv, nn.Conv2d) and conv.bias is not None
+                w, b = (weight, bias) if i == 0 else (conv.weight, conv.bias)
+                h = ConvReLU.apply(h, w, b, conv.stride[0])
+        else:
+            h = self.net[1:](F.conv2d(x, weight, bias, stride=conv1.stride))
         return h.permute(0, 2, 3, 1).reshape(h.shape[0], -1)
+
+
+def _fused_conv_relu_ok(x: Tensor) -> bool:
+    """The fused oneDNN conv+ReLU applies: fp32 on CPU, channels-last, oneDNN on."""
+    return (x.device.type == "cpu" and x.dtype == torch.float32 and torch.backends.mkldnn.is_available()
+            and bool(torch.backends.mkldnn.enabled) and x.is_contiguous(memory_format=torch.channels_last))
+
+
+class ConvReLU(torch.autograd.Function):
+    """relu(conv2d(x, w, b, stride)) (no padding) as one oneDNN primitive with a ReLU post-op.
+
+    The forward writes the activation once instead of a conv pass plus a ReLU pass over the map;
+    the backward is autograd's own (threshold_backward, then convolution_backward asking only for
+    the gradients needed: none for the encoder's input). Bit for bit F.relu(F.conv2d(...)) on CPU
+    (tests/test_nets.py). CPU fp32 channels-last only; `Encoder.forward` falls back otherwise.
+    """
+
+    @staticmethod
+    def forward(ctx: Any, x: Tensor, w: Tensor, b: Tensor, stride: int) -> Tensor:
+        y = torch.ops.mkldnn._convolution_pointwise(x, w, b, [0, 0], [stride, stride], [1, 1], 1, "relu", [], "")
+        ctx.save_for_backward(x, w, y)
+        ctx.stride = stride
+        return y
+
+    @staticmethod
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, Tensor | None, Tensor | None, None]:
+        x, w, y = ctx.saved_tensors
+        g = torch.ops.aten.threshold_backward(grad, y, 0)
+        mask = [bool(ctx.needs_input_grad[i]) for i in range(3)]
+        gx, gw, gb = torch.ops.aten.convolution_backward(g, x, w, [w.shape[0]], [ctx.stride] * 2, [0, 0], [1, 1],
+                                                         False, [0, 0], 1, mask)
+        return gx if mask[0] else None, gw if mask[1] else None, gb if mask[2] else None, None
 
 
 def hwc_columns(linear: nn.Linear, chw: tuple[int, ...]) -> None:
