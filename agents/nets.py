@@ -97,10 +97,13 @@ class Encoder(nn.Module):
         x = obs.to(dtype or torch.float32)
         if not autocast and _fused_conv_relu_ok(x):
             h = x
-            for i, conv in enumerate(self.net[::2]):
+            convs = list(self.net[::2])
+            for i, conv in enumerate(convs):
                 assert isinstance(conv, nn.Conv2d) and conv.bias is not None
                 w, b = (weight, bias) if i == 0 else (conv.weight, conv.bias)
-                h = ConvReLU.apply(h, w, b, conv.stride[0])
+                # an inner layer's output feeds only the next ConvReLU, whose backward makes a
+                # fresh input gradient: this layer's backward may overwrite it (no allocation)
+                h = ConvReLU.apply(h, w, b, conv.stride[0], i < len(convs) - 1)
         else:
             h = self.net[1:](F.conv2d(x, weight, bias, stride=conv1.stride))
         return h.permute(0, 2, 3, 1).reshape(h.shape[0], -1)
@@ -122,20 +125,25 @@ class ConvReLU(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx: Any, x: Tensor, w: Tensor, b: Tensor, stride: int) -> Tensor:
+    def forward(ctx: Any, x: Tensor, w: Tensor, b: Tensor, stride: int, grad_owned: bool = False) -> Tensor:
+        """`grad_owned`: the gradient reaching this output is used by nobody else (it may be
+        overwritten with the ReLU's backward instead of allocating a new map)."""
         y = torch.ops.mkldnn._convolution_pointwise(x, w, b, [0, 0], [stride, stride], [1, 1], 1, "relu", [], "")
         ctx.save_for_backward(x, w, y)
-        ctx.stride = stride
+        ctx.stride, ctx.grad_owned = stride, grad_owned
         return y
 
     @staticmethod
-    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, Tensor | None, Tensor | None, None]:
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, Tensor | None, Tensor | None, None, None]:
         x, w, y = ctx.saved_tensors
-        g = torch.ops.aten.threshold_backward(grad, y, 0)
+        if ctx.grad_owned:
+            g = torch.ops.aten.threshold_backward.grad_input(grad, y, 0, grad_input=grad)
+        else:
+            g = torch.ops.aten.threshold_backward(grad, y, 0)
         mask = [bool(ctx.needs_input_grad[i]) for i in range(3)]
         gx, gw, gb = torch.ops.aten.convolution_backward(g, x, w, [w.shape[0]], [ctx.stride] * 2, [0, 0], [1, 1],
                                                          False, [0, 0], 1, mask)
-        return gx if mask[0] else None, gw if mask[1] else None, gb if mask[2] else None, None
+        return gx if mask[0] else None, gw if mask[1] else None, gb if mask[2] else None, None, None
 
 
 def hwc_columns(linear: nn.Linear, chw: tuple[int, ...]) -> None:

@@ -49,3 +49,18 @@ def test_encoder_fast_path_equals_the_plain_encoder_with_gradients() -> None:
         assert torch.allclose(a, r, rtol=1e-4, atol=1e-5)
     with torch.no_grad():  # NCHW input: the plain path, same function
         assert torch.allclose(enc(obs.contiguous()), ours, atol=1e-5)
+
+
+def test_fused_chain_with_an_owned_gradient_equals_the_plain_chain() -> None:
+    """grad_owned lets the inner layer's backward overwrite the gradient the outer one made."""
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn(3, 8, 15, 15, generator=g).contiguous(memory_format=CL)
+    ws = [(torch.randn(8, 8, 3, 3, generator=g) * 0.3).contiguous(memory_format=CL).requires_grad_() for _ in range(2)]
+    bs = [torch.randn(8, generator=g).requires_grad_() for _ in range(2)]
+    ours = ConvReLU.apply(ConvReLU.apply(x, ws[0], bs[0], 1, True), ws[1], bs[1], 1, False)
+    plain = F.relu(F.conv2d(F.relu(F.conv2d(x, ws[0], bs[0])), ws[1], bs[1]))
+    assert torch.equal(ours, plain)
+    go = torch.randn(plain.shape, generator=g)
+    params = ws + bs
+    for a, r in zip(torch.autograd.grad(ours, params, go), torch.autograd.grad(plain, params, go), strict=True):
+        assert torch.equal(a, r)
