@@ -159,6 +159,7 @@ class DrQV2Agent:
                 if enc is not None:
                     enc.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
         self.aug = RandomShift(pad=4) if self.pixels else None
+        self._pixel_buffers: dict[str, Tensor] = {}
         self.opts = {name: self._adam(getattr(self.nets, name)) for name in ("encoder", "actor", "critic")}
         if self.nets.ssl_head is not None:
             self.opts["ssl_head"] = self._adam(self.nets.ssl_head)
@@ -236,6 +237,8 @@ class DrQV2Agent:
             obs, next_obs = self.aug(obs, generator), self.aug(next_obs, generator)
         lr = self._apply_lr()
         with self._autocast():
+            if self.pixels:
+                obs, next_obs = self._float_pixels(obs, "obs"), self._float_pixels(next_obs, "next_obs")
             feature = self.nets.encoder(obs)
             with torch.no_grad():
                 next_feature = self.nets.encoder(next_obs)
@@ -253,6 +256,23 @@ class DrQV2Agent:
         if trace:
             out["lr"] = lr
         return out
+
+    def _float_pixels(self, pixels: Tensor, slot: str) -> Tensor:
+        """fp32 on CPU: the augmented uint8 batch as float32 in a buffer kept across updates.
+
+        The encoder would convert it anyway; a fresh 65 MB tensor per call (batch 256) costs
+        more in page faults (glibc returns such blocks to the OS on free) than the conversion.
+        The previous update's graph, which saved the buffer, is gone by the next update (and
+        autograd's version counter would refuse a stale one). Under autocast (bf16) and off CPU:
+        unchanged (the encoder converts uint8 to its dtype).
+        """
+        if pixels.device.type != "cpu" or torch.is_autocast_enabled("cpu"):
+            return pixels
+        buf = self._pixel_buffers.get(slot)
+        if buf is None or buf.shape != pixels.shape:
+            buf = torch.empty_like(pixels, dtype=torch.float32, memory_format=torch.channels_last)
+            self._pixel_buffers[slot] = buf
+        return buf.copy_(pixels)
 
     def _ssl_loss(self, feature: Tensor, next_obs: Tensor) -> Tensor:
         """BYOL: head(critic.trunk[0](enc(obs))) vs target_critic.trunk[0](enc_target(next_obs))."""
