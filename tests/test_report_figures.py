@@ -92,3 +92,8 @@ def test_q_figures_draw_ten_runs_per_method_spread_by_final_return():
         best, worst = (many.traces.query("run_id == @run").sort_values("frame")["mean_q"].rolling(10, min_periods=1)
                        .mean().iloc[-1] for run in (ranked.index[0], ranked.index[-1]))
         assert best in drawn and worst in drawn
+
+
+def test_grid_population_draws_every_run_up_to_twenty():
+    many = synthetic_study(seeds=23)
+    assert len(FIGURES["grid-population"](many, OPTIONS).axes) == 5 * 20

@@ -248,6 +248,7 @@ def _grid(rows: dict[str, str], limit: int | None) -> Callable[[StudyData, Optio
 
 
 Q_METRICS = {"qstab": "mean_q", "qdiff": "q_change"}
+GRID_POPULATION_RUNS = 20  # every run of a paper-sized cell (10 seeds); 20 spread by return beyond
 Q_RUNS_PER_METHOD = 10
 
 
@@ -258,7 +259,7 @@ def prefetch_figures(data: StudyData, options: Options) -> None:
     if data.source is None:
         return
     try:
-        ids = _task_runs(data, options, None)
+        ids = _task_runs(data, options, GRID_POPULATION_RUNS)
     except Unsupported:
         return
     data.trace_rows(ids, list(dict.fromkeys(grid_metrics(figures.GRID_ROWS) + grid_metrics(figures.SPARSE_ROWS))))
@@ -382,7 +383,7 @@ def _intervals(data: StudyData, options: Options) -> Figure:
 FIGURES: dict[str, Callable[[StudyData, Options], Figure]] = {
     "learning-curves": lambda data, options: figures.learning_curves(_need_curves(data)),
     "grid": _grid(figures.GRID_ROWS, 4),
-    "grid-population": _grid(figures.GRID_ROWS, None),
+    "grid-population": _grid(figures.GRID_ROWS, GRID_POPULATION_RUNS),
     "sparse-motivation": _grid(figures.SPARSE_ROWS, 10),
     "reseed": _reseed,
     "correlation-over-time": _corr_time,

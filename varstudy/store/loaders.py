@@ -156,11 +156,15 @@ def _load_records(session: Session, study: str, table: Table, columns: tuple[str
         lasts = _last_evaluations(visible, up_to_frame)
         query = (select(table.c.attempt_id, *[table.c[c] for c in own], table.c.nonfinite)
                  .join(lasts, (lasts.c.visible_attempt_id == table.c.attempt_id) & (lasts.c.frame == table.c.frame)))
+    elif frames_up_to is not None:  # early rows only: read each attempt's up to its first later one
+        bounds = _first_after(visible, table, frames_up_to)
+        key = table.c[ORDINAL[table.name]]
+        query = (select(table.c.attempt_id, *[table.c[c] for c in own], table.c.nonfinite)
+                 .join(bounds, (bounds.c.visible_attempt_id == table.c.attempt_id) & (key < bounds.c.bound))
+                 .where(table.c.frame <= frames_up_to))
     else:
         query = (select(table.c.attempt_id, *[table.c[c] for c in own], table.c.nonfinite)
                  .where(table.c.attempt_id.in_(visible)))
-        if frames_up_to is not None:
-            query = query.where(table.c.frame <= frames_up_to)
     floats = [c for c in FLOAT_COLUMNS[table.name] if c in own]
     rows = decode_nonfinite(_arrays(session, query, (*_FLOAT_KEYS, *floats, "nonfinite")), floats,
                             FLOAT_COLUMNS[table.name])
@@ -173,6 +177,22 @@ def _load_records(session: Session, study: str, table: Table, columns: tuple[str
 
 
 _FLOAT_KEYS = ("random_action_prob",)  # float columns that are not metrics (NULL = not recorded)
+
+
+ORDINAL = {"traces": "update_index", "episodes": "episode"}  # per attempt, increasing with frame
+_NO_BOUND = 2**62
+
+
+def _first_after(visible: Select[Any], table: Table, frame: int) -> Subquery:
+    """(visible_attempt_id, bound): the ordinal (update_index, episode) of each attempt's first row
+    after `frame`. Rows are keyed by (attempt_id, ordinal) and frames grow with the ordinal, so the
+    probe stops at that row and the read below is a key range: without it, `frame <= F` alone
+    visits every row of every run (the outliers' early traces: 10x the rows they keep)."""
+    after = table.alias("after")
+    ordinal = after.c[ORDINAL[table.name]]
+    first = (select(ordinal).where(after.c.attempt_id == Run.visible_attempt_id, after.c.frame > frame)
+             .order_by(ordinal).limit(1).scalar_subquery())
+    return visible.add_columns(func.coalesce(first, _NO_BOUND).label("bound")).subquery()
 
 
 def _last_evaluations(visible: Select[Any], up_to_frame: int | None) -> Subquery:
