@@ -340,6 +340,8 @@ def test_selected_loads_equal_the_subset_of_the_whole_frame(store: Store) -> Non
     subset = _subset(whole["traces"], "run_id", chosen)
     assert_frame_equal(early, subset[subset["frame"] <= 6000].drop(columns="actor_grad_norm").reset_index(drop=True))
     assert early["frame"].tolist() == [4000, 6000] * 3
+    lean = store.load_traces("s", metrics=["mean_q"], run_ids=chosen, up_to_frame=6000, steps=False)
+    assert_frame_equal(lean, early.drop(columns=["step", "update_index"]))  # the same rows, no step columns
     assert early["run_id"].tolist() == sorted(chosen * 2) and set(early["mean_q"] % 10) == {0.0, 1.0}
     episodes = store.load_episodes("s", up_to_frame=2000, tasks=["walker_walk"])
     assert episodes["frame"].tolist() == [1000, 2000] * 4

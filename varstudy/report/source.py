@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from varstudy.store import Store
-from varstudy.store.loaders import EVAL_COLUMNS, TRACE_COLUMNS
+from varstudy.store.loaders import EVAL_COLUMNS, STEP_COLUMNS, TRACE_COLUMNS
 from varstudy.store.models import TRACE_METRICS
 
 
@@ -114,9 +114,10 @@ class StoreSource:
         chosen = None if metrics is None else frozenset(metrics)
         def read(ids: list[str] | None) -> pd.DataFrame:
             order = None if chosen is None else [m for m in TRACE_METRICS if m in chosen]
-            return self.store.load_traces(self.study, order, run_ids=ids, up_to_frame=up_to_frame)
+            return self.store.load_traces(self.study, order, run_ids=ids, up_to_frame=up_to_frame, steps=False)
         frame = self._select("traces", run_ids, chosen, up_to_frame, read, "traces")
-        columns = [c for c in TRACE_COLUMNS if c not in TRACE_METRICS or chosen is None or c in chosen]
+        columns = [c for c in TRACE_COLUMNS if (c not in TRACE_METRICS or chosen is None or c in chosen)
+                   and c not in STEP_COLUMNS]  # the report draws against frames
         return frame if list(frame.columns) == columns else frame[columns]
 
     def _select(self, kind: str, run_ids: Iterable[str] | None, metrics: frozenset[str] | None,

@@ -195,10 +195,10 @@ class Store:
 
     def load_traces(self, study: str, metrics: Sequence[str] | None = None, *, run_ids: Sequence[str] | None = None,
                     tasks: Sequence[str] | None = None, methods: Sequence[str] | None = None,
-                    up_to_frame: int | None = None) -> pd.DataFrame:
+                    up_to_frame: int | None = None, steps: bool = True) -> pd.DataFrame:
         with session_scope(self.engine) as session:
             return loaders.load_traces(session, study, metrics, run_ids=run_ids, tasks=tasks, methods=methods,
-                                       up_to_frame=up_to_frame)
+                                       up_to_frame=up_to_frame, steps=steps)
 
     def runs_with_records(self, study: str, table: str = "traces") -> list[str]:
         """The study's completed runs whose visible attempt has rows in `table` (without reading them)."""

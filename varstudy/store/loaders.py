@@ -44,6 +44,7 @@ EVAL_MEAN_COLUMNS = ("run_id", "method", "variant", "task", "seed", "init_seed",
                      "mean_return", "random_action_prob")
 EPISODE_COLUMNS = ("run_id", "method", "variant", "task", "seed", "frame", "step", "episode", "reward", "length")
 TRACE_COLUMNS = ("run_id", "method", "variant", "task", "seed", "frame", "step", "update_index", *TRACE_METRICS)
+STEP_COLUMNS = ("step", "update_index")  # of traces: what load_traces(steps=False) leaves out
 _META = ("run_id", "method", "variant", "task", "seed", "init_seed", "data_seed")
 
 
@@ -235,15 +236,19 @@ def load_episodes(session: Session, study: str, *, run_ids: Sequence[str] | None
 
 def load_traces(session: Session, study: str, metrics: Sequence[str] | None = None, *,
                 run_ids: Sequence[str] | None = None, tasks: Sequence[str] | None = None,
-                methods: Sequence[str] | None = None, up_to_frame: int | None = None) -> pd.DataFrame:
+                methods: Sequence[str] | None = None, up_to_frame: int | None = None,
+                steps: bool = True) -> pd.DataFrame:
     """Trace rows of the (selected) runs; `metrics` picks some TraceRecord metrics (all by default) for a
-    smaller, faster frame; `up_to_frame`: only the rows at or before that frame (early training)."""
+    smaller, faster frame; `up_to_frame`: only the rows at or before that frame (early training);
+    `steps=False` leaves out `step` and `update_index` (what is drawn against frames needs neither:
+    a quarter fewer values to read)."""
     chosen = TRACE_METRICS if metrics is None else tuple(metrics)
     unknown = sorted(set(chosen) - set(TRACE_METRICS))
     if unknown:
         raise StoreError(f"metrics: unknown trace metric {unknown[0]!r}; expected some of {', '.join(TRACE_METRICS)}")
-    columns = tuple(c for c in TRACE_COLUMNS if c not in TRACE_METRICS or c in chosen)
-    return _load_records(session, study, Trace.__table__, columns, ("update_index",),  # type: ignore[arg-type]
+    columns = tuple(c for c in TRACE_COLUMNS if (c not in TRACE_METRICS or c in chosen)
+                    and (steps or c not in STEP_COLUMNS))
+    return _load_records(session, study, Trace.__table__, columns, ("update_index",) if steps else ("frame",),  # type: ignore[arg-type]
                          selection=Selection(run_ids, tasks, methods), frames_up_to=up_to_frame)
 
 
