@@ -9,6 +9,7 @@ agent are in test_scheduler_e2e.py.
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import threading
 import time
@@ -158,7 +159,7 @@ def test_a_dead_worker_is_retried_and_resumes_from_its_checkpoint(store, tmp_pat
 
 
 @pytest.mark.usefixtures("local_ray")
-def test_ctrl_c_returns_runs_in_flight_to_the_queue(store, tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_ctrl_c_returns_runs_in_flight_to_the_queue(store, tmp_path, request) -> None:  # type: ignore[no-untyped-def]
     specs = [tiny_spec(seed) for seed in range(2)]
     store.submit("s", "spec", specs)
 
@@ -167,6 +168,9 @@ def test_ctrl_c_returns_runs_in_flight_to_the_queue(store, tmp_path) -> None:  #
         return episodes(job, on_record)
 
     scheduler = Scheduler(store, SchedulerOptions(artifacts=str(tmp_path), cpus_per_run=0.5), run=slow)
+    # a suite started as a background job inherits SIGINT ignored, and interrupt_main then does nothing
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    request.addfinalizer(lambda: signal.signal(signal.SIGINT, previous))
     timer = threading.Timer(1.5, lambda: _interrupt_main())
     timer.start()
     result = scheduler.run("s")

@@ -168,10 +168,14 @@ def test_dependent_runs_read_their_dependency_checkpoints(local_ray, tmp_path) -
 
 def submit_process(url: str, artifacts: Path, address: str, *extra: str) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    return subprocess.Popen([sys.executable, "-m", "varstudy", "submit", str(SPEC), "--study", "smoke",
-                             "--db", url, "--artifacts", str(artifacts), "--address", address,
-                             "--cpus-per-run", "1", "--quiet", *extra],
-                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    argv = ["varstudy", "submit", str(SPEC), "--study", "smoke", "--db", url, "--artifacts", str(artifacts),
+            "--address", address, "--cpus-per-run", "1", "--quiet", *extra]
+    # `python -m varstudy` with Ctrl-C restored: a suite started as a background job (`cmd &` in a
+    # script) hands its children SIGINT ignored, and Python then never raises KeyboardInterrupt
+    main = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            f"sys.argv = {argv!r}; runpy.run_module('varstudy', run_name='__main__')")
+    return subprocess.Popen([sys.executable, "-c", main], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT)
 
 
 def test_ctrl_c_puts_runs_in_flight_back_in_the_queue(local_ray, tmp_path) -> None:  # type: ignore[no-untyped-def]
