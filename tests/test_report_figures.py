@@ -97,3 +97,15 @@ def test_q_figures_draw_ten_runs_per_method_spread_by_final_return():
 def test_grid_population_draws_every_run_up_to_twenty():
     many = synthetic_study(seeds=23)
     assert len(FIGURES["grid-population"](many, OPTIONS).axes) == 5 * 20
+
+
+def test_learning_curves_draw_a_line_per_sweep_variant():
+    study = synthetic_study(seeds=3)
+    train = study.evals["run_id"].isin(study.train_evals()["run_id"])
+    swept = study.evals.copy()
+    base = train & (swept["method"] == "baseline")
+    swept.loc[base & (swept["seed"] == 0), "variant"] = "lr=0.001"
+    figure = figures.learning_curves(swept[train])
+    labels = [text.get_text() for text in figure.axes[0].get_legend().get_texts()]
+    assert labels == ["baseline", "baseline lr=0.001", "both_pnorm"]  # pooled, there would be two
+    assert len(figure.axes[0].lines) == 3

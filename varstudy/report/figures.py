@@ -17,7 +17,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from varstudy.analysis.frames import eval_curves  # noqa: E402
+from varstudy.analysis.frames import by_variant, eval_curves  # noqa: E402
 from varstudy.analysis.intervals import Interval  # noqa: E402
 from varstudy.analysis.layouts import task_label  # noqa: E402
 
@@ -37,8 +37,9 @@ def _figure(rows: int, columns: int, width: float = 3.2, height: float = 2.4) ->
 
 
 def learning_curves(evals: pd.DataFrame, tasks: Sequence[str] | None = None) -> Figure:
-    """Figure 1: top row mean return +- one std over runs (one line per method); bottom row each run."""
-    curves = eval_curves(evals)
+    """Figure 1: top row mean return +- one std over runs (one line per method, and per sweep variant:
+    'baseline lr=0.001'); bottom row each run."""
+    curves = by_variant(eval_curves(evals))
     tasks = list(tasks) if tasks is not None else sorted(curves["task"].unique())
     figure, axes = _figure(2, len(tasks))
     for j, task in enumerate(tasks):
