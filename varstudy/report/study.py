@@ -248,20 +248,22 @@ def _grid(rows: dict[str, str], limit: int | None) -> Callable[[StudyData, Optio
 
 
 Q_METRICS = {"qstab": "mean_q", "qdiff": "q_change"}
+GRID_RUNS, SPARSE_RUNS = 4, 10  # the runs figures grid and sparse-motivation draw (the paper's)
 GRID_POPULATION_RUNS = 20  # every run of a paper-sized cell (10 seeds); 20 spread by return beyond
 Q_RUNS_PER_METHOD = 10
 
 
 def prefetch_figures(data: StudyData, options: Options) -> None:
-    """Read at once the rows several figures share (the HTML page builds them all): the grids' task x
-    method cell with every grid and sparse-motivation metric and its episodes (grid and
-    sparse-motivation show some of its runs), and the q figures' task with both of their metrics."""
+    """Read at once the rows several figures share (the HTML page builds them all): the runs that
+    grid, sparse-motivation and grid-population draw from their task x method cell, with every grid
+    and sparse-motivation metric and their episodes, and the q figures' runs with both metrics."""
     if data.source is None:
         return
     try:
-        ids = _task_runs(data, options, GRID_POPULATION_RUNS)
+        ranked = _task_runs(data, options, None)
     except Unsupported:
         return
+    ids = sorted({run for limit in (GRID_RUNS, SPARSE_RUNS, GRID_POPULATION_RUNS) for run in _spread(ranked, limit)})
     data.trace_rows(ids, list(dict.fromkeys(grid_metrics(figures.GRID_ROWS) + grid_metrics(figures.SPARSE_ROWS))))
     data.episode_rows(ids)
     data.trace_rows(_q_runs(data, options)[1], list(Q_METRICS.values()))
@@ -382,9 +384,9 @@ def _intervals(data: StudyData, options: Options) -> Figure:
 
 FIGURES: dict[str, Callable[[StudyData, Options], Figure]] = {
     "learning-curves": lambda data, options: figures.learning_curves(_need_curves(data)),
-    "grid": _grid(figures.GRID_ROWS, 4),
+    "grid": _grid(figures.GRID_ROWS, GRID_RUNS),
     "grid-population": _grid(figures.GRID_ROWS, GRID_POPULATION_RUNS),
-    "sparse-motivation": _grid(figures.SPARSE_ROWS, 10),
+    "sparse-motivation": _grid(figures.SPARSE_ROWS, SPARSE_RUNS),
     "reseed": _reseed,
     "correlation-over-time": _corr_time,
     "random-action": _random_action,
