@@ -15,7 +15,7 @@ from tests.store_runs import tiny_run
 from varstudy.output import format_frame, print_frame
 from varstudy.store import Store, StoreError
 from varstudy.store.models import TRACE_METRICS
-from varstudy.store.records import restore_nonfinite, stored_to_value, value_to_stored, values_to_stored
+from varstudy.store.records import columns_to_stored, restore_nonfinite, stored_to_value, value_to_stored
 
 pytest_plugins = ("tests.store_support",)
 ODD = [1.5, math.nan, math.inf, -math.inf, -0.0, 5e-324, 1.7976931348623157e308]
@@ -36,12 +36,12 @@ def test_the_batch_and_frame_paths_agree_with_the_scalar_pair() -> None:
     matrix[rng.random(matrix.shape) < 0.2] = math.nan
     matrix[rng.random(matrix.shape) < 0.1] = math.inf
     matrix[rng.random(matrix.shape) < 0.1] = -math.inf
-    stored, masks = values_to_stored(matrix)
+    stored, masks = columns_to_stored(matrix.T.tolist())
     rows = [list(row) for row in zip(*stored, strict=True)]
     for row, stored_row, mask in zip(matrix, rows, masks, strict=True):
         assert (stored_row, mask) == value_to_stored(row.tolist())
     finite = matrix[np.isfinite(matrix).all(axis=1)]  # the all-finite fast path encodes the same
-    assert finite.size and values_to_stored(finite) == (finite.T.tolist(), [None] * len(finite))
+    assert finite.size and columns_to_stored(finite.T.tolist()) == (finite.T.tolist(), [None] * len(finite))
     columns = [f"c{i}" for i in range(len(ODD))]
     frame = pd.DataFrame(rows, columns=columns).assign(nonfinite=masks)
     restored = restore_nonfinite(frame, columns[2:], columns)  # a subset of columns, positions by full order

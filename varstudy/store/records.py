@@ -105,11 +105,6 @@ def columns_to_stored(columns: Sequence[Sequence[float]]) -> tuple[list[Sequence
     return stored, masks
 
 
-def values_to_stored(matrix: np.ndarray) -> tuple[list[Sequence[float | None]], list[int | None]]:
-    """columns_to_stored of an (n, k) float array's columns."""
-    return columns_to_stored(matrix.T.tolist())
-
-
 # Row layouts: each builder returns tuples in the order of its table's ROW_COLUMNS.
 ROW_COLUMNS: dict[str, tuple[str, ...]] = {
     "episodes": ("attempt_id", "run_id", "frame", "step", "episode", "length", "reward", "nonfinite"),
@@ -123,7 +118,7 @@ _TRACE_FIELDS = operator.attrgetter("frame", "step", "update", *TRACE_METRICS)
 
 
 def _rows(attempt_id: int, run_id: str, keys: Sequence[Sequence[Any]], values: Sequence[Sequence[float]]) -> list[Row]:
-    """(attempt_id, run_id, *key, *stored values, mask) per row, for the driver's executemany.
+    """(attempt_id, run_id, *key, *stored values, mask) per row, for insert_ignoring_duplicates.
 
     `keys` and `values` are columns: the rows are zipped from them in C, with no per-row Python
     (building each tuple by unpacking took three times as long).
