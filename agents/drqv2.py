@@ -142,6 +142,21 @@ def _grad_norm(params: list[nn.Parameter]) -> Tensor:
     return torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads]))
 
 
+@contextlib.contextmanager
+def _frozen(module: nn.Module) -> Iterator[None]:
+    """Build the graph with `module`'s parameters as constants. drqv2 computes the critic's
+    gradients of the actor loss and discards them (the critic's next step zeroes them); as
+    constants they are not computed, and `Critic.min_q` may take its cheaper backward."""
+    params = [p for p in module.parameters() if p.requires_grad]
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p in params:
+            p.requires_grad_(True)
+
+
 class DrQV2Agent:
     """DrQ-v2 with the paper's switches; the interface of COMMON.md section 1."""
 
@@ -341,14 +356,18 @@ class DrQV2Agent:
             mu = torch.tanh(pre)
             action = truncated_normal_sample(mu, std, self.config.stddev_clip,
                                              self._noise(tuple(mu.shape), generator))
-            q1, q2 = self.nets.critic(feature, action)
-        q = _reduce(q1.float(), q2.float(), self.config.actor_q)
+            with _frozen(self.nets.critic):  # the actor's loss gives the critic no gradient
+                if self.config.actor_q == QReduce.min:
+                    q = self.nets.critic.min_q(feature, action).float()
+                else:
+                    q1, q2 = self.nets.critic(feature, action)
+                    q = _reduce(q1.float(), q2.float(), self.config.actor_q)
         actor_loss = -q.mean()
         if self.config.action_penalty:
             actor_loss = actor_loss + self.config.action_penalty * pre.pow(2).mean()
         params = list(self.nets.actor.parameters())
         self.opts["actor"].zero_grad(set_to_none=True)
-        actor_loss.backward(inputs=params)  # no critic weight gradients (drqv2 discards them anyway)
+        actor_loss.backward(inputs=params)
         before, after = self._clip(params, trace)
         self.opts["actor"].step()
         metrics: dict[str, Tensor] = {"actor_loss": actor_loss.detach()}

@@ -17,6 +17,7 @@ from typing import Any, Literal
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+from torch.nn.utils import parametrize
 from torch.nn.utils.parametrizations import spectral_norm
 
 Penultimate = Literal["none", "pnorm", "layer_norm", "spectral"]
@@ -228,9 +229,79 @@ class Critic(nn.Module):
         self.Q2 = _head(feature_dim + action_dim, hidden_dim, 1, penultimate)
 
     def forward(self, feature: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
-        h = self.trunk(feature)
-        h_action = torch.cat([h, action.to(h.dtype)], dim=-1)
+        h_action = self._h_action(feature, action)
         return self.Q1(h_action), self.Q2(h_action)
+
+    def min_q(self, feature: Tensor, action: Tensor) -> Tensor:
+        """min(Q1, Q2), the actor's objective; its gradient reaches the inputs only.
+
+        Where it applies (`_min_q_fast_ok`: plain heads, frozen, fp32) the backward runs each
+        sample through the head that is the minimum (`MinOfTwoHeads`), not both: one of the
+        update's sixteen 1024x1024 GEMMs fewer, with the same gradient. Elsewhere autograd's.
+        """
+        h_action = self._h_action(feature, action)
+        heads = (self.Q1, self.Q2)
+        if _min_q_fast_ok(h_action, heads):
+            params = [p for head in heads for layer in (head[0], head[2], head[5]) for p in (layer.weight, layer.bias)]
+            return MinOfTwoHeads.apply(h_action, *params)
+        return torch.min(self.Q1(h_action), self.Q2(h_action))
+
+    def _h_action(self, feature: Tensor, action: Tensor) -> Tensor:
+        h = self.trunk(feature)
+        return torch.cat([h, action.to(h.dtype)], dim=-1)
+
+
+def _min_q_fast_ok(h_action: Tensor, heads: tuple[nn.Sequential, ...]) -> bool:
+    """MinOfTwoHeads applies: heads Linear-ReLU-Linear-ReLU-Identity-Linear without spectral norm,
+    no head parameter needing a gradient, a 2-D fp32 input outside autocast."""
+    return (h_action.dim() == 2 and h_action.dtype == torch.float32
+            and not torch.is_autocast_enabled(h_action.device.type)
+            and all(isinstance(head[4], nn.Identity)
+                    and not any(parametrize.is_parametrized(m) for m in head.modules())
+                    and not any(p.requires_grad for p in head.parameters()) for head in heads))
+
+
+def _plain_head_forward(x: Tensor, w1: Tensor, b1: Tensor, w2: Tensor, b2: Tensor, w3: Tensor,
+                        b3: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """(h1, h2, q) of Linear-ReLU-Linear-ReLU-Linear, by the same calls as nn.Linear (addmm)."""
+    h1 = torch.addmm(b1, x, w1.t()).relu_()
+    h2 = torch.addmm(b2, h1, w2.t()).relu_()
+    return h1, h2, torch.addmm(b3, h2, w3.t())
+
+
+class MinOfTwoHeads(torch.autograd.Function):
+    """min(Q1(x), Q2(x)) for constant heads, with the gradient for x alone.
+
+    The forward is the heads' own. Autograd's backward would push each head's gradient through
+    all rows, half of them zeros: a row's gradient reaches only the head that is its minimum
+    (torch.minimum's rule: both with half the gradient on a tie). Here each head's backward runs
+    on its own rows, so the two 1024x1024 input-gradient GEMMs cost one together.
+    """
+
+    @staticmethod
+    def forward(ctx: Any, x: Tensor, *params: Tensor) -> Tensor:
+        a, b = _plain_head_forward(x, *params[:6]), _plain_head_forward(x, *params[6:])
+        ctx.save_for_backward(*params, a[0], a[1], a[2], b[0], b[1], b[2])
+        return torch.minimum(a[2], b[2])
+
+    @staticmethod
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, ...]:
+        saved = ctx.saved_tensors
+        params, (h1a, h2a, qa, h1b, h2b, qb) = saved[:12], saved[12:]
+        if any(ctx.needs_input_grad[1:]):
+            raise RuntimeError("MinOfTwoHeads gives no gradient to the heads' parameters")
+        # torch.minimum's backward: the smaller side gets the gradient, a tie half to each
+        shared = torch.where(qa == qb, grad / 2, grad)
+        gx = torch.zeros(grad.shape[0], params[0].shape[1], dtype=grad.dtype, device=grad.device)
+        for (w1, _, w2, _, w3, _), h1, h2, rows in ((params[:6], h1a, h2a, qa <= qb),
+                                                    (params[6:], h1b, h2b, qb <= qa)):
+            idx = rows[:, 0].nonzero()[:, 0]
+            if idx.numel() == 0:
+                continue
+            g = torch.ops.aten.threshold_backward(shared[idx].mm(w3), h2[idx], 0)
+            g = torch.ops.aten.threshold_backward(g.mm(w2), h1[idx], 0)
+            gx.index_add_(0, idx, g.mm(w1))
+        return (gx, *([None] * 12))
 
 
 class SSLHead(nn.Module):
