@@ -143,11 +143,11 @@ def _grad_norm(params: list[nn.Parameter]) -> Tensor:
 
 
 @contextlib.contextmanager
-def _frozen(module: nn.Module) -> Iterator[None]:
-    """Build the graph with `module`'s parameters as constants. drqv2 computes the critic's
+def _frozen(parameters: list[nn.Parameter]) -> Iterator[None]:
+    """Build the graph with these parameters as constants. drqv2 computes the critic's
     gradients of the actor loss and discards them (the critic's next step zeroes them); as
     constants they are not computed, and `Critic.min_q` may take its cheaper backward."""
-    params = [p for p in module.parameters() if p.requires_grad]
+    params = [p for p in parameters if p.requires_grad]
     for p in params:
         p.requires_grad_(False)
     try:
@@ -175,6 +175,8 @@ class DrQV2Agent:
                     enc.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
         self.aug = RandomShift(pad=4) if self.pixels else None
         self._pixel_buffers: dict[str, Tensor] = {}
+        # each network's parameter list, made once: walking the modules costs ~0.5 ms an update
+        self.params = {name: list(getattr(self.nets, name).parameters()) for name in self._names()}
         self.opts = {name: self._adam(getattr(self.nets, name)) for name in ("encoder", "actor", "critic")}
         if self.nets.ssl_head is not None:
             self.opts["ssl_head"] = self._adam(self.nets.ssl_head)
@@ -318,10 +320,10 @@ class DrQV2Agent:
                 opt.zero_grad(set_to_none=True)
         loss.backward()
         trace = obs is not None
-        critic_norm, _ = self._clip(list(self.nets.critic.parameters()), trace)
-        encoder_norm, _ = self._clip(list(self.nets.encoder.parameters()), trace)
+        critic_norm, _ = self._clip(self.params["critic"], trace)
+        encoder_norm, _ = self._clip(self.params["encoder"], trace)
         if self.nets.ssl_head is not None:
-            self._clip(list(self.nets.ssl_head.parameters()), False)
+            self._clip(self.params["ssl_head"], False)
         for name, opt in self.opts.items():
             if name != "actor":
                 opt.step()
@@ -356,7 +358,7 @@ class DrQV2Agent:
             mu = torch.tanh(pre)
             action = truncated_normal_sample(mu, std, self.config.stddev_clip,
                                              self._noise(tuple(mu.shape), generator))
-            with _frozen(self.nets.critic):  # the actor's loss gives the critic no gradient
+            with _frozen(self.params["critic"]):  # the actor's loss gives the critic no gradient
                 if self.config.actor_q == QReduce.min:
                     q = self.nets.critic.min_q(feature, action).float()
                 else:
@@ -365,7 +367,7 @@ class DrQV2Agent:
         actor_loss = -q.mean()
         if self.config.action_penalty:
             actor_loss = actor_loss + self.config.action_penalty * pre.pow(2).mean()
-        params = list(self.nets.actor.parameters())
+        params = self.params["actor"]
         self.opts["actor"].zero_grad(set_to_none=True)
         actor_loss.backward(inputs=params)
         before, after = self._clip(params, trace)
@@ -382,14 +384,13 @@ class DrQV2Agent:
     def _soft_updates(self, ssl_on: bool) -> None:
         """target <- tau * online + (1 - tau) * target (critic always; SSL encoder while SSL is on)."""
         tau = self.config.critic_target_tau
-        pairs: list[tuple[nn.Module, nn.Module]] = [(self.nets.critic, self.nets.critic_target)]
+        pairs = [("critic", "critic_target")]
         if ssl_on and self.nets.encoder_target is not None:
-            pairs.append((self.nets.encoder, self.nets.encoder_target))
+            pairs.append(("encoder", "encoder_target"))
         with torch.no_grad():
             for online, target in pairs:
-                target_params: list[Tensor] = list(target.parameters())
-                torch._foreach_mul_(target_params, 1.0 - tau)
-                torch._foreach_add_(target_params, [p.detach() for p in online.parameters()], alpha=tau)
+                # target + tau * (online - target): one pass over the weights, not a scale and an add
+                torch._foreach_lerp_(self.params[target], [p.detach() for p in self.params[online]], tau)
 
     # --- checkpoints and pretrain ------------------------------------------------------------
 

@@ -240,25 +240,33 @@ class Critic(nn.Module):
         update's sixteen 1024x1024 GEMMs fewer, with the same gradient. Elsewhere autograd's.
         """
         h_action = self._h_action(feature, action)
-        heads = (self.Q1, self.Q2)
-        if _min_q_fast_ok(h_action, heads):
-            params = [p for head in heads for layer in (head[0], head[2], head[5]) for p in (layer.weight, layer.bias)]
+        params = self._plain_head_params()
+        if params and _min_q_fast_ok(h_action, params):
             return MinOfTwoHeads.apply(h_action, *params)
         return torch.min(self.Q1(h_action), self.Q2(h_action))
+
+    def _plain_head_params(self) -> list[Tensor]:
+        """Both heads' (weight, bias) of their three Linears if the heads are plain
+        (Linear-ReLU-Linear-ReLU-Identity-Linear, no spectral norm), else []. Found once, at the
+        first call (spectral norm is added after construction, by `finish_head`)."""
+        if not hasattr(self, "_plain_params"):
+            heads = (self.Q1, self.Q2)
+            plain = all(isinstance(head[4], nn.Identity)
+                        and not any(parametrize.is_parametrized(m) for m in head.modules()) for head in heads)
+            self._plain_params = [p for head in heads for i in (0, 2, 5) for p in (head[i].weight, head[i].bias)
+                                  ] if plain else []
+        return self._plain_params
 
     def _h_action(self, feature: Tensor, action: Tensor) -> Tensor:
         h = self.trunk(feature)
         return torch.cat([h, action.to(h.dtype)], dim=-1)
 
 
-def _min_q_fast_ok(h_action: Tensor, heads: tuple[nn.Sequential, ...]) -> bool:
-    """MinOfTwoHeads applies: heads Linear-ReLU-Linear-ReLU-Identity-Linear without spectral norm,
-    no head parameter needing a gradient, a 2-D fp32 input outside autocast."""
+def _min_q_fast_ok(h_action: Tensor, head_params: list[Tensor]) -> bool:
+    """MinOfTwoHeads applies: no head parameter needing a gradient, a 2-D fp32 input outside autocast."""
     return (h_action.dim() == 2 and h_action.dtype == torch.float32
             and not torch.is_autocast_enabled(h_action.device.type)
-            and all(isinstance(head[4], nn.Identity)
-                    and not any(parametrize.is_parametrized(m) for m in head.modules())
-                    and not any(p.requires_grad for p in head.parameters()) for head in heads))
+            and not any(p.requires_grad for p in head_params))
 
 
 def _plain_head_forward(x: Tensor, w1: Tensor, b1: Tensor, w2: Tensor, b2: Tensor, w3: Tensor,
