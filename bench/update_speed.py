@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import statistics
+import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -18,9 +19,11 @@ from typing import Any
 
 import torch
 
-from agents.config import AgentConfig, ObsMode
-from agents.drqv2 import BatchLike, DrQV2Agent
-from bench.reference_drqv2 import PlainDrQV2
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # `python bench/update_speed.py` from anywhere
+
+from agents.config import AgentConfig, ObsMode  # noqa: E402
+from agents.drqv2 import BatchLike, DrQV2Agent  # noqa: E402
+from bench.reference_drqv2 import PlainDrQV2  # noqa: E402
 
 PIXEL_SHAPE = (9, 84, 84)
 STATE_SHAPE = (24,)  # walker's proprioceptive vector
