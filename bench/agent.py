@@ -1,9 +1,11 @@
 """Agent-side speed and memory: updates, env steps (render default vs fast), end-to-end, replay, RSS.
 
 Run: `python bench/agent.py [--quick] [--device cpu|cuda] [--only env]`. Prints a table and writes
-bench/results/agent.json (`--only` measures some sections and writes bench/results/agent-only.json). Update timings come from bench/update_speed.py (agent-net's
-`measure_updates`, the plain reference layout measured side by side in the same process).
-Targets (issue 2): fast render <= 5 ms a frame; replay <= 21.2 KB per pixel transition.
+bench/results/agent.json (`--only` measures some sections and writes bench/results/agent-only.json).
+Update timings come from bench/update_speed.py (`measure_updates`: the plain reference layout
+measured side by side in the same process).
+Targets (issue 2): fast render <= 5 ms a frame; replay <= 21.2 KB per pixel transition; on CPU at
+batch 256, pixel update >= 2x the reference layout in fp32 and >= 4x in bf16, states update <= 45 ms.
 """
 
 from __future__ import annotations
@@ -30,15 +32,31 @@ RESULTS = Path(__file__).resolve().parent / "results" / "agent.json"
 SECTIONS = ("replay", "env", "end_to_end", "updates")
 
 
-def update_rows(quick: bool, device: str) -> list[dict[str, Any]] | str:
-    """ms per update at batch 256 and 64, pixels and states (agent-net's measure_updates)."""
-    try:
-        from bench.update_speed import measure_updates
-    except ImportError as error:  # agent-net's bench not merged yet
-        return f"missing: bench/update_speed.py ({error})"
-    return measure_updates(modes=("pixels", "states"), batch_sizes=(256, 64), precisions=("fp32", "bf16"),
-                           repeats=2 if quick else 5,
-                           warmup=1 if quick else 2, device=device)
+def update_rows(quick: bool, device: str) -> list[dict[str, Any]]:
+    """ms per update at batch 256 and 64, pixels and states (bench/update_speed.py's measure_updates).
+
+    A states update costs ~50 ms, so it gets 4x the repeats of a pixel one: its median is then
+    steady to ~1 ms on this machine, where 5 repeats wandered by 2-3 ms between runs.
+    """
+    from bench.update_speed import measure_updates
+
+    rows = []
+    for mode, repeats in (("pixels", 5), ("states", 20)):
+        rows += measure_updates(modes=(mode,), batch_sizes=(256, 64), precisions=("fp32", "bf16"),
+                                repeats=2 if quick else repeats, warmup=1 if quick else 2, device=device)
+    return rows
+
+
+def update_targets(rows: list[dict[str, Any]]) -> dict[str, bool]:
+    """Issue 2's update targets at batch 256 on CPU, from the side-by-side rows."""
+    def row(mode: str, precision: str) -> dict[str, Any] | None:
+        return next((r for r in rows if r["mode"] == mode and r["batch_size"] == 256 and r["impl"] == "ours"
+                     and r["precision"] == precision and r["device"] == "cpu"), None)
+
+    checks = {"pixels_fp32_speedup>=2": (row("pixels", "fp32"), lambda r: r["speedup"] >= 2.0),
+              "pixels_bf16_speedup>=4": (row("pixels", "bf16"), lambda r: r["speedup"] >= 4.0),
+              "states_fp32_ms<=45": (row("states", "fp32"), lambda r: r["ms"] <= 45.0)}
+    return {name: bool(test(r)) for name, (r, test) in checks.items() if r is not None}
 
 
 def env_rows(steps: int) -> list[dict[str, Any]]:
@@ -80,13 +98,10 @@ def _render_ms(env: Env, repeats: int = 50) -> tuple[float, float]:
     return 1000 * (time.perf_counter() - start) / repeats, 1000 * (time.process_time() - cpu) / repeats
 
 
-def end_to_end_rows(quick: bool) -> list[dict[str, Any]] | str:
+def end_to_end_rows(quick: bool) -> list[dict[str, Any]]:
     """Frames per second of tiny training runs (real DrQV2Agent, CPU)."""
-    try:
-        import agents.drqv2  # noqa: F401
-        from agents.loop import train
-    except ImportError as error:
-        return f"missing: agents/drqv2.py ({error})"
+    from agents.loop import train
+
     rows = []
     small = dict(batch_size=64, hidden_dim=256, replay_capacity=100_000, device="cpu")
     episode = 500 if quick else None  # quick: shorter episodes, so the frame-0 evaluation is shorter too
@@ -147,6 +162,8 @@ def main() -> None:
         results["targets"]["fast_render_ms_per_frame<=5"] = results["env"][-1]["render_ms_per_frame"] <= 5.0
     if "replay" in results:
         results["targets"]["replay_bytes_per_time_step<=21200"] = results["replay"]["bytes_per_time_step"] <= 21_200
+    if isinstance(results.get("updates"), list):
+        results["targets"].update(update_targets(results["updates"]))
     _write(results)
     print_tables(results)
 
