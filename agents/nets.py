@@ -235,7 +235,7 @@ class Critic(nn.Module):
     def min_q(self, feature: Tensor, action: Tensor) -> Tensor:
         """min(Q1, Q2), the actor's objective; its gradient reaches the inputs only.
 
-        Where it applies (`_min_q_fast_ok`: plain heads, frozen, fp32) the backward runs each
+        Where it applies (`_min_q_fast_ok`: plain heads, frozen, fp32 on CPU) the backward runs each
         sample through the head that is the minimum (`MinOfTwoHeads`), not both: one of the
         update's sixteen 1024x1024 GEMMs fewer, with the same gradient. Elsewhere autograd's.
         """
@@ -263,8 +263,10 @@ class Critic(nn.Module):
 
 
 def _min_q_fast_ok(h_action: Tensor, head_params: list[Tensor]) -> bool:
-    """MinOfTwoHeads applies: no head parameter needing a gradient, a 2-D fp32 input outside autocast."""
-    return (h_action.dim() == 2 and h_action.dtype == torch.float32
+    """MinOfTwoHeads applies: no head parameter needing a gradient, a 2-D fp32 input on CPU outside
+    autocast. Not on CUDA: there its row selection (nonzero) syncs the host, for a GEMM that costs
+    microseconds."""
+    return (h_action.device.type == "cpu" and h_action.dim() == 2 and h_action.dtype == torch.float32
             and not torch.is_autocast_enabled(h_action.device.type)
             and not any(p.requires_grad for p in head_params))
 
