@@ -29,11 +29,34 @@ RAY = str(Path(sys.executable).with_name("ray"))
 
 
 def _start_node(temp_dir: str, *args: str) -> subprocess.Popen:
+    """`ray start --block` with its output in `temp_dir`.log (shown if it exits early)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "RAY_USAGE_STATS_ENABLED": "0"}
-    return subprocess.Popen([RAY, "start", "--block", "--num-cpus=1", "--disable-usage-stats",
-                             f"--temp-dir={temp_dir}", f"--ray-client-server-port={free_port()}",
-                             f"--dashboard-agent-listen-port={free_port()}", *args],
-                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    with open(f"{temp_dir}.log", "wb") as log:
+        return subprocess.Popen([RAY, "start", "--block", "--num-cpus=1", "--disable-usage-stats",
+                                 f"--temp-dir={temp_dir}", f"--ray-client-server-port={free_port()}",
+                                 f"--dashboard-agent-listen-port={free_port()}", *args],
+                                env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def _log_tail(temp_dir: str, lines: int = 15) -> str:
+    try:
+        return "\n".join(Path(f"{temp_dir}.log").read_text(errors="replace").splitlines()[-lines:])
+    except OSError:
+        return "(no log)"
+
+
+def _wait_for_nodes(address: str, expected: int, nodes: list[subprocess.Popen], temp_dirs: list[str],
+                    timeout: float) -> str | None:
+    """None once `expected` nodes are alive; else why not (a node's exit with its log, or the time-out)."""
+    deadline = time.monotonic() + timeout
+    while not _nodes_alive(address, expected):
+        for node, temp_dir in zip(nodes, temp_dirs, strict=False):
+            if node.poll() is not None:
+                return f"`ray start` for {temp_dir} exited with {node.returncode}:\n{_log_tail(temp_dir)}"
+        if time.monotonic() > deadline:
+            return f"{expected} node(s) not alive after {timeout:.0f} s"
+        time.sleep(1)
+    return None
 
 
 def _stop(nodes: list[subprocess.Popen], temp_dirs: list[str]) -> None:
@@ -75,22 +98,29 @@ def _nodes_alive(address: str, expected: int) -> bool:
 
 @pytest.fixture(scope="module")
 def cluster() -> Iterator[str]:
-    port = free_port()
-    address = f"127.0.0.2:{port}"
-    temp_dirs = [f"/tmp/rvs_{uuid.uuid4().hex[:8]}" for _ in range(2)]
-    nodes = [_start_node(temp_dirs[0], "--head", "--node-ip-address=127.0.0.2", f"--port={port}",
-                         "--include-dashboard=false")]
-    try:
-        time.sleep(3)
-        nodes.append(_start_node(temp_dirs[1], f"--address={address}", "--node-ip-address=127.0.0.3"))
-        deadline = time.monotonic() + 180
-        while not _nodes_alive(address, 2):
-            assert time.monotonic() < deadline, "the two-node cluster did not come up"
-            assert all(node.poll() is None for node in nodes), "a `ray start` exited"
-            time.sleep(2)
-        yield address
-    finally:
-        _stop(nodes, temp_dirs)
+    """Head, then (once the head answers) the second node. A start that fails (a port another
+    process took between choosing and binding it) is tried again from scratch, twice at most."""
+    failures = []
+    for _ in range(3):
+        port = free_port()
+        address = f"127.0.0.2:{port}"
+        temp_dirs = [f"/tmp/rvs_{uuid.uuid4().hex[:8]}" for _ in range(2)]
+        nodes = [_start_node(temp_dirs[0], "--head", "--node-ip-address=127.0.0.2", f"--port={port}",
+                             "--include-dashboard=false")]
+        try:
+            failure = _wait_for_nodes(address, 1, nodes, temp_dirs, timeout=120)
+            if failure is None:
+                nodes.append(_start_node(temp_dirs[1], f"--address={address}", "--node-ip-address=127.0.0.3"))
+                failure = _wait_for_nodes(address, 2, nodes, temp_dirs, timeout=180)
+            if failure is None:
+                yield address
+                return
+            failures.append(failure)
+        finally:
+            _stop(nodes, temp_dirs)
+            for temp_dir in temp_dirs:
+                Path(f"{temp_dir}.log").unlink(missing_ok=True)
+    pytest.fail("the two-node cluster did not come up in three tries:\n" + "\n\n".join(failures))
 
 
 def test_runs_are_placed_on_both_nodes(cluster: str, tmp_path: Path) -> None:
