@@ -1,6 +1,6 @@
 """Agent-side speed and memory: updates, env steps (render default vs fast), end-to-end, replay, RSS.
 
-Run: `python bench/agent.py [--quick] [--device cpu|cuda] [--only env]`. Prints a table and writes
+Run: `python bench/agent.py [--quick] [--device cpu|cuda] [--only env allocator]`. Prints a table and writes
 bench/results/agent.json (`--only` measures some sections and writes bench/results/agent-only.json).
 Update timings come from bench/update_speed.py (`measure_updates`: the plain reference layout
 measured side by side in the same process).
@@ -29,7 +29,7 @@ from agents.replay import ReplayBuffer  # noqa: E402
 
 REFERENCE_BYTES_PER_STEP = 9 * 84 * 84 + 4 * 6 + 4 + 4  # drqv2: stacked obs + action + reward + discount (walker)
 RESULTS = Path(__file__).resolve().parent / "results" / "agent.json"
-SECTIONS = ("replay", "env", "end_to_end", "updates")
+SECTIONS = ("replay", "env", "end_to_end", "updates", "allocator")
 
 
 def update_rows(quick: bool, device: str) -> list[dict[str, Any]]:
@@ -44,6 +44,45 @@ def update_rows(quick: bool, device: str) -> list[dict[str, Any]]:
     for mode, repeats in (("pixels", 5), ("states", 20)):
         rows += measure_updates(modes=(mode,), batch_sizes=(256, 64), precisions=("fp32", "bf16"),
                                 repeats=2 if quick else repeats, warmup=1 if quick else 2, device=device)
+    return rows
+
+
+ALLOCATOR_PROBE = """
+import json, resource, statistics, sys, time
+from varstudy.allocator import keep_freed_memory
+if sys.argv[1] == "keep":
+    assert keep_freed_memory()
+import torch
+from bench.update_speed import _ours, _reference, make_batch
+batch, g = make_batch("pixels", 256, torch.device("cpu")), torch.Generator().manual_seed(0)
+row = {"malloc": "training worker (keep freed memory)" if sys.argv[1] == "keep" else "glibc default"}
+for impl, update in (("reference", _reference("pixels", torch.device("cpu"))),
+                     ("ours", _ours("pixels", "fp32", torch.device("cpu")))):
+    update(batch, g)
+    times, faults = [], resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(int(sys.argv[2])):
+        start = time.perf_counter()
+        update(batch, g)
+        times.append(1000 * (time.perf_counter() - start))
+    row[impl + "_ms"] = statistics.median(times)
+    row[impl + "_faults_per_update"] = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults) / len(times)
+row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print(json.dumps(row))
+"""
+
+
+def allocator_rows(quick: bool) -> list[dict[str, Any]]:
+    """Pixel updates (batch 256, fp32) under glibc's defaults and under the training worker's
+    `varstudy.allocator.keep_freed_memory`, each in a fresh process (the setting is process-wide),
+    ours and the reference layout under the same setting."""
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    rows = []
+    for mode in ("default", "keep"):
+        out = subprocess.run([sys.executable, "-c", ALLOCATOR_PROBE, mode, "2" if quick else "5"], cwd=root,
+                             env={**os.environ, "PYTHONPATH": str(root)}, capture_output=True, text=True, check=True)
+        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
     return rows
 
 
@@ -148,7 +187,9 @@ def main() -> None:
     results: dict[str, Any] = {"device": args.device}
     sections = (("replay", replay_row), ("env", lambda: env_rows(60 if args.quick else 200)),
                 ("end_to_end", lambda: end_to_end_rows(args.quick)),
-                ("updates", lambda: "skipped" if args.skip_updates else update_rows(args.quick, args.device)))
+                ("updates", lambda: "skipped" if args.skip_updates else update_rows(args.quick, args.device)),
+                ("allocator", lambda: "skipped" if args.skip_updates or args.device != "cpu"
+                 else allocator_rows(args.quick)))
     for name, measure in sections:
         if args.only and name not in args.only:
             continue
@@ -180,6 +221,7 @@ def print_tables(results: dict[str, Any]) -> None:
     console = Console()
     for title, rows in (("updates (ms)", results.get("updates")), ("environment", results.get("env")),
                         ("end to end", results.get("end_to_end")),
+                        ("pixel update by allocator (separate processes)", results.get("allocator")),
                         ("replay (pixels, walker)", [results["replay"]] if "replay" in results else None)):
         if rows is None:
             continue

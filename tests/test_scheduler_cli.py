@@ -42,6 +42,20 @@ def test_dry_run_queues_nothing(tmp_path: Path) -> None:
     assert count(Store.open(url), "runs") == 0
 
 
+def test_release_freed_memory_is_an_option_the_detached_scheduler_keeps(tmp_path: Path) -> None:
+    from varstudy.cli.submit import _execution_args, _options
+
+    assert not _options(tmp_path, 45.0, 1.0, 0.0, None, keep_freed_memory=False).keep_freed_memory
+    assert _options(tmp_path, 45.0, 1.0, 0.0, None, keep_freed_memory=True).keep_freed_memory
+    released = _execution_args(None, 1.0, 0.0, None, tmp_path, 45.0, None, keep_freed_memory=False)
+    assert "--release-freed-memory" in released
+    assert "--release-freed-memory" not in _execution_args(None, 1.0, 0.0, None, tmp_path, 45.0, None)
+    url = f"sqlite:///{tmp_path / 'v.db'}"
+    result = runner.invoke(app, ["submit", SPEC, "--study", "smoke", "--dry-run", "--release-freed-memory",
+                                 "--db", url])
+    assert result.exit_code == 0, result.output
+
+
 def test_status_runs_cancel_retry_read_the_store(tmp_path: Path) -> None:
     url = f"sqlite:///{tmp_path / 'v.db'}"
     store = Store.open(url)

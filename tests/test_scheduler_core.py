@@ -47,6 +47,12 @@ def raise_for_seed_one(job: Job, on_record):  # type: ignore[no-untyped-def]
     return episodes(job, on_record)
 
 
+def fail_where_memory_is_kept(job: Job, on_record):  # type: ignore[no-untyped-def]
+    if job.keep_freed_memory:
+        raise RuntimeError("the worker got keep_freed_memory=True")
+    return episodes(job, on_record, n=1)
+
+
 def die_once_after_checkpoint(job: Job, on_record):  # type: ignore[no-untyped-def]
     """Attempt 1: two episodes, a resumable checkpoint at frame 2000, then the process dies."""
     if job.attempt_number == 1:
@@ -103,6 +109,7 @@ def test_worker_batches_records_and_puts_checkpoints_after_their_records(tmp_pat
     assert isinstance(finished, Finished) and finished.outcome == "done"
     assert finished.env["frames_per_second"] == 10.0 and finished.env["code_version"]
     assert isinstance(items[0][0], Started) and items[0][0].env["pid"] == os.getpid()
+    assert items[0][0].env["keep_freed_memory"] is True  # the default, recorded with the attempt's environment
 
 
 def test_worker_reports_a_raising_run_as_failed_with_its_traceback(tmp_path) -> None:  # type: ignore[no-untyped-def]
@@ -141,6 +148,13 @@ def test_a_raising_run_fails_with_its_traceback_and_the_others_finish(store, tmp
     host, versions, code = rows(store, "SELECT host, library_versions, code_version FROM attempts "
                                        "WHERE run_id = :r", r=specs[0].run_id)[0]
     assert host.endswith("@127.0.0.2") and '"torch"' in versions and code
+
+
+@pytest.mark.usefixtures("local_ray")
+def test_release_freed_memory_reaches_the_worker(store, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    store.submit("s", "spec", [tiny_spec(0)], max_attempts=1)
+    options = SchedulerOptions(artifacts=str(tmp_path), lease_seconds=5, flush_seconds=0.05, keep_freed_memory=False)
+    assert Scheduler(store, options, run=fail_where_memory_is_kept).run("s").outcomes == {"done": 1}
 
 
 @pytest.mark.usefixtures("local_ray")

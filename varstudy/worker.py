@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.records import CheckpointRecord, Record, RunSummary
+from varstudy.allocator import keep_freed_memory
 
 RunFunction = Callable[["Job", Callable[[Record], "bool | None"]], RunSummary]
 LIBRARIES = ("torch", "numpy", "mujoco", "dm-control", "ray", "varstudy")
@@ -54,6 +55,7 @@ class Job:
     flush_seconds: float = 2.0
     torch_threads: int = 1  # the run's whole CPUs: runs sharing a machine do not oversubscribe it
     hold_started_seconds: float = 0.0  # send `Started` with the first output if that comes this soon
+    keep_freed_memory: bool = True  # glibc keeps freed blocks for the next update (varstudy.allocator)
 
     @property
     def attempt_dir(self) -> Path:
@@ -101,7 +103,7 @@ def stream_attempt(job: Job, run: RunFunction | None = None) -> Iterator[list[Me
     (each item costs the scheduler a round of Ray's streaming protocol).
     """
     started = time.time()
-    env = attempt_environment()
+    env = {**attempt_environment(), "keep_freed_memory": job.keep_freed_memory}
     _write_worker_file(job, env)
     held: list[Message] = [Started(env)]
     if job.hold_started_seconds <= 0:
@@ -182,6 +184,8 @@ def execute(job: Job, on_record: Callable[[Record], bool | None]) -> RunSummary:
     from agents.config import RunConfig
 
     torch.set_num_threads(job.torch_threads)
+    if job.keep_freed_memory:
+        keep_freed_memory()
     config = RunConfig.from_dict(job.config)
     if config.kind == "evaluate":
         if not job.dependency_paths:

@@ -32,25 +32,30 @@ Detach = Annotated[bool, typer.Option("--detach", help="Run the scheduler in the
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")]
 Json = Annotated[bool, typer.Option("--json", help="Progress as JSON lines on stdout (scripts, CI logs).")]
 Db = Annotated[str | None, typer.Option("--db", help="Database URL (default $VARSTUDY_DB or sqlite:///varstudy.db).")]
+KeepMemory = Annotated[bool, typer.Option("--keep-freed-memory/--release-freed-memory",
+                                          help="Training workers keep freed memory for the next update (glibc "
+                                          "malloc; pixel updates ~20% faster, ~500 MB more per run).")]
 
 
-def _options(artifacts: Path, lease: float, cpus: float, gpus: float, max_parallel: int | None) -> SchedulerOptions:
+def _options(artifacts: Path, lease: float, cpus: float, gpus: float, max_parallel: int | None,
+             keep_freed_memory: bool) -> SchedulerOptions:
     try:
         return SchedulerOptions(artifacts=str(artifacts), lease_seconds=lease, cpus_per_run=cpus,
-                                gpus_per_run=gpus, max_parallel=max_parallel)
+                                gpus_per_run=gpus, max_parallel=max_parallel, keep_freed_memory=keep_freed_memory)
     except ValueError as error:
         console.print(f"[red]error:[/] {error}")
         raise typer.Exit(2) from None
 
 
 def _execution_args(address: str | None, cpus: float, gpus: float, max_parallel: int | None, artifacts: Path,
-                    lease: float, db: str | None) -> list[str]:
+                    lease: float, db: str | None, keep_freed_memory: bool = True) -> list[str]:
     """The flags a detached `varstudy resume` needs to run as this command would have."""
     args = ["--cpus-per-run", str(cpus), "--gpus-per-run", str(gpus), "--artifacts", str(artifacts.resolve()),
             "--lease", str(lease), "--json"]
     args += ["--address", address] if address else []
     args += ["--max-parallel", str(max_parallel)] if max_parallel else []
     args += ["--db", db] if db else []
+    args += [] if keep_freed_memory else ["--release-freed-memory"]
     return args
 
 
@@ -93,6 +98,7 @@ def submit(
     address: Address = None, cpus_per_run: CpusPerRun = 1.0, gpus_per_run: GpusPerRun = 0.0,
     max_parallel: MaxParallel = None, artifacts: Artifacts = Path("artifacts"), lease: Lease = 45.0,
     detach: Detach = False, quiet: Quiet = False, json_lines: Json = False, db: Db = None,
+    keep_freed_memory: KeepMemory = True,
 ) -> None:
     """Queue a study and train its runs on Ray, with live progress.
 
@@ -102,7 +108,7 @@ def submit(
     from varstudy.scheduler.execute import plan_settings, save_settings, with_settings
     from varstudy.spec import Overrides, SpecError, describe_plan, expand, load_spec
 
-    options = _options(artifacts, lease, cpus_per_run, gpus_per_run, max_parallel)
+    options = _options(artifacts, lease, cpus_per_run, gpus_per_run, max_parallel, keep_freed_memory)
     try:
         plan = expand(load_spec(file), study, Overrides(tuple(sets or ()), seeds, obs))
     except SpecError as error:
@@ -116,7 +122,8 @@ def submit(
     save_settings(artifacts, study, plan)
     console.print(f"study {study}: {queued.new} runs queued, {queued.existing} already in the database")
     if detach:
-        args = _execution_args(address, cpus_per_run, gpus_per_run, max_parallel, artifacts, lease, db)
+        args = _execution_args(address, cpus_per_run, gpus_per_run, max_parallel, artifacts, lease, db,
+                               keep_freed_memory)
         pid, log = start_detached(args, artifacts, study)
         console.print(f"scheduler running in the background (pid {pid}, log {log}); "
                       f"follow it with: varstudy status {study}")
@@ -130,7 +137,7 @@ def resume(
     study: Annotated[str, typer.Argument(help="The study to finish.")],
     address: Address = None, cpus_per_run: CpusPerRun = 1.0, gpus_per_run: GpusPerRun = 0.0,
     max_parallel: MaxParallel = None, artifacts: Artifacts = Path("artifacts"), lease: Lease = 45.0,
-    quiet: Quiet = False, json_lines: Json = False, db: Db = None,
+    quiet: Quiet = False, json_lines: Json = False, db: Db = None, keep_freed_memory: KeepMemory = True,
 ) -> None:
     """Finish a study whose scheduler stopped (killed, Ctrl-C, machine lost): expired leases are reclaimed.
 
@@ -138,7 +145,7 @@ def resume(
     """
     from varstudy.scheduler.execute import load_settings, with_settings
 
-    options = _options(artifacts, lease, cpus_per_run, gpus_per_run, max_parallel)
+    options = _options(artifacts, lease, cpus_per_run, gpus_per_run, max_parallel, keep_freed_memory)
     store = _open_store(db)
     from varstudy.scheduler.status import status_counts
 

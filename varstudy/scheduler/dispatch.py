@@ -40,7 +40,7 @@ from varstudy.worker import CheckpointSaved, Finished, Job, RecordBatch, RunFunc
 
 @dataclass(frozen=True, slots=True)
 class SchedulerOptions:
-    """How runs are executed; every field has a CLI flag of `varstudy submit`."""
+    """How runs are executed; the first five fields and `keep_freed_memory` have flags of `varstudy submit`."""
 
     artifacts: str = "artifacts"  # checkpoints root (a path every Ray node sees, on a cluster)
     lease_seconds: float = 45.0  # a run's lease; renewed every third of it, so a dead scheduler's runs free up
@@ -55,6 +55,7 @@ class SchedulerOptions:
     poll_seconds: float = 0.25  # longest wait for a worker message before the loop looks at the queue again
     claim_wait_seconds: float = 0.5  # after the queue ran short, wait this long before claiming again
     hold_started_seconds: float = 1.0  # a run that ends this soon crosses Ray as one item (worker.Job)
+    keep_freed_memory: bool = True  # training workers keep freed memory (varstudy.allocator): pixel updates -20%
 
     def __post_init__(self) -> None:
         for name in ("lease_seconds", "cpus_per_run", "poll_seconds", "flush_seconds"):
@@ -171,6 +172,7 @@ class Scheduler:
             flush_records=self.options.flush_records, flush_seconds=self.options.flush_seconds,
             torch_threads=max(1, int(self.options.cpus_per_run)),
             hold_started_seconds=self.options.hold_started_seconds,
+            keep_freed_memory=self.options.keep_freed_memory,
         )
         generator = self._task.remote(job, self._run)  # type: ignore[call-arg]  # ray's stubs miss .options()
         self._inflight[generator] = InFlight(claim, frame=resume_frame or 0,
