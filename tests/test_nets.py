@@ -8,6 +8,7 @@ import torch
 import torch.nn.functional as F
 
 from agents.nets import (
+    NO_GRAD_CHUNK,
     ConvReLU,
     Critic,
     Encoder,
@@ -58,6 +59,20 @@ def test_encoder_fast_path_equals_the_plain_encoder_with_gradients() -> None:
         assert torch.allclose(a, r, rtol=1e-4, atol=1e-5)
     with torch.no_grad():  # NCHW input: the plain path, same function
         assert torch.allclose(enc(obs.contiguous()), ours, atol=1e-5)
+
+
+def test_a_gradient_free_encoding_in_chunks_equals_the_whole_batch() -> None:
+    """Without a graph the CPU encoder runs NO_GRAD_CHUNK rows at a time: the same numbers, bit for bit."""
+    enc = Encoder((9, 20, 20), 8, pixels=True)
+    init_weights(enc, torch.Generator().manual_seed(1))
+    enc.to(memory_format=CL)  # type: ignore[call-overload]
+    n = 2 * NO_GRAD_CHUNK + 5  # two whole chunks and a short one
+    obs = torch.randint(0, 256, (n, 9, 20, 20), generator=torch.Generator().manual_seed(3), dtype=torch.uint8)
+    x = obs.float().contiguous(memory_format=CL)
+    whole = enc(x).detach()  # with grad enabled: one pass over the batch
+    with torch.no_grad():
+        chunked = enc(x)
+    assert chunked.shape == (n, enc.repr_dim) and torch.equal(chunked, whole)
 
 
 def test_fused_chain_with_an_owned_gradient_equals_the_plain_chain() -> None:
