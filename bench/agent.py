@@ -66,7 +66,8 @@ for impl, update in (("reference", _reference("pixels", torch.device("cpu"))),
         times.append(1000 * (time.perf_counter() - start))
     row[impl + "_ms"] = statistics.median(times)
     row[impl + "_faults_per_update"] = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults) / len(times)
-row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+# VmHWM, not ru_maxrss: a child's ru_maxrss starts from the forking parent's peak
+row["peak_rss_mb"] = next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM")) / 1024
 print(json.dumps(row))
 """
 
