@@ -175,7 +175,7 @@ class DrQV2Agent:
                     enc.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
         self.aug = RandomShift(pad=4) if self.pixels else None
         self._pixel_buffers: dict[str, Tensor] = {}
-        # each network's parameter list, made once: walking the modules costs ~0.5 ms an update
+        # each network's parameter list, made once: walking the modules cost ~0.3 ms an update
         self.params = {name: list(getattr(self.nets, name).parameters()) for name in self._names()}
         self.opts = {name: self._adam(getattr(self.nets, name)) for name in ("encoder", "actor", "critic")}
         if self.nets.ssl_head is not None:
