@@ -12,7 +12,7 @@ All initialisation draws from an explicit `torch.Generator`, never from the glob
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import torch
 import torch.nn.functional as F
@@ -264,8 +264,8 @@ class Critic(nn.Module):
             heads = (self.Q1, self.Q2)
             plain = all(isinstance(head[4], nn.Identity)
                         and not any(parametrize.is_parametrized(m) for m in head.modules()) for head in heads)
-            self._plain_params = [p for head in heads for i in (0, 2, 5) for p in (head[i].weight, head[i].bias)
-                                  ] if plain else []
+            linears = [cast(nn.Linear, head[i]) for head in heads for i in (0, 2, 5)]
+            self._plain_params = [p for layer in linears for p in (layer.weight, layer.bias)] if plain else []
         return self._plain_params
 
     def _h_action(self, feature: Tensor, action: Tensor) -> Tensor:
