@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The CPU-scale reproduction committed under docs/results/: train the lr-cpu and pnorm-cpu studies
-# (states mode, walker walk; about an hour on 2 cores) and write their tables and figures.
+# (states mode, walker walk; 24 minutes on 2 quiet cores, 2026-12-15) and write their tables and figures.
 #   bash scripts/cpu_results.sh [DB_URL]      # default sqlite:///cpu-results.db
 #   SEEDS=3 bash scripts/cpu_results.sh       # fewer seeds (the same runs as the first 3 of 5)
 set -euo pipefail
