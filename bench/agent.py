@@ -47,42 +47,17 @@ def update_rows(quick: bool, device: str) -> list[dict[str, Any]]:
     return rows
 
 
-ALLOCATOR_PROBE = """
-import json, resource, statistics, sys, time
-from varstudy.allocator import keep_freed_memory
-if sys.argv[1] == "keep":
-    assert keep_freed_memory()
-import torch
-from bench.update_speed import _ours, _reference, make_batch
-batch, g = make_batch("pixels", 256, torch.device("cpu")), torch.Generator().manual_seed(0)
-row = {"malloc": "training worker (keep freed memory)" if sys.argv[1] == "keep" else "glibc default"}
-for impl, update in (("reference", _reference("pixels", torch.device("cpu"))),
-                     ("ours", _ours("pixels", "fp32", torch.device("cpu")))):
-    update(batch, g)
-    times, faults = [], resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    for _ in range(int(sys.argv[2])):
-        start = time.perf_counter()
-        update(batch, g)
-        times.append(1000 * (time.perf_counter() - start))
-    row[impl + "_ms"] = statistics.median(times)
-    row[impl + "_faults_per_update"] = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults) / len(times)
-# VmHWM, not ru_maxrss: a child's ru_maxrss starts from the forking parent's peak
-row["peak_rss_mb"] = next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM")) / 1024
-print(json.dumps(row))
-"""
-
-
 def allocator_rows(quick: bool) -> list[dict[str, Any]]:
     """Pixel updates (batch 256, fp32) under glibc's defaults and under the training worker's
-    `varstudy.allocator.keep_freed_memory`, each in a fresh process (the setting is process-wide),
-    ours and the reference layout under the same setting."""
+    `varstudy.allocator.keep_freed_memory`, each in a fresh process (bench/allocator_probe.py: the
+    setting is process-wide), ours and the reference layout under the same setting."""
     import subprocess
 
-    root = Path(__file__).resolve().parent.parent
+    probe = Path(__file__).resolve().parent / "allocator_probe.py"
     rows = []
     for mode in ("default", "keep"):
-        out = subprocess.run([sys.executable, "-c", ALLOCATOR_PROBE, mode, "2" if quick else "5"], cwd=root,
-                             env={**os.environ, "PYTHONPATH": str(root)}, capture_output=True, text=True, check=True)
+        out = subprocess.run([sys.executable, str(probe), mode, "--updates", "2" if quick else "5"],
+                             capture_output=True, text=True, check=True)
         rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
     return rows
 
