@@ -378,3 +378,21 @@ studies:
     sweep:
       agent.lr: [1.0e-3]
     run: {trace_every_updates: 50, checkpoint_frames: [], resumable_every_frames: 10_000}
+
+  pixels-cpu:
+    doc: >-
+      the pixel agent against the published DrQ-v2 curves (docs/results/pixels-cpu): baseline from
+      pixels with the appendix hyperparameters, nothing narrowed (84x84, frame stack 3, action
+      repeat 2, hidden 1024, batch 256), on the two cartpole balance tasks where the published runs
+      have learned by frame 40,000 (1000 +- 0 on balance sparse, 835 +- 193 on balance). The
+      exploration schedule is the one the published runs were trained with: the reference code's
+      easy-task schedule linear(1.0,0.1,100000) in agent steps (drqv2 cfgs/task/easy.yaml; both
+      cartpole balance tasks are easy there), not the medium tasks' 500,000 of the appendix table.
+      Compare with `varstudy report --study pixels-cpu --compare-study drqv2`.
+    methods: [baseline]
+    tasks: [cartpole_balance_sparse, cartpole_balance]
+    seeds: 1
+    agent:
+      stddev_schedule: linear(1.0,0.1,100000)
+    budget: {frames: 40_000, eval_every_frames: 10_000, eval_episodes: 10}
+    run: {trace_every_updates: 100, checkpoint_frames: [], resumable_every_frames: 5_000}
