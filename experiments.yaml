@@ -60,7 +60,7 @@ methods:
     normalization: layer_norm
   lr_warmup:
     label: lr warmup
-    lr_warmup_updates: 10_000  # "linearly increasing the learning rate from zero over the first 10,000 steps"
+    lr_warmup_steps: 10_000  # "linearly increasing the learning rate from zero over the first 10,000 steps" (agent steps)
   grad_clip_1:
     label: grad clip 1
     grad_clip_norm: 1.0

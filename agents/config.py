@@ -5,6 +5,13 @@ Defaults are DrQ-v2's medium benchmark (the paper's appendix table). Every modif
 default, and is read in exactly one function of `agents/` (grep the field name to find its whole
 effect). A method of the paper is nothing but a set of field overrides (see experiments.yaml).
 
+Steps: every count named `*_steps` (and the stddev schedule) is in agent steps, drqv2's `global_step`
+(one action, i.e. `action_repeat` frames; an update every `update_every_steps` of them). The paper's
+"the first 10,000 steps" of self-supervised learning and of lr warmup are both 10,000 agent steps:
+drqv2 passes `step` to every update and derives its schedules from it, and the paper's code builds on
+drqv2. (`lr_warmup_steps` was `lr_warmup_updates`, counted in updates, until 2026-12; the old name is
+refused with a message, see RENAMED.)
+
 These objects are the contract between the spec (which builds them), the store (which keeps their
 `to_dict()` form in the runs row) and the worker (which rebuilds them with `from_dict`).
 """
@@ -102,7 +109,7 @@ class AgentConfig:
     normalization: Normalization = Normalization.none  # actor/critic/both pnorm, layer norm, spectral, output norm
     output_norm_beta: float = 1.0  # beta of output norm (Wang et al. 2020)
     action_penalty: float = 0.0  # penalty: lambda * mean_k(a_pre_k^2); the paper's lambda is 1e-6
-    lr_warmup_updates: int = 0  # lr warmup: linear from 0 over the first N updates (paper: 10,000)
+    lr_warmup_steps: int = 0  # lr warmup: linear from 0 over the first N agent steps (paper: 10,000)
     final_layer_scale: float = 1.0  # scale down: final-layer weights of actor and critic times this (paper: 0.01)
     grad_clip_norm: float | None = None  # grad clip 1 / 10: max norm, separately for actor, critic, encoder
     ssl_steps: int | Literal["all"] = 0  # self-supervised (BYOL) loss for the first N agent steps; "all" = whole run
@@ -123,7 +130,7 @@ class AgentConfig:
                         "update_every_steps", "encoder_channels", "ssl_head_dim", "output_norm_beta")
         _check_range(self, "critic_target_tau", 0.0, 1.0)
         _check_range(self, "discount", 0.0, 1.0)
-        _check_nonnegative(self, "action_penalty", "lr_warmup_updates", "num_expl_steps", "num_seed_frames",
+        _check_nonnegative(self, "action_penalty", "lr_warmup_steps", "num_expl_steps", "num_seed_frames",
                            "stddev_clip")
         _check_positive(self, "final_layer_scale", "pretrained_encoder_lr_scale")
         if self.grad_clip_norm is not None and not self.grad_clip_norm > 0:
@@ -223,7 +230,7 @@ class RunConfig:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> RunConfig:
         return cls(
-            agent=build(AgentConfig, data.get("agent", {}), "agent"),
+            agent=build(AgentConfig, _stored_agent(data.get("agent", {})), "agent"),
             env=build(EnvConfig, data.get("env", {}), "env"),
             budget=build(Budget, data.get("budget", {}), "budget"),
             seeds=build(SeedStreams, data.get("seeds", {"seed": 0}), "seeds"),
@@ -232,9 +239,27 @@ class RunConfig:
         )
 
 
+# old field name -> (new name, why the value does not carry over)
+RENAMED = {"lr_warmup_updates": ("lr_warmup_steps", "now counted in agent steps like ssl_steps, not in "
+                                 "updates (10,000 steps = 5,000 updates at update_every_steps 2)")}
+
+
+def renamed_message(name: str, where: str = "") -> str | None:
+    """The message for a field that was renamed (None for any other name)."""
+    if name not in RENAMED:
+        return None
+    new, why = RENAMED[name]
+    prefix = f"{where}." if where else ""
+    return f"{prefix}{name}: renamed to {prefix}{new}, {why}"
+
+
 def build(cls: type, values: Mapping[str, Any], where: str = "") -> Any:
     """Build a config dataclass from plain values, naming the key on any error."""
     known = {f.name: f for f in fields(cls)}
+    for name in values:
+        message = renamed_message(name, where) if cls is AgentConfig else None
+        if message:
+            raise ConfigError(message)
     unknown = sorted(set(values) - set(known))
     if unknown:
         prefix = f"{where}." if where else ""
@@ -248,6 +273,15 @@ def build(cls: type, values: Mapping[str, Any], where: str = "") -> Any:
         return cls(**kwargs)
     except ConfigError as error:
         raise ConfigError(f"{where}.{error}" if where else str(error)) from None
+
+
+def _stored_agent(values: Mapping[str, Any]) -> Mapping[str, Any]:
+    """A stored agent config written before the rename: `lr_warmup_updates: 0` (no warmup, every run
+    without the lr warmup method) means what `lr_warmup_steps: 0` means; another value is refused
+    by `build`, since its updates are not steps."""
+    if values.get("lr_warmup_updates", None) == 0 and "lr_warmup_steps" not in values:
+        values = {k: v for k, v in values.items() if k != "lr_warmup_updates"}
+    return values
 
 
 def _to_plain(value: Any) -> Any:

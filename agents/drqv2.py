@@ -7,7 +7,7 @@ switches of `AgentConfig` are each read in one function here (grep the field nam
 
 - normalization, output_norm_beta, final_layer_scale, ssl_head_dim: `build_networks`
 - critic_target_q: `update_critic`;  actor_q, action_penalty: `update_actor`
-- lr_warmup_updates: `_apply_lr`;  grad_clip_norm: `_clip`;  ssl_steps: `ssl_active`
+- lr_warmup_steps: `_apply_lr`;  grad_clip_norm: `_clip`;  ssl_steps: `ssl_active`
 - encoder_init, pretrained_encoder_lr_scale: `load_pretrained_encoder`
 - device: `resolve_device`;  precision: `_autocast`
 
@@ -201,10 +201,11 @@ class DrQV2Agent:
             return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
-    def _apply_lr(self) -> float:
-        """Linear warm-up from 0: update u (0-based) uses base_lr * min(1, (u + 1) / N)."""
-        warmup = self.config.lr_warmup_updates
-        factor = 1.0 if warmup == 0 else min(1.0, (self.num_updates + 1) / warmup)
+    def _apply_lr(self, step: int) -> float:
+        """Linear warm-up from 0 over the first N agent steps (the unit of ssl_steps and of drqv2's
+        schedules): the update at agent step s uses base_lr * min(1, s / N)."""
+        warmup = self.config.lr_warmup_steps
+        factor = 1.0 if warmup == 0 else min(1.0, step / warmup)
         for opt in self.opts.values():
             for group in opt.param_groups:
                 group["lr"] = group["base_lr"] * factor
@@ -252,7 +253,7 @@ class DrQV2Agent:
                                                    batch.next_obs)
         if self.aug is not None:
             obs, next_obs = self.aug(obs, generator), self.aug(next_obs, generator)
-        lr = self._apply_lr()
+        lr = self._apply_lr(step)
         with self._autocast():
             if self.pixels:
                 obs, next_obs = self._float_pixels(obs, "obs"), self._float_pixels(next_obs, "next_obs")

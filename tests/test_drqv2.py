@@ -243,9 +243,9 @@ def test_tracing_does_not_change_training() -> None:
 
 
 def test_state_dict_round_trip_continues_identically() -> None:
-    a = make_agent("states", ssl_steps=5, lr_warmup_updates=3)
+    a = make_agent("states", ssl_steps=5, lr_warmup_steps=3)
     a.update(make_batch(seed=0), 1, gen(0), trace=False)
-    b = make_agent("states", init_seed=9, ssl_steps=5, lr_warmup_updates=3)
+    b = make_agent("states", init_seed=9, ssl_steps=5, lr_warmup_steps=3)
     b.load_state_dict(a.state_dict())
     assert _same([a.update(make_batch(seed=1), 2, gen(1), trace=True)],
                  [b.update(make_batch(seed=1), 2, gen(1), trace=True)])

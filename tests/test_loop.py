@@ -250,3 +250,17 @@ def test_seed_streams_are_distinct_and_generator_states_survive_a_checkpoint_fil
     restored.load_state(checkpoint.load(tmp_path / "g.pt")["generators"])
     assert torch.equal(torch.rand(3, generator=restored.run), expected[0])
     assert np.array_equal(restored.sample.integers(0, 10**9, 5), expected[1])
+
+
+def test_ssl_and_lr_warmup_count_the_same_agent_steps() -> None:
+    """"The first 10,000 steps" means one thing for both: with ssl_steps = lr_warmup_steps = N, the SSL
+    loss is on exactly at the traced updates whose agent step is below N, and there the lr is
+    lr * step / N (full from N on). Updates start at step 200 (400 seed frames) and come every 2 steps,
+    so counting updates for either would move the switch to step 200 + 2N (and the lr would start near 0)."""
+    n = 300
+    records, _ = run(tiny(ssl_steps=n, lr_warmup_steps=n, lr=1e-3), trace_every_updates=10)
+    traces = [r for r in records if isinstance(r, TraceRecord)]
+    assert traces and traces[0].step == 200 and any(t.step >= n for t in traces)
+    for t in traces:
+        assert np.isfinite(t.ssl_loss) == (t.step < n), t
+        assert t.lr == pytest.approx(1e-3 * min(1.0, t.step / n)), t

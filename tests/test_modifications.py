@@ -147,9 +147,12 @@ def test_q_reduction_in_the_critic_target_and_the_actor_loss(target_q: str, acto
     assert _actor_loss(agent, feature, g) == pytest.approx(expected, rel=1e-6)
 
 
-def test_lr_warmup_is_linear_from_zero_over_the_first_updates() -> None:
-    agent = make_agent(lr=1e-3, lr_warmup_updates=4)
-    lrs = [agent.update(make_batch(seed=i), STEP, gen(i), trace=True)["lr"] for i in range(6)]
+def test_lr_warmup_is_linear_from_zero_over_the_first_agent_steps() -> None:
+    """lr_warmup_steps counts agent steps (the `step` every update gets), not updates: with an update
+    every 2 steps the updates at steps 2, 4, 6, ... of a 8-step warmup use 1/4, 1/2, 3/4, then the full lr.
+    Counting updates instead (the old lr_warmup_updates) would give 1/8, 2/8, ..."""
+    agent = make_agent(lr=1e-3, lr_warmup_steps=8)
+    lrs = [agent.update(make_batch(seed=i), step, gen(i), trace=True)["lr"] for i, step in enumerate(range(2, 13, 2))]
     assert lrs == pytest.approx([2.5e-4, 5e-4, 7.5e-4, 1e-3, 1e-3, 1e-3])
     for opt in agent.opts.values():
         assert opt.param_groups[0]["lr"] == pytest.approx(1e-3)
@@ -239,7 +242,7 @@ def test_pretrained_encoder_is_copied_exactly_and_its_lr_scaled() -> None:
 @pytest.mark.parametrize("mode", ["states", "pixels"])
 @pytest.mark.parametrize("normalization", ["both_pnorm", "spectral", "output_norm"])
 def test_every_switch_at_once_completes(mode: str, normalization: str) -> None:
-    agent = make_agent(mode, normalization=normalization, action_penalty=1e-6, lr_warmup_updates=3,
+    agent = make_agent(mode, normalization=normalization, action_penalty=1e-6, lr_warmup_steps=3,
                        final_layer_scale=0.01, grad_clip_norm=1.0, ssl_steps=2, critic_target_q="avg",
                        actor_q="min", encoder_init="pretrained", pretrained_encoder_lr_scale=0.1,
                        precision="bf16" if normalization == "both_pnorm" else "fp32")
@@ -251,7 +254,7 @@ def test_every_switch_at_once_completes(mode: str, normalization: str) -> None:
     assert agent.act(make_batch(mode).obs[0].numpy(), 100, False, g).shape == (ACTION_DIM,)
 
 
-SWITCHES = ["normalization", "output_norm_beta", "action_penalty", "lr_warmup_updates", "final_layer_scale",
+SWITCHES = ["normalization", "output_norm_beta", "action_penalty", "lr_warmup_steps", "final_layer_scale",
             "grad_clip_norm", "ssl_steps", "ssl_head_dim", "encoder_init", "pretrained_encoder_lr_scale",
             "critic_target_q", "actor_q", "precision", "device"]
 

@@ -251,3 +251,14 @@ def test_one_run_reached_twice_within_a_study_under_two_names() -> None:
     text = edit("  pretrain: {encoder_init: pretrained}", "  pretrain: {encoder_init: pretrained}\n"
                 "  pnorm_again: {normalization: both_pnorm}").replace("[baseline, both_pnorm]", "[baseline, both_pnorm, pnorm_again]")
     assert "study 'ideas' reaches one run as 'both_pnorm' and as 'pnorm_again'" in str(error_of(text))
+
+
+def test_the_old_lr_warmup_name_says_it_was_renamed_and_why() -> None:
+    error = error_of(edit("both_pnorm: {normalization: both_pnorm}", "both_pnorm: {lr_warmup_updates: 10000}"))
+    assert str(error).startswith("methods.both_pnorm.lr_warmup_updates: renamed to lr_warmup_steps, now counted in "
+                                 "agent steps like ssl_steps")
+    assert error.line == 8
+    error = error_of(edit("hidden_dim: 32}", "hidden_dim: 32, lr_warmup_updates: 0}"))
+    assert "defaults.agent.lr_warmup_updates: renamed to lr_warmup_steps" in str(error)
+    with pytest.raises(SpecError, match=r"--set agent.lr_warmup_updates: renamed to agent.lr_warmup_steps"):
+        expand(parse_spec(BASE), "ideas", Overrides(sets=("agent.lr_warmup_updates=100",)))

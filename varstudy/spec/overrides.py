@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from agents.config import RENAMED, renamed_message
 from varstudy.spec import fields as fieldtypes
 from varstudy.spec.errors import Loc, SpecError, closest, describe_value
 from varstudy.spec.model import Layer, Overlay, Setting
@@ -64,6 +65,9 @@ def _parse_one(text: str, shown: str) -> tuple[str, str, Setting]:
     section, _, name = key.partition(".")
     allowed = [f"{s}.{f}" for s, c in fieldtypes.SECTIONS.items() for f in fieldtypes.field_types(c)]
     allowed += [f"run.{k}" for k in RUN_KEYS]
+    renamed = renamed_message(name, section) if section == "agent" else None
+    if renamed:
+        raise SpecError(f"--set {renamed}", loc=loc, key_path=key, expected=RENAMED[name][0], found=key)
     if key not in allowed or key == "env.task":
         hint = "; tasks are chosen by the study" if key == "env.task" else ""
         raise SpecError(f"--set: unknown key '{key}'{hint}", loc=loc, key_path=key,

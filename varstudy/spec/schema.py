@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+from agents.config import renamed_message
 from varstudy.spec import fields as fieldtypes
 from varstudy.spec.errors import closest
 from varstudy.spec.model import Method, Setting, Spec
@@ -63,7 +64,7 @@ class Parser(StudyParser):
         agent_fields = {k: v for k, v in body.items() if k not in METHOD_KEYS}
         known = list(fieldtypes.field_types(fieldtypes.SECTIONS["agent"]))
         for key in agent_fields:
-            if key not in known:
+            if key not in known and not renamed_message(key):  # a renamed one is explained by `layer`
                 raise self.fail((*path, key), f"unknown agent field '{key}' in method '{name}'",
                                 expected="a field of AgentConfig or extends/label/doc", found=key,
                                 suggestion=closest(key, [*known, *METHOD_KEYS]))

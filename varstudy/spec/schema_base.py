@@ -6,6 +6,7 @@ import re
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from agents.config import RENAMED, renamed_message
 from varstudy.spec import fields as fieldtypes
 from varstudy.spec.errors import SpecError, closest, describe_value
 from varstudy.spec.model import Layer, Overlay, Setting
@@ -91,6 +92,10 @@ class BaseParser:
 
     def setting(self, cls: type, section: str, name: str, value: Any, path: Path,
                 known: list[str]) -> Setting:
+        renamed = renamed_message(name) if section == "agent" else None
+        if renamed:
+            raise self.fail(path, f"{dotted(path)}: {renamed.partition(': ')[2]}", expected=RENAMED[name][0],
+                            found=name)
         if name not in known:
             raise self.fail(path, f"unknown {section} field '{name}' in '{dotted(path[:-1])}'",
                             expected=f"a field of {cls.__name__}", found=name, suggestion=closest(name, known))
