@@ -213,15 +213,17 @@ studies:
     tasks: high_variance
     seeds: 10
     # "For each task, we pick a run with above-average final performance and use its convolutional
-    # weights at episode 500." Which run is above average is only known once the baseline runs have
-    # finished, and a run's id must be fixed when it is queued, so the source is a fixed seed per
-    # task: after `varstudy submit experiments.yaml --study verify` has run, look up an
-    # above-average seed per task (`varstudy report verify`) and write it here. Changing it changes
-    # the pretrain runs' ids, as it should. Until then seed 0 stands in for every task.
+    # weights at episode 500." The rule below picks, per task, verify's baseline run whose final return
+    # is the smallest above the task's mean over verify's done runs (ties: the lowest seed). It is
+    # applied when the pretrain runs are queued: `varstudy submit ... --study features` queues the
+    # other methods at once and the pretrain runs once verify's runs (submitted with the same
+    # --set/--seeds/--obs) are all finished; the chosen run is their dependency (run_dependencies) and
+    # part of their ids, so submitting again gives the same runs. verify's runs save the episode-500
+    # checkpoint this needs (at any --set budget.frames, since the checkpoint is a fraction).
     pretrained_encoder:
       study: verify
       method: baseline
-      seed: {finger_turn_hard: 0, walker_walk: 0, hopper_hop: 0, acrobot_swingup: 0, reacher_hard: 0}
+      choose: smallest-above-mean
       checkpoint: fraction=0.5  # episode 500 = frame 500,000 at the paper's budget; scales with --set budget.frames
 
   ideas:

@@ -17,7 +17,7 @@ PAPER_COUNTS = {
     "verify": (5 * 40, 0),  # figure 1: baseline, 40 seeds, 5 tasks
     "reseed": (5 * 10 * 2, 0),  # ten init/data pairs x two runs, every task
     "random-action": (5 * 10, 5 * 10 * 11),  # ten final baseline policies per task x p = 0, 0.1, ..., 1
-    "features": (5 * 5 * 10, 0),  # 5 methods x 5 tasks x 10 seeds
+    "features": (3 * 5 * 10, 0),  # 5 methods x 5 tasks x 10 seeds; the 2 pretrain methods wait for verify
     "ideas": (11 * 5 * 10, 0),  # 11 methods x 5 tasks x 10 seeds
     "main": (2 * 5 * 40, 0),  # baseline vs combined, 40 seeds
     "more-tasks": (2 * 5 * 40 + 2 * 16 * 10 + 21 * 10, 0),  # 40 seeds on main's tasks, 10 elsewhere; combined++ 10
@@ -32,6 +32,7 @@ PAPER_COUNTS = {
     "smoke": (2 * 2, 0),
     "lr-cpu": (2 * 2 * 5, 0),  # docs/results: baseline, combined x lr 1e-4, 1e-3 x 5 seeds, states
     "pnorm-cpu": (2 * 3, 0),  # baseline vs both pnorm at lr 1e-3, 3 seeds
+    "pixels-cpu": (2, 0),  # baseline from pixels on the two cartpole balance tasks
 }
 
 
@@ -138,18 +139,44 @@ def test_random_action_evaluates_final_policies_of_verify_runs(plans: dict[str, 
     assert {d.run_id for r in evaluations for d in r.depends_on} == set(ids(plan, kind="train"))
 
 
-def test_pretrain_depends_on_a_verify_run_at_episode_500(plans: dict[str, StudyPlan]) -> None:
-    plan = plans["features"]
+class FakeResults:
+    """Every listed run done with final return `score(seed)` and every checkpoint saved."""
+
+    def __init__(self, score) -> None:  # type: ignore[no-untyped-def]
+        self.score, self.seeds = score, {}
+
+    def results(self, run_ids):  # type: ignore[no-untyped-def]
+        return {run_id: ("done", self.score(self.seeds[run_id])) for run_id in run_ids}
+
+    def has_checkpoint(self, run_id: str, checkpoint: str) -> bool:
+        return True
+
+
+def _fake(spec: Spec, score, **overrides: object) -> FakeResults:  # type: ignore[no-untyped-def]
+    fake = FakeResults(score)
+    fake.seeds = {r.run_id: r.config.seeds.seed for r in expand(spec, "verify", Overrides(**overrides)).runs}
+    return fake
+
+
+def test_pretrain_waits_for_verify_then_depends_on_its_chosen_run_at_episode_500(
+        spec: Spec, plans: dict[str, StudyPlan]) -> None:
+    assert Counter(m for m, _, _ in plans["features"].deferred) == {"pretrain": 50, "pretrain_small_lr": 50}
+    assert "no database to read them from" in plans["features"].deferred_lines()[0]
+    # seed s of verify scores s (0..39, mean 19.5): seed 20 is the smallest above the mean
+    plan = expand(spec, "features", sources=_fake(spec, float))
+    tasks = {r.run_id: r.task for r in plans["verify"].runs}
     verify = {(r.task, r.config.seeds.seed): r.run_id for r in plans["verify"].runs}
+    assert not plan.deferred and len(plan.runs) == 5 * 5 * 10
     for method, scale in (("pretrain", 1.0), ("pretrain_small_lr", 0.1)):
         runs = select(plan, method)
         assert len(runs) == 50
         for run in runs:
             assert run.config.agent.encoder_init == "pretrained"
             assert run.config.agent.pretrained_encoder_lr_scale == scale
-            assert [(d.run_id, d.checkpoint) for d in run.depends_on] == [(verify[(run.task, 0)], "frame=500000")]
-    assert plan.checkpoint_frames == (500_000,)
-    assert all(d.run_id in plan.run_ids for r in plan.runs for d in r.depends_on)
+            assert [(d.run_id, d.checkpoint) for d in run.depends_on] == [(verify[(run.task, 20)], "frame=500000")]
+    assert len(plan.choices) == 5 and "seed 20, final return 20.0, mean 19.5" in plan.choices[0]
+    assert all(tasks[d.run_id] == r.task for r in plan.runs for d in r.depends_on)
+    assert plans["verify"].checkpoint_frames == (500_000,)
 
 
 def test_lr_sweep_variants(plans: dict[str, StudyPlan]) -> None:
@@ -182,9 +209,12 @@ def test_overrides_shrink_a_study_and_change_the_ids(spec: Spec, plans: dict[str
 
 
 def test_pretrain_checkpoint_scales_with_the_budget(spec: Spec) -> None:
-    plan = expand(spec, "features", Overrides(seeds=2, sets=("budget.frames=20000",)))
+    small = dict(seeds=2, sets=("budget.frames=20000",))
+    plan = expand(spec, "features", Overrides(**small), sources=_fake(spec, float, **small))  # type: ignore[arg-type]
     checkpoints = {d.checkpoint for r in plan.runs for d in r.depends_on}
-    assert checkpoints == {"frame=10000"} and plan.checkpoint_frames == (10_000,)
+    assert checkpoints == {"frame=10000"}
+    # the source study saves what its dependants need, at its own budget
+    assert expand(spec, "verify", Overrides(**small)).checkpoint_frames == (10_000,)  # type: ignore[arg-type]
     evaluate = expand(spec, "random-action", Overrides(seeds=2, obs="states"))
     assert len(evaluate.runs) == 5 * 2 * 11 + 5 * 2
 
@@ -192,7 +222,7 @@ def test_pretrain_checkpoint_scales_with_the_budget(spec: Spec) -> None:
 def test_run_settings_reach_the_plan_without_changing_ids(spec: Spec, plans: dict[str, StudyPlan]) -> None:
     assert plans["critic-norm"].trace_every_updates == 10 and plans["verify"].trace_every_updates == 100
     plan = expand(spec, "verify", Overrides(sets=("run.trace_every_updates=7", "run.checkpoint_frames=1000,2000")))
-    assert (plan.trace_every_updates, plan.checkpoint_frames) == (7, (1000, 2000))
+    assert (plan.trace_every_updates, plan.checkpoint_frames) == (7, (1000, 2000, 500_000))  # + features' source
     assert plan.run_ids == plans["verify"].run_ids
     assert plan.spec_text == (ROOT / "experiments.yaml").read_text()
 

@@ -37,7 +37,8 @@ def validate(file: FileArg) -> None:
     for column in ("study", "runs", "what it reproduces"):
         table.add_column(column, justify="right" if column == "runs" else "left")
     for name, plan in plans.items():
-        table.add_row(name, f"{len(plan.runs):,}", _headline(spec.studies[name].doc))
+        waiting = f" (+{len(plan.deferred):,} once a source is done)" if plan.deferred else ""
+        table.add_row(name, f"{len(plan.runs):,}{waiting}", _headline(spec.studies[name].doc))
     Console().print(table)
 
 
@@ -61,16 +62,37 @@ def expand_command(
     spec = _load(file)
     overrides = Overrides(sets=tuple(sets or ()), seeds=seeds, obs=obs)
     plan = _or_exit(lambda: expand(spec, study, overrides))
+    if plan.deferred:
+        plan = _with_sources(spec, study, overrides, db, plan)
     existing, note = existing_run_ids(db, plan.run_ids)
     description = describe_plan(plan, existing)
     if fmt == "json":
-        body = description.to_dict() | {"runs": _run_rows(plan, existing), "database": note}
+        body = description.to_dict() | {"runs": _run_rows(plan, existing), "database": note,
+                                        "deferred": plan.deferred_lines(), "sources": list(plan.choices)}
         typer.echo(json.dumps(body, indent=2))
         return
     console = Console()
     console.print(description)
+    for line in [*plan.choices, *plan.deferred_lines()]:
+        console.print(line)
     if note:
         console.print(note, style="dim")
+
+
+def _with_sources(spec: Spec, study: str, overrides: Overrides, url: str | None, plan: StudyPlan) -> StudyPlan:
+    """The plan with its pretrain rules applied to the database's runs (read only), when there is one."""
+    sqlite_path = _sqlite_file(url) if url else None
+    if url is None or (sqlite_path is not None and not sqlite_path.exists()):
+        return plan
+    from varstudy.cli.sources import StoreSources
+    from varstudy.spec.choose import SourceError
+    from varstudy.store import Store  # type: ignore[attr-defined]
+
+    try:
+        return _or_exit(lambda: expand(spec, study, overrides, sources=StoreSources(Store.open(url))))
+    except SourceError as error:
+        typer.echo(f"error: {error}", err=True)
+        raise typer.Exit(1) from None
 
 
 def existing_run_ids(url: str | None, ids: tuple[str, ...]) -> tuple[set[str], str]:

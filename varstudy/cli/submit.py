@@ -109,15 +109,24 @@ def submit(
     from varstudy.spec import Overrides, SpecError, describe_plan, expand, load_spec
 
     options = _options(artifacts, lease, cpus_per_run, gpus_per_run, max_parallel, keep_freed_memory)
+    spec, overrides = None, Overrides(tuple(sets or ()), seeds, obs)
     try:
-        plan = expand(load_spec(file), study, Overrides(tuple(sets or ()), seeds, obs))
+        spec = load_spec(file)
+        plan = expand(spec, study, overrides)  # checked before any database is opened
     except SpecError as error:
         console.print(f"[red]error:[/] {error}")
         raise typer.Exit(2) from None
     store = _open_store(db)
+    if plan.deferred:  # a pretrain rule chooses its source among finished runs: read them
+        plan = _expand_with_sources(spec, study, overrides, store)
     if dry_run:
         Console().print(describe_plan(plan, store.existing_run_ids(plan.run_ids)))
+        _print_sources(plan)
         return
+    _print_sources(plan)
+    if not plan.runs:
+        console.print(f"[red]error:[/] study {study}: nothing to queue yet")
+        raise typer.Exit(1)
     queued = store.submit(study, plan.spec_text, plan.runs)
     save_settings(artifacts, study, plan)
     console.print(f"study {study}: {queued.new} runs queued, {queued.existing} already in the database")
@@ -130,6 +139,25 @@ def submit(
         return
     _run_attached(store, study, with_settings(options, plan_settings(plan)), address,
                   _progress_mode(quiet, json_lines))
+
+
+def _expand_with_sources(spec, study: str, overrides, store):  # noqa: ANN001, ANN202 - spec/store types stay inside
+    from varstudy.cli.sources import StoreSources
+    from varstudy.spec import expand
+    from varstudy.spec.choose import SourceError
+
+    try:
+        return expand(spec, study, overrides, sources=StoreSources(store))
+    except SourceError as error:
+        console.print(f"[red]error:[/] {error}")
+        raise typer.Exit(1) from None
+
+
+def _print_sources(plan) -> None:  # noqa: ANN001 - a StudyPlan
+    for line in plan.choices:
+        console.print(f"pretrained encoder source, {line}")
+    for line in plan.deferred_lines():
+        console.print(f"[yellow]{line}[/]")
 
 
 @app.command()

@@ -16,11 +16,12 @@ import itertools
 import re
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 from agents.config import Budget, ConfigError, RunConfig, SeedStreams, build
 from varstudy.runspec import Dependency, RunSpec
 from varstudy.spec import fields as fieldtypes
+from varstudy.spec.choose import RULES, SourceError, SourcePending, candidates_from, choose
 from varstudy.spec.errors import Loc, SpecError, closest
 from varstudy.spec.model import Block, Layer, Method, Overlay, Setting, Source, Spec, Study
 from varstudy.spec.overrides import Overrides
@@ -44,10 +45,30 @@ class StudyPlan:
     checkpoint_frames: tuple[int, ...]
     resumable_every_frames: int | None
     overrides: tuple[str, ...] = ()
+    deferred: tuple[tuple[str, str, str], ...] = ()  # (method, task, why) of runs not queued yet
+    choices: tuple[str, ...] = ()  # how each rule-chosen encoder source was chosen
 
     @property
     def run_ids(self) -> tuple[str, ...]:
         return tuple(run.run_id for run in self.runs)
+
+    def deferred_lines(self) -> list[str]:
+        """One line per reason: how many runs (of which methods) wait, and why."""
+        by_reason: dict[str, list[str]] = {}
+        for method, _, why in self.deferred:
+            by_reason.setdefault(why, []).append(method)
+        return [f"{len(methods)} run(s) ({', '.join(dict.fromkeys(methods))}) not queued yet: {why}"
+                for why, methods in by_reason.items()]
+
+
+class SourceResults(Protocol):
+    """What a pretrain rule reads from the database (the CLI passes one backed by the store)."""
+
+    def results(self, run_ids: Sequence[str]) -> Mapping[str, tuple[str, float | None]]:
+        """{run_id: (status, final return or None)} of the ids the database holds."""
+        ...
+
+    def has_checkpoint(self, run_id: str, checkpoint: str) -> bool: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,9 +86,15 @@ class _Point:
     parts: tuple[tuple[str, str], ...] = ()  # (swept path, "label=value")
 
 
-def expand(spec: Spec, study: str, overrides: Overrides | None = None) -> StudyPlan:
-    """The plan of `study` with `overrides` applied; SpecError names the file position at fault."""
-    return _Expander(spec, overrides or Overrides()).plan(study)
+def expand(spec: Spec, study: str, overrides: Overrides | None = None,
+           sources: SourceResults | None = None) -> StudyPlan:
+    """The plan of `study` with `overrides` applied; SpecError names the file position at fault.
+
+    `sources` lets a `pretrained_encoder: {choose: RULE}` choose its source among finished runs
+    (varstudy.spec.choose); without it, or before those runs are finished, the pretrain runs are left
+    out of the plan and listed in `deferred`. SourceError: the rule cannot choose at all.
+    """
+    return _Expander(spec, overrides or Overrides(), sources=sources).plan(study)
 
 
 def validate_all(spec: Spec, *, hashed: bool = False) -> dict[str, StudyPlan]:
@@ -121,8 +148,12 @@ class _Draft:
 
 
 class _Expander:
-    def __init__(self, spec: Spec, overrides: Overrides, make_run: Any = RunSpec) -> None:
+    def __init__(self, spec: Spec, overrides: Overrides, make_run: Any = RunSpec,
+                 sources: SourceResults | None = None) -> None:
         self.spec = spec
+        self.sources = sources
+        self.deferred: dict[str, list[tuple[str, str, str]]] = {}
+        self.choices: dict[tuple[str, str, str], tuple[Dependency, str] | SourcePending] = {}
         self.overrides = overrides
         self.make_run = make_run
         self.cli, self.cli_run = overrides.parsed()
@@ -142,15 +173,35 @@ class _Expander:
                                 key_path=f"studies.{name}", expected=_label(first.method, first.variant),
                                 found=_label(run.method, run.variant))
         runs = tuple(unique.values())
-        if not runs:
+        deferred = tuple(self.deferred.get(name, ()))
+        if not runs and not deferred:
             raise SpecError(f"study '{name}' expands to no runs", loc=study.loc, key_path=f"studies.{name}",
                             expected="at least one run", found="none")
         settings = {**RUN_DEFAULTS, **_values(self.spec.run), **_values(study.run), **_values(self.cli_run)}
-        longest = max(r.config.budget.frames for r in runs)
-        wanted = set(settings["checkpoint_frames"]) | frames
+        longest = max((r.config.budget.frames for r in runs), default=0)
+        wanted = set(settings["checkpoint_frames"]) | frames | self.frames_for_dependants(name, own)
+        chosen = tuple(c[1] for key, c in self.choices.items() if key[0] == name and isinstance(c, tuple))
         return StudyPlan(name, runs, self.spec.text, settings["trace_every_updates"],
                          tuple(sorted(f for f in wanted if f < longest)), settings["resumable_every_frames"],
-                         self.overrides.arguments())
+                         self.overrides.arguments(), deferred, chosen)
+
+    def frames_for_dependants(self, name: str, own: Sequence[RunSpec]) -> set[int]:
+        """Checkpoint frames that studies taking their pretrained encoder from this one need of its runs
+        (so a source study trained first, at any budget, saves them)."""
+        frames: set[int] = set()
+        for other in self.spec.studies.values():
+            source = other.pretrained_encoder
+            if source is None or source.study != name:
+                continue
+            for run in own:
+                if run.method == source.method and run.config.kind == "train":
+                    try:
+                        checkpoint = self.checkpoint(source, run)
+                    except SpecError:  # the dependant's own expansion reports it, at its place
+                        continue
+                    if checkpoint.startswith("frame="):
+                        frames.add(int(checkpoint.removeprefix("frame=")))
+        return frames
 
     def study(self, name: str, used_at: Source | None) -> Study:
         if name not in self.spec.studies:
@@ -204,6 +255,9 @@ class _Expander:
                 for seeds in streams:
                     config = self.run_config(agent, env, budget, seeds, study, blame)
                     deps = self.pretrain_dependency(study, named, config, extra, frames)
+                    if isinstance(deps, SourcePending):
+                        self.deferred.setdefault(study.name, []).append((method.name, task, str(deps)))
+                        continue
                     own.append(self.make_run(config, method.name, variant, deps))
 
     def sections(self, study: Study, block: Block, method: Method, point: _Point, task: str) -> dict[str, Any]:
@@ -225,7 +279,7 @@ class _Expander:
         return ",".join(differing)
 
     def pretrain_dependency(self, study: Study, named: Any, config: RunConfig, extra: list[RunSpec],
-                            frames: set[int]) -> tuple[Dependency, ...]:
+                            frames: set[int]) -> tuple[Dependency, ...] | SourcePending:
         if config.agent.encoder_init != "pretrained":
             return ()
         source = study.pretrained_encoder
@@ -234,6 +288,8 @@ class _Expander:
                             "has no `pretrained_encoder: {study, method, seed, checkpoint}`", loc=named.loc,
                             key_path=named.key_path, expected="pretrained_encoder", found="nothing")
         task = config.env.task
+        if source.choose is not None:
+            return self.chosen_dependency(study, source, task)
         seed = source.seed_for(task)
         if seed is None:
             raise SpecError(f"{source.key_path}.seed names no source seed for task '{task}'", loc=source.loc,
@@ -244,6 +300,49 @@ class _Expander:
             frames.add(int(checkpoint.removeprefix("frame=")))
         extra.append(run)
         return (Dependency(run.run_id, checkpoint),)
+
+    def chosen_dependency(self, study: Study, source: Source, task: str) -> tuple[Dependency, ...] | SourcePending:
+        """The dependency on the run `source.choose` picks among the source study's runs of `task`
+        (chosen once per study and task), or SourcePending while it cannot pick yet."""
+        key = (study.name, source.method, task)
+        if key not in self.choices:
+            try:
+                self.choices[key] = self.choose(source, task)
+            except SourcePending as pending:
+                self.choices[key] = pending
+        chosen = self.choices[key]
+        return chosen if isinstance(chosen, SourcePending) else (chosen[0],)
+
+    def choose(self, source: Source, task: str) -> tuple[Dependency, str]:
+        self.study(source.study, source)
+        own, _, _ = self.runs(source.study)
+        matches = [r for r in own if r.method == source.method and r.task == task and r.config.kind == "train"]
+        if not matches or len({r.variant for r in matches}) > 1:
+            problem = "has no" if not matches else "has several variants of its"
+            raise SpecError(f"{source.key_path}: study '{source.study}' {problem} '{source.method}' runs of task "
+                            f"'{task}'", loc=source.loc, key_path=source.key_path,
+                            expected="the runs to choose from", found=str(len(matches)))
+        what = f"study '{source.study}''s {len(matches)} '{source.method}' runs of {task}"
+        if self.sources is None:
+            raise SourcePending(f"{source.key_path} chooses among {what} ({source.choose}): no database to read "
+                                "them from")
+        seeds = {r.run_id: r.config.seeds.seed for r in matches}
+        try:
+            choice = choose(str(source.choose), candidates_from(self.sources.results(list(seeds)), seeds), what)
+        except SourcePending as pending:
+            raise SourcePending(f"{source.key_path} chooses among {what} once they are done: {pending}; "
+                                f"submit study '{source.study}' (with the same --set/--seeds/--obs) and submit "
+                                "this study again after it") from None
+        run = next(r for r in matches if r.run_id == choice.run_id)
+        checkpoint = self.checkpoint(source, run)
+        if not self.sources.has_checkpoint(run.run_id, checkpoint):
+            raise SourceError(f"{source.key_path}: the chosen run {run.run_id} ({source.study} {source.method} "
+                              f"seed {choice.seed}, {task}) has no checkpoint {checkpoint} (it was trained by a "
+                              "study that did not save it)")
+        line = (f"{task}: {run.run_id} ({source.study} {source.method} seed {choice.seed}, final return "
+                f"{choice.final_return:.1f}, mean {choice.mean:.1f} over the task's done runs; {RULES[choice.rule]}), "
+                f"{checkpoint}")
+        return Dependency(run.run_id, checkpoint), line
 
     def source_run(self, source: Source, task: str, seed: int) -> RunSpec:
         self.study(source.study, source)

@@ -115,7 +115,8 @@ class Block:
 class Source:
     """Runs of another (or this) study that this study's runs depend on.
 
-    `seed` picks the source run per task for pretrain (an int, or a mapping task -> seed); evaluate
+    For pretrain, `seed` fixes the source run per task (an int, or a mapping task -> seed), or `choose`
+    names a rule (varstudy.spec.choose) that picks it among the source study's finished runs; evaluate
     studies take every seed of their own `seeds`.
     """
 
@@ -126,6 +127,7 @@ class Source:
     key_path: str
     seed: int | Mapping[str, int] | None = None
     study_loc: Loc | None = None  # where the source study is named
+    choose: str | None = None  # a rule of varstudy.spec.choose.RULES (pretrain only)
 
     def seed_for(self, task: str) -> int | None:
         if isinstance(self.seed, Mapping):

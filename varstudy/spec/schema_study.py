@@ -13,6 +13,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from varstudy.spec import fields as fieldtypes
+from varstudy.spec.choose import RULES
 from varstudy.spec.errors import closest, describe_value
 from varstudy.spec.model import Block, Method, Named, Overlay, SeedSpec, Source, Study, Sweep
 from varstudy.spec.schema_base import BaseParser
@@ -20,7 +21,7 @@ from varstudy.spec.yaml_loader import Path, dotted
 
 BLOCK_KEYS = ("methods", "tasks", "seeds", "seed_streams", "agent", "env", "budget", "sweep")
 STUDY_KEYS = ("doc", "kind", "run", "pretrained_encoder", "source", "blocks", *BLOCK_KEYS)
-SOURCE_KEYS = ("study", "method", "seed", "checkpoint")
+SOURCE_KEYS = ("study", "method", "seed", "choose", "checkpoint")
 STREAM_KEYS = ("init_seed", "data_seed", "seeds")
 RANGE_KEYS = ("start", "count")
 CHECKPOINT = re.compile(r"final|frame=[1-9][0-9]*|fraction=(0?\.[0-9]*[1-9][0-9]*|1(\.0*)?)")
@@ -228,9 +229,27 @@ class StudyParser(BaseParser):
             raise self.fail((*path, "checkpoint"), f"{dotted((*path, 'checkpoint'))}: expected final, frame=N or "
                             f"fraction=F, found {describe_value(checkpoint)}", expected="final, frame=N, fraction=F",
                             found=describe_value(checkpoint), at_value=True)
-        seed = self.source_seed(body, path, pretrain)
+        choose = self.source_rule(body, path, pretrain)
+        seed = None if choose else self.source_seed(body, path, pretrain)
         return Source(study, method, checkpoint, self.doc.loc(path), dotted(path), seed,
-                      self.doc.value_loc((*path, "study")))
+                      self.doc.value_loc((*path, "study")), choose)
+
+    def source_rule(self, body: Mapping[str, Any], path: Path, pretrain: bool) -> str | None:
+        if "choose" not in body:
+            return None
+        here = (*path, "choose")
+        if not pretrain:
+            raise self.fail(here, "an evaluate study's source runs are chosen by its `seeds`",
+                            expected="seeds: at the study", found="source.choose")
+        if "seed" in body:
+            raise self.fail(path, f"{dotted(path)}: give `seed` (a fixed source run) or `choose` (a rule), not both",
+                            expected="seed or choose", found="both")
+        value = body["choose"]
+        if value not in RULES:
+            raise self.fail(here, f"{dotted(here)}: expected one of {', '.join(RULES)}, found {describe_value(value)}",
+                            expected=", ".join(RULES), found=describe_value(value),
+                            suggestion=closest(str(value), RULES), at_value=True)
+        return str(value)
 
     def source_seed(self, body: Mapping[str, Any], path: Path, pretrain: bool) -> int | dict[str, int] | None:
         if not pretrain:
@@ -239,8 +258,8 @@ class StudyParser(BaseParser):
                                 expected="seeds: at the study", found="source.seed")
             return None
         if "seed" not in body:
-            raise self.fail(path, f"{dotted(path)}: missing `seed` (which source run gives its encoder)",
-                            expected="seed: N or {task: N}", found="nothing")
+            raise self.fail(path, f"{dotted(path)}: missing `seed` or `choose` (which source run gives its encoder)",
+                            expected="seed: N, {task: N} or choose: RULE", found="nothing")
         value, here = body["seed"], (*path, "seed")
         if isinstance(value, dict):
             return {self.task(task, (*here, task), {}): self.seed_int(s, (*here, task)) for task, s in value.items()}

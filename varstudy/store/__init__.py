@@ -168,6 +168,11 @@ class Store:
             return attempts.checkpoint_path(session, run_id, checkpoint)
 
     # --- loaders (analysis) ---
+    def final_results(self, run_ids: Sequence[str]) -> pd.DataFrame:
+        """Status and last evaluation (frame, mean_return) of each listed run, whichever study holds it."""
+        with session_scope(self.engine) as session:
+            return loaders.final_results(session, run_ids)
+
     def load_runs(self, study: str | None = None) -> pd.DataFrame:
         with session_scope(self.engine) as session:
             return loaders.load_runs(session, study)

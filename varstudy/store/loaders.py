@@ -209,6 +209,21 @@ def _last_evaluations(visible: Select[Any], up_to_frame: int | None) -> Subquery
     return visible.add_columns(last.scalar_subquery().label("frame")).subquery()
 
 
+def final_results(session: Session, run_ids: Sequence[str]) -> pd.DataFrame:
+    """run_id, status, frame, mean_return of each listed run (any study): its completed attempt's last
+    evaluation (frame and mean_return NaN without one, mean_return NaN when not finite). What a
+    pretrain rule chooses its source from."""
+    e, inner = Evaluation.__table__.c, Evaluation.__table__.alias("later").c
+    last = (select(func.max(inner.frame)).where(inner.attempt_id == Run.visible_attempt_id)
+            .correlate(Run).scalar_subquery())
+    query = (select(Run.run_id, Run.status, e.frame, e.mean_return)
+             .outerjoin(Evaluation.__table__, (e.attempt_id == Run.visible_attempt_id) & (e.frame == last))
+             .where(Run.run_id.in_(_values(run_ids))).order_by(Run.run_id))
+    frame = _frame(session, query)
+    return frame.astype({"frame": float, "mean_return": float}).reindex(columns=["run_id", "status", "frame",
+                                                                                  "mean_return"])
+
+
 def load_evals(session: Session, study: str, last_only: bool = False, up_to_frame: int | None = None, *,
                run_ids: Sequence[str] | None = None, tasks: Sequence[str] | None = None,
                methods: Sequence[str] | None = None) -> pd.DataFrame:
