@@ -296,6 +296,21 @@ studies:
     sweep:
       agent.lr: [1.0e-3]
 
+  tune-lambda:
+    doc: >-
+      appendix "Tuning lambda" - the action penalty lambda in {1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6} on
+      hopper hop, "for a short amount of time with five different seeds"; the baseline (lambda 0) at the
+      same budget for the "improvement". Short = 100k frames (a tenth of a run) is our reading; the
+      paper gives no number. Table: `varstudy report --study tune-lambda --table tune-lambda`.
+    blocks:
+      - {methods: [baseline], tasks: [hopper_hop], seeds: 5}
+      - methods: [penalty]
+        tasks: [hopper_hop]
+        seeds: 5
+        sweep:
+          agent.action_penalty: [1.0e-1, 1.0e-2, 1.0e-3, 1.0e-4, 1.0e-5, 1.0e-6]
+    budget: {frames: 100_000}
+
   eval-variance:
     doc: >-
       appendix table "sample variance and algorithm variance" - ten baseline runs x ten evaluation

@@ -28,6 +28,7 @@ PAPER_COUNTS = {
     "high-lr": (2 * 4 * 10, 0),  # 4 tasks at lr 1e-3
     "high-lr-cheetah-quadruped": (2 * 2 * 10, 0),
     "eval-variance": (5 * 10, 0),
+    "tune-lambda": (5 + 6 * 5, 0),  # baseline + 6 values of lambda, hopper, 5 seeds
     "quick": (2 * 3, 0),
     "smoke": (2 * 2, 0),
     "lr-cpu": (2 * 2 * 5, 0),  # docs/results: baseline, combined x lr 1e-4, 1e-3 x 5 seeds, states

@@ -56,7 +56,7 @@ class Layout:
     methods: tuple[str, ...]  # canonical keys, in the paper's order
     tasks: tuple[str, ...]
     average: bool = True
-    columns_by_lr: bool = False  # the lr table: a column per learning rate instead of per task
+    columns_by: str | None = None  # "lr" or "action_penalty": a column per value of that agent field, not per task
 
 
 LAYOUTS: dict[str, Layout] = {
@@ -70,8 +70,11 @@ LAYOUTS: dict[str, Layout] = {
     "critic-ablation": Layout("critic-ablation", ("baseline", "combined", "avgactor", "avgboth", "avgcritic"),
                               SPARSE_TASKS),
     "lr": Layout("lr", ("baseline", "combined", "combinedpp"), ("walker_walk",), average=False,
-                 columns_by_lr=True),
+                 columns_by="lr"),
     "high-lr": Layout("high-lr", ("baseline", "combined", "combinedpp"), FIVE_TASKS[:4]),
+    # appendix "Tuning lambda": a column per action penalty lambda (the baseline's is 0), on hopper hop
+    "tune-lambda": Layout("tune-lambda", ("baseline", "penalty"), ("hopper_hop",), average=False,
+                          columns_by="action_penalty"),
 }
 MEAN_STD_TABLES = tuple(LAYOUTS)
 ALL_TABLES = (*MEAN_STD_TABLES, "eval-variance", "rel-std")

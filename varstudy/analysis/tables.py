@@ -9,6 +9,7 @@ a cell with fewer runs than the study holds is flagged in `notes`, never average
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,9 +49,11 @@ class MeanStdTable:
 def cell_labels(final: pd.DataFrame, layout: Layout, runs: pd.DataFrame | None) -> pd.DataFrame:
     """Add `row` and `column` labels to a final-returns (or runs) frame for this table's layout."""
     frame = with_variant(final)
-    if layout.columns_by_lr:
+    if layout.columns_by == "lr":
         column = frame["variant"].where(frame["variant"] != "", other=_lr_labels(frame, runs))
         row = frame["method"]
+    elif layout.columns_by is not None:
+        column, row = _agent_field_labels(frame, runs, layout.columns_by), frame["method"]
     else:
         column = frame["task"]
         # a method's variant is named in its row only where the method has several variants
@@ -69,8 +72,21 @@ def _lr_labels(frame: pd.DataFrame, runs: pd.DataFrame | None) -> pd.Series:
     return lrs.map(lambda v: "lr=default" if pd.isna(v) else f"lr={float(v):g}")
 
 
+SWEPT_LABELS = {"action_penalty": "lambda"}  # the paper's symbol for a swept agent field
+
+
+def _agent_field_labels(frame: pd.DataFrame, runs: pd.DataFrame | None, name: str) -> pd.Series:
+    """'lambda=1e-06' per row: the agent field `name` of each run's stored config (the runs frame's)."""
+    if runs is None or "config" not in runs.columns:
+        raise AnalysisError(f"a column per {name} needs the runs frame with each run's config")
+    values = runs.set_index("run_id")["config"].map(
+        lambda text: (json.loads(text) if isinstance(text, str) else text or {}).get("agent", {}).get(name))
+    label = SWEPT_LABELS.get(name, name)
+    return frame["run_id"].map(values).map(lambda v: f"{label}=default" if v is None else f"{label}={float(v):g}")
+
+
 def _column_order(columns: list[str], layout: Layout) -> list[str]:
-    if not layout.columns_by_lr:
+    if layout.columns_by is None:
         return order_tasks(columns, layout)
 
     def lr_value(label: str) -> float:
