@@ -289,12 +289,13 @@ studies:
     doc: >-
       appendix figure "combined agents on two tasks when increasing the learning rate by a factor
       of 10" (cheetah run and quadruped walk, where the combined agents trail the baseline); we read
-      "the combined agents" as combined and combined++
+      "the combined agents" as combined and combined++. The default lr 1e-4 is in the sweep so the figure
+      (learning-curves) compares against it: those runs are more-tasks' (the same ids), trained once.
     methods: [combined, combined_pp]
     tasks: [cheetah_run, quadruped_walk]
     seeds: 10
     sweep:
-      agent.lr: [1.0e-3]
+      agent.lr: [1.0e-4, 1.0e-3]
 
   tune-lambda:
     doc: >-

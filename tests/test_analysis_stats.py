@@ -70,9 +70,9 @@ def test_correlation_on_pairs_with_a_known_correlation():
         data[frame] = (x, rho * x + np.sqrt(1 - rho**2) * rng.standard_normal(5000))
     over_time = correlation_over_time(paired_evals(data)).set_index("frame")["r"]
     assert over_time[10] == pytest.approx(0.8, abs=0.02) and over_time[30] == pytest.approx(-0.5, abs=0.03)
-    summary = reseed_correlation(paired_evals(data)).iloc[0]  # frame 0 left out by default
-    assert summary["mean_r"] == pytest.approx((0.8 + 0.8 - 0.5) / 3, abs=0.02)
-    assert summary["frames"] == 3 and summary["pairs"] == 5000
+    summary = reseed_correlation(paired_evals(data)).iloc[0]  # every frame, frame 0 included (the paper)
+    assert summary["mean_r"] == pytest.approx((0.0 + 0.8 + 0.8 - 0.5) / 4, abs=0.02)
+    assert summary["frames"] == 4 and summary["pairs"] == 5000
 
 
 def test_correlation_by_hand_on_three_pairs():

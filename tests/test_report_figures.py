@@ -47,8 +47,45 @@ def test_correlation_random_action_q_and_bars(study):
 
 def test_rliable_figures(study):
     profiles = FIGURES["perf-profiles"](study, OPTIONS)
-    assert len(profiles.axes[0].lines) == 2
+    assert len(profiles.axes) == 1 and len(profiles.axes[0].lines) == 2  # all its tasks are high-variance ones
     assert len(FIGURES["interval-estimates"](study, OPTIONS).axes) == 3  # mean, iqm, std
+
+
+def test_perf_profiles_have_the_papers_two_panels():
+    """Left: the five high-variance tasks; right: the others (more-tasks' sixteen), each its own rliable set."""
+    import pandas as pd
+
+    study = synthetic_study(seeds=4, traces=False)
+    other = study.evals.assign(task=study.evals["task"].map({"hopper_hop": "cheetah_run", "walker_walk": "cup_catch"}),
+                               run_id=study.evals["run_id"] + "-more")
+    runs = pd.concat([study.runs, study.runs.assign(task=study.runs["task"].map(
+        {"hopper_hop": "cheetah_run", "walker_walk": "cup_catch"}), run_id=study.runs["run_id"] + "-more")])
+    both = StudyData("more", runs, pd.concat([study.evals, other], ignore_index=True))
+    figure = FIGURES["perf-profiles"](both, OPTIONS)
+    assert len(figure.axes) == 2
+    left, right = (ax.get_title() for ax in figure.axes)
+    assert left.startswith("the 2 high-variance task(s)") and right.startswith("2 more task(s)")
+    assert all(len(ax.lines) == 2 for ax in figure.axes)
+
+
+def test_q_figures_take_frame_to_show_early_training(study):
+    early = FIGURES["qstab"](study, Options(reps=50, frame=15_000))
+    late = FIGURES["qstab"](study, OPTIONS)
+    assert max(max(line.get_xdata()) for line in early.axes[0].lines) <= 15_000
+    assert max(max(line.get_xdata()) for line in late.axes[0].lines) > 15_000
+
+
+def test_figures_and_tables_show_methods_by_label(study):
+    from varstudy.report.study import TABLES
+
+    labelled = StudyData(study.name, study.runs, study.evals, study.episodes, study.traces,
+                         labels={"both_pnorm": "both pnorm"})
+    legend = [t.get_text() for t in FIGURES["learning-curves"](labelled, OPTIONS).axes[0].get_legend().get_texts()]
+    assert legend == ["baseline", "both pnorm"]
+    assert [ax.get_title().split(":")[0] for ax in FIGURES["qstab"](labelled, OPTIONS).axes] == ["baseline", "both pnorm"]
+    assert [t.get_text() for t in FIGURES["perf-profiles"](labelled, OPTIONS).axes[0].get_legend().get_texts()] == [
+        "baseline", "both pnorm"]
+    assert {row[1] for row in TABLES["ideas"](labelled, OPTIONS).cells} == {"baseline", "both pnorm"}
 
 
 def test_unsupported_figures_say_why(study):
@@ -94,9 +131,17 @@ def test_q_figures_draw_ten_runs_per_method_spread_by_final_return():
         assert best in drawn and worst in drawn
 
 
-def test_grid_population_draws_every_run_up_to_twenty():
+def test_grid_population_draws_every_run_wrapped_ten_to_a_block_of_rows():
     many = synthetic_study(seeds=23)
-    assert len(FIGURES["grid-population"](many, OPTIONS).axes) == 5 * 20
+    figure = FIGURES["grid-population"](many, OPTIONS)
+    assert len(figure.axes) == 5 * 23  # every run of the cell (the paper's figure has all 40), none left out
+    titles = [ax.get_title() for ax in figure.axes if ax.get_title()]
+    assert len(titles) == 23 and len(set(titles)) == 23  # each run heads its column once
+    rows = sorted({round(ax.get_position().y0, 4) for ax in figure.axes})
+    columns = sorted({round(ax.get_position().x0, 4) for ax in figure.axes})
+    assert len(rows) == 5 * 3 and len(columns) == 10  # 3 blocks of 5 quantities, 10 runs across
+    ylabels = [ax.get_ylabel() for ax in figure.axes if ax.get_ylabel()]
+    assert ylabels.count("reward") == 3 and ylabels.count("mean |a|") == 3  # each block labels its rows
 
 
 def test_learning_curves_draw_a_line_per_sweep_variant():

@@ -62,3 +62,36 @@ def test_tune_lambda_table_has_a_column_per_lambda_with_hand_computed_stats(tmp_
         assert mean[("mean", "penalty")][f"lambda={value:g}"] == pytest.approx(1000 * value + 2.0)
         assert mean[("std", "penalty")][f"lambda={value:g}"] == pytest.approx(np.std([0, 1, 2]))
         assert mean[("n", "penalty")][f"lambda={value:g}"] == 3
+
+
+def test_sparse_table_prints_ac_in_the_papers_place_and_rows_by_label(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'v.db'}"
+    stored_study(url, "sparse", lambda r: [float(r.config.seeds.seed), r.config.seeds.seed + 2.0], seeds=2, obs="states")
+    table = json.loads(report(url, "--study", "sparse", "--table", "sparse", "-f", "json"))
+    rows = [r["method"] for r in table["rows"] if r["metric"] == "mean"]
+    # the paper's order and names: baseline (= combined), ssl+ac, ssl+nz, ac+nz, nz, ac, ssl, ssl+nz +ac
+    assert rows == ["combined", "ssl+ac", "ssl+nz", "ac+nz", "nz", "ac", "ssl", "ssl+nz+ac"]
+    assert any("its 'ac' is avg critic" in note for note in table["notes"])
+    critic = json.loads(report(url, "--study", "sparse", "--table", "critic-ablation", "-f", "json"))
+    named = [r["method"] for r in critic["rows"] if r["metric"] == "mean"]
+    assert "avg critic" in named and "ac" not in named  # its own name in the critic table
+
+
+def test_every_method_label_reaches_tables_and_the_eval_variance_note_explains_negative_alg(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'v.db'}"
+    # ideas: labels from experiments.yaml (`label: both pnorm`, ...); names without a label stay as they are
+    stored_study(url, "ideas", lambda r: [float(r.config.seeds.seed)] * 2, seeds=2, obs="states")
+    md = report(url, "--study", "ideas", "--table", "ideas", "-f", "md")
+    for label in ("both pnorm", "actor pnorm", "layer norm", "lr warmup", "grad clip 1", "grad clip 10",
+                  "scale down", "output norm", "spectral", "penalty"):
+        assert f"| mean | {label} |" in md
+    assert "both_pnorm" not in md and "lr_warmup" not in md
+    # eval-variance: every run's episodes 0 and 100 (sample var 5000) but run means 50 +- 1: alg < 0
+    url2 = f"sqlite:///{tmp_path / 'e.db'}"
+    stored_study(url2, "eval-variance", lambda r: [r.config.seeds.seed % 2, 100.0 + r.config.seeds.seed % 2],
+                 seeds=4, obs="states")
+    text = json.loads(report(url2, "--study", "eval-variance", "--table", "eval-variance", "-f", "json"))
+    assert "alg can be negative" in text["convention"]
+    note = next(n for n in text["notes"] if n.startswith("baseline / walker walk"))
+    # by hand: per-run var (ddof 1) of {s, 100 + s} = 5000; run means 50, 51, 50, 51: var (ddof 1) = 1/3
+    assert f"alg = {1 / 3 - 5000 / 2:.1f} < 0" in note and "alg_raw 0.3" in note and "sample/|S| = 2500.0" in note

@@ -26,7 +26,7 @@ PAPER_COUNTS = {
     "critic-norm": (3 * 1 * 10, 0),
     "lr": (2 * 4 * 10, 0),  # baseline, combined x 4 learning rates on walker
     "high-lr": (2 * 4 * 10, 0),  # 4 tasks at lr 1e-3
-    "high-lr-cheetah-quadruped": (2 * 2 * 10, 0),
+    "high-lr-cheetah-quadruped": (2 * 2 * 10 * 2, 0),  # lr 1e-3 and the default 1e-4 (more-tasks' runs)
     "eval-variance": (5 * 10, 0),
     "tune-lambda": (5 + 6 * 5, 0),  # baseline + 6 values of lambda, hopper, 5 seeds
     "quick": (2 * 3, 0),
@@ -185,6 +185,9 @@ def test_lr_sweep_variants(plans: dict[str, StudyPlan]) -> None:
     # the default lr is labelled like main's runs (they are main's runs); the others name their lr
     assert lrs == {("", 1e-4): 20, ("lr=0.0003", 3e-4): 20, ("lr=0.001", 1e-3): 20, ("lr=0.003", 3e-3): 20}
     assert {r.config.agent.lr for r in plans["high-lr"].runs} == {1e-3}
+    cheetah = plans["high-lr-cheetah-quadruped"]
+    assert set(ids(cheetah, variant="")) <= set(plans["more-tasks"].run_ids)  # the default lr: nothing new
+    assert {r.variant for r in cheetah.runs} == {"", "lr=0.001"} and len(ids(cheetah, variant="")) == 40
 
 
 def test_quick_and_smoke_are_small_states_studies(plans: dict[str, StudyPlan]) -> None:

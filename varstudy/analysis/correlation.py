@@ -3,7 +3,7 @@
 Pairs are runs of one method and task that share `init_seed` and `data_seed` (network
 initialisation and seed-frame experience) and differ in `seed`. At each evaluation frame the
 Pearson correlation is taken across pairs between the first and the second run of each pair;
-the per-task summary averages that correlation over the evaluation frames.
+the per-task summary averages that correlation over every evaluation frame, frame 0 included.
 """
 
 from __future__ import annotations
@@ -55,13 +55,10 @@ def pearson(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.corrcoef(x, y)[0, 1])
 
 
-def reseed_correlation(evals: pd.DataFrame, first_frame: int = 1) -> pd.DataFrame:
-    """Per (method, task): r averaged over evaluation frames >= first_frame, its std and count.
-
-    The frame-0 evaluation (a random policy, before any learning) is left out by default.
-    """
-    over_time = correlation_over_time(evals)
-    over_time = over_time[over_time["frame"] >= first_frame].dropna(subset=["r"])
+def reseed_correlation(evals: pd.DataFrame) -> pd.DataFrame:
+    """Per (method, task): r averaged over every evaluation frame (frame 0 included: "this correlation,
+    averaged across all timesteps"), its std and the number of frames where r is defined."""
+    over_time = correlation_over_time(evals).dropna(subset=["r"])
     grouped = over_time.groupby(["method", "task"])
     out = grouped["r"].agg(mean_r="mean", std_r="std", frames="size")
     out["pairs"] = grouped["pairs"].max()

@@ -57,6 +57,8 @@ class Layout:
     tasks: tuple[str, ...]
     average: bool = True
     columns_by: str | None = None  # "lr" or "action_penalty": a column per value of that agent field, not per task
+    same_as: tuple[tuple[str, str], ...] = ()  # (method key, the paper's row key it fills in this table)
+    note: str = ""  # printed under the table
 
 
 LAYOUTS: dict[str, Layout] = {
@@ -66,9 +68,10 @@ LAYOUTS: dict[str, Layout] = {
                        FIVE_TASKS),
     "main": Layout("main", ("baseline", "combined", "combinedpp"), FIVE_TASKS),
     "sparse": Layout("sparse", ("baseline", "combined", "sslac", "sslnz", "acnz", "nz", "ac", "ssl", "sslnzac"),
-                     SPARSE_TASKS, average=False),
+                     SPARSE_TASKS, average=False, same_as=(("avgcritic", "ac"),),
+                     note="the paper's row 'baseline' of this table is combined; its 'ac' is avg critic (the same runs)"),
     "critic-ablation": Layout("critic-ablation", ("baseline", "combined", "avgactor", "avgboth", "avgcritic"),
-                              SPARSE_TASKS),
+                              SPARSE_TASKS, note="the paper's row 'baseline' of this table is combined"),
     "lr": Layout("lr", ("baseline", "combined", "combinedpp"), ("walker_walk",), average=False,
                  columns_by="lr"),
     "high-lr": Layout("high-lr", ("baseline", "combined", "combinedpp"), FIVE_TASKS[:4]),
@@ -94,10 +97,22 @@ def canonical(method: str) -> str:
     return key
 
 
+def row_key(method: str, layout: Layout) -> str:
+    """The paper's row a method fills in this table (its canonical key, or the row it is the same as)."""
+    key = canonical(method)
+    return dict(layout.same_as).get(key, key)
+
+
+def paper_label(method: str, layout: Layout) -> str | None:
+    """The paper's own label of the row where this table names it differently ('ac' for avg critic)."""
+    key = canonical(method)
+    return ALIASES[row_key(method, layout)][0] if key in dict(layout.same_as) else None
+
+
 def order_methods(methods: Iterable[str], layout: Layout) -> list[str]:
     """The methods present, in the paper's order for this table; unknown ones after, alphabetically."""
     rank = {key: i for i, key in enumerate(layout.methods)}
-    return sorted(set(methods), key=lambda m: (rank.get(canonical(m), len(rank)), m))
+    return sorted(set(methods), key=lambda m: (rank.get(row_key(m, layout), len(rank)), m))
 
 
 def order_tasks(tasks: Iterable[str], layout: Layout | None = None) -> list[str]:

@@ -10,6 +10,7 @@ a cell with fewer runs than the study holds is flagged in `notes`, never average
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,7 +18,7 @@ import pandas as pd
 
 from varstudy.analysis.frames import AnalysisError, final_returns, scored_runs, with_variant
 from varstudy.analysis.intervals import interval_estimates
-from varstudy.analysis.layouts import LAYOUTS, Layout, order_methods, order_tasks
+from varstudy.analysis.layouts import LAYOUTS, Layout, order_methods, order_tasks, paper_label
 from varstudy.analysis.variance import relative_std
 
 AVERAGE = "avg"
@@ -46,19 +47,24 @@ class MeanStdTable:
                 f"n = runs per cell; avg = mean over the columns")
 
 
-def cell_labels(final: pd.DataFrame, layout: Layout, runs: pd.DataFrame | None) -> pd.DataFrame:
-    """Add `row` and `column` labels to a final-returns (or runs) frame for this table's layout."""
+def cell_labels(final: pd.DataFrame, layout: Layout, runs: pd.DataFrame | None,
+                labels: Mapping[str, str] | None = None) -> pd.DataFrame:
+    """Add `row` and `column` labels to a final-returns (or runs) frame for this table's layout.
+
+    A row is named as the paper names it in this table (`paper_label`: 'ac'), else by the method's
+    `labels` entry (experiments.yaml's `label:`), else by the method's name."""
     frame = with_variant(final)
+    names = frame["method"].map(lambda m: paper_label(m, layout) or (labels or {}).get(m, m))
     if layout.columns_by == "lr":
         column = frame["variant"].where(frame["variant"] != "", other=_lr_labels(frame, runs))
-        row = frame["method"]
+        row = names
     elif layout.columns_by is not None:
-        column, row = _agent_field_labels(frame, runs, layout.columns_by), frame["method"]
+        column, row = _agent_field_labels(frame, runs, layout.columns_by), names
     else:
         column = frame["task"]
         # a method's variant is named in its row only where the method has several variants
         several = frame.groupby("method")["variant"].transform("nunique") > 1
-        row = frame["method"].where(~several | (frame["variant"] == ""), frame["method"] + " " + frame["variant"])
+        row = names.where(~several | (frame["variant"] == ""), names + " " + frame["variant"])
     return frame.assign(row=row.astype(str), column=column.astype(str))
 
 
@@ -99,15 +105,16 @@ def _column_order(columns: list[str], layout: Layout) -> list[str]:
 
 
 def mean_std_table(evals: pd.DataFrame, runs: pd.DataFrame | None = None, *, name: str,
-                   frame: int | None = None, ddof: int = 0) -> MeanStdTable:
-    """Build the table `name` (one of layouts.MEAN_STD_TABLES) from a study's evals (and runs)."""
+                   frame: int | None = None, ddof: int = 0, labels: Mapping[str, str] | None = None) -> MeanStdTable:
+    """Build the table `name` (one of layouts.MEAN_STD_TABLES) from a study's evals (and runs);
+    `labels` names rows by method (see `cell_labels`)."""
     if name not in LAYOUTS:
         raise AnalysisError(f"unknown table {name!r}; expected one of {', '.join(LAYOUTS)}")
     if ddof not in (0, 1):
         raise AnalysisError(f"ddof must be 0 or 1, got {ddof}")
     layout = LAYOUTS[name]
     final = scored_runs(final_returns(evals, frame), runs, frame)
-    scores = cell_labels(final, layout, runs)
+    scores = cell_labels(final, layout, runs, labels)
     rows = _row_order(scores, layout)
     columns = _column_order(list(scores["column"].unique()), layout)
     grouped = scores.groupby(["row", "column"])["mean_return"]
@@ -115,8 +122,10 @@ def mean_std_table(evals: pd.DataFrame, runs: pd.DataFrame | None = None, *, nam
     std = grouped.agg(lambda s: float(np.std(s.to_numpy(), ddof=ddof)) if len(s) > ddof else np.nan)
     std = std.unstack().reindex(index=rows, columns=columns)
     n = grouped.size().unstack().reindex(index=rows, columns=columns).fillna(0).astype(int)
-    expected = _expected(runs, layout, rows, columns)
-    notes = _notes(n, expected, runs, layout, scores, frame)
+    expected = _expected(runs, layout, rows, columns, labels)
+    notes = _notes(n, expected, runs, layout, scores, frame, labels)
+    if layout.note:
+        notes.insert(0, layout.note)
     if layout.average:
         mean[AVERAGE] = mean[columns].mean(axis=1, skipna=False)
         std[AVERAGE] = std[columns].mean(axis=1, skipna=False)
@@ -144,21 +153,21 @@ def _train_runs(runs: pd.DataFrame) -> pd.DataFrame:
 
 
 def _expected(runs: pd.DataFrame | None, layout: Layout, rows: list[str],
-              columns: list[str]) -> pd.DataFrame | None:
+              columns: list[str], labels: Mapping[str, str] | None) -> pd.DataFrame | None:
     if runs is None:
         return None
-    labelled = cell_labels(_train_runs(runs), layout, runs)
+    labelled = cell_labels(_train_runs(runs), layout, runs, labels)
     counts = labelled.groupby(["row", "column"]).size().unstack()
     return counts.reindex(index=rows, columns=columns).fillna(0).astype(int)
 
 
 def _notes(n: pd.DataFrame, expected: pd.DataFrame | None, runs: pd.DataFrame | None,
-           layout: Layout, scores: pd.DataFrame, frame: int | None) -> list[str]:
+           layout: Layout, scores: pd.DataFrame, frame: int | None, labels: Mapping[str, str] | None) -> list[str]:
     """Per-cell flags: fewer runs than the study holds (with their statuses), or uneven run counts."""
     notes: list[str] = []
     statuses = None
     if runs is not None:
-        labelled = cell_labels(_train_runs(runs), layout, runs)
+        labelled = cell_labels(_train_runs(runs), layout, runs, labels)
         statuses = labelled[~labelled["run_id"].isin(scores["run_id"])]
     for row in n.index:
         for column in n.columns:

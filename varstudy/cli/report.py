@@ -29,10 +29,11 @@ Examples:
 def report(
     study: Annotated[str | None, typer.Option(help="study name (as given to submit / import-curves)")] = None,
     table: Annotated[str | None, typer.Option(help="ideas, features, main, sparse, critic-ablation, lr, "
-                                                   "high-lr, eval-variance, rel-std")] = None,
+                                                   "high-lr, tune-lambda, eval-variance, rel-std")] = None,
     figure: Annotated[str | None, typer.Option(help="figure name (see --figure list)")] = None,
     out: Annotated[Path | None, typer.Option(help="directory for --figure (PNG and PDF)")] = None,
-    frame: Annotated[int | None, typer.Option(help="score each run at its last evaluation <= FRAME")] = None,
+    frame: Annotated[int | None, typer.Option(help="score each run at its last evaluation <= FRAME; qstab "
+                                                   "and qdiff draw training up to FRAME")] = None,
     format: Annotated[str, typer.Option("--format", "-f", help="table|md|markdown|latex|csv|json")] = "table",
     ddof: Annotated[int, typer.Option(help="0 = population std (the paper), 1 = sample std")] = 0,
     ci: Annotated[bool, typer.Option("--ci", help="stratified bootstrap CIs (mean, std, IQM) per cell")] = False,

@@ -7,6 +7,7 @@ the format and path (`save`). Frames follow `varstudy.analysis.frames`.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
@@ -66,17 +67,22 @@ SPARSE_ROWS = {"reward": "reward", "nonzero_q_target_frac": "fnz(Q target)",
 
 
 def run_grid(traces: pd.DataFrame, episodes: pd.DataFrame | None, run_ids: Sequence[str],
-             rows: Mapping[str, str] = GRID_ROWS) -> Figure:
+             rows: Mapping[str, str] = GRID_ROWS, per_row: int | None = None) -> Figure:
     """Figures grid / grid population / sparse motivation: a row per quantity, a column per run.
 
     'reward' is the training-episode return (episodes frame); 'log_actor_grad_norm' is
-    log10(actor grad norm + 1e-10); the rest are trace columns against frame.
+    log10(actor grad norm + 1e-10); the rest are trace columns against frame. With `per_row`, runs
+    wrap after that many columns into a further block of rows (40 runs: 4 blocks of 10 columns), so
+    a population stays legible; the last block's unused axes are removed.
     """
-    figure, axes = _figure(len(rows), len(run_ids), width=2.4, height=1.8)
-    for j, run_id in enumerate(run_ids):
+    columns = min(len(run_ids), per_row or len(run_ids))
+    blocks = -(-len(run_ids) // columns)
+    figure, axes = _figure(len(rows) * blocks, columns, width=2.4, height=1.8)
+    for k, run_id in enumerate(run_ids):
+        block, j = divmod(k, columns)
         trace = traces[traces["run_id"] == run_id].sort_values("frame")
         for i, (name, label) in enumerate(rows.items()):
-            ax = axes[i, j]
+            ax = axes[block * len(rows) + i, j]
             if name == "reward":
                 run = episodes[episodes["run_id"] == run_id] if episodes is not None else trace.iloc[0:0]
                 ax.plot(run["frame"], run["reward"], lw=0.8)
@@ -87,7 +93,10 @@ def run_grid(traces: pd.DataFrame, episodes: pd.DataFrame | None, run_ids: Seque
             _sparse_ticks(ax, bottom=i == len(rows) - 1)
             if j == 0:
                 ax.set_ylabel(label, fontsize="small")
-        axes[0, j].set_title(_run_title(trace, j), fontsize="small")
+        axes[block * len(rows), j].set_title(_run_title(trace, k), fontsize="small")
+    for k in range(len(run_ids), blocks * columns):  # the last block's empty columns
+        for i in range(len(rows)):
+            figure.delaxes(axes[(blocks - 1) * len(rows) + i, k % columns])
     return figure
 
 
@@ -182,17 +191,29 @@ def many_tasks(mean: pd.DataFrame, std: pd.DataFrame) -> Figure:
     return figure
 
 
-def performance_profiles(profiles: Mapping[str, np.ndarray], cis: Mapping[str, np.ndarray],
-                         taus: np.ndarray) -> Figure:
-    """Figure perf profiles: P(score > tau) per method with its bootstrap band (from `intervals`)."""
-    figure, axes = _figure(1, 1, width=5)
-    ax = axes[0, 0]
-    for method, profile in profiles.items():
-        line, = ax.plot(taus, profile, label=method)
-        ax.fill_between(taus, cis[method][0], cis[method][1], color=line.get_color(), alpha=0.2)
-    ax.set_xlabel("return tau")
-    ax.set_ylabel("fraction of runs with score > tau")
-    ax.legend(fontsize="small")
+@dataclass(frozen=True)
+class ProfilePanel:
+    """One panel of the performance-profiles figure: its title and rliable's profiles over `taus`."""
+
+    title: str
+    profiles: Mapping[str, np.ndarray]
+    cis: Mapping[str, np.ndarray]
+    taus: np.ndarray
+
+
+def performance_profiles(panels: Sequence[ProfilePanel]) -> Figure:
+    """Figure perf profiles: a panel per task set (the paper: the five high-variance tasks, the sixteen
+    more), P(score > tau) per method with its bootstrap band (from `intervals`)."""
+    figure, axes = _figure(1, len(panels), width=5)
+    for j, panel in enumerate(panels):
+        ax = axes[0, j]
+        for method, profile in panel.profiles.items():
+            line, = ax.plot(panel.taus, profile, label=method)
+            ax.fill_between(panel.taus, panel.cis[method][0], panel.cis[method][1], color=line.get_color(), alpha=0.2)
+        ax.set_title(panel.title, fontsize="small")
+        ax.set_xlabel("return tau")
+        ax.legend(fontsize="small")
+    axes[0, 0].set_ylabel("fraction of runs with score > tau")
     return figure
 
 

@@ -12,7 +12,7 @@ was left out.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -22,7 +22,7 @@ from matplotlib.figure import Figure
 
 from varstudy.analysis import correlation, frames, tables, variance
 from varstudy.analysis.intervals import interval_estimates, performance_profiles
-from varstudy.analysis.layouts import LAYOUTS, canonical
+from varstudy.analysis.layouts import FIVE_TASKS, LAYOUTS, canonical
 from varstudy.report import figures
 from varstudy.report.tables import Grid, eval_variance_grid, mean_std_grid, rel_std_grid
 
@@ -45,6 +45,17 @@ class StudyData:
     episodes: pd.DataFrame | None = None
     traces: pd.DataFrame | None = None
     source: StoreSource | None = field(default=None, repr=False, compare=False)
+    labels: Mapping[str, str] = field(default_factory=dict)  # method -> its experiments.yaml `label:`
+
+    def label(self, method: str) -> str:
+        """How tables and figures show a method: its `label:` when the study's file gives one."""
+        return self.labels.get(method, method)
+
+    def labelled(self, frame: pd.DataFrame) -> pd.DataFrame:
+        """`frame` with its method column shown by label (figures and non-paper tables)."""
+        if not self.labels or "method" not in frame.columns:
+            return frame
+        return frame.assign(method=frame["method"].map(self.label))
 
     def final_evals(self, frame: int | None = None) -> pd.DataFrame:
         """Evaluations enough for each run's final return at or before `frame` (analysis.frames): from a
@@ -131,10 +142,26 @@ def open_study(study: str, url: str | None = None) -> StudyData:
         runs = source.runs()
         if runs.empty:
             raise Unsupported(f"study {study!r} has no runs in {url or 'the default database'}")
+        labels = method_labels(source.store.study_spec_text(study))
     except BaseException:
         source.close()
         raise
-    return StudyData(study, runs, source=source)
+    return StudyData(study, runs, source=source, labels=labels)
+
+
+def method_labels(spec_text: str | None) -> dict[str, str]:
+    """{method: label} of the methods that set `label:` in the experiments file a study came from (the
+    studies row keeps it); {} for imported curves or a file that does not parse."""
+    import yaml
+
+    try:
+        methods = (yaml.safe_load(spec_text or "") or {}).get("methods") or {}
+    except (yaml.YAMLError, AttributeError):
+        return {}
+    if not isinstance(methods, dict):
+        return {}
+    return {name: str(body["label"]) for name, body in methods.items()
+            if isinstance(body, dict) and body.get("label") not in (None, "")}
 
 
 def load_study(study: str, url: str | None = None, *, episodes: bool = True, traces: bool = True,
@@ -154,7 +181,8 @@ def load_study(study: str, url: str | None = None, *, episodes: bool = True, tra
         evals = store.load_evals(study, last_only=final_only, up_to_frame=frame if final_only else None)
         return StudyData(study, runs, evals,
                          store.load_episodes(study) if episodes else None,
-                         store.load_traces(study) if traces else None)
+                         store.load_traces(study) if traces else None,
+                         labels=method_labels(store.study_spec_text(study)))
     finally:
         store.close()
 
@@ -186,15 +214,15 @@ def best_layout(data: StudyData) -> str:
 def mean_std(name: str) -> Callable[[StudyData, Options], Grid]:
     def build(data: StudyData, options: Options) -> Grid:
         table = tables.mean_std_table(_need_evals(data, options.frame), data.runs, name=name,
-                                      frame=options.frame, ddof=options.ddof)
+                                      frame=options.frame, ddof=options.ddof, labels=data.labels)
         intervals = tables.table_intervals(table, seed=options.seed, reps=options.reps) if options.ci else None
         return mean_std_grid(table, intervals)
     return build
 
 
 def rel_std(data: StudyData, options: Options) -> Grid:
-    return rel_std_grid(tables.rel_std_table(_need_evals(data, options.frame), data.runs, frame=options.frame,
-                                             ddof=options.ddof))
+    return rel_std_grid(data.labelled(tables.rel_std_table(_need_evals(data, options.frame), data.runs,
+                                                           frame=options.frame, ddof=options.ddof)))
 
 
 def eval_variance(data: StudyData, options: Options) -> Grid:
@@ -202,7 +230,7 @@ def eval_variance(data: StudyData, options: Options) -> Grid:
         table = variance.eval_variance_table(_need_evals(data, options.frame), data.runs, frame=options.frame)
     except frames.AnalysisError as error:
         raise Unsupported(str(error)) from error
-    return eval_variance_grid(table)
+    return eval_variance_grid(data.labelled(table))
 
 
 TABLES: dict[str, Callable[[StudyData, Options], Grid]] = {
@@ -238,18 +266,19 @@ def grid_metrics(rows: dict[str, str]) -> list[str]:
     return list(dict.fromkeys(names))
 
 
-def _grid(rows: dict[str, str], limit: int | None) -> Callable[[StudyData, Options], Figure]:
+def _grid(rows: dict[str, str], limit: int | None, per_row: int | None = None) -> Callable[[StudyData, Options], Figure]:
     def build(data: StudyData, options: Options) -> Figure:
         ids = _task_runs(data, options, limit)
         traces = data.trace_rows(ids, grid_metrics(rows))
         episodes = data.episode_rows(ids) if "reward" in rows else None
-        return figures.run_grid(traces, episodes, ids, rows)
+        return figures.run_grid(traces, episodes, ids, rows, per_row)
     return build
 
 
 Q_METRICS = {"qstab": "mean_q", "qdiff": "q_change"}
 GRID_RUNS, SPARSE_RUNS = 4, 10  # the runs figures grid and sparse-motivation draw (the paper's)
-GRID_POPULATION_RUNS = 20  # every run of a paper-sized cell (10 seeds); 20 spread by return beyond
+GRID_POPULATION_RUNS = None  # every run of the cell, as the paper's (all 40 seeds)
+GRID_POPULATION_COLUMNS = 10  # runs per block of rows: 40 runs draw as 4 blocks of 10 columns
 Q_RUNS_PER_METHOD = 10
 
 
@@ -298,9 +327,9 @@ def _trace_metric(metric: str) -> Callable[[StudyData, Options], Figure]:
     runs of each method (the paper draws 10 seeds per agent)."""
     def build(data: StudyData, options: Options) -> Figure:
         task, ids = _q_runs(data, options)
-        traces = data.trace_rows(ids, [metric])
+        traces = data.trace_rows(ids, [metric], up_to_frame=options.frame)  # --frame F: training up to F
         assert traces is not None  # the study has traces
-        return figures.trace_by_method(traces, metric, task)
+        return figures.trace_by_method(data.labelled(traces), metric, task)
     return build
 
 
@@ -339,16 +368,18 @@ def _traced_labels(data: StudyData, traced: set[str]) -> pd.DataFrame:
 
 def _many_tasks(data: StudyData, options: Options) -> Figure:
     table = tables.mean_std_table(_need_evals(data, options.frame), data.runs, name=best_layout(data),
-                                  frame=options.frame, ddof=options.ddof)
+                                  frame=options.frame, ddof=options.ddof, labels=data.labels)
     return figures.many_tasks(table.mean, table.std)
 
 
-def _scores(data: StudyData, options: Options) -> tuple[dict[str, np.ndarray], str]:
-    """rliable's {method: runs x tasks} over the largest set of tasks on which every method has the same
-    number of runs on each task (rliable's layout), and a line saying which tasks that is."""
-    final = frames.final_returns(_need_evals(data, options.frame), options.frame)
-    usable = frames.usable_runs(data.runs)
-    final = final if usable is None else final[final["run_id"].isin(usable)]
+def _scores(data: StudyData, options: Options, tasks: Iterable[str] | None = None
+            ) -> tuple[dict[str, np.ndarray], str]:
+    """rliable's {method label: runs x tasks} over the largest set of tasks (among `tasks`, None: all) on
+    which every method has the same number of runs on each task (rliable's layout), and a line saying
+    which tasks that is."""
+    final = _final_scores(data, options)
+    if tasks is not None:
+        final = final[final["task"].isin(set(tasks))]
     counts = final.groupby(["method", "task"]).size().unstack()
     complete = counts.loc[:, counts.notna().all()].astype(int)
     if complete.empty:
@@ -363,14 +394,31 @@ def _scores(data: StudyData, options: Options) -> tuple[dict[str, np.ndarray], s
     return frames.to_rliable(final, list(complete.index), tasks), line
 
 
+def _final_scores(data: StudyData, options: Options) -> pd.DataFrame:
+    """Final returns of the scored runs, methods by label."""
+    final = frames.final_returns(_need_evals(data, options.frame), options.frame)
+    usable = frames.usable_runs(data.runs)
+    return data.labelled(final if usable is None else final[final["run_id"].isin(usable)])
+
+
+def profile_task_sets(tasks: Iterable[str]) -> list[tuple[str, list[str]]]:
+    """The paper's two panels: the five high-variance tasks present, then the others (its sixteen more)."""
+    present = sorted(set(tasks))
+    five = [t for t in present if t in FIVE_TASKS]
+    more = [t for t in present if t not in FIVE_TASKS]
+    sets = [(f"the {len(five)} high-variance task(s)", five), (f"{len(more)} more task(s)", more)]
+    return [(title, chosen) for title, chosen in sets if chosen]
+
+
 def _profiles(data: StudyData, options: Options) -> Figure:
-    scores, line = _scores(data, options)
-    top = max(float(np.max(s)) for s in scores.values())
-    taus = np.linspace(0.0, max(top, 1.0), 41)
-    profiles, cis = performance_profiles(scores, taus, seed=options.seed, reps=options.reps)
-    figure = figures.performance_profiles(profiles, cis, taus)
-    figure.suptitle(line, fontsize="small")
-    return figure
+    panels = []
+    for title, tasks in profile_task_sets(_final_scores(data, options)["task"]):
+        scores, line = _scores(data, options, tasks)
+        top = max(float(np.max(s)) for s in scores.values())
+        taus = np.linspace(0.0, max(top, 1.0), 41)
+        profiles, cis = performance_profiles(scores, taus, seed=options.seed, reps=options.reps)
+        panels.append(figures.ProfilePanel(f"{title}\n{line}", profiles, cis, taus))
+    return figures.performance_profiles(panels)
 
 
 def _intervals(data: StudyData, options: Options) -> Figure:
@@ -383,9 +431,9 @@ def _intervals(data: StudyData, options: Options) -> Figure:
 
 
 FIGURES: dict[str, Callable[[StudyData, Options], Figure]] = {
-    "learning-curves": lambda data, options: figures.learning_curves(_need_curves(data)),
+    "learning-curves": lambda data, options: figures.learning_curves(data.labelled(_need_curves(data))),
     "grid": _grid(figures.GRID_ROWS, GRID_RUNS),
-    "grid-population": _grid(figures.GRID_ROWS, GRID_POPULATION_RUNS),
+    "grid-population": _grid(figures.GRID_ROWS, GRID_POPULATION_RUNS, GRID_POPULATION_COLUMNS),
     "sparse-motivation": _grid(figures.SPARSE_ROWS, SPARSE_RUNS),
     "reseed": _reseed,
     "correlation-over-time": _corr_time,
@@ -414,7 +462,7 @@ def outliers_grid(data: StudyData, options: Options) -> Grid:
                "the other runs'; separated_at = first evaluation frame from which the run stays below every "
                "non-outlier run")
     notes = () if traced else ("no traces: evidence columns empty",)
-    return _frame(table, "outliers", caption, notes)
+    return _frame(data.labelled(table), "outliers", caption, notes)
 
 
 def seeds_grid(data: StudyData, options: Options, width: float = 50.0) -> Grid:
@@ -425,7 +473,7 @@ def seeds_grid(data: StudyData, options: Options, width: float = 50.0) -> Grid:
     caption = (f"std_low/std_high: 95% bootstrap interval of the across-run std (seed {options.seed}); "
                f"seeds_needed: runs for a 95% interval of the mean of total width {width:g} "
                "(cautious: with std_high)")
-    return _frame(table, "seeds needed", caption)
+    return _frame(data.labelled(table), "seeds needed", caption)
 
 
 def reliability_grid(data: StudyData, options: Options) -> Grid:
@@ -436,7 +484,7 @@ def reliability_grid(data: StudyData, options: Options) -> Grid:
     caption = ("Chan et al. 2020: dispersion_runs = IQR of final returns; risk_runs = CVaR(0.1) of final "
                "returns (mean of the worst 10%, at least one run); dispersion_time / risk_time = median over "
                "runs of the IQR / CVaR(0.1) of the successive differences of each run's evaluation curve")
-    return _frame(table, "reliability", caption)
+    return _frame(data.labelled(table), "reliability", caption)
 
 
 def compare_grid(data: StudyData, options: Options, a: str, b: str) -> Grid:

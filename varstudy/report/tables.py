@@ -275,7 +275,13 @@ def eval_variance_grid(table: pd.DataFrame) -> Grid:
             cells.append((method, labels.get(row, row), *values))
     caption = ("sample = mean over runs of the per-run variance of episode returns; alg = variance of run "
                "means minus sample/|S| (alg_raw: without the correction); gain = sqrt((alg + sample/10) / "
-               "(alg + sample/100)), eq. eval_var_possible_improvement")
+               "(alg + sample/100)), eq. eval_var_possible_improvement; alg can be negative: the correction "
+               "makes it unbiased, and when runs differ less than their episodes do, sampling noise can "
+               "take it below 0 (the gain then counts it as 0)")
+    negative = table[table["alg"] < 0]
+    notes = tuple(f"{row.method} / {task_label(row.task)}: alg = {row.alg:.1f} < 0 (alg_raw {row.alg_raw:.1f} < "
+                  f"sample/|S| = {row.alg_raw - row.alg:.1f}): the runs' spread is within episode noise; "
+                  "read it as an algorithm variance near 0" for row in negative.itertuples(index=False))
     bold = tuple((False,) * len(header) for _ in cells)
-    return Grid("table eval-variance", tuple(header), tuple(cells), bold, caption, (), 1,
+    return Grid("table eval-variance", tuple(header), tuple(cells), bold, caption, notes, 1,
                 {"records": json.loads(table.to_json(orient="records"))})

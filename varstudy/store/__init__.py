@@ -168,6 +168,11 @@ class Store:
             return attempts.checkpoint_path(session, run_id, checkpoint)
 
     # --- loaders (analysis) ---
+    def study_spec_text(self, study: str) -> str | None:
+        """The experiments file the study was last submitted from (None: no such study)."""
+        with session_scope(self.engine) as session:
+            return loaders.study_spec_text(session, study)
+
     def final_results(self, run_ids: Sequence[str]) -> pd.DataFrame:
         """Status and last evaluation (frame, mean_return) of each listed run, whichever study holds it."""
         with session_scope(self.engine) as session:

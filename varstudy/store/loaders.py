@@ -33,7 +33,7 @@ from sqlalchemy import Executable, Select, Subquery, Table, func, select
 from sqlalchemy.orm import Session
 
 from varstudy.store.errors import StoreError
-from varstudy.store.models import TRACE_METRICS, Episode, EvalEpisode, Evaluation, Run, StudyRun, Trace
+from varstudy.store.models import TRACE_METRICS, Episode, EvalEpisode, Evaluation, Run, Study, StudyRun, Trace
 from varstudy.store.records import FLOAT_COLUMNS, decode_nonfinite
 
 RUN_COLUMNS = ("run_id", "study", "method", "variant", "task", "seed", "init_seed", "data_seed", "status", "kind",
@@ -207,6 +207,10 @@ def _last_evaluations(visible: Select[Any], up_to_frame: int | None) -> Subquery
     if up_to_frame is not None:
         last = last.where(e.frame <= up_to_frame)
     return visible.add_columns(last.scalar_subquery().label("frame")).subquery()
+
+
+def study_spec_text(session: Session, study: str) -> str | None:
+    return session.scalars(select(Study.spec_text).where(Study.name == study)).first()
 
 
 def final_results(session: Session, run_ids: Sequence[str]) -> pd.DataFrame:
