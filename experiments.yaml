@@ -60,7 +60,7 @@ methods:
     normalization: layer_norm
   lr_warmup:
     label: lr warmup
-    lr_warmup_updates: 10_000  # "linearly increasing the learning rate from zero over the first 10,000 steps"
+    lr_warmup_steps: 10_000  # "linearly increasing the learning rate from zero over the first 10,000 steps" (agent steps)
   grad_clip_1:
     label: grad clip 1
     grad_clip_norm: 1.0
@@ -213,15 +213,17 @@ studies:
     tasks: high_variance
     seeds: 10
     # "For each task, we pick a run with above-average final performance and use its convolutional
-    # weights at episode 500." Which run is above average is only known once the baseline runs have
-    # finished, and a run's id must be fixed when it is queued, so the source is a fixed seed per
-    # task: after `varstudy submit experiments.yaml --study verify` has run, look up an
-    # above-average seed per task (`varstudy report verify`) and write it here. Changing it changes
-    # the pretrain runs' ids, as it should. Until then seed 0 stands in for every task.
+    # weights at episode 500." The rule below picks, per task, verify's baseline run whose final return
+    # is the smallest above the task's mean over verify's done runs (ties: the lowest seed). It is
+    # applied when the pretrain runs are queued: `varstudy submit ... --study features` queues the
+    # other methods at once and the pretrain runs once verify's runs (submitted with the same
+    # --set/--seeds/--obs) are all finished; the chosen run is their dependency (run_dependencies) and
+    # part of their ids, so submitting again gives the same runs. verify's runs save the episode-500
+    # checkpoint this needs (at any --set budget.frames, since the checkpoint is a fraction).
     pretrained_encoder:
       study: verify
       method: baseline
-      seed: {finger_turn_hard: 0, walker_walk: 0, hopper_hop: 0, acrobot_swingup: 0, reacher_hard: 0}
+      choose: smallest-above-mean
       checkpoint: fraction=0.5  # episode 500 = frame 500,000 at the paper's budget; scales with --set budget.frames
 
   ideas:
@@ -287,12 +289,28 @@ studies:
     doc: >-
       appendix figure "combined agents on two tasks when increasing the learning rate by a factor
       of 10" (cheetah run and quadruped walk, where the combined agents trail the baseline); we read
-      "the combined agents" as combined and combined++
+      "the combined agents" as combined and combined++. The default lr 1e-4 is in the sweep so the figure
+      (learning-curves) compares against it: those runs are more-tasks' (the same ids), trained once.
     methods: [combined, combined_pp]
     tasks: [cheetah_run, quadruped_walk]
     seeds: 10
     sweep:
-      agent.lr: [1.0e-3]
+      agent.lr: [1.0e-4, 1.0e-3]
+
+  tune-lambda:
+    doc: >-
+      appendix "Tuning lambda" - the action penalty lambda in {1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6} on
+      hopper hop, "for a short amount of time with five different seeds"; the baseline (lambda 0) at the
+      same budget for the "improvement". Short = 100k frames (a tenth of a run) is our reading; the
+      paper gives no number. Table: `varstudy report --study tune-lambda --table tune-lambda`.
+    blocks:
+      - {methods: [baseline], tasks: [hopper_hop], seeds: 5}
+      - methods: [penalty]
+        tasks: [hopper_hop]
+        seeds: 5
+        sweep:
+          agent.action_penalty: [1.0e-1, 1.0e-2, 1.0e-3, 1.0e-4, 1.0e-5, 1.0e-6]
+    budget: {frames: 100_000}
 
   eval-variance:
     doc: >-
