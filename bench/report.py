@@ -10,7 +10,7 @@ last evaluation at or before --frame, chosen in SQL), and "end to end" is that l
 --full-load also times the previous behaviour (every evaluation loaded, selected in pandas) side by
 side. Prints a rich table and writes bench/results/report.json.
 
-    /work/venv/bin/python bench/report.py [--runs 2000] [--store | --db sqlite:///x.db --study NAME] [--full-load]
+    python bench/report.py [--runs 2000] [--store | --db sqlite:///x.db --study NAME] [--full-load]
 """
 
 from __future__ import annotations

@@ -1,9 +1,8 @@
-"""Where the tests find the shared data: `../shared` beside the checkout (CI), else this machine's copy."""
+"""Where the tests find the repository's data: the published DrQ-v2 curves ship in `data/drqv2-curves/`."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-_CANDIDATES = (Path(__file__).resolve().parents[2] / "shared", Path("/work/shared"))
-SHARED = next((path for path in _CANDIDATES if path.is_dir()), _CANDIDATES[0])
-CURVES = SHARED / "data" / "drqv2-curves"
+ROOT = Path(__file__).resolve().parents[1]
+CURVES = ROOT / "data" / "drqv2-curves"

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import glob
 import re
 import shlex
-from pathlib import Path
+from collections.abc import Iterator
 
 import pytest
 import typer.main
@@ -12,11 +13,14 @@ from typer.testing import CliRunner
 
 from agents.fielddocs import readme_tables
 from tests import paths
+from tests.test_analysis_tables import PAPER_REL_STD
 from varstudy.cli import app
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = paths.ROOT
 README = (ROOT / "README.md").read_text()
 CURVES = paths.CURVES
+# Markdown whose examples a user runs from the root of a clone: every repository path they name exists.
+USER_DOCS = ("README.md", "docker/README.md", "data/drqv2-curves/README.md")
 
 
 def _command_names() -> list[str]:
@@ -44,15 +48,74 @@ def _sql_blocks() -> list[str]:
     return re.findall(r"```sql\n(.*?)```", README, flags=re.S)
 
 
+def _section(title: str) -> str:
+    return README.split(f"\n## {title}\n")[1].split("\n## ")[0]
+
+
+def _bash_lines(text: str) -> list[str]:
+    return [line for block in re.findall(r"```bash\n(.*?)```", text, flags=re.S) for line in block.splitlines()]
+
+
+def _expand(line: str) -> list[str]:
+    """A README command line as the shell would pass it from the repository root (globs expanded)."""
+    words = shlex.split(line, comments=True)
+    assert words[0] == "varstudy", line
+    args = []
+    for word in words[1:]:
+        if any(char in word for char in "*?["):
+            matches = sorted(glob.glob(word, root_dir=ROOT))
+            assert matches, f"README's {word} matches no file of the repository"
+            args += matches
+        else:
+            args.append(word)
+    return args
+
+
 @pytest.fixture(scope="module")
-def curves_db(tmp_path_factory: pytest.TempPathFactory) -> str:
-    if not CURVES.is_dir():
-        pytest.skip(f"published curves not found at {CURVES}")
+def curves_db(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """The database the README's "Importing published curves" block makes, run from the repository root."""
     url = f"sqlite:///{tmp_path_factory.mktemp('readme') / 'readme.db'}"
-    files = [str(CURVES / "dmc_walker_walk.csv"), str(CURVES / "dmc_cheetah_run.csv")]
-    result = CliRunner().invoke(app, ["import-curves", *files, "--study", "drqv2", "--method", "drqv2", "--db", url])
+    (line, _) = _bash_lines(_section("Importing published curves"))
+    with pytest.MonkeyPatch.context() as patch:
+        patch.chdir(ROOT)
+        result = CliRunner().invoke(app, [*_expand(line), "--db", url])
     assert result.exit_code == 0, result.output
-    return url
+    assert "imported 227 runs" in result.output  # every published file: 24 tasks, 8 to 10 seeds each
+    yield url
+
+
+def test_the_readme_imports_the_curves_of_the_repository_and_reproduces_the_paper_table(curves_db: str) -> None:
+    (_, line) = _bash_lines(_section("Importing published curves"))
+    result = CliRunner().invoke(app, [*_expand(line), "--db", curves_db], env={"COLUMNS": "120"})
+    assert result.exit_code == 0, result.output
+    rows = {cells[0]: cells[1:] for row in result.output.splitlines()
+            if len(cells := [cell.strip() for cell in row.strip("│").split("│")]) == 6}
+    for task, rel_std, mu, sigma in PAPER_REL_STD:
+        assert rows[task.replace("_", " ")][:3] == [f"{rel_std:.2f}", f"{mu:.2f}", f"{sigma:.2f}"], task
+
+
+def _repository_paths(text: str) -> set[str]:
+    """Paths in a Markdown text that start at a top-level folder of the repository (`data/...`)."""
+    folders = "|".join(re.escape(path.name) for path in ROOT.iterdir() if path.is_dir() and path.name[0] != ".")
+    return {match.rstrip(".") for match in re.findall(rf"(?<![\w./-])((?:{folders})(?:/[\w.*\[\]-]*)+)", text)}
+
+
+@pytest.mark.parametrize("name", USER_DOCS)
+def test_the_paths_the_user_docs_name_are_in_the_repository(name: str) -> None:
+    text = (ROOT / name).read_text()
+    outside = re.findall(r"(?<![\w.])\.\./\S*|(?<![\w.])/(?:work|root|home)/\S*", text)
+    assert not outside, f"{name} refers to paths outside the repository: {outside}"
+    named = _repository_paths(text)
+    assert named, f"{name}: no repository path found; is the pattern broken?"
+    missing = [path for path in sorted(named) if not glob.glob(path, root_dir=ROOT)]
+    assert not missing, f"{name} names paths that a clone lacks: {missing}"
+
+
+def test_the_curves_carry_their_licence_and_attribution() -> None:
+    assert len(list(CURVES.glob("dmc_*.csv"))) == 24
+    assert (CURVES / "LICENSE").read_text().startswith("MIT License")
+    assert "facebookresearch/drqv2" in (CURVES / "README.md").read_text()
+    assert "c0c650b7" in (CURVES / "README.md").read_text()
 
 
 def test_the_readme_has_the_five_queries() -> None:

@@ -17,7 +17,7 @@ from varstudy.cli import app
 from varstudy.store import Store, StoreError
 
 pytest_plugins = ("tests.store_support",)
-CURVES = paths.CURVES if paths.CURVES.is_dir() else None
+CURVES = paths.CURVES
 ASSETS = Path(__file__).with_name("store_assets")
 runner = CliRunner()
 
@@ -112,8 +112,6 @@ def test_sql_errors_are_one_line(tmp_path: Path) -> None:
 
 
 def test_import_curves_stores_the_published_drqv2_curves(store_url: str) -> None:
-    if CURVES is None:
-        pytest.skip("the published DrQ-v2 curves (../shared/data/drqv2-curves) are not on this machine")
     files = [str(CURVES / "dmc_walker_walk.csv"), str(CURVES / "dmc_cheetah_run.csv")]
     result = invoke("import-curves", *files, "--study", "published", "--method", "drqv2_published", "--db", store_url)
     assert result.exit_code == 0, result.output

@@ -2,7 +2,7 @@
 
     varstudy sql "SELECT method, avg(mean_return) FROM final_evals GROUP BY method"
     varstudy sql - --format csv < query.sql
-    varstudy import-curves ../shared/data/drqv2-curves/*.csv --study published --method drqv2_published
+    varstudy import-curves data/drqv2-curves/*.csv --study published --method drqv2_published
     varstudy db upgrade          # migrate the database to this varstudy's schema
     varstudy db current          # which schema revision the database is at
 """
@@ -89,7 +89,7 @@ def import_curves_command(
 ) -> None:
     """Import published learning curves as evaluation records of done runs.
 
-    Example: varstudy import-curves curves/dmc_walker_walk.csv --study published --method drqv2_published
+    Example: varstudy import-curves data/drqv2-curves/dmc_walker_walk.csv --study drqv2 --method drqv2
     """
     try:
         store = Store.open(db)
