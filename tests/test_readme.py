@@ -53,7 +53,8 @@ def _section(title: str) -> str:
 
 
 def _bash_lines(text: str) -> list[str]:
-    return [line for block in re.findall(r"```bash\n(.*?)```", text, flags=re.S) for line in block.splitlines()]
+    blocks = re.findall(r"```bash\n(.*?)```", text, flags=re.S)
+    return [line for block in blocks for line in block.splitlines()]
 
 
 def _expand(line: str) -> list[str]:
@@ -84,7 +85,7 @@ def curves_db(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     yield url
 
 
-def test_the_readme_imports_the_curves_of_the_repository_and_reproduces_the_paper_table(curves_db: str) -> None:
+def test_the_readme_imports_the_repository_curves_and_reproduces_the_paper_table(curves_db: str) -> None:
     (_, line) = _bash_lines(_section("Importing published curves"))
     result = CliRunner().invoke(app, [*_expand(line), "--db", curves_db], env={"COLUMNS": "120"})
     assert result.exit_code == 0, result.output
@@ -96,8 +97,10 @@ def test_the_readme_imports_the_curves_of_the_repository_and_reproduces_the_pape
 
 def _repository_paths(text: str) -> set[str]:
     """Paths in a Markdown text that start at a top-level folder of the repository (`data/...`)."""
-    folders = "|".join(re.escape(path.name) for path in ROOT.iterdir() if path.is_dir() and path.name[0] != ".")
-    return {match.rstrip(".") for match in re.findall(rf"(?<![\w./-])((?:{folders})(?:/[\w.*\[\]-]*)+)", text)}
+    tops = [path.name for path in ROOT.iterdir() if path.is_dir() and not path.name.startswith(".")]
+    folders = "|".join(map(re.escape, tops))
+    pattern = rf"(?<![\w./-])((?:{folders})(?:/[\w.*\[\]-]*)+)"
+    return {match.rstrip(".") for match in re.findall(pattern, text)}
 
 
 @pytest.mark.parametrize("name", USER_DOCS)

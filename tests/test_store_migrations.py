@@ -11,6 +11,8 @@ import zipfile
 from pathlib import Path
 
 import pytest
+import setuptools
+import sqlalchemy
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
 from sqlalchemy import text
@@ -97,29 +99,84 @@ def test_a_locked_file_says_so(tmp_path) -> None:  # type: ignore[no-untyped-def
         store.close()
 
 
-def test_a_wheel_carries_the_migrations_and_migrates_a_new_database(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    """A non-editable install (a wheel, as `pip install git+...` makes) must find the alembic scripts."""
-    root = Path(__file__).resolve().parents[1]
-    source = tmp_path / "src"  # a copy: setuptools writes build/ beside the sources
+ROOT = Path(__file__).resolve().parents[1]
+SOURCES = ("pyproject.toml", "README.md", "agents", "varstudy", "migrations")  # what a build reads
+
+
+def _source_copy(tmp_path: Path) -> Path:
+    """The sources a build reads, copied: setuptools writes build/ and *.egg-info beside them."""
+    source = tmp_path / "src"
     source.mkdir()
-    for name in ("pyproject.toml", "README.md", "agents", "varstudy"):
-        copy = shutil.copytree if (root / name).is_dir() else shutil.copy
-        copy(root / name, source / name, **({"ignore": shutil.ignore_patterns("__pycache__")}
-                                             if (root / name).is_dir() else {}))
-    build = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
-                            "-w", str(tmp_path / "dist"), str(source)], capture_output=True, text=True)
+    for name in SOURCES:
+        if (ROOT / name).is_dir():
+            shutil.copytree(ROOT / name, source / name, ignore=shutil.ignore_patterns("__pycache__"))
+        else:
+            shutil.copy(ROOT / name, source / name)
+    return source
+
+
+def _fresh_venv(tmp_path: Path) -> Path:
+    """A new virtualenv that sees this one's dependencies (torch, SQLAlchemy...) but not its varstudy:
+    they come last on its path, through a .pth read after the install's own (`zz-`)."""
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)
+    (site,) = venv.glob("lib/python*/site-packages")
+    (site / "zz-dependencies.pth").write_text(str(Path(sqlalchemy.__file__).parents[1]) + "\n")
+    return venv
+
+
+def _pip(venv: Path, *args: str) -> None:
+    """This pip, installing into `venv`, from local files only (no index)."""
+    env = {**os.environ, "PYTHONPATH": str(Path(setuptools.__file__).parents[1])}  # the build backend
+    done = subprocess.run([sys.executable, "-m", "pip", "--python", str(venv / "bin" / "python"), "install",
+                           "-q", "--no-deps", "--no-index", "--no-build-isolation", *args],
+                          capture_output=True, text=True, env=env)
+    assert done.returncode == 0, done.stderr
+
+
+def _migrate_from(venv: Path, tmp_path: Path) -> tuple[str, str]:
+    """In `venv`, outside any checkout: where the alembic scripts are, and a new SQLite database migrated."""
+    database = tmp_path / "fresh.db"
+    code = ("import varstudy.migrations as m; from varstudy.store.migrate import MIGRATIONS; "
+            "from varstudy.store import Store; "
+            f"print(MIGRATIONS); print(m.__file__); Store.open('sqlite:///{database}').close()")
+    env = {key: value for key, value in os.environ.items() if key != "PYTHONPATH"}
+    opened = subprocess.run([str(venv / "bin" / "python"), "-c", code], cwd=tmp_path, capture_output=True,
+                            text=True, env=env)
+    assert opened.returncode == 0, opened.stderr
+    revision = sqlite3.connect(database).execute("SELECT version_num FROM alembic_version").fetchone()
+    assert revision == (head_revision(),)
+    folder, init = opened.stdout.split()
+    return folder, init
+
+
+def test_a_wheel_carries_the_migrations_and_migrates_a_new_database(tmp_path: Path) -> None:
+    """A non-editable install (a wheel, as `pip install git+...` makes) must find the alembic scripts,
+    which live in the top-level migrations/ and install as varstudy/migrations/."""
+    build = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
+                            "--no-index", "-q", "-w", str(tmp_path / "dist"), str(_source_copy(tmp_path))],
+                           capture_output=True, text=True)
     assert build.returncode == 0, build.stderr
     (wheel,) = (tmp_path / "dist").glob("varstudy-*.whl")
-    with zipfile.ZipFile(wheel) as archive:
-        names = set(archive.namelist())
-        assert {"varstudy/migrations/env.py", "varstudy/migrations/script.py.mako",
-                "varstudy/migrations/versions/0001_initial.py"} <= names
-        archive.extractall(tmp_path / "site")
-    database = tmp_path / "fresh.db"
-    code = ("from varstudy.store.migrate import MIGRATIONS; from varstudy.store import Store; "
-            f"print(MIGRATIONS); Store.open('sqlite:///{database}').close()")
-    opened = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True,
-                            env={**os.environ, "PYTHONPATH": str(tmp_path / "site")})
-    assert opened.returncode == 0, opened.stderr
-    assert opened.stdout.strip() == str(tmp_path / "site" / "varstudy" / "migrations")
-    assert sqlite3.connect(database).execute("SELECT version_num FROM alembic_version").fetchone() == (head_revision(),)
+    names = set(zipfile.ZipFile(wheel).namelist())
+    modules = {str(path.relative_to(ROOT)) for folder in ("agents", "varstudy", "migrations")
+               for path in (ROOT / folder).rglob("*.py") if "__pycache__" not in path.parts}
+    expected = {f"varstudy/{name}" if name.startswith("migrations/") else name for name in modules}
+    expected |= {"varstudy/migrations/script.py.mako"}
+    assert "varstudy/migrations/versions/0001_initial.py" in expected
+    assert expected - names == set(), "pyproject.toml's packages miss these"
+    venv = _fresh_venv(tmp_path)
+    _pip(venv, str(wheel))
+    folder, init = _migrate_from(venv, tmp_path)
+    (site,) = venv.glob("lib/python*/site-packages")
+    installed = site / "varstudy" / "migrations"
+    assert folder == str(installed) and init == str(installed / "__init__.py")
+
+
+def test_an_editable_install_maps_varstudy_migrations_onto_the_top_level_folder(tmp_path: Path) -> None:
+    """`pip install -e .` (scripts/setup.sh, the images): `import varstudy.migrations` is migrations/."""
+    source = _source_copy(tmp_path)
+    venv = _fresh_venv(tmp_path)
+    _pip(venv, "-e", str(source))
+    folder, init = _migrate_from(venv, tmp_path)
+    assert folder == str(source / "migrations") and init == str(source / "migrations" / "__init__.py")

@@ -3,7 +3,7 @@
 Only the store writes SQL (design.md); everything else calls `Store`. The database is SQLite by
 default (`varstudy.db` in the working directory, or `--db URL` / `$VARSTUDY_DB`) and PostgreSQL by
 a `postgresql+psycopg://` URL, on one code path. Its schema is created and upgraded only by the
-alembic migrations in `varstudy/migrations/`.
+alembic migrations in the top-level `migrations/` (installed as `varstudy.migrations`).
 
 The contract (the same on every backend; tests/test_store_contract.py checks each clause):
 

@@ -1,12 +1,13 @@
 """Schema versions: alembic run from code, so it works from any directory and without an alembic.ini.
 
-Opening a store compares the database's revision with the head of `varstudy/migrations/versions` (optuna's
+Opening a store compares the database's revision with the head of `migrations/versions` (optuna's
 `_VersionManager`): a blank database is migrated to head; one behind head raises a StoreError that
 says the exact command to run; one from a newer varstudy (an unknown revision) is refused.
 """
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
 
 from alembic import command
@@ -18,7 +19,20 @@ from sqlalchemy import Connection, Engine, inspect, text
 from varstudy.store.engine import WRITE, describe
 from varstudy.store.errors import StoreError
 
-MIGRATIONS = Path(__file__).resolve().parents[1] / "migrations"  # package data: found in wheels too
+
+def _migrations_folder() -> Path:
+    """The alembic scripts: `migrations/` beside the package in a source checkout (the one on the path
+    wins over another checkout's editable install), else the installed package `varstudy.migrations`
+    (a wheel's varstudy/migrations/, or the folder that pyproject.toml maps it onto)."""
+    checkout = Path(__file__).resolve().parents[2]
+    if (checkout / "migrations" / "env.py").is_file() and (checkout / "pyproject.toml").is_file():
+        return checkout / "migrations"
+    spec = importlib.util.find_spec("varstudy.migrations")
+    assert spec is not None and spec.origin is not None, "varstudy is installed without its migrations"
+    return Path(spec.origin).parent
+
+
+MIGRATIONS = _migrations_folder()
 
 
 def alembic_config(connection: Connection | None = None) -> Config:

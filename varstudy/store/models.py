@@ -6,7 +6,7 @@ epoch seconds on the database's clock (see clock.py). Record tables carry both `
 attempt wrote the row: only the run's completed attempt is visible) and `run_id` (for joins).
 Non-finite floats are stored as NULL with a bit mask in `nonfinite` (see records.py).
 
-Migrations create this schema (varstudy/migrations/versions); tests assert the two never drift apart.
+Migrations create this schema (migrations/versions); tests assert the two never drift apart.
 Model classes carry small finders that take the session, as optuna's `_rdb/models.py` does.
 """
 
