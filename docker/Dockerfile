@@ -19,8 +19,11 @@ COPY pyproject.toml README.md ./
 COPY agents ./agents
 COPY varstudy ./varstudy
 COPY migrations ./migrations
+COPY data ./data
 COPY experiments.yaml ./
-RUN pip install -q -e ".[dev]"  # editable, as scripts/setup.sh: migrations/ is found beside the code
+# editable with the dev extras, as scripts/setup.sh (pyproject maps varstudy.migrations onto migrations/);
+# tests/test_docker.py checks that every COPY source exists and that these installs match setup.sh's
+RUN pip install -q -e ".[dev]"
 ARG CODE_VERSION=unknown
 ENV VARSTUDY_CODE_VERSION=${CODE_VERSION}
 
