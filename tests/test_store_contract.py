@@ -85,12 +85,65 @@ def test_expired_lease_requeues_and_the_lost_attempt_is_refused(store: Store) ->
     [second] = store.claim("b", 60)
     assert (second.run_id, second.attempt_number) == (first.run_id, 2)
     assert sql(store, "SELECT number, outcome FROM attempts ORDER BY number") == [(1, "lost"), (2, "running")]
-    assert sql(store, "SELECT failures, lease_owner, error FROM runs") == [
-        (1, "b", "lease expired: scheduler a stopped heartbeating")]
+    assert sql(store, "SELECT failures, losses, lease_owner, error FROM runs") == [  # no retry spent
+        (0, 0, "b", "lease expired: scheduler a stopped heartbeating")]
     with pytest.raises(StoreError, match="ended as 'lost'"):
         store.write_records(first.attempt_id, [EpisodeRecord(1000, 500, 0, 1.0, 1000)])
     with pytest.raises(StoreError, match="already ended as 'lost'"):
         store.finish_attempt(first.attempt_id, "done")
+
+
+def test_a_scheduler_killed_again_and_again_never_costs_the_run_a_retry(store: Store) -> None:
+    """Five schedulers in a row die holding the run (max_attempts=1): the sixth still gets it, and a
+    failure of the run itself then fails it at once."""
+    store.submit("s", "", [tiny_run(0)], max_attempts=1, max_losses=1)
+    for number in range(1, 6):
+        [claim] = store.claim(f"killed{number}", 60)
+        assert claim.attempt_number == number
+        sql(store, "UPDATE runs SET lease_expires_at = lease_expires_at - 3600")  # killed -9: no heartbeat
+    [last] = store.claim("survivor", 60)
+    assert sql(store, "SELECT outcome, count(*) FROM attempts GROUP BY outcome ORDER BY outcome") == [
+        ("lost", 5), ("running", 1)]
+    assert sql(store, "SELECT status, attempts, failures, losses FROM runs") == [("running", 6, 0, 0)]
+    store.finish_attempt(last.attempt_id, "failed", error="Traceback: the run's own bug")
+    assert sql(store, "SELECT status, failures FROM runs") == [("failed", 1)]
+
+
+def test_an_owner_never_reaps_its_own_runs(store: Store) -> None:
+    """A scheduler whose heartbeats the database refused for a while (locked) keeps its runs."""
+    store.submit("s", "", [tiny_run(seed) for seed in range(2)])
+    [mine] = store.claim("a", 60)
+    sql(store, "UPDATE runs SET lease_expires_at = lease_expires_at - 3600")
+    [other] = store.claim("a", 60)  # its own claim does not reap its expired run
+    assert other.run_id != mine.run_id
+    assert sql(store, "SELECT outcome FROM attempts ORDER BY id") == [("running",), ("running",)]
+    store.write_records(mine.attempt_id, [EpisodeRecord(1000, 500, 0, 1.0, 1000)])
+    store.finish_attempt(mine.attempt_id, "done")
+    assert sql(store, "SELECT status FROM runs WHERE run_id = :r", r=mine.run_id) == [("done",)]
+
+
+def test_lost_attempts_count_against_their_own_cap(store: Store) -> None:
+    """A worker that dies (kill -9 while its scheduler lives) is the machine's fault: `losses`, not
+    `failures`; a run that kills its machine every time stops at max_losses."""
+    store.submit("s", "", [tiny_run(0)], max_attempts=1, max_losses=2)
+    [claim] = store.claim("a", 60)
+    store.finish_attempt(claim.attempt_id, "lost", error="WorkerCrashedError: the worker died")
+    assert sql(store, "SELECT status, failures, losses FROM runs") == [("queued", 0, 1)]
+    [claim] = store.claim("a", 60)
+    store.finish_attempt(claim.attempt_id, "lost", error="WorkerCrashedError: again")
+    assert sql(store, "SELECT status, failures, losses, error FROM runs") == [
+        ("failed", 0, 2, "WorkerCrashedError: again")]
+    assert store.retry_failed("s") == 1
+    assert sql(store, "SELECT status, failures, losses FROM runs") == [("queued", 0, 0)]
+
+
+def test_attempts_record_the_frames_they_reached(store: Store) -> None:
+    store.submit("s", "", [tiny_run(0)])
+    [claim] = store.claim("a", 60)
+    store.write_records(claim.attempt_id, [EpisodeRecord(1000, 500, 0, 1.0, 1000)])
+    assert sql(store, "SELECT frames_done FROM attempts") == [(1000,)]
+    store.finish_attempt(claim.attempt_id, "done", env_info={"frames_done": 2000})
+    assert sql(store, "SELECT frames_done FROM attempts") == [(2000,)]
 
 
 def test_heartbeat_keeps_a_lease_alive(store: Store) -> None:

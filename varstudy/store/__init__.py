@@ -13,13 +13,16 @@ The contract (the same on every backend; tests/test_store_contract.py checks eac
 - Status moves `queued -> running -> done | failed | diverged | cancelled`, only by guarded UPDATEs:
   `claim` takes queued runs whose dependencies are all done, with a guarded UPDATE whose
   RETURNING lists the runs this owner won (no run is won twice), and starts a new attempt (numbered 1, 2, ... per run). A lease is renewed by
-  `heartbeat`; leases are compared on the database's clock. At the next claim, a run whose lease
-  expired is requeued and its attempt becomes `lost`.
+  `heartbeat`; leases are compared on the database's clock. At the next claim of another owner, a
+  run whose lease expired is requeued and its attempt becomes `lost`, without spending a retry (its
+  scheduler died, not the run); an owner never reaps its own runs.
 - `finish_attempt` (optionally with the attempt's last record batch, in the same transaction;
-  `finish_attempts` ends several in one transaction, each refused or landing on its own): done and diverged are terminal (diverged is never retried); failed and lost
-  count as failures, and the run is `failed` with the last error once it has failed
-  `max_attempts` times, else it is queued again; stopped puts it back in the queue without
-  counting. `release(owner)` stops all of an owner's attempts that way (Ctrl-C).
+  `finish_attempts` ends several in one transaction, each refused or landing on its own): done and
+  diverged are terminal (diverged is never retried); failed (the run raised) counts in `failures`
+  and the run is `failed` with the last error once it has failed `max_attempts` times; lost (the
+  worker's process or node died, the artifacts folder refused a write) counts in `losses`, capped
+  by `max_losses` the same way; otherwise the run is queued again. Stopped puts it back in the queue
+  without counting. `release(owner)` stops all of an owner's attempts that way (Ctrl-C).
 - `cancel(study)` cancels the study's queued runs; running and finished runs are untouched.
   `retry_failed(study)` requeues its failed runs with their failure count reset.
 - Records are written in batches, one transaction per batch, tagged with their attempt; only the
@@ -88,9 +91,10 @@ class Store:
         self.engine.dispose()
 
     # --- the queue ---
-    def submit(self, study: str, spec_text: str, runs: Sequence[RunSpec], *, max_attempts: int = 3) -> SubmitResult:
+    def submit(self, study: str, spec_text: str, runs: Sequence[RunSpec], *, max_attempts: int = 3,
+               max_losses: int = 3) -> SubmitResult:
         with session_scope(self.engine, write=True) as session:
-            return queue.submit(session, study, spec_text, runs, max_attempts)
+            return queue.submit(session, study, spec_text, runs, max_attempts, max_losses)
 
     def existing_run_ids(self, ids: Iterable[str]) -> set[str]:
         with session_scope(self.engine) as session:

@@ -125,6 +125,8 @@ def write_records(session: Session, attempt_id: int, records: Sequence[Record]) 
             frames.append(max(bucket[0].frame, bucket[-1].frame))  # records come in frame order
     _driver_sql(session, "UPDATE runs SET frames_done = ? WHERE run_id = ? AND frames_done < ?",
                 (max(frames), run_id, max(frames)))
+    _driver_sql(session, "UPDATE attempts SET frames_done = ? WHERE id = ? AND coalesce(frames_done, -1) < ?",
+                (max(frames), attempt_id, max(frames)))
 
 
 def summarise_evaluations(session: Session, attempt_id: int, frames: Sequence[int] | None = None) -> None:

@@ -75,8 +75,10 @@ class Run(Base):
     config: Mapped[str] = mapped_column(Text)  # RunConfig.to_dict() as JSON, fully resolved
     status: Mapped[str] = mapped_column(String(20))  # queued|running|done|failed|diverged|cancelled
     attempts: Mapped[int] = mapped_column(Integer)  # attempts started (claims)
-    failures: Mapped[int] = mapped_column(Integer)  # attempts that failed or were lost
-    max_attempts: Mapped[int] = mapped_column(Integer)
+    failures: Mapped[int] = mapped_column(Integer)  # attempts whose run raised (outcome failed)
+    max_attempts: Mapped[int] = mapped_column(Integer)  # the run fails at this many failures
+    losses: Mapped[int] = mapped_column(Integer, server_default="0")  # attempts lost to their machine
+    max_losses: Mapped[int] = mapped_column(Integer, server_default="3")  # ... and fails at this many
     lease_owner: Mapped[str | None] = mapped_column(String(200), index=True)
     lease_expires_at: Mapped[float | None] = mapped_column(Float)
     visible_attempt_id: Mapped[int | None] = mapped_column(Integer, index=True)  # the completed attempt
@@ -129,6 +131,7 @@ class Attempt(Base):
     frames_per_second: Mapped[float | None] = mapped_column(Float)
     wall_seconds: Mapped[float | None] = mapped_column(Float)
     resumed_from_frame: Mapped[int | None] = mapped_column(Integer)
+    frames_done: Mapped[int | None] = mapped_column(Integer)  # the last frame this attempt reached
 
     @classmethod
     def running_of(cls, session: Session, run_id: str) -> list[Attempt]:

@@ -3,9 +3,17 @@
 Claiming is one guarded UPDATE for a round of candidate runs, `WHERE status = 'queued'` (and
 every dependency done) on each row, and RETURNING says which rows this owner won, so two schedulers
 never run the same run (optuna's `set_trial_state_values`). Hot statements are built once per
-process (`functools.cache`, bound parameters): building one costs more than running it. Leases are epoch seconds on the database's clock; an expired lease
-is reaped at the next claim: its attempt becomes `lost`, which counts as a failure. All
-functions here take a Session opened by the store's session scope.
+process (`functools.cache`, bound parameters): building one costs more than running it. Leases
+are epoch seconds on the database's clock; an expired lease is reaped at the next claim of another
+owner: its attempt becomes `lost`, and the run goes back to the queue without losing a retry.
+
+What a run's retries are spent on: `failures` count attempts whose run raised (outcome `failed`;
+the run fails at `max_attempts`); `losses` count attempts lost to their machine while their
+scheduler lived (the worker process or node died, the artifacts folder could not be written:
+outcome `lost`; the run fails at `max_losses`, so a run that kills its machine every time stops);
+an attempt lost because its scheduler died (lease expired) or was stopped (Ctrl-C) counts in
+neither: the scheduler's death is not the run's fault. All functions here take a Session opened
+by the store's session scope.
 """
 
 from __future__ import annotations
@@ -78,7 +86,7 @@ def existing_run_ids(session: Session, ids: Iterable[str]) -> set[str]:
 
 
 def submit(session: Session, study: str, spec_text: str, runs: Sequence[RunSpec],
-           max_attempts: int) -> SubmitResult:
+           max_attempts: int, max_losses: int = 3) -> SubmitResult:
     """Insert the study, the runs it lacks and its memberships; an existing run is only joined to it."""
     unique = list({run.run_id: run for run in runs}.values())
     existing = existing_run_ids(session, (run.run_id for run in unique))
@@ -86,7 +94,7 @@ def submit(session: Session, study: str, spec_text: str, runs: Sequence[RunSpec]
     _upsert_study(session, study, spec_text)
     new = [run for run in unique if run.run_id not in existing]
     if new:
-        session.execute(insert(Run).values(created_at=db_now()), [_run_row(run, max_attempts) for run in new])
+        session.execute(insert(Run).values(created_at=db_now()), [_run_row(run, max_attempts, max_losses) for run in new])
         deps = [{"run_id": r.run_id, "depends_on_run_id": d.run_id, "checkpoint": d.checkpoint}
                 for r in new for d in r.depends_on]
         if deps:
@@ -118,7 +126,7 @@ def _check_dependencies(session: Session, runs: Sequence[RunSpec], existing: set
                          "which is neither in this submission nor in the database")
 
 
-def _run_row(run: RunSpec, max_attempts: int) -> dict[str, object]:
+def _run_row(run: RunSpec, max_attempts: int, max_losses: int) -> dict[str, object]:
     config, seeds = run.config, run.config.seeds.resolved()
     return {
         "run_id": run.run_id, "method": run.method, "variant": run.variant, "task": config.env.task,
@@ -126,14 +134,19 @@ def _run_row(run: RunSpec, max_attempts: int) -> dict[str, object]:
         "init_seed": seeds.init_seed, "data_seed": seeds.data_seed,
         "random_action_prob": config.random_action_prob, "budget_frames": config.budget.frames,
         "config": json.dumps(config.to_dict(), sort_keys=True), "status": "queued", "attempts": 0,
-        "failures": 0, "max_attempts": max_attempts, "frames_done": 0, "wall_seconds": 0.0,
+        "failures": 0, "max_attempts": max_attempts, "losses": 0, "max_losses": max_losses, "frames_done": 0,
+        "wall_seconds": 0.0,
     }
 
 
-def reap_expired(session: Session) -> list[str]:
-    """Runs whose lease expired go back to the queue (or fail after max_attempts); attempts -> lost."""
+def reap_expired(session: Session, owner: str = "") -> list[str]:
+    """Runs whose lease expired go back to the queue, their attempts `lost`, no retry spent.
+
+    `owner`'s own runs are never reaped: an owner that claims is alive, and its leases may have run
+    out only because the database refused its heartbeats for a while (locked, unreachable).
+    """
     connection = session.connection()
-    expired = connection.execute(_reap_statement()).scalars().all()
+    expired = connection.execute(_reap_statement(), {"p_owner": owner}).scalars().all()
     if expired:
         connection.execute(update(Attempt).where(Attempt.run_id.in_(expired), Attempt.outcome == "running")
                            .values(outcome="lost", ended_at=db_now(), error="lease expired"))
@@ -145,15 +158,15 @@ def _reap_statement() -> Update:
     """Built once: the reaper runs at every claim, and building a statement costs more than running it."""
     message = "lease expired: scheduler " + func.coalesce(Run.lease_owner, "?") + " stopped heartbeating"
     return (update(Run)
-            .where(Run.status == "running", Run.lease_expires_at < db_now())
-            .values(status=_failed_or_queued(), failures=Run.failures + 1, lease_owner=None, lease_expires_at=None,
-                    error=message)
+            .where(Run.status == "running", Run.lease_expires_at < db_now(),
+                   Run.lease_owner != bindparam("p_owner", type_=String))
+            .values(status="queued", lease_owner=None, lease_expires_at=None, error=message)
             .returning(Run.run_id))
 
 
-def _failed_or_queued() -> ColumnElement[str]:
-    """After one more failure: `failed` once max_attempts failures are reached, else back to the queue."""
-    return case((Run.failures + 1 >= Run.max_attempts, "failed"), else_="queued")
+def _failed_or_queued(count: Any, cap: Any) -> ColumnElement[str]:
+    """After one more failure (or loss): `failed` once `cap` of them are reached, else back to the queue."""
+    return case((count + 1 >= cap, "failed"), else_="queued")
 
 
 def _claimable_on(runs: Any) -> ColumnElement[bool]:
@@ -221,7 +234,7 @@ def claim_runs(session: Session, owner: str, lease_seconds: float, limit: int) -
     for SQL only.
     """
     statements = (_candidates(), _claim_statement(), _dependencies_of(), _attempt_insert())  # built before BEGIN
-    reap_expired(session)
+    reap_expired(session, owner)
     connection = session.connection()  # Core statements: the ORM's bulk-update bookkeeping is not needed
     won: list[Any] = []  # rows of run_id, attempt number, config, method, variant, created_at
     while len(won) < limit:
@@ -283,7 +296,8 @@ class Ending:
 
 def finish_attempt(session: Session, attempt_id: int, outcome: str, error: str | None,
                    env_info: Mapping[str, object] | None, records: Sequence[Any] = ()) -> None:
-    """End an attempt and move its run: done/diverged are terminal, failed/lost count, stopped requeues.
+    """End an attempt and move its run: done/diverged are terminal, failed and lost count (each against its
+    own cap), stopped requeues.
 
     `records` (the attempt's last batch) are written first, in this transaction, so a short run costs
     one transaction instead of two; the attempt is checked before anything is written.
@@ -301,8 +315,9 @@ def finish_attempt(session: Session, attempt_id: int, outcome: str, error: str |
         attempts.write_records(session, attempt_id, records)
     frames_done = info.pop("frames_done", None)
     attempt_update, run_update = _finish_statements(outcome, tuple(sorted(info)), frames_done is not None)
-    connection.execute(attempt_update, {"p_id": attempt_id, "p_outcome": outcome, "p_error": error,
-                                        **{f"p_{key}": value for key, value in info.items()}})
+    values = {"p_id": attempt_id, "p_outcome": outcome, "p_error": error, "p_frames_done": frames_done,
+              **{f"p_{key}": value for key, value in info.items()}}
+    connection.execute(attempt_update, {key: values[key] for key in _param_names(attempt_update)})
     params = {"p_id": attempt_id, "p_run": attempt.run_id, "p_owner": attempt.owner, "p_error": error,
               "p_frames_done": frames_done, "p_wall": info.get("wall_seconds")}
     connection.execute(run_update, {key: params[key] for key in _param_names(run_update)})
@@ -316,9 +331,10 @@ def _attempt_row() -> Select[str, str, str]:
 @functools.cache
 def _finish_statements(outcome: str, info_keys: tuple[str, ...], frames_done: bool) -> tuple[Update, Update]:
     """The attempt's and the run's UPDATE for one outcome and set of env keys (built once each)."""
+    frames: dict[str, Any] = {"frames_done": bindparam("p_frames_done", type_=Integer)} if frames_done else {}
     attempt = (update(Attempt).where(Attempt.id == bindparam("p_id"))
                .values(outcome=bindparam("p_outcome"), ended_at=db_now(), error=bindparam("p_error"),
-                       **{key: bindparam(f"p_{key}") for key in info_keys}))
+                       **{key: bindparam(f"p_{key}") for key in info_keys}, **frames))
     guard = and_(Run.run_id == bindparam("p_run"), Run.status == "running", Run.lease_owner == bindparam("p_owner"))
     values = _run_transition(outcome, bindparam("p_id", type_=Integer), bindparam("p_error", type_=String))
     if frames_done:
@@ -341,8 +357,11 @@ def _run_transition(outcome: str, attempt_id: Any, error: Any) -> dict[str, obje
                 "error": error if outcome == "diverged" else None}
     if outcome == "stopped":
         return {"status": "queued"}
-    return {"status": _failed_or_queued(), "failures": Run.failures + 1, "error": error,
-            "ended_at": db_now()}
+    if outcome == "lost":  # the machine's fault (worker died, artifacts unwritable): the separate cap
+        return {"status": _failed_or_queued(Run.losses, Run.max_losses), "losses": Run.losses + 1, "error": error,
+                "ended_at": db_now()}
+    return {"status": _failed_or_queued(Run.failures, Run.max_attempts), "failures": Run.failures + 1,
+            "error": error, "ended_at": db_now()}
 
 
 def _env_values(env_info: Mapping[str, object]) -> dict[str, object]:
@@ -368,10 +387,11 @@ def cancel(session: Session, study: str) -> int:
 
 
 def retry_failed(session: Session, study: str, *, include_cancelled: bool = False) -> int:
-    """Failed runs of the study (and cancelled ones, if asked) go back to the queue with fresh failures."""
+    """Failed runs of the study (and cancelled ones, if asked) go back to the queue with fresh failures
+    and losses."""
     statuses = ("failed", "cancelled") if include_cancelled else ("failed",)
     statement = (update(Run).where(Run.status.in_(statuses), Run.run_id.in_(study_run_ids(study)))
-                 .values(status="queued", failures=0, ended_at=None))
+                 .values(status="queued", failures=0, losses=0, ended_at=None))
     result = cast(CursorResult[Any], session.execute(statement))
     return int(result.rowcount)
 
