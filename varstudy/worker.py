@@ -8,6 +8,10 @@ under the artifacts root, and yields `Started`, `RecordBatch`, `CheckpointSaved`
 
 A checkpoint message always follows the records before it, so when the store learns of a
 checkpoint it already holds every record up to that frame (a resumed attempt keeps those).
+
+An artifacts folder that refuses a write (full, read-only, not ours) ends the attempt `lost` with
+an error that starts with ARTIFACTS_ERROR and names the path and the reason: it is the machine's
+fault, not the run's, and the scheduler stops claiming until someone frees the space.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import json
 import os
 import platform
 import queue
+import shutil
 import socket
 import subprocess
 import sys
@@ -34,6 +39,18 @@ from varstudy.allocator import keep_freed_memory
 
 RunFunction = Callable[["Job", Callable[[Record], "bool | None"]], RunSummary]
 LIBRARIES = ("torch", "numpy", "mujoco", "dm-control", "ray", "varstudy")
+ARTIFACTS_ERROR = "artifacts folder refused a write"
+FULL_BELOW_BYTES = 16 << 20  # a failed checkpoint write with less free space than this: the disk is full
+
+
+class ArtifactsUnwritable(OSError):
+    """A write under the artifacts root failed; the message says which file and why, in one line."""
+
+    @classmethod
+    def of(cls, job: Job, path: Path, error: OSError) -> ArtifactsUnwritable:
+        reason = error.strerror or str(error)
+        return cls(f"{ARTIFACTS_ERROR}: cannot write {path}: {reason} (artifacts root {job.artifacts}: "
+                   "free space or fix its permissions, then `varstudy resume` the study)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,7 +121,11 @@ def stream_attempt(job: Job, run: RunFunction | None = None) -> Iterator[list[Me
     """
     started = time.time()
     env = {**attempt_environment(), "keep_freed_memory": job.keep_freed_memory}
-    _write_worker_file(job, env)
+    try:
+        _write_worker_file(job, env)
+    except ArtifactsUnwritable as error:
+        yield [Started(env), Finished("lost", {"wall_seconds": time.time() - started}, str(error))]
+        return
     held: list[Message] = [Started(env)]
     if job.hold_started_seconds <= 0:
         yield held
@@ -137,9 +158,13 @@ def stream_attempt(job: Job, run: RunFunction | None = None) -> Iterator[list[Me
 
 def _write_worker_file(job: Job, env: Mapping[str, Any]) -> None:
     """<attempt dir>/worker.json: which host and process run this attempt (for operators and fault tests)."""
-    job.attempt_dir.mkdir(parents=True, exist_ok=True)
     info = {key: env.get(key) for key in ("host", "pid", "node_ip", "node_id")}
-    (job.attempt_dir / "worker.json").write_text(json.dumps({**info, "started": time.time()}))
+    path = job.attempt_dir / "worker.json"
+    try:
+        job.attempt_dir.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({**info, "started": time.time()}))
+    except OSError as error:
+        raise ArtifactsUnwritable.of(job, path, error) from error
 
 
 def _next_item(outbox: queue.Queue, deadline: float) -> Any:
@@ -158,6 +183,9 @@ def _run_in_thread(run: RunFunction, job: Job, outbox: queue.Queue) -> None:
 
     try:
         summary = run(job, on_record)
+    except ArtifactsUnwritable as error:  # the machine's fault, not the run's
+        outbox.put(Finished("lost", error=f"{error}\n{traceback.format_exc()}"))
+        return
     except BaseException:  # noqa: BLE001 - any failure of the run is reported, with its traceback
         outbox.put(Finished("failed", error=traceback.format_exc()))
         return
@@ -171,9 +199,37 @@ def save_checkpoint(job: Job, record: CheckpointRecord) -> CheckpointSaved:
 
     suffix = ".resume.pt" if record.resumable else ".pt"
     path = job.attempt_dir / f"frame-{record.frame}{suffix}"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    checkpoint.save(path, record.payload)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        checkpoint.save(path, record.payload)
+    except (OSError, RuntimeError) as error:
+        reason = _write_failure(path.parent, error)
+        _remove_quietly(path.with_name(path.name + ".tmp"))  # agents.checkpoint's temp file, half written
+        if reason is None:
+            raise
+        raise ArtifactsUnwritable.of(job, path, OSError(0, reason)) from error
     return CheckpointSaved(record.frame, str(path), record.resumable)
+
+
+def _write_failure(folder: Path, error: BaseException) -> str | None:
+    """Why a checkpoint could not be written, if the file system refused: torch.save reports a full disk
+    as a RuntimeError ("unexpected pos"), so the folder is asked; None if the file system is fine."""
+    if isinstance(error, OSError):
+        return error.strerror or str(error)
+    try:
+        free = shutil.disk_usage(folder).free
+    except OSError as usage_error:
+        return usage_error.strerror or str(usage_error)
+    if free < FULL_BELOW_BYTES:
+        return f"No space left on device ({free:,} bytes free)"
+    return None if os.access(folder, os.W_OK) else "Permission denied"
+
+
+def _remove_quietly(path: Path) -> None:
+    try:
+        path.unlink(missing_ok=True)
+    except OSError:
+        pass
 
 
 def execute(job: Job, on_record: Callable[[Record], bool | None]) -> RunSummary:

@@ -8,12 +8,17 @@ every attempt that ended in one loop round, in one transaction. A run that ends 
 `hold_started_seconds` crosses Ray as one item (`[Started, RecordBatch, Finished]`), so a short
 run costs one Ray round, one claim share and one finish share (bench/scheduler.py).
 
-Faults: a worker that raises ends its run `failed` with the traceback; a diverged run ends
-`diverged` (the store does not retry it); a worker process or node that dies is `lost`, which the
-store requeues up to max_attempts, and the next attempt resumes from the latest resumable checkpoint
-(records up to it are carried over, later ones dropped). If this process dies, its leases expire
-and any later scheduler's claim takes the runs over. Ctrl-C (KeyboardInterrupt) releases the runs in
-flight back to the queue.
+Faults: a worker that raises ends its run `failed` with the traceback (retried up to max_attempts);
+a diverged run ends `diverged` (the store does not retry it); a worker process or node that dies,
+or an artifacts folder that refuses a checkpoint, is `lost` (retried up to max_losses), and the next
+attempt resumes from the latest resumable checkpoint (records up to it are carried over, later ones
+dropped); after an artifacts failure no new run is claimed: the runs in flight finish and the
+scheduler stops, so `resume` carries on once space is freed. If this process dies, its leases
+expire and any later scheduler's claim takes the runs over without spending a retry. A database
+that refuses for a while (StoreUnavailable: locked, unreachable) is waited for with backoff
+(outage.py): workers keep training, their messages wait in memory in order, nothing is abandoned.
+Only a refusal of the write itself (the attempt is not ours any more) abandons an attempt. Ctrl-C
+(KeyboardInterrupt) releases the runs in flight back to the queue.
 """
 
 from __future__ import annotations
@@ -31,11 +36,21 @@ from typing import Any
 
 from agents.records import EpisodeRecord, EvalRecord
 from varstudy.scheduler.heartbeat import lease_heartbeat
+from varstudy.scheduler.outage import Backoff
 from varstudy.scheduler.progress import NullProgress, ProgressSink, RunView
 from varstudy.scheduler.status import status_counts
-from varstudy.store.errors import StoreError
+from varstudy.store.errors import StoreError, StoreUnavailable
 from varstudy.store.queue import Ending
-from varstudy.worker import CheckpointSaved, Finished, Job, RecordBatch, RunFunction, Started, stream_attempt
+from varstudy.worker import (
+    ARTIFACTS_ERROR,
+    CheckpointSaved,
+    Finished,
+    Job,
+    RecordBatch,
+    RunFunction,
+    Started,
+    stream_attempt,
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -76,6 +91,8 @@ class InFlight:
     frame: int = 0
     last_return: float | None = None
     resumables: list[str] = field(default_factory=list)  # resumable checkpoint files, oldest first
+    backlog: list[Any] = field(default_factory=list)  # messages received, not yet written (store refused)
+    ending: tuple[Finished, tuple[Any, ...]] | None = None  # the attempt ended: written after its backlog
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,6 +100,7 @@ class SchedulerResult:
     outcomes: Mapping[str, int]  # attempts this scheduler finished, by outcome
     interrupted: bool = False
     blocked: int = 0  # queued runs that can never start (a dependency did not finish)
+    artifacts_error: str | None = None  # claiming stopped: the artifacts folder refused a write
 
 
 def new_owner() -> str:
@@ -109,6 +127,9 @@ class Scheduler:
         self._outcomes: Counter[str] = Counter()
         self._slots = options.max_parallel or self._cluster_slots()
         self._next_claim = 0.0  # no claim before this (monotonic seconds) after the queue ran short
+        self._unlaunched: list[Any] = []  # claims won whose launch the store refused: launched later
+        self._backoff = Backoff()
+        self._artifacts_error: str | None = None
 
     def run(self, study: str | None = None) -> SchedulerResult:
         heartbeat = lease_heartbeat(self.store, self.owner, self.options.lease_seconds)
@@ -121,36 +142,72 @@ class Scheduler:
             return SchedulerResult(dict(self._outcomes), interrupted=True)
         finally:
             heartbeat.stop()
-        return SchedulerResult(dict(self._outcomes), blocked=blocked)
+        return SchedulerResult(dict(self._outcomes), blocked=blocked, artifacts_error=self._artifacts_error)
 
     def _loop(self, study: str | None) -> int:
         while True:
             self._fill()
-            if self._inflight:
+            if self._inflight or self._unlaunched:
                 self._drain()
                 continue
-            counts = status_counts(self.store, study)
-            if counts.get("running", 0) == 0:
+            counts = self._store_call(status_counts, self.store, study)
+            if self._artifacts_error is not None and counts is not None:
+                return 0  # no new claims: the runs in flight are finished, the rest wait for `resume`
+            if counts is not None and counts.get("running", 0) == 0:
                 return counts.get("queued", 0)  # nothing claimable now and nobody else runs anything: done or blocked
             self.progress.tick()
             time.sleep(min(self.options.poll_seconds * 4, self.options.lease_seconds / 3))
+
+    # --- the store, when it refuses for a while ---
+
+    def _store_call(self, function: Any, *args: Any, **kwargs: Any) -> Any:
+        """`function(*args)` unless the store is in an outage's wait; None when refused (or waiting)."""
+        if not self._backoff.ready():
+            return None
+        try:
+            result = function(*args, **kwargs)
+        except StoreUnavailable as error:
+            self._refused(error)
+            return None
+        self._answered()
+        return result
+
+    def _refused(self, error: StoreUnavailable) -> None:
+        retry_in = self._backoff.refused(error)
+        self.progress.store_unavailable(str(error), retry_in)
+
+    def _answered(self) -> None:
+        if self._backoff.answered():
+            self.progress.store_available()
 
     # --- claiming and launching ---
 
     def _fill(self) -> None:
         """Claim runs for every free slot in one call; after a claim that found the queue short, wait
         `claim_wait_seconds` before asking again while runs are in flight (no busy polling at the end)."""
-        free = self._slots - len(self._inflight)
+        while self._unlaunched and self._backoff.ready():
+            if not self._try_launch(self._unlaunched[0]):
+                return
+            self._unlaunched.pop(0)
+        free = self._slots - len(self._inflight) - len(self._unlaunched)
         now = time.monotonic()
-        if free <= 0 or (self._inflight and now < self._next_claim):
+        if free <= 0 or (self._inflight and now < self._next_claim) or self._artifacts_error is not None:
             return
-        claims = self.store.claim(self.owner, self.options.lease_seconds, limit=free)
+        claims = self._store_call(self.store.claim, self.owner, self.options.lease_seconds, limit=free)
+        if claims is None:
+            return
         if len(claims) < free:
             self._next_claim = now + self.options.claim_wait_seconds
-        for claim in claims:
-            self._launch(claim)
+        for index, claim in enumerate(claims):
+            if not self._try_launch(claim):  # the store refused: this and the rest are launched later
+                self._unlaunched.extend(claims[index:])
+                return
 
-    def _launch(self, claim: Any) -> None:
+    def _try_launch(self, claim: Any) -> bool:
+        """Launch a claimed run; False if the store refused for now (nothing of the launch was written)."""
+        return self._store_call(self._launch, claim) is not None
+
+    def _launch(self, claim: Any) -> bool:
         paths = []
         for dep in claim.depends_on:
             path = self.store.checkpoint_path(dep.run_id, dep.checkpoint)
@@ -159,7 +216,7 @@ class Scheduler:
                 self.store.finish_attempt(claim.attempt_id, "failed", error=error)
                 self._outcomes["failed"] += 1
                 self.progress.finished(claim.run_id, "failed", error)
-                return
+                return True
             paths.append(path)
         resume_path, resume_frame = self._resume_point(claim)
         job = Job(
@@ -178,6 +235,7 @@ class Scheduler:
         self._inflight[generator] = InFlight(claim, frame=resume_frame or 0,
                                              resumables=[resume_path] if resume_path else [])
         self.progress.started(RunView.of(claim, resume_frame or 0))
+        return True
 
     def _resume_point(self, claim: Any) -> tuple[str | None, int | None]:
         """Carry an earlier attempt's records up to its latest resumable checkpoint into this attempt."""
@@ -195,53 +253,73 @@ class Scheduler:
     # --- receiving ---
 
     def _drain(self) -> None:
-        """Take every message that is ready; the attempts that ended are finished in one transaction."""
+        """Take every message that is ready, then write what waits: each attempt's messages in order, and
+        the attempts that ended in one transaction. While the store refuses, messages wait in memory."""
         import ray
 
-        generators = list(self._inflight)
-        ready, rest = ray.wait(generators, num_returns=1, timeout=self.options.poll_seconds)
-        if ready and rest:
-            more, _ = ray.wait(rest, num_returns=len(rest), timeout=0)
-            ready += more
-        endings: list[tuple[Any, Finished, tuple[Any, ...]]] = []
-        for generator in ready:
-            ending = self._receive(generator)
-            if ending is not None:
-                endings.append(ending)
-        if endings:
-            self._finish_all(endings)
+        generators = [generator for generator, flight in self._inflight.items() if flight.ending is None]
+        if generators:
+            ready, rest = ray.wait(generators, num_returns=1, timeout=self.options.poll_seconds)
+            if ready and rest:
+                more, _ = ray.wait(rest, num_returns=len(rest), timeout=0)
+                ready += more
+            for generator in ready:
+                self._receive(generator)
+        else:  # every attempt ended, and waits for the store
+            time.sleep(min(self.options.poll_seconds, max(0.0, self._backoff.retry_at - time.monotonic())))
+        self._store_call(self._write_waiting)
         self.progress.tick()
 
-    def _receive(self, generator: Any) -> tuple[Any, Finished, tuple[Any, ...]] | None:
-        """Handle the generator's next item; an attempt's end comes back with the records of its last batch."""
+    def _receive(self, generator: Any) -> None:
+        """Queue the generator's next item; an attempt's end keeps the records of its last batch with it."""
         import ray
 
         flight = self._inflight[generator]
         try:
             messages = list(ray.get(next(generator)))
         except StopIteration:
-            return generator, Finished("lost", error="the worker ended without an outcome"), ()
+            flight.ending = Finished("lost", error="the worker ended without an outcome"), ()
+            return
         except ray.exceptions.TaskCancelledError:
-            return generator, Finished("stopped", error="cancelled"), ()
+            flight.ending = Finished("stopped", error="cancelled"), ()
+            return
         except ray.exceptions.RayTaskError as error:  # the task body itself raised (not the run)
-            return generator, Finished("failed", error=str(error)), ()
+            flight.ending = Finished("failed", error=str(error)), ()
+            return
         except ray.exceptions.RayError as error:  # worker process, node or object lost
-            return generator, Finished("lost", error=f"{type(error).__name__}: {error}"), ()
+            flight.ending = Finished("lost", error=f"{type(error).__name__}: {error}"), ()
+            return
         finished = messages.pop() if messages and isinstance(messages[-1], Finished) else None
         last: list[Any] = []
         while finished is not None and messages and isinstance(messages[-1], RecordBatch):
             last[:0] = messages.pop().records  # the last batch is written with the finish
+        flight.backlog.extend(messages)
         for message in messages:
-            try:
-                self._handle(flight, message)
-            except StoreError as error:  # the attempt is not ours any more (lease taken over, run ended)
-                self._abandon(generator, flight, error)
-                return None
-        if finished is None:
-            return None
-        if last:
-            self._note_progress(flight, last)
-        return generator, finished, tuple(last)
+            if isinstance(message, RecordBatch):
+                self._note_progress(flight, message.records)
+        if finished is not None:
+            if last:
+                self._note_progress(flight, last)
+            flight.ending = finished, tuple(last)
+
+    def _write_waiting(self) -> bool:
+        """Write every attempt's waiting messages, then finish the attempts that ended; a StoreUnavailable
+        stops at the message it refused (written again later, in order)."""
+        for generator, flight in list(self._inflight.items()):
+            while flight.backlog:
+                try:
+                    self._handle(flight, flight.backlog[0])
+                except StoreUnavailable:
+                    raise
+                except StoreError as error:  # the attempt is not ours any more (lease taken over, run ended)
+                    self._abandon(generator, flight, error)
+                    break
+                flight.backlog.pop(0)
+        endings = [(generator, *flight.ending) for generator, flight in self._inflight.items()
+                   if flight.ending is not None and not flight.backlog]
+        if endings:
+            self._finish_all(endings)
+        return True
 
     def _abandon(self, generator: Any, flight: InFlight, error: StoreError) -> None:
         """Stop an attempt the store refuses: whoever holds the run now finishes it."""
@@ -288,6 +366,8 @@ class Scheduler:
             self._inflight.pop(generator)
             if message.outcome == "done":
                 _remove_files(flight.resumables)  # a done run is never resumed
+            if message.outcome == "lost" and (message.error or "").startswith(ARTIFACTS_ERROR):
+                self._artifacts_error = message.error.splitlines()[0]  # claim no more: each would fail alike
             self._outcomes[message.outcome] += 1
             self.progress.finished(flight.claim.run_id, message.outcome, message.error)
 
@@ -297,7 +377,10 @@ class Scheduler:
         """Ctrl-C: the runs in flight go back to the queue, and their workers are stopped."""
         import ray
 
-        self.store.release(self.owner)
+        try:
+            self.store.release(self.owner)
+        except StoreError as error:  # locked or unreachable: the leases expire and `resume` takes the runs
+            self.progress.store_unavailable(f"{error}; runs in flight are reclaimed when their leases expire", 0)
         for generator, flight in list(self._inflight.items()):
             ray.cancel(generator, force=True)
             self.progress.finished(flight.claim.run_id, "stopped", None)

@@ -3,7 +3,8 @@
 The scheduler reports events (a run started, advanced to a frame, finished); a sink turns them into
 output. `RichProgress` draws overall and per-method bars (runs and frames, with an ETA), the runs in
 flight with their latest evaluation return, and failures as they happen. `JsonProgress` writes one
-JSON object per event for scripts and CI logs; `NullProgress` (`--quiet`) prints nothing.
+JSON object per event for scripts and CI logs; `NullProgress` (`--quiet`) prints nothing. While the
+database refuses (locked, unreachable), both say so: "database locked, retrying in 4s".
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ from rich.console import Console, Group
 from rich.live import Live
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeRemainingColumn
 from rich.table import Table
+
+from varstudy.scheduler.outage import describe
 
 SETTLED = ("done", "failed", "diverged", "cancelled")  # a run the bars count as finished
 
@@ -68,6 +71,12 @@ class ProgressSink:
 
     def finished(self, run_id: str, outcome: str, error: str | None) -> None: ...
 
+    def store_unavailable(self, error: str, retry_in: float) -> None:
+        """The database refused a call; the next try is in `retry_in` seconds (the runs are kept)."""
+
+    def store_available(self) -> None:
+        """The database answers again after an outage."""
+
     def tick(self) -> None: ...
 
     def end(self) -> None: ...
@@ -107,6 +116,12 @@ class JsonProgress(ProgressSink):
         self._last.pop(run_id, None)
         self._emit("finished", run_id=run_id, outcome=outcome, error=error)
 
+    def store_unavailable(self, error: str, retry_in: float) -> None:
+        self._emit("store_unavailable", message=describe(error, retry_in), retry_in=round(retry_in, 1), error=error)
+
+    def store_available(self) -> None:
+        self._emit("store_available")
+
 
 class RichProgress(ProgressSink):
     """The live display of an attached scheduler."""
@@ -120,6 +135,7 @@ class RichProgress(ProgressSink):
         self._flying: dict[str, tuple[RunView, int, float | None]] = {}
         self._settled: set[str] = set()
         self.failures: list[str] = []
+        self._outage: tuple[str, float] | None = None  # (error, monotonic time of the next try)
         self._live = Live(console=self.console, refresh_per_second=refresh_per_second, transient=False,
                           get_renderable=self._render)
 
@@ -176,6 +192,14 @@ class RichProgress(ProgressSink):
             for scope in ("all", planned.method):
                 self.bars.advance(self._tasks[scope, "frames"], frames)
 
+    def store_unavailable(self, error: str, retry_in: float) -> None:
+        self._outage = error, time.monotonic() + retry_in
+        self.console.print(f"[yellow]{describe(error, retry_in)}[/]")
+
+    def store_available(self) -> None:
+        self._outage = None
+        self.console.print("[green]database answers again[/]")
+
     def tick(self) -> None:
         self._live.refresh()
 
@@ -190,7 +214,10 @@ class RichProgress(ProgressSink):
             shown = "" if last_return is None else f"{last_return:.1f}"
             table.add_row(view.run_id[:11], view.method, view.task, str(view.seed), str(view.attempt),
                           f"{frame}/{view.frames}", shown)
-        return Group(self.bars, table)
+        if self._outage is None:
+            return Group(self.bars, table)
+        error, retry_at = self._outage
+        return Group(self.bars, f"[yellow]{describe(error, retry_at - time.monotonic())}[/]", table)
 
 
 def make_progress(mode: str) -> ProgressSink:

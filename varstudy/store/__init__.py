@@ -30,6 +30,9 @@ The contract (the same on every backend; tests/test_store_contract.py checks eac
   completed attempt (`runs.visible_attempt_id`, set when an attempt ends done or diverged), so a
   partial attempt never shows. `carry_over` copies a dead attempt's records up to a checkpoint
   into the attempt that resumes from it, so the completed attempt holds one complete set.
+- A database that refuses for now (SQLite locked past the busy timeout, a PostgreSQL lock held past
+  `lock_timeout`, a connection refused or dropped) raises StoreUnavailable and writes nothing: the
+  same call can be made again. Every other refusal is a plain StoreError.
 - NaN and inf round-trip (records.py). Reads return frozen values or pandas frames, never ORM rows.
 """
 
@@ -46,11 +49,11 @@ from agents.records import Record
 from varstudy.runspec import RunSpec
 from varstudy.store import attempts, loaders, migrate, queue
 from varstudy.store.engine import describe, make_engine, resolve_url
-from varstudy.store.errors import StoreError
+from varstudy.store.errors import StoreError, StoreUnavailable
 from varstudy.store.queue import Claim, Ending, SubmitResult
 from varstudy.store.session import driver_error, session_scope
 
-__all__ = ["Claim", "Ending", "Store", "StoreError", "SubmitResult"]
+__all__ = ["Claim", "Ending", "Store", "StoreError", "StoreUnavailable", "SubmitResult"]
 
 
 def _refusal(session: Session, ending: Ending) -> StoreError | None:
@@ -122,6 +125,8 @@ class Store:
         try:
             with session_scope(self.engine, write=True) as session:
                 return [_refusal(session, ending) for ending in endings]
+        except StoreUnavailable:
+            raise  # nothing was written, and no ending was refused: the caller tries again later
         except StoreError:
             if len(endings) == 1:
                 raise
@@ -130,6 +135,8 @@ class Store:
     def _finish_alone(self, ending: Ending) -> StoreError | None:
         try:
             self.finish_attempts([ending])
+        except StoreUnavailable:
+            raise
         except StoreError as error:
             return error
         return None

@@ -56,7 +56,7 @@ def make_engine(text: str, *, busy_timeout_s: float = 30.0, read_only: bool = Fa
     try:
         if url.get_backend_name() == "sqlite":
             return _sqlite_engine(url, busy_timeout_s, read_only)
-        return _postgres_engine(url, read_only)
+        return _postgres_engine(url, busy_timeout_s, read_only)
     except NoSuchModuleError as error:  # pragma: no cover - psycopg missing from the install
         raise StoreError(f"cannot load the database driver for {text!r}: {error}") from None
 
@@ -95,10 +95,12 @@ def _sqlite_engine(url: URL, busy_timeout_s: float, read_only: bool) -> Engine:
     return engine
 
 
-def _postgres_engine(url: URL, read_only: bool) -> Engine:
-    connect_args: dict[str, Any] = {"connect_timeout": 5}
-    if read_only:  # keep options the URL already sets (e.g. a search_path)
-        given = url.query.get("options", "")
-        given = given if isinstance(given, str) else " ".join(given)
-        connect_args["options"] = f"{given} -c default_transaction_read_only=on".strip()
+def _postgres_engine(url: URL, busy_timeout_s: float, read_only: bool) -> Engine:
+    """psycopg with a connect timeout, and `lock_timeout` as SQLite's busy timeout: a table another
+    session locked is waited for that long, then refused (StoreUnavailable), never waited on forever."""
+    given = url.query.get("options", "")  # keep options the URL already sets (e.g. a search_path)
+    options = [given if isinstance(given, str) else " ".join(given), f"-c lock_timeout={int(busy_timeout_s * 1000)}"]
+    if read_only:
+        options.append("-c default_transaction_read_only=on")
+    connect_args: dict[str, Any] = {"connect_timeout": 5, "options": " ".join(o for o in options if o)}
     return create_engine(url, connect_args=connect_args, pool_pre_ping=True)

@@ -17,7 +17,7 @@ from sqlalchemy.exc import DBAPIError, IntegrityError, OperationalError, SQLAlch
 from sqlalchemy.orm import Session
 
 from varstudy.store.engine import WRITE, describe
-from varstudy.store.errors import StoreError
+from varstudy.store.errors import StoreError, StoreUnavailable
 
 
 @contextmanager
@@ -39,14 +39,18 @@ def session_scope(engine: Engine, *, write: bool = False) -> Iterator[Session]:
 
 
 def driver_error(engine: Engine, error: SQLAlchemyError) -> StoreError:
-    """Map a driver error to a one-line StoreError naming the database."""
+    """Map a driver error to a one-line StoreError naming the database; StoreUnavailable where waiting
+    may help (a lock, a connection refused or dropped)."""
     where = describe(make_url(engine.url))
     original = getattr(error, "orig", None)
     text = str(original if original is not None else error).strip().splitlines()[0]
-    if isinstance(error, OperationalError) and "locked" in text:
-        return StoreError(f"database {where} is locked by another process (waited for the lock; try again)")
+    if isinstance(error, OperationalError) and ("locked" in text or "lock timeout" in text):
+        return StoreUnavailable(f"database {where} is locked by another process (waited for the lock; try again)")
     if isinstance(error, OperationalError) and engine.dialect.name == "postgresql" and _is_connect(text):
-        return StoreError(f"cannot connect to PostgreSQL at {where}: {text}")
+        return StoreUnavailable(f"cannot connect to PostgreSQL at {where}: {text}")
+    if engine.dialect.name == "postgresql" and (isinstance(error, OperationalError)
+                                                 or getattr(error, "connection_invalidated", False)):
+        return StoreUnavailable(f"database {where} is unavailable: {text}")  # server shut a connection, ...
     if isinstance(error, OperationalError) and "unable to open" in text:
         return StoreError(f"cannot open SQLite database {where}: {text} (does the folder exist?)")
     if isinstance(error, IntegrityError):
