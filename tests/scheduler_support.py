@@ -1,9 +1,18 @@
-"""Shared pieces of the scheduler tests: a local Ray per module, tiny run specs, DB row counts."""
+"""Shared pieces of the scheduler tests: a local Ray per module, tiny run specs, DB row counts,
+`varstudy submit` as a real process, and a database of each backend."""
 
 from __future__ import annotations
 
+import math
+import os
 import socket
+import subprocess
+import sys
+import time
+import uuid
 from collections.abc import Iterator
+from pathlib import Path
+from typing import IO
 
 import pytest
 from sqlalchemy import text
@@ -51,3 +60,99 @@ def free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         return sock.getsockname()[1]
+
+
+ROOT = Path(__file__).resolve().parent.parent
+SPEC = ROOT / "experiments.yaml"
+PG_SERVER = "postgresql+psycopg://postgres@127.0.0.1:5432"
+
+
+def varstudy_process(*args: str, output: IO[bytes] | int = subprocess.PIPE) -> subprocess.Popen:
+    """`python -m varstudy ARGS` as a process of its own (a test ends it by its pid)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    # `python -m varstudy` with Ctrl-C restored: a suite started as a background job (`cmd &` in a
+    # script) hands its children SIGINT ignored, and Python then never raises KeyboardInterrupt
+    main = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            f"sys.argv = {['varstudy', *args]!r}; runpy.run_module('varstudy', run_name='__main__')")
+    return subprocess.Popen([sys.executable, "-c", main], cwd=ROOT, env=env, stdout=output,
+                            stderr=subprocess.STDOUT)
+
+
+def submit_process(url: str, artifacts: Path, address: str, *extra: str, study: str = "smoke",
+                   output: IO[bytes] | int = subprocess.PIPE, quiet: bool = True) -> subprocess.Popen:
+    return varstudy_process("submit", str(SPEC), "--study", study, "--db", url, "--artifacts", str(artifacts),
+                            "--address", address, "--cpus-per-run", "1", *(["--quiet"] if quiet else []), *extra,
+                            output=output)
+
+
+def wait_for(predicate, timeout: float, what: str) -> None:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+def table_ready(store: object) -> bool:
+    try:
+        return count(store, "runs") > 0
+    except Exception:  # noqa: BLE001 - the subprocess has not created the schema yet
+        return False
+
+
+def expected_counts(plan_run, trace_every: int) -> dict[str, int]:  # type: ignore[no-untyped-def]
+    """Rows one run leaves, from its budget: episodes, evaluation episodes, traces."""
+    config = plan_run.config
+    repeat, agent, budget = config.env.action_repeat, config.agent, config.budget
+    steps, seed_steps = budget.frames // repeat, agent.num_seed_frames // repeat
+    updates = sum(1 for step in range(seed_steps, steps) if step % agent.update_every_steps == 0)
+    evals = len(range(0, steps, budget.eval_every_frames // repeat)) * budget.eval_episodes
+    return {"episodes": budget.frames // 1000, "eval_episodes": evals,
+            "traces": math.ceil(updates / trace_every)}
+
+
+def pg_database() -> tuple[str, object] | None:
+    """A new PostgreSQL database of this test's own: (URL, admin engine), or None if the server is down."""
+    from sqlalchemy import create_engine
+    from sqlalchemy.exc import OperationalError
+
+    name = f"vs_{uuid.uuid4().hex[:12]}"
+    admin = create_engine(f"{PG_SERVER}/test", isolation_level="AUTOCOMMIT", connect_args={"connect_timeout": 3})
+    try:
+        with admin.connect() as connection:
+            connection.execute(text(f"CREATE DATABASE {name}"))
+    except OperationalError:
+        admin.dispose()
+        return None
+    return f"{PG_SERVER}/{name}", admin
+
+
+def drop_pg_database(url: str, admin: object) -> None:
+    with admin.connect() as connection:  # type: ignore[attr-defined]
+        connection.execute(text(f"DROP DATABASE IF EXISTS {url.rsplit('/', 1)[1]} WITH (FORCE)"))
+    admin.dispose()  # type: ignore[attr-defined]
+
+
+@pytest.fixture
+def e2e_url(tmp_path):  # type: ignore[no-untyped-def]
+    """PostgreSQL (a database of its own) when the server answers, else a SQLite file."""
+    made = pg_database()
+    if made is None:
+        yield f"sqlite:///{tmp_path / 'v.db'}"
+        return
+    yield made[0]
+    drop_pg_database(*made)
+
+
+@pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.postgres)])
+def backend_url(request, tmp_path):  # type: ignore[no-untyped-def]
+    """A SQLite file, and a PostgreSQL database of its own (skipped if the server is down)."""
+    if request.param == "sqlite":
+        yield f"sqlite:///{tmp_path / 'v.db'}"
+        return
+    made = pg_database()
+    if made is None:
+        pytest.skip("PostgreSQL at 127.0.0.1:5432 is unreachable")
+    yield made[0]
+    drop_pg_database(*made)

@@ -9,11 +9,8 @@ its rows as the uninterrupted reference. Faults are judged by what the database 
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -21,14 +18,25 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from tests.scheduler_support import count, local_ray, rows, tiny_spec  # noqa: F401 - fixture
+from tests.scheduler_support import (  # noqa: F401 - fixtures
+    SPEC,
+    backend_url,
+    count,
+    e2e_url,
+    expected_counts,
+    local_ray,
+    rows,
+    submit_process,
+    table_ready,
+    tiny_spec,
+    varstudy_process,
+    wait_for,
+)
 from varstudy.cli import app
 from varstudy.scheduler import Scheduler, SchedulerOptions
 from varstudy.spec import Overrides, expand, load_spec
 from varstudy.store import Store
 
-ROOT = Path(__file__).resolve().parent.parent
-SPEC = ROOT / "experiments.yaml"
 RECORD_TABLES = ("episodes", "eval_episodes", "traces")
 
 
@@ -49,28 +57,8 @@ def _columns(store: Store, table: str) -> list[str]:
         return [c["name"] for c in inspect(connection).get_columns(table)]
 
 
-def expected_counts(plan_run, trace_every: int) -> dict[str, int]:  # type: ignore[no-untyped-def]
-    """Rows one run leaves, from its budget: episodes, evaluation episodes, traces."""
-    config = plan_run.config
-    repeat, agent, budget = config.env.action_repeat, config.agent, config.budget
-    steps, seed_steps = budget.frames // repeat, agent.num_seed_frames // repeat
-    updates = sum(1 for step in range(seed_steps, steps) if step % agent.update_every_steps == 0)
-    evals = len(range(0, steps, budget.eval_every_frames // repeat)) * budget.eval_episodes
-    return {"episodes": budget.frames // 1000, "eval_episodes": evals,
-            "traces": math.ceil(updates / trace_every)}
-
-
 def smoke_plan(seeds: int | None = None):  # type: ignore[no-untyped-def]
     return expand(load_spec(SPEC), "smoke", Overrides(seeds=seeds))
-
-
-def wait_for(predicate, timeout: float, what: str) -> None:  # type: ignore[no-untyped-def]
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return
-        time.sleep(0.1)
-    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
 @pytest.fixture(scope="module")
@@ -166,24 +154,12 @@ def test_dependent_runs_read_their_dependency_checkpoints(local_ray, tmp_path) -
     store.close()
 
 
-def submit_process(url: str, artifacts: Path, address: str, *extra: str) -> subprocess.Popen:
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    argv = ["varstudy", "submit", str(SPEC), "--study", "smoke", "--db", url, "--artifacts", str(artifacts),
-            "--address", address, "--cpus-per-run", "1", "--quiet", *extra]
-    # `python -m varstudy` with Ctrl-C restored: a suite started as a background job (`cmd &` in a
-    # script) hands its children SIGINT ignored, and Python then never raises KeyboardInterrupt
-    main = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
-            f"sys.argv = {argv!r}; runpy.run_module('varstudy', run_name='__main__')")
-    return subprocess.Popen([sys.executable, "-c", main], cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT)
-
-
 def test_ctrl_c_puts_runs_in_flight_back_in_the_queue(local_ray, tmp_path) -> None:  # type: ignore[no-untyped-def]
     url = f"sqlite:///{tmp_path / 'v.db'}"
     process = submit_process(url, tmp_path / "artifacts", local_ray)
     store = Store.open(url)
     try:
-        wait_for(lambda: _table_ready(store) and count(store, "attempts") >= 2, 120, "two runs in flight")
+        wait_for(lambda: table_ready(store) and count(store, "attempts") >= 2, 120, "two runs in flight")
         process.send_signal(signal.SIGINT)
         output = process.communicate(timeout=60)[0].decode()
     finally:
@@ -219,36 +195,6 @@ def test_detach_leaves_a_scheduler_that_sigterm_stops_cleanly(local_ray, tmp_pat
     store.close()
 
 
-def _table_ready(store: Store) -> bool:
-    try:
-        return count(store, "runs") > 0
-    except Exception:  # noqa: BLE001 - the subprocess has not created the schema yet
-        return False
-
-
-@pytest.fixture
-def e2e_url(tmp_path):  # type: ignore[no-untyped-def]
-    """PostgreSQL (a database of its own) when the server answers, else a SQLite file."""
-    import uuid
-
-    from sqlalchemy import create_engine, text
-    from sqlalchemy.exc import OperationalError
-
-    server = "postgresql+psycopg://postgres@127.0.0.1:5432"
-    name = f"vs_{uuid.uuid4().hex[:12]}"
-    admin = create_engine(f"{server}/test", isolation_level="AUTOCOMMIT", connect_args={"connect_timeout": 3})
-    try:
-        with admin.connect() as connection:
-            connection.execute(text(f"CREATE DATABASE {name}"))
-    except OperationalError:
-        yield f"sqlite:///{tmp_path / 'v.db'}"
-        return
-    yield f"{server}/{name}"
-    with admin.connect() as connection:
-        connection.execute(text(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)"))
-    admin.dispose()
-
-
 def test_scheduler_killed_then_resumed(local_ray, smoke, e2e_url, tmp_path) -> None:  # type: ignore[no-untyped-def]
     """kill -9 of `varstudy submit` mid-study, then `varstudy resume`: all done, nothing doubled,
     records equal to the smoke study's (on PostgreSQL when it is up)."""
@@ -257,7 +203,7 @@ def test_scheduler_killed_then_resumed(local_ray, smoke, e2e_url, tmp_path) -> N
     process = submit_process(e2e_url, artifacts, local_ray, "--seeds", "1", "--lease", "2")
     store = Store.open(e2e_url)
     try:
-        wait_for(lambda: _table_ready(store) and count(store, "episodes") >= 1, 300, "the first episode rows")
+        wait_for(lambda: table_ready(store) and count(store, "episodes") >= 1, 300, "the first episode rows")
         process.kill()  # SIGKILL: no cleanup, leases left to expire
         process.wait(timeout=30)
     finally:
@@ -271,5 +217,43 @@ def test_scheduler_killed_then_resumed(local_ray, smoke, e2e_url, tmp_path) -> N
         outcomes = [o for (o,) in rows(store, "SELECT outcome FROM attempts WHERE run_id = :r ORDER BY number",
                                        r=run_id)]
         assert outcomes.count("done") == 1 and outcomes[-1] == "done"  # never trained again once done
+        assert visible_records(store, run_id) == visible_records(reference, run_id)
+    store.close()
+
+
+@pytest.mark.parametrize("kills", [3, 5])
+def test_scheduler_killed_again_and_again_then_resumed(local_ray, smoke, backend_url, tmp_path,  # type: ignore[no-untyped-def]
+                                                       kills: int) -> None:
+    """kill -9 of the scheduler `kills` times in a row (more than max_attempts = 3), each as soon as it
+    has claimed runs (some after a second more), then `resume`: every run done once, 0 lost, 0 duplicated,
+    no retry spent, records equal to the uninterrupted smoke study's."""
+    reference, artifacts = smoke[0], tmp_path / "artifacts"
+    store = Store.open(backend_url)  # the schema, before any scheduler opens the database
+    resume = ["resume", "smoke", "--db", backend_url, "--artifacts", str(artifacts), "--address", local_ray,
+              "--cpus-per-run", "1", "--quiet"]
+    last_attempt = 0
+    for kill in range(kills):
+        process = (submit_process(backend_url, artifacts, local_ray, "--seeds", "1", "--lease", "2") if kill == 0
+                   else varstudy_process(*resume, "--lease", "2"))
+        try:
+            def claimed(after: int = last_attempt) -> bool:
+                return count(store, "attempts", "id > :a AND outcome = 'running'", a=after) >= 1
+
+            wait_for(claimed, 120, f"scheduler {kill + 1}'s claims")
+            time.sleep(kill % 2)  # every other one a second later, mid-training
+            assert process.poll() is None, process.communicate()[0].decode()  # a live scheduler is killed
+        finally:
+            process.kill()  # SIGKILL: no cleanup, leases left to expire
+            process.wait(timeout=30)
+        last_attempt = rows(store, "SELECT max(id) FROM attempts")[0][0]
+    result = CliRunner().invoke(app, [*resume, "--lease", "10"])
+    assert result.exit_code == 0, result.output
+    assert rows(store, "SELECT DISTINCT status, failures, losses FROM runs") == [("done", 0, 0)]
+    assert count(store, "attempts", "outcome = 'lost'") >= kills  # every kill lost an attempt in flight
+    for (run_id,) in rows(store, "SELECT run_id FROM runs"):
+        outcomes = [o for (o,) in rows(store, "SELECT outcome FROM attempts WHERE run_id = :r ORDER BY number",
+                                       r=run_id)]
+        assert outcomes.count("done") == 1 and outcomes[-1] == "done"  # never trained again once done
+        assert set(outcomes[:-1]) <= {"lost"}
         assert visible_records(store, run_id) == visible_records(reference, run_id)
     store.close()

@@ -216,13 +216,13 @@ def _write_failure(folder: Path, error: BaseException) -> str | None:
     as a RuntimeError ("unexpected pos"), so the folder is asked; None if the file system is fine."""
     if isinstance(error, OSError):
         return error.strerror or str(error)
+    if not os.access(folder, os.W_OK):  # a read-only file system says so here, even to root
+        return "Read-only file system or permission denied"
     try:
         free = shutil.disk_usage(folder).free
     except OSError as usage_error:
         return usage_error.strerror or str(usage_error)
-    if free < FULL_BELOW_BYTES:
-        return f"No space left on device ({free:,} bytes free)"
-    return None if os.access(folder, os.W_OK) else "Permission denied"
+    return f"No space left on device ({free:,} bytes free)" if free < FULL_BELOW_BYTES else None
 
 
 def _remove_quietly(path: Path) -> None:

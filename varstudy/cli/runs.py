@@ -23,13 +23,13 @@ Json = Annotated[bool, typer.Option("--json", help="Print JSON instead of a tabl
 
 
 def _store(db: str | None):  # noqa: ANN202
-    from varstudy.store import Store, StoreError
+    from varstudy.store import Store, StoreError, StoreUnavailable
 
     try:
         return Store.open(db)
     except StoreError as error:
         Console(stderr=True).print(f"[red]error:[/] {error}")
-        raise typer.Exit(2) from None
+        raise typer.Exit(1 if isinstance(error, StoreUnavailable) else 2) from None  # 1: the environment
 
 
 def _known_study(store, study: str) -> None:  # noqa: ANN001
@@ -43,11 +43,11 @@ def status(
     study: Annotated[str | None, typer.Argument(help="A study (default: every run in the database).")] = None,
     db: Db = None, json_out: Json = False,
 ) -> None:
-    """Runs per status, method and task; frames done, throughput and ETA.
+    """Runs per status, method and task; who holds the study (and whose leases expired); frames, throughput, ETA.
 
     Example: varstudy status smoke
     """
-    from varstudy.scheduler.status import STATUSES, format_duration, study_status
+    from varstudy.scheduler.status import COLUMNS, format_duration, holder_lines, study_status
 
     store = _store(db)
     if study is not None:
@@ -56,19 +56,27 @@ def status(
     if json_out:
         print(json.dumps({"study": study, "rows": state.table.to_dict(orient="records"),
                           "frames_done": state.frames_done, "frames_total": state.frames_total,
-                          "frames_per_second": state.frames_per_second, "eta_seconds": state.eta_seconds}))
+                          "frames_left": state.frames_left, "frames_trained": state.frames_trained,
+                          "frames_per_second": state.frames_per_second, "eta_seconds": state.eta_seconds,
+                          "schedulers": list(state.holders),
+                          "expired_leases": [{"run_id": lease.run_id, "attempt": lease.attempt, "owner": lease.owner,
+                                              "expired_seconds_ago": round(-lease.seconds_left, 1)}
+                                             for lease in state.expired]}))
         return
     table = Table(title=f"study {study}" if study else "all runs", title_justify="left")
-    for column in ("method", "task", *STATUSES, "frames done"):
+    for column in ("method", "task", *COLUMNS, "frames done"):
         table.add_column(column, justify="left" if column in ("method", "task") else "right")
     for row in state.table.to_dict(orient="records"):
-        cells = [str(row[s]) if row[s] else "" for s in STATUSES]
+        cells = [str(row[s]) if row[s] else "" for s in COLUMNS]
         table.add_row(row["method"], row["task"], *cells, f"{row['frames_done']:,}/{row['budget_frames']:,}")
     console.print(table)
+    for line in holder_lines(state, study):
+        console.print(line, markup=False, highlight=False)
     rate = state.frames_per_second
-    console.print(f"frames {state.frames_done:,}/{state.frames_total:,}; "
+    console.print(f"frames {state.frames_done:,}/{state.frames_total:,} ({state.frames_left:,} left); "
+                  f"trained {state.frames_trained:,}; "
                   f"throughput {'unknown' if rate is None else f'{rate:,.0f} frames/s'}; "
-                  f"ETA {format_duration(state.eta_seconds)}")
+                  f"ETA {format_duration(state.eta_seconds) if state.holders or not state.frames_left else 'none: no scheduler runs it'}")
 
 
 @app.command("runs")

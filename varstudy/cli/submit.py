@@ -32,6 +32,8 @@ Detach = Annotated[bool, typer.Option("--detach", help="Run the scheduler in the
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")]
 Json = Annotated[bool, typer.Option("--json", help="Progress as JSON lines on stdout (scripts, CI logs).")]
 Db = Annotated[str | None, typer.Option("--db", help="Database URL (default $VARSTUDY_DB or sqlite:///varstudy.db).")]
+BusyTimeout = Annotated[float, typer.Option("--busy-timeout", help="Seconds one database call waits for a lock "
+                                           "before the scheduler backs off and tries again (it never gives up).")]
 KeepMemory = Annotated[bool, typer.Option("--keep-freed-memory/--release-freed-memory",
                                           help="Training workers keep freed memory for the next update (glibc "
                                           "malloc; pixel updates ~20% faster, ~500 MB more per run).")]
@@ -48,10 +50,10 @@ def _options(artifacts: Path, lease: float, cpus: float, gpus: float, max_parall
 
 
 def _execution_args(address: str | None, cpus: float, gpus: float, max_parallel: int | None, artifacts: Path,
-                    lease: float, db: str | None, keep_freed_memory: bool = True) -> list[str]:
+                    lease: float, db: str | None, keep_freed_memory: bool = True, busy_timeout: float = 30.0) -> list[str]:
     """The flags a detached `varstudy resume` needs to run as this command would have."""
     args = ["--cpus-per-run", str(cpus), "--gpus-per-run", str(gpus), "--artifacts", str(artifacts.resolve()),
-            "--lease", str(lease), "--json"]
+            "--lease", str(lease), "--busy-timeout", str(busy_timeout), "--json"]
     args += ["--address", address] if address else []
     args += ["--max-parallel", str(max_parallel)] if max_parallel else []
     args += ["--db", db] if db else []
@@ -59,14 +61,33 @@ def _execution_args(address: str | None, cpus: float, gpus: float, max_parallel:
     return args
 
 
-def _open_store(db: str | None):  # noqa: ANN202 - the store's type stays inside the store package
-    from varstudy.store import Store, StoreError
+def _open_store(db: str | None, busy_timeout: float = 30.0):  # noqa: ANN202 - the store's type stays in the store
+    """The store, or one line and exit 1 if the database cannot be reached (2 if the URL is wrong)."""
+    from varstudy.store import Store, StoreError, StoreUnavailable
 
     try:
-        return Store.open(db)
+        return Store.open(db, busy_timeout_s=busy_timeout)
     except StoreError as error:
         console.print(f"[red]error:[/] {error}")
-        raise typer.Exit(2) from None
+        raise typer.Exit(1 if isinstance(error, StoreUnavailable) else 2) from None
+
+
+def _check_artifacts(artifacts: Path, study: str, plan: object | None = None) -> None:
+    """The artifacts root takes a file (the study's settings at submit, a probe at resume), or one line, exit 1."""
+    from varstudy.scheduler.execute import save_settings, settings_path
+
+    try:
+        if plan is not None:
+            save_settings(artifacts, study, plan)
+        else:
+            probe = settings_path(artifacts, study).with_name(f".{study}.probe")
+            probe.parent.mkdir(parents=True, exist_ok=True)
+            probe.write_bytes(b"varstudy")
+            probe.unlink()
+    except OSError as error:
+        console.print(f"[red]error:[/] artifacts folder {artifacts} refused a write: {error.strerror or error} "
+                      f"({getattr(error, 'filename', None) or artifacts}); free space or fix its permissions")
+        raise typer.Exit(1) from None
 
 
 def _progress_mode(quiet: bool, json_lines: bool) -> str:
@@ -76,8 +97,15 @@ def _progress_mode(quiet: bool, json_lines: bool) -> str:
 def _run_attached(store, study: str, options: SchedulerOptions, address: str | None, mode: str) -> None:  # noqa: ANN001
     from varstudy.scheduler.execute import execute_study
     from varstudy.scheduler.progress import make_progress
+    from varstudy.store import StoreError
 
-    outcome = execute_study(store, study, options, RayTarget(address=address), make_progress(mode))
+    try:
+        outcome = execute_study(store, study, options, RayTarget(address=address), make_progress(mode))
+    except StoreError as error:  # before the loop (the study's runs could not be read) or after it
+        console.print(f"[red]error:[/] {error}")
+        raise typer.Exit(1) from None
+    if outcome.result.artifacts_error:
+        console.print(f"[red]stopped claiming:[/] {outcome.result.artifacts_error}")
     if mode != "json":
         summary = ", ".join(f"{n} {status}" for status, n in sorted(outcome.counts.items()))
         note = " (interrupted: runs in flight are queued again)" if outcome.result.interrupted else ""
@@ -98,15 +126,16 @@ def submit(
     address: Address = None, cpus_per_run: CpusPerRun = 1.0, gpus_per_run: GpusPerRun = 0.0,
     max_parallel: MaxParallel = None, artifacts: Artifacts = Path("artifacts"), lease: Lease = 45.0,
     detach: Detach = False, quiet: Quiet = False, json_lines: Json = False, db: Db = None,
-    keep_freed_memory: KeepMemory = True,
+    keep_freed_memory: KeepMemory = True, busy_timeout: BusyTimeout = 30.0,
 ) -> None:
     """Queue a study and train its runs on Ray, with live progress.
 
     Example: varstudy submit experiments.yaml --study smoke --obs states --set budget.frames=4000
     """
     from varstudy.scheduler.execute import detach as start_detached
-    from varstudy.scheduler.execute import plan_settings, save_settings, with_settings
+    from varstudy.scheduler.execute import plan_settings, with_settings
     from varstudy.spec import Overrides, SpecError, describe_plan, expand, load_spec
+    from varstudy.store import StoreError
 
     options = _options(artifacts, lease, cpus_per_run, gpus_per_run, max_parallel, keep_freed_memory)
     try:
@@ -114,16 +143,20 @@ def submit(
     except SpecError as error:
         console.print(f"[red]error:[/] {error}")
         raise typer.Exit(2) from None
-    store = _open_store(db)
+    store = _open_store(db, busy_timeout)
     if dry_run:
         Console().print(describe_plan(plan, store.existing_run_ids(plan.run_ids)))
         return
-    queued = store.submit(study, plan.spec_text, plan.runs)
-    save_settings(artifacts, study, plan)
+    _check_artifacts(artifacts, study, plan)
+    try:
+        queued = store.submit(study, plan.spec_text, plan.runs)
+    except StoreError as error:
+        console.print(f"[red]error:[/] {error}")
+        raise typer.Exit(1) from None
     console.print(f"study {study}: {queued.new} runs queued, {queued.existing} already in the database")
     if detach:
         args = _execution_args(address, cpus_per_run, gpus_per_run, max_parallel, artifacts, lease, db,
-                               keep_freed_memory)
+                               keep_freed_memory, busy_timeout)
         pid, log = start_detached(args, artifacts, study)
         console.print(f"scheduler running in the background (pid {pid}, log {log}); "
                       f"follow it with: varstudy status {study}")
@@ -138,6 +171,7 @@ def resume(
     address: Address = None, cpus_per_run: CpusPerRun = 1.0, gpus_per_run: GpusPerRun = 0.0,
     max_parallel: MaxParallel = None, artifacts: Artifacts = Path("artifacts"), lease: Lease = 45.0,
     quiet: Quiet = False, json_lines: Json = False, db: Db = None, keep_freed_memory: KeepMemory = True,
+    busy_timeout: BusyTimeout = 30.0,
 ) -> None:
     """Finish a study whose scheduler stopped (killed, Ctrl-C, machine lost): expired leases are reclaimed.
 
@@ -146,12 +180,19 @@ def resume(
     from varstudy.scheduler.execute import load_settings, with_settings
 
     options = _options(artifacts, lease, cpus_per_run, gpus_per_run, max_parallel, keep_freed_memory)
-    store = _open_store(db)
+    store = _open_store(db, busy_timeout)
     from varstudy.scheduler.status import status_counts
+    from varstudy.store import StoreError
 
-    if not status_counts(store, study):
+    try:
+        counts = status_counts(store, study)
+    except StoreError as error:
+        console.print(f"[red]error:[/] {error}")
+        raise typer.Exit(1) from None
+    if not counts:
         console.print(f"[red]error:[/] no study named {study!r} in {store.url}; "
                       f"queue it first: varstudy submit FILE --study {study}")
         raise typer.Exit(2)
+    _check_artifacts(artifacts, study)
     _run_attached(store, study, with_settings(options, load_settings(artifacts, study)), address,
                   _progress_mode(quiet, json_lines))

@@ -1,8 +1,12 @@
 """A study's progress read from the store alone, so `varstudy status` works with or without a scheduler.
 
-Counts come from `store.status` (runs per method, task and status, frames done and budgeted);
-throughput is the frames done by the study's runs since its first attempt started, over the time
-since then on the database's clock, and the ETA is the frames left at that rate.
+Counts come from `store.status` (runs per method, task and status, frames done and budgeted). Who
+holds the study comes from the running runs' leases on the database's clock: a lease that has not
+run out is held by a live scheduler (it renews every third of a lease); a running run whose lease
+ran out was left by a scheduler that died, and waits for `varstudy resume` to take it over.
+Throughput counts frames trained: each attempt's frames past the checkpoint it resumed from, over the
+time attempts were running (gaps while no scheduler ran do not count). The ETA is the frames the
+unfinished runs have left at that rate, and is given only while a scheduler holds the study.
 """
 
 from __future__ import annotations
@@ -11,32 +15,62 @@ from dataclasses import dataclass
 from typing import Any
 
 import pandas as pd
-from sqlalchemy import case, func, select
 
 STATUSES = ("queued", "running", "done", "failed", "diverged", "cancelled")
+UNFINISHED = ("queued", "running")
+COLUMNS = ("queued", "running", "lease expired", "done", "failed", "diverged", "cancelled")  # status's table
+
+
+@dataclass(frozen=True, slots=True)
+class Lease:
+    """A running run's lease as the database holds it."""
+
+    run_id: str
+    method: str
+    task: str
+    seed: int
+    attempt: int
+    owner: str
+    seconds_left: float  # negative: expired that long ago
 
 
 @dataclass(frozen=True, slots=True)
 class StudyStatus:
-    table: pd.DataFrame  # method, task, one column per status, frames_done, budget_frames
-    frames_done: int
+    table: pd.DataFrame  # method, task, one column per status and "lease expired", frames_done, budget_frames
+    frames_done: int  # frames the runs reached (each frame of a run once, however many attempts)
     frames_total: int
-    elapsed_seconds: float | None  # since the study's first run started
-    running: int
+    frames_left: int  # of the queued and running runs
+    frames_trained: int  # by every attempt, past the checkpoint each resumed from
+    busy_seconds: float | None  # time during which at least one attempt ran
+    leases: tuple[Lease, ...] = ()
+
+    @property
+    def holders(self) -> tuple[str, ...]:
+        """Schedulers whose leases on this study have not run out."""
+        return tuple(sorted({lease.owner for lease in self.leases if lease.seconds_left > 0}))
+
+    @property
+    def expired(self) -> tuple[Lease, ...]:
+        """Running runs whose scheduler stopped renewing their lease (killed, machine lost)."""
+        return tuple(lease for lease in self.leases if lease.seconds_left <= 0)
+
+    @property
+    def running(self) -> int:
+        """Runs a live scheduler holds."""
+        return sum(lease.seconds_left > 0 for lease in self.leases)
 
     @property
     def frames_per_second(self) -> float | None:
-        if not self.elapsed_seconds or not self.frames_done:
+        if not self.busy_seconds or not self.frames_trained:
             return None
-        return self.frames_done / self.elapsed_seconds
+        return self.frames_trained / self.busy_seconds
 
     @property
     def eta_seconds(self) -> float | None:
-        rate = self.frames_per_second
-        left = self.frames_total - self.frames_done
-        if left <= 0:
+        if self.frames_left <= 0:
             return 0.0
-        return None if rate is None or not self.running else left / rate
+        rate = self.frames_per_second
+        return None if rate is None or not self.holders else self.frames_left / rate
 
 
 def status_counts(store: Any, study: str | None) -> dict[str, int]:
@@ -46,43 +80,46 @@ def status_counts(store: Any, study: str | None) -> dict[str, int]:
 
 
 def study_status(store: Any, study: str | None) -> StudyStatus:
-    """Counts per method and task, and the study's throughput and ETA."""
+    """Counts per method and task, who holds the study, its throughput and ETA."""
     raw = store.status(study)
     if raw.empty:
-        return StudyStatus(pd.DataFrame(columns=["method", "task", *STATUSES]), 0, 0, None, 0)
+        return StudyStatus(pd.DataFrame(columns=["method", "task", *COLUMNS]), 0, 0, 0, 0, None)
     counts = (raw.groupby(["method", "task", "status"])["runs"].sum().unstack("status", fill_value=0)
               .reindex(columns=list(STATUSES), fill_value=0))  # pivot_table costs 10x more
     frames = raw.groupby(["method", "task"])[["frames_done", "budget_frames"]].sum()
-    # finished runs count their whole budget (a diverged or failed run will train no more frames)
-    finished = raw[raw["status"].isin(["done", "failed", "diverged", "cancelled"])]
+    leases = _leases(store.leases(study))
     table = counts.join(frames).reset_index()
     table.columns.name = None
+    expired = pd.Series([(lease.method, lease.task) for lease in leases if lease.seconds_left <= 0], dtype=object)
+    per_group = expired.value_counts() if len(expired) else pd.Series(dtype=int)
+    table.insert(table.columns.get_loc("running") + 1, "lease expired",
+                 [int(per_group.get((m, t), 0)) for m, t in zip(table["method"], table["task"], strict=True)])
+    table["running"] -= table["lease expired"]  # running: held by a live scheduler
+    unfinished = raw[raw["status"].isin(UNFINISHED)]
+    left = int((unfinished["budget_frames"] - unfinished["frames_done"]).clip(lower=0).sum())
+    trained, busy = _trained(store.attempt_spans(study))
     total = int(raw["budget_frames"].sum())
-    done = int(raw["frames_done"].sum() + (finished["budget_frames"] - finished["frames_done"]).sum())
-    running = int(raw.loc[raw["status"] == "running", "runs"].sum())
-    return StudyStatus(table, min(done, total), total, _elapsed(store, study), running)
+    return StudyStatus(table, min(int(raw["frames_done"].sum()), total), total, left, trained, busy, leases)
 
 
-def _elapsed(store: Any, study: str | None) -> float | None:
-    """Seconds from the study's first attempt start to its last attempt end (or now, while one runs).
+def _leases(frame: pd.DataFrame) -> tuple[Lease, ...]:
+    return tuple(Lease(row.run_id, row.method, row.task, int(row.seed), int(row.attempts), str(row.lease_owner),
+                       float(row.lease_expires_at) - float(row.now))
+                 for row in frame.itertuples(index=False) if row.lease_expires_at is not None)
 
-    Read from the attempts (small rows, indexed by run), not the runs, whose rows carry each config:
-    scanning 10,000 of those cost as much as the status query itself.
-    """
-    from varstudy.store.clock import db_now
-    from varstudy.store.models import Attempt, StudyRun
-    from varstudy.store.session import session_scope
 
-    query = select(func.min(Attempt.started_at), func.max(Attempt.ended_at), db_now(),
-                   func.sum(case((Attempt.outcome == "running", 1), else_=0)))
-    if study is not None:
-        query = query.join(StudyRun, StudyRun.run_id == Attempt.run_id).where(StudyRun.study == study)
-    with session_scope(store.engine) as session:
-        first, last, now, running = session.execute(query).one()
-    if first is None:
-        return None
-    end = now if running or last is None else last
-    return max(float(end) - float(first), 1e-9)
+def _trained(spans: pd.DataFrame) -> tuple[int, float | None]:
+    """(frames trained by every attempt, seconds during which at least one ran: the union of their spans)."""
+    if spans.empty:
+        return 0, None
+    trained = int(pd.to_numeric(spans["frames_trained"]).clip(lower=0).sum())
+    busy, reach = 0.0, None
+    for start, end in sorted(zip(spans["started_at"].astype(float), spans["end"].astype(float), strict=True)):
+        if reach is None or start > reach:
+            busy, reach = busy + max(end - start, 0.0), end
+        elif end > reach:
+            busy, reach = busy + end - reach, end
+    return trained, max(busy, 1e-9)
 
 
 def format_duration(seconds: float | None) -> str:
@@ -92,3 +129,18 @@ def format_duration(seconds: float | None) -> str:
     hours, rest = divmod(seconds, 3600)
     minutes, secs = divmod(rest, 60)
     return f"{hours}h{minutes:02d}m" if hours else f"{minutes}m{secs:02d}s"
+
+
+def holder_lines(state: StudyStatus, study: str | None) -> list[str]:
+    """What `varstudy status` says about who holds the study (empty when nothing is left to run)."""
+    unfinished = int(state.table[["queued", "running", "lease expired"]].to_numpy().sum()) if len(state.table) else 0
+    lines = []
+    if state.holders:
+        lines.append(f"held by {', '.join(state.holders)} ({state.running} runs in flight)")
+    elif unfinished:
+        lines.append(f"no scheduler holds this study ({unfinished} runs unfinished); finish it with: "
+                     f"varstudy resume {study or 'STUDY'}")
+    for lease in state.expired:
+        lines.append(f"lease expired {format_duration(-lease.seconds_left)} ago: {lease.run_id} ({lease.method}, "
+                     f"{lease.task}, seed {lease.seed}, attempt {lease.attempt}, scheduler {lease.owner})")
+    return lines

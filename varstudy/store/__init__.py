@@ -157,6 +157,16 @@ class Store:
         with session_scope(self.engine) as session:
             return loaders.status(session, study)
 
+    def leases(self, study: str | None = None) -> pd.DataFrame:
+        """Running runs with their lease owner and expiry, and the database's clock (loaders.leases)."""
+        with session_scope(self.engine) as session:
+            return loaders.leases(session, study)
+
+    def attempt_spans(self, study: str | None = None) -> pd.DataFrame:
+        """When each attempt of a train run ran, and the frames it trained (loaders.attempt_spans)."""
+        with session_scope(self.engine) as session:
+            return loaders.attempt_spans(session, study)
+
     # --- records and checkpoints ---
     def write_records(self, attempt_id: int, records: Sequence[Record]) -> None:
         with session_scope(self.engine, write=True) as session:

@@ -29,11 +29,21 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from sqlalchemy import Executable, Select, Subquery, Table, func, select
+from sqlalchemy import Executable, Select, Subquery, Table, case, func, select
 from sqlalchemy.orm import Session
 
+from varstudy.store.clock import db_now
 from varstudy.store.errors import StoreError
-from varstudy.store.models import TRACE_METRICS, Episode, EvalEpisode, Evaluation, Run, StudyRun, Trace
+from varstudy.store.models import (
+    TRACE_METRICS,
+    Attempt,
+    Episode,
+    EvalEpisode,
+    Evaluation,
+    Run,
+    StudyRun,
+    Trace,
+)
 from varstudy.store.records import FLOAT_COLUMNS, decode_nonfinite
 
 RUN_COLUMNS = ("run_id", "study", "method", "variant", "task", "seed", "init_seed", "data_seed", "status", "kind",
@@ -277,3 +287,27 @@ def status(session: Session, study: str | None) -> pd.DataFrame:
         query = query.where(Run.run_id.in_(select(StudyRun.run_id).where(StudyRun.study == study)))
     query = query.group_by(Run.method, Run.variant, Run.task, Run.status)
     return _frame(session, query.order_by(Run.method, Run.variant, Run.task, Run.status))
+
+
+def leases(session: Session, study: str | None) -> pd.DataFrame:
+    """The running runs (of the study) with their lease: run_id, method, task, seed, attempts (the number of
+    the running attempt), lease_owner, lease_expires_at, now (the database's clock), one row per run."""
+    query = (select(Run.run_id, Run.method, Run.task, Run.seed, Run.attempts, Run.lease_owner, Run.lease_expires_at,
+                    db_now().label("now"))
+             .where(Run.status == "running"))
+    if study is not None:
+        query = query.where(Run.run_id.in_(select(StudyRun.run_id).where(StudyRun.study == study)))
+    return _frame(session, query.order_by(Run.lease_expires_at, Run.run_id))
+
+
+def attempt_spans(session: Session, study: str | None) -> pd.DataFrame:
+    """Every attempt of the study's train runs: started_at, end (ended_at; a running attempt: now, or its
+    lease's end if that is earlier), frames_trained (frames it reached past the checkpoint it resumed from)."""
+    end = case((Attempt.outcome != "running", Attempt.ended_at),
+               (Run.lease_expires_at < db_now(), Run.lease_expires_at), else_=db_now())
+    trained = func.coalesce(Attempt.frames_done, 0) - func.coalesce(Attempt.resumed_from_frame, 0)
+    query = (select(Attempt.started_at, end.label("end"), trained.label("frames_trained"))
+             .join(Run, Run.run_id == Attempt.run_id).where(Run.kind == "train"))
+    if study is not None:
+        query = query.where(Attempt.run_id.in_(select(StudyRun.run_id).where(StudyRun.study == study)))
+    return _frame(session, query)

@@ -146,11 +146,16 @@ def reap_expired(session: Session, owner: str = "") -> list[str]:
     out only because the database refused its heartbeats for a while (locked, unreachable).
     """
     connection = session.connection()
-    expired = connection.execute(_reap_statement(), {"p_owner": owner}).scalars().all()
-    if expired:
-        connection.execute(update(Attempt).where(Attempt.run_id.in_(expired), Attempt.outcome == "running")
-                           .values(outcome="lost", ended_at=db_now(), error="lease expired"))
-    return list(expired)
+    expired = connection.execute(_reap_statement(), {"p_owner": owner}).all()
+    if expired:  # the attempt ended when its lease ran out (its scheduler's last heartbeat + the lease), not now
+        connection.execute(_lost_attempt_update(), [{"p_run": run_id, "p_ended": ended} for run_id, ended in expired])
+    return [run_id for run_id, _ in expired]
+
+
+@functools.cache
+def _lost_attempt_update() -> Update:
+    return (update(Attempt).where(Attempt.run_id == bindparam("p_run"), Attempt.outcome == "running")
+            .values(outcome="lost", ended_at=bindparam("p_ended", type_=Float), error="lease expired"))
 
 
 @functools.cache
@@ -160,8 +165,9 @@ def _reap_statement() -> Update:
     return (update(Run)
             .where(Run.status == "running", Run.lease_expires_at < db_now(),
                    Run.lease_owner != bindparam("p_owner", type_=String))
-            .values(status="queued", lease_owner=None, lease_expires_at=None, error=message)
-            .returning(Run.run_id))
+            .values(status="queued", lease_owner=None, lease_expires_at=None, error=message,
+                    ended_at=Run.lease_expires_at)  # SET reads the old row: when the lease ran out
+            .returning(Run.run_id, Run.ended_at))
 
 
 def _failed_or_queued(count: Any, cap: Any) -> ColumnElement[str]:
