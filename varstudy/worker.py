@@ -184,7 +184,7 @@ def _run_in_thread(run: RunFunction, job: Job, outbox: queue.Queue) -> None:
     try:
         summary = run(job, on_record)
     except ArtifactsUnwritable as error:  # the machine's fault, not the run's
-        outbox.put(Finished("lost", error=f"{error}\n{traceback.format_exc()}"))
+        outbox.put(Finished("lost", error=str(error)))  # one line: the file, the reason, the fix
         return
     except BaseException:  # noqa: BLE001 - any failure of the run is reported, with its traceback
         outbox.put(Finished("failed", error=traceback.format_exc()))
