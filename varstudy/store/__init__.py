@@ -13,13 +13,16 @@ The contract (the same on every backend; tests/test_store_contract.py checks eac
 - Status moves `queued -> running -> done | failed | diverged | cancelled`, only by guarded UPDATEs:
   `claim` takes queued runs whose dependencies are all done, with a guarded UPDATE whose
   RETURNING lists the runs this owner won (no run is won twice), and starts a new attempt (numbered 1, 2, ... per run). A lease is renewed by
-  `heartbeat`; leases are compared on the database's clock. At the next claim, a run whose lease
-  expired is requeued and its attempt becomes `lost`.
+  `heartbeat`; leases are compared on the database's clock. At the next claim of another owner, a
+  run whose lease expired is requeued and its attempt becomes `lost`, without spending a retry (its
+  scheduler died, not the run); an owner never reaps its own runs.
 - `finish_attempt` (optionally with the attempt's last record batch, in the same transaction;
-  `finish_attempts` ends several in one transaction, each refused or landing on its own): done and diverged are terminal (diverged is never retried); failed and lost
-  count as failures, and the run is `failed` with the last error once it has failed
-  `max_attempts` times, else it is queued again; stopped puts it back in the queue without
-  counting. `release(owner)` stops all of an owner's attempts that way (Ctrl-C).
+  `finish_attempts` ends several in one transaction, each refused or landing on its own): done and
+  diverged are terminal (diverged is never retried); failed (the run raised) counts in `failures`
+  and the run is `failed` with the last error once it has failed `max_attempts` times; lost (the
+  worker's process or node died, the artifacts folder refused a write) counts in `losses`, capped
+  by `max_losses` the same way; otherwise the run is queued again. Stopped puts it back in the queue
+  without counting. `release(owner)` stops all of an owner's attempts that way (Ctrl-C).
 - `cancel(study)` cancels the study's queued runs; running and finished runs are untouched.
   `retry_failed(study)` requeues its failed runs with their failure count reset.
 - Records are written in batches, one transaction per batch, tagged with their attempt; only the
@@ -27,6 +30,9 @@ The contract (the same on every backend; tests/test_store_contract.py checks eac
   completed attempt (`runs.visible_attempt_id`, set when an attempt ends done or diverged), so a
   partial attempt never shows. `carry_over` copies a dead attempt's records up to a checkpoint
   into the attempt that resumes from it, so the completed attempt holds one complete set.
+- A database that refuses for now (SQLite locked past the busy timeout, a PostgreSQL lock held past
+  `lock_timeout`, a connection refused or dropped) raises StoreUnavailable and writes nothing: the
+  same call can be made again. Every other refusal is a plain StoreError.
 - NaN and inf round-trip (records.py). Reads return frozen values or pandas frames, never ORM rows.
 """
 
@@ -43,11 +49,11 @@ from agents.records import Record
 from varstudy.runspec import RunSpec
 from varstudy.store import attempts, loaders, migrate, queue
 from varstudy.store.engine import describe, make_engine, resolve_url
-from varstudy.store.errors import StoreError
+from varstudy.store.errors import StoreError, StoreUnavailable
 from varstudy.store.queue import Claim, Ending, SubmitResult
 from varstudy.store.session import driver_error, session_scope
 
-__all__ = ["Claim", "Ending", "Store", "StoreError", "SubmitResult"]
+__all__ = ["Claim", "Ending", "Store", "StoreError", "StoreUnavailable", "SubmitResult"]
 
 
 def _refusal(session: Session, ending: Ending) -> StoreError | None:
@@ -88,9 +94,10 @@ class Store:
         self.engine.dispose()
 
     # --- the queue ---
-    def submit(self, study: str, spec_text: str, runs: Sequence[RunSpec], *, max_attempts: int = 3) -> SubmitResult:
+    def submit(self, study: str, spec_text: str, runs: Sequence[RunSpec], *, max_attempts: int = 3,
+               max_losses: int = 3) -> SubmitResult:
         with session_scope(self.engine, write=True) as session:
-            return queue.submit(session, study, spec_text, runs, max_attempts)
+            return queue.submit(session, study, spec_text, runs, max_attempts, max_losses)
 
     def existing_run_ids(self, ids: Iterable[str]) -> set[str]:
         with session_scope(self.engine) as session:
@@ -118,6 +125,8 @@ class Store:
         try:
             with session_scope(self.engine, write=True) as session:
                 return [_refusal(session, ending) for ending in endings]
+        except StoreUnavailable:
+            raise  # nothing was written, and no ending was refused: the caller tries again later
         except StoreError:
             if len(endings) == 1:
                 raise
@@ -126,6 +135,8 @@ class Store:
     def _finish_alone(self, ending: Ending) -> StoreError | None:
         try:
             self.finish_attempts([ending])
+        except StoreUnavailable:
+            raise
         except StoreError as error:
             return error
         return None
@@ -145,6 +156,16 @@ class Store:
     def status(self, study: str | None = None) -> pd.DataFrame:
         with session_scope(self.engine) as session:
             return loaders.status(session, study)
+
+    def leases(self, study: str | None = None) -> pd.DataFrame:
+        """Running runs with their lease owner and expiry, and the database's clock (loaders.leases)."""
+        with session_scope(self.engine) as session:
+            return loaders.leases(session, study)
+
+    def attempt_spans(self, study: str | None = None) -> pd.DataFrame:
+        """When each attempt of a train run ran, and the frames it trained (loaders.attempt_spans)."""
+        with session_scope(self.engine) as session:
+            return loaders.attempt_spans(session, study)
 
     # --- records and checkpoints ---
     def write_records(self, attempt_id: int, records: Sequence[Record]) -> None:
