@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import uuid
 from collections.abc import Iterator
+from contextlib import contextmanager
 
 import pytest
 from sqlalchemy import create_engine, text
+from sqlalchemy.engine import make_url
 from sqlalchemy.exc import OperationalError
 
 from varstudy.store import Store
@@ -62,3 +64,22 @@ def memory_store() -> Iterator[Store]:
     opened = Store.open("sqlite://")
     yield opened
     opened.close()
+
+
+@contextmanager
+def pg_reader(url: str) -> Iterator[str]:
+    """`url` as a new login role that only reads (pg_read_all_data), the role `varstudy sql` runs as.
+
+    Roles are shared by the whole server, so the name is unique and the role is dropped after.
+    """
+    role = f"vs_reader_{uuid.uuid4().hex[:10]}"
+    admin = create_engine(f"{PG_SERVER}/test", isolation_level="AUTOCOMMIT")
+    with admin.connect() as connection:
+        connection.execute(text(f"CREATE ROLE {role} LOGIN"))
+        connection.execute(text(f"GRANT pg_read_all_data TO {role}"))
+    try:
+        yield make_url(url).set(username=role).render_as_string(hide_password=False)
+    finally:
+        with admin.connect() as connection:
+            connection.execute(text(f"DROP ROLE {role}"))
+        admin.dispose()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
 
 import pandas as pd
@@ -35,11 +36,24 @@ def filled(store_url: str) -> str:
     return store_url
 
 
+@pytest.fixture
+def readable(filled: str) -> Iterator[str]:
+    """`filled` as `varstudy sql` connects to it: on PostgreSQL, as a role that only reads."""
+    from tests.store_support import pg_reader
+
+    if filled.startswith("sqlite"):
+        yield filled
+        return
+    with pg_reader(filled) as url:
+        yield url
+
+
 def invoke(*args: str, input: str | None = None):  # type: ignore[no-untyped-def]
     return runner.invoke(app, list(args), input=input)
 
 
-def test_sql_prints_rows_in_each_format_with_named_parameters(filled: str) -> None:
+def test_sql_prints_rows_in_each_format_with_named_parameters(readable: str) -> None:
+    filled = readable
     query = "SELECT seed, frame, mean_return FROM eval_means WHERE seed = :seed ORDER BY frame"
     result = invoke("sql", query, "-p", "seed", "0", "--format", "json", "--db", filled)
     assert result.exit_code == 0, result.output
@@ -76,12 +90,13 @@ def sqlite_with_a_run(tmp_path_factory: pytest.TempPathFactory) -> str:
 
 
 @pytest.fixture(scope="module")
-def postgres_with_a_run(pg_database: str) -> str:
-    from tests.store_support import fresh_pg_url
+def postgres_with_a_run(pg_database: str) -> Iterator[str]:
+    from tests.store_support import fresh_pg_url, pg_reader
 
     url = fresh_pg_url(pg_database)
     Store.open(url).submit("s", "", [tiny_run(0)])
-    return url
+    with pg_reader(url) as reader:
+        yield reader
 
 
 @pytest.mark.parametrize(("statement", "message"), WRITES)

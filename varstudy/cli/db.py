@@ -23,7 +23,7 @@ from varstudy.output import Format, FormatOption, print_frame
 from varstudy.store import Store, StoreError, migrate
 from varstudy.store.engine import describe, make_engine, resolve_url
 from varstudy.store.imports import import_curves
-from varstudy.store.readonly import run_query
+from varstudy.store.readonly import DEFAULT_TIMEOUT_S, run_query
 from varstudy.store.session import session_scope
 
 app = typer.Typer()
@@ -56,17 +56,24 @@ def sql(
     param: Annotated[list[Any] | None, typer.Option("--param", "-p", metavar="NAME VALUE", parser=lambda v: v,
                                                     help="A named parameter, used as :NAME in the query.")] = None,
     fmt: FormatOption = Format.table,
+    timeout: Annotated[float, typer.Option("--timeout", metavar="SECONDS",
+                                           help="Stop the query after this long (on the server too).")] = DEFAULT_TIMEOUT_S,
     db: DbOption = None,
 ) -> None:
     """Run a read-only SQL query and print its rows.
 
     Example: varstudy sql "SELECT task, avg(mean_return) FROM final_evals WHERE method = :m GROUP BY task" -p m baseline
     """
-    text = sys.stdin.read() if query == "-" else query
+    if not timeout > 0:
+        raise fail(StoreError(f"--timeout: expected a positive number of seconds, found {timeout:g}"), 2)
     try:
-        frame = run_query(db, text, {name: _typed(value) for name, value in param or []})
+        text = sys.stdin.read() if query == "-" else query
+        frame = run_query(db, text, {name: _typed(value) for name, value in param or []}, timeout_s=timeout)
     except StoreError as error:
         raise fail(error) from None
+    except KeyboardInterrupt:
+        raise fail(StoreError("interrupted: the query was stopped (on PostgreSQL, cancelled on the server)"),
+                   130) from None
     print_frame(frame, fmt)
 
 

@@ -8,14 +8,17 @@ power loss or OS crash may roll back the last transactions committed before it. 
 transactions start with BEGIN IMMEDIATE so two writers queue on the lock instead of failing on a
 stale snapshot. The WAL is copied back into the file every WAL_CHECKPOINT_PAGES pages (40 MB)
 rather than SQLite's 1,000: ten times fewer checkpoint syncs, ~10% faster record writes
-(bench/store.py). PostgreSQL goes through psycopg 3 on the same code path. Every way of getting
-the URL wrong is a one-line StoreError.
+(bench/store.py). Read-only engines (`varstudy sql`) open the file with mode=ro, also from a
+folder they cannot write. PostgreSQL goes through psycopg 3 on the same code path. Every way of
+getting the URL wrong is a one-line StoreError.
 """
 
 from __future__ import annotations
 
 import os
+import sqlite3
 from typing import Any
+from urllib.parse import quote
 
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import URL, make_url
@@ -66,13 +69,33 @@ def describe(url: URL) -> str:
     return url.render_as_string(hide_password=True)
 
 
+def open_read_only(path: str, busy_timeout_s: float) -> sqlite3.Connection:
+    """The SQLite file at `path` opened read-only (mode=ro), whatever characters its name holds.
+
+    A WAL database needs its -shm index, which SQLite cannot create in a folder it may not write:
+    when the file has no -wal either, every committed page is in the file itself, and SQLite reads
+    it as immutable instead (a -wal without its -shm cannot be read safely: that open fails).
+    """
+    uri = f"file:{quote(os.path.abspath(path))}?mode=ro"  # '#', '?', '%' and spaces are escaped
+    connection = sqlite3.connect(uri, uri=True, timeout=busy_timeout_s)
+    try:
+        connection.execute("SELECT 1 FROM sqlite_master LIMIT 1")  # SQLite opens the file on first read
+        return connection
+    except sqlite3.OperationalError as error:
+        connection.close()
+        if "unable to open" not in str(error) or not os.path.isfile(path) or os.path.exists(f"{path}-wal"):
+            raise
+    return sqlite3.connect(f"{uri}&immutable=1", uri=True, timeout=busy_timeout_s)
+
+
 def _sqlite_engine(url: URL, busy_timeout_s: float, read_only: bool) -> Engine:
     in_memory = url.database in (None, "", ":memory:")
-    if read_only and not in_memory:
-        url = url.set(database=f"file:{url.database}", query={"mode": "ro", "uri": "true"})
     kwargs: dict[str, Any] = {"connect_args": {"timeout": busy_timeout_s}}
     if in_memory:  # one shared connection, or every session would see its own empty database
         kwargs.update(poolclass=StaticPool, connect_args={"check_same_thread": False})
+    elif read_only:  # the engine keeps the user's URL (messages show it); the file opens read-only
+        path = str(url.database)
+        kwargs["creator"] = lambda: open_read_only(path, busy_timeout_s)
     engine = create_engine(url, **kwargs)
 
     @event.listens_for(engine, "connect")
@@ -83,6 +106,8 @@ def _sqlite_engine(url: URL, busy_timeout_s: float, read_only: bool) -> Engine:
             cursor.execute("PRAGMA journal_mode=WAL")
             cursor.execute("PRAGMA synchronous=NORMAL")  # with WAL: a crashed process loses no commit
             cursor.execute(f"PRAGMA wal_autocheckpoint={WAL_CHECKPOINT_PAGES}")
+        if read_only:  # besides mode=ro: an in-memory database cannot be written either
+            cursor.execute("PRAGMA query_only=ON")
         cursor.execute("PRAGMA foreign_keys=ON")
         cursor.execute(f"PRAGMA busy_timeout={int(busy_timeout_s * 1000)}")
         cursor.close()
