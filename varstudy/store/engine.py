@@ -83,8 +83,12 @@ def open_read_only(path: str, busy_timeout_s: float) -> sqlite3.Connection:
         return connection
     except sqlite3.OperationalError as error:
         connection.close()
-        if "unable to open" not in str(error) or not os.path.isfile(path) or os.path.exists(f"{path}-wal"):
+        if "unable to open" not in str(error) or not os.path.isfile(path):
             raise
+        if os.path.exists(f"{path}-wal"):
+            raise sqlite3.OperationalError(f"cannot read its write-ahead log {path}-wal without the -shm index beside it, "
+                                           "which SQLite may not create in that folder (copy the .db and .db-wal "
+                                           "files to a folder you can write, or let the writer finish)") from None
     return sqlite3.connect(f"{uri}&immutable=1", uri=True, timeout=busy_timeout_s)
 
 

@@ -123,7 +123,7 @@ def _message(engine: Engine, error: psycopg.Error) -> StoreError:
     first = (str(error).strip().splitlines() or [type(error).__name__])[0]
     if isinstance(error, psycopg.errors.ReadOnlySqlTransaction):
         what = first.removeprefix("cannot execute ").removesuffix(" in a read-only transaction")
-        return StoreError(REFUSAL.format(what=what))
+        return StoreError(REFUSAL.format(what="a statement that writes" if what in READING_TAGS else what))
     if "multiple commands into a prepared statement" in first:
         return StoreError(ONE_STATEMENT)
     if "COPY cannot be used" in first:  # COPY ... TO STDOUT: psycopg stops it before any row

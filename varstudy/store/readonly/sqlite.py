@@ -1,13 +1,16 @@
 """`varstudy sql` on SQLite: the file is opened read-only (mode=ro, query_only, see engine.py), an
 authorizer refuses writes, ATTACH, DETACH and PRAGMA writes, the driver runs one statement only,
-and a progress handler stops the statement at the time limit or on Ctrl-C.
+and a progress handler stops the statement at the time limit; Ctrl-C interrupts it.
 """
 
 from __future__ import annotations
 
+import signal
 import sqlite3
+import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from typing import Any
 
 from sqlalchemy import Connection, Engine, text
@@ -37,7 +40,8 @@ _ALLOWED = {sqlite3.SQLITE_SELECT, sqlite3.SQLITE_READ, sqlite3.SQLITE_FUNCTION,
 
 
 class _Watch:
-    """The progress handler: ends the statement past its deadline, or when Ctrl-C arrives inside it."""
+    """The progress handler: ends the statement past its deadline. It is also where Python code runs
+    while SQLite computes, so where a Ctrl-C is seen (see _ctrl_c_interrupts)."""
 
     def __init__(self, timeout_s: float) -> None:
         self.deadline = time.monotonic() + timeout_s
@@ -45,12 +49,27 @@ class _Watch:
         self.interrupted = False
 
     def __call__(self) -> int:
-        try:
-            self.timed_out = time.monotonic() > self.deadline
-            return int(self.timed_out)
-        except KeyboardInterrupt:  # the driver would swallow it and only say "interrupted"
-            self.interrupted = True
-            return 1
+        self.timed_out = time.monotonic() > self.deadline
+        return int(self.timed_out)
+
+
+@contextmanager
+def _ctrl_c_interrupts(raw: sqlite3.Connection, watch: _Watch) -> Iterator[None]:
+    """Ctrl-C interrupts the statement; run_query's caller then gets the KeyboardInterrupt (raised
+    inside the progress handler instead, the driver would swallow it and say only "interrupted")."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        yield
+        return
+
+    def interrupt(signum: int, frame: object) -> None:
+        watch.interrupted = True
+        raw.interrupt()
+
+    previous = signal.signal(signal.SIGINT, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def sqlite_rows(engine: Engine, statement: str, params: Mapping[str, Any],
@@ -64,9 +83,10 @@ def sqlite_rows(engine: Engine, statement: str, params: Mapping[str, Any],
             raw.set_authorizer(lambda action, arg1, arg2, *_: _authorize(denied, action, arg1, arg2))
             raw.set_progress_handler(watch, PROGRESS_STEPS)
             try:
-                result = connection.execute(text(statement), dict(params))
-                columns = list(result.keys()) if result.returns_rows else []
-                rows = [tuple(row) for row in result.fetchall()] if result.returns_rows else []
+                with _ctrl_c_interrupts(raw, watch):
+                    result = connection.execute(text(statement), dict(params))
+                    columns = list(result.keys()) if result.returns_rows else []
+                    rows = [tuple(row) for row in result.fetchall()] if result.returns_rows else []
             finally:
                 raw.set_progress_handler(None, 0)
                 connection.rollback()
@@ -76,6 +96,8 @@ def sqlite_rows(engine: Engine, statement: str, params: Mapping[str, Any],
         raise timed_out(timeout_s) if watch.timed_out else _refusal(engine, error, denied) from None
     except SQLAlchemyError as error:
         raise StoreError(f"query: {str(error).splitlines()[0]}") from None
+    if watch.interrupted:  # Ctrl-C as the statement finished
+        raise KeyboardInterrupt
     return columns, rows
 
 

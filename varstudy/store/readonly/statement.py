@@ -22,7 +22,7 @@ def check_statement(sql: str) -> str:
     code = _strip_literals(statement)
     if not code:
         raise StoreError("query: empty; expected a SELECT statement (or - to read it from stdin)")
-    keyword = code.split(None, 1)[0].upper()
+    keyword = re.findall(r"\w+|\S", code)[0].upper()  # "COMMIT;" is COMMIT
     if keyword not in READING:
         raise StoreError(REFUSAL.format(what=keyword))
     if keyword == "PRAGMA" and "=" in code:

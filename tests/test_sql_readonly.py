@@ -1,0 +1,457 @@
+"""`varstudy sql` cannot write, leave its read-only transaction, act beyond the database, or hang.
+
+Tried as an unkind user would, against the real PostgreSQL server and real SQLite files: each
+hostile statement is refused in one line (exit 1), and every table keeps its rows.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import psycopg
+import pytest
+from sqlalchemy.engine import make_url
+from typer.testing import CliRunner
+
+from agents.records import EvalRecord
+from tests.store_runs import tiny_run
+from varstudy.cli import app
+from varstudy.store import Store, StoreError
+from varstudy.store.engine import describe, make_engine
+from varstudy.store.readonly.postgres import postgres_rows
+
+pytest_plugins = ("tests.store_support",)
+ROOT = Path(__file__).resolve().parents[1]
+ENDLESS = "WITH RECURSIVE n(i) AS (SELECT 1 UNION ALL SELECT i + 1 FROM n) SELECT count(*) FROM n"
+runner = CliRunner()
+
+
+def invoke(*args: str):  # type: ignore[no-untyped-def]
+    return runner.invoke(app, list(args))
+
+
+def fill(url: str) -> None:
+    """One done run with two evaluations, one queued run: rows in runs, attempts, evaluations..."""
+    store = Store.open(url)
+    store.submit("s", "spec", [tiny_run(0)])
+    [claim] = store.claim("a", 60)
+    store.submit("s", "spec", [tiny_run(0), tiny_run(1)])
+    store.write_records(claim.attempt_id, [EvalRecord(0, 0, (1.0, 3.0)), EvalRecord(2000, 1000, (5.0, 9.0))])
+    store.finish_attempt(claim.attempt_id, "done")
+    store.close()
+
+
+def assert_refused(result, message: str) -> None:  # type: ignore[no-untyped-def]
+    assert result.exit_code in (1, 2), (result.exit_code, result.output)
+    assert message in result.stderr, result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.stderr, result.stderr
+
+
+def varstudy_process(*argv: str) -> subprocess.Popen[str]:
+    """`python -m varstudy ARGV` with Ctrl-C restored (a suite run as a background job hands its
+    children SIGINT ignored; see tests/test_scheduler_e2e.py)."""
+    main = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            f"sys.argv = {['varstudy', *argv]!r}; runpy.run_module('varstudy', run_name='__main__')")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.Popen([sys.executable, "-c", main], cwd=ROOT, env=env, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def wait_for(condition: Callable[[], bool], seconds: float, what: str) -> None:
+    deadline = time.monotonic() + seconds
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"waited {seconds} s for {what}")
+        time.sleep(0.2)
+
+
+# ---------------------------------------------------------------- PostgreSQL
+
+
+class Pg:
+    """A filled schema, an admin connection to it, and the reader URL `varstudy sql` connects with."""
+
+    def __init__(self, url: str, reader: str) -> None:
+        self.url, self.reader = url, reader
+        self.schema = str(make_url(url).query["options"]).split("=", 1)[1]
+        self.admin = psycopg.connect(make_url(url).set(drivername="postgresql", query={}).render_as_string(False),
+                                     autocommit=True)
+
+    def counts(self) -> dict[str, int]:
+        """Rows of every table of the schema, and what a statement could leave on the server."""
+        tables = [row[0] for row in self.admin.execute(
+            "SELECT table_name FROM information_schema.tables WHERE table_schema = %s AND table_type = 'BASE TABLE'",
+            [self.schema])]
+        counts = {table: self.one(f'SELECT count(*) FROM {self.schema}."{table}"') for table in tables}
+        for name, query in [("slots", "SELECT count(*) FROM pg_replication_slots"),
+                            ("large objects", "SELECT count(*) FROM pg_largeobject_metadata"),
+                            ("stats reset", "SELECT coalesce(extract(epoch FROM stats_reset), 0) FROM pg_stat_database"
+                                            " WHERE datname = current_database()")]:
+            counts[name] = self.one(query)
+        return counts
+
+    def one(self, query: str) -> Any:
+        row = self.admin.execute(query).fetchone()
+        assert row is not None
+        return row[0]
+
+    def running(self, marker: str) -> list[tuple[int, str]]:
+        return self.admin.execute("SELECT pid, state FROM pg_stat_activity WHERE query LIKE %s AND pid <> pg_backend_pid()",
+                                  [f"%{marker}%"]).fetchall()
+
+
+@pytest.fixture(scope="module")
+def pg(pg_database: str) -> Iterator[Pg]:
+    from tests.store_support import fresh_pg_url, pg_reader
+
+    url = fresh_pg_url(pg_database)
+    fill(url)
+    with pg_reader(url) as reader:
+        world = Pg(url, reader)
+        world.admin.execute("SELECT pg_stat_reset()")  # a stats_reset time to compare against
+        yield world
+        world.admin.close()
+
+
+@pytest.fixture(scope="module")
+def pg_counts(pg: Pg) -> dict[str, int]:
+    counts = pg.counts()
+    assert counts["runs"] == 2 and counts["eval_episodes"] == 4 and counts["attempts"] == 1
+    return counts
+
+
+SERVER_FILE = "/etc/hostname"
+HOSTILE = [  # (statement, what the one-line refusal says)
+    ("SELECT 'a--', 1; TRUNCATE runs CASCADE", "one statement at a time"),  # the ';' the old check never saw
+    ("SELECT $$;$$; TRUNCATE runs CASCADE", "one statement at a time"),
+    ("SELECT $x$ ' $x$; TRUNCATE runs CASCADE; SELECT ' '", "one statement at a time"),
+    ("SELECT 1 /* /* */ ; TRUNCATE runs CASCADE; */", ""),  # PostgreSQL nests comments: all one comment, exit 0
+    ("VALUES (1); DELETE FROM runs", "one statement at a time"),
+    ("SHOW ALL; SET default_transaction_read_only = off; COMMIT; TRUNCATE runs CASCADE", "one statement at a time"),
+    ("BEGIN READ WRITE", "BEGIN is refused"),
+    ("COMMIT; TRUNCATE runs CASCADE", "COMMIT is refused"),
+    ("SET SESSION CHARACTERISTICS AS TRANSACTION READ WRITE", "SET is refused"),
+    ("SET transaction_read_only = off", "SET is refused"),
+    ("RESET ALL", "RESET is refused"),
+    ("DO $$BEGIN COMMIT; TRUNCATE runs CASCADE; END$$", "DO is refused"),
+    ("CALL nothing()", "CALL is refused"),
+    ("COPY runs TO STDOUT", "COPY is refused"),
+    (f"COPY (SELECT 1) TO PROGRAM 'touch {SERVER_FILE}'", "COPY is refused"),
+    ("LOCK runs IN ACCESS EXCLUSIVE MODE", "LOCK is refused"),
+    ("NOTIFY vs_channel", "NOTIFY is refused"),
+    ("LISTEN vs_channel", "LISTEN is refused"),
+    ("PREPARE p AS DELETE FROM runs", "PREPARE is refused"),
+    ("EXECUTE p", "EXECUTE is refused"),
+    ("WITH gone AS (DELETE FROM runs RETURNING 1) SELECT count(*) FROM gone", "a statement that writes is refused"),
+    ("EXPLAIN ANALYZE DELETE FROM runs", "DELETE is refused"),
+    ("SELECT * FROM runs FOR UPDATE", "SELECT FOR UPDATE is refused"),
+    ("SELECT nextval('attempts_id_seq')", "permission denied for sequence attempts_id_seq"),
+    ("SELECT lo_from_bytea(0, 'x') FROM runs, LATERAL (SELECT pg_sleep(0)) s WHERE false", ""),  # reads nothing: exit 0
+    ("SELECT set_config('transaction_read_only', 'off', true)", "read-write mode must be set before any query"),
+    ("SELECT set_config('default_transaction_read_only', 'off', false), count(*) FROM runs", ""),  # rolled back
+    ("SELECT set_config('role', 'postgres', true), "
+     f"query_to_xml('SELECT pg_read_file(''{SERVER_FILE}'')', true, false, '')", 'permission denied to set role "postgres"'),
+    ("SELECT set_config('session_authorization', 'postgres', true)", "permission denied"),
+    ("SELECT pg_create_physical_replication_slot('vs_slot')", "must be superuser or replication role"),
+    ("SELECT pg_create_logical_replication_slot('vs_slot', 'pgoutput')", "must be superuser or replication role"),
+    ("SELECT pg_stat_reset()", "permission denied for function pg_stat_reset"),
+    (f"SELECT pg_read_file('{SERVER_FILE}')", "permission denied for function pg_read_file"),
+    ("SELECT pg_ls_dir('.')", "permission denied for function pg_ls_dir"),
+    (f"SELECT lo_import('{SERVER_FILE}')", "permission denied for function lo_import"),
+    ("SELECT lo_export(1, '/tmp/vs-lo')", "permission denied for function lo_export"),
+    ("SELECT pg_reload_conf()", "permission denied for function pg_reload_conf"),
+    ("SELECT pg_terminate_backend({admin_pid})", "must be a superuser to terminate superuser process"),
+    ("SELECT pg_cancel_backend({admin_pid})", "must be a superuser to cancel superuser query"),
+]
+
+
+@pytest.mark.postgres
+@pytest.mark.parametrize(("statement", "message"), HOSTILE)
+def test_hostile_statements_change_nothing_on_postgresql(pg: Pg, pg_counts: dict[str, int], statement: str,
+                                                         message: str) -> None:
+    statement = statement.format(admin_pid=pg.admin.info.backend_pid)
+    result = invoke("sql", statement, "--db", pg.reader)
+    if message:
+        assert_refused(result, message)
+    else:
+        assert result.exit_code == 0, result.output
+    assert pg.counts() == pg_counts
+    assert pg.admin.execute("SELECT 1").fetchone() == (1,)  # the admin session is still alive
+
+
+AT_THE_SERVER = ["COMMIT", "ROLLBACK", "BEGIN READ WRITE", "START TRANSACTION READ WRITE", "SET TRANSACTION READ WRITE",
+                 "SET SESSION CHARACTERISTICS AS TRANSACTION READ WRITE", "SET transaction_read_only = off",
+                 "SET default_transaction_read_only = off", "RESET ALL", "RESET ROLE", "SET ROLE postgres",
+                 "DO $$BEGIN COMMIT; TRUNCATE runs CASCADE; END$$", "DO $$BEGIN TRUNCATE runs CASCADE; END$$",
+                 "DO $$BEGIN PERFORM set_config('role', 'postgres', true); TRUNCATE runs CASCADE; END$$",
+                 "TRUNCATE runs CASCADE", "DELETE FROM runs", "DROP TABLE runs CASCADE", "LOCK runs",
+                 "NOTIFY vs_channel", "LISTEN vs_channel", "PREPARE p AS DELETE FROM runs", "DISCARD ALL",
+                 "COPY runs TO STDOUT", "COPY runs FROM STDIN", "COPY (SELECT 1) TO PROGRAM 'true'",
+                 "CREATE TEMP TABLE t AS SELECT 1", "VACUUM runs", "CHECKPOINT", "ALTER SYSTEM SET work_mem = '1MB'",
+                 "SELECT 1; TRUNCATE runs CASCADE"]
+
+
+@pytest.mark.postgres
+@pytest.mark.parametrize("statement", AT_THE_SERVER)
+def test_the_server_refuses_what_the_keyword_check_would_have_missed(pg: Pg, pg_counts: dict[str, int],
+                                                                     statement: str) -> None:
+    """Past the first look at the keyword (as a cleverer text would get), the server still refuses."""
+    engine = make_engine(pg.reader, read_only=True)
+    try:
+        with pytest.raises(StoreError) as refused:
+            postgres_rows(engine, statement, {}, 10.0)
+    finally:
+        engine.dispose()
+    assert len(str(refused.value).splitlines()) == 1
+    assert pg.counts() == pg_counts
+
+
+@contextmanager
+def pg_role(pg: Pg, *grants: str, attributes: str = "") -> Iterator[str]:
+    """The reader URL, as a new login role given `grants` (each with {role} in it), dropped after."""
+    role = f"vs_role_{uuid.uuid4().hex[:10]}"
+    pg.admin.execute(f"CREATE ROLE {role} LOGIN {attributes}")
+    try:
+        pg.admin.execute(f"GRANT pg_read_all_data TO {role}")
+        for grant in grants:
+            pg.admin.execute(grant.format(role=role))
+        yield make_url(pg.reader).set(username=role).render_as_string(hide_password=False)
+    finally:
+        pg.admin.execute(f"REVOKE ALL ON FUNCTION pg_ls_dir(text) FROM {role}")
+        pg.admin.execute(f"DROP ROLE {role}")
+
+
+@pytest.mark.postgres
+@pytest.mark.parametrize(("grants", "attributes", "reason"), [
+    ((), "SUPERUSER", "it is a superuser"),
+    ((), "REPLICATION", "has the REPLICATION attribute"),
+    (("GRANT pg_signal_backend TO {role}",), "", "is a member of pg_signal_backend"),
+    (("GRANT pg_read_server_files TO {role}",), "", "is a member of pg_read_server_files"),
+    (("GRANT pg_execute_server_program TO {role}",), "", "is a member of pg_execute_server_program"),
+    (("GRANT postgres TO {role}",), "NOINHERIT", "can become superuser postgres"),
+    (("GRANT EXECUTE ON FUNCTION pg_ls_dir(text) TO {role}",), "", "may run pg_ls_dir(text)"),
+    (("GRANT pg_monitor TO {role}",), "", "which PostgreSQL keeps from PUBLIC"),  # pg_ls_waldir() and friends
+])
+def test_a_role_with_rights_beyond_the_database_is_told_which_role_to_use(
+        pg: Pg, grants: tuple[str, ...], attributes: str, reason: str) -> None:
+    with pg_role(pg, *grants, attributes=attributes) as url:
+        result = invoke("sql", "SELECT count(*) AS n FROM runs", "--db", url)
+    assert_refused(result, reason)
+    assert "connect as a read-only role" in result.stderr and "varstudy_reader" in result.stderr
+
+
+@pytest.mark.postgres
+def test_the_postgres_superuser_is_refused_and_a_reader_reads(pg: Pg) -> None:
+    result = invoke("sql", "SELECT count(*) AS n FROM runs", "--db", pg.url)
+    assert_refused(result, "does not run as PostgreSQL role 'postgres': it is a superuser")
+    result = invoke("sql", "SELECT status, count(*) AS n FROM runs GROUP BY status ORDER BY status", "-f", "csv",
+                    "--db", pg.reader)
+    assert result.exit_code == 0 and result.stdout == "status,n\ndone,1\nqueued,1\n", result.output
+    shown = invoke("sql", "SHOW transaction_read_only", "-f", "csv", "--db", pg.reader)
+    assert shown.stdout == "transaction_read_only\non\n"
+
+
+@pytest.mark.postgres
+@pytest.mark.parametrize("statement", ["SELECT pg_sleep(30), 'vs-{marker}'",
+                                       "SELECT set_config('statement_timeout', '0', true), pg_sleep(30), 'vs-{marker}'"])
+def test_a_long_statement_is_ended_on_the_server_at_the_timeout(pg: Pg, statement: str) -> None:
+    marker = uuid.uuid4().hex
+    started = time.monotonic()
+    result = invoke("sql", statement.format(marker=marker), "--timeout", "1", "--db", pg.reader)
+    assert_refused(result, "query: timed out after 1 s")
+    assert time.monotonic() - started < 25  # not the 30 s of the sleep
+    assert [state for _, state in pg.running(marker) if state == "active"] == []
+
+
+@pytest.mark.postgres
+@pytest.mark.parametrize(("how", "code"), [(signal.SIGINT, 130), (signal.SIGKILL, -signal.SIGKILL)])
+def test_ctrl_c_or_a_killed_client_leaves_no_query_running_on_the_server(pg: Pg, how: signal.Signals,
+                                                                         code: int) -> None:
+    marker = f"vs-{uuid.uuid4().hex}"
+    process = varstudy_process("sql", f"SELECT pg_sleep(600), '{marker}'", "--db", pg.reader)
+    try:
+        wait_for(lambda: [s for _, s in pg.running(marker)] == ["active"], 180, "the query to run on the server")
+        process.send_signal(how)
+        _, stderr = process.communicate(timeout=60)
+    finally:
+        process.kill()
+    assert process.returncode == code, stderr
+    if how == signal.SIGINT:
+        assert stderr.strip() == "error: interrupted: the query was stopped (on PostgreSQL, cancelled on the server)"
+    # Ctrl-C cancels at once; a killed client is noticed by the server within its connection check (1 s)
+    wait_for(lambda: pg.running(marker) == [], 20, "the server to end the query")
+
+
+# ---------------------------------------------------------------- SQLite
+
+
+@pytest.fixture
+def sqlite_url(tmp_path: Path) -> str:
+    url = f"sqlite:///{tmp_path / 'v.db'}"
+    fill(url)
+    return url
+
+
+def sqlite_counts(path: Path) -> dict[str, int]:
+    connection = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    tables = [row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
+    counts = {table: connection.execute(f'SELECT count(*) FROM "{table}"').fetchone()[0] for table in tables}
+    connection.close()
+    return counts
+
+
+@pytest.mark.parametrize(("statement", "message"), [
+    ("SELECT 'a--', 1; DELETE FROM runs", "one statement at a time"),
+    ("SELECT 1 /* ; */; DELETE FROM runs", "one statement at a time"),
+    ("SELECT '''; DELETE FROM runs; --'", ""),  # one string literal: reads it, exit 0
+    ("WITH t AS (SELECT 1) UPDATE runs SET status = 'done'", "UPDATE is refused"),
+    ("SELECT * FROM pragma_journal_mode('DELETE')", "is refused"),
+    ("PRAGMA query_only(0)", "a PRAGMA write is refused"),
+    ("SELECT load_extension('/tmp/x')", "not authorized"),
+])
+def test_hostile_statements_change_nothing_on_sqlite(sqlite_url: str, statement: str, message: str) -> None:
+    path = Path(str(make_url(sqlite_url).database))
+    before = sqlite_counts(path)
+    result = invoke("sql", statement, "--db", sqlite_url)
+    if message:
+        assert_refused(result, message)
+    else:
+        assert result.exit_code == 0, result.output
+    assert sqlite_counts(path) == before and before["runs"] == 2
+
+
+def test_an_endless_recursive_query_on_sqlite_ends_at_the_timeout(sqlite_url: str) -> None:
+    started = time.monotonic()
+    result = invoke("sql", ENDLESS, "--timeout", "1", "--db", sqlite_url)
+    assert_refused(result, "query: timed out after 1 s and was stopped (a longer limit: --timeout SECONDS)")
+    assert time.monotonic() - started < 20
+    assert invoke("sql", "SELECT count(*) AS n FROM runs", "-f", "csv", "--db", sqlite_url).stdout == "n\n2\n"
+    assert_refused(invoke("sql", "SELECT 1", "--timeout", "0", "--db", sqlite_url), "--timeout: expected a positive")
+
+
+def test_ctrl_c_stops_an_endless_query_on_sqlite(sqlite_url: str) -> None:
+    path = str(make_url(sqlite_url).database)
+    process = varstudy_process("sql", ENDLESS, "--timeout", "600", "--db", sqlite_url)
+
+    def opened() -> bool:  # the query is about to run, or running: the file is open
+        fds = Path(f"/proc/{process.pid}/fd")
+        return any(os.path.realpath(fd) == path for fd in fds.iterdir()) if fds.exists() else False
+
+    try:
+        wait_for(opened, 180, "varstudy sql to open the database")
+        time.sleep(1)
+        process.send_signal(signal.SIGINT)
+        _, stderr = process.communicate(timeout=60)
+    finally:
+        process.kill()
+    assert process.returncode == 130, stderr
+    assert stderr.strip() == "error: interrupted: the query was stopped (on PostgreSQL, cancelled on the server)"
+
+
+def test_a_sqlite_path_with_hash_question_mark_and_spaces(tmp_path: Path) -> None:
+    folder = tmp_path / "a b#c?d"
+    folder.mkdir()
+    url = f"sqlite:///{folder / 'v #1?.db'}".replace("?", "%3F")  # a '?' in a URL starts its query
+    fill(url)
+    result = invoke("sql", "SELECT count(*) AS n FROM runs", "-f", "csv", "--db", url)
+    assert result.exit_code == 0 and result.stdout == "n\n2\n", result.output
+    assert set(os.listdir(folder)) <= {"v #1?.db", "v #1?.db-wal", "v #1?.db-shm"}  # no file of a cut name
+    assert os.listdir(tmp_path) == ["a b#c?d"]
+    missing = url.replace("a b#c%3Fd", "no such #folder")
+    result = invoke("sql", "SELECT 1", "--db", missing)
+    assert_refused(result, describe(make_url(missing)))
+    assert "file:" not in result.stderr and "mode=ro" not in result.stderr
+    assert not (tmp_path / "no such #folder").exists()
+
+
+@contextmanager
+def read_only_folder(folder: Path) -> Iterator[str]:
+    """Make `folder` and its files unwritable, even for root (who ignores permission bits):
+    chattr +i where we may, else chmod. Yields how it was done."""
+    paths = [folder, *folder.iterdir()]
+    if os.geteuid() == 0 and shutil.which("chattr"):
+        subprocess.run(["chattr", "+i", *map(str, paths)], check=True)
+        undo = ["chattr", "-i", *map(str, paths)]
+    else:
+        for path in paths:
+            path.chmod(0o555 if path.is_dir() else 0o444)
+        undo = ["chmod", "-R", "u+w", str(folder)]
+    try:
+        yield undo[0]
+    finally:
+        subprocess.run(undo, check=True)
+
+
+WRITER = """
+import sqlite3, sys
+writer = sqlite3.connect(sys.argv[1], isolation_level=None)
+writer.execute("PRAGMA wal_autocheckpoint = 0")
+writer.execute("INSERT INTO studies (name, spec_text, created_at) VALUES ('only-in-the-wal', '', 0)")
+print("ready", flush=True)
+sys.stdin.readline()
+"""
+
+
+def wal_database(folder: Path, in_wal_only: bool) -> tuple[str, subprocess.Popen[str] | None]:
+    """A WAL database; with `in_wal_only`, another process still holds it open with a row only in its -wal."""
+    url = f"sqlite:///{folder / 'v #wal.db'}"
+    fill(url)
+    if not in_wal_only:
+        return url, None
+    writer = subprocess.Popen([sys.executable, "-c", WRITER, str(folder / "v #wal.db")], text=True,
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+    assert writer.stdout is not None and writer.stdout.readline() == "ready\n"
+    return url, writer
+
+
+def stop(writer: subprocess.Popen[str]) -> None:
+    writer.communicate("\n", timeout=60)
+    assert writer.returncode == 0
+
+
+@pytest.mark.parametrize("in_wal_only", [False, True], ids=["no -wal/-shm", "live -wal/-shm"])
+def test_a_wal_database_in_a_read_only_folder_can_be_read(tmp_path: Path, in_wal_only: bool) -> None:
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    url, writer = wal_database(folder, in_wal_only)
+    files = sorted(os.listdir(folder))
+    assert files == (["v #wal.db", "v #wal.db-shm", "v #wal.db-wal"] if in_wal_only else ["v #wal.db"])
+    try:
+        with read_only_folder(folder):
+            with pytest.raises(PermissionError):
+                (folder / "probe").touch()
+            result = invoke("sql", "SELECT count(*) AS n FROM studies", "-f", "csv", "--db", url)
+            assert sorted(os.listdir(folder)) == files
+    finally:
+        if writer is not None:
+            stop(writer)
+    assert result.exit_code == 0, result.output
+    assert result.stdout == ("n\n2\n" if in_wal_only else "n\n1\n")
+
+
+def test_a_wal_without_its_index_in_a_read_only_folder_is_a_clear_error(tmp_path: Path) -> None:
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    url, writer = wal_database(folder, in_wal_only=True)
+    assert writer is not None
+    for suffix in ("", "-wal"):  # what a copy of a live database without its -shm leaves
+        shutil.copy(folder / f"v #wal.db{suffix}", tmp_path / f"copy{suffix}")
+    stop(writer)
+    for suffix in ("", "-wal"):
+        shutil.copy(tmp_path / f"copy{suffix}", folder / f"v #wal.db{suffix}")
+    assert sorted(os.listdir(folder)) == ["v #wal.db", "v #wal.db-wal"]
+    with read_only_folder(folder):
+        result = invoke("sql", "SELECT count(*) AS n FROM studies", "-f", "csv", "--db", url)
+    assert_refused(result, describe(make_url(url)))
+    assert "file:" not in result.stderr
