@@ -7,6 +7,7 @@ hostile statement is refused in one line (exit 1), and every table keeps its row
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import sqlite3
@@ -132,7 +133,10 @@ def pg_counts(pg: Pg) -> dict[str, int]:
 
 
 SERVER_FILE = "/etc/hostname"
+ESCAPE = ("SELECT '--'; COMMIT; SET SESSION CHARACTERISTICS AS TRANSACTION READ WRITE; COMMIT; "
+          "TRUNCATE runs CASCADE; COMMIT")  # emptied every table (exit 0) before the server enforced one statement
 HOSTILE = [  # (statement, what the one-line refusal says)
+    (ESCAPE, "one statement at a time"),
     ("SELECT 'a--', 1; TRUNCATE runs CASCADE", "one statement at a time"),  # the ';' the old check never saw
     ("SELECT $$;$$; TRUNCATE runs CASCADE", "one statement at a time"),
     ("SELECT $x$ ' $x$; TRUNCATE runs CASCADE; SELECT ' '", "one statement at a time"),
@@ -199,7 +203,7 @@ AT_THE_SERVER = ["COMMIT", "ROLLBACK", "BEGIN READ WRITE", "START TRANSACTION RE
                  "NOTIFY vs_channel", "LISTEN vs_channel", "PREPARE p AS DELETE FROM runs", "DISCARD ALL",
                  "COPY runs TO STDOUT", "COPY runs FROM STDIN", "COPY (SELECT 1) TO PROGRAM 'true'",
                  "CREATE TEMP TABLE t AS SELECT 1", "VACUUM runs", "CHECKPOINT", "ALTER SYSTEM SET work_mem = '1MB'",
-                 "SELECT 1; TRUNCATE runs CASCADE"]
+                 "SELECT 1; TRUNCATE runs CASCADE", ESCAPE.removeprefix("SELECT '--'; ")]
 
 
 @pytest.mark.postgres
@@ -455,3 +459,20 @@ def test_a_wal_without_its_index_in_a_read_only_folder_is_a_clear_error(tmp_path
         result = invoke("sql", "SELECT count(*) AS n FROM studies", "-f", "csv", "--db", url)
     assert_refused(result, describe(make_url(url)))
     assert "file:" not in result.stderr
+
+
+@pytest.mark.postgres
+def test_the_readme_reader_role_is_one_varstudy_sql_runs_as(pg: Pg) -> None:
+    [recipe] = re.findall(r"```plpgsql\n(.*?)```", (ROOT / "README.md").read_text(), flags=re.S)
+    role = f"vs_readme_{uuid.uuid4().hex[:10]}"
+    try:
+        for statement in recipe.replace("varstudy_reader", role).split(";")[:-1]:
+            pg.admin.execute(statement)
+        url = make_url(pg.reader).set(username=role).render_as_string(hide_password=False)
+        result = invoke("sql", "SELECT count(*) AS n FROM runs", "-f", "csv", "--db", url)
+        assert result.exit_code == 0 and result.stdout == "n\n2\n", result.output
+        plain = psycopg.connect(make_url(url).set(drivername="postgresql", query={}).render_as_string(False))
+        assert plain.execute("SHOW default_transaction_read_only").fetchone() == ("on",)  # any client
+        plain.close()
+    finally:
+        pg.admin.execute(f"DROP ROLE IF EXISTS {role}")
