@@ -279,6 +279,20 @@ def test_a_long_statement_is_ended_on_the_server_at_the_timeout(pg: Pg, statemen
 
 
 @pytest.mark.postgres
+def test_the_client_cancels_a_statement_the_server_did_not_end(pg: Pg, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The backstop for a server whose own timeout did not fire: here the client's comes first."""
+    from varstudy.store.readonly import postgres
+
+    monkeypatch.setattr(postgres, "CANCEL_GRACE_S", -28.0)  # the client cancels at 2 s, the server would at 30 s
+    marker = uuid.uuid4().hex
+    started = time.monotonic()
+    result = invoke("sql", f"SELECT pg_sleep(60), 'vs-{marker}'", "--timeout", "30", "--db", pg.reader)
+    assert_refused(result, "query: timed out after 30 s")
+    assert time.monotonic() - started < 25
+    assert [state for _, state in pg.running(marker) if state == "active"] == []
+
+
+@pytest.mark.postgres
 @pytest.mark.parametrize(("how", "code"), [(signal.SIGINT, 130), (signal.SIGKILL, -signal.SIGKILL)])
 def test_ctrl_c_or_a_killed_client_leaves_no_query_running_on_the_server(pg: Pg, how: signal.Signals,
                                                                          code: int) -> None:

@@ -108,7 +108,10 @@ def _cancel_after(raw: psycopg.Connection, seconds: float, cancelled: threading.
     """Cancel the running statement from the client if the server's timeout did not end it."""
     def cancel() -> None:
         cancelled.set()
-        raw.cancel_safe()
+        try:
+            raw.cancel_safe()
+        except psycopg.Error:  # the statement ended meanwhile, or the server is gone: nothing to cancel
+            pass
 
     timer = threading.Timer(seconds, cancel)
     timer.daemon = True
