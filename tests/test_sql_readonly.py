@@ -264,6 +264,10 @@ def test_the_postgres_superuser_is_refused_and_a_reader_reads(pg: Pg) -> None:
     assert result.exit_code == 0 and result.stdout == "status,n\ndone,1\nqueued,1\n", result.output
     shown = invoke("sql", "SHOW transaction_read_only", "-f", "csv", "--db", pg.reader)
     assert shown.stdout == "transaction_read_only\non\n"
+    explained = invoke("sql", "EXPLAIN SELECT * FROM runs WHERE seed = :s", "-p", "s", "1", "--db", pg.reader)
+    assert explained.exit_code == 0 and "runs" in explained.stdout, explained.output
+    valued = invoke("sql", "VALUES (1, 'a;b'), (2, $$--;$$)", "-f", "csv", "--db", pg.reader)
+    assert valued.stdout == "column1,column2\n1,a;b\n2,--;\n", valued.output  # ';' in literals is fine
 
 
 @pytest.mark.postgres
