@@ -14,6 +14,9 @@ switches of `AgentConfig` are each read in one function here (grep the field nam
 The action penalty is lambda * mean over action dimensions (and the batch) of a_pre^2, the
 authors' convention (their code averages); the paper writes lambda * ||a_pre||^2.
 
+`fast=True` runs the same networks through agents/fast.py's CPU kernels (what the training loop
+uses); without it every device runs the plain modules of agents/nets.py.
+
 Trace metrics (update(trace=True)) follow agents.records.TraceRecord. q_change is the mean over the
 batch and both heads of |Q_after - Q_before| on the same augmented obs and replayed action, Q_after
 from the encoder and critic after their step; mean_q is the mean of the actor loss's Q (reduced
@@ -29,8 +32,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import math
-from collections.abc import Iterator, Mapping
-from dataclasses import dataclass
+from collections.abc import Mapping
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -39,11 +41,13 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from agents.augment import RandomShift
-from agents.config import AgentConfig, Normalization, ObsMode, QReduce
+from agents.config import AgentConfig, Normalization, ObsMode
+from agents.fast import accelerate
 from agents.nets import (
     Actor,
     Critic,
     Encoder,
+    Networks,
     Penultimate,
     SSLHead,
     byol_loss,
@@ -51,6 +55,7 @@ from agents.nets import (
     hwc_columns,
     init_weights,
     parameter_norm,
+    reduce_q,
     truncated_normal_sample,
 )
 
@@ -63,16 +68,6 @@ class BatchLike(NamedTuple):
     reward: Tensor
     discount: Tensor
     next_obs: Tensor
-
-
-@dataclass
-class Networks:
-    encoder: Encoder
-    actor: Actor
-    critic: Critic
-    critic_target: Critic
-    ssl_head: SSLHead | None  # BYOL parts exist only when ssl_steps is on
-    encoder_target: Encoder | None
 
 
 def resolve_device(config: AgentConfig) -> torch.device:
@@ -113,8 +108,8 @@ def build_networks(config: AgentConfig, obs_shape: tuple[int, ...], action_dim: 
     for module in (encoder, actor, critic):
         init_weights(module, generator)
     if pixels:
-        for trunk in (actor.trunk, critic.trunk):  # the encoder flattens channels-last maps as (H, W, C)
-            hwc_columns(trunk[0], encoder.out_shape)  # type: ignore[arg-type]
+        for trunk in (actor.trunk, critic.trunk):  # the encoder flattens (H, W, C): see agents/nets.py
+            hwc_columns(trunk.linear, encoder.out_shape)
     finish_head(actor.policy, actor_pen, config.final_layer_scale, generator)
     for head in (critic.Q1, critic.Q2):
         finish_head(head, critic_pen, config.final_layer_scale, generator)
@@ -131,10 +126,6 @@ def ssl_active(config: AgentConfig, step: int) -> bool:
     return config.ssl_steps == "all" or step < config.ssl_steps
 
 
-def _reduce(q1: Tensor, q2: Tensor, how: QReduce) -> Tensor:
-    return torch.min(q1, q2) if how == QReduce.min else 0.5 * (q1 + q2)
-
-
 def _grad_norm(params: list[nn.Parameter]) -> Tensor:
     grads = [p.grad for p in params if p.grad is not None]
     if not grads:
@@ -142,41 +133,24 @@ def _grad_norm(params: list[nn.Parameter]) -> Tensor:
     return torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads]))
 
 
-@contextlib.contextmanager
-def _frozen(parameters: list[nn.Parameter]) -> Iterator[None]:
-    """Build the graph with these parameters as constants. drqv2 computes the critic's
-    gradients of the actor loss and discards them (the critic's next step zeroes them); as
-    constants they are not computed, and `Critic.min_q` may take its cheaper backward."""
-    params = [p for p in parameters if p.requires_grad]
-    for p in params:
-        p.requires_grad_(False)
-    try:
-        yield
-    finally:
-        for p in params:
-            p.requires_grad_(True)
-
-
 class DrQV2Agent:
     """DrQ-v2 with the paper's switches; the interface of COMMON.md section 1."""
 
     def __init__(self, config: AgentConfig, obs_shape: tuple[int, ...], action_dim: int, *,
-                 obs_mode: ObsMode, init_generator: torch.Generator, device: torch.device) -> None:
+                 obs_mode: ObsMode, init_generator: torch.Generator, device: torch.device,
+                 fast: bool = False) -> None:
         self.config = config
         self.device = torch.device(device)
         self.pixels = ObsMode(obs_mode) == ObsMode.pixels
         self.action_dim = action_dim
         self.nets = build_networks(config, tuple(obs_shape), action_dim, self.pixels, init_generator)
-        for module in self._modules():
+        for module in self.nets.modules():
             module.to(self.device)
-        if self.pixels:
-            for enc in (self.nets.encoder, self.nets.encoder_target):
-                if enc is not None:
-                    enc.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+        if fast:
+            accelerate(self.nets, self.device)
         self.aug = RandomShift(pad=4) if self.pixels else None
-        self._pixel_buffers: dict[str, Tensor] = {}
         # each network's parameter list, made once: walking the modules cost ~0.3 ms an update
-        self.params = {name: list(getattr(self.nets, name).parameters()) for name in self._names()}
+        self.params = {name: list(getattr(self.nets, name).parameters()) for name in self.nets.names()}
         self.opts = {name: self._adam(getattr(self.nets, name)) for name in ("encoder", "actor", "critic")}
         if self.nets.ssl_head is not None:
             self.opts["ssl_head"] = self._adam(self.nets.ssl_head)
@@ -187,12 +161,6 @@ class DrQV2Agent:
         for group in opt.param_groups:
             group["base_lr"] = self.config.lr  # lr before warm-up; pretrain scales it
         return opt
-
-    def _modules(self) -> Iterator[nn.Module]:
-        for name in ("encoder", "actor", "critic", "critic_target", "ssl_head", "encoder_target"):
-            module = getattr(self.nets, name)
-            if module is not None:
-                yield module
 
     # --- switches read in one place each ---------------------------------------------------
 
@@ -230,19 +198,19 @@ class DrQV2Agent:
         if not eval_mode and step < self.config.num_expl_steps:
             uniform = torch.rand((self.action_dim,), generator=generator, device=generator.device)
             return (uniform * 2.0 - 1.0).cpu().numpy().astype(np.float32)
-        for module in self._modules():
-            module.train(False)
+        self._train_mode(False)
         with torch.no_grad(), self._autocast():
             obs_t = torch.as_tensor(obs, device=self.device).unsqueeze(0)
-            if self.pixels:
-                obs_t = obs_t.contiguous(memory_format=torch.channels_last)
             mu = torch.tanh(self.nets.actor(self.nets.encoder(obs_t)).float())
             if not eval_mode:
                 std = self.config.stddev_schedule(step)
                 mu = truncated_normal_sample(mu, std, None, self._noise(tuple(mu.shape), generator))
-        for module in self._modules():
-            module.train(True)
+        self._train_mode(True)
         return mu[0].cpu().numpy().astype(np.float32)
+
+    def _train_mode(self, on: bool) -> None:
+        for module in self.nets.modules():
+            module.train(on)
 
     # --- learning --------------------------------------------------------------------------
 
@@ -254,8 +222,6 @@ class DrQV2Agent:
             obs, next_obs = self.aug(obs, generator), self.aug(next_obs, generator)
         lr = self._apply_lr()
         with self._autocast():
-            if self.pixels:
-                obs, next_obs = self._float_pixels(obs, "obs"), self._float_pixels(next_obs, "next_obs")
             feature = self.nets.encoder(obs)
             with torch.no_grad():
                 next_feature = self.nets.encoder(next_obs)
@@ -274,80 +240,56 @@ class DrQV2Agent:
             out["lr"] = lr
         return out
 
-    def _float_pixels(self, pixels: Tensor, slot: str) -> Tensor:
-        """fp32 on CPU: the augmented uint8 batch as float32 in a buffer kept across updates.
-
-        The encoder would convert it anyway; a fresh 65 MB tensor per call (batch 256) costs
-        more in page faults (glibc returns such blocks to the OS on free) than the conversion.
-        The previous update's graph, which saved the buffer, is gone by the next update (and
-        autograd's version counter would refuse a stale one). Under autocast (bf16) and off CPU:
-        unchanged (the encoder converts uint8 to its dtype).
-        """
-        if pixels.device.type != "cpu" or torch.is_autocast_enabled("cpu"):
-            return pixels
-        buf = self._pixel_buffers.get(slot)
-        if buf is None or buf.shape != pixels.shape:
-            buf = torch.empty_like(pixels, dtype=torch.float32, memory_format=torch.channels_last)
-            self._pixel_buffers[slot] = buf
-        return buf.copy_(pixels)
-
     def _ssl_loss(self, feature: Tensor, next_obs: Tensor) -> Tensor:
-        """BYOL: head(critic.trunk[0](enc(obs))) vs target_critic.trunk[0](enc_target(next_obs))."""
+        """BYOL: head(critic trunk's linear(enc(obs))) vs the target critic's (enc_target(next_obs))."""
         assert self.nets.ssl_head is not None and self.nets.encoder_target is not None
         with self._autocast():
-            online = self.nets.ssl_head(self.nets.critic.trunk[0](feature))
+            online = self.nets.ssl_head(self.nets.critic.trunk.linear(feature))
             with torch.no_grad():
-                target = self.nets.critic_target.trunk[0](self.nets.encoder_target(next_obs))
+                target = self.nets.critic_target.trunk.linear(self.nets.encoder_target(next_obs))
         return byol_loss(online.float(), target.float())
 
     def update_critic(self, feature: Tensor, action: Tensor, reward: Tensor, discount: Tensor,
                       next_feature: Tensor, step: int, generator: torch.Generator, *,
                       ssl: Tensor | None = None, obs: Tensor | None = None) -> dict[str, Tensor]:
-        """Critic + encoder step on the TD target; `obs` (augmented) given only when tracing."""
+        """Critic + encoder (+ SSL head) step on the TD target; `obs` (augmented) given only when tracing."""
         std = self.config.stddev_schedule(step)
         with torch.no_grad(), self._autocast():
             mu = torch.tanh(self.nets.actor(next_feature).float())
             next_action = truncated_normal_sample(mu, std, self.config.stddev_clip,
                                                   self._noise(tuple(mu.shape), generator))
             tq1, tq2 = self.nets.critic_target(next_feature, next_action)
-            target_q = reward + discount * _reduce(tq1.float(), tq2.float(), self.config.critic_target_q)
+            target_q = reward + discount * reduce_q(tq1.float(), tq2.float(), self.config.critic_target_q)
         with self._autocast():
             q1, q2 = self.nets.critic(feature, action)
         critic_loss = F.mse_loss(q1.float(), target_q) + F.mse_loss(q2.float(), target_q)
         loss = critic_loss if ssl is None else critic_loss + ssl
-        for opt in self.opts.values():
-            if opt is not self.opts["actor"]:
-                opt.zero_grad(set_to_none=True)
+        learners = [name for name in self.opts if name != "actor"]  # encoder, critic (, ssl_head)
+        for name in learners:
+            self.opts[name].zero_grad(set_to_none=True)
         loss.backward()
-        trace = obs is not None
-        critic_norm, _ = self._clip(self.params["critic"], trace)
-        encoder_norm, _ = self._clip(self.params["encoder"], trace)
-        if self.nets.ssl_head is not None:
-            self._clip(self.params["ssl_head"], False)
-        for name, opt in self.opts.items():
-            if name != "actor":
-                opt.step()
+        norms = {name: self._clip(self.params[name], trace=obs is not None)[0] for name in learners}
+        for name in learners:
+            self.opts[name].step()
         metrics: dict[str, Tensor] = {"critic_loss": critic_loss.detach()}
         if obs is not None:
-            a1, a2 = self._evaluate_critic(obs, action)
-            change = 0.5 * ((a1.float() - q1.detach().float()).abs() + (a2.float() - q2.detach().float()).abs())
             metrics.update(
-                critic_grad_norm=critic_norm, encoder_grad_norm=encoder_norm, q_change=change.mean(),
+                critic_grad_norm=norms["critic"], encoder_grad_norm=norms["encoder"],
+                q_change=self._q_change(obs, action, q1.detach(), q2.detach()),
                 nonzero_q_target_frac=(target_q != 0).float().mean(),
                 nonzero_reward_frac=(reward != 0).float().mean(),
                 ssl_loss=ssl.detach() if ssl is not None else torch.tensor(math.nan, device=self.device),
             )
         return metrics
 
-    def _evaluate_critic(self, obs: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
-        """Q of (obs, action) without changing any state (eval mode: no spectral-norm iteration)."""
-        self.nets.encoder.train(False)
-        self.nets.critic.train(False)
+    def _q_change(self, obs: Tensor, action: Tensor, q1: Tensor, q2: Tensor) -> Tensor:
+        """Mean |Q_after - Q_before| over both heads, Q_after in eval mode (no spectral-norm
+        iteration), so that tracing changes nothing."""
+        self._train_mode(False)
         with torch.no_grad(), self._autocast():
-            q1, q2 = self.nets.critic(self.nets.encoder(obs), action)
-        self.nets.encoder.train(True)
-        self.nets.critic.train(True)
-        return q1, q2
+            a1, a2 = self.nets.critic(self.nets.encoder(obs), action)
+        self._train_mode(True)
+        return (0.5 * ((a1.float() - q1.float()).abs() + (a2.float() - q2.float()).abs())).mean()
 
     def update_actor(self, feature: Tensor, step: int, generator: torch.Generator,
                      trace: bool) -> dict[str, Tensor]:
@@ -358,18 +300,13 @@ class DrQV2Agent:
             mu = torch.tanh(pre)
             action = truncated_normal_sample(mu, std, self.config.stddev_clip,
                                              self._noise(tuple(mu.shape), generator))
-            with _frozen(self.params["critic"]):  # the actor's loss gives the critic no gradient
-                if self.config.actor_q == QReduce.min:
-                    q = self.nets.critic.min_q(feature, action).float()
-                else:
-                    q1, q2 = self.nets.critic(feature, action)
-                    q = _reduce(q1.float(), q2.float(), self.config.actor_q)
+            q = self.nets.critic.value_for_actor(feature, action, self.config.actor_q)
         actor_loss = -q.mean()
         if self.config.action_penalty:
             actor_loss = actor_loss + self.config.action_penalty * pre.pow(2).mean()
         params = self.params["actor"]
         self.opts["actor"].zero_grad(set_to_none=True)
-        actor_loss.backward(inputs=params)
+        actor_loss.backward(inputs=params)  # the actor's loss trains the actor only
         before, after = self._clip(params, trace)
         self.opts["actor"].step()
         metrics: dict[str, Tensor] = {"actor_loss": actor_loss.detach()}
@@ -392,24 +329,20 @@ class DrQV2Agent:
                 # target + tau * (online - target): one pass over the weights, not a scale and an add
                 torch._foreach_lerp_(self.params[target], [p.detach() for p in self.params[online]], tau)
 
-    # --- checkpoints and pretrain ------------------------------------------------------------
+    # --- checkpoints and pretrain (the payload around these: agents/checkpoint.py) -----------
 
     def state_dict(self) -> dict[str, Any]:
         """Networks, optimisers and the update count, as copies (later updates do not change it)."""
-        nets = {name: getattr(self.nets, name).state_dict() for name in self._names()}
+        nets = {name: getattr(self.nets, name).state_dict() for name in self.nets.names()}
         opts = {name: opt.state_dict() for name, opt in self.opts.items()}
         return copy.deepcopy({"nets": nets, "opts": opts, "num_updates": self.num_updates})
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        for name in self._names():
+        for name in self.nets.names():
             getattr(self.nets, name).load_state_dict(state["nets"][name])
         for name, opt in self.opts.items():
             opt.load_state_dict(state["opts"][name])
         self.num_updates = int(state["num_updates"])
-
-    def _names(self) -> list[str]:
-        return [n for n in ("encoder", "actor", "critic", "critic_target", "ssl_head", "encoder_target")
-                if getattr(self.nets, n) is not None]
 
     def encoder_state(self) -> dict[str, Tensor]:
         return {k: v.detach().clone() for k, v in self.nets.encoder.state_dict().items()}

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from agents.checkpoint import to_plain
+from agents import checkpoint
 from agents.config import ConfigError, ObsMode, RunConfig
 from agents.drqv2 import resolve_device
 from agents.envs import Env, make_env
@@ -41,7 +41,6 @@ from agents.records import (
 from agents.replay import ReplayBuffer
 from agents.seeding import Generators, env_seeds, make_generators, set_deterministic
 
-PAYLOAD_VERSION = 1
 _TRACE_FIELDS = tuple(f.name for f in fields(TraceRecord) if f.name not in ("frame", "step", "update"))
 
 
@@ -71,10 +70,11 @@ def config_hash(config: RunConfig) -> str:
 
 def build_agent(config: RunConfig, obs_shape: tuple[int, ...], action_dim: int,
                 init_generator: torch.Generator, device: torch.device) -> Any:
+    """The agent of a run, on agents/fast.py's CPU kernels (the same function as the plain modules)."""
     from agents.drqv2 import DrQV2Agent
 
     return DrQV2Agent(config.agent, tuple(obs_shape), action_dim, obs_mode=config.env.obs,
-                      init_generator=init_generator, device=device)
+                      init_generator=init_generator, device=device, fast=True)
 
 
 class _Run:
@@ -186,11 +186,10 @@ class _Run:
     # --- checkpoints ---
     def payload(self, resumable: bool) -> dict[str, Any]:
         payload: dict[str, Any] = {
-            "version": PAYLOAD_VERSION, "frame": self.frame, "step": self.counters.step,
+            "version": checkpoint.VERSION, "frame": self.frame, "step": self.counters.step,
             "config": self.config.to_dict(), "config_hash": config_hash(self.config),
             "obs_shape": list(self.train_env.obs_shape), "action_dim": self.train_env.action_dim,
-            "agent": _clone(self.agent.state_dict()), "encoder": _clone(self.agent.encoder_state()),
-            "resumable": resumable,
+            "agent": _clone(self.agent.state_dict()), "resumable": resumable,
         }
         if resumable:
             payload.update(
@@ -198,14 +197,14 @@ class _Run:
                 train_env=self.train_env.random_state(), eval_env=self.eval_env.random_state(),
                 replay=self.replay.export(),
             )
-        return to_plain(payload)
+        return checkpoint.to_plain(payload)
 
     def restore(self, payload: Mapping[str, Any]) -> None:
         if not payload.get("resumable"):
             raise ValueError("resume_from: the checkpoint is not resumable (no replay and generator states)")
         if payload["config_hash"] != config_hash(self.config):
             raise ValueError("resume_from: the checkpoint was made by a run with a different config")
-        self.agent.load_state_dict(payload["agent"])
+        self.agent.load_state_dict(checkpoint.agent_state(payload))
         self.gens.load_state(payload["generators"])
         self.train_env.set_random_state(payload["train_env"])
         self.eval_env.set_random_state(payload["eval_env"])
@@ -255,17 +254,17 @@ def train(config: RunConfig, on_record: RecordCallback, *, trace_every_updates: 
     return summary
 
 
-def evaluate_policy(checkpoint: Mapping, config: RunConfig, on_record: RecordCallback) -> RunSummary:
+def evaluate_policy(payload: Mapping, config: RunConfig, on_record: RecordCallback) -> RunSummary:
     """Evaluate a saved policy with each action replaced by a uniform one w.p. config.random_action_prob."""
     start = time.perf_counter()
     set_deterministic(True)
     device = resolve_device(config.agent)
-    trained = RunConfig.from_dict(checkpoint["config"])
+    trained = RunConfig.from_dict(payload["config"])
     gens = make_generators(config.seeds, device)
     env = make_env(config.env, env_seeds(config.seeds).eval)
     agent = build_agent(trained, env.obs_shape, env.action_dim, gens.init, device)
-    agent.load_state_dict(checkpoint["agent"])
-    frame, step = int(checkpoint["frame"]), int(checkpoint["step"])
+    agent.load_state_dict(checkpoint.agent_state(payload))
+    frame, step = int(payload["frame"]), int(payload["step"])
     returns = evaluate(agent, env, config.budget.eval_episodes, step, gens, config.random_action_prob)
     on_record(EvalRecord(frame, step, returns, random_action_prob=config.random_action_prob))
     env.close()

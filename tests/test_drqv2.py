@@ -126,20 +126,21 @@ def _reference_order(agent: DrQV2Agent, module: torch.nn.Module) -> list[torch.T
     """Parameters with trunk columns back in drqv2's (C, H, W) order (ours are (H, W, C) for pixels)."""
     out = []
     for name, p in module.named_parameters():
-        if agent.pixels and name == "trunk.0.weight":
+        if agent.pixels and name == "trunk.linear.weight":
             p = chw_columns(p.detach(), agent.nets.encoder.out_shape)
         out.append(p.detach())
     return out
 
 
+@pytest.mark.parametrize("fast", [False, True])
 @pytest.mark.parametrize("mode", ["states", "pixels"])
-def test_update_matches_the_plain_reference_layout(mode: str) -> None:
+def test_update_matches_the_plain_reference_layout(mode: str, fast: bool) -> None:
     """Same init and same draws: our update equals drqv2's structure (fused Adam, crop vs grid_sample,
-    normalisation folded into conv1, (H, W, C) flattening)."""
+    (H, W, C) flattening), plain and on agents/fast.py's CPU kernels."""
     shape = PIXEL_SHAPE if mode == "pixels" else (5,)
     config = tiny_config(encoder_channels=32)
     agent = DrQV2Agent(config, shape, ACTION_DIM, obs_mode=mode, init_generator=gen(0),
-                       device=torch.device("cpu"))
+                       device=torch.device("cpu"), fast=fast)
     plain = PlainDrQV2(shape, ACTION_DIM, mode == "pixels", gen(0), feature_dim=8, hidden_dim=32)
     for ours, ref in [(agent.nets.encoder, plain.encoder), (agent.nets.critic, plain.critic),
                       (agent.nets.actor, plain.actor)]:
@@ -216,14 +217,15 @@ def _same(a: list[dict[str, float]], b: list[dict[str, float]]) -> bool:
 
 
 def _params(agent: DrQV2Agent) -> list[torch.Tensor]:
-    return [p.detach().clone() for m in agent._modules() for p in m.parameters()]
+    return [p.detach().clone() for m in agent.nets.modules() for p in m.parameters()]
 
 
+@pytest.mark.parametrize("fast", [False, True])
 @pytest.mark.parametrize("mode", ["states", "pixels"])
-def test_same_generators_give_identical_updates_and_other_seeds_differ(mode: str) -> None:
+def test_same_generators_give_identical_updates_and_other_seeds_differ(mode: str, fast: bool) -> None:
     runs = []
     for seed in (1, 1, 2):
-        agent, g = make_agent(mode), gen(seed)
+        agent, g = make_agent(mode, fast=fast), gen(seed)
         metrics = [agent.update(make_batch(mode, seed=i), 500, g, trace=True) for i in range(3)]
         runs.append((metrics, _params(agent)))
     (m1, p1), (m2, p2), (m3, p3) = runs
@@ -233,8 +235,9 @@ def test_same_generators_give_identical_updates_and_other_seeds_differ(mode: str
                                                      strict=True))
 
 
-def test_tracing_does_not_change_training() -> None:
-    a, b = make_agent("pixels", normalization="spectral"), make_agent("pixels", normalization="spectral")
+@pytest.mark.parametrize("fast", [False, True])
+def test_tracing_does_not_change_training(fast: bool) -> None:
+    a, b = (make_agent("pixels", fast=fast, normalization="spectral") for _ in range(2))
     for i in range(2):
         ma = a.update(make_batch("pixels", seed=i), 500, gen(i), trace=True)
         mb = b.update(make_batch("pixels", seed=i), 500, gen(i), trace=False)
@@ -276,13 +279,14 @@ def test_resolve_device() -> None:
     assert resolve_device(tiny_config(device="auto")).type == expected
 
 
+@pytest.mark.parametrize("fast", [False, True])
 @pytest.mark.parametrize("mode", ["states", "pixels"])
-def test_bf16_update_is_close_to_fp32(mode: str) -> None:
+def test_bf16_update_is_close_to_fp32(mode: str, fast: bool) -> None:
     """bf16 autocast is opt-in; it computes the same update to bf16 precision, and stays fp32 at rest."""
-    fp32, bf16 = make_agent(mode), make_agent(mode, precision="bf16")
+    fp32, bf16 = make_agent(mode, fast=fast), make_agent(mode, fast=fast, precision="bf16")
     a = fp32.update(make_batch(mode), 1000, gen(), trace=True)
     b = bf16.update(make_batch(mode), 1000, gen(), trace=True)
     for key in ("critic_loss", "mean_q", "mean_abs_action"):
         assert b[key] == pytest.approx(a[key], rel=0.05, abs=1e-3)
-    assert all(p.dtype == torch.float32 for m in bf16._modules() for p in m.parameters())
+    assert all(p.dtype == torch.float32 for m in bf16.nets.modules() for p in m.parameters())
     assert bf16.act(make_batch(mode).obs[0].numpy(), 100, True, gen()).dtype == np.float32

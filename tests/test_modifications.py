@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from agents.drqv2 import DrQV2Agent
-from agents.nets import Actor, L2Normalize, byol_loss
+from agents.nets import Actor, Head, L2Normalize, byol_loss
 from tests.agent_helpers import ACTION_DIM, clone_gen, gen, make_agent, make_batch
 
 STEP = 1000
@@ -30,9 +30,9 @@ def test_penultimate_normalisation_gives_unit_norm_features_and_keeps_the_trunk(
     heads = [(agent.nets.actor.policy, actor_on), (agent.nets.critic.Q1, critic_on),
              (agent.nets.critic.Q2, critic_on), (agent.nets.critic_target.Q1, critic_on)]
     for head, on in heads:
-        assert isinstance(head[4], L2Normalize) == on
-    captured = [_capture(head[4]) for head, _ in heads]
-    before = _capture(agent.nets.actor.policy[3])  # the last hidden ReLU
+        assert isinstance(head.penultimate, L2Normalize) == on
+    captured = [_capture(head.penultimate) for head, _ in heads]
+    before = _capture(agent.nets.actor.policy.relu2)  # the last hidden ReLU
     trunks = [_capture(agent.nets.actor.trunk), _capture(base.nets.actor.trunk)]
     agent.update(make_batch("pixels"), STEP, gen(), trace=False)
     base.update(make_batch("pixels"), STEP, gen(), trace=False)
@@ -48,8 +48,8 @@ def test_penultimate_normalisation_gives_unit_norm_features_and_keeps_the_trunk(
 def test_layer_norm_at_the_penultimate_place() -> None:
     agent = make_agent(normalization="layer_norm")
     for head in (agent.nets.actor.policy, agent.nets.critic.Q1, agent.nets.critic.Q2):
-        assert isinstance(head[4], torch.nn.LayerNorm)
-    out = _capture(agent.nets.actor.policy[4])
+        assert isinstance(head.penultimate, torch.nn.LayerNorm)
+    out = _capture(agent.nets.actor.policy.penultimate)
     agent.update(make_batch(), STEP, gen(), trace=False)
     assert torch.allclose(out[0].mean(-1), torch.zeros(16), atol=1e-5)
 
@@ -60,21 +60,21 @@ def test_spectral_norm_of_the_penultimate_layer_is_near_one_after_updates() -> N
         agent.update(make_batch(seed=i), STEP, gen(i), trace=False)
     for head in (agent.nets.actor.policy, agent.nets.critic.Q1, agent.nets.critic.Q2):
         head.eval()
-        sigma = torch.linalg.matrix_norm(head[2].weight.detach(), ord=2)
+        sigma = torch.linalg.matrix_norm(head.fc2.weight.detach(), ord=2)
         assert sigma == pytest.approx(1.0, abs=0.05)
-        raw = torch.linalg.matrix_norm(head[2].parametrizations.weight.original.detach(), ord=2)
+        raw = torch.linalg.matrix_norm(head.fc2.parametrizations.weight.original.detach(), ord=2)
         assert abs(float(raw) - 1.0) > 0.1  # orthogonal init starts at 1; training moved the raw weight
     # the spectral-norm vectors come from the init generator; the global RNG is untouched
     state = torch.random.get_rng_state()
     a, b = make_agent(normalization="spectral"), make_agent(normalization="spectral")
     assert torch.equal(torch.random.get_rng_state(), state)
-    assert torch.equal(a.nets.critic.Q1[2].parametrizations.weight[0]._u, b.nets.critic.Q1[2].parametrizations.weight[0]._u)
+    assert torch.equal(a.nets.critic.Q1.fc2.parametrizations.weight[0]._u, b.nets.critic.Q1.fc2.parametrizations.weight[0]._u)
 
 
 def test_output_norm_divides_the_pre_tanh_mean_by_g_when_g_at_least_one() -> None:
     torch.manual_seed(0)  # module construction only; values below are recomputed by hand
     actor = Actor(4, 3, 4, 8, "none", output_norm_beta=0.5)
-    actor.policy[-1].weight.data.mul_(20.0)
+    actor.policy.out.weight.data.mul_(20.0)
     x = torch.randn(32, 4)
     normed = actor(x)
     actor.output_norm_beta = None
@@ -132,8 +132,8 @@ def test_q_reduction_in_the_critic_target_and_the_actor_loss(target_q: str, acto
     """("avg", "min") is the paper's asymmetrically clipped double Q."""
     agent = make_agent(critic_target_q=target_q, actor_q=actor_q)
     # make the two heads disagree so min and avg differ
-    agent.nets.critic.Q2[-1].bias.data.fill_(1.0)
-    agent.nets.critic_target.Q2[-1].bias.data.fill_(1.0)
+    agent.nets.critic.Q2.out.bias.data.fill_(1.0)
+    agent.nets.critic_target.Q2.out.bias.data.fill_(1.0)
     batch = make_batch()
     g = gen(5)
     expected = _expected_critic_loss(agent, batch, g, target_q)
@@ -179,10 +179,10 @@ def test_scale_down_multiplies_final_layers_at_init() -> None:
     agent, base = make_agent(final_layer_scale=0.01), make_agent()
     for name in ("actor", "critic", "critic_target"):
         for ours, theirs in zip(getattr(agent.nets, name).modules(), getattr(base.nets, name).modules(), strict=True):
-            if isinstance(ours, torch.nn.Sequential) and len(ours) == 6:  # policy MLP / Q head
-                assert torch.equal(ours[-1].weight, 0.01 * theirs[-1].weight)
-                assert torch.equal(ours[0].weight, theirs[0].weight)
-    assert torch.equal(agent.nets.actor.trunk[0].weight, base.nets.actor.trunk[0].weight)
+            if isinstance(ours, Head):  # policy MLP / Q head
+                assert torch.equal(ours.out.weight, 0.01 * theirs.out.weight)
+                assert torch.equal(ours.fc1.weight, theirs.fc1.weight)
+    assert torch.equal(agent.nets.actor.trunk.linear.weight, base.nets.actor.trunk.linear.weight)
 
 
 def test_byol_loss_on_a_hand_computed_case() -> None:
@@ -201,8 +201,8 @@ def test_ssl_loss_and_moving_average_encoder() -> None:
     aug_g = clone_gen(g)
     obs, next_obs = agent.aug(batch.obs, aug_g), agent.aug(batch.next_obs, aug_g)
     with torch.no_grad():
-        online = nets.ssl_head(nets.critic.trunk[0](nets.encoder(obs)))
-        target = nets.critic_target.trunk[0](nets.encoder_target(next_obs))
+        online = nets.ssl_head(nets.critic.trunk.linear(nets.encoder(obs)))
+        target = nets.critic_target.trunk.linear(nets.encoder_target(next_obs))
         expected = -torch.nn.functional.cosine_similarity(online, target, dim=-1).mean()
     old_target = [p.clone() for p in nets.encoder_target.parameters()]
     head_before = [p.clone() for p in nets.ssl_head.parameters()]
@@ -257,7 +257,7 @@ SWITCHES = ["normalization", "output_norm_beta", "action_penalty", "lr_warmup_up
 
 
 def test_each_switch_is_read_in_exactly_one_function() -> None:
-    code = Path("agents/drqv2.py").read_text() + Path("agents/nets.py").read_text()
+    code = "".join(Path(f"agents/{name}.py").read_text() for name in ("drqv2", "nets", "fast"))
     functions = re.split(r"\n\s*def ", code)
     for field in SWITCHES:
         readers = [f.split("(")[0] for f in functions if re.search(rf"config\.{field}\b", f)]

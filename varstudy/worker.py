@@ -195,21 +195,13 @@ def execute(job: Job, on_record: Callable[[Record], bool | None]) -> RunSummary:
     if config.agent.encoder_init == "pretrained":
         if not job.dependency_paths:
             raise ValueError(f"run {job.run_id}: encoder_init: pretrained needs a dependency checkpoint")
-        encoder = encoder_state(checkpoint.load(job.dependency_paths[0]))
+        encoder = checkpoint.encoder_state(checkpoint.load(job.dependency_paths[0]))
     resume = checkpoint.load(job.resume_path) if job.resume_path else None
     return loop.train(
         config, on_record, trace_every_updates=job.trace_every_updates,
         checkpoint_frames=job.checkpoint_frames, resumable_every_frames=job.resumable_every_frames,
         resume_from=resume, pretrained_encoder=encoder,
     )
-
-
-def encoder_state(payload: Mapping[str, Any]) -> Mapping[str, Any]:
-    """The encoder's state dict inside a checkpoint payload (agents.loop: payload["agent"]["nets"])."""
-    try:
-        return payload["agent"]["nets"]["encoder"]
-    except (KeyError, TypeError):
-        raise ValueError("the dependency's checkpoint holds no encoder state (agent.nets.encoder)") from None
 
 
 def attempt_environment() -> dict[str, Any]:
