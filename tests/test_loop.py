@@ -171,10 +171,12 @@ def test_nz_blocks_updates_until_the_first_nonzero_reward() -> None:
 
 def test_pretrained_encoder_is_copied_into_the_new_run() -> None:
     source, _ = baseline_run(tiny(eval_every=600))
-    encoder = next(r.payload["encoder"] for r in source if isinstance(r, CheckpointRecord) and r.frame == 800)
+    encoder = next(checkpoint.encoder_state(r.payload) for r in source if isinstance(r, CheckpointRecord)
+                   and r.frame == 800)
     config = tiny(frames=400, seed=4, encoder_init="pretrained")
     records, _ = run(config, checkpoint_frames=(0,), pretrained_encoder=encoder)
-    start = next(r.payload["encoder"] for r in records if isinstance(r, CheckpointRecord) and r.frame == 0)
+    start = next(checkpoint.encoder_state(r.payload) for r in records if isinstance(r, CheckpointRecord)
+                 and r.frame == 0)
     assert start.keys() == encoder.keys() and all(torch.equal(start[k], encoder[k]) for k in encoder)
     with pytest.raises(ConfigError, match="encoder_init"):
         train(tiny(frames=400), lambda r: None, pretrained_encoder=encoder)
