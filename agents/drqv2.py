@@ -149,7 +149,7 @@ class DrQV2Agent:
         if fast:
             accelerate(self.nets, self.device)
         self.aug = RandomShift(pad=4) if self.pixels else None
-        # each network's parameter list, made once: walking the modules cost ~0.3 ms an update
+        # each network's parameter list, made once (cheaper than walking the modules every update)
         self.params = {name: list(getattr(self.nets, name).parameters()) for name in self.nets.names()}
         self.opts = {name: self._adam(getattr(self.nets, name)) for name in ("encoder", "actor", "critic")}
         if self.nets.ssl_head is not None:

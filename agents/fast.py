@@ -22,7 +22,6 @@ rounding), and tests/test_checkpoint_layout.py (bit for bit with the agent befor
 from __future__ import annotations
 
 import contextlib
-import functools
 from collections.abc import Iterator
 from typing import Any, TypeVar
 
@@ -57,11 +56,13 @@ def _become(module: nn.Module, fast: type[M]) -> None:
     module.__class__ = _fast_class(type(module), fast)
 
 
-@functools.cache
+_FAST_CLASSES: dict[tuple[type, type], type] = {}
+
+
 def _fast_class(cls: type, fast: type) -> type:
-    if issubclass(cls, fast) or cls in fast.__bases__:
+    if cls in fast.__bases__ or issubclass(cls, fast):
         return fast if cls in fast.__bases__ else cls
-    return type(f"Fast{cls.__name__}", (fast, cls), {})
+    return _FAST_CLASSES.setdefault((cls, fast), type(f"Fast{cls.__name__}", (fast, cls), {}))
 
 
 # --- the encoder ---------------------------------------------------------------------------------
@@ -78,8 +79,8 @@ class FastEncoder(Encoder):
             return super().forward(obs)
         obs = obs.contiguous(memory_format=CL)
         if not torch.is_grad_enabled() and obs.shape[0] > NO_GRAD_CHUNK:
-            # no graph keeps the maps: chunks whose maps glibc reuses from the heap, not maps of 40-55 MB
-            # it maps anew (and the kernel zero-fills) per layer; the same numbers
+            # no graph keeps the maps: chunks whose maps the allocator reuses, not whole-batch maps
+            # mapped anew per layer; the same numbers
             return torch.cat([self._encode(convs, chunk) for chunk in obs.split(NO_GRAD_CHUNK)])
         return self._encode(convs, obs)
 
@@ -104,8 +105,8 @@ class FastEncoder(Encoder):
         return h.permute(0, 2, 3, 1).reshape(h.shape[0], -1)
 
     def _float(self, obs: Tensor) -> Tensor:
-        """obs as float32; with a graph, in a buffer kept across updates (a fresh 65 MB tensor at
-        batch 256 costs more in page faults than the conversion). Reused only once no graph holds it."""
+        """obs as float32; with a graph, in a buffer kept across updates (a fresh whole-batch tensor
+        costs more in page faults than the conversion). Reused only once no graph holds it."""
         if not torch.is_grad_enabled() or obs.dtype == torch.float32:
             return obs.to(torch.float32)
         buf = self._pixel_buffer
@@ -173,10 +174,10 @@ class FastCritic(Critic):
         with _frozen(self):
             if how == QReduce.min:
                 h_action = self.h_action(feature, action)
-                layers = [_plain_linears(self.Q1), _plain_linears(self.Q2)]
-                if layers[0] is not None and layers[1] is not None and _min_q_fast_ok(h_action):
-                    params = [p for head in layers for layer in head for p in (layer.weight, layer.bias)]
-                    return MinOfTwoHeads.apply(h_action, len(layers[0]), *params)
+                q1_layers, q2_layers = _plain_linears(self.Q1), _plain_linears(self.Q2)
+                if q1_layers is not None and q2_layers is not None and _min_q_fast_ok(h_action):
+                    params = [p for layer in q1_layers + q2_layers for p in (layer.weight, layer.bias)]
+                    return MinOfTwoHeads.apply(h_action, len(q1_layers), *params)
                 return torch.min(self.Q1(h_action), self.Q2(h_action)).float()
             return super().value_for_actor(feature, action, how)
 

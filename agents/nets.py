@@ -111,6 +111,9 @@ def chw_columns(weight: Tensor, chw: tuple[int, ...]) -> Tensor:
 class Trunk(nn.Sequential):
     """drqv2's trunk: linear -> norm (LayerNorm) -> tanh."""
 
+    linear: nn.Linear
+    norm: nn.LayerNorm
+
     def __init__(self, repr_dim: int, feature_dim: int) -> None:
         super().__init__(OrderedDict(linear=nn.Linear(repr_dim, feature_dim), norm=nn.LayerNorm(feature_dim),
                                      tanh=nn.Tanh()))
@@ -120,6 +123,11 @@ class Head(nn.Sequential):
     """fc1-relu1-fc2-relu2-penultimate-out: drqv2's policy MLP and Q head, with the paper's
     penultimate place (identity, L2 normalisation or LayerNorm) before the final Linear `out`.
     `hidden_layers` Linear-ReLU pairs (drqv2: 2); `last_hidden` is the Linear spectral norm acts on."""
+
+    fc1: nn.Linear
+    fc2: nn.Linear
+    penultimate: nn.Module
+    out: nn.Linear
 
     def __init__(self, in_dim: int, hidden_dim: int, out_dim: int, penultimate: Penultimate,
                  hidden_layers: int = 2) -> None:

@@ -1,6 +1,7 @@
 """Milliseconds per DrQ-v2 update: agents/drqv2.py against the plain reference layout, side by side.
 
-`measure_updates` times one update (augmentation included) of our agent (fp32 and opt-in bf16)
+`measure_updates` times one update (augmentation included) of our agent as the training loop runs
+it (agents/fast.py's CPU kernels; fp32 and opt-in bf16)
 and of `bench/reference_drqv2.py` (NCHW, grid_sample shift, drqv2's structure) on the same
 synthetic batch, interleaved repeat by repeat so that load from other processes hits both alike,
 and reports medians. `bench/agent.py` imports it; run this file to print a table and write
@@ -44,11 +45,12 @@ def make_batch(mode: str, batch_size: int, device: torch.device, seed: int = 0) 
     return BatchLike(*(t.to(device) for t in (obs, action, reward, discount, next_obs)))
 
 
-def _ours(mode: str, precision: str, device: torch.device) -> Callable[[BatchLike, torch.Generator], Any]:
+def _ours(mode: str, precision: str, device: torch.device, fast: bool = True) -> Callable[[BatchLike, torch.Generator], Any]:
+    """Our update as the training loop runs it (`fast`: agents/fast.py's CPU kernels), or the plain modules."""
     config = AgentConfig(precision=precision)  # type: ignore[arg-type]
     shape = PIXEL_SHAPE if mode == "pixels" else STATE_SHAPE
     agent = DrQV2Agent(config, shape, ACTION_DIM, obs_mode=ObsMode(mode), init_generator=torch.Generator().manual_seed(0),
-                       device=device)
+                       device=device, fast=fast)
     return lambda batch, g: agent.update(batch, 10_000, g, trace=False)
 
 
