@@ -284,6 +284,19 @@ def _stored_agent(values: Mapping[str, Any]) -> Mapping[str, Any]:
     return values
 
 
+def hashed_form(config: RunConfig) -> dict[str, Any]:
+    """The config as every content hash sees it (run ids, and a checkpoint's config hash).
+
+    `agent.lr_warmup_steps` is hashed under its old name `lr_warmup_updates` while it is 0 (no
+    warmup means the same in either unit), so every run without lr warmup keeps its id and its
+    resumable checkpoints; a run with warmup hashes the new name, a new id, as its lrs changed."""
+    plain = config.to_dict()
+    agent = plain.get("agent", {})
+    if agent.get("lr_warmup_steps") == 0:
+        plain["agent"] = {("lr_warmup_updates" if k == "lr_warmup_steps" else k): v for k, v in agent.items()}
+    return plain
+
+
 def _to_plain(value: Any) -> Any:
     if isinstance(value, LinearSchedule):
         return str(value)

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from agents import checkpoint
-from agents.config import ConfigError, ObsMode, RunConfig
+from agents.config import ConfigError, ObsMode, RunConfig, hashed_form
 from agents.drqv2 import resolve_device
 from agents.envs import Env, make_env
 from agents.records import (
@@ -65,7 +65,8 @@ class _Counters:
 
 
 def config_hash(config: RunConfig) -> str:
-    return hashlib.sha256(json.dumps(config.to_dict(), sort_keys=True).encode()).hexdigest()
+    """What a resumable checkpoint must match: the hashed form run ids are made from."""
+    return hashlib.sha256(json.dumps(hashed_form(config), sort_keys=True).encode()).hexdigest()
 
 
 def build_agent(config: RunConfig, obs_shape: tuple[int, ...], action_dim: int,

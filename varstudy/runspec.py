@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from agents.config import RunConfig
+from agents.config import RunConfig, hashed_form
 
 HASH_PREFIX = "r1-"  # bump when the canonical form changes, so old ids stay recognisable
 
@@ -53,21 +53,10 @@ class RunSpec:
 def canonical_json(config: RunConfig, depends_on: tuple[Dependency, ...] = ()) -> str:
     """Sorted-key JSON with normalised numbers: stable under key order and formatting."""
     body = {
-        "config": _hashed_form(_normalise(config.to_dict())),
+        "config": _normalise(hashed_form(config)),
         "depends_on": sorted([d.run_id, d.checkpoint] for d in depends_on),
     }
     return json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
-
-
-def _hashed_form(config: dict[str, Any]) -> dict[str, Any]:
-    """The config as hashed. `agent.lr_warmup_steps` is hashed under its old name `lr_warmup_updates`
-    while it is 0 (no warmup means the same in either unit), so every run without lr warmup keeps its
-    id; a run with warmup hashes the new name, a new id, as its learning rates changed."""
-    agent = config.get("agent", {})
-    if agent.get("lr_warmup_steps") == 0:
-        config = {**config, "agent": {("lr_warmup_updates" if k == "lr_warmup_steps" else k): v
-                                      for k, v in agent.items()}}
-    return config
 
 
 def run_id_of(config: RunConfig, depends_on: tuple[Dependency, ...] = ()) -> str:
