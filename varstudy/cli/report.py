@@ -22,6 +22,8 @@ Examples:
   varstudy report --study ideas --figure learning-curves --out figs/
   varstudy report --study main --compare combined baseline --seed 1
   varstudy report --study ideas --html site/
+  varstudy report --study pixels-cpu --against drqv2 --task cartpole_balance
+  varstudy report --study pixels-cpu --against drqv2 --figure against --out figs/
 """
 
 
@@ -46,12 +48,15 @@ def report(
     reliability: Annotated[bool, typer.Option("--reliability", help="Chan et al. 2020 metrics")] = False,
     compare: Annotated[tuple[str, str] | None, typer.Option(help="compare methods A B")] = None,
     html: Annotated[Path | None, typer.Option(help="write DIR/<study>.html with every supported item")] = None,
+    against: Annotated[str | None, typer.Option(help="another study (e.g. imported published curves): our runs "
+                                                     "in its distribution at the frames both evaluated; with "
+                                                     "--figure against, its curves and ours")] = None,
     db: DbOption = None,
 ) -> None:
     from varstudy.report import run
 
     request = run.Request(study=study, table=table, figure=figure, out=out, fmt=format, outliers=outliers,
                           seeds_needed=seeds_needed, width=width, reliability=reliability, compare=compare,
-                          html=html, db=db)
+                          html=html, db=db, against=against)
     options = run.Options(frame=frame, ddof=ddof, ci=ci, seed=seed, reps=reps, task=task, method=method)
     raise typer.Exit(run.execute(request, options))

@@ -218,3 +218,32 @@ def save(figure: Figure, directory: Path, name: str, formats: Sequence[str] = ("
     for path in paths:
         figure.savefig(path, dpi=110)
     return paths
+
+
+def against(ours: pd.DataFrame, reference: pd.DataFrame, names: tuple[str, str], ddof: int = 0) -> Figure:
+    """Figure against: a panel per task; the reference study's runs (thin grey), its mean +- std (band),
+    and each of our runs on top (a colour per method), over the frames our runs cover."""
+    tasks = sorted(ours["task"].unique())
+    figure, axes = _figure(1, len(tasks), width=4.0, height=3.0)
+    for j, task in enumerate(tasks):
+        ax, mine, theirs = axes[0, j], ours[ours["task"] == task], reference[reference["task"] == task]
+        last = int(mine["frame"].max())
+        steps = np.diff(np.sort(theirs["frame"].unique()))
+        shown = theirs[theirs["frame"] <= last + (int(steps.min()) if len(steps) else 0)]
+        for _, run in shown.groupby("run_id"):
+            ax.plot(run["frame"], run["mean_return"], color="0.6", lw=0.6, alpha=0.8)
+        stats = shown.groupby("frame")["mean_return"].agg(["mean", lambda v: float(np.std(v, ddof=ddof))])
+        stats.columns = ["mean", "std"]
+        ax.plot(stats.index, stats["mean"], color="black", lw=1.6, label=f"{names[1]} mean")
+        ax.fill_between(stats.index, stats["mean"] - stats["std"], stats["mean"] + stats["std"], color="0.3",
+                        alpha=0.2, label=f"{names[1]} +- std")
+        for k, (method, group) in enumerate(mine.groupby("method")):
+            for i, (_, run) in enumerate(group.groupby("run_id")):
+                ax.plot(run["frame"], run["mean_return"], color=f"C{k}", lw=1.2, marker="o", markersize=3,
+                        label=f"{names[0]} {method}" if i == 0 else None)
+        ax.set_xlim(0, last)
+        ax.set_title(task_label(task))
+        ax.set_xlabel("frame")
+    axes[0, 0].set_ylabel("evaluation return")
+    axes[0, 0].legend(fontsize="x-small")
+    return figure

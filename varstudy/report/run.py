@@ -16,6 +16,8 @@ from varstudy.report.study import (
     Options,
     StudyData,
     Unsupported,
+    against_figure,
+    against_grid,
     compare_grid,
     open_study,
     outliers_grid,
@@ -26,6 +28,7 @@ from varstudy.report.tables import FORMATS, render, rich_table
 
 __all__ = ["Options", "Request", "execute"]
 BAD_INPUT, UNSUPPORTED = 2, 1
+AGAINST = "against"  # the figure of --against STUDY (two studies: not in FIGURES, which take one)
 
 
 @dataclass(frozen=True)
@@ -44,6 +47,7 @@ class Request:
     compare: tuple[str, str] | None = None
     html: Path | None = None
     db: str | None = None
+    against: str | None = None  # a second study of the same database: --figure against, or the table
 
 
 def validate(request: Request, options: Options) -> str | None:
@@ -51,15 +55,21 @@ def validate(request: Request, options: Options) -> str | None:
     chosen = [name for name, on in (("--table", request.table), ("--figure", request.figure),
                                     ("--outliers", request.outliers), ("--seeds-needed", request.seeds_needed),
                                     ("--reliability", request.reliability), ("--compare", request.compare),
-                                    ("--html", request.html)) if on]
+                                    ("--html", request.html),
+                                    ("--against", request.against is not None and request.figure is None)) if on]
     if len(chosen) != 1:
-        return f"give exactly one of --table, --figure, --outliers, --seeds-needed, --reliability, --compare, --html (got {', '.join(chosen) or 'none'})"
+        return ("give exactly one of --table, --figure, --outliers, --seeds-needed, --reliability, --compare, --html, "
+                f"--against (got {', '.join(chosen) or 'none'})")
+    if request.figure == AGAINST and request.against is None:
+        return f"--figure {AGAINST} needs --against STUDY"
+    if request.against is not None and request.figure not in (None, AGAINST):
+        return f"--against draws only --figure {AGAINST} (or, without --figure, the table)"
     if request.study is None and request.figure != "list":
         return "--study NAME is required (the study the runs were submitted or imported into)"
     if request.table is not None and request.table not in TABLES:
         return f"--table {request.table!r} is not a table; expected one of: {', '.join(TABLES)}"
-    if request.figure is not None and request.figure != "list" and request.figure not in FIGURES:
-        return f"--figure {request.figure!r} is not a figure; expected one of: {', '.join(FIGURES)}"
+    if request.figure is not None and request.figure not in ("list", AGAINST) and request.figure not in FIGURES:
+        return f"--figure {request.figure!r} is not a figure; expected one of: {', '.join([*FIGURES, AGAINST])}"
     if request.figure not in (None, "list") and request.out is None:
         return "--figure needs --out DIR (PNG and PDF are written there)"
     if request.fmt not in FORMATS:
@@ -83,20 +93,38 @@ def execute(request: Request, options: Options, data: StudyData | None = None,
         errors.print(f"error: {problem}")
         return BAD_INPUT
     if request.figure == "list":
-        console.print("\n".join(FIGURES))
+        console.print("\n".join([*FIGURES, f"{AGAINST} (with --against STUDY)"]))
         return 0
-    opened = None
+    opened: list[StudyData] = []
     try:
         if data is None:
             assert request.study is not None  # validate() asks for it
-            data = opened = open_study(request.study, request.db)  # each builder reads only its rows
+            data = open_study(request.study, request.db)  # each builder reads only its rows
+            opened.append(data)
+        if request.against is not None:
+            opened.append(open_study(request.against, request.db))
+            return _produce_against(request, options, data, opened[-1], console)
         return _produce(request, options, data, console)
     except (Unsupported, AnalysisError) as error:
         errors.print(f"error: {error}")
         return UNSUPPORTED if isinstance(error, Unsupported) else BAD_INPUT
     finally:
-        if opened is not None:
-            opened.close()
+        for study in opened:
+            study.close()
+
+
+def _produce_against(request: Request, options: Options, data: StudyData, reference: StudyData,
+                     console: Console) -> int:
+    if request.figure == AGAINST and request.out is not None:
+        for path in figures.save(against_figure(data, reference, options), request.out, AGAINST):
+            console.print(f"wrote {path}")
+        return 0
+    grid = against_grid(data, reference, options, compact=request.fmt == "table")
+    if request.fmt == "table" and not console.is_terminal:  # piped: rich's 80 columns would cut every cell
+        console.file.write(render(grid, "table"))
+    else:
+        _print(grid, request.fmt, console)
+    return 0
 
 
 def _produce(request: Request, options: Options, data: StudyData, console: Console) -> int:
@@ -120,11 +148,15 @@ def _produce(request: Request, options: Options, data: StudyData, console: Conso
     else:
         assert request.compare is not None  # validate() admits exactly one action
         grid = compare_grid(data, options, request.compare[0], request.compare[1])
-    if request.fmt == "table":
+    _print(grid, request.fmt, console)
+    return 0
+
+
+def _print(grid, fmt: str, console: Console) -> None:
+    if fmt == "table":
         console.print(rich_table(grid))
     else:
-        console.file.write(render(grid, request.fmt))
-    return 0
+        console.file.write(render(grid, fmt))
 
 
 def _with_progress(build, slow: bool):

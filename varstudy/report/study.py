@@ -13,7 +13,7 @@ was left out.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -22,7 +22,7 @@ from matplotlib.figure import Figure
 
 from varstudy.analysis import correlation, frames, tables, variance
 from varstudy.analysis.intervals import interval_estimates, performance_profiles
-from varstudy.analysis.layouts import LAYOUTS, canonical
+from varstudy.analysis.layouts import LAYOUTS, canonical, task_label
 from varstudy.report import figures
 from varstudy.report.tables import Grid, eval_variance_grid, mean_std_grid, rel_std_grid
 
@@ -461,3 +461,40 @@ def _frame(table: pd.DataFrame, title: str, caption: str, notes: tuple[str, ...]
     if table.empty:
         notes = (*notes, "no rows")
     return frame_grid(table, title, caption, notes)
+
+
+def against_result(data: StudyData, reference: StudyData, options: Options):
+    """Our training runs' curves against the reference study's, at their common frames (analysis.against)."""
+    from varstudy.analysis.against import compare_against
+
+    tasks = [options.task] if options.task else None
+    try:
+        return compare_against(_need_curves(data), _need_curves(reference), data.runs, reference.runs, tasks=tasks,
+                               ddof=options.ddof, names=(data.name, reference.name))
+    except frames.AnalysisError as error:  # the two studies do not overlap: nothing to compare
+        raise Unsupported(str(error)) from error
+
+
+def against_grid(data: StudyData, reference: StudyData, options: Options, compact: bool = False) -> Grid:
+    """The --against table; `compact` (the terminal) labels tasks as the paper does, shows the reference
+    columns once per task and frame, drops a method column that holds one name, and lets rich wrap the
+    headers (spaces for underscores)."""
+    result = against_result(data, reference, options)
+    caption = (f"per task and evaluation frame that both {data.name!r} and {reference.name!r} have: the reference "
+               f"runs' n, mean, std (ddof={options.ddof}), min and max of the return (mean over an evaluation's "
+               "episodes), and each of our runs' return; ref_below = reference runs strictly below it; "
+               "percentile = 100 (below + ties/2) / n; verdict: within, below min or above max of the reference")
+    rows = result.rows
+    if compact:
+        repeated = rows.duplicated(["task", "frame"]).to_numpy()
+        rows = rows.assign(task=rows["task"].map(task_label)).astype(object)
+        rows.loc[repeated, ["task", "frame", "ref_n", "ref_mean", "ref_std", "ref_min", "ref_max"]] = None
+        rows = rows.drop(columns="method") if result.rows["method"].nunique() == 1 else rows
+        rows = rows.rename(columns=lambda name: name.replace("_", " "))
+    grid = _frame(rows, f"{data.name} against {reference.name}", caption, result.notes)
+    return replace(grid, digits=1)
+
+
+def against_figure(data: StudyData, reference: StudyData, options: Options) -> Figure:
+    result = against_result(data, reference, options)
+    return figures.against(result.ours, result.reference, (data.name, reference.name), options.ddof)
