@@ -115,7 +115,7 @@ class AgentConfig:
 
     # --- plumbing (not part of the paper's methods) ---
     device: Literal["auto", "cpu", "cuda"] = "auto"  # auto = CUDA when present
-    precision: Literal["fp32", "bf16"] = "fp32"  # bf16 autocast is an opt-in speed switch
+    precision: Literal["fp32", "bf16", "auto"] = "fp32"  # bf16 autocast is opt-in; auto = bf16 where native (agents/precision.py)
 
     def __post_init__(self) -> None:
         _coerce_enums(self)
@@ -134,7 +134,7 @@ class AgentConfig:
             raise ConfigError("pretrained_encoder_lr_scale: only meaningful with encoder_init: pretrained")
         _check_choice(self, "encoder_init", ("random", "pretrained"))
         _check_choice(self, "device", ("auto", "cpu", "cuda"))
-        _check_choice(self, "precision", ("fp32", "bf16"))
+        _check_choice(self, "precision", ("fp32", "bf16", "auto"))
 
 
 @dataclass(frozen=True, slots=True)

@@ -9,7 +9,7 @@ switches of `AgentConfig` are each read in one function here (grep the field nam
 - critic_target_q: `update_critic`;  actor_q, action_penalty: `update_actor`
 - lr_warmup_updates: `_apply_lr`;  grad_clip_norm: `_clip`;  ssl_steps: `ssl_active`
 - encoder_init, pretrained_encoder_lr_scale: `load_pretrained_encoder`
-- device: `resolve_device`;  precision: `_autocast`
+- device: `resolve_device`;  precision: `__init__` (resolved, agents/precision.py), used by `_autocast`
 
 The action penalty is lambda * mean over action dimensions (and the batch) of a_pre^2, the
 authors' convention (their code averages); the paper writes lambda * ||a_pre||^2.
@@ -53,6 +53,7 @@ from agents.nets import (
     parameter_norm,
     truncated_normal_sample,
 )
+from agents.precision import training_precision
 
 
 class BatchLike(NamedTuple):
@@ -166,6 +167,7 @@ class DrQV2Agent:
         self.device = torch.device(device)
         self.pixels = ObsMode(obs_mode) == ObsMode.pixels
         self.action_dim = action_dim
+        self.precision = training_precision(config.precision, self.device)  # what trains: fp32 or bf16
         self.nets = build_networks(config, tuple(obs_shape), action_dim, self.pixels, init_generator)
         for module in self._modules():
             module.to(self.device)
@@ -197,7 +199,7 @@ class DrQV2Agent:
     # --- switches read in one place each ---------------------------------------------------
 
     def _autocast(self) -> contextlib.AbstractContextManager[Any]:
-        if self.config.precision == "bf16":
+        if self.precision == "bf16":
             return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 

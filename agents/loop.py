@@ -248,7 +248,7 @@ def train(config: RunConfig, on_record: RecordCallback, *, trace_every_updates: 
     except _Stop as stop:
         outcome = stop.outcome
     wall = time.perf_counter() - start
-    summary = RunSummary(run.frame, outcome, wall, (run.frame - first_frame) / max(wall, 1e-9))
+    summary = RunSummary(run.frame, outcome, wall, (run.frame - first_frame) / max(wall, 1e-9), run.agent.precision)
     on_record(summary)
     run.train_env.close()
     run.eval_env.close()
@@ -270,7 +270,7 @@ def evaluate_policy(checkpoint: Mapping, config: RunConfig, on_record: RecordCal
     on_record(EvalRecord(frame, step, returns, random_action_prob=config.random_action_prob))
     env.close()
     wall = time.perf_counter() - start
-    summary = RunSummary(frame, "done", wall, env.total_frames / max(wall, 1e-9))
+    summary = RunSummary(frame, "done", wall, env.total_frames / max(wall, 1e-9), agent.precision)
     on_record(summary)
     return summary
 

@@ -88,6 +88,7 @@ class RunSummary:
     outcome: str  # "done" | "stopped" | "diverged"
     wall_seconds: float
     frames_per_second: float
+    precision: str = "fp32"  # what trained (agents.precision): config `auto` resolved on this machine
 
 
 Record = EpisodeRecord | EvalRecord | TraceRecord | CheckpointRecord | Diverged | RunSummary

@@ -26,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from agents.config import AgentConfig, Budget, EnvConfig, RunConfig, SeedStreams  # noqa: E402
 from agents.envs import Env, ensure_gl_backend  # noqa: E402
 from agents.replay import ReplayBuffer  # noqa: E402
+from bench import machine  # noqa: E402
 
 REFERENCE_BYTES_PER_STEP = 9 * 84 * 84 + 4 * 6 + 4 + 4  # drqv2: stacked obs + action + reward + discount (walker)
 RESULTS = Path(__file__).resolve().parent / "results" / "agent.json"
@@ -160,7 +161,7 @@ def main() -> None:
     from rich.console import Console
 
     status = Console(stderr=True)
-    results: dict[str, Any] = {"device": args.device}
+    results: dict[str, Any] = {"device": args.device, "machine": machine.capabilities()}
     sections = (("replay", replay_row), ("env", lambda: env_rows(60 if args.quick else 200)),
                 ("end_to_end", lambda: end_to_end_rows(args.quick)),
                 ("updates", lambda: "skipped" if args.skip_updates else update_rows(args.quick, args.device)),
@@ -195,6 +196,7 @@ def print_tables(results: dict[str, Any]) -> None:
     from rich.table import Table
 
     console = Console()
+    console.print(machine.header())
     for title, rows in (("updates (ms)", results.get("updates")), ("environment", results.get("env")),
                         ("end to end", results.get("end_to_end")),
                         ("pixel update by allocator (separate processes)", results.get("allocator")),

@@ -22,6 +22,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
+sys.path.insert(0, str(HERE.parent))  # bench.machine
 
 # name -> (arguments at full scale, arguments with --quick)
 BENCHMARKS: dict[str, tuple[list[str], list[str]]] = {
@@ -33,9 +34,12 @@ BENCHMARKS: dict[str, tuple[list[str], list[str]]] = {
 
 
 def machine() -> dict[str, object]:
+    from bench import machine as capabilities  # imports torch: only when a benchmark is about to run
+
     return {
         "host": platform.node(), "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
         "python": platform.python_version(), "load_average": os.getloadavg(),
+        "capabilities": capabilities.capabilities(),
     }
 
 

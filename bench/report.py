@@ -28,6 +28,7 @@ from rich.table import Table
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench import machine  # noqa: E402
 from varstudy.analysis.layouts import FIVE_TASKS, LAYOUTS  # noqa: E402
 from varstudy.report.study import TABLES, Options, StudyData  # noqa: E402
 
@@ -136,6 +137,7 @@ def main() -> None:
     for row in results:
         table.add_row(row["table"], f"{row['seconds']:.3f}", f"{row['end_to_end_seconds']:.3f}",
                       "yes" if row["ok"] else "NO")
+    Console().print(machine.header())
     Console().print(table)
     out = Path(__file__).parent / "results" / "report.json"
     out.parent.mkdir(exist_ok=True)
@@ -143,7 +145,8 @@ def main() -> None:
                                "source": source, "load_seconds": round(load_seconds, 3),
                                "full_load_seconds": full_seconds,
                                "store_write_seconds": build_seconds,
-                               "target_seconds": TARGET_SECONDS, "tables": results}, indent=2) + "\n")
+                               "target_seconds": TARGET_SECONDS, "tables": results,
+                               "machine": machine.capabilities()}, indent=2) + "\n")
 
 
 if __name__ == "__main__":

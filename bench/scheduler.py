@@ -31,6 +31,7 @@ from rich.table import Table  # noqa: E402
 
 from agents.config import AgentConfig, Budget, EnvConfig, ObsMode, RunConfig, SeedStreams  # noqa: E402
 from agents.records import EpisodeRecord, EvalRecord, RunSummary  # noqa: E402
+from bench import machine  # noqa: E402
 from varstudy.runspec import RunSpec  # noqa: E402
 
 RECORDS = 5  # what each no-op run reports
@@ -203,7 +204,8 @@ def main() -> None:
     show(result)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    meta = {"cpus": os.cpu_count(), "ray": ray.__version__, "load_average": os.getloadavg()}
+    meta = {"cpus": os.cpu_count(), "ray": ray.__version__, "load_average": os.getloadavg(),
+            "machine": machine.capabilities()}
     out.write_text(json.dumps({"meta": meta, "result": result}, indent=2))
     print(f"wrote {out}")
 
@@ -229,6 +231,7 @@ def show(r: dict) -> None:
     queue.add_row("store.status", f"{r['status_ms']:.2f}")
     queue.add_row("varstudy status (with throughput)", f"{r['study_status_ms']:.2f}")
     console = Console()
+    console.print(machine.header())
     console.print(table)
     console.print(queue)
 

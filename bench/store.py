@@ -47,6 +47,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agents.config import AgentConfig, Budget, EnvConfig, Normalization, ObsMode, RunConfig, SeedStreams  # noqa: E402
 from agents.records import EpisodeRecord, EvalRecord, Record, TraceRecord  # noqa: E402
+from bench import machine  # noqa: E402
 from varstudy.analysis.layouts import FIVE_TASKS  # noqa: E402
 from varstudy.report import html as html_page  # noqa: E402
 from varstudy.report import study as report  # noqa: E402
@@ -345,17 +346,19 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--keep", type=Path, metavar="FILE", help="write the SQLite database to FILE (new) and keep "
                         "it, for later --queries-only runs")
     args = parser.parse_args(argv)
+    console.print(machine.header())
     if args.queries_only:
         store = Store.open(args.queries_only)
         timings = time_queries(store, "full", args.only)
         show("queries", {"tables": {}, "queries": timings, "size_bytes": 0})
         args.out.write_text(json.dumps({"url": args.queries_only, "queries": timings,
-                                        "load_average": os.getloadavg()}, indent=2))
+                                        "load_average": os.getloadavg(), "machine": machine.capabilities()}, indent=2))
         return
     records = run_records(0)
     results: dict[str, object] = {"runs": args.runs, "per_row_runs": args.per_row_runs, "batch_records": BATCH,
                                   "rows_per_run": {t: rows_of(t, records[t]) for t in TABLES},
-                                  "cpus": os.cpu_count(), "load_average_at_start": os.getloadavg(), "backends": {}}
+                                  "cpus": os.cpu_count(), "load_average_at_start": os.getloadavg(),
+                                  "machine": machine.capabilities(), "backends": {}}
     for backend in args.backends.split(","):
         console.print(f"[bold]{backend}[/bold]: {args.runs} runs")
         if backend == "sqlite" and args.keep is not None:

@@ -23,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # `python bench
 
 from agents.config import AgentConfig, ObsMode  # noqa: E402
 from agents.drqv2 import BatchLike, DrQV2Agent  # noqa: E402
+from bench import machine  # noqa: E402
 from bench.reference_drqv2 import PlainDrQV2  # noqa: E402
 
 PIXEL_SHAPE = (9, 84, 84)
@@ -138,10 +139,12 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     rows = measure_updates(modes=args.modes, batch_sizes=args.batch_sizes, repeats=args.repeats,
                            device=args.device)
+    print(machine.header())
     print(_table(rows))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    meta = {"torch": torch.__version__, "threads": torch.get_num_threads(), "device": args.device}
+    meta = {"torch": torch.__version__, "threads": torch.get_num_threads(), "device": args.device,
+            "machine": machine.capabilities()}
     out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
     print(f"wrote {out}")
 

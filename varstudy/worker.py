@@ -162,7 +162,7 @@ def _run_in_thread(run: RunFunction, job: Job, outbox: queue.Queue) -> None:
         outbox.put(Finished("failed", error=traceback.format_exc()))
         return
     outbox.put(Finished(summary.outcome, {"frames": summary.frame, "frames_per_second": summary.frames_per_second,
-                                          "run_seconds": summary.wall_seconds}))
+                                          "run_seconds": summary.wall_seconds, "precision": summary.precision}))
 
 
 def save_checkpoint(job: Job, record: CheckpointRecord) -> CheckpointSaved:

@@ -120,6 +120,7 @@ class Attempt(Base):
     owner: Mapped[str] = mapped_column(String(200))  # the scheduler that claimed it
     host: Mapped[str | None] = mapped_column(String(200))
     device: Mapped[str | None] = mapped_column(String(200))
+    precision: Mapped[str | None] = mapped_column(String(10))  # what trained: fp32 | bf16 (config auto resolved)
     library_versions: Mapped[str | None] = mapped_column(Text)  # JSON {package: version}
     code_version: Mapped[str | None] = mapped_column(String(200))  # git describe
     started_at: Mapped[float] = mapped_column(Float)

@@ -45,7 +45,7 @@ from varstudy.store.errors import StoreError
 from varstudy.store.models import Attempt, Run, RunDependency, Study, StudyRun
 
 ENV_FIELDS = ("host", "device", "library_versions", "code_version", "frames_per_second", "wall_seconds",
-              "resumed_from_frame", "frames_done")
+              "resumed_from_frame", "frames_done", "precision")
 FINISH_OUTCOMES = ("done", "failed", "diverged", "stopped", "lost")
 _CHUNK = 500
 
