@@ -12,8 +12,10 @@ shapes of bench/update_speed.py), fed a fixed batch through an iterator as its r
 tensorboard, the budget, one evaluation episode at frame 0 as our run has) with its own
 ReplayBufferStorage and replay loader; only timestamps are added around its methods.
 
-One stand-in: the reference's logger.py imports torchvision and never uses it; torchvision's wheels
-on PyPI need the CUDA build of torch, so an empty module takes that unused import's place.
+Two stand-ins for this Python and these wheels, nothing of the reference changed: its logger.py imports
+torchvision and never uses it (PyPI's torchvision needs the CUDA build of torch), so an empty module
+takes that unused import's place; and Python 3.11's `random.seed` refuses the numpy integer its
+replay workers seed with, so numpy integers are passed as the int that Python 3.8 hashed them to.
 """
 
 from __future__ import annotations
@@ -34,9 +36,26 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 def _import_reference(path: Path) -> None:
     sys.path.insert(0, str(path))
     sys.modules.setdefault("torchvision", types.ModuleType("torchvision"))  # logger.py's unused import
+    _seed_numpy_integers()
     import warnings
 
     warnings.filterwarnings("ignore")  # hydra's version_base notice at import of train.py
+
+
+def _seed_numpy_integers() -> None:
+    """Python 3.11's random.seed refuses numpy integers; the reference's replay workers seed it with one
+    (`_worker_init_fn`: np.random.get_state()[1][0] + worker_id). Before 3.11 such a seed was hashed,
+    and a numpy integer hashes to its value: seeding with int(seed) is what its Python 3.8 did."""
+    import random
+
+    import numpy as np
+
+    seed = random.seed
+
+    def seed_as_before(a=None, version=2):  # type: ignore[no-untyped-def]
+        return seed(int(a) if isinstance(a, np.integer) else a, version)
+
+    random.seed = seed_as_before  # forked loader workers inherit it
 
 
 def _agent(action_dim: int):
