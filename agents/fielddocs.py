@@ -24,7 +24,8 @@ def field_docs(cls: type) -> list[tuple[str, str, str]]:
             comments[match.group(1)] = match.group(3) or ""
     rows = []
     for f in fields(cls):
-        default = f.default if f.default is not MISSING else f.default_factory()  # type: ignore[misc]
+        factory = f.default_factory
+        default = f.default if f.default is not MISSING else factory() if callable(factory) else MISSING
         shown = default.value if hasattr(default, "value") else repr(default) if isinstance(default, str) else default
         rows.append((f.name, str(shown), comments.get(f.name, "")))
     return rows

@@ -366,8 +366,9 @@ class Scheduler:
             self._inflight.pop(generator)
             if message.outcome == "done":
                 _remove_files(flight.resumables)  # a done run is never resumed
-            if message.outcome == "lost" and (message.error or "").startswith(ARTIFACTS_ERROR):
-                self._artifacts_error = message.error.splitlines()[0]  # claim no more: each would fail alike
+            error = message.error or ""
+            if message.outcome == "lost" and error.startswith(ARTIFACTS_ERROR):
+                self._artifacts_error = error.splitlines()[0]  # claim no more: each would fail alike
             self._outcomes[message.outcome] += 1
             self.progress.finished(flight.claim.run_id, message.outcome, message.error)
 

@@ -101,7 +101,7 @@ def columns_to_stored(columns: Sequence[Sequence[float]]) -> tuple[list[Sequence
         shifted = codes.astype(np.int64) << (2 * position)
         bits = shifted if bits is None else bits | shifted
         stored.append([None if code else value for value, code in zip(column, codes.tolist(), strict=True)])
-    masks = [None] * count if bits is None else [mask or None for mask in bits.tolist()]
+    masks: list[int | None] = [None] * count if bits is None else [mask or None for mask in bits.tolist()]
     return stored, masks
 
 
