@@ -70,9 +70,19 @@ class LinearSchedule:
                 raise ConfigError(
                     f"stddev_schedule: expected 'linear(init,final,steps)' or a number, found {text!r}"
                 ) from None
+            if not math.isfinite(value):
+                raise ConfigError(f"stddev_schedule: expected a finite number, found {text!r}")
             return cls(value, value, 1)
-        init, final, duration = match.groups()
-        return cls(float(init), float(final), int(float(duration)))
+        try:
+            init, final, duration = (float(part) for part in match.groups())
+        except ValueError:
+            raise ConfigError(f"stddev_schedule: expected numbers in 'linear(init,final,steps)', found {text!r}") from None
+        if not all(math.isfinite(v) for v in (init, final, duration)):
+            raise ConfigError(f"stddev_schedule: expected finite numbers, found {text!r}")
+        problem = limit_problem(cls, "duration", duration)
+        if problem:
+            raise ConfigError(f"stddev_schedule: steps: expected {problem[0]}, found {problem[1]}")
+        return cls(init, final, int(duration))
 
     def __str__(self) -> str:
         return f"linear({self.init:g},{self.final:g},{self.duration})"
@@ -135,6 +145,79 @@ class AgentConfig:
         _check_choice(self, "encoder_init", ("random", "pretrained"))
         _check_choice(self, "device", ("auto", "cpu", "cuda"))
         _check_choice(self, "precision", ("fp32", "bf16"))
+        check_limits(self)
+
+
+# Sane ranges [low, high] of the numeric fields, checked by each __post_init__ (check_limits) and by the
+# spec at the value's file position (varstudy/spec/fields.py). Wide around the paper's values (which
+# they name), narrow enough that a typo (a hidden_dim of 1e10, frames of 1e100) is an error before it
+# is queued rather than an allocation failure hours later; frames and seeds fit the database's 32-bit
+# integer columns (PostgreSQL INTEGER).
+FRAMES_MAX = 2_000_000_000  # 2,000x the paper's 1M frames
+SEED_MAX = 2**31 - 1
+STEPS_MAX = FRAMES_MAX  # agent steps and updates: at most one per frame
+LIMITS: dict[str, dict[str, tuple[float, float]]] = {
+    "AgentConfig": {
+        "lr": (0, 1),  # paper: 1e-4, the lr study up to 1e-3
+        "critic_target_tau": (0, 1),
+        "update_every_steps": (1, 1_000_000),  # paper: 2
+        "stddev_clip": (0, 100),  # paper: 0.3
+        "num_expl_steps": (0, STEPS_MAX),
+        "num_seed_frames": (0, FRAMES_MAX),
+        "batch_size": (1, 2**20),  # paper: 256
+        "nstep": (1, 10_000),  # paper: 3
+        "discount": (0, 1),
+        "feature_dim": (1, 65_536),  # paper: 50
+        "hidden_dim": (1, 65_536),  # paper: 1024
+        "replay_capacity": (1, 100_000_000),  # paper: 1M transitions
+        "encoder_channels": (1, 4096),  # paper: 32
+        "output_norm_beta": (0, 1e6),
+        "action_penalty": (0, 1e6),  # paper: 1e-6
+        "lr_warmup_updates": (0, STEPS_MAX),  # paper: 10,000
+        "final_layer_scale": (0, 1e3),  # paper: 0.01
+        "grad_clip_norm": (0, 1e9),  # paper: 1 and 10
+        "ssl_steps": (0, STEPS_MAX),
+        "ssl_head_dim": (1, 65_536),  # paper: 512
+        "pretrained_encoder_lr_scale": (0, 1e3),  # paper: 0.1
+    },
+    "EnvConfig": {
+        "image_size": (1, 1024),  # paper: 84
+        "frame_stack": (1, 64),  # paper: 3
+        "action_repeat": (1, 1000),  # paper: 2
+        "episode_frames": (1, 100_000_000),  # the tasks' own: 1000
+    },
+    "Budget": {
+        "frames": (1, FRAMES_MAX),  # paper: 1M (3M for the hard tasks)
+        "eval_every_frames": (1, FRAMES_MAX),  # paper: 10,000
+        "eval_episodes": (1, 100_000),  # paper: 10
+    },
+    "SeedStreams": {"seed": (0, SEED_MAX), "init_seed": (0, SEED_MAX), "data_seed": (0, SEED_MAX)},
+    "LinearSchedule": {"duration": (1, STEPS_MAX)},
+}
+
+
+def limit_problem(cls: type, name: str, value: Any, *, above_only: bool = False) -> tuple[str, str] | None:
+    """(expected, found) if `value` is outside field `name`'s range in LIMITS (None: in range, or not a
+    number); `above_only`: only a value over the top (or not finite) counts."""
+    low, high = LIMITS.get(cls.__name__, {}).get(name, (-math.inf, math.inf))
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    if not math.isfinite(value) or value > high or (value < low and not above_only):
+        return f"a value in [{_bound(low)}, {_bound(high)}]", _bound(value)
+    return None
+
+
+def check_limits(obj: Any) -> None:
+    for f in fields(obj):
+        problem = limit_problem(type(obj), f.name, getattr(obj, f.name))
+        if problem:
+            raise ConfigError(f"{f.name}: expected {problem[0]}, found {problem[1]}")
+
+
+def _bound(value: float) -> str:
+    if not math.isfinite(value) or isinstance(value, float) and not value.is_integer() or abs(value) > 1e15:
+        return f"{value:g}"
+    return f"{int(value):,}"
 
 
 @dataclass(frozen=True, slots=True)
@@ -154,6 +237,7 @@ class EnvConfig:
         _check_positive(self, "image_size", "frame_stack", "action_repeat")
         if self.episode_frames is not None:
             _check_positive(self, "episode_frames")
+        check_limits(self)
 
 
 @dataclass(frozen=True, slots=True)
@@ -166,6 +250,7 @@ class Budget:
 
     def __post_init__(self) -> None:
         _check_positive(self, "frames", "eval_every_frames", "eval_episodes")
+        check_limits(self)
 
 
 @dataclass(frozen=True, slots=True)
@@ -181,6 +266,7 @@ class SeedStreams:
             value = getattr(self, name)
             if value is not None and (not isinstance(value, int) or isinstance(value, bool) or value < 0):
                 raise ConfigError(f"{name}: expected a non-negative integer, found {value!r}")
+        check_limits(self)
 
     def resolved(self) -> SeedStreams:
         """Fill derived streams so that the stored form says exactly what was used."""

@@ -31,12 +31,19 @@ def test_submit_rejects_bad_input_before_touching_the_database(tmp_path: Path) -
     result = runner.invoke(app, ["submit", SPEC, "--study", "smoke", "--cpus-per-run", "-1", "--db", url])
     assert result.exit_code == 2 and "cpus_per_run" in result.output
     assert not db.exists()
+    result = runner.invoke(app, ["resume", "nothing", "--db", url])  # resume never creates a database
+    assert result.exit_code == 2 and f"no database at {db}" in result.output and not db.exists()
+    Store.open(url).close()
     result = runner.invoke(app, ["resume", "nothing", "--db", url])
     assert result.exit_code == 2 and "no study named 'nothing'" in result.output
 
 
-def test_dry_run_queues_nothing(tmp_path: Path) -> None:
-    url = f"sqlite:///{tmp_path / 'v.db'}"
+def test_dry_run_queues_nothing_and_creates_no_database(tmp_path: Path) -> None:
+    db = tmp_path / "v.db"
+    url = f"sqlite:///{db}"
+    result = runner.invoke(app, ["submit", SPEC, "--study", "smoke", "--dry-run", "--db", url])
+    assert result.exit_code == 2 and f"no database at {db}" in result.stderr and not db.exists()
+    Store.open(url).close()
     result = runner.invoke(app, ["submit", SPEC, "--study", "smoke", "--dry-run", "--db", url])
     assert result.exit_code == 0 and "4 runs" in result.output
     assert count(Store.open(url), "runs") == 0
@@ -51,6 +58,7 @@ def test_release_freed_memory_is_an_option_the_detached_scheduler_keeps(tmp_path
     assert "--release-freed-memory" in released
     assert "--release-freed-memory" not in _execution_args(None, 1.0, 0.0, None, tmp_path, 45.0, None)
     url = f"sqlite:///{tmp_path / 'v.db'}"
+    Store.open(url).close()
     result = runner.invoke(app, ["submit", SPEC, "--study", "smoke", "--dry-run", "--release-freed-memory",
                                  "--db", url])
     assert result.exit_code == 0, result.output

@@ -40,7 +40,7 @@ def test_expand_prints_the_dry_run_without_a_database(tmp_path: Path) -> None:
                                  "--set", "budget.frames=20000", "--db", f"sqlite:///{db}"])
     assert result.exit_code == 0, result.output
     assert "study ideas: 165 runs (165 new, 0 already in the database)" in result.output
-    assert "no database file at" in result.output
+    assert "no database at" in result.output and "every run counted as new" in result.output
     assert not db.exists()  # expand never creates a database
 
 

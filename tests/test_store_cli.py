@@ -143,11 +143,11 @@ def test_import_curves_numbers_episodes_and_names_bad_lines(tmp_path: Path) -> N
     bad = tmp_path / "bad.csv"
     bad.write_text("task,seed,frame,return\nwalker_walk,3,0,1.5\nwalker_walk,x,10,2\n")
     result = invoke("import-curves", str(bad), "--study", "y", "--method", "m", "--db", url)
-    assert result.exit_code == 1 and f"{bad}:3: column 'seed': expected a non-negative integer, found 'x'" in result.stderr
+    assert result.exit_code == 2 and f"{bad}:3: column 'seed': expected an integer in [0, 2,147,483,647], found 'x'" in result.stderr
     missing = tmp_path / "missing.csv"
     missing.write_text("task,seed,step,return\nwalker_walk,3,0,1.5\n")
     result = invoke("import-curves", str(missing), "--study", "y", "--method", "m", "--db", url)
-    assert result.exit_code == 1 and "missing column 'frame'" in result.stderr
+    assert result.exit_code == 2 and "missing column 'frame'" in result.stderr
     assert Store.open(url).load_runs("y").empty  # nothing partially written
 
 

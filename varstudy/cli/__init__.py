@@ -1,12 +1,16 @@
-"""The `varstudy` command: one module per command group, each a thin layer over one API function."""
+"""The `varstudy` command: one module per command group, each a thin layer over one API function.
+
+Errors rise out of the commands to `errors.Cli`, which prints each as one line with its exit code."""
 
 from __future__ import annotations
 
 import typer
 
 from varstudy.cli import db, report, runs, spec, submit
+from varstudy.cli.errors import Cli
 
 app = typer.Typer(
+    cls=Cli,
     help="Seed studies of RL agents: queue runs, train them on Ray, report the variance.",
     no_args_is_help=True,
     pretty_exceptions_enable=False,

@@ -16,15 +16,16 @@ from typing import Annotated, Any
 
 import typer
 from rich.console import Console
+from sqlalchemy.exc import SQLAlchemyError
 from typer.core import TyperCommand
 
 from varstudy.cli.options import DbOption
 from varstudy.output import Format, FormatOption, print_frame
-from varstudy.store import Store, StoreError, migrate
+from varstudy.store import BadInput, Store, StoreError, migrate
 from varstudy.store.engine import describe, make_engine, resolve_url
-from varstudy.store.imports import import_curves
+from varstudy.store.imports import import_curves, read_all
 from varstudy.store.readonly import run_query
-from varstudy.store.session import session_scope
+from varstudy.store.session import driver_error, session_scope
 
 app = typer.Typer()
 db_app = typer.Typer(help="Schema of the database: upgrade it, or show its revision.", no_args_is_help=True)
@@ -81,23 +82,27 @@ def _typed(value: str) -> int | float | str:
 
 @app.command("import-curves")
 def import_curves_command(
-    files: Annotated[list[Path], typer.Argument(help="CSV files in long format (task, seed, frame, return).",
-                                                exists=True, dir_okay=False, readable=True)],
+    files: Annotated[list[Path], typer.Argument(help="CSV files in long format (task, seed, frame, return).")],
     study: Annotated[str, typer.Option("--study", help="The study the imported runs join.")],
     method: Annotated[str | None, typer.Option("--method", help="Method name (else the files' method column).")] = None,
     db: DbOption = None,
 ) -> None:
     """Import published learning curves as evaluation records of done runs.
 
+    Every file is read and checked first: a malformed one is a one-line error (exit 2) and nothing
+    is written (no database is created).
+
     Example: varstudy import-curves curves/dmc_walker_walk.csv --study published --method drqv2_published
     """
+    if not study.strip():
+        raise BadInput("--study: expected a study name, found an empty string")
+    curves = read_all(files, method)  # BadInput rises to errors.Cli before the database is opened
+    store = Store.open(db)
     try:
-        store = Store.open(db)
         with session_scope(store.engine, write=True) as session:
-            result = import_curves(session, files, study, method)
-    except StoreError as error:
-        raise fail(error) from None
-    store.close()
+            result = import_curves(session, files, study, method, curves=curves)
+    finally:
+        store.close()
     typer.echo(f"imported {result.runs_new} runs ({result.eval_rows} evaluation episodes) into study {study!r}; "
                f"{result.runs_existing} runs were already there")
 
@@ -124,18 +129,20 @@ def upgrade(db: DbOption = None) -> None:
 
 @db_app.command("current")
 def current(db: DbOption = None) -> None:
-    """Show the database's schema revision and this varstudy's.
+    """Show the database's schema revision and this varstudy's (reads only: a missing database is an error).
 
     Example: varstudy db current
     """
+    engine = make_engine(resolve_url(db), read_only=True)  # a missing SQLite file: NoDatabase, nothing created
     try:
-        engine = make_engine(resolve_url(db))
-        with session_scope(engine):
+        with session_scope(engine):  # maps a connection failure to a one-line error
             pass
-        revision = migrate.current_revision(engine)
-    except StoreError as error:
-        raise fail(error) from None
-    head = migrate.head_revision()
-    state = "up to date" if revision == head else "behind: run varstudy db upgrade"
-    typer.echo(f"{describe(engine.url)}: {revision or 'blank'} (this varstudy: {head}; {state})")
-    engine.dispose()
+        try:
+            revision = migrate.current_revision(engine)
+        except SQLAlchemyError as error:
+            raise driver_error(engine, error) from None
+        head = migrate.head_revision()
+        state = "up to date" if revision == head else "behind: run varstudy db upgrade"
+        typer.echo(f"{describe(engine.url)}: {revision or 'blank'} (this varstudy: {head}; {state})")
+    finally:
+        engine.dispose()

@@ -1,4 +1,4 @@
-"""Options shared by every command: the database URL (and the output format, in varstudy.output)."""
+"""Options shared by commands: the database URL, the run cap (and the output format, in varstudy.output)."""
 
 from __future__ import annotations
 
@@ -10,4 +10,9 @@ DbOption = Annotated[
     str | None,
     typer.Option("--db", envvar="VARSTUDY_DB", show_envvar=True,
                  help="Database URL: sqlite:///PATH or postgresql+psycopg://USER@HOST/DB (default sqlite:///varstudy.db)."),
+]
+MaxRuns = Annotated[
+    int,
+    typer.Option("--max-runs", min=1, help="Refuse a study that expands to more runs than this (a typo's "
+                 "extra zero would queue millions)."),
 ]

@@ -13,6 +13,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from varstudy.cli.errors import InputError
 from varstudy.output import Format, format_frame, rich_table
 
 app = typer.Typer()
@@ -22,20 +23,16 @@ Db = Annotated[str | None, typer.Option("--db", help="Database URL (default $VAR
 Json = Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")]
 
 
-def _store(db: str | None):  # noqa: ANN202
-    from varstudy.store import Store, StoreError
+def _store(db: str | None, *, read_only: bool = True):  # noqa: ANN202
+    """The database as it is: never created here (a missing one is a one-line error, raised to errors.Cli)."""
+    from varstudy.store import Store
 
-    try:
-        return Store.open(db)
-    except StoreError as error:
-        Console(stderr=True).print(f"[red]error:[/] {error}")
-        raise typer.Exit(2) from None
+    return Store.open(db, create=False, read_only=read_only)
 
 
 def _known_study(store, study: str) -> None:  # noqa: ANN001
     if study not in set(store.load_runs(None)["study"]):
-        Console(stderr=True).print(f"[red]error:[/] no study named {study!r} in {store.url}")
-        raise typer.Exit(2)
+        raise InputError(f"no study named {study!r} in {store.url}")
 
 
 @app.command()
@@ -87,9 +84,7 @@ def list_runs(
     from varstudy.scheduler.status import STATUSES
 
     if status_ is not None and status_ not in STATUSES:
-        Console(stderr=True).print(f"[red]error:[/] --status: expected one of {', '.join(STATUSES)}, "
-                                   f"found {status_!r}")
-        raise typer.Exit(2)
+        raise InputError(f"--status: expected one of {', '.join(STATUSES)}, found {status_!r}")
     frame = _store(db).load_runs(study)
     for column, value in (("status", status_), ("method", method), ("task", task)):
         if value is not None:
@@ -111,7 +106,7 @@ def cancel(study: Annotated[str, typer.Argument(help="The study whose queued run
 
     Example: varstudy cancel smoke
     """
-    store = _store(db)
+    store = _store(db, read_only=False)
     _known_study(store, study)
     console.print(f"study {study}: {store.cancel(study)} queued runs cancelled")
 
@@ -123,7 +118,7 @@ def retry(study: Annotated[str, typer.Argument(help="The study whose failed runs
 
     Example: varstudy retry smoke
     """
-    store = _store(db)
+    store = _store(db, read_only=False)
     _known_study(store, study)
     console.print(f"study {study}: {store.retry_failed(study)} failed runs queued again; "
                   f"run them with: varstudy resume {study}")

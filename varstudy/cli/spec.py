@@ -1,8 +1,8 @@
 """`varstudy validate` and `varstudy expand`: check an experiments file, show what a study would queue.
 
 Both are thin: parse arguments, call varstudy.spec, format. A mistake in the file or in an override
-prints one message naming file:line:column and exits with code 2; nothing is written anywhere
-(`expand --db` only reads, and never creates a database file).
+is a SpecError, which errors.Cli prints as one message naming file:line:column, with exit code 2;
+nothing is written anywhere (`expand --db` only reads, and never creates a database).
 """
 
 from __future__ import annotations
@@ -15,23 +15,24 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from varstudy.spec import Overrides, Spec, SpecError, describe_plan, expand, load_spec
+from varstudy.cli.options import MaxRuns
+from varstudy.spec import Overrides, describe_plan, expand, load_spec
 from varstudy.spec.expand import StudyPlan, validate_all
+from varstudy.spec.limits import DEFAULT_MAX_RUNS
 
 app = typer.Typer()
-EXIT_SPEC_ERROR = 2
 
 FileArg = Annotated[Path, typer.Argument(help="The experiments file, e.g. experiments.yaml.", show_default=False)]
 
 
 @app.command()
-def validate(file: FileArg) -> None:
+def validate(file: FileArg, max_runs: MaxRuns = DEFAULT_MAX_RUNS) -> None:
     """Check an experiments file and every study in it (expands each one; touches no database).
 
     Example: varstudy validate experiments.yaml
     """
-    spec = _load(file)
-    plans = _or_exit(lambda: validate_all(spec))
+    spec = load_spec(file)
+    plans = validate_all(spec, max_runs=max_runs)
     table = Table(title=f"{file}: {len(spec.methods)} methods, {len(spec.tasks)} task groups, "
                   f"{len(plans)} studies - valid")
     for column in ("study", "runs", "what it reproduces"):
@@ -52,15 +53,16 @@ def expand_command(
     fmt: Annotated[Literal["table", "json"], typer.Option("--format", help="Output format.")] = "table",
     db: Annotated[str | None, typer.Option(
         help="Database URL to count runs already stored (read only; a missing SQLite file means all new).")] = None,
+    max_runs: MaxRuns = DEFAULT_MAX_RUNS,
 ) -> None:
     """Show what a study would queue (the dry run of submit): runs per method and task, new vs stored,
     frames and an estimate of the compute.
 
     Example: varstudy expand experiments.yaml --study main --seeds 3 --obs states --set budget.frames=20000
     """
-    spec = _load(file)
+    spec = load_spec(file)
     overrides = Overrides(sets=tuple(sets or ()), seeds=seeds, obs=obs)
-    plan = _or_exit(lambda: expand(spec, study, overrides))
+    plan = expand(spec, study, overrides, max_runs=max_runs)
     existing, note = existing_run_ids(db, plan.run_ids)
     description = describe_plan(plan, existing)
     if fmt == "json":
@@ -77,27 +79,16 @@ def existing_run_ids(url: str | None, ids: tuple[str, ...]) -> tuple[set[str], s
     """Run ids already stored, read without creating anything; (ids, a note on how they were counted)."""
     if url is None:
         return set(), "no --db given: every run counted as new"
-    sqlite_path = _sqlite_file(url)
-    if sqlite_path is not None and not sqlite_path.exists():
-        return set(), f"no database file at {sqlite_path}: every run counted as new"
-    try:
-        from varstudy.store import Store  # type: ignore[attr-defined]
-    except ImportError:
-        return set(), "the store is not installed in this checkout: every run counted as new"
-    try:
-        return set(Store.open(url).existing_run_ids(ids)), f"counted against {url}"
-    except Exception as error:  # the store's own errors say what to run (e.g. varstudy db upgrade)
-        typer.echo(f"error: cannot read the database {url}: {error}", err=True)
-        raise typer.Exit(1) from None
+    from varstudy.store import NoDatabase, Store
 
-
-def _sqlite_file(url: str) -> Path | None:
-    if not url.startswith("sqlite"):
-        return None
-    _, _, rest = url.partition(":///")
-    if rest in ("", ":memory:"):
-        return None
-    return Path(rest.split("?", 1)[0])
+    try:
+        store = Store.open(url, read_only=True)
+    except NoDatabase as missing:  # other StoreErrors (a server down, a schema behind) rise to errors.Cli
+        return set(), f"{missing.args[0].split(';')[0]}: every run counted as new"
+    try:
+        return set(store.existing_run_ids(ids)), f"counted against {store.url}"
+    finally:
+        store.close()
 
 
 def _run_rows(plan: StudyPlan, existing: set[str]) -> list[dict[str, Any]]:
@@ -111,18 +102,6 @@ def _headline(doc: str) -> str:
     """The part of a study's doc before its first " - " (what it reproduces), at most 70 characters."""
     head = doc.split(" - ", 1)[0]
     return head if len(head) <= 70 else head[:69] + "…"
-
-
-def _load(file: Path) -> Spec:
-    return _or_exit(lambda: load_spec(file))
-
-
-def _or_exit(action: Any) -> Any:
-    try:
-        return action()
-    except SpecError as error:
-        typer.echo(f"error: {error}", err=True)
-        raise typer.Exit(EXIT_SPEC_ERROR) from None
 
 
 __all__ = ["app", "existing_run_ids"]

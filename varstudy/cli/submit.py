@@ -12,8 +12,11 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
+from varstudy.cli.errors import InputError
+from varstudy.cli.options import MaxRuns
 from varstudy.scheduler.dispatch import SchedulerOptions
 from varstudy.scheduler.ray_setup import RayTarget
+from varstudy.spec.limits import DEFAULT_MAX_RUNS
 
 app = typer.Typer()
 console = Console(stderr=True)
@@ -43,8 +46,7 @@ def _options(artifacts: Path, lease: float, cpus: float, gpus: float, max_parall
         return SchedulerOptions(artifacts=str(artifacts), lease_seconds=lease, cpus_per_run=cpus,
                                 gpus_per_run=gpus, max_parallel=max_parallel, keep_freed_memory=keep_freed_memory)
     except ValueError as error:
-        console.print(f"[red]error:[/] {error}")
-        raise typer.Exit(2) from None
+        raise InputError(str(error)) from None
 
 
 def _execution_args(address: str | None, cpus: float, gpus: float, max_parallel: int | None, artifacts: Path,
@@ -59,14 +61,15 @@ def _execution_args(address: str | None, cpus: float, gpus: float, max_parallel:
     return args
 
 
-def _open_store(db: str | None):  # noqa: ANN202 - the store's type stays inside the store package
-    from varstudy.store import Store, StoreError
+def _open_store(db: str | None, *, create: bool = True, read_only: bool = False):  # noqa: ANN202
+    """The store (its errors rise to errors.Cli); `submit` refuses a database that would keep nothing."""
+    from varstudy.store import BadInput, Store
+    from varstudy.store.engine import is_in_memory, parse_url, resolve_url
 
-    try:
-        return Store.open(db)
-    except StoreError as error:
-        console.print(f"[red]error:[/] {error}")
-        raise typer.Exit(2) from None
+    if create and is_in_memory(parse_url(resolve_url(db))):
+        raise BadInput(f"--db {resolve_url(db)!r} is an in-memory database: the runs would train and "
+                       "nothing would be kept; pass --db sqlite:///PATH or a PostgreSQL URL")
+    return Store.open(db, create=create, read_only=read_only)
 
 
 def _progress_mode(quiet: bool, json_lines: bool) -> str:
@@ -98,7 +101,7 @@ def submit(
     address: Address = None, cpus_per_run: CpusPerRun = 1.0, gpus_per_run: GpusPerRun = 0.0,
     max_parallel: MaxParallel = None, artifacts: Artifacts = Path("artifacts"), lease: Lease = 45.0,
     detach: Detach = False, quiet: Quiet = False, json_lines: Json = False, db: Db = None,
-    keep_freed_memory: KeepMemory = True,
+    keep_freed_memory: KeepMemory = True, max_runs: MaxRuns = DEFAULT_MAX_RUNS,
 ) -> None:
     """Queue a study and train its runs on Ray, with live progress.
 
@@ -106,15 +109,11 @@ def submit(
     """
     from varstudy.scheduler.execute import detach as start_detached
     from varstudy.scheduler.execute import plan_settings, save_settings, with_settings
-    from varstudy.spec import Overrides, SpecError, describe_plan, expand, load_spec
+    from varstudy.spec import Overrides, describe_plan, expand, load_spec
 
     options = _options(artifacts, lease, cpus_per_run, gpus_per_run, max_parallel, keep_freed_memory)
-    try:
-        plan = expand(load_spec(file), study, Overrides(tuple(sets or ()), seeds, obs))
-    except SpecError as error:
-        console.print(f"[red]error:[/] {error}")
-        raise typer.Exit(2) from None
-    store = _open_store(db)
+    plan = expand(load_spec(file), study, Overrides(tuple(sets or ()), seeds, obs), max_runs=max_runs)
+    store = _open_store(db, create=not dry_run, read_only=dry_run)  # a dry run writes nothing, creates nothing
     if dry_run:
         Console().print(describe_plan(plan, store.existing_run_ids(plan.run_ids)))
         return
@@ -146,12 +145,11 @@ def resume(
     from varstudy.scheduler.execute import load_settings, with_settings
 
     options = _options(artifacts, lease, cpus_per_run, gpus_per_run, max_parallel, keep_freed_memory)
-    store = _open_store(db)
+    store = _open_store(db, create=False)  # resume finishes what is there: it never creates a database
     from varstudy.scheduler.status import status_counts
 
     if not status_counts(store, study):
-        console.print(f"[red]error:[/] no study named {study!r} in {store.url}; "
-                      f"queue it first: varstudy submit FILE --study {study}")
-        raise typer.Exit(2)
+        raise InputError(f"no study named {study!r} in {store.url}; queue it first: varstudy submit FILE "
+                         f"--study {study}")
     _run_attached(store, study, with_settings(options, load_settings(artifacts, study)), address,
                   _progress_mode(quiet, json_lines))

@@ -15,34 +15,33 @@ from pathlib import Path
 from varstudy.spec.describe import PlanDescription, describe_plan
 from varstudy.spec.errors import Loc, SpecError
 from varstudy.spec.expand import StudyPlan, expand, validate_all
+from varstudy.spec.limits import DEFAULT_MAX_RUNS
 from varstudy.spec.model import Spec
 from varstudy.spec.overrides import Overrides
+from varstudy.spec.reading import read_text
 from varstudy.spec.schema import parse_document
 from varstudy.spec.yaml_loader import load_document
 
 
 @functools.lru_cache(maxsize=8)
-def parse_spec(text: str, file: str = "experiments.yaml") -> Spec:
-    """Parse and validate text (every study is expanded once, so cross-study mistakes are caught).
+def parse_spec(text: str, file: str = "experiments.yaml", max_runs: int = DEFAULT_MAX_RUNS) -> Spec:
+    """Parse and validate text (every study is expanded once, so cross-study mistakes are caught;
+    a study of more than `max_runs` runs is refused before it is built).
 
-    Cached by (text, file): a Spec is immutable, and submit/expand/tests read the same file often.
+    Cached by (text, file, max_runs): a Spec is immutable, and submit/expand/tests read the same file often.
     """
     spec = parse_document(load_document(text, file))
-    validate_all(spec)
+    validate_all(spec, max_runs=max_runs)
     return spec
 
 
-def load_spec(path: Path | str) -> Spec:
-    """Read, parse and validate an experiments file; SpecError names file, line, column and key."""
+def load_spec(path: Path | str, *, max_runs: int = DEFAULT_MAX_RUNS) -> Spec:
+    """Read, parse and validate an experiments file; SpecError names file, line, column and key.
+
+    The file is read with the caps of limits.py (size, then UTF-8 without NUL: read_text)."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise SpecError(f"no such file: {path}", loc=Loc(str(path), 0, 0), expected="an experiments file",
-                        found="nothing") from None
-    except (OSError, UnicodeDecodeError) as error:
-        raise SpecError(f"cannot read {path}: {error}", loc=Loc(str(path), 0, 0)) from None
-    return parse_spec(text, path.name if path.parent == Path(".") else str(path))
+    shown = path.name if path.parent == Path(".") else str(path)
+    return parse_spec(read_text(path, shown), shown, max_runs)
 
 
 __all__ = ["Loc", "Overrides", "PlanDescription", "Spec", "SpecError", "StudyPlan", "describe_plan",

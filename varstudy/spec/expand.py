@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import itertools
+import math
 import re
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
@@ -22,6 +23,7 @@ from agents.config import Budget, ConfigError, RunConfig, SeedStreams, build
 from varstudy.runspec import Dependency, RunSpec
 from varstudy.spec import fields as fieldtypes
 from varstudy.spec.errors import Loc, SpecError, closest
+from varstudy.spec.limits import DEFAULT_MAX_RUNS
 from varstudy.spec.model import Block, Layer, Method, Overlay, Setting, Source, Spec, Study
 from varstudy.spec.overrides import Overrides
 
@@ -65,18 +67,21 @@ class _Point:
     parts: tuple[tuple[str, str], ...] = ()  # (swept path, "label=value")
 
 
-def expand(spec: Spec, study: str, overrides: Overrides | None = None) -> StudyPlan:
-    """The plan of `study` with `overrides` applied; SpecError names the file position at fault."""
-    return _Expander(spec, overrides or Overrides()).plan(study)
+def expand(spec: Spec, study: str, overrides: Overrides | None = None, *,
+           max_runs: int = DEFAULT_MAX_RUNS) -> StudyPlan:
+    """The plan of `study` with `overrides` applied; SpecError names the file position at fault.
+
+    A study that would expand to more than `max_runs` runs is refused before its runs are built."""
+    return _Expander(spec, overrides or Overrides(), max_runs=max_runs).plan(study)
 
 
-def validate_all(spec: Spec, *, hashed: bool = False) -> dict[str, StudyPlan]:
+def validate_all(spec: Spec, *, hashed: bool = False, max_runs: int = DEFAULT_MAX_RUNS) -> dict[str, StudyPlan]:
     """Expand every study without overrides: catches what only shows once values are combined.
 
     Validation needs every config built but not every content hash (the costly part, ~1 ms a
     run): unless `hashed`, runs are `_Draft`s, identified by Python's hash of their frozen config.
     """
-    expander = _Expander(spec, Overrides(), RunSpec if hashed else _Draft)
+    expander = _Expander(spec, Overrides(), RunSpec if hashed else _Draft, max_runs=max_runs)
     plans = {name: expander.plan(name) for name in spec.studies}
     check_shared_labels(spec, plans)
     return plans
@@ -121,16 +126,20 @@ class _Draft:
 
 
 class _Expander:
-    def __init__(self, spec: Spec, overrides: Overrides, make_run: Any = RunSpec) -> None:
+    def __init__(self, spec: Spec, overrides: Overrides, make_run: Any = RunSpec, *,
+                 max_runs: int = DEFAULT_MAX_RUNS) -> None:
         self.spec = spec
         self.overrides = overrides
         self.make_run = make_run
+        self.max_runs = max_runs
+        self.planned = 0  # runs the blocks of the study being planned will build
         self.cli, self.cli_run = overrides.parsed()
         self.done: dict[str, tuple[list[RunSpec], list[RunSpec], set[int]]] = {}
         self.stack: list[str] = []
 
     def plan(self, name: str) -> StudyPlan:
         study = self.study(name, None)
+        self.planned = 0
         own, extra, frames = self.runs(name)
         unique: dict[str, RunSpec] = {}
         for run in [*own, *extra]:
@@ -142,6 +151,10 @@ class _Expander:
                                 key_path=f"studies.{name}", expected=_label(first.method, first.variant),
                                 found=_label(run.method, run.variant))
         runs = tuple(unique.values())
+        if len(runs) > self.max_runs:
+            raise SpecError(f"study '{name}' expands to {len(runs):,} runs, more than the cap of {self.max_runs:,}; "
+                            "pass --max-runs N to allow more", loc=study.loc, key_path=f"studies.{name}",
+                            expected=f"at most {self.max_runs:,} runs", found=f"{len(runs):,}")
         if not runs:
             raise SpecError(f"study '{name}' expands to no runs", loc=study.loc, key_path=f"studies.{name}",
                             expected="at least one run", found="none")
@@ -188,6 +201,7 @@ class _Expander:
     def train_block(self, study: Study, block: Block, own: list[RunSpec], extra: list[RunSpec],
                     frames: set[int]) -> None:
         block.seeds.check_limit(self.overrides.seeds)
+        self.reserve(study, block, len(block.methods) * len(block.tasks))
         streams = block.seeds.resolve(self.overrides.seeds)
         unswept = _Point(Overlay(), None, "")
         for named, point in itertools.product(block.methods, self.points(block)):
@@ -277,6 +291,7 @@ class _Expander:
         source = study.source
         assert source is not None
         block.seeds.check_limit(self.overrides.seeds)
+        self.reserve(study, block, len(block.tasks))
         streams = block.seeds.resolve(self.overrides.seeds)
         for task, seeds in itertools.product(block.tasks, streams):
             run = self.source_run(source, task, seeds.seed)
@@ -289,6 +304,19 @@ class _Expander:
                 config = dataclasses.replace(run.config, kind="evaluate", budget=budget,
                                              random_action_prob=prob.value if prob else 0.0)
                 own.append(self.make_run(config, run.method, point.variant, dependency))
+
+    def reserve(self, study: Study, block: Block, combinations: int) -> None:
+        """Count a block's runs (combinations x seeds x sweep points) before building any: over the cap, refuse."""
+        seeds = block.seeds.size(self.overrides.seeds)
+        points = math.prod(len(sweep.values) for sweep in block.sweeps)
+        size = combinations * seeds * points
+        self.planned += size
+        if self.planned > self.max_runs:
+            raise SpecError(f"study '{study.name}' expands to more than {self.max_runs:,} runs (this block: "
+                            f"{combinations} method/task combinations x {seeds:,} seeds x {points} sweep points = "
+                            f"{size:,}); pass --max-runs N to allow more", loc=block.seeds.loc,
+                            key_path=block.seeds.key_path, expected=f"at most {self.max_runs:,} runs",
+                            found=f"{self.planned:,}")
 
     # --- building configs ----------------------------------------------------------------------
     def points(self, block: Block) -> Iterator[_Point]:

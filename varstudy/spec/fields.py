@@ -1,9 +1,9 @@
-"""Type-check override values against the config dataclasses' annotations.
+"""Type-check override values against the config dataclasses' annotations, and range-check them.
 
-agents.config checks ranges (lr > 0, tau in [0, 1]); it does not stop `hidden_dim: 32.5` or
-`fast_render: "yes"`. Here each value is checked against its field's annotation before the
-dataclass is built, so the message can say what type was expected; enum and literal choices get a
-"did you mean" suggestion.
+agents.config checks ranges (lr > 0, tau in [0, 1], and the sane ranges of agents.config.LIMITS);
+it does not stop `hidden_dim: 32.5` or `fast_render: "yes"`. Here each value is checked against its
+field's annotation and its LIMITS range before the dataclass is built, so the message says what was
+expected at the value's own position; enum and literal choices get a "did you mean" suggestion.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import types
 import typing
 from typing import Any
 
-from agents.config import AgentConfig, Budget, EnvConfig, LinearSchedule
+from agents.config import AgentConfig, Budget, EnvConfig, LinearSchedule, limit_problem
 from varstudy.spec.errors import closest, describe_value
 
 SECTIONS: dict[str, type] = {"agent": AgentConfig, "env": EnvConfig, "budget": Budget}
@@ -41,6 +41,9 @@ def coerce_field(cls: type, name: str, value: Any) -> Any:
     annotation = field_types(cls)[name]
     ok, converted = _accept(annotation, value)
     if ok:
+        out_of_range = limit_problem(cls, name, converted, above_only=True)  # below: the config's own message
+        if out_of_range:
+            raise FieldProblem(*out_of_range)
         return converted
     choices = _choices(annotation)
     suggestion = closest(str(value), choices) if choices and isinstance(value, str) else None

@@ -76,6 +76,14 @@ class SeedSpec:
         return [SeedStreams(seed=s, init_seed=init, data_seed=data)
                 for init, data, seeds in self.streams[:limit] for s in seeds]
 
+    def size(self, limit: int | None = None) -> int:
+        """How many seed streams `resolve(limit)` gives, without building them (a count may be huge)."""
+        if self.kind == "range":
+            return self.count if limit is None else limit
+        if self.kind == "list":
+            return len(self.seeds[:limit])
+        return sum(len(seeds) for _, _, seeds in self.streams[:limit])
+
     def check_limit(self, limit: int | None) -> None:
         available = len(self.seeds) if self.kind == "list" else len(self.streams)
         if limit is not None and self.kind != "range" and limit > available:

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from varstudy.spec import fields as fieldtypes
 from varstudy.spec.errors import Loc, SpecError, closest, describe_value
 from varstudy.spec.model import Layer, Overlay, Setting
-from varstudy.spec.yaml_loader import resolve_plain
+from varstudy.spec.yaml_loader import NumberTooLong, resolve_plain
 
 RUN_KEYS = ("trace_every_updates", "checkpoint_frames", "resumable_every_frames")
 
@@ -68,9 +68,13 @@ def _parse_one(text: str, shown: str) -> tuple[str, str, Setting]:
         hint = "; tasks are chosen by the study" if key == "env.task" else ""
         raise SpecError(f"--set: unknown key '{key}'{hint}", loc=loc, key_path=key,
                         expected="agent.X, env.X, budget.X or run.X", found=key, suggestion=closest(key, allowed))
-    value = resolve_plain(raw.strip())
-    if section == "run":
-        return section, name, Setting(_run_value(name, value, loc), loc, key)
+    try:
+        value = resolve_plain(raw.strip())
+        if section == "run":
+            return section, name, Setting(_run_value(name, value, loc), loc, key)
+    except NumberTooLong as error:
+        raise SpecError(f"{key}: {error}", loc=loc, key_path=key, expected="a shorter number",
+                        found=error.text[:20] + "...") from None
     cls = fieldtypes.SECTIONS[section]
     try:
         value = fieldtypes.coerce_field(cls, name, value)

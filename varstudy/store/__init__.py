@@ -42,12 +42,12 @@ from sqlalchemy.orm import Session
 from agents.records import Record
 from varstudy.runspec import RunSpec
 from varstudy.store import attempts, loaders, migrate, queue
-from varstudy.store.engine import describe, make_engine, resolve_url
-from varstudy.store.errors import StoreError
+from varstudy.store.engine import describe, is_in_memory, make_engine, resolve_url
+from varstudy.store.errors import BadInput, NoDatabase, StoreError
 from varstudy.store.queue import Claim, Ending, SubmitResult
 from varstudy.store.session import driver_error, session_scope
 
-__all__ = ["Claim", "Ending", "Store", "StoreError", "SubmitResult"]
+__all__ = ["BadInput", "Claim", "Ending", "NoDatabase", "Store", "StoreError", "SubmitResult"]
 
 
 def _refusal(session: Session, ending: Ending) -> StoreError | None:
@@ -67,11 +67,23 @@ class Store:
         self.engine = engine
 
     @classmethod
-    def open(cls, url: str | None = None, *, busy_timeout_s: float = 30.0, migrate_blank: bool = True) -> Store:
-        """Open (and, if blank, create) the database; one behind the code's schema is refused."""
-        engine = make_engine(resolve_url(url), busy_timeout_s=busy_timeout_s)
+    def open(cls, url: str | None = None, *, busy_timeout_s: float = 30.0, create: bool = True,
+             read_only: bool = False) -> Store:
+        """Open the database; one behind the code's schema is refused.
+
+        `create`: a missing SQLite file or a blank database gets the schema (commands that store
+        something). Otherwise (commands that read, or act on what is there: status, report,
+        resume) the database must exist and hold varstudy's schema, or NoDatabase says how to make
+        one; nothing is created or written. `read_only` also makes the connection unable to write.
+        """
+        engine = make_engine(resolve_url(url), busy_timeout_s=busy_timeout_s, read_only=read_only,
+                             create=create and not read_only)
+        if not (create and not read_only) and is_in_memory(engine.url):
+            engine.dispose()
+            raise NoDatabase(f"{describe(engine.url)} is an in-memory database: it holds nothing to read; "
+                             "pass --db sqlite:///PATH or a PostgreSQL URL")
         try:
-            migrate.check_revision(engine, migrate_blank=migrate_blank)
+            migrate.check_revision(engine, migrate_blank=create and not read_only)
         except SQLAlchemyError as error:
             engine.dispose()
             raise driver_error(engine, error) from None

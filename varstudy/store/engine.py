@@ -10,11 +10,18 @@ stale snapshot. The WAL is copied back into the file every WAL_CHECKPOINT_PAGES 
 rather than SQLite's 1,000: ten times fewer checkpoint syncs, ~10% faster record writes
 (bench/store.py). PostgreSQL goes through psycopg 3 on the same code path. Every way of getting
 the URL wrong is a one-line StoreError.
+
+Only commands that store something create a database: an engine made with `create=False` opens
+an SQLite file with `mode=rw` (or `mode=ro` when read-only), so a missing file is an error, never
+a new empty file, and it leaves the journal mode as the file has it. A PostgreSQL URL must name its
+database: without one libpq would connect to the user's default database and the schema would be
+written there.
 """
 
 from __future__ import annotations
 
 import os
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy import Engine, create_engine, event
@@ -22,7 +29,7 @@ from sqlalchemy.engine import URL, make_url
 from sqlalchemy.exc import ArgumentError, NoSuchModuleError
 from sqlalchemy.pool import StaticPool
 
-from varstudy.store.errors import StoreError
+from varstudy.store.errors import BadInput, NoDatabase, StoreError
 
 DEFAULT_URL = "sqlite:///varstudy.db"
 URL_HELP = "expected sqlite:///PATH, sqlite:// (in memory) or postgresql+psycopg://USER@HOST:PORT/DB"
@@ -32,44 +39,71 @@ WAL_CHECKPOINT_PAGES = 10_000  # 4 KiB pages: the WAL grows to ~40 MB between ch
 
 def resolve_url(url: str | None) -> str:
     """The URL given, else $VARSTUDY_DB, else a SQLite file in the working directory."""
+    if url is not None and not url.strip():
+        raise BadInput(f"empty database URL: {URL_HELP}")
     return url or os.environ.get("VARSTUDY_DB") or DEFAULT_URL
 
 
 def parse_url(text: str) -> URL:
     """Parse and check a database URL; `postgresql://` means psycopg 3."""
     if "://" not in text:
-        raise StoreError(f"malformed database URL {text!r}: {URL_HELP} (did you mean sqlite:///{text}?)")
+        raise BadInput(f"malformed database URL {text!r}: {URL_HELP} (did you mean sqlite:///{text}?)")
     try:
         url = make_url(text)
     except ArgumentError:
-        raise StoreError(f"malformed database URL {text!r}: {URL_HELP}") from None
+        raise BadInput(f"malformed database URL {text!r}: {URL_HELP}") from None
     if url.drivername in ("postgresql", "postgres", "postgresql+psycopg"):
+        if not url.database:
+            raise BadInput(f"database URL {describe(url)} names no database (libpq would use the user's "
+                             f"default one); add it: {describe(url.set(database='DB'))}")
         return url.set(drivername="postgresql+psycopg")
     if url.drivername in ("sqlite", "sqlite+pysqlite"):
         return url
-    raise StoreError(f"unknown database {url.drivername!r} in URL {text!r}: {URL_HELP}")
+    raise BadInput(f"unknown database {url.drivername!r} in URL {text!r}: {URL_HELP}")
 
 
-def make_engine(text: str, *, busy_timeout_s: float = 30.0, read_only: bool = False) -> Engine:
-    """An engine for `text` with this project's connection settings."""
+def make_engine(text: str, *, busy_timeout_s: float = 30.0, read_only: bool = False,
+                create: bool = True) -> Engine:
+    """An engine for `text` with this project's connection settings; `create=False` (implied by
+    `read_only`): an SQLite file must exist already (NoDatabase otherwise)."""
     url = parse_url(text)
     try:
         if url.get_backend_name() == "sqlite":
-            return _sqlite_engine(url, busy_timeout_s, read_only)
+            return _sqlite_engine(url, busy_timeout_s, read_only, create and not read_only)
         return _postgres_engine(url, read_only)
     except NoSuchModuleError as error:  # pragma: no cover - psycopg missing from the install
         raise StoreError(f"cannot load the database driver for {text!r}: {error}") from None
 
 
 def describe(url: URL) -> str:
-    """The URL as a person reads it (password hidden)."""
+    """The URL as a person wrote it (password hidden; an SQLite `file:` URI shown as its path)."""
+    database = url.database or ""
+    if url.get_backend_name() == "sqlite" and database.startswith("file:") and url.query.get("uri"):
+        url = url.set(database=database.removeprefix("file:"), query={})
     return url.render_as_string(hide_password=True)
 
 
-def _sqlite_engine(url: URL, busy_timeout_s: float, read_only: bool) -> Engine:
-    in_memory = url.database in (None, "", ":memory:")
-    if read_only and not in_memory:
-        url = url.set(database=f"file:{url.database}", query={"mode": "ro", "uri": "true"})
+def is_in_memory(url: URL) -> bool:
+    """An SQLite URL without a file: its database lives and dies with one process."""
+    return url.get_backend_name() == "sqlite" and url.database in (None, "", ":memory:")
+
+
+def require_file(url: URL) -> None:
+    """NoDatabase unless the SQLite URL's file exists and is a file (said with how to create one)."""
+    path = Path(url.database or "")
+    if path.is_file():
+        return
+    problem = "is a directory, not a database file" if path.is_dir() else "does not exist"
+    raise NoDatabase(f"no database at {path}: the file {problem}; create one with "
+                     f"`varstudy db upgrade --db {describe(url)}` (or submit a study to it)")
+
+
+def _sqlite_engine(url: URL, busy_timeout_s: float, read_only: bool, create: bool) -> Engine:
+    in_memory = is_in_memory(url)
+    if not create and not in_memory:
+        require_file(url)  # a clear message; mode=ro/rw below is the guarantee (no file is created)
+        mode = "ro" if read_only else "rw"
+        url = url.set(database=f"file:{url.database}", query={"mode": mode, "uri": "true"})
     kwargs: dict[str, Any] = {"connect_args": {"timeout": busy_timeout_s}}
     if in_memory:  # one shared connection, or every session would see its own empty database
         kwargs.update(poolclass=StaticPool, connect_args={"check_same_thread": False})
@@ -79,8 +113,9 @@ def _sqlite_engine(url: URL, busy_timeout_s: float, read_only: bool) -> Engine:
     def _on_connect(dbapi_connection: Any, record: Any) -> None:
         dbapi_connection.isolation_level = None  # we issue BEGIN ourselves (see _on_begin)
         cursor = dbapi_connection.cursor()
-        if not in_memory and not read_only:
+        if not in_memory and create:  # WAL is a property of the file, set once when it is created
             cursor.execute("PRAGMA journal_mode=WAL")
+        if not in_memory and not read_only:
             cursor.execute("PRAGMA synchronous=NORMAL")  # with WAL: a crashed process loses no commit
             cursor.execute(f"PRAGMA wal_autocheckpoint={WAL_CHECKPOINT_PAGES}")
         cursor.execute("PRAGMA foreign_keys=ON")

@@ -1,7 +1,21 @@
-"""The one error the store raises: a one-line message a person can act on."""
+"""The errors the store raises: a one-line message a person can act on, and the exit code it earns."""
 
 from __future__ import annotations
 
 
 class StoreError(RuntimeError):
     """A database problem, said in one line (what failed, where, and what to do)."""
+
+    exit_code = 1  # the environment: a server down, a lock held, a schema to upgrade
+
+
+class NoDatabase(StoreError):
+    """The database named does not exist (or holds no varstudy schema), and this command does not create one."""
+
+    exit_code = 2  # the --db given points nowhere: a usage mistake
+
+
+class BadInput(StoreError):
+    """A file or value handed to the store is malformed (a CSV to import); nothing was written."""
+
+    exit_code = 2

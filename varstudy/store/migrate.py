@@ -1,8 +1,9 @@
 """Schema versions: alembic run from code, so it works from any directory and without an alembic.ini.
 
 Opening a store compares the database's revision with the head of `varstudy/migrations/versions` (optuna's
-`_VersionManager`): a blank database is migrated to head; one behind head raises a StoreError that
-says the exact command to run; one from a newer varstudy (an unknown revision) is refused.
+`_VersionManager`): a blank database is migrated to head (when the command may create one; else it
+is NoDatabase, and nothing is written into it); one behind head raises a StoreError that says the
+exact command to run; one from a newer varstudy (an unknown revision) is refused.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from alembic.script import ScriptDirectory
 from sqlalchemy import Connection, Engine, inspect, text
 
 from varstudy.store.engine import WRITE, describe
-from varstudy.store.errors import StoreError
+from varstudy.store.errors import NoDatabase, StoreError
 
 MIGRATIONS = Path(__file__).resolve().parents[1] / "migrations"  # package data: found in wheels too
 
@@ -59,8 +60,10 @@ def check_revision(engine: Engine, *, migrate_blank: bool = True) -> None:
         if tables:
             raise StoreError(f"{where} is not a varstudy database (it has tables {', '.join(sorted(tables)[:3])}, "
                              "and no alembic_version); point --db at another database")
-        if migrate_blank:
-            upgrade(engine)
+        if not migrate_blank:
+            raise NoDatabase(f"{where} holds no varstudy database (it is blank); create one with "
+                             f"`varstudy db upgrade --db {where}` (or submit a study to it)")
+        upgrade(engine)
         return
     known = {script.revision for script in ScriptDirectory.from_config(alembic_config()).walk_revisions()}
     if current not in known:

@@ -17,7 +17,7 @@ from sqlalchemy.exc import DBAPIError, IntegrityError, OperationalError, SQLAlch
 from sqlalchemy.orm import Session
 
 from varstudy.store.engine import WRITE, describe
-from varstudy.store.errors import StoreError
+from varstudy.store.errors import NoDatabase, StoreError
 
 
 @contextmanager
@@ -45,6 +45,9 @@ def driver_error(engine: Engine, error: SQLAlchemyError) -> StoreError:
     text = str(original if original is not None else error).strip().splitlines()[0]
     if isinstance(error, OperationalError) and "locked" in text:
         return StoreError(f"database {where} is locked by another process (waited for the lock; try again)")
+    if isinstance(error, OperationalError) and engine.dialect.name == "postgresql" and "does not exist" in text:
+        return NoDatabase(f"no database at {where}: {text.split('FATAL:')[-1].strip()}; create it with "
+                          f"`createdb`, then `varstudy db upgrade --db {where}`")
     if isinstance(error, OperationalError) and engine.dialect.name == "postgresql" and _is_connect(text):
         return StoreError(f"cannot connect to PostgreSQL at {where}: {text}")
     if isinstance(error, OperationalError) and "unable to open" in text:

@@ -1,0 +1,83 @@
+"""The one place where a failed command becomes a message and an exit code.
+
+Every command lets its errors rise: a SpecError (the experiments file or an override), a StoreError
+(the database; `exit_code` 2 when the --db given points nowhere or an input file is malformed, 1 for
+the environment: a server down, a lock held), a click usage error (a flag unknown or out of range),
+or `InputError` below. `Cli.main` prints each as ONE line on stderr, `error: ...`, and exits with
+2 (usage or input) or 1 (environment); Ctrl-C exits 130. typer's boxed usage panel is not used, so
+scripts and people see the same line. Anything else is a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+import click
+from typer.core import TyperGroup
+
+USAGE, ENVIRONMENT, INTERRUPTED = 2, 1, 130
+
+
+class InputError(click.ClickException):
+    """A command-line value that parsed but cannot be used (an --out file that exists, a bad --frame)."""
+
+    exit_code = USAGE
+
+
+def one_line(text: object) -> str:
+    """The message on one line (a driver's multi-line detail joined with '; ')."""
+    parts = [part.strip() for part in str(text).strip().splitlines() if part.strip()]
+    return "; ".join(parts) or "failed"
+
+
+def print_error(message: object) -> None:
+    click.echo(f"{click.style('error:', fg='red')} {one_line(message)}", err=True)
+
+
+def known_error(error: BaseException) -> int | None:
+    """The exit code of an error the project raises on purpose, else None (a bug: keep the traceback).
+
+    The spec and store modules are looked up in sys.modules: an error of theirs can only have been
+    raised once they are imported, and `varstudy --help` stays free of their imports."""
+    spec_errors = sys.modules.get("varstudy.spec.errors")
+    if spec_errors is not None and isinstance(error, spec_errors.SpecError):
+        return USAGE
+    store_errors = sys.modules.get("varstudy.store.errors")
+    if store_errors is not None and isinstance(error, store_errors.StoreError):
+        return int(getattr(error, "exit_code", ENVIRONMENT))
+    return None
+
+
+class Cli(TyperGroup):
+    """The top-level group: runs a command and turns every expected failure into one line."""
+
+    def main(self, args: Sequence[str] | None = None, prog_name: str | None = None,  # type: ignore[override]
+             complete_var: str | None = None, standalone_mode: bool = True, **extra: Any) -> Any:
+        code = self._run(args, prog_name, complete_var, **extra)
+        if not standalone_mode:
+            return code
+        sys.exit(code)
+
+    def _run(self, args: Sequence[str] | None, prog_name: str | None, complete_var: str | None,
+             **extra: Any) -> int:
+        try:
+            result = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except click.UsageError as error:
+            where = f" (see: {error.ctx.command_path} --help)" if error.ctx is not None else ""
+            print_error(f"{error.format_message()}{where}")
+            return error.exit_code
+        except click.ClickException as error:
+            print_error(error.format_message())
+            return error.exit_code
+        except (click.Abort, KeyboardInterrupt):
+            print_error("interrupted")
+            return INTERRUPTED
+        except Exception as error:
+            code = known_error(error)
+            if code is None:
+                raise
+            print_error(error)
+            return code
+        return result if isinstance(result, int) else 0
