@@ -19,6 +19,7 @@ from rich.console import Console
 from sqlalchemy.exc import SQLAlchemyError
 from typer.core import TyperCommand
 
+from varstudy.cli.errors import print_error
 from varstudy.cli.options import DbOption
 from varstudy.output import Format, FormatOption, print_frame
 from varstudy.store import BadInput, Store, StoreError, migrate
@@ -33,9 +34,10 @@ app.add_typer(db_app, name="db")
 errors = Console(stderr=True, soft_wrap=True)
 
 
-def fail(error: StoreError, code: int = 1) -> typer.Exit:
-    errors.print(f"[red]error:[/red] {error}", highlight=False)
-    return typer.Exit(code)
+def fail(error: StoreError, code: int | None = None) -> typer.Exit:
+    """Print the error as errors.Cli does (one line) and exit with its code (2: a --db that points nowhere)."""
+    print_error(error)
+    return typer.Exit(error.exit_code if code is None else code)
 
 
 class _PairsCommand(TyperCommand):

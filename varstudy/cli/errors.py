@@ -14,13 +14,17 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-import click
+import typer
 from typer.core import TyperGroup
 
 USAGE, ENVIRONMENT, INTERRUPTED = 2, 1, 130
+# typer's own click (vendored since typer 0.24, the click package before): its exceptions, found
+# through the one typer exports, so that the handler catches what typer's parser raises
+_click = sys.modules[typer.BadParameter.__module__]
+ClickException, UsageError, NoArgsIsHelp = _click.ClickException, _click.UsageError, _click.NoArgsIsHelpError
 
 
-class InputError(click.ClickException):
+class InputError(ClickException):
     """A command-line value that parsed but cannot be used (an --out file that exists, a bad --frame)."""
 
     exit_code = USAGE
@@ -33,7 +37,7 @@ def one_line(text: object) -> str:
 
 
 def print_error(message: object) -> None:
-    click.echo(f"{click.style('error:', fg='red')} {one_line(message)}", err=True)
+    typer.echo(f"{typer.style('error:', fg='red')} {one_line(message)}", err=True)
 
 
 def known_error(error: BaseException) -> int | None:
@@ -64,14 +68,17 @@ class Cli(TyperGroup):
              **extra: Any) -> int:
         try:
             result = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
-        except click.UsageError as error:
+        except NoArgsIsHelp as error:  # `varstudy db` alone: its help, as click prints it
+            typer.echo(error.format_message(), err=True)
+            return error.exit_code
+        except UsageError as error:
             where = f" (see: {error.ctx.command_path} --help)" if error.ctx is not None else ""
             print_error(f"{error.format_message()}{where}")
             return error.exit_code
-        except click.ClickException as error:
+        except ClickException as error:
             print_error(error.format_message())
             return error.exit_code
-        except (click.Abort, KeyboardInterrupt):
+        except (typer.Abort, KeyboardInterrupt):
             print_error("interrupted")
             return INTERRUPTED
         except Exception as error:

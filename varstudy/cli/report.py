@@ -10,6 +10,7 @@ from typing import Annotated
 
 import typer
 
+from varstudy.cli.errors import InputError
 from varstudy.cli.options import DbOption
 
 app = typer.Typer()
@@ -48,10 +49,15 @@ def report(
     html: Annotated[Path | None, typer.Option(help="write DIR/<study>.html with every supported item")] = None,
     db: DbOption = None,
 ) -> None:
+    from varstudy.report.request import Request, flag_problem
+
+    request = Request(study=study, table=table, figure=figure, out=out, fmt=format, outliers=outliers,
+                      seeds_needed=seeds_needed, width=width, reliability=reliability, compare=compare,
+                      html=html, db=db)
+    problem = flag_problem(request, frame=frame, ddof=ddof, reps=reps, seed=seed)
+    if problem:  # before the analysis is imported (seconds): a bad flag fails at once
+        raise InputError(problem)
     from varstudy.report import run
 
-    request = run.Request(study=study, table=table, figure=figure, out=out, fmt=format, outliers=outliers,
-                          seeds_needed=seeds_needed, width=width, reliability=reliability, compare=compare,
-                          html=html, db=db)
     options = run.Options(frame=frame, ddof=ddof, ci=ci, seed=seed, reps=reps, task=task, method=method)
     raise typer.Exit(run.execute(request, options))

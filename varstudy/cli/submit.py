@@ -6,6 +6,7 @@ then hand over to varstudy.scheduler.execute.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -42,6 +43,9 @@ KeepMemory = Annotated[bool, typer.Option("--keep-freed-memory/--release-freed-m
 
 def _options(artifacts: Path, lease: float, cpus: float, gpus: float, max_parallel: int | None,
              keep_freed_memory: bool) -> SchedulerOptions:
+    for flag, value in (("--lease", lease), ("--cpus-per-run", cpus), ("--gpus-per-run", gpus)):
+        if not math.isfinite(value):
+            raise InputError(f"{flag} {value}: expected a finite number")
     try:
         return SchedulerOptions(artifacts=str(artifacts), lease_seconds=lease, cpus_per_run=cpus,
                                 gpus_per_run=gpus, max_parallel=max_parallel, keep_freed_memory=keep_freed_memory)

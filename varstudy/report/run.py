@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from pathlib import Path
+from dataclasses import replace
 
 from rich.console import Console
 
 from varstudy.analysis.frames import AnalysisError
 from varstudy.report import figures
 from varstudy.report import html as html_page
+from varstudy.report.notes import left_out_notes
+from varstudy.report.request import Request, flag_problem
 from varstudy.report.study import (
     FIGURES,
     TABLES,
@@ -22,54 +23,21 @@ from varstudy.report.study import (
     reliability_grid,
     seeds_grid,
 )
-from varstudy.report.tables import FORMATS, render, rich_table
+from varstudy.report.tables import render, rich_table
 
 __all__ = ["Options", "Request", "execute"]
 BAD_INPUT, UNSUPPORTED = 2, 1
 
 
-@dataclass(frozen=True)
-class Request:
-    """One report invocation: the study and exactly one thing to produce."""
-
-    study: str | None
-    table: str | None = None
-    figure: str | None = None
-    out: Path | None = None
-    fmt: str = "table"
-    outliers: bool = False
-    seeds_needed: bool = False
-    width: float = 50.0
-    reliability: bool = False
-    compare: tuple[str, str] | None = None
-    html: Path | None = None
-    db: str | None = None
-
-
 def validate(request: Request, options: Options) -> str | None:
     """The first problem with the flags, as a message naming the flag and what was expected."""
-    chosen = [name for name, on in (("--table", request.table), ("--figure", request.figure),
-                                    ("--outliers", request.outliers), ("--seeds-needed", request.seeds_needed),
-                                    ("--reliability", request.reliability), ("--compare", request.compare),
-                                    ("--html", request.html)) if on]
-    if len(chosen) != 1:
-        return f"give exactly one of --table, --figure, --outliers, --seeds-needed, --reliability, --compare, --html (got {', '.join(chosen) or 'none'})"
-    if request.study is None and request.figure != "list":
-        return "--study NAME is required (the study the runs were submitted or imported into)"
+    problem = flag_problem(request, frame=options.frame, ddof=options.ddof, reps=options.reps, seed=options.seed)
+    if problem:
+        return problem
     if request.table is not None and request.table not in TABLES:
         return f"--table {request.table!r} is not a table; expected one of: {', '.join(TABLES)}"
     if request.figure is not None and request.figure != "list" and request.figure not in FIGURES:
         return f"--figure {request.figure!r} is not a figure; expected one of: {', '.join(FIGURES)}"
-    if request.figure not in (None, "list") and request.out is None:
-        return "--figure needs --out DIR (PNG and PDF are written there)"
-    if request.fmt not in FORMATS:
-        return f"--format {request.fmt!r}: expected one of {', '.join(FORMATS)}"
-    if options.ddof not in (0, 1):
-        return f"--ddof {options.ddof}: expected 0 (population std, as the paper) or 1 (sample std)"
-    if options.reps < 10:
-        return f"--reps {options.reps}: expected at least 10 bootstrap replications"
-    if request.width <= 0:
-        return f"--width {request.width}: expected a positive interval width"
     return None
 
 
@@ -77,7 +45,7 @@ def execute(request: Request, options: Options, data: StudyData | None = None,
             console: Console | None = None) -> int:
     """Run the request; print the result; return the exit code (0 ok, 1 unsupported, 2 bad input)."""
     console = console or Console()
-    errors = Console(stderr=True)
+    errors = Console(stderr=True, soft_wrap=True, markup=False, highlight=False)  # one line per message
     problem = validate(request, options)
     if problem:
         errors.print(f"error: {problem}")
@@ -108,6 +76,8 @@ def _produce(request: Request, options: Options, data: StudyData, console: Conso
         figure = FIGURES[request.figure](data, options)
         for path in figures.save(figure, request.out, request.figure):
             console.print(f"wrote {path}")
+        for note in left_out_notes(data.runs):
+            console.print(f"note: {note}", markup=False, highlight=False)
         return 0
     if request.table is not None:
         grid = _with_progress(lambda: TABLES[request.table](data, options), options.ci)
@@ -120,6 +90,7 @@ def _produce(request: Request, options: Options, data: StudyData, console: Conso
     else:
         assert request.compare is not None  # validate() admits exactly one action
         grid = compare_grid(data, options, request.compare[0], request.compare[1])
+    grid = replace(grid, notes=(*grid.notes, *left_out_notes(data.runs)))  # no method vanishes without a word
     if request.fmt == "table":
         console.print(rich_table(grid))
     else:

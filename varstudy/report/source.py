@@ -62,7 +62,8 @@ class StoreSource:
 
     @classmethod
     def open(cls, study: str, url: str | None = None) -> StoreSource:
-        return cls(Store.open(url), study)
+        """Read-only: a report never creates a database or writes to one (a missing one is NoDatabase)."""
+        return cls(Store.open(url, read_only=True), study)
 
     def close(self) -> None:
         self.store.close()

@@ -24,6 +24,7 @@ from varstudy.analysis import correlation, frames, tables, variance
 from varstudy.analysis.intervals import interval_estimates, performance_profiles
 from varstudy.analysis.layouts import LAYOUTS, canonical
 from varstudy.report import figures
+from varstudy.report.notes import nothing_finished
 from varstudy.report.tables import Grid, eval_variance_grid, mean_std_grid, rel_std_grid
 
 if TYPE_CHECKING:
@@ -146,7 +147,7 @@ def load_study(study: str, url: str | None = None, *, episodes: bool = True, tra
     """
     from varstudy.store import Store  # imported late: the analysis itself never needs the store
 
-    store = Store.open(url)
+    store = Store.open(url, read_only=True)
     try:
         runs = store.load_runs(study)
         if runs.empty:
@@ -171,7 +172,7 @@ def _need_curves(data: StudyData) -> pd.DataFrame:
 
 def _nonempty(evals: pd.DataFrame, data: StudyData) -> pd.DataFrame:
     if evals.empty:
-        raise Unsupported(f"study {data.name!r} has no evaluations yet")
+        raise Unsupported(nothing_finished(data.name, data.runs))
     return evals
 
 

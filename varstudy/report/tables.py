@@ -19,8 +19,7 @@ import pandas as pd
 
 from varstudy.analysis.layouts import task_label
 from varstudy.analysis.tables import MeanStdTable
-
-FORMATS = ("table", "md", "markdown", "latex", "csv", "json")
+from varstudy.report.request import FORMATS  # one list, where the CLI checks it before importing this
 
 
 @dataclass(frozen=True)

@@ -200,8 +200,8 @@ class _Expander:
     # --- train studies -------------------------------------------------------------------------
     def train_block(self, study: Study, block: Block, own: list[RunSpec], extra: list[RunSpec],
                     frames: set[int]) -> None:
-        block.seeds.check_limit(self.overrides.seeds)
         self.reserve(study, block, len(block.methods) * len(block.tasks))
+        block.seeds.check_limit(self.overrides.seeds)
         streams = block.seeds.resolve(self.overrides.seeds)
         unswept = _Point(Overlay(), None, "")
         for named, point in itertools.product(block.methods, self.points(block)):
@@ -290,8 +290,8 @@ class _Expander:
     def evaluate_block(self, study: Study, block: Block, own: list[RunSpec], extra: list[RunSpec]) -> None:
         source = study.source
         assert source is not None
-        block.seeds.check_limit(self.overrides.seeds)
         self.reserve(study, block, len(block.tasks))
+        block.seeds.check_limit(self.overrides.seeds)
         streams = block.seeds.resolve(self.overrides.seeds)
         for task, seeds in itertools.product(block.tasks, streams):
             run = self.source_run(source, task, seeds.seed)

@@ -6,7 +6,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from agents.config import SeedStreams
+from agents.config import SEED_MAX, SeedStreams
 from varstudy.spec.errors import Loc, SpecError
 
 
@@ -85,6 +85,10 @@ class SeedSpec:
         return sum(len(seeds) for _, _, seeds in self.streams[:limit])
 
     def check_limit(self, limit: int | None) -> None:
+        if self.kind == "range" and self.start + self.size(limit) - 1 > SEED_MAX:
+            raise SpecError(f"{self.key_path}: seeds {self.start}.. with {self.size(limit):,} seeds pass the largest "
+                            f"seed, {SEED_MAX:,}", loc=self.loc, key_path=self.key_path,
+                            expected=f"seeds in [0, {SEED_MAX:,}]", found=f"up to {self.start + self.size(limit) - 1}")
         available = len(self.seeds) if self.kind == "list" else len(self.streams)
         if limit is not None and self.kind != "range" and limit > available:
             what = "seeds" if self.kind == "list" else "init/data pairs"

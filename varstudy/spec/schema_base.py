@@ -6,6 +6,7 @@ import re
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from agents.config import SEED_MAX
 from varstudy.spec import fields as fieldtypes
 from varstudy.spec.errors import SpecError, closest, describe_value
 from varstudy.spec.model import Layer, Overlay, Setting
@@ -55,6 +56,9 @@ class BaseParser:
         if value < 0:
             raise self.fail(path, f"{dotted(path)}: seeds must be non-negative, found {value}",
                             expected="a non-negative integer", found=str(value), at_value=True)
+        if value > SEED_MAX:
+            raise self.fail(path, f"{dotted(path)}: expected a seed in [0, {SEED_MAX:,}], found {value}",
+                            expected=f"a seed in [0, {SEED_MAX:,}]", found=str(value), at_value=True)
         return value
 
     def name_list(self, value: Any, path: Path, what: str) -> list[tuple[str, Path]]:

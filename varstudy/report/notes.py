@@ -1,0 +1,39 @@
+"""What a report says about the runs it could not use: methods with no finished run, studies with none.
+
+A table is built from finished runs (done or diverged: they have evaluations); a method whose runs
+all failed, were cancelled or have not finished would otherwise vanish from it without a word.
+"""
+
+from __future__ import annotations
+
+import pandas as pd
+
+FINISHED = ("done", "diverged")
+
+
+def _counts(runs: pd.DataFrame) -> str:
+    counts = runs["status"].value_counts()
+    return ", ".join(f"{n} {status}" for status, n in sorted(counts.items()))
+
+
+def left_out_notes(runs: pd.DataFrame | None) -> tuple[str, ...]:
+    """One note per method none of whose runs finished, with its runs' statuses."""
+    if runs is None or runs.empty or "status" not in runs.columns:
+        return ()
+    runs = runs.drop_duplicates("run_id")
+    notes = []
+    for method, group in runs.groupby("method", sort=True):
+        if not group["status"].isin(FINISHED).any():
+            notes.append(f"method {method!r} is left out: none of its {len(group)} runs finished ({_counts(group)})")
+    return tuple(notes)
+
+
+def nothing_finished(study: str, runs: pd.DataFrame | None) -> str:
+    """Why a study has nothing to report: every run failed or was cancelled, or none has finished yet."""
+    if runs is None or runs.empty or "status" not in runs.columns:
+        return f"study {study!r} has no evaluations yet"
+    runs = runs.drop_duplicates("run_id")
+    if runs["status"].isin(("failed", "cancelled")).all():
+        return (f"study {study!r}: all {len(runs)} runs failed or were cancelled ({_counts(runs)}); nothing to "
+                f"report (see `varstudy runs --study {study} --status failed`, requeue with `varstudy retry {study}`)")
+    return f"study {study!r} has no evaluations yet ({_counts(runs)})"

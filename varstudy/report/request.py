@@ -1,0 +1,72 @@
+"""One `varstudy report` invocation and the checks of its flags that need no data (cheap to import:
+the CLI checks them before it loads the analysis, so a bad flag fails at once)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from agents.config import FRAMES_MAX
+
+FORMATS = ("table", "md", "markdown", "latex", "csv", "json")
+MAX_REPS = 100_000  # rliable's bootstrap: 100k replications take minutes already
+MAX_SEED = 2**32 - 1  # numpy's seeds
+
+
+@dataclass(frozen=True)
+class Request:
+    """One report invocation: the study and exactly one thing to produce."""
+
+    study: str | None
+    table: str | None = None
+    figure: str | None = None
+    out: Path | None = None
+    fmt: str = "table"
+    outliers: bool = False
+    seeds_needed: bool = False
+    width: float = 50.0
+    reliability: bool = False
+    compare: tuple[str, str] | None = None
+    html: Path | None = None
+    db: str | None = None
+
+
+def flag_problem(request: Request, *, frame: int | None, ddof: int, reps: int, seed: int) -> str | None:
+    """The first problem with the flags that needs no study (names of tables and figures: run.validate)."""
+    chosen = [name for name, on in (("--table", request.table), ("--figure", request.figure),
+                                    ("--outliers", request.outliers), ("--seeds-needed", request.seeds_needed),
+                                    ("--reliability", request.reliability), ("--compare", request.compare),
+                                    ("--html", request.html)) if on]
+    if len(chosen) != 1:
+        return f"give exactly one of --table, --figure, --outliers, --seeds-needed, --reliability, --compare, --html (got {', '.join(chosen) or 'none'})"
+    if request.study is None and request.figure != "list":
+        return "--study NAME is required (the study the runs were submitted or imported into)"
+    if request.figure not in (None, "list") and request.out is None:
+        return "--figure needs --out DIR (PNG and PDF are written there)"
+    if request.fmt not in FORMATS:
+        return f"--format {request.fmt!r}: expected one of {', '.join(FORMATS)}"
+    if ddof not in (0, 1):
+        return f"--ddof {ddof}: expected 0 (population std, as the paper) or 1 (sample std)"
+    if frame is not None and not 0 <= frame <= FRAMES_MAX:
+        return f"--frame {frame}: expected a frame in [0, {FRAMES_MAX:,}]"
+    if not 10 <= reps <= MAX_REPS:
+        return f"--reps {reps}: expected between 10 and {MAX_REPS:,} bootstrap replications"
+    if not 0 <= seed <= MAX_SEED:
+        return f"--seed {seed}: expected a seed in [0, {MAX_SEED:,}]"
+    if not (math.isfinite(request.width) and request.width > 0):
+        return f"--width {request.width}: expected a positive interval width"
+    return _path_problem(request)
+
+
+def _path_problem(request: Request) -> str | None:
+    if request.study is not None and not request.study.strip():
+        return "--study: expected a study name, found an empty string"
+    if request.out is not None and request.figure in (None, "list"):
+        return "--out DIR is where --figure writes its PNG and PDF; give --figure NAME too"
+    for flag, path in (("--out", request.out), ("--html", request.html)):
+        if path is not None and path.exists() and not path.is_dir():
+            return f"{flag} {path}: a file of that name exists; expected a directory (it is not overwritten)"
+    if request.compare is not None and request.compare[0] == request.compare[1]:
+        return f"--compare {request.compare[0]} {request.compare[1]}: expected two different methods"
+    return None
