@@ -69,3 +69,53 @@ def test_two_report_runs_give_identical_intervals_and_the_html_page(tmp_path):
     page = (tmp_path / "site" / "s.html").read_text()
     assert "<h2>table ideas</h2>" in page and 'alt="learning-curves"' in page
     assert "figure grid: study &#x27;s&#x27; has no traces" in page
+
+
+def _failed_runs(url: str, study: str) -> None:
+    """Three actor_pnorm runs of `study`: two failed, one cancelled (none finished)."""
+    from tests.store_runs import tiny_run
+    from varstudy.store import Store
+
+    store = Store.open(url)
+    store.submit(study, "spec", [tiny_run(i, method="actor_pnorm", normalization="actor_pnorm") for i in range(3)],
+                 max_attempts=1)
+    for claim in store.claim("x", 60, limit=2):
+        store.finish_attempt(claim.attempt_id, "failed", error="boom")
+    store.cancel(study)
+    store.close()
+
+
+def test_a_method_whose_runs_all_failed_is_named_in_a_note_and_an_all_failed_study_says_so(tmp_path):
+    runner = CliRunner()
+    db = f"sqlite:///{tmp_path / 'f.db'}"
+    assert runner.invoke(app, ["import-curves", f"{CURVES}/dmc_walker_walk.csv", "--study", "s", "--method",
+                               "baseline", "--db", db]).exit_code == 0
+    _failed_runs(db, "s")
+    _failed_runs(db, "allfail")
+    result = runner.invoke(app, ["report", "--study", "s", "--table", "main", "--frame", "980000", "-f", "md",
+                                 "--db", db])
+    assert result.exit_code == 0, result.output
+    assert "method 'actor_pnorm' is left out: none of its 3 runs finished (1 cancelled, 2 failed)" in result.output
+    result = runner.invoke(app, ["report", "--study", "allfail", "--table", "main", "--db", db])
+    assert result.exit_code == 1
+    assert result.stderr.strip() == ("error: study 'allfail': all 3 runs failed or were cancelled (1 cancelled, "
+                                     "2 failed); nothing to report (see `varstudy runs --study allfail --status "
+                                     "failed`, requeue with `varstudy retry allfail`)")
+
+
+def test_report_flags_are_checked_and_out_never_overwrites_a_file(tmp_path):
+    runner = CliRunner()
+    existing = tmp_path / "figure.png"
+    existing.write_text("keep me")
+    db = f"sqlite:///{tmp_path / 'none.db'}"
+    cases = [(["--table", "main", "--frame", "-1"], "--frame -1: expected a frame in [0, 2,000,000,000]"),
+             (["--table", "main", "--ddof", "7"], "--ddof 7: expected 0"),
+             (["--table", "main", "--reps", "5"], "--reps 5: expected between 10 and 100,000"),
+             (["--table", "main", "--seed", "-2"], "--seed -2: expected a seed in [0, 4,294,967,295]"),
+             (["--figure", "learning-curves", "--out", str(existing)], "a file of that name exists"),
+             (["--html", str(existing)], "a file of that name exists"),
+             (["--table", "main", "--out", str(tmp_path)], "--out DIR is where --figure writes")]
+    for flags, message in cases:
+        result = runner.invoke(app, ["report", "--study", "s", *flags, "--db", db])
+        assert result.exit_code == 2 and message in result.stderr, (flags, result.output)
+    assert existing.read_text() == "keep me" and not (tmp_path / "none.db").exists()

@@ -251,3 +251,87 @@ def test_one_run_reached_twice_within_a_study_under_two_names() -> None:
     text = edit("  pretrain: {encoder_init: pretrained}", "  pretrain: {encoder_init: pretrained}\n"
                 "  pnorm_again: {normalization: both_pnorm}").replace("[baseline, both_pnorm]", "[baseline, both_pnorm, pnorm_again]")
     assert "study 'ideas' reaches one run as 'both_pnorm' and as 'pnorm_again'" in str(error_of(text))
+
+
+# --- caps and sane ranges (limits.py, agents.config.LIMITS): positioned, before anything is built ---
+@pytest.mark.parametrize(("old", "new", "message", "line", "column"), [
+    ("hidden_dim: 32}", "hidden_dim: 10000000000}", "defaults.agent.hidden_dim: expected a value in [1, 65,536], "
+     "found 10,000,000,000", 4, 46),
+    ("frames: 2000,", "frames: 1e100,", "defaults.budget.frames: expected a value in [1, 2,000,000,000], found 1e+100",
+     5, 20),
+    ("env: {obs: states}", "env: {obs: states, image_size: 4096}", "defaults.env.image_size: expected a value in "
+     "[1, 1,024], found 4,096", 3, 34),
+])
+def test_values_outside_their_sane_range_name_key_position_range_and_value(old: str, new: str, message: str,
+                                                                          line: int, column: int) -> None:
+    error = error_of(edit(old, new))
+    assert str(error).startswith(message) and (error.line, error.column) == (line, column), str(error)
+
+
+def test_a_huge_integer_literal_is_refused_at_its_position_not_by_python() -> None:
+    error = error_of(edit("frames: 2000,", "frames: 1" + "0" * 5000 + ","))
+    assert "defaults.budget.frames: a number of 5,001 characters (at most 30 digits)" in str(error)
+    assert (error.line, error.column) == (5, 20)
+
+
+def test_a_study_over_the_run_cap_is_refused_before_its_runs_are_built() -> None:
+    error = error_of(edit("    tasks: two\n    seeds: 2\n  ideas", "    tasks: two\n    seeds: 1000000000000\n  ideas"))
+    assert "study 'verify' expands to more than 50,000 runs" in str(error) and "--max-runs" in str(error)
+    spec = parse_spec(BASE, "experiments.yaml")
+    assert len(expand(spec, "ideas", max_runs=8).runs) == 8
+    with pytest.raises(SpecError, match="study 'ideas' expands to more than 7 runs"):
+        expand(spec, "ideas", max_runs=7)
+    with pytest.raises(SpecError, match="more than 8 runs"):
+        expand(spec, "ideas", Overrides(seeds=3), max_runs=8)
+
+
+@pytest.mark.parametrize(("text", "message", "line"), [
+    ("version: 1\nmethods: " + "[" * 100 + "]" * 100 + "\n", "nested more than 32 levels deep", 2),
+    ("version: 1\nmethods:\n" + "".join("  " * (i + 1) + f"k{i}:\n" for i in range(40)), "nested more than 32", 33),
+    ("a: &a [x, x, x]\nb: &b [*a, *a, *a]\nc: [*b, *b, *b]\n", "anchor '&a' is not allowed", 1),
+    ("version: 1\nmethods: !!python/object/apply:os.system [echo]\n", "tag '!!python/object/apply:os.system'", 2),
+])
+def test_hostile_yaml_is_refused_with_a_position(text: str, message: str, line: int) -> None:
+    error = error_of(text)
+    assert message in str(error) and error.line == line, str(error)
+
+
+def test_seeds_and_schedules_that_no_run_could_use() -> None:
+    error = error_of(edit("    tasks: two\n    seeds: 2\n  ideas", "    tasks: two\n    seeds: [4294967296]\n  ideas"))
+    assert "studies.verify.seeds[0]: expected a seed in [0, 2,147,483,647], found 4294967296" in str(error)
+    error = error_of(edit("    seeds: 2\n  ideas", "    seeds: {start: 2147483647, count: 2}\n  ideas"))
+    assert "pass the largest seed, 2,147,483,647" in str(error)
+    for schedule, message in (("linear(1,0.1,1e400)", "expected finite numbers"),
+                              ("linear(1,0.1,0)", "steps: expected a value in [1, 2,000,000,000], found 0")):
+        error = error_of(edit("{normalization: both_pnorm}", f"{{normalization: both_pnorm, stddev_schedule: '{schedule}'}}"))
+        assert message in str(error) and error.line == 8, str(error)
+
+
+@pytest.mark.parametrize(("data", "message", "line", "column"), [
+    (b"version: 1\nmethods:\n  a: {}\x00\n", "a NUL byte", 3, 8),
+    ("version: 1\nmethods:\n  caf\u00e9: {}\n".encode("latin-1"), "not UTF-8: byte 0xe9", 3, 6),
+])
+def test_binary_and_non_utf8_files_are_positioned(tmp_path, data: bytes, message: str, line: int, column: int) -> None:
+    from varstudy.spec import load_spec
+
+    path = tmp_path / "x.yaml"
+    path.write_bytes(data)
+    with pytest.raises(SpecError) as info:
+        load_spec(path)
+    assert message in str(info.value) and (info.value.line, info.value.column) == (line, column), str(info.value)
+
+
+def test_dev_zero_and_big_files_end_at_once_at_the_size_cap(tmp_path) -> None:
+    import time
+
+    from varstudy.spec import load_spec
+    from varstudy.spec.limits import MAX_FILE_BYTES
+
+    start = time.perf_counter()
+    with pytest.raises(SpecError, match="more than 1,048,576 bytes, over the cap"):
+        load_spec("/dev/zero")
+    big = tmp_path / "big.yaml"
+    big.write_text("#" * (MAX_FILE_BYTES + 1))
+    with pytest.raises(SpecError, match="1,048,577 bytes, over the cap of 1,048,576"):
+        load_spec(big)
+    assert time.perf_counter() - start < 30  # a hang or a read of /dev/zero to the end would not return

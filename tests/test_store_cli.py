@@ -171,3 +171,81 @@ def test_an_old_database_is_refused_then_upgraded_and_kept_in_use(tmp_path: Path
     assert claim.attempt_number == 1
     assert store.checkpoint_path(evals["run_id"][0], "final") == "/old/final.pt"
     store.close()
+
+
+READERS = [["status"], ["runs"], ["report", "--study", "s", "--table", "main"], ["sql", "SELECT 1"],
+           ["db", "current"], ["resume", "s"], ["cancel", "s"], ["retry", "s"],
+           ["submit", str(Path(__file__).resolve().parents[1] / "experiments.yaml"), "--study", "smoke", "--dry-run"]]
+
+
+@pytest.mark.parametrize("command", READERS, ids=lambda c: " ".join(c[:2]))
+def test_reading_never_creates_a_database_nor_writes_a_schema_into_an_empty_file(tmp_path: Path,
+                                                                                  command: list[str]) -> None:
+    missing = tmp_path / "missing.db"
+    result = invoke(*command, "--db", f"sqlite:///{missing}")
+    assert result.exit_code == 2 and f"no database at {missing}" in result.stderr, result.output
+    assert "varstudy db upgrade" in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert not missing.exists()
+    empty = tmp_path / "empty.db"
+    empty.touch()
+    result = invoke(*command, "--db", f"sqlite:///{empty}")
+    assert result.exit_code in (0, 2) and "Traceback" not in result.output
+    assert empty.stat().st_size == 0  # no schema (nor a WAL header) written into it
+    if command[0] not in ("db", "sql"):  # those two read an empty file as it is (blank; no rows)
+        assert "holds no varstudy database (it is blank)" in result.stderr, result.output
+
+
+def test_submit_refuses_a_database_that_would_keep_nothing_and_postgres_urls_must_name_one(tmp_path: Path) -> None:
+    spec = str(Path(__file__).resolve().parents[1] / "experiments.yaml")
+    for url in ("sqlite://", "sqlite:///:memory:"):
+        result = invoke("submit", spec, "--study", "smoke", "--db", url)
+        assert result.exit_code == 2 and "in-memory database: the runs would train and nothing would be kept" in result.stderr
+    result = invoke("submit", spec, "--study", "smoke", "--db", "")
+    assert result.exit_code == 2 and "empty database URL" in result.stderr
+    result = invoke("status", "--db", "postgresql://postgres@127.0.0.1:5432")
+    assert result.exit_code == 2 and "names no database (libpq would use the user's default one)" in result.stderr
+
+
+@pytest.mark.postgres
+def test_postgres_reading_refuses_a_missing_or_blank_database_and_writes_no_schema(pg_database: str) -> None:
+    from sqlalchemy import create_engine, inspect
+
+    from tests.store_support import fresh_pg_url
+
+    url = pg_database.rsplit("/", 1)[0] + "/vs_does_not_exist"
+    result = invoke("status", "--db", url)
+    assert result.exit_code == 2 and 'database "vs_does_not_exist" does not exist' in result.stderr
+    blank = fresh_pg_url(pg_database)
+    for command in (["status"], ["report", "--study", "s", "--table", "main"], ["resume", "s"]):
+        result = invoke(*command, "--db", blank)
+        assert result.exit_code == 2 and "holds no varstudy database (it is blank)" in result.stderr, result.output
+    engine = create_engine(blank)
+    assert inspect(engine).get_table_names() == []  # nothing migrated into it
+    engine.dispose()
+
+
+@pytest.mark.parametrize(("body", "extra", "message"), [
+    ("", [], "the file is empty"),
+    ("task,seed,frame,return\n", [], "no rows after the header"),
+    ("task,seed,frame,return\nwalker_walk,0,0,1.0,9\n", [], ":2: 5 fields where the header has 4"),
+    ("task,seed,frame,return\nwalker_wlak,0,0,1.0\n", [], ":2: column 'task': unknown task 'walker_wlak'; did you mean 'walker_walk'?"),
+    ("task,seed,frame,return\nwalker_walk,0,0,1.0\n", ["--method", ""], "--method: expected a method name"),
+    ("task,seed,frame,return,method\nwalker_walk,0,0,1.0,\n", ["--study", "p"], ":2: column 'method': an empty name"),
+    ("task,seed,frame,return\nwalker_walk,0,0,\n", ["--method", "m"], ":2: column 'return': expected a number"),
+])
+def test_import_curves_refuses_bad_csvs_before_any_database_exists(tmp_path: Path, body: str, extra: list[str],
+                                                                   message: str) -> None:
+    csv = tmp_path / "curves.csv"
+    csv.write_text(body)
+    db = tmp_path / "v.db"
+    result = invoke("import-curves", str(csv), "--study", "p", *(extra or ["--method", "m"]), "--db", f"sqlite:///{db}")
+    assert result.exit_code == 2 and message in result.stderr, result.output
+    assert len(result.stderr.strip().splitlines()) == 1 and not db.exists()
+
+
+def test_import_curves_accepts_the_published_humanoid_curves_which_are_dm_control_tasks(tmp_path: Path) -> None:
+    if CURVES is None:
+        pytest.skip("the published DrQ-v2 curves are not on this machine")
+    url = f"sqlite:///{tmp_path / 'v.db'}"
+    result = invoke("import-curves", str(CURVES / "dmc_humanoid_run.csv"), "--study", "p", "--method", "m", "--db", url)
+    assert result.exit_code == 0, result.output
