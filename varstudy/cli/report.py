@@ -10,6 +10,7 @@ from typing import Annotated
 
 import typer
 
+from varstudy.cli.errors import InputError
 from varstudy.cli.options import DbOption
 
 app = typer.Typer()
@@ -54,10 +55,15 @@ def report(
                                                      "--figure against, its curves and ours")] = None,
     db: DbOption = None,
 ) -> None:
+    from varstudy.report.request import Request, flag_problem
+
+    request = Request(study=study, table=table, figure=figure, out=out, fmt=format, outliers=outliers,
+                      seeds_needed=seeds_needed, width=width, reliability=reliability, compare=compare,
+                      html=html, db=db, against=against)
+    problem = flag_problem(request, frame=frame, ddof=ddof, reps=reps, seed=seed)
+    if problem:  # before the analysis is imported (seconds): a bad flag fails at once
+        raise InputError(problem)
     from varstudy.report import run
 
-    request = run.Request(study=study, table=table, figure=figure, out=out, fmt=format, outliers=outliers,
-                          seeds_needed=seeds_needed, width=width, reliability=reliability, compare=compare,
-                          html=html, db=db, against=against)
     options = run.Options(frame=frame, ddof=ddof, ci=ci, seed=seed, reps=reps, task=task, method=method)
     raise typer.Exit(run.execute(request, options))

@@ -6,14 +6,18 @@ then hand over to varstudy.scheduler.execute.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
 import typer
 from rich.console import Console
 
+from varstudy.cli.errors import InputError
+from varstudy.cli.options import MaxRuns
 from varstudy.scheduler.dispatch import SchedulerOptions
 from varstudy.scheduler.ray_setup import RayTarget
+from varstudy.spec.limits import DEFAULT_MAX_RUNS
 
 app = typer.Typer()
 console = Console(stderr=True)
@@ -41,12 +45,14 @@ KeepMemory = Annotated[bool, typer.Option("--keep-freed-memory/--release-freed-m
 
 def _options(artifacts: Path, lease: float, cpus: float, gpus: float, max_parallel: int | None,
              keep_freed_memory: bool) -> SchedulerOptions:
+    for flag, value in (("--lease", lease), ("--cpus-per-run", cpus), ("--gpus-per-run", gpus)):
+        if not math.isfinite(value):
+            raise InputError(f"{flag} {value}: expected a finite number")
     try:
         return SchedulerOptions(artifacts=str(artifacts), lease_seconds=lease, cpus_per_run=cpus,
                                 gpus_per_run=gpus, max_parallel=max_parallel, keep_freed_memory=keep_freed_memory)
     except ValueError as error:
-        console.print(f"[red]error:[/] {error}")
-        raise typer.Exit(2) from None
+        raise InputError(str(error)) from None
 
 
 def _execution_args(address: str | None, cpus: float, gpus: float, max_parallel: int | None, artifacts: Path,
@@ -61,15 +67,16 @@ def _execution_args(address: str | None, cpus: float, gpus: float, max_parallel:
     return args
 
 
-def _open_store(db: str | None, busy_timeout: float = 30.0):  # noqa: ANN202 - the store's type stays in the store
-    """The store, or one line and exit 1 if the database cannot be reached (2 if the URL is wrong)."""
-    from varstudy.store import Store, StoreError, StoreUnavailable
+def _open_store(db: str | None, *, create: bool = True, read_only: bool = False,  # noqa: ANN202
+                busy_timeout: float = 30.0):
+    """The store (its errors rise to errors.Cli); `submit` refuses a database that would keep nothing."""
+    from varstudy.store import BadInput, Store
+    from varstudy.store.engine import is_in_memory, parse_url, resolve_url
 
-    try:
-        return Store.open(db, busy_timeout_s=busy_timeout)
-    except StoreError as error:
-        console.print(f"[red]error:[/] {error}")
-        raise typer.Exit(1 if isinstance(error, StoreUnavailable) else 2) from None
+    if create and is_in_memory(parse_url(resolve_url(db))):
+        raise BadInput(f"--db {resolve_url(db)!r} is an in-memory database: the runs would train and "
+                       "nothing would be kept; pass --db sqlite:///PATH or a PostgreSQL URL")
+    return Store.open(db, busy_timeout_s=busy_timeout, create=create, read_only=read_only)
 
 
 def _check_artifacts(artifacts: Path, study: str, plan: object | None = None) -> None:
@@ -127,6 +134,7 @@ def submit(
     max_parallel: MaxParallel = None, artifacts: Artifacts = Path("artifacts"), lease: Lease = 45.0,
     detach: Detach = False, quiet: Quiet = False, json_lines: Json = False, db: Db = None,
     keep_freed_memory: KeepMemory = True, busy_timeout: BusyTimeout = 30.0,
+    max_runs: MaxRuns = DEFAULT_MAX_RUNS,
 ) -> None:
     """Queue a study and train its runs on Ray, with live progress.
 
@@ -134,20 +142,17 @@ def submit(
     """
     from varstudy.scheduler.execute import detach as start_detached
     from varstudy.scheduler.execute import plan_settings, with_settings
-    from varstudy.spec import Overrides, SpecError, describe_plan, expand, load_spec
+    from varstudy.spec import Overrides, describe_plan, expand, load_spec
     from varstudy.store import StoreError
 
     options = _options(artifacts, lease, cpus_per_run, gpus_per_run, max_parallel, keep_freed_memory)
-    spec, overrides = None, Overrides(tuple(sets or ()), seeds, obs)
-    try:
-        spec = load_spec(file)
-        plan = expand(spec, study, overrides)  # checked before any database is opened
-    except SpecError as error:
-        console.print(f"[red]error:[/] {error}")
-        raise typer.Exit(2) from None
-    store = _open_store(db, busy_timeout)
+    overrides = Overrides(tuple(sets or ()), seeds, obs)
+    spec = load_spec(file)
+    plan = expand(spec, study, overrides, max_runs=max_runs)  # checked before any database is opened
+    # a dry run writes nothing and creates nothing
+    store = _open_store(db, create=not dry_run, read_only=dry_run, busy_timeout=busy_timeout)
     if plan.deferred:  # a pretrain rule chooses its source among finished runs: read them
-        plan = _expand_with_sources(spec, study, overrides, store)
+        plan = _expand_with_sources(spec, study, overrides, store, max_runs)
     if dry_run:
         Console().print(describe_plan(plan, store.existing_run_ids(plan.run_ids)))
         _print_sources(plan)
@@ -174,13 +179,13 @@ def submit(
                   _progress_mode(quiet, json_lines))
 
 
-def _expand_with_sources(spec, study: str, overrides, store):  # noqa: ANN001, ANN202 - spec/store types stay inside
+def _expand_with_sources(spec, study: str, overrides, store, max_runs: int):  # noqa: ANN001, ANN202 - spec/store types stay inside
     from varstudy.cli.sources import StoreSources
     from varstudy.spec import expand
     from varstudy.spec.choose import SourceError
 
     try:
-        return expand(spec, study, overrides, sources=StoreSources(store))
+        return expand(spec, study, overrides, sources=StoreSources(store), max_runs=max_runs)
     except SourceError as error:
         console.print(f"[red]error:[/] {error}")
         raise typer.Exit(1) from None
@@ -208,19 +213,12 @@ def resume(
     from varstudy.scheduler.execute import load_settings, with_settings
 
     options = _options(artifacts, lease, cpus_per_run, gpus_per_run, max_parallel, keep_freed_memory)
-    store = _open_store(db, busy_timeout)
+    store = _open_store(db, create=False, busy_timeout=busy_timeout)  # resume never creates a database
     from varstudy.scheduler.status import status_counts
-    from varstudy.store import StoreError
 
-    try:
-        counts = status_counts(store, study)
-    except StoreError as error:
-        console.print(f"[red]error:[/] {error}")
-        raise typer.Exit(1) from None
-    if not counts:
-        console.print(f"[red]error:[/] no study named {study!r} in {store.url}; "
-                      f"queue it first: varstudy submit FILE --study {study}")
-        raise typer.Exit(2)
+    if not status_counts(store, study):
+        raise InputError(f"no study named {study!r} in {store.url}; queue it first: varstudy submit FILE "
+                         f"--study {study}")
     _check_artifacts(artifacts, study)
     _run_attached(store, study, with_settings(options, load_settings(artifacts, study)), address,
                   _progress_mode(quiet, json_lines))
