@@ -152,13 +152,12 @@ class AgentConfig:
 # spec at the value's file position (varstudy/spec/fields.py). Wide around the paper's values (which
 # they name), narrow enough that a typo (a hidden_dim of 1e10, frames of 1e100) is an error before it
 # is queued rather than an allocation failure hours later; frames and seeds fit the database's 32-bit
-# integer columns (PostgreSQL INTEGER).
+# integer columns (PostgreSQL INTEGER). lr has no cap: a huge one is how a divergence is provoked on purpose.
 FRAMES_MAX = 2_000_000_000  # 2,000x the paper's 1M frames
 SEED_MAX = 2**31 - 1
 STEPS_MAX = FRAMES_MAX  # agent steps and updates: at most one per frame
 LIMITS: dict[str, dict[str, tuple[float, float]]] = {
     "AgentConfig": {
-        "lr": (0, 1),  # paper: 1e-4, the lr study up to 1e-3
         "critic_target_tau": (0, 1),
         "update_every_steps": (1, 1_000_000),  # paper: 2
         "stddev_clip": (0, 100),  # paper: 0.3

@@ -24,7 +24,7 @@ _click = sys.modules[typer.BadParameter.__module__]
 ClickException, UsageError, NoArgsIsHelp = _click.ClickException, _click.UsageError, _click.NoArgsIsHelpError
 
 
-class InputError(ClickException):
+class InputError(Exception):
     """A command-line value that parsed but cannot be used (an --out file that exists, a bad --frame)."""
 
     exit_code = USAGE
@@ -45,6 +45,8 @@ def known_error(error: BaseException) -> int | None:
 
     The spec and store modules are looked up in sys.modules: an error of theirs can only have been
     raised once they are imported, and `varstudy --help` stays free of their imports."""
+    if isinstance(error, InputError):
+        return USAGE
     spec_errors = sys.modules.get("varstudy.spec.errors")
     if spec_errors is not None and isinstance(error, spec_errors.SpecError):
         return USAGE
