@@ -406,7 +406,7 @@ studies:
       exploration schedule is the one the published runs were trained with: the reference code's
       easy-task schedule linear(1.0,0.1,100000) in agent steps (drqv2 cfgs/task/easy.yaml; both
       cartpole balance tasks are easy there), not the medium tasks' 500,000 of the appendix table.
-      Compare with `varstudy report --study pixels-cpu --compare-study drqv2`.
+      Compare with `varstudy report --study pixels-cpu --against drqv2` (drqv2: the imported curves).
     methods: [baseline]
     tasks: [cartpole_balance_sparse, cartpole_balance]
     seeds: 1
