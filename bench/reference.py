@@ -171,13 +171,20 @@ def run(args: argparse.Namespace, path: Path, python: Path) -> dict[str, Any]:
                               ("ours", lambda: _ours("update", args))):
             print(f"update at batch 256: {name} ...", flush=True)
             results["update"][name].append(measure())
+            _write(args.out, results)  # what was measured survives an interrupted run
     if args.only in (None, "train"):
         for name, measure in (("ours", lambda: _ours("train", args)),
                               ("reference", lambda: _reference(python, path, "train", args))):
             print(f"training from pixels: {name} ...", flush=True)
             results["train"][name].append(measure())
+            _write(args.out, results)
     results["machine_after"] = machine.capabilities()
     return results
+
+
+def _write(path: Path, results: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(results, indent=2))
 
 
 def summary(results: dict[str, Any], args: argparse.Namespace) -> list[dict[str, Any]]:
