@@ -15,6 +15,8 @@ from sqlalchemy import create_engine, text
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import OperationalError
 
+from agents.records import EvalRecord
+from tests.store_runs import tiny_run
 from varstudy.store import Store
 
 PG_SERVER = "postgresql+psycopg://postgres@127.0.0.1:5432"
@@ -83,3 +85,15 @@ def pg_reader(url: str) -> Iterator[str]:
         with admin.connect() as connection:
             connection.execute(text(f"DROP ROLE {role}"))
         admin.dispose()
+
+
+def fill(url: str) -> None:
+    """One done run with two evaluations (two episodes each) and one queued run: rows in runs,
+    attempts, evaluations... (what the CLI's reading tests read)."""
+    store = Store.open(url)
+    store.submit("s", "spec", [tiny_run(0)])
+    [claim] = store.claim("a", 60)
+    store.submit("s", "spec", [tiny_run(0), tiny_run(1)])
+    store.write_records(claim.attempt_id, [EvalRecord(0, 0, (1.0, 3.0)), EvalRecord(2000, 1000, (5.0, 9.0))])
+    store.finish_attempt(claim.attempt_id, "done")
+    store.close()

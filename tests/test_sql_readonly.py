@@ -25,10 +25,9 @@ import pytest
 from sqlalchemy.engine import make_url
 from typer.testing import CliRunner
 
-from agents.records import EvalRecord
-from tests.store_runs import tiny_run
+from tests.store_support import fill
 from varstudy.cli import app
-from varstudy.store import Store, StoreError
+from varstudy.store import StoreError
 from varstudy.store.engine import describe, make_engine
 from varstudy.store.readonly.postgres import postgres_rows
 
@@ -40,17 +39,6 @@ runner = CliRunner()
 
 def invoke(*args: str):  # type: ignore[no-untyped-def]
     return runner.invoke(app, list(args))
-
-
-def fill(url: str) -> None:
-    """One done run with two evaluations, one queued run: rows in runs, attempts, evaluations..."""
-    store = Store.open(url)
-    store.submit("s", "spec", [tiny_run(0)])
-    [claim] = store.claim("a", 60)
-    store.submit("s", "spec", [tiny_run(0), tiny_run(1)])
-    store.write_records(claim.attempt_id, [EvalRecord(0, 0, (1.0, 3.0)), EvalRecord(2000, 1000, (5.0, 9.0))])
-    store.finish_attempt(claim.attempt_id, "done")
-    store.close()
 
 
 def assert_refused(result, message: str) -> None:  # type: ignore[no-untyped-def]

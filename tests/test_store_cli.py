@@ -11,9 +11,9 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from agents.records import EvalRecord
 from tests import paths
 from tests.store_runs import tiny_run
+from tests.store_support import fill
 from varstudy.cli import app
 from varstudy.store import Store, StoreError
 
@@ -26,13 +26,7 @@ runner = CliRunner()
 @pytest.fixture
 def filled(store_url: str) -> str:
     """A database with one done run (two evaluations of two episodes) and one queued run."""
-    store = Store.open(store_url)
-    store.submit("s", "spec", [tiny_run(0)])
-    [claim] = store.claim("a", 60)
-    store.submit("s", "spec", [tiny_run(0), tiny_run(1)])
-    store.write_records(claim.attempt_id, [EvalRecord(0, 0, (1.0, 3.0)), EvalRecord(2000, 1000, (5.0, 9.0))])
-    store.finish_attempt(claim.attempt_id, "done")
-    store.close()
+    fill(store_url)
     return store_url
 
 
