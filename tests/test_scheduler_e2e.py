@@ -172,6 +172,30 @@ def test_ctrl_c_puts_runs_in_flight_back_in_the_queue(local_ray, tmp_path) -> No
     store.close()
 
 
+@pytest.mark.parametrize("moment", ["schema written", "first claim", "runs in flight"])
+def test_ctrl_c_at_any_moment_exits_130_without_a_traceback(local_ray, tmp_path, moment) -> None:  # type: ignore[no-untyped-def]
+    """The signal lands wherever the scheduler is: before its first claim, between a claim and the Ray
+    task submission (where a CI run once saw KeyboardInterrupt turn into a TypeError inside a lazy
+    import of Ray's), or while runs train. Every time: exit 130, no traceback, every run queued again."""
+    url = f"sqlite:///{tmp_path / 'v.db'}"
+    process = submit_process(url, tmp_path / "artifacts", local_ray)
+    store = Store.open(url)
+    ready = {"schema written": lambda: table_ready(store),
+             "first claim": lambda: table_ready(store) and count(store, "attempts") >= 1,
+             "runs in flight": lambda: table_ready(store) and count(store, "traces") >= 1}[moment]
+    try:
+        wait_for(ready, 120, moment)
+        process.send_signal(signal.SIGINT)
+        output = process.communicate(timeout=60)[0].decode()
+    finally:
+        process.kill()
+    assert process.returncode == 130, output
+    assert "Traceback" not in output, output
+    assert rows(store, "SELECT DISTINCT status FROM runs") == [("queued",)]
+    assert count(store, "runs", "lease_owner IS NOT NULL") == 0
+    store.close()
+
+
 def test_detach_leaves_a_scheduler_that_sigterm_stops_cleanly(local_ray, tmp_path) -> None:  # type: ignore[no-untyped-def]
     url, artifacts = f"sqlite:///{tmp_path / 'v.db'}", tmp_path / "artifacts"
     result = CliRunner().invoke(app, ["submit", str(SPEC), "--study", "smoke", "--db", url, "--artifacts",

@@ -18,7 +18,7 @@ expire and any later scheduler's claim takes the runs over without spending a re
 that refuses for a while (StoreUnavailable: locked, unreachable) is waited for with backoff
 (outage.py): workers keep training, their messages wait in memory in order, nothing is abandoned.
 Only a refusal of the write itself (the attempt is not ours any more) abandons an attempt. Ctrl-C
-(KeyboardInterrupt) releases the runs in flight back to the queue.
+and SIGTERM (a StopRequest, looked at between rounds) release the runs in flight back to the queue.
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ from typing import Any
 
 from agents.records import EpisodeRecord, EvalRecord
 from varstudy.scheduler.heartbeat import lease_heartbeat
+from varstudy.scheduler.interrupt import StopRequest
 from varstudy.scheduler.outage import Backoff
 from varstudy.scheduler.progress import NullProgress, ProgressSink, RunView
 from varstudy.scheduler.status import status_counts
@@ -113,7 +114,7 @@ class Scheduler:
 
     def __init__(self, store: Any, options: SchedulerOptions = SchedulerOptions(), *,
                  progress: ProgressSink | None = None, run: RunFunction | None = None,
-                 owner: str | None = None) -> None:
+                 owner: str | None = None, stop: StopRequest | None = None) -> None:
         import ray
 
         self.store = store
@@ -130,6 +131,7 @@ class Scheduler:
         self._unlaunched: list[Any] = []  # claims won whose launch the store refused: launched later
         self._backoff = Backoff()
         self._artifacts_error: str | None = None
+        self._stop = stop or StopRequest()
 
     def run(self, study: str | None = None) -> SchedulerResult:
         heartbeat = lease_heartbeat(self.store, self.owner, self.options.lease_seconds)
@@ -146,6 +148,7 @@ class Scheduler:
 
     def _loop(self, study: str | None) -> int:
         while True:
+            self._stop.check()  # Ctrl-C and SIGTERM land here, between rounds (interrupt.py)
             self._fill()
             if self._inflight or self._unlaunched:
                 self._drain()

@@ -9,17 +9,15 @@ root, so closing the terminal does not stop it and `varstudy status` follows it 
 from __future__ import annotations
 
 import json
-import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from varstudy.scheduler.dispatch import Scheduler, SchedulerOptions, SchedulerResult
+from varstudy.scheduler.interrupt import stop_at_safe_points
 from varstudy.scheduler.progress import PlannedRun, ProgressSink, run_frames
 from varstudy.scheduler.ray_setup import RayTarget, connect, disconnect
 from varstudy.scheduler.status import status_counts
@@ -81,27 +79,17 @@ def planned_runs(store: Any, study: str) -> list[PlannedRun]:
             for row in frame.itertuples(index=False)]
 
 
-@contextmanager
-def sigterm_as_interrupt() -> Iterator[None]:
-    """`kill PID` stops a (detached) scheduler as cleanly as Ctrl-C does: runs go back to the queue."""
-    def handler(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
 def execute_study(store: Any, study: str, options: SchedulerOptions, target: RayTarget,
                   progress: ProgressSink) -> StudyOutcome:
-    """Run the study's queued runs on Ray until none is queued or running; Ctrl-C requeues runs in flight."""
+    """Run the study's queued runs on Ray until none is queued or running; Ctrl-C or `kill PID`
+    requeues runs in flight (at the loop's next safe point: interrupt.py)."""
     connected = False
     try:
-        connected = connect(target)
-        with sigterm_as_interrupt():  # after ray.init, which installs a SIGTERM handler of its own
-            scheduler = Scheduler(store, options, progress=progress)
+        with stop_at_safe_points() as stop:
+            connected = connect(target)
+            stop.install()  # after ray.init, which installs a SIGTERM handler of its own
+            stop.check()
+            scheduler = Scheduler(store, options, progress=progress, stop=stop)
             progress.begin(planned_runs(store, study))
             try:
                 result = scheduler.run(study)
