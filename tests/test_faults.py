@@ -56,7 +56,7 @@ def assert_complete(store: Store, plan) -> None:  # type: ignore[no-untyped-def]
     assert rows(store, "SELECT DISTINCT status, attempts, failures, losses FROM runs") == [("done", 1, 0, 0)]
     assert rows(store, "SELECT DISTINCT outcome FROM attempts") == [("done",)]
     for run in plan.runs:
-        for table, n in expected_counts(run, plan.trace_every_updates).items():
+        for table, n in expected_counts(run, plan.settings.trace_every_updates).items():
             assert count(store, table, "attempt_id = (SELECT visible_attempt_id FROM runs WHERE run_id = :r)",
                          r=run.run_id) == n, (run.method, table)
 
@@ -234,7 +234,7 @@ def test_an_artifacts_folder_full_or_read_only_mid_study(local_ray, backend_url,
             row for run_id in sorted(latest) for row in ((run_id, 1, "lost", None), (run_id, 2, "done", latest[run_id]))]
         assert len(latest) == 2 and all(frame >= 1000 for frame in latest.values()), latest
         for run in plan.runs:
-            for table, n in expected_counts(run, plan.trace_every_updates).items():
+            for table, n in expected_counts(run, plan.settings.trace_every_updates).items():
                 assert count(store, table, "attempt_id = (SELECT visible_attempt_id FROM runs WHERE run_id = :r)",
                              r=run.run_id) == n, (run.method, table)
         store.close()

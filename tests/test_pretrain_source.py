@@ -55,7 +55,7 @@ def test_the_rule_picks_the_smallest_return_above_the_mean_once_every_source_run
     spec_file, url, artifacts = tmp_path / "experiments.yaml", f"sqlite:///{tmp_path / 'v.db'}", tmp_path / "art"
     spec_file.write_text(SPEC)
     plan = expand(parse_spec(SPEC), "source", Overrides())
-    assert plan.checkpoint_frames == (1000,)  # episode 1 of 2: what features' rule needs of every source run
+    assert plan.settings.checkpoint_frames == (1000,)  # episode 1 of 2: what features' rule needs of every source run
 
     early = submit(spec_file, "features", url, artifacts, local_ray)  # the source study is not there yet
     assert early.exit_code == 1, early.output

@@ -8,6 +8,7 @@ its rows as the uninterrupted reference. Faults are judged by what the database 
 # ruff: noqa: F811 - `local_ray` is a fixture imported from scheduler_support, requested by name
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -18,6 +19,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from agents.settings import RunSettings
 from tests.scheduler_support import (  # noqa: F401 - fixtures
     SPEC,
     backend_url,
@@ -90,7 +92,7 @@ def test_smoke_study_end_to_end_with_a_killed_worker(smoke) -> None:  # type: ig
     plan = smoke_plan()
     assert rows(store, "SELECT DISTINCT status FROM runs") == [("done",)] and count(store, "runs") == 4
     for run in plan.runs:
-        expected = expected_counts(run, plan.trace_every_updates)
+        expected = expected_counts(run, plan.settings.trace_every_updates)
         for table, n in expected.items():
             got = count(store, table, "attempt_id = (SELECT visible_attempt_id FROM runs WHERE run_id = :r)",
                         r=run.run_id)
@@ -143,7 +145,7 @@ def test_dependent_runs_read_their_dependency_checkpoints(local_ray, tmp_path) -
                        depends_on=(Dependency(source.run_id, "final"),))
     store = Store.open(f"sqlite:///{tmp_path / 'v.db'}")
     store.submit("deps", "", [source, pretrain, evaluate])
-    options = SchedulerOptions(artifacts=str(tmp_path), lease_seconds=10, checkpoint_frames=(1000,))
+    options = SchedulerOptions(artifacts=str(tmp_path), lease_seconds=10, settings=RunSettings(checkpoint_frames=(1000,)))
     assert Scheduler(store, options).run("deps").outcomes == {"done": 3}
     order = [r for (r,) in rows(store, "SELECT run_id FROM attempts ORDER BY started_at, id")]
     assert order[0] == source.run_id  # the dependants waited for it
@@ -193,6 +195,31 @@ def test_ctrl_c_at_any_moment_exits_130_without_a_traceback(local_ray, tmp_path,
     assert "Traceback" not in output, output
     assert rows(store, "SELECT DISTINCT status FROM runs") == [("queued",)]
     assert count(store, "runs", "lease_owner IS NOT NULL") == 0
+    store.close()
+
+
+def test_resume_records_as_the_submit_asked_whatever_artifacts_it_is_given(local_ray, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The study's run settings live in the database: a resume from another artifacts root (another
+    machine's disk) traces every 7 updates as `--set run.trace_every_updates=7` asked, not every 100."""
+    url = f"sqlite:///{tmp_path / 'v.db'}"
+    process = submit_process(url, tmp_path / "first", local_ray, "--set", "run.trace_every_updates=7")
+    store = Store.open(url)
+    try:
+        wait_for(lambda: table_ready(store), 120, "the runs queued")
+        process.send_signal(signal.SIGINT)
+        process.communicate(timeout=60)
+    finally:
+        process.kill()
+    assert store.study_settings("smoke") == dataclasses.replace(smoke_plan().settings, trace_every_updates=7)
+    resumed = varstudy_process("resume", "smoke", "--db", url, "--artifacts", str(tmp_path / "second"),
+                               "--address", local_ray, "--cpus-per-run", "1", "--quiet")
+    output = resumed.communicate(timeout=600)[0].decode()
+    assert resumed.returncode == 0, output
+    assert "defaults" not in output
+    for run in smoke_plan().runs:
+        traces = count(store, "traces", "attempt_id = (SELECT visible_attempt_id FROM runs WHERE run_id = :r)",
+                       r=run.run_id)
+        assert traces == expected_counts(run, 7)["traces"] != expected_counts(run, 100)["traces"], run.method
     store.close()
 
 

@@ -177,7 +177,7 @@ def test_pretrain_waits_for_verify_then_depends_on_its_chosen_run_at_episode_500
             assert [(d.run_id, d.checkpoint) for d in run.depends_on] == [(verify[(run.task, 20)], "frame=500000")]
     assert len(plan.choices) == 5 and "seed 20, final return 20.0, mean 19.5" in plan.choices[0]
     assert all(tasks[d.run_id] == r.task for r in plan.runs for d in r.depends_on)
-    assert plans["verify"].checkpoint_frames == (500_000,)
+    assert plans["verify"].settings.checkpoint_frames == (500_000,)
 
 
 def test_lr_sweep_variants(plans: dict[str, StudyPlan]) -> None:
@@ -196,7 +196,7 @@ def test_quick_and_smoke_are_small_states_studies(plans: dict[str, StudyPlan]) -
         assert {r.config.env.obs.value for r in runs} == {"states"}
         assert {r.config.budget.frames for r in runs} == {frames}
         assert {r.method for r in runs} == {"baseline", "combined"}
-        assert plans[name].checkpoint_frames == ()
+        assert plans[name].settings.checkpoint_frames == ()
     assert frames % 1000 == 0 and plans["smoke"].runs[0].config.agent.num_seed_frames == 1000
 
 
@@ -218,15 +218,15 @@ def test_pretrain_checkpoint_scales_with_the_budget(spec: Spec) -> None:
     checkpoints = {d.checkpoint for r in plan.runs for d in r.depends_on}
     assert checkpoints == {"frame=10000"}
     # the source study saves what its dependants need, at its own budget
-    assert expand(spec, "verify", Overrides(**small)).checkpoint_frames == (10_000,)  # type: ignore[arg-type]
+    assert expand(spec, "verify", Overrides(**small)).settings.checkpoint_frames == (10_000,)  # type: ignore[arg-type]
     evaluate = expand(spec, "random-action", Overrides(seeds=2, obs="states"))
     assert len(evaluate.runs) == 5 * 2 * 11 + 5 * 2
 
 
 def test_run_settings_reach_the_plan_without_changing_ids(spec: Spec, plans: dict[str, StudyPlan]) -> None:
-    assert plans["critic-norm"].trace_every_updates == 10 and plans["verify"].trace_every_updates == 100
+    assert plans["critic-norm"].settings.trace_every_updates == 10 and plans["verify"].settings.trace_every_updates == 100
     plan = expand(spec, "verify", Overrides(sets=("run.trace_every_updates=7", "run.checkpoint_frames=1000,2000")))
-    assert (plan.trace_every_updates, plan.checkpoint_frames) == (7, (1000, 2000, 500_000))  # + features' source
+    assert (plan.settings.trace_every_updates, plan.settings.checkpoint_frames) == (7, (1000, 2000, 500_000))  # + features' source
     assert plan.run_ids == plans["verify"].run_ids
     assert plan.spec_text == (ROOT / "experiments.yaml").read_text()
 

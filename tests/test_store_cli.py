@@ -163,9 +163,9 @@ def test_an_old_database_is_refused_then_upgraded_and_kept_in_use(tmp_path: Path
     url = f"sqlite:///{tmp_path / 'old.db'}"
     with pytest.raises(StoreError, match=f"revision 0001_initial, behind .*run: varstudy db upgrade --db {url}"):
         Store.open(url)
-    assert "0001_initial (this varstudy: 0006_attempt_precision; behind" in invoke("db", "current", "--db", url).stdout
+    assert "0001_initial (this varstudy: 0007_study_settings; behind" in invoke("db", "current", "--db", url).stdout
     result = invoke("db", "upgrade", "--db", url)
-    assert result.exit_code == 0 and "0001_initial -> 0006_attempt_precision" in result.stdout
+    assert result.exit_code == 0 and "0001_initial -> 0007_study_settings" in result.stdout
     store = Store.open(url)
     evals = store.load_evals("old")
     assert evals[["frame", "episode_return"]].values.tolist() == [[0, 10.0], [0, 20.0], [8000, 30.0], [8000, 50.0]]

@@ -10,6 +10,7 @@ import pytest
 from sqlalchemy import text
 
 from agents.records import EpisodeRecord, EvalRecord, TraceRecord
+from agents.settings import RunSettings
 from tests.store_runs import tiny_run
 from varstudy.runspec import Dependency
 from varstudy.store import Store, StoreError, SubmitResult
@@ -27,6 +28,40 @@ def sql(store: Store, statement: str, **params: object) -> list[tuple]:
 def trace(update: int, frame: int, **values: float) -> TraceRecord:
     metrics = {name: float(update) for name in TRACE_METRICS} | values
     return TraceRecord(frame=frame, step=frame // 2, update=update, **metrics)
+
+
+def test_a_study_keeps_the_run_settings_of_its_latest_submit(store: Store, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from varstudy.scheduler.execute import legacy_settings_path, study_settings
+
+    first = RunSettings(trace_every_updates=7, checkpoint_frames=(2000, 1000), resumable_every_frames=500)
+    store.submit("a", "spec", [tiny_run(0)], settings=first)
+    assert store.study_settings("a") == RunSettings(7, (1000, 2000), 500)
+    store.submit("a", "spec", [tiny_run(0)])  # a submit that states none keeps what is stored
+    assert store.study_settings("a") == first
+    store.submit("a", "spec", [tiny_run(0)], settings=RunSettings(trace_every_updates=3))
+    assert store.study_settings("a") == RunSettings(trace_every_updates=3)
+    # read back from the store, whatever --artifacts the resume is given
+    assert study_settings(store, "a", tmp_path / "elsewhere") == (RunSettings(trace_every_updates=3), None)
+    # a study stored before migration 0007: the old file under the artifacts root, else the defaults, said
+    store.submit("old", "spec", [tiny_run(1)])
+    settings, note = study_settings(store, "old", tmp_path)
+    assert settings == RunSettings() and note is not None and "defaults" in note
+    legacy = legacy_settings_path(tmp_path, "old")
+    legacy.parent.mkdir(parents=True)
+    legacy.write_text('{"trace_every_updates": 9, "checkpoint_frames": [0], "resumable_every_frames": null, '
+                      '"overrides": ["--seeds", "1"]}')
+    settings, note = study_settings(store, "old", tmp_path)
+    assert settings == RunSettings(9, (0,), None) and note is not None and str(legacy) in note
+
+
+def test_run_settings_refuse_what_no_worker_could_use() -> None:
+    for bad, field_name in [(dict(trace_every_updates=0), "trace_every_updates"),
+                            (dict(resumable_every_frames=-5), "resumable_every_frames"),
+                            (dict(checkpoint_frames=(-1,)), "checkpoint_frames")]:
+        with pytest.raises(ValueError, match=field_name):
+            RunSettings(**bad)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="unknown key"):
+        RunSettings.from_dict({"trace_every_update": 5})
 
 
 def test_submit_is_idempotent_and_joins_existing_runs(store: Store) -> None:

@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.records import CheckpointRecord, Record, RunSummary
+from agents.settings import RunSettings
 from varstudy.allocator import keep_freed_memory
 
 RunFunction = Callable[["Job", Callable[[Record], "bool | None"]], RunSummary]
@@ -65,9 +66,7 @@ class Job:
     dependency_paths: tuple[str, ...] = ()  # checkpoint files of `depends_on`, in order
     resume_path: str | None = None  # latest resumable checkpoint of an earlier attempt
     resume_frame: int | None = None
-    trace_every_updates: int = 100
-    checkpoint_frames: tuple[int, ...] = ()
-    resumable_every_frames: int | None = None
+    settings: RunSettings = RunSettings()  # trace interval, checkpoint frames, resumable interval
     flush_records: int = 200
     flush_seconds: float = 2.0
     torch_threads: int = 1  # the run's whole CPUs: runs sharing a machine do not oversubscribe it
@@ -254,8 +253,8 @@ def execute(job: Job, on_record: Callable[[Record], bool | None]) -> RunSummary:
         encoder = checkpoint.encoder_state(checkpoint.load(job.dependency_paths[0]))
     resume = checkpoint.load(job.resume_path) if job.resume_path else None
     return loop.train(
-        config, on_record, trace_every_updates=job.trace_every_updates,
-        checkpoint_frames=job.checkpoint_frames, resumable_every_frames=job.resumable_every_frames,
+        config, on_record, trace_every_updates=job.settings.trace_every_updates,
+        checkpoint_frames=job.settings.checkpoint_frames, resumable_every_frames=job.settings.resumable_every_frames,
         resume_from=resume, pretrained_encoder=encoder,
     )
 

@@ -7,6 +7,7 @@ then hand over to varstudy.scheduler.execute.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated
 
@@ -79,18 +80,13 @@ def _open_store(db: str | None, *, create: bool = True, read_only: bool = False,
     return Store.open(db, busy_timeout_s=busy_timeout, create=create, read_only=read_only)
 
 
-def _check_artifacts(artifacts: Path, study: str, plan: object | None = None) -> None:
-    """The artifacts root takes a file (the study's settings at submit, a probe at resume), or one line, exit 1."""
-    from varstudy.scheduler.execute import save_settings, settings_path
-
+def _check_artifacts(artifacts: Path, study: str) -> None:
+    """The artifacts root takes a file (a probe, written and removed), or one line, exit 1."""
     try:
-        if plan is not None:
-            save_settings(artifacts, study, plan)
-        else:
-            probe = settings_path(artifacts, study).with_name(f".{study}.probe")
-            probe.parent.mkdir(parents=True, exist_ok=True)
-            probe.write_bytes(b"varstudy")
-            probe.unlink()
+        probe = artifacts / "studies" / f".{study}.probe"
+        probe.parent.mkdir(parents=True, exist_ok=True)
+        probe.write_bytes(b"varstudy")
+        probe.unlink()
     except OSError as error:
         console.print(f"[red]error:[/] artifacts folder {artifacts} refused a write: {error.strerror or error} "
                       f"({getattr(error, 'filename', None) or artifacts}); free space or fix its permissions")
@@ -141,7 +137,6 @@ def submit(
     Example: varstudy submit experiments.yaml --study smoke --obs states --set budget.frames=4000
     """
     from varstudy.scheduler.execute import detach as start_detached
-    from varstudy.scheduler.execute import plan_settings, with_settings
     from varstudy.spec import Overrides, describe_plan, expand, load_spec
     from varstudy.store import StoreError
 
@@ -161,9 +156,9 @@ def submit(
     if not plan.runs:
         console.print(f"[red]error:[/] study {study}: nothing to queue yet")
         raise typer.Exit(1)
-    _check_artifacts(artifacts, study, plan)
+    _check_artifacts(artifacts, study)
     try:
-        queued = store.submit(study, plan.spec_text, plan.runs)
+        queued = store.submit(study, plan.spec_text, plan.runs, settings=plan.settings)
     except StoreError as error:
         console.print(f"[red]error:[/] {error}")
         raise typer.Exit(1) from None
@@ -175,7 +170,7 @@ def submit(
         console.print(f"scheduler running in the background (pid {pid}, log {log}); "
                       f"follow it with: varstudy status {study}")
         return
-    _run_attached(store, study, with_settings(options, plan_settings(plan)), address,
+    _run_attached(store, study, replace(options, settings=plan.settings), address,
                   _progress_mode(quiet, json_lines))
 
 
@@ -210,7 +205,7 @@ def resume(
 
     Example: varstudy resume smoke
     """
-    from varstudy.scheduler.execute import load_settings, with_settings
+    from varstudy.scheduler.execute import study_settings
 
     options = _options(artifacts, lease, cpus_per_run, gpus_per_run, max_parallel, keep_freed_memory)
     store = _open_store(db, create=False, busy_timeout=busy_timeout)  # resume never creates a database
@@ -220,5 +215,7 @@ def resume(
         raise InputError(f"no study named {study!r} in {store.url}; queue it first: varstudy submit FILE "
                          f"--study {study}")
     _check_artifacts(artifacts, study)
-    _run_attached(store, study, with_settings(options, load_settings(artifacts, study)), address,
-                  _progress_mode(quiet, json_lines))
+    settings, fallback = study_settings(store, study, artifacts)
+    if fallback:
+        console.print(f"[yellow]{fallback}[/]")
+    _run_attached(store, study, replace(options, settings=settings), address, _progress_mode(quiet, json_lines))

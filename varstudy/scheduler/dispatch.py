@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.records import EpisodeRecord, EvalRecord
+from agents.settings import RunSettings
 from varstudy.scheduler.heartbeat import lease_heartbeat
 from varstudy.scheduler.interrupt import StopRequest
 from varstudy.scheduler.outage import Backoff
@@ -63,9 +64,7 @@ class SchedulerOptions:
     cpus_per_run: float = 1.0  # Ray resources per run; fractions share a CPU or a GPU between runs
     gpus_per_run: float = 0.0
     max_parallel: int | None = None  # None: as many as the Ray cluster's resources fit
-    trace_every_updates: int = 100
-    checkpoint_frames: tuple[int, ...] = ()
-    resumable_every_frames: int | None = None  # resumable checkpoints (replay + generators) every N frames
+    settings: RunSettings = RunSettings()  # how workers record the runs: the study's, from the store
     flush_records: int = 200  # a worker sends a batch every N records or every `flush_seconds`
     flush_seconds: float = 2.0
     poll_seconds: float = 0.25  # longest wait for a worker message before the loop looks at the queue again
@@ -226,9 +225,7 @@ class Scheduler:
             run_id=claim.run_id, attempt_id=claim.attempt_id, attempt_number=claim.attempt_number,
             config=_job_config(claim), artifacts=str(Path(self.options.artifacts).resolve()),
             dependency_paths=tuple(paths), resume_path=resume_path, resume_frame=resume_frame,
-            trace_every_updates=self.options.trace_every_updates,
-            checkpoint_frames=self.options.checkpoint_frames,
-            resumable_every_frames=self.options.resumable_every_frames,
+            settings=self.options.settings,
             flush_records=self.options.flush_records, flush_seconds=self.options.flush_seconds,
             torch_threads=max(1, int(self.options.cpus_per_run)),
             hold_started_seconds=self.options.hold_started_seconds,

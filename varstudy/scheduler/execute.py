@@ -1,7 +1,7 @@
 """Executing a queued study from the command line: Ray up, progress on, scheduler loop, Ray down.
 
-`submit` queues a plan and then calls `execute_study`; `resume NAME` calls it alone, reading the
-study's worker settings back (`save_settings` at submit time, under the artifacts root); `--detach`
+`submit` queues a plan (with its RunSettings, kept with the study in the store) and then calls
+`execute_study`; `resume NAME` calls it alone, with the settings read back from the store; `--detach`
 runs `varstudy resume` as a background process in its own session with its log under the artifacts
 root, so closing the terminal does not stop it and `varstudy status` follows it from the database.
 """
@@ -12,17 +12,16 @@ import json
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from agents.settings import RunSettings
 from varstudy.scheduler.dispatch import Scheduler, SchedulerOptions, SchedulerResult
 from varstudy.scheduler.interrupt import stop_at_safe_points
 from varstudy.scheduler.progress import PlannedRun, ProgressSink, run_frames
 from varstudy.scheduler.ray_setup import RayTarget, connect, disconnect
 from varstudy.scheduler.status import status_counts
-
-SETTING_KEYS = ("trace_every_updates", "checkpoint_frames", "resumable_every_frames")
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,34 +39,24 @@ class StudyOutcome:
         return 1 if self.counts.get("failed", 0) or unfinished else 0
 
 
-def settings_path(artifacts: str | Path, study: str) -> Path:
+def legacy_settings_path(artifacts: str | Path, study: str) -> Path:
+    """Where varstudy before migration 0007 kept a study's settings (under the artifacts root)."""
     return Path(artifacts) / "studies" / f"{study}.json"
 
 
-def plan_settings(plan: Any) -> dict[str, Any]:
-    """A StudyPlan's worker settings: how often to trace, where to checkpoint."""
-    return {key: getattr(plan, key) for key in SETTING_KEYS}
-
-
-def save_settings(artifacts: str | Path, study: str, plan: Any) -> Path:
-    """Keep the plan's worker settings (not part of run ids, so not in the store) for `resume`."""
-    path = settings_path(artifacts, study)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    values = plan_settings(plan)
-    values["checkpoint_frames"] = list(values["checkpoint_frames"])
-    path.write_text(json.dumps({**values, "overrides": list(getattr(plan, "overrides", ()))}, indent=1))
-    return path
-
-
-def load_settings(artifacts: str | Path, study: str) -> dict[str, Any]:
-    """The settings `submit` saved for the study, else the spec's defaults for them."""
-    from varstudy.spec.expand import RUN_DEFAULTS
-
-    path = settings_path(artifacts, study)
-    values = json.loads(path.read_text()) if path.exists() else dict(RUN_DEFAULTS)
-    return {"trace_every_updates": int(values["trace_every_updates"]),
-            "checkpoint_frames": tuple(int(f) for f in values["checkpoint_frames"]),
-            "resumable_every_frames": values["resumable_every_frames"]}
+def study_settings(store: Any, study: str, artifacts: str | Path) -> tuple[RunSettings, str | None]:
+    """The settings stored with the study, and None; for a study submitted before 0007 (none stored),
+    the old file under `artifacts` or else the defaults, with a line that says which."""
+    stored = store.study_settings(study)
+    if stored is not None:
+        return stored, None
+    legacy = legacy_settings_path(artifacts, study)
+    if legacy.exists():
+        values = json.loads(legacy.read_text())
+        values.pop("overrides", None)
+        return RunSettings.from_dict(values), f"run settings of {study!r} read from {legacy} (submitted before they were stored)"
+    return RunSettings(), (f"no run settings stored for {study!r} (submitted before they were) and no {legacy}: "
+                           "the defaults are used (trace every 100 updates, no checkpoints)")
 
 
 def planned_runs(store: Any, study: str) -> list[PlannedRun]:
@@ -100,10 +89,6 @@ def execute_study(store: Any, study: str, options: SchedulerOptions, target: Ray
     finally:
         disconnect(connected)
     return StudyOutcome(result, status_counts(store, study))
-
-
-def with_settings(options: SchedulerOptions, settings: dict[str, Any]) -> SchedulerOptions:
-    return replace(options, **{key: settings[key] for key in SETTING_KEYS})
 
 
 def detach(arguments: list[str], artifacts: str | Path, study: str) -> tuple[int, Path]:

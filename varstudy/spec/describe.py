@@ -116,8 +116,7 @@ def describe_plan(plan: StudyPlan, existing: Iterable[str] = ()) -> PlanDescript
     totals: dict[str, Any] = {name: sum(c[name] for c in groups.values())
                               for name in ("runs", "new", "existing", "frames", "new_frames")}
     totals.update(gpu_hours=round(gpu, 3), cpu_hours=round(cpu, 3))
-    settings = {"trace_every_updates": plan.trace_every_updates, "checkpoint_frames": list(plan.checkpoint_frames),
-                "resumable_every_frames": plan.resumable_every_frames, "overrides": list(plan.overrides)}
+    settings = {**plan.settings.to_dict(), "overrides": list(plan.overrides)}
     return PlanDescription(plan.study, rows, totals, settings)
 
 

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from agents.config import Budget, ConfigError, RunConfig, SeedStreams, build
+from agents.settings import RunSettings
 from varstudy.runspec import Dependency, RunSpec
 from varstudy.spec import fields as fieldtypes
 from varstudy.spec.choose import RULES, SourceError, SourcePending, candidates_from, choose
@@ -28,24 +29,22 @@ from varstudy.spec.limits import DEFAULT_MAX_RUNS
 from varstudy.spec.model import Block, Layer, Method, Overlay, Setting, Source, Spec, Study
 from varstudy.spec.overrides import Overrides
 
-RUN_DEFAULTS: dict[str, Any] = {"trace_every_updates": 100, "checkpoint_frames": (), "resumable_every_frames": None}
+RUN_DEFAULTS: dict[str, Any] = RunSettings().to_dict()  # `run:` keys a file may leave out
 
 
 @dataclass(frozen=True, slots=True)
 class StudyPlan:
     """What `submit` hands the store: the runs of one study and how the worker should run them.
 
-    `checkpoint_frames` are the frames at which every run of the plan saves a (non-resumable)
-    checkpoint, including those its dependants need; `spec_text` is the file as written and
-    `overrides` the command-line words that changed it.
+    `settings.checkpoint_frames` are the frames at which every run of the plan saves a
+    (non-resumable) checkpoint, including those its dependants need; `spec_text` is the file as
+    written and `overrides` the command-line words that changed it.
     """
 
     study: str
     runs: tuple[RunSpec, ...]
     spec_text: str
-    trace_every_updates: int
-    checkpoint_frames: tuple[int, ...]
-    resumable_every_frames: int | None
+    settings: RunSettings  # how the workers record the runs; kept with the study in the store
     overrides: tuple[str, ...] = ()
     deferred: tuple[tuple[str, str, str], ...] = ()  # (method, task, why) of runs not queued yet
     choices: tuple[str, ...] = ()  # how each rule-chosen encoder source was chosen
@@ -191,9 +190,9 @@ class _Expander:
         longest = max((r.config.budget.frames for r in runs), default=0)
         wanted = set(settings["checkpoint_frames"]) | frames | self.frames_for_dependants(name, own)
         chosen = tuple(c[1] for key, c in self.choices.items() if key[0] == name and isinstance(c, tuple))
-        return StudyPlan(name, runs, self.spec.text, settings["trace_every_updates"],
-                         tuple(sorted(f for f in wanted if f < longest)), settings["resumable_every_frames"],
-                         self.overrides.arguments(), deferred, chosen)
+        run_settings = RunSettings(settings["trace_every_updates"], tuple(f for f in wanted if f < longest),
+                                   settings["resumable_every_frames"])
+        return StudyPlan(name, runs, self.spec.text, run_settings, self.overrides.arguments(), deferred, chosen)
 
     def frames_for_dependants(self, name: str, own: Sequence[RunSpec]) -> set[int]:
         """Checkpoint frames that studies taking their pretrained encoder from this one need of its runs

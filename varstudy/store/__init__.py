@@ -46,6 +46,7 @@ from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 
 from agents.records import Record
+from agents.settings import RunSettings
 from varstudy.runspec import RunSpec
 from varstudy.store import attempts, loaders, migrate, queue
 from varstudy.store.engine import describe, is_in_memory, make_engine, resolve_url
@@ -107,9 +108,14 @@ class Store:
 
     # --- the queue ---
     def submit(self, study: str, spec_text: str, runs: Sequence[RunSpec], *, max_attempts: int = 3,
-               max_losses: int = 3) -> SubmitResult:
+               max_losses: int = 3, settings: RunSettings | None = None) -> SubmitResult:
         with session_scope(self.engine, write=True) as session:
-            return queue.submit(session, study, spec_text, runs, max_attempts, max_losses)
+            return queue.submit(session, study, spec_text, runs, max_attempts, max_losses, settings)
+
+    def study_settings(self, study: str) -> RunSettings | None:
+        """How the study's runs are recorded, as its latest submit stored it (None: not stored)."""
+        with session_scope(self.engine) as session:
+            return queue.study_settings(session, study)
 
     def existing_run_ids(self, ids: Iterable[str]) -> set[str]:
         with session_scope(self.engine) as session:

@@ -53,6 +53,7 @@ class Study(Base):
     __tablename__ = "studies"
     name: Mapped[str] = mapped_column(String(200), primary_key=True)
     spec_text: Mapped[str] = mapped_column(Text)  # the experiments file the study came from
+    settings: Mapped[str | None] = mapped_column(Text, nullable=True)  # agents.settings.RunSettings, JSON
     created_at: Mapped[float] = mapped_column(Float)
 
 

@@ -46,6 +46,7 @@ from sqlalchemy import (
 from sqlalchemy.orm import Session
 
 from agents.config import RunConfig
+from agents.settings import RunSettings
 from varstudy.runspec import Dependency, RunSpec
 from varstudy.store import attempts
 from varstudy.store.clock import db_now
@@ -86,12 +87,13 @@ def existing_run_ids(session: Session, ids: Iterable[str]) -> set[str]:
 
 
 def submit(session: Session, study: str, spec_text: str, runs: Sequence[RunSpec],
-           max_attempts: int, max_losses: int = 3) -> SubmitResult:
-    """Insert the study, the runs it lacks and its memberships; an existing run is only joined to it."""
+           max_attempts: int, max_losses: int = 3, settings: RunSettings | None = None) -> SubmitResult:
+    """Insert the study, the runs it lacks and its memberships; an existing run is only joined to it.
+    `settings`: how workers record the study's runs (the latest submit's; None keeps what is stored)."""
     unique = list({run.run_id: run for run in runs}.values())
     existing = existing_run_ids(session, (run.run_id for run in unique))
     _check_dependencies(session, unique, existing)
-    _upsert_study(session, study, spec_text)
+    _upsert_study(session, study, spec_text, None if settings is None else settings.to_json())
     new = [run for run in unique if run.run_id not in existing]
     if new:
         session.execute(insert(Run).values(created_at=db_now()), [_run_row(run, max_attempts, max_losses) for run in new])
@@ -106,14 +108,23 @@ def submit(session: Session, study: str, spec_text: str, runs: Sequence[RunSpec]
     return SubmitResult(new=len(new), existing=len(existing))
 
 
-def _upsert_study(session: Session, study: str, spec_text: str) -> None:
+def _upsert_study(session: Session, study: str, spec_text: str, settings: str | None) -> None:
     if not study:
         raise StoreError("study name: expected a non-empty name")
     row = session.get(Study, study)
     if row is None:
-        session.execute(insert(Study).values(name=study, spec_text=spec_text, created_at=db_now()))
-    elif row.spec_text != spec_text:
+        session.execute(insert(Study).values(name=study, spec_text=spec_text, settings=settings, created_at=db_now()))
+        return
+    if row.spec_text != spec_text:
         row.spec_text = spec_text  # the latest spec that asked for this study
+    if settings is not None and row.settings != settings:
+        row.settings = settings
+
+
+def study_settings(session: Session, study: str) -> RunSettings | None:
+    """The settings stored with the study; None for no such study or one submitted before 0007."""
+    text = session.scalar(select(Study.settings).where(Study.name == study))
+    return None if text is None else RunSettings.from_json(text)
 
 
 def _check_dependencies(session: Session, runs: Sequence[RunSpec], existing: set[str]) -> None:
