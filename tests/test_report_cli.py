@@ -30,6 +30,26 @@ def test_import_curves_then_rel_std_reproduces_the_paper_table(tmp_path):
     assert "| cartpole balance | 0.01 | 993.45 | 5.00 | 10 | 980000 |" in result.output
 
 
+def test_a_table_without_study_reads_the_study_of_its_name_or_the_only_one_and_says_which(tmp_path):
+    runner = CliRunner()
+    db = f"sqlite:///{tmp_path / 'two.db'}"
+    files = [f"{CURVES}/dmc_{task}.csv" for task in TASKS]
+    assert runner.invoke(app, ["import-curves", *files, "--study", "drqv2", "--method", "b", "--db", db]).exit_code == 0
+    result = runner.invoke(app, ["report", "--table", "rel-std", "--frame", "980000", "--format", "json", "--db", db])
+    assert result.exit_code == 0, result.output
+    assert "study: drqv2 (the database's only study" in result.stderr
+    assert len(json.loads(result.stdout)["rows"]) == len(TASKS)  # stdout stays the data alone
+    one = [f"{CURVES}/dmc_{TASKS[0]}.csv"]
+    assert runner.invoke(app, ["import-curves", *one, "--study", "rel-std", "--method", "b", "--db", db]).exit_code == 0
+    result = runner.invoke(app, ["report", "--table", "rel-std", "--frame", "980000", "--format", "json", "--db", db])
+    assert result.exit_code == 0 and "study: rel-std (the study named like --table rel-std" in result.stderr
+    assert len(json.loads(result.stdout)["rows"]) == 1  # the study of the table's name, not the other
+    result = runner.invoke(app, ["report", "--table", "main", "--db", db])
+    assert result.exit_code == 1
+    assert "which study? pass --study NAME (the database holds 2 studies: drqv2, rel-std; none is named 'main')" \
+        in " ".join(result.stderr.split())
+
+
 def test_report_main_table_and_figure_from_the_database(tmp_path):
     runner = CliRunner()
     db = f"sqlite:///{tmp_path / 'small.db'}"

@@ -104,8 +104,8 @@ def test_cli_rejects_bad_flags_before_touching_the_database(tmp_path):
     assert result.exit_code == 2 and "--out" in result.output
     result = runner.invoke(app, ["report", "--study", "s", "--db", db])
     assert result.exit_code == 2 and "exactly one" in result.output
-    result = runner.invoke(app, ["report", "--table", "main", "--db", db])
-    assert result.exit_code == 2 and "--study NAME is required" in result.output
+    result = runner.invoke(app, ["report", "--table", "main", "--db", db])  # no --study: the database is read
+    assert result.exit_code == 2 and "none.db" in result.output and "Traceback" not in result.output
     result = runner.invoke(app, ["report", "--figure", "list"])
     assert result.exit_code == 0 and "perf-profiles" in result.output.split()
     assert not (tmp_path / "none.db").exists()

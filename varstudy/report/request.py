@@ -50,8 +50,6 @@ def flag_problem(request: Request, *, frame: int | None, ddof: int, reps: int, s
         return f"--figure {AGAINST} needs --against STUDY"
     if request.against is not None and request.figure not in (None, AGAINST):
         return f"--against draws only --figure {AGAINST} (or, without --figure, the table)"
-    if request.study is None and request.figure != "list":
-        return "--study NAME is required (the study the runs were submitted or imported into)"
     if request.figure not in (None, "list") and request.out is None:
         return "--figure needs --out DIR (PNG and PDF are written there)"
     if request.fmt not in FORMATS:

@@ -20,6 +20,7 @@ from varstudy.report.study import (
     against_figure,
     against_grid,
     compare_grid,
+    implied_study,
     open_study,
     outliers_grid,
     reliability_grid,
@@ -58,7 +59,12 @@ def execute(request: Request, options: Options, data: StudyData | None = None,
     opened: list[StudyData] = []
     try:
         if data is None:
-            assert request.study is not None  # validate() asks for it
+            if request.study is None:
+                flag = "--table" if request.table else "--figure"
+                name, why = implied_study(flag, request.table or request.figure, request.db)
+                errors.print(f"study: {name} ({why}; --study NAME picks another)")
+                request = replace(request, study=name)
+            assert request.study is not None
             data = open_study(request.study, request.db)  # each builder reads only its rows
             opened.append(data)
         if request.against is not None:

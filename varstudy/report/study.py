@@ -134,6 +134,26 @@ class Options:
     method: str | None = None
 
 
+def implied_study(flag: str, request_name: str | None, url: str | None = None) -> tuple[str, str]:
+    """The study a report without --study reads, and why: the one named like the table or figure
+    (`--table ideas` reads study `ideas`), else the database's only study; else Unsupported, naming
+    the studies there."""
+    from varstudy.store import Store
+
+    store = Store.open(url, read_only=True)
+    try:
+        names = store.study_names()
+    finally:
+        store.close()
+    if request_name is not None and request_name in names:
+        return request_name, f"the study named like {flag} {request_name}"
+    if len(names) == 1:
+        return names[0], "the database's only study"
+    held = ", ".join(names) if names else "none"
+    named = f"; none is named {request_name!r}" if request_name else ""
+    raise Unsupported(f"which study? pass --study NAME (the database holds {len(names)} studies: {held}{named})")
+
+
 def open_study(study: str, url: str | None = None) -> StudyData:
     """The study on its database, read lazily: each builder reads only the rows it shows (close it after)."""
     from varstudy.report.source import StoreSource  # imported late: the analysis itself never needs the store

@@ -207,6 +207,11 @@ class Store:
             return attempts.checkpoint_path(session, run_id, checkpoint)
 
     # --- loaders (analysis) ---
+    def study_names(self) -> list[str]:
+        """Every study of the database (submitted or imported), by name."""
+        with session_scope(self.engine) as session:
+            return loaders.study_names(session)
+
     def study_spec_text(self, study: str) -> str | None:
         """The experiments file the study was last submitted from (None: no such study)."""
         with session_scope(self.engine) as session:

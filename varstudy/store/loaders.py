@@ -220,6 +220,10 @@ def _last_evaluations(visible: Select[Any], up_to_frame: int | None) -> Subquery
     return visible.add_columns(last.scalar_subquery().label("frame")).subquery()
 
 
+def study_names(session: Session) -> list[str]:
+    return list(session.scalars(select(Study.name).order_by(Study.name)))
+
+
 def study_spec_text(session: Session, study: str) -> str | None:
     return session.scalars(select(Study.spec_text).where(Study.name == study)).first()
 
