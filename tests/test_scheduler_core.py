@@ -9,6 +9,7 @@ agent are in test_scheduler_e2e.py.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import sys
 import threading
@@ -267,6 +268,34 @@ def test_rich_progress_counts_runs_and_frames_and_uncounts_a_retried_run() -> No
     assert (bars["study"].completed, bars["frames"].completed, bars["baseline"].completed) == (3, 6000, 1)
     assert (bars["combined frames"].completed, bars["combined frames"].total) == (4000, 4000)
     assert "no task walker_moonwalk" in console.file.getvalue() and len(progress.failures) == 1
+
+
+def test_without_a_terminal_progress_is_plain_periodic_lines() -> None:
+    import io
+
+    from rich.console import Console
+
+    from varstudy.scheduler.progress import LineProgress, PlannedRun, RunView, make_progress
+
+    assert isinstance(make_progress("rich", terminal=False), LineProgress)
+    assert not isinstance(make_progress("rich", terminal=True), LineProgress)
+    console = Console(file=io.StringIO(), width=200)  # a file: no terminal, no live display
+    progress = LineProgress(console=console, interval=3600)
+    progress.begin([PlannedRun("r1-a", "baseline", 2000, "queued"), PlannedRun("r1-b", "baseline", 2000, "done")])
+    progress.started(RunView("r1-a", "baseline", "walker_walk", 0, 2000))
+    progress.advanced("r1-a", 500, None)
+    progress.tick()  # within the interval: no line
+    progress.line()
+    progress.finished("r1-a", "failed", "ValueError: boom")
+    progress.end()
+    lines = console.file.getvalue().splitlines()
+    assert re.fullmatch(r"\d\d:\d\d:\d\d runs 1/2 done, 0 in flight, frames 2,000/4,000, ETA unknown", lines[0])
+    # 500 frames trained since begin (the done run's 2,000 do not count towards the speed), 1,500 left
+    assert re.fullmatch(r"\S+ runs 1/2 done, 1 in flight, frames 2,500/4,000, ETA \d+ s", lines[1]), lines[1]
+    assert lines[2] == "failed r1-a ValueError: boom"
+    assert lines[3].endswith(" runs 2/2 done (1 failed), 0 in flight, frames 4,000/4,000"), lines[3]
+    assert len(lines) == 4
+    assert "\x1b" not in console.file.getvalue()  # no terminal codes in a log
 
 
 def test_json_progress_writes_one_object_per_event() -> None:

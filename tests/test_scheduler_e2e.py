@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import signal
 import threading
 import time
@@ -212,10 +213,13 @@ def test_resume_records_as_the_submit_asked_whatever_artifacts_it_is_given(local
         process.kill()
     assert store.study_settings("smoke") == dataclasses.replace(smoke_plan().settings, trace_every_updates=7)
     resumed = varstudy_process("resume", "smoke", "--db", url, "--artifacts", str(tmp_path / "second"),
-                               "--address", local_ray, "--cpus-per-run", "1", "--quiet")
+                               "--address", local_ray, "--cpus-per-run", "1")
     output = resumed.communicate(timeout=600)[0].decode()
     assert resumed.returncode == 0, output
     assert "defaults" not in output
+    # its output is a pipe, not a terminal: plain progress lines, the last one with every run done
+    assert re.search(r"^\d\d:\d\d:\d\d runs 0/4 done, 0 in flight, frames 0/8,000, ETA unknown$", output, re.M), output
+    assert re.search(r"^\d\d:\d\d:\d\d runs 4/4 done, 0 in flight, frames 8,000/8,000$", output, re.M), output
     for run in smoke_plan().runs:
         traces = count(store, "traces", "attempt_id = (SELECT visible_attempt_id FROM runs WHERE run_id = :r)",
                        r=run.run_id)

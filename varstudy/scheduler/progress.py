@@ -2,7 +2,9 @@
 
 The scheduler reports events (a run started, advanced to a frame, finished); a sink turns them into
 output. `RichProgress` draws overall and per-method bars (runs and frames, with an ETA), the runs in
-flight with their latest evaluation return, and failures as they happen. `JsonProgress` writes one
+flight with their latest evaluation return, and failures as they happen; where stderr is no terminal
+(a CI log, `nohup`), `LineProgress` prints the same counts as a plain line every 30 s, since a live
+display there shows nothing until the end. `JsonProgress` writes one
 JSON object per event for scripts and CI logs; `NullProgress` (`--quiet`) prints nothing. While the
 database refuses (locked, unreachable), both say so: "database locked, retrying in 4s".
 """
@@ -152,6 +154,9 @@ class RichProgress(ProgressSink):
         for run in self._planned.values():
             if run.status in SETTLED:
                 self._settle(run.run_id, +1)
+        self._show()
+
+    def _show(self) -> None:
         self._live.start()
 
     def started(self, run: RunView) -> None:
@@ -220,10 +225,59 @@ class RichProgress(ProgressSink):
         return Group(self.bars, f"[yellow]{describe(error, retry_at - time.monotonic())}[/]", table)
 
 
-def make_progress(mode: str) -> ProgressSink:
-    """`rich` (default, attached terminal), `json` (--json) or `quiet` (--quiet)."""
+class LineProgress(RichProgress):
+    """The display when stderr is no terminal (a CI log, `nohup`): the same counts as plain lines, one
+    every `interval` seconds and one at the end; failures and database outages at once."""
+
+    def __init__(self, console: Console | None = None, interval: float = 30.0) -> None:
+        super().__init__(console or Console(stderr=True, soft_wrap=True, highlight=False))
+        self.interval = interval
+        self._next_line = 0.0
+        self._start: tuple[float, float] | None = None  # (monotonic time, frames counted) at begin
+
+    def _show(self) -> None:
+        self._start = time.monotonic(), self.bars.tasks[self._tasks["all", "frames"]].completed
+        self.line()
+
+    def tick(self) -> None:
+        if time.monotonic() >= self._next_line:
+            self.line()
+
+    def end(self) -> None:
+        self.line()
+
+    def line(self) -> None:
+        """`HH:MM:SS runs 3/10 done, 2 in flight, frames 45,000/100,000, ETA 12 min`."""
+        self._next_line = time.monotonic() + self.interval
+        runs, frames = (self.bars.tasks[self._tasks["all", kind]] for kind in ("runs", "frames"))
+        left = (frames.total or 0) - frames.completed
+        failed = f" ({len(self.failures)} failed)" if self.failures else ""
+        eta = f", ETA {self._eta(frames.completed, left)}" if left > 0 else ""
+        self.console.print(f"{time.strftime('%H:%M:%S')} runs {int(runs.completed)}/{int(runs.total or 0)} done"
+                           f"{failed}, {len(self._flying)} in flight, frames {int(frames.completed):,}/"
+                           f"{int(frames.total or 0):,}{eta}", markup=False)
+
+    def _eta(self, completed: float, left: float) -> str:
+        """From the frames counted since `begin` (runs finished before it do not make the study look fast)."""
+        if self._start is None:
+            return "unknown"
+        since, counted = self._start
+        elapsed, gained = time.monotonic() - since, completed - counted
+        return _duration(left * elapsed / gained) if gained > 0 and elapsed > 0 else "unknown"
+
+
+def _duration(seconds: float) -> str:
+    minutes = seconds / 60
+    return f"{seconds:.0f} s" if seconds < 90 else f"{minutes:.0f} min" if minutes < 90 else f"{minutes / 60:.1f} h"
+
+
+def make_progress(mode: str, *, terminal: bool | None = None) -> ProgressSink:
+    """`rich` (default: a live display on a terminal, plain periodic lines elsewhere), `json` (--json)
+    or `quiet` (--quiet)."""
     if mode == "json":
         return JsonProgress()
     if mode == "quiet":
         return NullProgress()
-    return RichProgress()
+    if terminal is None:
+        terminal = sys.stderr.isatty()
+    return RichProgress() if terminal else LineProgress()
