@@ -46,6 +46,33 @@ def invoke(*args: str, input: str | None = None):  # type: ignore[no-untyped-def
     return runner.invoke(app, list(args), input=input)
 
 
+def test_every_command_that_prints_data_takes_the_same_format_and_db(filled: str, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """status, runs, expand, sql and report: one --format (table, csv, json, markdown, latex) and one --db
+    (also $VARSTUDY_DB)."""
+    import io
+
+    import pandas as pd
+
+    spec = str(Path(__file__).resolve().parent.parent / "experiments.yaml")
+    result = invoke("status", "s", "--format", "csv", "--db", filled)
+    status = pd.read_csv(io.StringIO(result.stdout))
+    assert result.exit_code == 0 and (status["done"].sum(), status["queued"].sum()) == (1, 1), result.output
+    result = invoke("runs", "--study", "s", "--format", "csv", "--db", filled)
+    runs = pd.read_csv(io.StringIO(result.stdout))
+    assert sorted(runs["status"]) == ["done", "queued"] and sorted(runs["seed"]) == [0, 1]
+    assert json.loads(invoke("runs", "--study", "s", "--json", "--db", filled).stdout) == \
+        json.loads(invoke("runs", "--study", "s", "--format", "json", "--db", filled).stdout)  # --json: the same
+    markdown = invoke("runs", "--study", "s", "--format", "markdown", "--db", filled).stdout
+    assert markdown.splitlines()[0].startswith("| run_id") and "| done" in markdown
+    assert "\\begin{tabular}" in invoke("status", "s", "--format", "latex", "--db", filled).stdout
+    expanded = invoke("expand", spec, "--study", "smoke", "--format", "csv", "--db", filled)
+    rows = pd.read_csv(io.StringIO(expanded.stdout))
+    assert expanded.exit_code == 0 and len(rows) == 4 and set(rows["new"]) == {True}, expanded.output
+    monkeypatch.setenv("VARSTUDY_DB", filled)  # the same database through the environment
+    assert pd.read_csv(io.StringIO(invoke("runs", "--study", "s", "--format", "csv").stdout)).equals(runs)
+    assert invoke("runs", "--format", "yaml", "--db", filled).exit_code == 2
+
+
 def test_sql_prints_rows_in_each_format_with_named_parameters(readable: str) -> None:
     filled = readable
     query = "SELECT seed, frame, mean_return FROM eval_means WHERE seed = :seed ORDER BY frame"

@@ -14,13 +14,13 @@ from rich.console import Console
 from rich.table import Table
 
 from varstudy.cli.errors import InputError
-from varstudy.output import Format, format_frame, rich_table
+from varstudy.cli.options import DbOption
+from varstudy.output import Format, FormatOption, format_frame, print_frame, rich_table
 
 app = typer.Typer()
 console = Console()
 
-Db = Annotated[str | None, typer.Option("--db", help="Database URL (default $VARSTUDY_DB or sqlite:///varstudy.db).")]
-Json = Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")]
+Json = Annotated[bool, typer.Option("--json", hidden=True, help="The same as --format json (older scripts).")]
 
 
 def _store(db: str | None, *, read_only: bool = True):  # noqa: ANN202
@@ -38,7 +38,7 @@ def _known_study(store, study: str) -> None:  # noqa: ANN001
 @app.command()
 def status(
     study: Annotated[str | None, typer.Argument(help="A study (default: every run in the database).")] = None,
-    db: Db = None, json_out: Json = False,
+    db: DbOption = None, fmt: FormatOption = Format.table, json_out: Json = False,
 ) -> None:
     """Runs per status, method and task; who holds the study (and whose leases expired); frames, throughput, ETA.
 
@@ -50,7 +50,11 @@ def status(
     if study is not None:
         _known_study(store, study)
     state = study_status(store, study)
-    if json_out:
+    fmt = Format.json if json_out else Format(fmt)
+    if fmt in (Format.csv, Format.markdown, Format.latex):  # the rows alone: what a spreadsheet or a paper takes
+        print_frame(state.table, fmt)
+        return
+    if fmt is Format.json:
         print(json.dumps({"study": study, "rows": state.table.to_dict(orient="records"),
                           "frames_done": state.frames_done, "frames_total": state.frames_total,
                           "frames_left": state.frames_left, "frames_trained": state.frames_trained,
@@ -83,7 +87,7 @@ def list_runs(
                                                 "cancelled.")] = None,
     method: Annotated[str | None, typer.Option("--method", help="Only this method.")] = None,
     task: Annotated[str | None, typer.Option("--task", help="Only this task.")] = None,
-    db: Db = None, json_out: Json = False,
+    db: DbOption = None, fmt: FormatOption = Format.table, json_out: Json = False,
 ) -> None:
     """List runs, filtered.
 
@@ -99,8 +103,9 @@ def list_runs(
             frame = frame[frame[column] == value]
     frame = frame.drop_duplicates("run_id")
     columns = ["run_id", "study", "method", "variant", "task", "seed", "status", "frames_done"]
-    if json_out:
-        print(format_frame(frame[columns], Format.json), end="")
+    fmt = Format.json if json_out else Format(fmt)
+    if fmt is not Format.table:
+        print(format_frame(frame[columns], fmt), end="")
         return
     table = rich_table(frame[columns].reset_index(drop=True))
     table.title, table.title_justify = f"{len(frame)} runs", "left"
@@ -109,7 +114,7 @@ def list_runs(
 
 @app.command()
 def cancel(study: Annotated[str, typer.Argument(help="The study whose queued runs to cancel.")],
-           db: Db = None) -> None:
+           db: DbOption = None) -> None:
     """Cancel a study's queued runs (running and finished runs are untouched).
 
     Example: varstudy cancel smoke
@@ -121,7 +126,7 @@ def cancel(study: Annotated[str, typer.Argument(help="The study whose queued run
 
 @app.command()
 def retry(study: Annotated[str, typer.Argument(help="The study whose failed runs to queue again.")],
-          db: Db = None) -> None:
+          db: DbOption = None) -> None:
     """Queue a study's failed runs again (then `varstudy resume STUDY` runs them).
 
     Example: varstudy retry smoke

@@ -9,14 +9,15 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
 from rich.table import Table
 
 from varstudy.cli.errors import print_error
-from varstudy.cli.options import MaxRuns
+from varstudy.cli.options import DbOption, MaxRuns
+from varstudy.output import Format, FormatOption, print_frame
 from varstudy.spec import Overrides, Spec, describe_plan, expand, load_spec
 from varstudy.spec.expand import StudyPlan, validate_all
 from varstudy.spec.limits import DEFAULT_MAX_RUNS
@@ -52,9 +53,8 @@ def expand_command(
         "--set", help="Override a value, e.g. --set budget.frames=20000 (agent.*, env.*, budget.*, run.*).")] = None,
     seeds: Annotated[int | None, typer.Option(help="Keep N seeds of each block (a range grows or shrinks to N).")] = None,
     obs: Annotated[str | None, typer.Option(help="Observation mode: pixels or states.")] = None,
-    fmt: Annotated[Literal["table", "json"], typer.Option("--format", help="Output format.")] = "table",
-    db: Annotated[str | None, typer.Option(
-        help="Database URL to count runs already stored (read only; a missing SQLite file means all new).")] = None,
+    fmt: FormatOption = Format.table,
+    db: DbOption = None,
     max_runs: MaxRuns = DEFAULT_MAX_RUNS,
 ) -> None:
     """Show what a study would queue (the dry run of submit): runs per method and task, new vs stored,
@@ -69,10 +69,17 @@ def expand_command(
         plan = _with_sources(spec, study, overrides, db, plan, max_runs)
     existing, note = existing_run_ids(db, plan.run_ids)
     description = describe_plan(plan, existing)
-    if fmt == "json":
+    if fmt is Format.json:
         body = description.to_dict() | {"runs": _run_rows(plan, existing), "database": note,
                                         "deferred": plan.deferred_lines(), "sources": list(plan.choices)}
         typer.echo(json.dumps(body, indent=2))
+        return
+    if fmt is not Format.table:  # one row per run
+        import pandas as pd
+
+        rows = [row | {"depends_on": " ".join(f"{d}:{c}" for d, c in row["depends_on"])}
+                for row in _run_rows(plan, existing)]
+        print_frame(pd.DataFrame(rows), fmt)
         return
     console = Console()
     console.print(description)

@@ -15,7 +15,7 @@ import typer
 from rich.console import Console
 
 from varstudy.cli.errors import InputError
-from varstudy.cli.options import MaxRuns
+from varstudy.cli.options import DbOption, MaxRuns
 from varstudy.scheduler.dispatch import SchedulerOptions
 from varstudy.scheduler.ray_setup import RayTarget
 from varstudy.spec.limits import DEFAULT_MAX_RUNS
@@ -36,7 +36,6 @@ Detach = Annotated[bool, typer.Option("--detach", help="Run the scheduler in the
                                       "follow it with `varstudy status`.")]
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")]
 Json = Annotated[bool, typer.Option("--json", help="Progress as JSON lines on stdout (scripts, CI logs).")]
-Db = Annotated[str | None, typer.Option("--db", help="Database URL (default $VARSTUDY_DB or sqlite:///varstudy.db).")]
 BusyTimeout = Annotated[float, typer.Option("--busy-timeout", help="Seconds one database call waits for a lock "
                                            "before the scheduler backs off and tries again (it never gives up).")]
 KeepMemory = Annotated[bool, typer.Option("--keep-freed-memory/--release-freed-memory",
@@ -128,7 +127,7 @@ def submit(
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Show runs, frames and compute; queue nothing.")] = False,
     address: Address = None, cpus_per_run: CpusPerRun = 1.0, gpus_per_run: GpusPerRun = 0.0,
     max_parallel: MaxParallel = None, artifacts: Artifacts = Path("artifacts"), lease: Lease = 45.0,
-    detach: Detach = False, quiet: Quiet = False, json_lines: Json = False, db: Db = None,
+    detach: Detach = False, quiet: Quiet = False, json_lines: Json = False, db: DbOption = None,
     keep_freed_memory: KeepMemory = True, busy_timeout: BusyTimeout = 30.0,
     max_runs: MaxRuns = DEFAULT_MAX_RUNS,
 ) -> None:
@@ -198,7 +197,7 @@ def resume(
     study: Annotated[str, typer.Argument(help="The study to finish.")],
     address: Address = None, cpus_per_run: CpusPerRun = 1.0, gpus_per_run: GpusPerRun = 0.0,
     max_parallel: MaxParallel = None, artifacts: Artifacts = Path("artifacts"), lease: Lease = 45.0,
-    quiet: Quiet = False, json_lines: Json = False, db: Db = None, keep_freed_memory: KeepMemory = True,
+    quiet: Quiet = False, json_lines: Json = False, db: DbOption = None, keep_freed_memory: KeepMemory = True,
     busy_timeout: BusyTimeout = 30.0,
 ) -> None:
     """Finish a study whose scheduler stopped (killed, Ctrl-C, machine lost): expired leases are reclaimed.
