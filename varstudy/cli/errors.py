@@ -1,6 +1,7 @@
 """The one place where a failed command becomes a message and an exit code.
 
-Every command lets its errors rise: a SpecError (the experiments file or an override), a StoreError
+Every command lets its errors rise: a SpecError (the experiments file or an override), a SourceError
+(a pretrain rule's source runs cannot give what it needs: 1), a StoreError
 (the database; `exit_code` 2 when the --db given points nowhere or an input file is malformed, 1 for
 the environment: a server down, a lock held), a click usage error (a flag unknown or out of range),
 or `InputError` below. `Cli.main` prints each as ONE line on stderr, `error: ...`, and exits with
@@ -47,6 +48,9 @@ def known_error(error: BaseException) -> int | None:
     raised once they are imported, and `varstudy --help` stays free of their imports."""
     if isinstance(error, InputError):
         return USAGE
+    choose = sys.modules.get("varstudy.spec.choose")
+    if choose is not None and isinstance(error, choose.SourceError):
+        return ENVIRONMENT  # the source runs in the database cannot give what a pretrain rule needs
     spec_errors = sys.modules.get("varstudy.spec.errors")
     if spec_errors is not None and isinstance(error, spec_errors.SpecError):
         return USAGE

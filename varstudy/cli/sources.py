@@ -1,4 +1,7 @@
-"""The database side of a pretrain rule (varstudy.spec.choose): the source runs' results and checkpoints."""
+"""The database side of a pretrain rule (varstudy.spec.choose): the source runs' results and checkpoints.
+
+`expand` and `submit` both expand a study whose pretrain rule chooses among finished runs through
+`expand_with_sources`; a SourceError rises to cli/errors.py (one line, exit 1)."""
 
 from __future__ import annotations
 
@@ -20,3 +23,10 @@ class StoreSources:
 
     def has_checkpoint(self, run_id: str, checkpoint: str) -> bool:
         return self.store.checkpoint_path(run_id, checkpoint) is not None
+
+
+def expand_with_sources(spec: Any, study: str, overrides: Any, store: Any, max_runs: int) -> Any:
+    """The study's plan with its pretrain rules applied to the runs in `store` (read only)."""
+    from varstudy.spec import expand
+
+    return expand(spec, study, overrides, sources=StoreSources(store), max_runs=max_runs)

@@ -15,7 +15,6 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from varstudy.cli.errors import print_error
 from varstudy.cli.options import DbOption, MaxRuns
 from varstudy.output import Format, FormatOption, print_frame
 from varstudy.spec import Overrides, Spec, describe_plan, expand, load_spec
@@ -94,19 +93,14 @@ def _with_sources(spec: Spec, study: str, overrides: Overrides, url: str | None,
     """The plan with its pretrain rules applied to the database's runs (read only), when there is one."""
     if url is None:
         return plan
-    from varstudy.cli.sources import StoreSources
-    from varstudy.spec.choose import SourceError
+    from varstudy.cli.sources import expand_with_sources
     from varstudy.store import NoDatabase, Store
 
     try:
         store = Store.open(url, read_only=True)
     except NoDatabase:  # nothing stored yet: the pretrain runs wait, as without --db
         return plan
-    try:
-        return expand(spec, study, overrides, sources=StoreSources(store), max_runs=max_runs)
-    except SourceError as error:
-        print_error(error)  # the source runs cannot give what the rule needs: the environment, exit 1
-        raise typer.Exit(1) from None
+    return expand_with_sources(spec, study, overrides, store, max_runs)
 
 
 def existing_run_ids(url: str | None, ids: tuple[str, ...]) -> tuple[set[str], str]:

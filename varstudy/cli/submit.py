@@ -135,6 +135,7 @@ def submit(
 
     Example: varstudy submit experiments.yaml --study smoke --obs states --set budget.frames=4000
     """
+    from varstudy.cli.sources import expand_with_sources
     from varstudy.scheduler.execute import detach as start_detached
     from varstudy.spec import Overrides, describe_plan, expand, load_spec
     from varstudy.store import StoreError
@@ -146,7 +147,7 @@ def submit(
     # a dry run writes nothing and creates nothing
     store = _open_store(db, create=not dry_run, read_only=dry_run, busy_timeout=busy_timeout)
     if plan.deferred:  # a pretrain rule chooses its source among finished runs: read them
-        plan = _expand_with_sources(spec, study, overrides, store, max_runs)
+        plan = expand_with_sources(spec, study, overrides, store, max_runs)
     if dry_run:
         Console().print(describe_plan(plan, store.existing_run_ids(plan.run_ids)))
         _print_sources(plan)
@@ -171,18 +172,6 @@ def submit(
         return
     _run_attached(store, study, replace(options, settings=plan.settings), address,
                   _progress_mode(quiet, json_lines))
-
-
-def _expand_with_sources(spec, study: str, overrides, store, max_runs: int):  # noqa: ANN001, ANN202 - spec/store types stay inside
-    from varstudy.cli.sources import StoreSources
-    from varstudy.spec import expand
-    from varstudy.spec.choose import SourceError
-
-    try:
-        return expand(spec, study, overrides, sources=StoreSources(store), max_runs=max_runs)
-    except SourceError as error:
-        console.print(f"[red]error:[/] {error}")
-        raise typer.Exit(1) from None
 
 
 def _print_sources(plan) -> None:  # noqa: ANN001 - a StudyPlan
