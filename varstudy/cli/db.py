@@ -16,17 +16,14 @@ from typing import Annotated, Any
 
 import typer
 from rich.console import Console
-from sqlalchemy.exc import SQLAlchemyError
 from typer.core import TyperCommand
 
 from varstudy.cli.errors import print_error
 from varstudy.cli.options import DbOption
 from varstudy.output import Format, FormatOption, print_frame
 from varstudy.store import BadInput, Store, StoreError, migrate
-from varstudy.store.engine import describe, make_engine, resolve_url
-from varstudy.store.imports import import_curves, read_all
+from varstudy.store.imports import read_all
 from varstudy.store.readonly import DEFAULT_TIMEOUT_S, run_query
-from varstudy.store.session import driver_error, session_scope
 
 app = typer.Typer()
 db_app = typer.Typer(help="Schema of the database: upgrade it, or show its revision.", no_args_is_help=True)
@@ -108,8 +105,7 @@ def import_curves_command(
     curves = read_all(files, method)  # BadInput rises to errors.Cli before the database is opened
     store = Store.open(db)
     try:
-        with session_scope(store.engine, write=True) as session:
-            result = import_curves(session, files, study, method, curves=curves)
+        result = store.import_curves(files, study, method, curves)
     finally:
         store.close()
     typer.echo(f"imported {result.runs_new} runs ({result.eval_rows} evaluation episodes) into study {study!r}; "
@@ -123,17 +119,10 @@ def upgrade(db: DbOption = None) -> None:
     Example: varstudy db upgrade --db sqlite:///varstudy.db
     """
     try:
-        engine = make_engine(resolve_url(db))
-        with session_scope(engine):  # maps a connection failure to a one-line error
-            pass
-        before = migrate.current_revision(engine)
-        migrate.upgrade(engine)
+        shown, before, after = migrate.upgrade_database(db)
     except StoreError as error:
         raise fail(error) from None
-    after = migrate.current_revision(engine)
-    typer.echo(f"{describe(engine.url)}: {before or 'blank'} -> {after}" if before != after
-               else f"{describe(engine.url)}: already at {after}")
-    engine.dispose()
+    typer.echo(f"{shown}: {before or 'blank'} -> {after}" if before != after else f"{shown}: already at {after}")
 
 
 @db_app.command("current")
@@ -142,16 +131,7 @@ def current(db: DbOption = None) -> None:
 
     Example: varstudy db current
     """
-    engine = make_engine(resolve_url(db), read_only=True)  # a missing SQLite file: NoDatabase, nothing created
-    try:
-        with session_scope(engine):  # maps a connection failure to a one-line error
-            pass
-        try:
-            revision = migrate.current_revision(engine)
-        except SQLAlchemyError as error:
-            raise driver_error(engine, error) from None
-        head = migrate.head_revision()
-        state = "up to date" if revision == head else "behind: run varstudy db upgrade"
-        typer.echo(f"{describe(engine.url)}: {revision or 'blank'} (this varstudy: {head}; {state})")
-    finally:
-        engine.dispose()
+    shown, revision = migrate.database_revision(db)  # a missing SQLite file: NoDatabase, nothing created
+    head = migrate.head_revision()
+    state = "up to date" if revision == head else "behind: run varstudy db upgrade"
+    typer.echo(f"{shown}: {revision or 'blank'} (this varstudy: {head}; {state})")

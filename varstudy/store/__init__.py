@@ -39,6 +39,7 @@ The contract (the same on every backend; tests/test_store_contract.py checks eac
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
 
 import pandas as pd
 from sqlalchemy import Engine
@@ -48,9 +49,10 @@ from sqlalchemy.orm import Session
 from agents.records import Record
 from agents.settings import RunSettings
 from varstudy.runspec import RunSpec
-from varstudy.store import attempts, loaders, migrate, queue
+from varstudy.store import attempts, imports, loaders, migrate, queue
 from varstudy.store.engine import describe, is_in_memory, make_engine, resolve_url
 from varstudy.store.errors import BadInput, NoDatabase, StoreError, StoreUnavailable
+from varstudy.store.imports import ImportResult
 from varstudy.store.queue import Claim, Ending, SubmitResult
 from varstudy.store.session import driver_error, session_scope
 
@@ -207,6 +209,13 @@ class Store:
             return attempts.checkpoint_path(session, run_id, checkpoint)
 
     # --- loaders (analysis) ---
+    def import_curves(self, paths: Sequence[Path], study: str, method: str | None,
+                      curves: pd.DataFrame | None = None) -> ImportResult:
+        """Published learning curves (`curves`: as imports.read_all read `paths`) as done runs of `study`,
+        in one transaction."""
+        with session_scope(self.engine, write=True) as session:
+            return imports.import_curves(session, paths, study, method, curves=curves)
+
     def study_names(self) -> list[str]:
         """Every study of the database (submitted or imported), by name."""
         with session_scope(self.engine) as session:

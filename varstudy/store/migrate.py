@@ -85,3 +85,45 @@ def check_revision(engine: Engine, *, migrate_blank: bool = True) -> None:
                          f"(head {head}); upgrade varstudy to open it")
     raise StoreError(f"{where} is at schema revision {current}, behind this varstudy's {head}; "
                      f"run: varstudy db upgrade --db {where}")
+
+
+def upgrade_database(url: str | None) -> tuple[str, str | None, str]:
+    """`varstudy db upgrade`: migrate the database at `url` (a blank one is created); returns (the URL
+    as shown, the revision before, the revision after). A connection failure is one StoreError."""
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from varstudy.store.engine import make_engine, resolve_url
+    from varstudy.store.session import driver_error, session_scope
+
+    engine = make_engine(resolve_url(url))
+    try:
+        with session_scope(engine):  # maps a connection failure to a one-line error
+            pass
+        try:
+            before = current_revision(engine)
+            upgrade(engine)
+            return describe(engine.url), before, current_revision(engine) or head_revision()
+        except SQLAlchemyError as error:
+            raise driver_error(engine, error) from None
+    finally:
+        engine.dispose()
+
+
+def database_revision(url: str | None) -> tuple[str, str | None]:
+    """`varstudy db current`: (the URL as shown, its revision; None when blank), read only (a missing
+    SQLite file is NoDatabase, and nothing is created)."""
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from varstudy.store.engine import make_engine, resolve_url
+    from varstudy.store.session import driver_error, session_scope
+
+    engine = make_engine(resolve_url(url), read_only=True)
+    try:
+        with session_scope(engine):
+            pass
+        try:
+            return describe(engine.url), current_revision(engine)
+        except SQLAlchemyError as error:
+            raise driver_error(engine, error) from None
+    finally:
+        engine.dispose()
