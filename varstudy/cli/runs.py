@@ -93,10 +93,10 @@ def list_runs(
 
     Example: varstudy runs --study smoke --status failed
     """
-    from varstudy.scheduler.status import STATUSES
+    from varstudy.vocabulary import RUN_STATUSES
 
-    if status_ is not None and status_ not in STATUSES:
-        raise InputError(f"--status: expected one of {', '.join(STATUSES)}, found {status_!r}")
+    if status_ is not None and status_ not in RUN_STATUSES:
+        raise InputError(f"--status: expected one of {', '.join(RUN_STATUSES)}, found {status_!r}")
     frame = _store(db).load_runs(study)
     for column, value in (("status", status_), ("method", method), ("task", task)):
         if value is not None:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pandas as pd
 
-FINISHED = ("done", "diverged")
+from varstudy.vocabulary import COMPLETED
 
 
 def _counts(runs: pd.DataFrame) -> str:
@@ -23,7 +23,7 @@ def left_out_notes(runs: pd.DataFrame | None) -> tuple[str, ...]:
     runs = runs.drop_duplicates("run_id")
     notes = []
     for method, group in runs.groupby("method", sort=True):
-        if not group["status"].isin(FINISHED).any():
+        if not group["status"].isin(COMPLETED).any():
             notes.append(f"method {method!r} is left out: none of its {len(group)} runs finished ({_counts(group)})")
     return tuple(notes)
 

@@ -22,6 +22,7 @@ from varstudy.scheduler.interrupt import stop_at_safe_points
 from varstudy.scheduler.progress import PlannedRun, ProgressSink, run_frames
 from varstudy.scheduler.ray_setup import RayTarget, connect, disconnect
 from varstudy.scheduler.status import status_counts
+from varstudy.vocabulary import UNFINISHED
 
 
 @dataclass(frozen=True, slots=True)
@@ -35,7 +36,7 @@ class StudyOutcome:
     def exit_code(self) -> int:
         if self.result.interrupted:
             return 130
-        unfinished = sum(n for status, n in self.counts.items() if status in ("queued", "running"))
+        unfinished = sum(n for status, n in self.counts.items() if status in UNFINISHED)
         return 1 if self.counts.get("failed", 0) or unfinished else 0
 
 

@@ -24,8 +24,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextC
 from rich.table import Table
 
 from varstudy.scheduler.outage import describe
-
-SETTLED = ("done", "failed", "diverged", "cancelled")  # a run the bars count as finished
+from varstudy.vocabulary import SETTLED  # a run the bars count as finished
 
 
 @dataclass(frozen=True, slots=True)

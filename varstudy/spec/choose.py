@@ -16,11 +16,12 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+from varstudy.vocabulary import SETTLED
+
 RULES = {
     "smallest-above-mean": "the run whose final return is the smallest above the mean of the task's "
                            "finished runs (ties: the lowest seed)",
 }
-FINISHED = ("done", "failed", "diverged", "cancelled")  # a status that will not change by itself
 
 
 class SourcePending(Exception):
@@ -61,7 +62,7 @@ def choose(rule: str, candidates: Sequence[Candidate], what: str) -> Choice:
     missing = [c for c in candidates if c.status is None]
     if missing:
         raise SourcePending(f"{len(missing)} of {len(candidates)} of {what} are not in the database yet")
-    waiting = [c for c in candidates if c.status not in FINISHED]
+    waiting = [c for c in candidates if c.status not in SETTLED]
     if waiting:
         raise SourcePending(f"{len(waiting)} of {len(candidates)} of {what} are not finished "
                             f"({', '.join(sorted({str(c.status) for c in waiting}))})")

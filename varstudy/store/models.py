@@ -30,9 +30,6 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column
 
 from agents.records import TraceRecord
 
-RUN_STATUSES = ("queued", "running", "done", "failed", "diverged", "cancelled")
-ATTEMPT_OUTCOMES = ("running", "done", "failed", "diverged", "stopped", "lost")
-COMPLETED = ("done", "diverged")  # an attempt with one of these outcomes is the run's visible attempt
 TRACE_METRICS: tuple[str, ...] = tuple(
     f.name for f in dataclasses.fields(TraceRecord) if f.name not in ("frame", "step", "update")
 )

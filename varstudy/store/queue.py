@@ -52,10 +52,10 @@ from varstudy.store import attempts
 from varstudy.store.clock import db_now
 from varstudy.store.errors import StoreError
 from varstudy.store.models import Attempt, Run, RunDependency, Study, StudyRun
+from varstudy.vocabulary import COMPLETED, FINISH_OUTCOMES
 
 ENV_FIELDS = ("host", "device", "library_versions", "code_version", "frames_per_second", "wall_seconds",
               "resumed_from_frame", "frames_done", "precision")
-FINISH_OUTCOMES = ("done", "failed", "diverged", "stopped", "lost")
 _CHUNK = 500
 
 
@@ -369,7 +369,7 @@ def _param_names(statement: Update) -> frozenset[str]:
 
 
 def _run_transition(outcome: str, attempt_id: Any, error: Any) -> dict[str, object]:
-    if outcome in ("done", "diverged"):
+    if outcome in COMPLETED:
         return {"status": outcome, "visible_attempt_id": attempt_id, "ended_at": db_now(),
                 "error": error if outcome == "diverged" else None}
     if outcome == "stopped":
