@@ -1,7 +1,7 @@
 """The one frame layout the analysis reads, and the adapters every statistic starts from.
 
 The store's loaders (`Store.load_runs/load_evals/load_episodes/load_traces`) hand the analysis tidy
-pandas frames with the columns below (the README's "Querying runs" names). Everything in
+pandas frames with the columns of varstudy/columns.py (the README's "Querying runs" names). Everything in
 `varstudy.analysis` is a pure function of such frames: no SQL, no Ray, no torch.
 
 Final-return convention (the paper's tables): a run's score at frame F is the mean over the episodes
@@ -15,18 +15,6 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 import pandas as pd
-
-RUN_COLUMNS = ("run_id", "study", "method", "variant", "task", "seed", "init_seed", "data_seed",
-               "status", "kind", "random_action_prob", "lr", "obs", "frames_done", "config")
-EVAL_COLUMNS = ("run_id", "method", "variant", "task", "seed", "init_seed", "data_seed", "frame",
-                "episode", "episode_return", "random_action_prob")
-EPISODE_COLUMNS = ("run_id", "method", "variant", "task", "seed", "frame", "step", "episode",
-                   "reward", "length")
-TRACE_METRICS = ("actor_grad_norm", "actor_grad_norm_clipped", "critic_grad_norm", "encoder_grad_norm",
-                 "mean_abs_action", "pre_tanh_norm", "actor_weight_norm", "mean_q", "q_change",
-                 "nonzero_q_target_frac", "nonzero_reward_frac", "critic_loss", "actor_loss",
-                 "ssl_loss", "lr")
-TRACE_COLUMNS = ("run_id", "method", "variant", "task", "seed", "frame", "step", "update_index") + TRACE_METRICS
 
 # Columns the analysis actually needs from each frame (the rest may be absent in hand-made frames).
 REQUIRED = {

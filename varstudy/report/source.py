@@ -17,9 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from varstudy.columns import EVAL_COLUMNS, STEP_COLUMNS, TRACE_COLUMNS, TRACE_METRICS
 from varstudy.store import Store
-from varstudy.store.loaders import EVAL_COLUMNS, STEP_COLUMNS, TRACE_COLUMNS
-from varstudy.store.models import TRACE_METRICS
 
 
 @dataclass(frozen=True)

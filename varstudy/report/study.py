@@ -37,7 +37,7 @@ class Unsupported(Exception):
 
 @dataclass(frozen=True)
 class StudyData:
-    """One study's rows (see varstudy.analysis.frames for their columns): the loader frames given by
+    """One study's rows (see varstudy/columns.py for their columns): the loader frames given by
     hand, or a `source` that reads what is asked for (then the frames are None)."""
 
     name: str

@@ -32,10 +32,19 @@ import pandas as pd
 from sqlalchemy import Executable, Select, Subquery, Table, case, func, select
 from sqlalchemy.orm import Session
 
+from varstudy.columns import (  # noqa: F401 - the layouts the loaders return, re-exported for the store's callers
+    EPISODE_COLUMNS,
+    EVAL_COLUMNS,
+    EVAL_MEAN_COLUMNS,
+    RUN_COLUMNS,
+    STEP_COLUMNS,
+    TRACE_COLUMNS,
+    TRACE_METRICS,
+)
+from varstudy.columns import META_COLUMNS as _META
 from varstudy.store.clock import db_now
 from varstudy.store.errors import StoreError
 from varstudy.store.models import (
-    TRACE_METRICS,
     Attempt,
     Episode,
     EvalEpisode,
@@ -46,18 +55,6 @@ from varstudy.store.models import (
     Trace,
 )
 from varstudy.store.records import FLOAT_COLUMNS, decode_nonfinite
-
-RUN_COLUMNS = ("run_id", "study", "method", "variant", "task", "seed", "init_seed", "data_seed", "status", "kind",
-               "random_action_prob", "lr", "obs", "frames_done", "config")
-EVAL_COLUMNS = ("run_id", "method", "variant", "task", "seed", "init_seed", "data_seed", "frame", "episode",
-                "episode_return", "random_action_prob")
-EVAL_MEAN_COLUMNS = ("run_id", "method", "variant", "task", "seed", "init_seed", "data_seed", "frame", "episodes",
-                     "mean_return", "random_action_prob")
-EPISODE_COLUMNS = ("run_id", "method", "variant", "task", "seed", "frame", "step", "episode", "reward", "length")
-TRACE_COLUMNS = ("run_id", "method", "variant", "task", "seed", "frame", "step", "update_index", *TRACE_METRICS)
-STEP_COLUMNS = ("step", "update_index")  # of traces: what load_traces(steps=False) leaves out
-_META = ("run_id", "method", "variant", "task", "seed", "init_seed", "data_seed")
-
 
 CHUNK_ROWS = 200_000  # rows turned into arrays at a time: a 10M-row load never holds 10M Python tuples
 

@@ -12,8 +12,6 @@ Model classes carry small finders that take the session, as optuna's `_rdb/model
 
 from __future__ import annotations
 
-import dataclasses
-
 from sqlalchemy import (
     Boolean,
     Float,
@@ -28,11 +26,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column
 
-from agents.records import TraceRecord
-
-TRACE_METRICS: tuple[str, ...] = tuple(
-    f.name for f in dataclasses.fields(TraceRecord) if f.name not in ("frame", "step", "update")
-)
+from varstudy.columns import TRACE_METRICS
 
 NAMING = {
     "ix": "ix_%(table_name)s_%(column_0_N_name)s",

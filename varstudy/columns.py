@@ -1,0 +1,25 @@
+"""The columns of the frames the store's loaders return and the analysis reads, defined once.
+
+`Store.load_runs/load_evals/load_eval_means/load_episodes/load_traces` hand out pandas frames with
+these columns, in this order (the README's "Querying runs" names them for SQL); `varstudy.analysis`
+and the report read the same names. The trace metrics are the fields of agents.records.TraceRecord,
+so a metric added to the record is a column everywhere at once (and a migration in the store).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from agents.records import TraceRecord
+
+TRACE_METRICS: tuple[str, ...] = tuple(
+    f.name for f in dataclasses.fields(TraceRecord) if f.name not in ("frame", "step", "update"))
+
+META_COLUMNS = ("run_id", "method", "variant", "task", "seed", "init_seed", "data_seed")  # a run's identity
+RUN_COLUMNS = ("run_id", "study", "method", "variant", "task", "seed", "init_seed", "data_seed", "status", "kind",
+               "random_action_prob", "lr", "obs", "frames_done", "config")
+EVAL_COLUMNS = (*META_COLUMNS, "frame", "episode", "episode_return", "random_action_prob")
+EVAL_MEAN_COLUMNS = (*META_COLUMNS, "frame", "episodes", "mean_return", "random_action_prob")
+EPISODE_COLUMNS = ("run_id", "method", "variant", "task", "seed", "frame", "step", "episode", "reward", "length")
+TRACE_COLUMNS = ("run_id", "method", "variant", "task", "seed", "frame", "step", "update_index", *TRACE_METRICS)
+STEP_COLUMNS = ("step", "update_index")  # of traces: what load_traces(steps=False) leaves out
