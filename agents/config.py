@@ -147,12 +147,18 @@ class AgentConfig:
             raise ConfigError(f"grad_clip_norm: expected a positive number or null, found {self.grad_clip_norm!r}")
         if self.ssl_steps != "all" and (not isinstance(self.ssl_steps, int) or self.ssl_steps < 0):
             raise ConfigError(f"ssl_steps: expected a non-negative integer or 'all', found {self.ssl_steps!r}")
-        if self.pretrained_encoder_lr_scale != 1.0 and self.encoder_init != "pretrained":
+        if self.pretrained_encoder_lr_scale != 1.0 and not self.pretrained_encoder:
             raise ConfigError("pretrained_encoder_lr_scale: only meaningful with encoder_init: pretrained")
         _check_choice(self, "encoder_init", ("random", "pretrained"))
         _check_choice(self, "device", ("auto", "cpu", "cuda"))
         _check_choice(self, "precision", ("fp32", "bf16", "auto"))
         check_limits(self)
+
+    @property
+    def pretrained_encoder(self) -> bool:
+        """The one reader of `encoder_init`: the run starts from another run's encoder (the spec makes
+        that run a dependency, the worker loads its checkpoint, the agent copies the weights)."""
+        return self.encoder_init == "pretrained"
 
 
 # Sane ranges [low, high] of the numeric fields, checked by each __post_init__ (check_limits) and by the

@@ -352,7 +352,7 @@ class DrQV2Agent:
 
     def load_pretrained_encoder(self, encoder_state: Mapping[str, Tensor]) -> None:
         """Pretrain: copy another run's encoder weights exactly; scale the encoder's lr."""
-        if self.config.encoder_init != "pretrained":
+        if not self.config.pretrained_encoder:
             raise ValueError("load_pretrained_encoder: agent.encoder_init must be 'pretrained'")
         self.nets.encoder.load_state_dict(dict(encoder_state))
         if self.nets.encoder_target is not None:

@@ -283,7 +283,7 @@ def _check_train_args(config: RunConfig, trace_every: int, resumable_every: int 
         raise ValueError(f"trace_every_updates: expected a positive integer, found {trace_every!r}")
     if resumable_every is not None and resumable_every < 1:
         raise ValueError(f"resumable_every_frames: expected a positive integer or None, found {resumable_every!r}")
-    wants = config.agent.encoder_init == "pretrained"
+    wants = config.agent.pretrained_encoder
     if wants != (pretrained is not None):
         raise ConfigError("agent.encoder_init: 'pretrained' needs pretrained_encoder (and only then)")
 

@@ -247,7 +247,7 @@ def execute(job: Job, on_record: Callable[[Record], bool | None]) -> RunSummary:
             raise ValueError(f"run {job.run_id}: an evaluate run needs the checkpoint of the run it evaluates")
         return loop.evaluate_policy(checkpoint.load(job.dependency_paths[0]), config, on_record)
     encoder = None
-    if config.agent.encoder_init == "pretrained":
+    if config.agent.pretrained_encoder:
         if not job.dependency_paths:
             raise ValueError(f"run {job.run_id}: encoder_init: pretrained needs a dependency checkpoint")
         encoder = checkpoint.encoder_state(checkpoint.load(job.dependency_paths[0]))

@@ -290,7 +290,7 @@ class _Expander:
 
     def pretrain_dependency(self, study: Study, named: Any, config: RunConfig, extra: list[RunSpec],
                             frames: set[int]) -> tuple[Dependency, ...] | SourcePending:
-        if config.agent.encoder_init != "pretrained":
+        if not config.agent.pretrained_encoder:
             return ()
         source = study.pretrained_encoder
         if source is None:
