@@ -2,7 +2,7 @@
 
 `measure_updates` times one update (augmentation included) of our agent as the training loop runs
 it (agents/fast.py's CPU kernels; fp32 and opt-in bf16)
-and of `bench/reference_drqv2.py` (NCHW, grid_sample shift, drqv2's structure) on the same
+and of `tests/reference_drqv2.py` (NCHW, grid_sample shift, drqv2's structure) on the same
 synthetic batch, interleaved repeat by repeat so that load from other processes hits both alike,
 and reports medians. `bench/agent.py` imports it; run this file to print a table and write
 bench/results/update_speed.json.
@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # `python bench
 from agents.config import AgentConfig, ObsMode  # noqa: E402
 from agents.drqv2 import BatchLike, DrQV2Agent  # noqa: E402
 from bench import machine  # noqa: E402
-from bench.reference_drqv2 import PlainDrQV2  # noqa: E402
+from tests.reference_drqv2 import PlainDrQV2  # noqa: E402
 
 PIXEL_SHAPE = (9, 84, 84)
 STATE_SHAPE = (24,)  # walker's proprioceptive vector

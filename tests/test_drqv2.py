@@ -14,8 +14,8 @@ from agents.augment import RandomShift, random_shifts, shift_crop
 from agents.drqv2 import DrQV2Agent, resolve_device
 from agents.nets import Actor, Critic, Encoder, chw_columns, truncated_normal_sample
 from agents.records import TraceRecord
-from bench.reference_drqv2 import GridSampleShift, PlainDrQV2
 from tests.agent_helpers import ACTION_DIM, PIXEL_SHAPE, clone_gen, gen, make_agent, make_batch, tiny_config
+from tests.reference_drqv2 import GridSampleShift, PlainDrQV2
 
 TRACE_FIELDS = [f.name for f in dataclasses.fields(TraceRecord) if f.name not in ("frame", "step", "update")]
 

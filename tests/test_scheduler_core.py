@@ -22,7 +22,7 @@ from agents.config import RunConfig
 from agents.records import CheckpointRecord, EpisodeRecord, EvalRecord, RunSummary
 from tests.scheduler_support import count, local_ray, rows, tiny_spec  # noqa: F401 - fixture
 from varstudy.scheduler import Scheduler, SchedulerOptions
-from varstudy.scheduler.heartbeat import LeaseHeartbeat, NullHeartbeat
+from varstudy.scheduler.heartbeat import LeaseHeartbeat
 from varstudy.store import Store
 from varstudy.worker import CheckpointSaved, Finished, Job, RecordBatch, Started, stream_attempt
 
@@ -83,8 +83,7 @@ def test_heartbeat_renews_until_stopped_and_survives_errors() -> None:
     time.sleep(0.06)
     assert stopped_at >= 4 and len(calls) == stopped_at  # kept beating past the error, then stopped
     assert isinstance(beat.last_error, RuntimeError) and beat.beats == stopped_at - 1
-    assert threading.active_count() >= 1 and not any(t.name == "varstudy-heartbeat" for t in threading.enumerate())
-    NullHeartbeat().start()
+    assert not any(t.name == "varstudy-heartbeat" for t in threading.enumerate())  # its thread ended
     with pytest.raises(ValueError, match="interval"):
         LeaseHeartbeat(renew, interval=0)
 

@@ -80,7 +80,6 @@ LAYOUTS: dict[str, Layout] = {
                           columns_by="action_penalty"),
 }
 MEAN_STD_TABLES = tuple(LAYOUTS)
-ALL_TABLES = (*MEAN_STD_TABLES, "eval-variance", "rel-std")
 
 
 def normalize(name: str) -> str:

@@ -2,31 +2,13 @@
 
 A scheduler claims runs under a lease (seconds, on the database's clock); while it lives, this thread
 renews every lease it owns each `lease_seconds / 3`, so a run's lease expires only when its scheduler
-is gone (killed, machine lost) and another scheduler's claim may take it over. The null variant lets
-callers that hold no leases (the bench's plain-Ray baseline, tests) use the same code path.
+is gone (killed, machine lost) and another scheduler's claim may take it over.
 """
 
 from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from typing import Protocol
-
-
-class Heartbeat(Protocol):
-    def start(self) -> None: ...
-
-    def stop(self) -> None: ...
-
-
-class NullHeartbeat:
-    """Renews nothing."""
-
-    def start(self) -> None:
-        return None
-
-    def stop(self) -> None:
-        return None
 
 
 class LeaseHeartbeat:

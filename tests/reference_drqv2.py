@@ -3,8 +3,9 @@
 This follows facebookresearch/drqv2's `drqv2.py` structure on purpose: NCHW tensors, the batch
 converted to float before a `grid_sample` random shift, separate Q1/Q2 modules, the actor's
 backward also filling critic gradients (discarded later), the optimisers' default settings, and
-`.item()` metrics. It is written from the reference's behaviour, not copied, and is used only by
-the benchmark and by the augmentation-equivalence test; the project's agent is agents/drqv2.py.
+`.item()` metrics. It is written from the reference's behaviour, not copied. It is a test oracle
+(the augmentation-equivalence test) that bench/update_speed.py also measures against, so it lives
+with the tests: tests never import bench/. The project's agent is agents/drqv2.py.
 """
 
 from __future__ import annotations
