@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import glob
+import json
 import re
 import shlex
 from collections.abc import Iterator
@@ -125,13 +126,59 @@ def test_the_readme_has_the_five_queries() -> None:
     assert len(_sql_blocks()) >= 5
 
 
-@pytest.mark.parametrize("index", range(5))
-def test_each_readme_query_runs(curves_db: str, index: int) -> None:
-    query = _sql_blocks()[index]
-    result = CliRunner().invoke(app, ["sql", query, "--format", "json", "--db", curves_db])
+@pytest.fixture(scope="module")
+def known_db(tmp_path_factory: pytest.TempPathFactory) -> tuple[str, str]:
+    """Two runs whose every row is known: run a (the smaller run id) done at once, |a| 0.97,
+    evaluations 2 then 7; run b failed once ("boom"), then done, |a| 0.5, evaluation 3; both attempts
+    that finished ran on host h1. Returns (url, run a's id)."""
+    from agents.records import EvalRecord, TraceRecord
+    from tests.store_runs import tiny_run
+    from varstudy.columns import TRACE_METRICS
+    from varstudy.store import Store
+
+    url = f"sqlite:///{tmp_path_factory.mktemp('known') / 'known.db'}"
+    store = Store.open(url)
+    store.submit("s", "spec", [tiny_run(0), tiny_run(1)], max_attempts=2)
+
+    def traces(abs_action: float) -> list[TraceRecord]:
+        return [TraceRecord(frame, frame // 2, update, **{name: 0.0 for name in TRACE_METRICS}
+                            | {"mean_abs_action": abs_action}) for update, frame in ((1, 4000), (2, 6000))]
+
+    ids = {claim.run_id: claim for claim in store.claim("a", 60, limit=2)}
+    first, second = sorted(ids)
+    store.write_records(ids[first].attempt_id, [EvalRecord(0, 0, (1.0, 3.0)), EvalRecord(2000, 1000, (5.0, 9.0)),
+                                                *traces(0.97)])
+    store.finish_attempt(ids[first].attempt_id, "done", env_info={"host": "h1", "device": "cpu",
+                                                                  "frames_per_second": 100.0})
+    store.finish_attempt(ids[second].attempt_id, "failed", error="Traceback ...\nValueError: boom")
+    [retry] = store.claim("a", 60)
+    store.write_records(retry.attempt_id, [EvalRecord(2000, 1000, (2.0, 4.0)), *traces(0.5)])
+    store.finish_attempt(retry.attempt_id, "done", env_info={"host": "h1", "device": "cpu", "frames_per_second": 50.0})
+    store.close()
+    return url, first
+
+
+def _query(url: str, index: int) -> list[dict[str, object]]:
+    result = CliRunner().invoke(app, ["sql", _sql_blocks()[index], "--format", "json", "--db", url])
     assert result.exit_code == 0, result.output
-    if index == 0:  # final return per method and task: the imported runs are there
-        assert "walker_walk" in result.output and "cheetah_run" in result.output
+    return json.loads(result.stdout)
+
+
+def test_each_readme_query_returns_the_rows_it_promises(known_db: tuple[str, str]) -> None:
+    url, run_a = known_db
+    final, saturated, episodes, failed, throughput = (_query(url, i) for i in range(5))
+    assert final == [{"method": "baseline", "variant": "", "task": "walker_walk", "runs": 2, "mean_return": 5.0}]
+    assert [(row["run_id"], row["mean_abs_action"]) for row in saturated] == [(run_a, 0.97)]
+    assert [(row["frame"], row["episode"], row["episode_return"]) for row in episodes] == \
+        [(0, 0, 1.0), (0, 1, 3.0), (2000, 0, 5.0), (2000, 1, 9.0)]  # MIN(run_id) is run a here
+    assert [(row["number"], row["outcome"]) for row in failed] == [(1, "failed")]
+    assert "ValueError: boom" in str(failed[0]["error"])
+    assert throughput == [{"host": "h1", "device": "cpu", "attempts": 2, "frames_per_second": 75.0}]
+
+
+def test_the_readme_queries_run_on_the_published_curves_too(curves_db: str) -> None:
+    final = _query(curves_db, 0)
+    assert {row["task"] for row in final} >= {"walker_walk", "cheetah_run"} and len(final) == 24
 
 
 @pytest.mark.parametrize(("line", "expected"), [
