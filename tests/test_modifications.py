@@ -260,8 +260,17 @@ SWITCHES = ["normalization", "output_norm_beta", "action_penalty", "lr_warmup_st
 
 
 def test_each_switch_is_read_in_exactly_one_function() -> None:
-    code = "".join(Path(f"agents/{name}.py").read_text() for name in ("drqv2", "nets", "fast"))
-    functions = re.split(r"\n\s*def ", code)
+    """Every module of agents/ and varstudy/ (not a chosen few): a switch read anywhere else fails this.
+    AgentConfig's own methods read a field as `self.FIELD` (its checks, in __post_init__, do not count)."""
+    root = Path(__file__).resolve().parent.parent
+    functions: list[tuple[str, str]] = []  # (where, body)
+    for path in sorted([*root.joinpath("agents").rglob("*.py"), *root.joinpath("varstudy").rglob("*.py")]):
+        for body in re.split(r"\n\s*def ", path.read_text())[1:]:
+            functions.append((f"{path.relative_to(root)}:{body.split('(')[0]}", body))
+    assert len(functions) > 500  # the scan sees the whole tree
     for field in SWITCHES:
-        readers = [f.split("(")[0] for f in functions if re.search(rf"config\.{field}\b", f)]
+        readers = [where for where, body in functions
+                   if re.search(rf"\b(?:config|cfg)(?:\.agent)?\.{field}\b", body)
+                   or (where.startswith("agents/config.py") and not where.endswith("__post_init__")
+                       and re.search(rf"\bself\.{field}\b", body))]
         assert len(readers) == 1, (field, readers)
