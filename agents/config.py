@@ -204,8 +204,10 @@ LIMITS: dict[str, dict[str, tuple[float, float]]] = {
 
 def limit_problem(cls: type, name: str, value: Any, *, above_only: bool = False) -> tuple[str, str] | None:
     """(expected, found) if `value` is outside field `name`'s range in LIMITS (None: in range, or not a
-    number); `above_only`: only a value over the top (or not finite) counts."""
-    low, high = LIMITS.get(cls.__name__, {}).get(name, (-math.inf, math.inf))
+    number); `above_only`: only a value over the top (or not finite) counts. Another agent's config
+    class may carry its own table as a class attribute `varstudy_limits` (agents/plugin.py)."""
+    table = getattr(cls, "varstudy_limits", None) or LIMITS.get(cls.__name__, {})
+    low, high = table.get(name, (-math.inf, math.inf))
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         return None
     if not math.isfinite(value) or value > high or (value < low and not above_only):
@@ -284,6 +286,32 @@ class SeedStreams:
 
 
 @dataclass(frozen=True, slots=True)
+class PluginAgent:
+    """An agent other than DrQ-v2 (agents/plugin.py): its entry point and its resolved config.
+
+    `params` are the agent's own config (its declared dataclass, defaults filled in) as sorted
+    (field, plain value) pairs, so the run hashes the agent's name and every value it trains with."""
+
+    name: str  # "pkg.module:train" or an entry point of the group varstudy.agents
+    params: tuple[tuple[str, Any], ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "params", tuple(sorted((str(k), _frozen(v)) for k, v in self.params)))
+
+    def values(self) -> dict[str, Any]:
+        return dict(self.params)
+
+
+def _frozen(value: Any) -> Any:
+    """Lists (JSON's arrays) as tuples, so a config stays hashable and equal across a round trip."""
+    if isinstance(value, (list, tuple)):
+        return tuple(_frozen(v) for v in value)
+    if isinstance(value, Mapping):
+        return tuple(sorted((str(k), _frozen(v)) for k, v in value.items()))
+    return value
+
+
+@dataclass(frozen=True, slots=True)
 class RunConfig:
     """Everything that determines what one run computes; its canonical dict is what run ids hash.
 
@@ -298,29 +326,42 @@ class RunConfig:
     seeds: SeedStreams = field(default_factory=lambda: SeedStreams(seed=0))
     kind: Literal["train", "evaluate"] = "train"
     random_action_prob: float = 0.0  # evaluate runs only
+    plugin: PluginAgent | None = None  # None: DrQ-v2 (`agent` above); else that agent, and `agent` unused
 
     def __post_init__(self) -> None:
         _check_range(self, "random_action_prob", 0.0, 1.0)
         _check_choice(self, "kind", ("train", "evaluate"))
-        if self.kind == "train" and self.budget.frames < self.agent.num_seed_frames:
+        if self.plugin is not None and self.kind != "train":
+            raise ConfigError(f"kind: an agent other than drqv2 ({self.plugin.name}) only trains; evaluate "
+                              "studies evaluate DrQ-v2 policies")
+        if self.plugin is None and self.kind == "train" and self.budget.frames < self.agent.num_seed_frames:
             raise ConfigError(
                 f"budget.frames: {self.budget.frames} is below agent.num_seed_frames "
                 f"({self.agent.num_seed_frames}); the run would never update"
             )
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-able form (enums as strings, the schedule as drqv2's text)."""
-        return _to_plain(self)
+        """Plain JSON-able form (enums as strings, the schedule as drqv2's text). A DrQ-v2 run's form is
+        what it always was (its id unchanged); another agent's has `agent_name` and its own `agent`."""
+        plain = _to_plain(self)
+        del plain["plugin"]
+        if self.plugin is not None:
+            plain["agent"] = self.plugin.values()
+            plain["agent_name"] = self.plugin.name
+        return plain
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> RunConfig:
+        name = data.get("agent_name", "drqv2")
+        plugin = None if name == "drqv2" else PluginAgent(str(name), tuple(data.get("agent", {}).items()))
         return cls(
-            agent=build(AgentConfig, _stored_agent(data.get("agent", {})), "agent"),
+            agent=AgentConfig() if plugin else build(AgentConfig, _stored_agent(data.get("agent", {})), "agent"),
             env=build(EnvConfig, data.get("env", {}), "env"),
             budget=build(Budget, data.get("budget", {}), "budget"),
             seeds=build(SeedStreams, data.get("seeds", {"seed": 0}), "seeds"),
             kind=data.get("kind", "train"),
             random_action_prob=float(data.get("random_action_prob", 0.0)),
+            plugin=plugin,
         )
 
 
@@ -377,7 +418,7 @@ def hashed_form(config: RunConfig) -> dict[str, Any]:
     resumable checkpoints; a run with warmup hashes the new name, a new id, as its lrs changed."""
     plain = config.to_dict()
     agent = plain.get("agent", {})
-    if agent.get("lr_warmup_steps") == 0:
+    if config.plugin is None and agent.get("lr_warmup_steps") == 0:
         plain["agent"] = {("lr_warmup_updates" if k == "lr_warmup_steps" else k): v for k, v in agent.items()}
     return plain
 

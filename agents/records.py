@@ -3,13 +3,23 @@
 The worker turns these into batches for the store; the store has one table per record type and one
 column per field (names documented in the README's "Querying runs"). A callback returns True to
 stop the run (cancellation); a non-finite loss ends the run with a `Diverged` record.
+
+These types are the contract with every agent, DrQ-v2's loop and any other (agents/plugin.py), at
+version RECORDS_VERSION. An agent of another's making has each record checked by `validate` as it
+arrives: a malformed one fails the attempt with a message naming the record and field, and is never
+stored. Version 1: EpisodeRecord, EvalRecord, TraceRecord (every field a number; NaN where the agent
+has no such diagnostic), CheckpointRecord, Diverged, RunSummary, as below. A change that removes or
+retypes a field is version 2, and an agent declaring version 1 is then refused at the spec.
 """
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
+
+RECORDS_VERSION = 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,3 +103,62 @@ class RunSummary:
 
 Record = EpisodeRecord | EvalRecord | TraceRecord | CheckpointRecord | Diverged | RunSummary
 RecordCallback = Callable[[Record], "bool | None"]  # return True to stop the run
+
+
+class RecordError(ValueError):
+    """A record an agent sent does not fit the contract; the message names the record and the field."""
+
+
+OUTCOMES = ("done", "stopped", "diverged")
+_INTS = {"frame", "step", "episode", "length", "update"}
+
+
+def validate(record: Any) -> Any:
+    """The record checked against the contract, numpy scalars made Python's (RecordError if it breaks it).
+
+    Counts are non-negative integers (not bools), every other scalar a real number (NaN and inf allowed:
+    the store keeps them, README "Querying runs"), an evaluation has at least one episode."""
+    kind = type(record)
+    if kind not in RECORD_TYPES:
+        raise RecordError(f"record {record!r:.200}: expected one of {', '.join(t.__name__ for t in RECORD_TYPES)} "
+                          f"(agents.records, version {RECORDS_VERSION}), found a {kind.__name__}")
+    values = {f.name: _checked(f"{kind.__name__}.{f.name}", f.name, getattr(record, f.name)) for f in fields(record)}
+    if kind is EvalRecord and not 0.0 <= values["random_action_prob"] <= 1.0:
+        raise RecordError(f"EvalRecord.random_action_prob: expected a number in [0, 1], found {record.random_action_prob!r}")
+    return kind(**values)
+
+
+def _checked(where: str, name: str, value: Any) -> Any:
+    if name in _INTS:
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 0:
+            raise RecordError(f"{where}: expected a non-negative integer, found {value!r:.100}")
+        return int(value)
+    if name == "episode_returns":
+        if not isinstance(value, (tuple, list)) or not value or not all(_real(v) for v in value):
+            raise RecordError(f"{where}: expected a non-empty tuple of numbers, found {value!r:.100}")
+        return tuple(float(v) for v in value)
+    if name == "payload":
+        if not isinstance(value, Mapping):
+            raise RecordError(f"{where}: expected a mapping (state dicts, tensors, numbers), found {type(value).__name__}")
+        return value
+    if name in ("outcome", "metric", "precision"):
+        allowed = OUTCOMES if name == "outcome" else None
+        if not isinstance(value, str) or (allowed and value not in allowed):
+            raise RecordError(f"{where}: expected {'one of ' + ', '.join(allowed) if allowed else 'a string'}, "
+                              f"found {value!r:.100}")
+        return value
+    if name == "resumable":
+        if not isinstance(value, bool):
+            raise RecordError(f"{where}: expected true or false, found {value!r:.100}")
+        return value
+    if not _real(value):
+        raise RecordError(f"{where}: expected a number, found {value!r:.100}")
+    return float(value)
+
+
+def _real(value: Any) -> bool:
+    """A real number (numpy's scalars too), not a bool, a string or an array."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+RECORD_TYPES = (EpisodeRecord, EvalRecord, TraceRecord, CheckpointRecord, Diverged, RunSummary)

@@ -40,7 +40,7 @@ class RunSpec:
         resolved = RunConfig(
             agent=self.config.agent, env=self.config.env, budget=self.config.budget,
             seeds=self.config.seeds.resolved(), kind=self.config.kind,
-            random_action_prob=self.config.random_action_prob,
+            random_action_prob=self.config.random_action_prob, plugin=self.config.plugin,
         )
         object.__setattr__(self, "config", resolved)
         object.__setattr__(self, "run_id", run_id_of(resolved, self.depends_on))

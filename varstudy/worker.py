@@ -233,7 +233,8 @@ def _remove_quietly(path: Path) -> None:
 
 
 def execute(job: Job, on_record: Callable[[Record], bool | None]) -> RunSummary:
-    """The real run: train (possibly resumed, possibly from a pretrained encoder) or evaluate a policy."""
+    """The real run: train (possibly resumed, possibly from a pretrained encoder) or evaluate a policy;
+    a run of another agent than DrQ-v2 goes to agents.plugin.run."""
     import torch
 
     from agents import checkpoint, loop
@@ -243,6 +244,13 @@ def execute(job: Job, on_record: Callable[[Record], bool | None]) -> RunSummary:
     if job.keep_freed_memory:
         keep_freed_memory()
     config = RunConfig.from_dict(job.config)
+    if config.plugin is not None:  # another agent (agents/plugin.py): its records are checked as they come
+        from agents import plugin
+
+        resume_payload = checkpoint.load(job.resume_path) if job.resume_path else None
+        return plugin.run(config, on_record, run_id=job.run_id, resume=resume_payload,
+                          trace_every_updates=job.trace_every_updates, checkpoint_frames=job.checkpoint_frames,
+                          resumable_every_frames=job.resumable_every_frames, torch_threads=job.torch_threads)
     if config.kind == "evaluate":
         if not job.dependency_paths:
             raise ValueError(f"run {job.run_id}: an evaluate run needs the checkpoint of the run it evaluates")

@@ -11,6 +11,8 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
+from agents.plugin import PATH_VARIABLE
+
 LOCAL_NODE_IP = "127.0.0.2"
 
 
@@ -29,6 +31,13 @@ def set_worker_environment() -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
 
 
+def agent_path() -> str:
+    """Where workers look for `module:function` agents (agents/plugin.py): $VARSTUDY_AGENT_PATH and this
+    process's working directory, so a user's file beside experiments.yaml is found on local Ray."""
+    parts = [p for p in os.environ.get(PATH_VARIABLE, "").split(os.pathsep) if p]
+    return os.pathsep.join(dict.fromkeys([*parts, os.getcwd()]))
+
+
 def connect(target: RayTarget) -> bool:
     """Connect this process to Ray; False when it already was (a caller's Ray is left alone at the end)."""
     import ray
@@ -36,7 +45,8 @@ def connect(target: RayTarget) -> bool:
     set_worker_environment()
     if ray.is_initialized():
         return False
-    runtime_env = {"env_vars": {"MUJOCO_GL": os.environ["MUJOCO_GL"], "RAY_USAGE_STATS_ENABLED": "0"}}
+    runtime_env = {"env_vars": {"MUJOCO_GL": os.environ["MUJOCO_GL"], "RAY_USAGE_STATS_ENABLED": "0",
+                                PATH_VARIABLE: agent_path()}}
     if target.address is None:
         ray.init(_node_ip_address=LOCAL_NODE_IP, include_dashboard=False, num_cpus=target.num_cpus,
                  num_gpus=target.num_gpus, log_to_driver=False, runtime_env=runtime_env)

@@ -10,6 +10,7 @@ Nothing here touches a database: `submit` (scheduler) hands a plan to the store.
 from __future__ import annotations
 
 import functools
+import os
 from pathlib import Path
 
 from varstudy.spec.describe import PlanDescription, describe_plan
@@ -38,10 +39,20 @@ def parse_spec(text: str, file: str = "experiments.yaml", max_runs: int = DEFAUL
 def load_spec(path: Path | str, *, max_runs: int = DEFAULT_MAX_RUNS) -> Spec:
     """Read, parse and validate an experiments file; SpecError names file, line, column and key.
 
-    The file is read with the caps of limits.py (size, then UTF-8 without NUL: read_text)."""
+    The file is read with the caps of limits.py (size, then UTF-8 without NUL: read_text). Its folder
+    joins $VARSTUDY_AGENT_PATH, where a method's `agent: module:function` is looked for (agents/plugin.py),
+    so a user's agent file beside the experiments file is found here and by local Ray workers."""
     path = Path(path)
+    _add_agent_path(path.resolve().parent)
     shown = path.name if path.parent == Path(".") else str(path)
     return parse_spec(read_text(path, shown), shown, max_runs)
+
+
+def _add_agent_path(folder: Path) -> None:
+    from agents.plugin import PATH_VARIABLE
+
+    parts = [p for p in os.environ.get(PATH_VARIABLE, "").split(os.pathsep) if p]
+    os.environ[PATH_VARIABLE] = os.pathsep.join(dict.fromkeys([*parts, str(folder)]))
 
 
 __all__ = ["Loc", "Overrides", "PlanDescription", "Spec", "SpecError", "StudyPlan", "describe_plan",

@@ -19,7 +19,8 @@ from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from agents.config import Budget, ConfigError, RunConfig, SeedStreams, build
+from agents import plugin
+from agents.config import Budget, ConfigError, PluginAgent, RunConfig, SeedStreams, build
 from varstudy.runspec import Dependency, RunSpec
 from varstudy.spec import fields as fieldtypes
 from varstudy.spec.choose import RULES, SourceError, SourcePending, candidates_from, choose
@@ -254,9 +255,8 @@ class _Expander:
         unswept = _Point(Overlay(), None, "")
         for named, point in itertools.product(block.methods, self.points(block)):
             method = self.spec.methods[named.name]
-            agent_layers = [self.spec.defaults.agent, method.agent, block.overlay.agent, point.overlay.agent,
-                            self.cli.agent]
-            agent = self.section("agent", agent_layers, study, named.loc)
+            agent_layers = self.agent_layers(method, block, point)
+            agent = self.agent(method, agent_layers, study, named.loc)
             budget = self.budget(study, block, point, named.loc)
             blame = {**_prefixed("agent", agent_layers), **self.budget_layers(block, point)}
             for task in block.tasks:
@@ -273,9 +273,41 @@ class _Expander:
 
     def sections(self, study: Study, block: Block, method: Method, point: _Point, task: str) -> dict[str, Any]:
         """The agent, env and budget a method's run of `task` has at sweep point `point`."""
-        layers = [self.spec.defaults.agent, method.agent, block.overlay.agent, point.overlay.agent, self.cli.agent]
-        return {"agent": self.section("agent", layers, study, block.loc), "env": self.env(task, block, point, study),
+        layers = self.agent_layers(method, block, point)
+        return {"agent": self.agent(method, layers, study, block.loc), "env": self.env(task, block, point, study),
                 "budget": self.budget(study, block, point, block.loc)}
+
+    def agent_layers(self, method: Method, block: Block, point: _Point) -> list[Layer]:
+        """The agent's layers, later ones winning; `defaults.agent` is DrQ-v2's and not another agent's."""
+        first = [self.spec.defaults.agent] if method.agent_name == plugin.BUILTIN else []
+        return [*first, method.agent, block.overlay.agent, point.overlay.agent, self.cli.agent]
+
+    def agent(self, method: Method, layers: Sequence[Layer], study: Study, at: Loc) -> Any:
+        """DrQ-v2's AgentConfig, or another agent's PluginAgent built from the schema it declares: a study,
+        sweep or --set value its schema lacks is an error at that value's position."""
+        if method.agent_name == plugin.BUILTIN:
+            return self.section("agent", layers, study, at)
+        spec = plugin.resolve(method.agent_name)
+        schema, merged = spec.config, {}
+        known = spec.fields()
+        for layer in layers:
+            for name, setting in layer.items():
+                if name not in known:
+                    raise SpecError(f"{setting.key_path}: agent {spec.name} of method '{method.name}' has no field "
+                                    f"'{name}' (in study '{study.name}')", loc=setting.loc, key_path=setting.key_path,
+                                    expected=f"a field of {schema.__name__ if schema else 'no config'}", found=name,
+                                    suggestion=closest(name, known))
+                try:
+                    value = fieldtypes.coerce_field(schema, name, setting.value) if schema else setting.value
+                except fieldtypes.FieldProblem as problem:
+                    raise SpecError(f"{setting.key_path}: {problem} (in study '{study.name}')", loc=setting.loc,
+                                    key_path=setting.key_path, expected=problem.expected, found=problem.found,
+                                    suggestion=problem.suggestion) from None
+                merged[name] = Setting(value, setting.loc, setting.key_path)
+        try:
+            return spec.plugin_agent({k: s.value for k, s in merged.items()})
+        except ConfigError as error:
+            raise _attributed(error, {f"agent.{k}": s for k, s in merged.items()}, study, at) from None
 
     @staticmethod
     def variant(point: _Point, effective: Mapping[str, Any], unswept: Any) -> str:
@@ -285,7 +317,7 @@ class _Expander:
         differing = []
         for path, text in point.parts:
             section, _, name = path.partition(".")
-            if getattr(effective[section], name) != getattr(base[section], name):
+            if _field(effective[section], name) != _field(base[section], name):
                 differing.append(text)
         return ",".join(differing)
 
@@ -455,6 +487,8 @@ class _Expander:
     def run_config(self, agent: Any, env: Any, budget: Budget, seeds: SeedStreams, study: Study,
                    blame: Mapping[str, Setting]) -> RunConfig:
         try:
+            if isinstance(agent, PluginAgent):
+                return RunConfig(env=env, budget=budget, seeds=seeds, plugin=agent)
             return RunConfig(agent=agent, env=env, budget=budget, seeds=seeds)
         except ConfigError as error:
             raise _attributed(error, blame, study, study.loc) from None
@@ -470,6 +504,10 @@ def _attributed(error: ConfigError, settings: Mapping[str, Setting], study: Stud
     loc = setting.loc if setting else at
     return SpecError(f"{key_path}: {detail} (in study '{study.name}')", loc=loc, key_path=key_path,
                      expected=detail, found=repr(setting.value) if setting else "")
+
+
+def _field(section: Any, name: str) -> Any:
+    return section.values().get(name) if isinstance(section, PluginAgent) else getattr(section, name)
 
 
 def _prefixed(section: str, layers: Sequence[Layer]) -> dict[str, Setting]:

@@ -43,6 +43,7 @@ class Method:
     loc: Loc
     label: str  # the row name in the paper's tables
     doc: str = ""
+    agent_name: str = "drqv2"  # `agent:` of the method: drqv2 or another agent (agents/plugin.py)
 
 
 @dataclass(frozen=True, slots=True)

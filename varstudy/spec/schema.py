@@ -13,17 +13,19 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+from agents import plugin
 from agents.config import renamed_message
+from agents.plugin import BUILTIN, AgentNotFound
 from varstudy.spec import fields as fieldtypes
 from varstudy.spec.errors import closest
 from varstudy.spec.model import Method, Setting, Spec
 from varstudy.spec.schema_study import StudyParser
 from varstudy.spec.tasks import is_task
-from varstudy.spec.yaml_loader import Document
+from varstudy.spec.yaml_loader import Document, dotted
 
 TOP_KEYS = ("version", "defaults", "methods", "tasks", "studies")
 DEFAULT_KEYS = ("agent", "env", "budget", "run")
-METHOD_KEYS = ("extends", "label", "doc")
+METHOD_KEYS = ("extends", "label", "doc", "agent")
 
 
 class Parser(StudyParser):
@@ -62,20 +64,60 @@ class Parser(StudyParser):
             return done[name]
         body, path = bodies[name], ("methods", name)
         agent_fields = {k: v for k, v in body.items() if k not in METHOD_KEYS}
+        parent = body.get("extends")
+        parent_method = self.parent(name, parent, bodies, done, chain) if parent is not None else None
+        agent_name = self.agent_name(body, path, parent_method)
+        if agent_name != BUILTIN:
+            return self.plugin_method(name, body, path, agent_fields, agent_name, parent_method, done)
         known = list(fieldtypes.field_types(fieldtypes.SECTIONS["agent"]))
         for key in agent_fields:
             if key not in known and not renamed_message(key):  # a renamed one is explained by `layer`
                 raise self.fail((*path, key), f"unknown agent field '{key}' in method '{name}'",
                                 expected="a field of AgentConfig or extends/label/doc", found=key,
                                 suggestion=closest(key, [*known, *METHOD_KEYS]))
-        inherited: dict[str, Setting] = {}
-        parent = body.get("extends")
-        if parent is not None:
-            inherited = dict(self.parent(name, parent, bodies, done, chain).agent)
+        inherited: dict[str, Setting] = dict(parent_method.agent) if parent_method else {}
         own = self.layer("agent", agent_fields, path)
         label = self.typed(body.get("label", name), (*path, "label"), str, "a string")
         doc = self.typed(body.get("doc", ""), (*path, "doc"), str, "a string")
         done[name] = Method(name, {**inherited, **own}, self.doc.loc(path), label, doc)
+        return done[name]
+
+    def agent_name(self, body: Mapping[str, Any], path: tuple, parent: Method | None) -> str:
+        """The method's `agent:` (else its parent's, else drqv2), resolved here so a bad name is an error
+        at its place; a method cannot change the agent of the method it extends."""
+        inherited = parent.agent_name if parent else BUILTIN
+        if "agent" not in body:
+            return inherited
+        here = (*path, "agent")
+        name = self.typed(body["agent"], here, str, "an agent name (drqv2, module:function or an installed one)")
+        if parent is not None and name != inherited:
+            raise self.fail(here, f"{dotted(here)}: method '{path[-1]}' extends '{parent.name}', an {inherited} "
+                            f"method, but names agent {name}; a method extends a method of its own agent",
+                            expected=inherited, found=name, at_value=True)
+        if name != BUILTIN:
+            try:
+                plugin.resolve(name)
+            except AgentNotFound as error:
+                raise self.fail(here, f"{dotted(here)}: {error}", expected="an importable agent", found=name,
+                                at_value=True) from None
+        return name
+
+    def plugin_method(self, name: str, body: Mapping[str, Any], path: tuple, agent_fields: Mapping[str, Any],
+                      agent_name: str, parent: Method | None, done: dict[str, Method]) -> Method:
+        """A method of another agent: its fields checked against the config that agent declares."""
+        schema = plugin.resolve(agent_name).config
+        inherited: dict[str, Setting] = dict(parent.agent) if parent else {}
+        own: dict[str, Setting] = {}
+        for key, value in agent_fields.items():
+            here = (*path, key)
+            if schema is None:
+                raise self.fail(here, f"method '{name}': agent {agent_name} declares no config fields, so it has "
+                                f"no '{key}'", expected="extends/label/doc/agent", found=key)
+            known = list(fieldtypes.field_types(schema))
+            own[key] = self.setting(schema, "agent", key, value, here, known)
+        label = self.typed(body.get("label", name), (*path, "label"), str, "a string")
+        doc = self.typed(body.get("doc", ""), (*path, "doc"), str, "a string")
+        done[name] = Method(name, {**inherited, **own}, self.doc.loc(path), label, doc, agent_name)
         return done[name]
 
     def parent(self, name: str, parent: Any, bodies: Mapping[str, dict], done: dict[str, Method],

@@ -95,7 +95,7 @@ class BaseParser:
 
     def setting(self, cls: type, section: str, name: str, value: Any, path: Path,
                 known: list[str]) -> Setting:
-        renamed = renamed_message(name) if section == "agent" else None
+        renamed = renamed_message(name) if cls is fieldtypes.SECTIONS["agent"] else None
         if renamed:
             raise self.fail(path, f"{dotted(path)}: {renamed.partition(': ')[2]}", expected=RENAMED[name][0],
                             found=name)

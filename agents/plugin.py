@@ -1,0 +1,275 @@
+"""Agents other than DrQ-v2: how one is named, declared, checked and run (the one seam for them).
+
+An agent is a callable `train(context: AgentContext, emit: Emit) -> RunSummary | None`. A method of
+experiments.yaml names it with `agent:` (README "Bring your own agent"):
+
+- `drqv2`, the default: agents/loop.py, untouched by this module;
+- `pkg.module:attr`: imported (a module in $VARSTUDY_AGENT_PATH or the working directory is found
+  too, so a file beside experiments.yaml needs no packaging);
+- a name of the entry point group `varstudy.agents` (an installed plugin, e.g. `sb3-sac`).
+
+The agent declares its config schema with `@agent(config=SomeFrozenDataclass)`: a method's fields
+are checked against it where they are written (varstudy/spec), exactly as DrQ-v2's fields are, and
+the resolved values (defaults filled in) are part of the run's content hash with the agent's name.
+
+`run` is what the worker calls: it builds the agent's config, hands the agent its seed streams,
+budget, env config, worker settings and an earlier attempt's resumable checkpoint, and checks every
+record the agent emits against agents/records.py (a malformed one fails the attempt, and since an
+attempt's records are visible only once it is done, nothing of it is kept). The agent never sees
+varstudy: records out, a stop flag back (True from `emit` means stop: the run was cancelled).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import functools
+import importlib
+import importlib.metadata
+import os
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from agents.config import ConfigError, EnvConfig, PluginAgent, RunConfig, SeedStreams, build, limit_problem
+from agents.records import (
+    RECORDS_VERSION,
+    CheckpointRecord,
+    Diverged,
+    Record,
+    RecordError,
+    RunSummary,
+    validate,
+)
+
+BUILTIN = "drqv2"
+GROUP = "varstudy.agents"
+PATH_VARIABLE = "VARSTUDY_AGENT_PATH"  # extra folders (os.pathsep) where `module:attr` modules are looked for
+Emit = Callable[[Record], "bool | None"]
+Stream = Literal["init", "data", "run", "sample"]
+
+
+class AgentNotFound(ValueError):
+    """An agent name that names nothing importable; the message says what was tried."""
+
+
+def agent(config: type | None = None, *, records_version: int = RECORDS_VERSION) -> Callable[[Any], Any]:
+    """Declare a train function's config schema (a frozen dataclass) and the record version it emits."""
+    if config is not None and not dataclasses.is_dataclass(config):
+        raise TypeError(f"agent(config=...): expected a dataclass type, found {config!r}")
+
+    def mark(train: Any) -> Any:
+        train.varstudy_config = config
+        train.varstudy_records_version = records_version
+        return train
+
+    return mark
+
+
+@dataclass(frozen=True, slots=True)
+class AgentSpec:
+    """A resolved agent: its name as written, its train callable and its declared schema."""
+
+    name: str
+    train: Callable[..., Any]
+    config: type | None
+    records_version: int
+
+    def fields(self) -> list[str]:
+        return [f.name for f in dataclasses.fields(self.config)] if self.config else []
+
+    def build(self, values: Mapping[str, Any]) -> Any:
+        """The agent's config from plain values; ConfigError ("agent.FIELD: ...") if it refuses them."""
+        if self.config is None:
+            if values:
+                raise ConfigError(f"agent.{next(iter(values))}: agent {self.name} declares no config fields "
+                                  "(@agent(config=...))")
+            return None
+        for name, value in values.items():
+            problem = name in self.fields() and limit_problem(self.config, name, value)
+            if problem:
+                raise ConfigError(f"agent.{name}: expected {problem[0]}, found {problem[1]}")
+        try:
+            return build(self.config, values, "agent")
+        except (TypeError, ValueError) as error:
+            if isinstance(error, ConfigError):
+                raise
+            raise ConfigError(f"agent: {self.config.__name__} refused the values: {error}") from None
+
+    def plugin_agent(self, values: Mapping[str, Any]) -> PluginAgent:
+        """What a run hashes and stores: the name and every field's value (defaults filled in)."""
+        built = self.build(values)
+        params = {} if built is None else {f.name: _plain(getattr(built, f.name)) for f in dataclasses.fields(built)}
+        return PluginAgent(self.name, tuple(params.items()))
+
+
+@functools.cache
+def resolve(name: str) -> AgentSpec:
+    """The agent `name` names (AgentNotFound if none; `drqv2` is not resolved here: agents/loop.py)."""
+    if name == BUILTIN:
+        raise AgentNotFound("drqv2 is the built-in agent (agents/loop.py), not a plugin")
+    train = _load(name)
+    if not callable(train):
+        raise AgentNotFound(f"agent {name}: {train!r} is not callable (expected train(context, emit))")
+    version = getattr(train, "varstudy_records_version", RECORDS_VERSION)
+    if version != RECORDS_VERSION:
+        raise AgentNotFound(f"agent {name}: emits records of version {version}; this varstudy reads version "
+                            f"{RECORDS_VERSION} (agents/records.py)")
+    return AgentSpec(name, train, getattr(train, "varstudy_config", None), version)
+
+
+def _load(name: str) -> Any:
+    if ":" not in name:
+        found = [ep for ep in importlib.metadata.entry_points(group=GROUP) if ep.name == name]
+        if not found:
+            installed = sorted(ep.name for ep in importlib.metadata.entry_points(group=GROUP))
+            raise AgentNotFound(f"agent {name}: no entry point of that name in group {GROUP} (installed: "
+                                f"{', '.join([BUILTIN, *installed])}); a module's agent is written 'module:function'")
+        return found[0].load()
+    module_name, _, attr = name.partition(":")
+    try:
+        module = _import(module_name)
+    except ImportError as error:
+        raise AgentNotFound(f"agent {name}: cannot import {module_name}: {error} (looked in sys.path, "
+                            f"${PATH_VARIABLE} and the working directory)") from None
+    target: Any = module
+    for part in attr.split("."):
+        if not hasattr(target, part):
+            raise AgentNotFound(f"agent {name}: module {module_name} has no {attr}")
+        target = getattr(target, part)
+    return target
+
+
+def _import(module_name: str) -> Any:
+    try:
+        return importlib.import_module(module_name)
+    except ModuleNotFoundError as error:
+        if error.name != module_name.split(".")[0]:
+            raise
+    top = module_name.split(".")[0]
+    for folder in [p for p in os.environ.get(PATH_VARIABLE, "").split(os.pathsep) if p] + [os.getcwd()]:
+        if folder not in sys.path and ((Path(folder) / f"{top}.py").exists() or (Path(folder) / top).is_dir()):
+            sys.path.append(folder)
+    return importlib.import_module(module_name)
+
+
+# --- what the agent is given ---
+
+@dataclass(frozen=True, slots=True)
+class AgentContext:
+    """Everything one attempt of an agent's run may use; plain values and small helpers."""
+
+    run_id: str
+    config: Any  # the agent's own config: an instance of its declared dataclass (None without one)
+    run: RunConfig  # env (task, obs, action repeat), budget (frames, eval_every_frames, eval_episodes), seeds
+    resume: Mapping[str, Any] | None = None  # the payload of its latest resumable CheckpointRecord, if any
+    trace_every_updates: int = 100
+    checkpoint_frames: tuple[int, ...] = ()  # frames at which to emit a (non-resumable) CheckpointRecord
+    resumable_every_frames: int | None = None  # emit a resumable CheckpointRecord every N frames
+    torch_threads: int = 1
+
+    @property
+    def seeds(self) -> SeedStreams:
+        """The three streams, derived ones filled in: init_seed (networks), data_seed (the random
+        experience before learning), seed (everything else)."""
+        return self.run.seeds.resolved()
+
+    @property
+    def env_config(self) -> EnvConfig:
+        return self.run.env
+
+    def generator(self, stream: Stream) -> np.random.Generator:
+        """A NumPy generator for one purpose, derived as agents/seeding.py derives DrQ-v2's."""
+        from agents.seeding import derive
+
+        s = self.seeds
+        value = {"init": s.init_seed, "data": s.data_seed, "run": s.seed, "sample": s.seed}[stream]
+        return np.random.Generator(np.random.PCG64(derive(int(value or 0), stream)))
+
+    def seed_of(self, stream: Stream) -> int:
+        """A 32-bit integer seed for libraries that take one (torch.manual_seed, SB3's `seed`)."""
+        from agents.seeding import derive
+
+        s = self.seeds
+        value = {"init": s.init_seed, "data": s.data_seed, "run": s.seed, "sample": s.seed}[stream]
+        return derive(int(value or 0), stream) % 2**32
+
+    def make_env(self, which: Literal["train", "eval"]) -> Any:
+        """The project's dm-control env (agents/envs.py) seeded as DrQ-v2's train or eval env is."""
+        from agents.envs import make_env
+        from agents.seeding import env_seeds
+
+        seeds = env_seeds(self.seeds)
+        return make_env(self.run.env, seeds.train if which == "train" else seeds.eval)
+
+    def eval_due(self, frame: int, last_eval_frame: int | None) -> bool:
+        """DrQ-v2's protocol: an evaluation at frame 0 and every `eval_every_frames` before the budget."""
+        every = self.run.budget.eval_every_frames
+        return frame < self.run.budget.frames and (last_eval_frame is None or frame // every > last_eval_frame // every)
+
+
+def run(config: RunConfig, on_record: Emit, *, run_id: str = "", resume: Mapping[str, Any] | None = None,
+        trace_every_updates: int = 100, checkpoint_frames: Sequence[int] = (),
+        resumable_every_frames: int | None = None, torch_threads: int = 1) -> RunSummary:
+    """Run a plugin agent's attempt; every record it emits is checked before it goes on."""
+    if config.plugin is None:
+        raise ValueError("agents.plugin.run: the run's agent is drqv2 (agents/loop.py)")
+    spec = resolve(config.plugin.name)
+    context = AgentContext(run_id, spec.build(config.plugin.values()), config, resume, trace_every_updates,
+                           tuple(checkpoint_frames), resumable_every_frames, torch_threads)
+    checker = _Checker(on_record)
+    start = time.perf_counter()
+    returned = spec.train(context, checker.emit)
+    if checker.error is not None:  # raised inside the agent, which may have swallowed it
+        raise checker.error
+    wall = time.perf_counter() - start
+    summary = validate(returned) if returned is not None else checker.summary
+    if summary is not None and not isinstance(summary, RunSummary):
+        raise RecordError(f"agent {spec.name}: train() returned a {type(summary).__name__}; expected a RunSummary "
+                          "or None")
+    if summary is None:
+        outcome = "diverged" if checker.diverged else "stopped" if checker.stopped else "done"
+        first = int(resume["frame"]) if resume and "frame" in resume else 0
+        summary = RunSummary(checker.frame, outcome, wall, (checker.frame - first) / max(wall, 1e-9))
+    on_record(summary)
+    return summary
+
+
+class _Checker:
+    """The agent's `emit`: check, pass on, remember how far it got and whether it must stop."""
+
+    def __init__(self, on_record: Emit) -> None:
+        self.on_record = on_record
+        self.error: RecordError | None = None
+        self.summary: RunSummary | None = None
+        self.frame = 0
+        self.stopped = self.diverged = False
+
+    def emit(self, record: Any) -> bool:
+        try:
+            checked = validate(record)
+        except RecordError as error:
+            self.error = self.error or error
+            raise
+        if isinstance(checked, RunSummary):
+            self.summary = checked
+            return self.stopped
+        if isinstance(checked, Diverged):
+            self.diverged = True
+        if not isinstance(checked, CheckpointRecord):
+            self.frame = max(self.frame, checked.frame)
+        self.stopped = self.on_record(checked) is True or self.stopped
+        return self.stopped
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, enum.Enum):
+        return value.value
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
