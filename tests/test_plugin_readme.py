@@ -1,0 +1,63 @@
+"""README "Bring your own agent": the agent and the YAML exactly as printed, through `varstudy submit`.
+
+The two code blocks between the byo-agent markers are written to a fresh folder as `my_agent.py` and
+`experiments.yaml`; `varstudy submit experiments.yaml --study mine` runs there as its own process on a
+SQLite file and the module's local Ray, and the database must hold every record the protocol implies.
+"""
+
+# ruff: noqa: F811 - `local_ray` is a fixture imported from scheduler_support, requested by name
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+
+from tests.scheduler_support import ROOT, local_ray, rows  # noqa: F401
+from varstudy.store import Store
+
+README = (ROOT / "README.md").read_text()
+
+
+def readme_blocks() -> tuple[str, str]:
+    section = README.split("<!-- byo-agent:start -->")[1].split("<!-- byo-agent:end -->")[0]
+    python = re.search(r"```python\n(.*?)```", section, re.S)
+    yaml = re.search(r"```yaml\n(.*?)```", section, re.S)
+    assert python and yaml, "the README's byo-agent section lost a code block"
+    return python.group(1), yaml.group(1)
+
+
+def test_the_readme_agent_is_about_thirty_lines_and_its_study_five() -> None:
+    python, yaml = readme_blocks()
+    assert len(python.strip().splitlines()) <= 45
+    assert len(yaml.strip().splitlines()) == 5
+    assert "varstudy submit experiments.yaml --study mine" in README
+
+
+def test_the_readme_agent_runs_as_printed_through_submit(local_ray, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    python, yaml = readme_blocks()
+    (tmp_path / "my_agent.py").write_text(python)
+    (tmp_path / "experiments.yaml").write_text(yaml)
+    url = f"sqlite:///{tmp_path / 'mine.db'}"
+    argv = ["submit", "experiments.yaml", "--study", "mine", "--db", url, "--artifacts", str(tmp_path / "art"),
+            "--address", local_ray, "--cpus-per-run", "1", "--quiet"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    code = "import sys, runpy; sys.argv = ['varstudy', *sys.argv[1:]]; runpy.run_module('varstudy', run_name='__main__')"
+    done = subprocess.run([sys.executable, "-c", code, *argv], cwd=tmp_path, env=env, capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0, done.stdout + done.stderr
+    store = Store.open(url, create=False)
+    runs = rows(store, "SELECT run_id, status, attempts, config FROM runs ORDER BY seed")
+    assert [r[1:3] for r in runs] == [("done", 1)] * 5
+    assert all('"agent_name": "my_agent:train"' in r[3] and '"noise": 0.1' in r[3] for r in runs)
+    # walker episodes are 1000 frames: 4 training episodes in 4000 frames, evaluations at frames 0 and 2000
+    episodes = rows(store, "SELECT r.seed, e.episode, e.frame, e.length FROM episodes e JOIN runs r "
+                           "ON e.attempt_id = r.visible_attempt_id ORDER BY r.seed, e.episode")
+    assert episodes == [(seed, i, 1000 * (i + 1), 1000) for seed in range(5) for i in range(4)]
+    evals = rows(store, "SELECT r.seed, e.frame, e.episode, e.episode_return FROM eval_episodes e JOIN runs r "
+                        "ON e.attempt_id = r.visible_attempt_id ORDER BY r.seed, e.frame, e.episode")
+    assert [row[:3] for row in evals] == [(s, f, k) for s in range(5) for f in (0, 2000) for k in range(2)]
+    assert all(row[3] >= 0 for row in evals)
+    # seeds differ in their perturbations and env resets, so their last evaluations differ
+    finals = {row[0]: row[3] for row in evals if row[1] == 2000}
+    assert len(set(finals.values())) > 1, "five seeds gave one and the same result"
