@@ -9,6 +9,12 @@ under the artifacts root, and yields `Started`, `RecordBatch`, `CheckpointSaved`
 A checkpoint message always follows the records before it, so when the store learns of a
 checkpoint it already holds every record up to that frame (a resumed attempt keeps those).
 
+An agent that sends no record for `job.stall_seconds` (hung; before its first record, for that plus
+STARTUP_GRACE_SECONDS: never calling back) ends the attempt
+`failed` with STALL_ERROR and the stack its thread was at; the thread is interrupted, and if it does
+not stop, its Ray worker process exits after that last message. The scheduler retries it as any
+failed attempt.
+
 An artifacts folder that refuses a write (full, read-only, not ours) ends the attempt `lost` with
 an error that starts with ARTIFACTS_ERROR and names the path and the reason: it is the machine's
 fault, not the run's, and the scheduler stops claiming until someone frees the space.
@@ -16,6 +22,7 @@ fault, not the run's, and the scheduler stops claiming until someone frees the s
 
 from __future__ import annotations
 
+import ctypes
 import functools
 import importlib.metadata
 import json
@@ -40,6 +47,9 @@ from varstudy.allocator import keep_freed_memory
 RunFunction = Callable[["Job", Callable[[Record], "bool | None"]], RunSummary]
 LIBRARIES = ("torch", "numpy", "mujoco", "dm-control", "ray", "varstudy")
 ARTIFACTS_ERROR = "artifacts folder refused a write"
+STALL_ERROR = "the agent sent no record for"
+STARTUP_GRACE_SECONDS = 120.0  # added to the stall time before an attempt's first record (a fresh process's imports)
+STALL_GRACE_SECONDS = 5.0  # an interrupted hung thread gets this long to stop before its process is ended
 FULL_BELOW_BYTES = 16 << 20  # a failed checkpoint write with less free space than this: the disk is full
 
 
@@ -73,6 +83,7 @@ class Job:
     torch_threads: int = 1  # the run's whole CPUs: runs sharing a machine do not oversubscribe it
     hold_started_seconds: float = 0.0  # send `Started` with the first output if that comes this soon
     keep_freed_memory: bool = True  # glibc keeps freed blocks for the next update (varstudy.allocator)
+    stall_seconds: float | None = None  # no record for this long: the attempt fails as hung (None: never)
 
     @property
     def attempt_dir(self) -> Path:
@@ -136,8 +147,13 @@ def stream_attempt(job: Job, run: RunFunction | None = None) -> Iterator[list[Me
     thread.start()
     buffer: list[Record] = []
     deadline = time.monotonic() + job.flush_seconds
+    last_heard = time.monotonic() + STARTUP_GRACE_SECONDS  # imports and env building before a first record
     while True:
         item = _next_item(outbox, min(deadline, hold_until) if held else deadline)
+        if item is not None:
+            last_heard = time.monotonic()
+        elif job.stall_seconds is not None and time.monotonic() - last_heard > job.stall_seconds:
+            item = Finished("failed", {"stalled": True}, _stall_error(job, thread))
         if item is not None and not isinstance(item, (CheckpointSaved, Finished)):
             buffer.append(item)
             if len(buffer) < job.flush_records:
@@ -149,11 +165,40 @@ def stream_attempt(job: Job, run: RunFunction | None = None) -> Iterator[list[Me
         if isinstance(item, Finished):
             env = {**env, **item.env, "device": _device(), "wall_seconds": time.time() - started}
             yield [*out, Finished(item.outcome, env, item.error)]
+            if item.env.get("stalled"):
+                _stop_thread(thread)
             return
         if isinstance(item, CheckpointSaved):
             out.append(item)
         if out:
             yield out
+
+
+def _stall_error(job: Job, thread: threading.Thread) -> str:
+    """The hung attempt's error: how long it was silent and where its thread was (its traceback)."""
+    frame = sys._current_frames().get(thread.ident or -1)
+    where = "".join(traceback.format_stack(frame)) if frame is not None else "  (the thread had ended)\n"
+    return (f"{STALL_ERROR} {job.stall_seconds:g} s (run.stall_seconds): stopped as hung.\n"
+            f"Traceback of the agent's thread when it was stopped (most recent call last):\n{where}")
+
+
+def _stop_thread(thread: threading.Thread) -> None:
+    """Interrupt a hung run's thread (a Python-level loop stops); one that does not stop (blocked in C)
+    ends with its process, inside a Ray worker, once the last message had time to reach the scheduler
+    (a thread cannot be killed, a process can; Ray starts a new worker process for the next run)."""
+    if thread.ident is not None and thread.is_alive():
+        ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(thread.ident), ctypes.py_object(TimeoutError))
+    thread.join(STALL_GRACE_SECONDS)
+    if thread.is_alive() and _in_ray_worker():
+        os._exit(1)
+
+
+def _in_ray_worker() -> bool:
+    ray = sys.modules.get("ray")
+    try:
+        return ray is not None and ray.is_initialized() and ray.get_runtime_context().worker.mode == ray.WORKER_MODE
+    except Exception:  # noqa: BLE001 - no Ray context: not a Ray worker
+        return False
 
 
 def _write_worker_file(job: Job, env: Mapping[str, Any]) -> None:

@@ -7,7 +7,7 @@ These read (or guardedly update) the store only, so they work while a scheduler 
 from __future__ import annotations
 
 import json
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -83,14 +83,19 @@ def list_runs(
                                                 "cancelled.")] = None,
     method: Annotated[str | None, typer.Option("--method", help="Only this method.")] = None,
     task: Annotated[str | None, typer.Option("--task", help="Only this task.")] = None,
+    failed: Annotated[bool, typer.Option("--failed", help="Failed runs with the traceback of each one's last "
+                                         "failed attempt.")] = False,
     db: Db = None, json_out: Json = False,
 ) -> None:
     """List runs, filtered.
 
-    Example: varstudy runs --study smoke --status failed
+    Example: varstudy runs --study smoke --status failed; varstudy runs --failed (with tracebacks)
     """
     from varstudy.scheduler.status import STATUSES
 
+    if failed:
+        _failed_runs(_store(db).load_failures(study), method, task, json_out)
+        return
     if status_ is not None and status_ not in STATUSES:
         raise InputError(f"--status: expected one of {', '.join(STATUSES)}, found {status_!r}")
     frame = _store(db).load_runs(study)
@@ -105,6 +110,20 @@ def list_runs(
     table = rich_table(frame[columns].reset_index(drop=True))
     table.title, table.title_justify = f"{len(frame)} runs", "left"
     console.print(table)
+
+
+def _failed_runs(frame: Any, method: str | None, task: str | None, json_out: bool) -> None:
+    for column, value in (("method", method), ("task", task)):
+        if value is not None:
+            frame = frame[frame[column] == value]
+    if json_out:
+        print(format_frame(frame, Format.json), end="")
+        return
+    console.print(f"{len(frame)} failed runs", markup=False, highlight=False, soft_wrap=True)
+    for row in frame.itertuples(index=False):
+        console.print(f"\n{row.run_id}  {row.method}  {row.task}  seed {row.seed}  attempts {row.attempts} "
+                      f"(failed {row.failures}, lost {row.losses})", markup=False, highlight=False, soft_wrap=True)
+        console.print((row.error or "(no error stored)").rstrip(), markup=False, highlight=False, soft_wrap=True)
 
 
 @app.command()

@@ -66,6 +66,7 @@ class SchedulerOptions:
     trace_every_updates: int = 100
     checkpoint_frames: tuple[int, ...] = ()
     resumable_every_frames: int | None = None  # resumable checkpoints (replay + generators) every N frames
+    stall_seconds: float = 1800.0  # an attempt whose agent sends nothing for this long is failed (worker.py)
     flush_records: int = 200  # a worker sends a batch every N records or every `flush_seconds`
     flush_seconds: float = 2.0
     poll_seconds: float = 0.25  # longest wait for a worker message before the loop looks at the queue again
@@ -228,7 +229,7 @@ class Scheduler:
             dependency_paths=tuple(paths), resume_path=resume_path, resume_frame=resume_frame,
             trace_every_updates=self.options.trace_every_updates,
             checkpoint_frames=self.options.checkpoint_frames,
-            resumable_every_frames=self.options.resumable_every_frames,
+            resumable_every_frames=self.options.resumable_every_frames, stall_seconds=self.options.stall_seconds,
             flush_records=self.options.flush_records, flush_seconds=self.options.flush_seconds,
             torch_threads=max(1, int(self.options.cpus_per_run)),
             hold_started_seconds=self.options.hold_started_seconds,

@@ -22,7 +22,7 @@ from varstudy.scheduler.progress import PlannedRun, ProgressSink, run_frames
 from varstudy.scheduler.ray_setup import RayTarget, connect, disconnect
 from varstudy.scheduler.status import status_counts
 
-SETTING_KEYS = ("trace_every_updates", "checkpoint_frames", "resumable_every_frames")
+SETTING_KEYS = ("trace_every_updates", "checkpoint_frames", "resumable_every_frames", "stall_seconds")
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,7 +67,8 @@ def load_settings(artifacts: str | Path, study: str) -> dict[str, Any]:
     values = json.loads(path.read_text()) if path.exists() else dict(RUN_DEFAULTS)
     return {"trace_every_updates": int(values["trace_every_updates"]),
             "checkpoint_frames": tuple(int(f) for f in values["checkpoint_frames"]),
-            "resumable_every_frames": values["resumable_every_frames"]}
+            "resumable_every_frames": values["resumable_every_frames"],
+            "stall_seconds": int(values.get("stall_seconds", RUN_DEFAULTS["stall_seconds"]))}
 
 
 def planned_runs(store: Any, study: str) -> list[PlannedRun]:

@@ -29,7 +29,9 @@ from varstudy.spec.limits import DEFAULT_MAX_RUNS
 from varstudy.spec.model import Block, Layer, Method, Overlay, Setting, Source, Spec, Study
 from varstudy.spec.overrides import Overrides
 
-RUN_DEFAULTS: dict[str, Any] = {"trace_every_updates": 100, "checkpoint_frames": (), "resumable_every_frames": None}
+STALL_SECONDS = 1800  # an attempt whose agent sends no record for this long is failed (varstudy.worker)
+RUN_DEFAULTS: dict[str, Any] = {"trace_every_updates": 100, "checkpoint_frames": (), "resumable_every_frames": None,
+                                "stall_seconds": STALL_SECONDS}
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,6 +52,7 @@ class StudyPlan:
     overrides: tuple[str, ...] = ()
     deferred: tuple[tuple[str, str, str], ...] = ()  # (method, task, why) of runs not queued yet
     choices: tuple[str, ...] = ()  # how each rule-chosen encoder source was chosen
+    stall_seconds: int = STALL_SECONDS  # an agent silent this long fails its attempt
 
     @property
     def run_ids(self) -> tuple[str, ...]:
@@ -194,7 +197,7 @@ class _Expander:
         chosen = tuple(c[1] for key, c in self.choices.items() if key[0] == name and isinstance(c, tuple))
         return StudyPlan(name, runs, self.spec.text, settings["trace_every_updates"],
                          tuple(sorted(f for f in wanted if f < longest)), settings["resumable_every_frames"],
-                         self.overrides.arguments(), deferred, chosen)
+                         self.overrides.arguments(), deferred, chosen, settings["stall_seconds"])
 
     def frames_for_dependants(self, name: str, own: Sequence[RunSpec]) -> set[int]:
         """Checkpoint frames that studies taking their pretrained encoder from this one need of its runs

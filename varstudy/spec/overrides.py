@@ -14,9 +14,8 @@ from agents.config import RENAMED, renamed_message
 from varstudy.spec import fields as fieldtypes
 from varstudy.spec.errors import Loc, SpecError, closest, describe_value
 from varstudy.spec.model import Layer, Overlay, Setting
+from varstudy.spec.schema_base import RUN_KEYS
 from varstudy.spec.yaml_loader import NumberTooLong, resolve_plain
-
-RUN_KEYS = ("trace_every_updates", "checkpoint_frames", "resumable_every_frames")
 
 
 @dataclass(frozen=True, slots=True)

@@ -14,7 +14,9 @@ from varstudy.spec.tasks import is_task, known_tasks
 from varstudy.spec.yaml_loader import Document, Path, dotted
 
 NAME = re.compile(r"[A-Za-z][A-Za-z0-9_+\-]*")
-RUN_KEYS = ("trace_every_updates", "checkpoint_frames", "resumable_every_frames")
+# worker settings of the `run:` sections and `--set run.X` (not hashed); stall_seconds: seconds an agent
+# may go without a record before its attempt is failed (varstudy.worker)
+RUN_KEYS = ("trace_every_updates", "checkpoint_frames", "resumable_every_frames", "stall_seconds")
 
 
 class BaseParser:

@@ -215,6 +215,11 @@ class Store:
         with session_scope(self.engine) as session:
             return loaders.load_runs(session, study)
 
+    def load_failures(self, study: str | None = None) -> pd.DataFrame:
+        """Failed runs and the error (traceback) of each one's last failed attempt."""
+        with session_scope(self.engine) as session:
+            return loaders.load_failures(session, study)
+
     def load_evals(self, study: str, *, last_only: bool = False, up_to_frame: int | None = None,
                    run_ids: Sequence[str] | None = None, tasks: Sequence[str] | None = None,
                    methods: Sequence[str] | None = None) -> pd.DataFrame:

@@ -124,6 +124,18 @@ def load_runs(session: Session, study: str | None) -> pd.DataFrame:
     return frame.reindex(columns=list(RUN_COLUMNS))
 
 
+FAILURE_COLUMNS = ("run_id", "method", "task", "seed", "attempts", "failures", "losses", "error")
+
+
+def load_failures(session: Session, study: str | None) -> pd.DataFrame:
+    """Failed runs with the error of their last failed attempt (a traceback: `varstudy runs --failed`)."""
+    columns = [Run.__table__.c[name] for name in FAILURE_COLUMNS]
+    query = select(*columns).where(Run.status == "failed")
+    if study is not None:
+        query = query.where(Run.run_id.in_(select(StudyRun.run_id).where(StudyRun.study == study)))
+    return _frame(session, query.order_by(Run.method, Run.task, Run.seed)).reindex(columns=list(FAILURE_COLUMNS))
+
+
 @dataclass(frozen=True)
 class Selection:
     """Which of a study's runs a record loader reads (None: no condition on that label)."""
