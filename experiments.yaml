@@ -45,6 +45,12 @@ defaults:
 methods:
   # --- the baseline: DrQ-v2 with the medium hyperparameters ---
   baseline: {}
+  sb3_sac:
+    agent: "agents.sb3:sac"  # Stable-Baselines3's SAC (agents/sb3.py; the `sb3` extra), SB3's defaults
+    label: SB3 SAC
+    doc: SB3's SAC from states, with DrQ-v2's 2,000 agent steps of random actions and a 100k buffer
+    learning_starts: 2000
+    buffer_size: 100_000
 
   # --- "Improving stability" (table: stability ideas) ---
   penalty:
@@ -378,6 +384,24 @@ studies:
     sweep:
       agent.lr: [1.0e-4, 1.0e-3]
     run: {trace_every_updates: 50, checkpoint_frames: [], resumable_every_frames: 10_000}
+
+  sac-vs-drqv2-cpu:
+    doc: >-
+      which algorithm varies more across seeds: Stable-Baselines3's SAC against our DrQ-v2 from states
+      on walker walk, 5 seeds, lr-cpu's budget (30k frames, 5 evaluation episodes every 10k). The
+      DrQ-v2 block is lr-cpu's baseline at lr 1e-4, so those runs are shared (trained once).
+    tasks: [walker_walk]
+    seeds: 5
+    env: {obs: states}
+    budget: {frames: 30_000, eval_every_frames: 10_000, eval_episodes: 5}
+    run: {trace_every_updates: 50, checkpoint_frames: [], resumable_every_frames: 10_000}
+    blocks:
+      - methods: [baseline]
+        agent:
+          hidden_dim: 256
+          replay_capacity: 100_000
+          stddev_schedule: linear(1.0,0.1,15000)
+      - methods: [sb3_sac]
 
   pnorm-cpu:
     doc: >-

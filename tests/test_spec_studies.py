@@ -33,6 +33,7 @@ PAPER_COUNTS = {
     "smoke": (2 * 2, 0),
     "lr-cpu": (2 * 2 * 5, 0),  # docs/results: baseline, combined x lr 1e-4, 1e-3 x 5 seeds, states
     "pnorm-cpu": (2 * 3, 0),  # baseline vs both pnorm at lr 1e-3, 3 seeds
+    "sac-vs-drqv2-cpu": (2 * 5, 0),  # SB3 SAC vs DrQ-v2 baseline (lr-cpu's runs), 5 seeds
     "pixels-cpu": (2, 0),  # baseline from pixels on the two cartpole balance tasks
 }
 
