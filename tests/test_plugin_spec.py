@@ -1,0 +1,79 @@
+"""A method of another agent in experiments.yaml: its fields checked against the schema the agent
+declares, with the same positioned errors as DrQ-v2's; run ids hash the agent's name and config;
+records checked against agents/records.py."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agents.config import RunConfig
+from agents.records import EpisodeRecord, EvalRecord, RecordError, TraceRecord, validate
+from varstudy.spec import SpecError, expand, parse_spec
+
+BASE = """methods:
+  base: {}
+  crash: {agent: "tests.plugin_agents:crash", frame: 100}
+studies:
+  s:
+    methods: [crash, base]
+    tasks: [walker_walk]
+    seeds: 2
+    env: {obs: states}
+    budget: {frames: 4000}
+"""
+
+
+def ids(text: str) -> dict[str, list[str]]:
+    plan = expand(parse_spec(text), "s")
+    return {m: [r.run_id for r in plan.runs if r.method == m] for m in ("crash", "base")}
+
+
+def test_a_plugin_method_expands_with_its_name_and_resolved_config_in_the_run() -> None:
+    plan = expand(parse_spec(BASE), "s")
+    crash = [r for r in plan.runs if r.method == "crash"]
+    assert len(crash) == 2
+    stored = crash[0].config.to_dict()
+    assert stored["agent_name"] == "tests.plugin_agents:crash" and stored["agent"] == {"frame": 100}
+    assert RunConfig.from_dict(stored) == crash[0].config  # the worker rebuilds what the spec built
+
+
+def test_run_ids_change_with_the_agent_config_and_name_and_drqv2_ids_do_not() -> None:
+    first = ids(BASE)
+    changed = ids(BASE.replace("frame: 100", "frame: 200"))
+    renamed = ids(BASE.replace("plugin_agents:crash", "plugin_agents:hang"))
+    assert changed["crash"] != first["crash"] and renamed["crash"] != first["crash"]
+    assert changed["base"] == renamed["base"] == first["base"]
+    # the default written out is the same run as the default left out
+    assert ids(BASE.replace(", frame: 100", ""))["crash"] == ids(BASE)["crash"]
+
+
+@pytest.mark.parametrize(("old", "new", "message", "line"), [
+    ("frame: 100", "frame: 1.5", "methods.crash.frame: expected an integer, found 1.5", 3),
+    ("frame: 100", "frmae: 100", "unknown agent field 'frmae' in 'methods.crash'", 3),
+    ("plugin_agents:crash", "plugin_agents:nothing", "module tests.plugin_agents has no nothing", 3),
+    ("tests.plugin_agents:crash", "no_such_module:train", "cannot import no_such_module", 3),
+    ("    budget: {frames: 4000}", "    budget: {frames: 4000}\n    agent: {lr: 0.001}", "agent.lr: agent "
+     "tests.plugin_agents:crash of method 'crash' has no field 'lr'", 11),
+])
+def test_bad_plugin_methods_are_positioned_errors(old: str, new: str, message: str, line: int) -> None:
+    with pytest.raises(SpecError) as caught:
+        ids(BASE.replace(old, new))
+    assert message in str(caught.value)
+    assert f"experiments.yaml:{line}:" in str(caught.value)
+
+
+def test_records_are_checked_and_numpy_scalars_become_python_numbers() -> None:
+    record = validate(EpisodeRecord(np.int64(10), 5, 0, np.float32(1.5), 10))  # type: ignore[arg-type]
+    assert record == EpisodeRecord(10, 5, 0, 1.5, 10) and type(record.frame) is int
+    nan_trace = TraceRecord(0, 0, 0, *([math.nan] * 15))
+    assert math.isnan(validate(nan_trace).mean_q)  # NaN: a diagnostic the agent has not
+    for bad, text in ((EpisodeRecord(-1, 0, 0, 0.0, 1), "EpisodeRecord.frame: expected a non-negative integer"),
+                      (EpisodeRecord(True, 0, 0, 0.0, 1), "EpisodeRecord.frame"),  # type: ignore[arg-type]
+                      (EvalRecord(0, 0, ("x",)), "EvalRecord.episode_returns"),  # type: ignore[arg-type]
+                      (EvalRecord(0, 0, (1.0,), 2.0), "EvalRecord.random_action_prob"),
+                      ({"frame": 0}, "expected one of EpisodeRecord")):
+        with pytest.raises(RecordError, match=text):
+            validate(bad)
