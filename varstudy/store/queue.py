@@ -126,11 +126,20 @@ def _check_dependencies(session: Session, runs: Sequence[RunSpec], existing: set
                          "which is neither in this submission nor in the database")
 
 
+def _lr(config: RunConfig) -> float:
+    """The runs row's lr: DrQ-v2's, or another agent's `lr` / `learning_rate` field (0 if it has none)."""
+    if config.plugin is None:
+        return config.agent.lr
+    values = config.plugin.values()
+    value = values.get("lr", values.get("learning_rate"))
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else 0.0
+
+
 def _run_row(run: RunSpec, max_attempts: int, max_losses: int) -> dict[str, object]:
     config, seeds = run.config, run.config.seeds.resolved()
     return {
         "run_id": run.run_id, "method": run.method, "variant": run.variant, "task": config.env.task,
-        "kind": config.kind, "obs": config.env.obs.value, "lr": config.agent.lr, "seed": seeds.seed,
+        "kind": config.kind, "obs": config.env.obs.value, "lr": _lr(config), "seed": seeds.seed,
         "init_seed": seeds.init_seed, "data_seed": seeds.data_seed,
         "random_action_prob": config.random_action_prob, "budget_frames": config.budget.frames,
         "config": json.dumps(config.to_dict(), sort_keys=True), "status": "queued", "attempts": 0,
