@@ -23,6 +23,7 @@ class RunSettings:
     trace_every_updates: int = 100  # one trace row (gradient norms, |a|, Q) every N updates
     checkpoint_frames: tuple[int, ...] = ()  # frames with a (non-resumable) checkpoint, incl. dependants' needs
     resumable_every_frames: int | None = None  # a resumable checkpoint (replay, generators) every N frames
+    stall_seconds: float | None = 1800.0  # an agent that sends no record this long fails its attempt (None: never)
 
     def __post_init__(self) -> None:
         if not isinstance(self.trace_every_updates, int) or self.trace_every_updates < 1:
@@ -31,6 +32,8 @@ class RunSettings:
                 not isinstance(self.resumable_every_frames, int) or self.resumable_every_frames < 1):
             raise ValueError("resumable_every_frames: expected a positive integer or None, found "
                              f"{self.resumable_every_frames!r}")
+        if self.stall_seconds is not None and not (isinstance(self.stall_seconds, int | float) and self.stall_seconds > 0):
+            raise ValueError(f"stall_seconds: expected a positive number of seconds or None, found {self.stall_seconds!r}")
         frames = tuple(self.checkpoint_frames)
         if any(not isinstance(f, int) or f < 0 for f in frames):
             raise ValueError(f"checkpoint_frames: expected frames >= 0, found {list(frames)!r}")

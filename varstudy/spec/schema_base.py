@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 from agents.config import RENAMED, SEED_MAX, renamed_message
+from agents.settings import RunSettings
 from varstudy.spec import fields as fieldtypes
 from varstudy.spec.errors import SpecError, closest, describe_value
 from varstudy.spec.model import Layer, Overlay, Setting
@@ -14,7 +16,8 @@ from varstudy.spec.tasks import is_task, known_tasks
 from varstudy.spec.yaml_loader import Document, Path, dotted
 
 NAME = re.compile(r"[A-Za-z][A-Za-z0-9_+\-]*")
-RUN_KEYS = ("trace_every_updates", "checkpoint_frames", "resumable_every_frames")
+# worker settings of the `run:` sections and `--set run.X` (not hashed): the fields of RunSettings
+RUN_KEYS = tuple(field.name for field in dataclasses.fields(RunSettings))
 
 
 class BaseParser:
@@ -95,7 +98,7 @@ class BaseParser:
 
     def setting(self, cls: type, section: str, name: str, value: Any, path: Path,
                 known: list[str]) -> Setting:
-        renamed = renamed_message(name) if section == "agent" else None
+        renamed = renamed_message(name) if cls is fieldtypes.SECTIONS["agent"] else None
         if renamed:
             raise self.fail(path, f"{dotted(path)}: {renamed.partition(': ')[2]}", expected=RENAMED[name][0],
                             found=name)
