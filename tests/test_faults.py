@@ -9,9 +9,11 @@ its pid. Locks are held by the test process itself (another process, as far as t
 # ruff: noqa: F811 - fixtures imported from scheduler_support are requested by name
 from __future__ import annotations
 
+import errno
 import json
 import os
 import re
+import shutil
 import sqlite3
 import subprocess
 import threading
@@ -174,22 +176,21 @@ def test_postgresql_connections_killed_again_and_again_mid_study(local_ray, tmp_
 # --- the artifacts folder ---
 
 def _fill(folder: Path) -> None:
-    with open(folder / "filler", "wb") as out:
-        try:
-            while True:
-                out.write(b"\0" * 65536)
-                out.flush()
-        except OSError:
-            pass
+    """Write zeros until the file system says ENOSPC. Unbuffered: a buffered file keeps the tail of the
+    last, partial write and raises ENOSPC again when it is closed (what made this test fail before)."""
+    block, fd = b"\0" * 65536, os.open(folder / "filler", os.O_WRONLY | os.O_CREAT, 0o600)
+    try:
+        while True:
+            os.write(fd, block)
+    except OSError as error:
+        if error.errno != errno.ENOSPC:
+            raise
+    finally:
+        os.close(fd)
+    assert shutil.disk_usage(folder).free < len(block), "the folder was not filled"
 
 
-# "full" fails since the session-4 merges: the 64 MB tmpfs is already full when the test comes to fill
-# it (open() itself gets ENOSPC), so checkpoints grew or multiplied; found at the last minute, to be
-# investigated (the read-only case, the same code path in the scheduler, passes)
-FULL_XFAIL = pytest.mark.xfail(reason="tmpfs full before the test fills it since the session-4 merges", strict=False)
-
-
-@pytest.mark.parametrize("fault", [pytest.param("full", marks=FULL_XFAIL), "read-only"])
+@pytest.mark.parametrize("fault", ["full", "read-only"])
 def test_an_artifacts_folder_full_or_read_only_mid_study(local_ray, backend_url, tmp_path, fault: str) -> None:  # type: ignore[no-untyped-def]
     """A small tmpfs fills up (or is remounted read-only) after the first checkpoints: each attempt in flight
     ends `lost` with a one-line cause, the scheduler claims no more and exits 1; once space is freed
@@ -198,8 +199,9 @@ def test_an_artifacts_folder_full_or_read_only_mid_study(local_ray, backend_url,
         pytest.skip("mounting a tmpfs needs root")
     artifacts = tmp_path / "artifacts"
     artifacts.mkdir()
-    # room for every checkpoint of the study (the smoke runs' fill ~8 MB by frame 3000): the folder fills
-    # when the test fills it, not by itself at a moment a loaded machine decides
+    # room for every checkpoint of the study (two smoke runs hold under 1 MB at any time: a resumable
+    # checkpoint with its 2,000-transition replay buffer is ~0.4 MB): the folder fills when the test
+    # fills it, not by itself at a moment a loaded machine decides
     subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64m", "tmpfs", str(artifacts)], check=True)
     try:
         store, log = Store.open(backend_url), tmp_path / "scheduler.log"
