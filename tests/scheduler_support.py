@@ -134,17 +134,6 @@ def drop_pg_database(url: str, admin: object) -> None:
     admin.dispose()  # type: ignore[attr-defined]
 
 
-@pytest.fixture
-def e2e_url(tmp_path):  # type: ignore[no-untyped-def]
-    """PostgreSQL (a database of its own) when the server answers, else a SQLite file."""
-    made = pg_database()
-    if made is None:
-        yield f"sqlite:///{tmp_path / 'v.db'}"
-        return
-    yield made[0]
-    drop_pg_database(*made)
-
-
 @pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.postgres)])
 def backend_url(request, tmp_path):  # type: ignore[no-untyped-def]
     """A SQLite file, and a PostgreSQL database of its own (skipped if the server is down)."""

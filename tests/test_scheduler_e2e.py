@@ -22,9 +22,10 @@ from tests.scheduler_support import (  # noqa: F401 - fixtures
     SPEC,
     backend_url,
     count,
-    e2e_url,
+    drop_pg_database,
     expected_counts,
     local_ray,
+    pg_database,
     rows,
     submit_process,
     table_ready,
@@ -154,8 +155,8 @@ def test_dependent_runs_read_their_dependency_checkpoints(local_ray, tmp_path) -
     store.close()
 
 
-def test_ctrl_c_puts_runs_in_flight_back_in_the_queue(local_ray, tmp_path) -> None:  # type: ignore[no-untyped-def]
-    url = f"sqlite:///{tmp_path / 'v.db'}"
+def test_ctrl_c_puts_runs_in_flight_back_in_the_queue(local_ray, backend_url, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    url = backend_url
     process = submit_process(url, tmp_path / "artifacts", local_ray)
     store = Store.open(url)
     try:
@@ -219,30 +220,76 @@ def test_detach_leaves_a_scheduler_that_sigterm_stops_cleanly(local_ray, tmp_pat
     store.close()
 
 
-def test_scheduler_killed_then_resumed(local_ray, smoke, e2e_url, tmp_path) -> None:  # type: ignore[no-untyped-def]
-    """kill -9 of `varstudy submit` mid-study, then `varstudy resume`: all done, nothing doubled,
-    records equal to the smoke study's (on PostgreSQL when it is up)."""
+def test_scheduler_killed_then_resumed(local_ray, smoke, backend_url, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """kill -9 of `varstudy submit` mid-study; `status` then says no scheduler holds the study and names
+    the expired leases; `varstudy resume` finishes every run once, each run from the latest resumable
+    checkpoint it had, with records equal to the uninterrupted smoke study's."""
     reference = smoke[0]
     artifacts = tmp_path / "artifacts"
-    process = submit_process(e2e_url, artifacts, local_ray, "--seeds", "1", "--lease", "2")
-    store = Store.open(e2e_url)
+    process = submit_process(backend_url, artifacts, local_ray, "--seeds", "1", "--lease", "2")
+    store = Store.open(backend_url)
     try:
         wait_for(lambda: table_ready(store) and count(store, "episodes") >= 1, 300, "the first episode rows")
         process.kill()  # SIGKILL: no cleanup, leases left to expire
         process.wait(timeout=30)
     finally:
         process.kill()
-    assert count(store, "runs", "status = 'running'") >= 1
-    result = CliRunner().invoke(app, ["resume", "smoke", "--db", e2e_url, "--artifacts", str(artifacts),
+    left = {r for (r,) in rows(store, "SELECT run_id FROM runs WHERE status = 'running'")}
+    assert left
+    latest = dict(rows(store, "SELECT a.run_id, MAX(c.frame) FROM checkpoints c JOIN attempts a ON a.id = c.attempt_id "
+                              "WHERE c.resumable GROUP BY a.run_id"))
+
+    def crash_seen() -> dict | None:
+        state = json.loads(CliRunner().invoke(app, ["status", "smoke", "--db", backend_url, "--json"]).output)
+        return state if len(state["expired_leases"]) == len(left) else None
+
+    wait_for(crash_seen, 30, "the killed scheduler's leases to expire")
+    state = crash_seen()
+    assert state is not None and state["schedulers"] == [] and state["eta_seconds"] is None
+    assert {e["run_id"] for e in state["expired_leases"]} == left
+    assert sum(r["running"] for r in state["rows"]) == 0
+    result = CliRunner().invoke(app, ["resume", "smoke", "--db", backend_url, "--artifacts", str(artifacts),
                                       "--cpus-per-run", "1", "--quiet", "--lease", "10"])
     assert result.exit_code == 0, result.output
-    assert rows(store, "SELECT DISTINCT status FROM runs") == [("done",)]
+    assert rows(store, "SELECT DISTINCT status, failures, losses FROM runs") == [("done", 0, 0)]
     for (run_id,) in rows(store, "SELECT run_id FROM runs"):
-        outcomes = [o for (o,) in rows(store, "SELECT outcome FROM attempts WHERE run_id = :r ORDER BY number",
-                                       r=run_id)]
+        attempts = rows(store, "SELECT outcome, resumed_from_frame FROM attempts WHERE run_id = :r ORDER BY number",
+                        r=run_id)
+        outcomes = [o for o, _ in attempts]
         assert outcomes.count("done") == 1 and outcomes[-1] == "done"  # never trained again once done
+        if run_id in left:  # taken over from where the killed scheduler's worker last saved it
+            assert attempts[-1] == ("done", latest.get(run_id)), (attempts, latest)
         assert visible_records(store, run_id) == visible_records(reference, run_id)
     store.close()
+
+
+@pytest.mark.postgres
+def test_a_worker_killed_on_postgresql_is_retried_from_its_checkpoint(local_ray, smoke, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The smoke study's worker kill -9 (its SQLite twin is the module's smoke study) on PostgreSQL:
+    attempt 1 lost, attempt 2 resumed from frame 1,000, the others ran once, records equal SQLite's."""
+    made = pg_database()
+    if made is None:
+        pytest.skip("PostgreSQL at 127.0.0.1:5432 is unreachable")
+    url, artifacts, victim = made[0], tmp_path / "artifacts", smoke_plan(seeds=1).runs[0].run_id
+    store, killed = Store.open(url), list[int]()
+    try:
+        threading.Thread(target=_kill_after_checkpoint, args=(store, artifacts, victim, killed), daemon=True).start()
+        process = submit_process(url, artifacts, local_ray, "--seeds", "1", "--lease", "10")
+        try:
+            output = process.communicate(timeout=600)[0].decode()
+        finally:
+            process.kill()
+        assert process.returncode == 0 and killed, output
+        assert rows(store, "SELECT DISTINCT status FROM runs") == [("done",)]
+        assert rows(store, "SELECT number, outcome, resumed_from_frame FROM attempts WHERE run_id = :r "
+                           "ORDER BY number", r=victim) == [(1, "lost", None), (2, "done", 1000)]
+        assert rows(store, "SELECT outcome FROM attempts WHERE run_id != :r", r=victim) == [("done",)]
+        assert rows(store, "SELECT failures, losses FROM runs WHERE run_id = :r", r=victim) == [(0, 1)]
+        for (run_id,) in rows(store, "SELECT run_id FROM runs"):
+            assert visible_records(store, run_id) == visible_records(smoke[0], run_id)
+    finally:
+        store.close()
+        drop_pg_database(*made)
 
 
 @pytest.mark.parametrize("kills", [3, 5])
