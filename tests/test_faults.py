@@ -14,6 +14,7 @@ import json
 import os
 import re
 import shutil
+import socket
 import sqlite3
 import subprocess
 import threading
@@ -23,7 +24,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
-from sqlalchemy import create_engine, text
+from sqlalchemy import create_engine, inspect, text
 from typer.testing import CliRunner
 
 from tests.scheduler_support import (  # noqa: F401 - fixtures
@@ -31,6 +32,7 @@ from tests.scheduler_support import (  # noqa: F401 - fixtures
     backend_url,
     count,
     expected_counts,
+    free_port,
     local_ray,
     rows,
     submit_process,
@@ -79,12 +81,12 @@ def scheduler(url: str, artifacts: Path, address: str, log: Path, *extra: str) -
 def hold_lock(url: str, seconds: float, locked: threading.Event) -> None:
     """Hold the write lock as another process would: SQLite BEGIN EXCLUSIVE, PostgreSQL LOCK TABLE runs."""
     if url.startswith("sqlite"):
-        connection = sqlite3.connect(url.removeprefix("sqlite:///"), timeout=60, isolation_level=None)
-        connection.execute("BEGIN EXCLUSIVE")
+        lite = sqlite3.connect(url.removeprefix("sqlite:///"), timeout=60, isolation_level=None)
+        lite.execute("BEGIN EXCLUSIVE")
         locked.set()
         time.sleep(seconds)
-        connection.execute("COMMIT")
-        connection.close()
+        lite.execute("COMMIT")
+        lite.close()
         return
     engine = create_engine(url)
     with engine.connect() as connection:
@@ -173,6 +175,102 @@ def test_postgresql_connections_killed_again_and_again_mid_study(local_ray, tmp_
         drop_pg_database(url, admin)
 
 
+class Relay:
+    """A TCP relay to PostgreSQL that the test takes down: while down nothing listens on its port (a
+    connect is refused) and every relayed connection is cut, as when the server's host drops off the
+    network; the server itself, which others share, is left alone."""
+
+    def __init__(self, target: tuple[str, int] = ("127.0.0.1", 5432)) -> None:
+        self.port, self.target = free_port(), target
+        self._sockets: list[socket.socket] = []
+        self._lock = threading.Lock()
+
+    def up(self) -> None:
+        listener = socket.socket()
+        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        listener.bind(("127.0.0.1", self.port))
+        listener.listen(64)
+        self._keep(listener)
+        threading.Thread(target=self._accept, args=(listener,), daemon=True).start()
+
+    def down(self) -> None:
+        with self._lock:
+            gone, self._sockets = self._sockets, []
+        for sock in gone:
+            _close(sock)
+
+    def _keep(self, *sockets: socket.socket) -> None:
+        with self._lock:
+            self._sockets.extend(sockets)
+
+    def _accept(self, listener: socket.socket) -> None:
+        while True:
+            try:
+                client, _ = listener.accept()
+                server = socket.create_connection(self.target)
+            except OSError:
+                return
+            self._keep(client, server)
+            for source, sink in ((client, server), (server, client)):
+                threading.Thread(target=_pump, args=(source, sink), daemon=True).start()
+
+
+def _pump(source: socket.socket, sink: socket.socket) -> None:
+    try:
+        while data := source.recv(65536):
+            sink.sendall(data)
+    except OSError:
+        pass
+    _close(source)
+    _close(sink)
+
+
+def _close(sock: socket.socket) -> None:
+    try:
+        sock.shutdown(socket.SHUT_RDWR)  # wakes a thread blocked in accept() or recv() on it
+    except OSError:
+        pass
+    sock.close()
+
+
+@pytest.mark.postgres
+def test_postgresql_unreachable_mid_study(local_ray, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The scheduler reaches PostgreSQL through a relay that goes down for 12 s (over twice the lease)
+    while it trains: every call is refused, connections and reconnects alike; the scheduler waits with
+    backoff, says so, keeps its runs, and finishes each by its first attempt once the server is back."""
+    from tests.scheduler_support import drop_pg_database, pg_database
+
+    made = pg_database()
+    if made is None:
+        pytest.skip("PostgreSQL at 127.0.0.1:5432 is unreachable")
+    url, admin = made
+    relay = Relay()
+    relay.up()
+    store, log = Store.open(url), tmp_path / "scheduler.log"
+    try:
+        with scheduler(url.replace(":5432/", f":{relay.port}/"), tmp_path / "artifacts", local_ray, log,
+                       "--lease", "5") as process:
+            wait_for(lambda: count(store, "episodes") >= 1, 300, "the first episode")
+            relay.down()
+            time.sleep(12)
+            assert process.poll() is None, log.read_text()  # it waited: no exit, no traceback
+            relay.up()
+            back = time.time()
+            assert process.wait(timeout=300) == 0, log.read_text()
+        said = events(log)
+        waits = [e for e in said if e["event"] == "store_unavailable"]
+        assert waits and all(e["message"].startswith("database unavailable, retrying in ") for e in waits), said
+        assert any("Connection refused" in e["error"] for e in waits), said  # unreachable, not only dropped
+        assert len(waits) <= 6  # backoff 1, 2, 4, 8 s ... over 12 s, not once per poll
+        assert any(e["event"] == "store_available" and e["time"] >= back - 1 for e in said)
+        assert "Traceback" not in log.read_text()
+        assert_complete(store, smoke_plan())
+    finally:
+        relay.down()
+        store.close()
+        drop_pg_database(url, admin)
+
+
 # --- the artifacts folder ---
 
 def _fill(folder: Path) -> None:
@@ -244,21 +342,29 @@ def test_an_artifacts_folder_full_or_read_only_mid_study(local_ray, backend_url,
         subprocess.run(["umount", "-l", str(artifacts)], check=False)
 
 
-def test_an_artifacts_folder_not_writable_at_start_is_one_line_and_exit_1(tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_an_artifacts_folder_not_writable_at_start_is_one_line_and_exit_1(backend_url, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """`chattr +i` (refused even to root): one line, exit 1, nothing in the folder and nothing queued."""
     if os.geteuid() != 0:
         pytest.skip("chattr needs root")
     artifacts = tmp_path / "artifacts"
     artifacts.mkdir()
     subprocess.run(["chattr", "+i", str(artifacts)], check=True)
-    url = f"sqlite:///{tmp_path / 'v.db'}"
     try:
-        result = CliRunner().invoke(app, ["submit", str(SPEC), "--study", "smoke", "--db", url, "--artifacts",
+        result = CliRunner().invoke(app, ["submit", str(SPEC), "--study", "smoke", "--db", backend_url, "--artifacts",
                                           str(artifacts)], env={"COLUMNS": "300"})
     finally:
         subprocess.run(["chattr", "-i", str(artifacts)], check=True)
     assert result.exit_code == 1, result.output
     assert result.output.startswith(f"error: artifacts folder {artifacts} refused a write: Operation not permitted")
+    assert len(result.output.strip().splitlines()) == 1
     assert "Traceback" not in result.output and not list(artifacts.iterdir())
+    if backend_url.startswith("sqlite") and not (tmp_path / "v.db").exists():
+        return  # refused before the database was opened
+    engine = create_engine(backend_url)
+    with engine.connect() as connection:
+        tables = inspect(connection).get_table_names()
+        assert "runs" not in tables or connection.execute(text("SELECT count(*) FROM runs")).scalar() == 0
+    engine.dispose()
 
 
 # --- status after a crash ---
@@ -279,7 +385,7 @@ def test_status_after_a_crash_says_no_scheduler_holds_the_study(backend_url) -> 
     store.write_records(resumed.attempt_id, [EpisodeRecord(2000, 1000, 1, 1.0, 1000)])
     store.write_records(other.attempt_id, [EpisodeRecord(1000, 500, 0, 1.0, 1000)])
     with store.engine.begin() as connection:  # the scheduler died 30 s ago; attempts ran [-100, -90], [-90, -30]
-        now = connection.execute(text("SELECT max(started_at) FROM attempts")).scalar()
+        now = connection.execute(text("SELECT max(started_at) FROM attempts")).scalar_one()
         connection.execute(text("UPDATE runs SET lease_expires_at = :t"), {"t": now - 30})
         connection.execute(text("UPDATE attempts SET started_at = :s, ended_at = :e WHERE id = :i"),
                            {"s": now - 100, "e": now - 90, "i": first.attempt_id})
