@@ -99,7 +99,7 @@ def hold_lock(url: str, seconds: float, locked: threading.Event) -> None:
 
 def _locked_while_training(url: str, address: str, tmp_path: Path, seconds: float) -> None:
     store, log = Store.open(url), tmp_path / "scheduler.log"
-    lease = 3  # shorter than the lock: the leases run out while the scheduler cannot renew them
+    lease = 2  # shorter than the lock: the leases run out while the scheduler cannot renew them
     with scheduler(url, tmp_path / "artifacts", address, log, "--lease", str(lease), "--busy-timeout", "0.5") as process:
         wait_for(lambda: count(store, "episodes") >= 1, 300, "the first episode")
         locked = threading.Event()
@@ -123,9 +123,10 @@ def _locked_while_training(url: str, address: str, tmp_path: Path, seconds: floa
 
 
 def test_a_database_locked_for_seconds_while_training(local_ray, backend_url, tmp_path) -> None:  # type: ignore[no-untyped-def]
-    """The lock outlasts the busy timeout 30 times and the lease 5 times: the scheduler waits, says so,
-    keeps its runs and their records, and finishes every run when the lock goes."""
-    _locked_while_training(backend_url, local_ray, tmp_path, 15)
+    """The lock outlasts the busy timeout 14 times and the lease 3.5 times: the scheduler waits, says so,
+    keeps its runs and their records, and finishes every run when the lock goes. 7 s, not 15: the
+    backoff's tries come ~0, 1, 3, 7, 15, 30 s into the lock, so a 15 s lock was waited on to ~30 s."""
+    _locked_while_training(backend_url, local_ray, tmp_path, 7)
 
 
 @pytest.mark.slow
@@ -304,7 +305,8 @@ def test_an_artifacts_folder_full_or_read_only_mid_study(local_ray, backend_url,
     try:
         store, log = Store.open(backend_url), tmp_path / "scheduler.log"
         with scheduler(backend_url, artifacts, local_ray, log, "--lease", "5", "--set", "budget.frames=4000") as process:
-            wait_for(lambda: count(store, "checkpoints") >= 2, 300, "both runs' first checkpoints")
+            wait_for(lambda: count(store, "(SELECT DISTINCT attempt_id FROM checkpoints) AS c") >= 2, 300,
+                     "both runs' first checkpoints")
             if fault == "full":
                 _fill(artifacts)
             else:
