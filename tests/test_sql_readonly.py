@@ -271,6 +271,16 @@ def test_a_long_statement_is_ended_on_the_server_at_the_timeout(pg: Pg, statemen
 
 
 @pytest.mark.postgres
+def test_without_timeout_the_server_ends_a_statement_at_60_s(pg: Pg) -> None:
+    """The default limit is set on the server (the statement reads it back), and is SQLite's default too."""
+    from varstudy.store.readonly import DEFAULT_TIMEOUT_S
+
+    result = invoke("sql", "SELECT current_setting('statement_timeout') AS limit_", "-f", "csv", "--db", pg.reader)
+    assert result.exit_code == 0 and result.stdout == "limit_\n1min\n", result.output
+    assert DEFAULT_TIMEOUT_S == 60  # the one default of `varstudy sql --timeout`, on both backends
+
+
+@pytest.mark.postgres
 def test_the_client_cancels_a_statement_the_server_did_not_end(pg: Pg, monkeypatch: pytest.MonkeyPatch) -> None:
     """The backstop for a server whose own timeout did not fire: here the client's comes first."""
     from varstudy.store.readonly import postgres
