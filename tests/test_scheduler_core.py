@@ -269,6 +269,31 @@ def test_rich_progress_counts_runs_and_frames_and_uncounts_a_retried_run() -> No
     assert "no task walker_moonwalk" in console.file.getvalue() and len(progress.failures) == 1
 
 
+def test_rich_progress_says_while_the_database_refuses_and_when_it_answers_again() -> None:
+    """The terminal display (not only --json, which tests/test_faults.py reads) names a lock and the next try."""
+    import io
+
+    from rich.console import Console
+
+    from varstudy.scheduler.progress import PlannedRun, RichProgress
+
+    console = Console(file=io.StringIO(), force_terminal=True, width=200)
+    progress = RichProgress(console=console)
+    progress.begin([PlannedRun("r1-a", "baseline", 2000, "queued")])
+    progress.store_unavailable("database v.db is locked by another process (waited for the lock; try again)", 4)
+
+    def shown() -> str:
+        rendered = Console(file=io.StringIO(), width=200)
+        rendered.print(progress._render())
+        return rendered.file.getvalue()  # type: ignore[attr-defined]
+
+    assert "database locked, retrying in 4s (database v.db is locked" in shown()
+    assert "database locked, retrying in 4s" in console.file.getvalue()  # type: ignore[attr-defined]
+    progress.store_available()
+    assert "retrying" not in shown() and "database answers again" in console.file.getvalue()  # type: ignore[attr-defined]
+    progress.end()
+
+
 def test_json_progress_writes_one_object_per_event() -> None:
     import io
     import json
