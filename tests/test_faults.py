@@ -136,7 +136,8 @@ def test_a_database_locked_for_minutes_while_training(local_ray, backend_url, tm
 
 # --- PostgreSQL unreachable ---
 
-@pytest.mark.parametrize("command", [["submit", str(SPEC), "--study", "smoke"], ["resume", "smoke"], ["status"]])
+@pytest.mark.parametrize("command", [["submit", str(SPEC), "--study", "smoke"], ["resume", "smoke"], ["status"]],
+                         ids=["submit", "resume", "status"])
 def test_postgresql_unreachable_at_start_is_one_line_and_exit_1(tmp_path, command: list[str]) -> None:  # type: ignore[no-untyped-def]
     url = "postgresql+psycopg://postgres@127.0.0.1:1/test"  # nothing listens on port 1
     result = CliRunner().invoke(app, [*command, "--db", url], env={"COLUMNS": "200"})

@@ -144,3 +144,42 @@ def test_readme_example_commands_run(line: str, expected: str, monkeypatch: pyte
     result = CliRunner().invoke(app, shlex.split(line)[1:])
     assert result.exit_code == 0, result.output
     assert expected in result.output
+
+
+def _matrix_tests() -> list[tuple[str, str, str]]:
+    """(file, test, parameters) for each test the Reliability fault matrix names; `::name` is the
+    cell's previous file, `[a, b × c, d]` the parameter ids (cross product), `[a, b]` one list."""
+    found = []
+    for row in _section("Reliability").splitlines():
+        if not row.startswith("| ") or row.startswith(("| fault", "| ---")):
+            continue
+        cell, file = row.rstrip(" |").rsplit(" | ", 1)[1], ""
+        for named, test, params in re.findall(r"`(test_\w+\.py)?::(test_\w+)(?:\[([^\]]*)\])?`", cell):
+            file = named or file
+            found.append((file, test, params))
+    return found
+
+
+def test_every_test_the_fault_matrix_names_exists_with_its_parameters() -> None:
+    import subprocess
+    import sys
+
+    named = _matrix_tests()
+    assert len(named) >= 15, named
+    files = sorted({file for file, _, _ in named})
+    listed = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", "-p", "no:cacheprovider",
+                             *(f"tests/{f}" for f in files)], cwd=ROOT, capture_output=True, text=True).stdout
+    ids = set(re.findall(r"^tests/(.+)$", listed, flags=re.M))
+    for file, test, params in named:
+        groups = [[p.strip() for p in group.split(",")] for group in params.split(" × ")] if params else []
+        wanted = {"-".join(combo) for combo in _product(groups)} if groups else set()
+        got = {i.split("[", 1)[1].rstrip("]") if "[" in i else "" for i in ids
+               if i.split("[", 1)[0] == f"{file}::{test}"}
+        assert got, f"README's fault matrix names {file}::{test}, which does not exist"
+        assert wanted <= got or not wanted, f"{file}::{test}: README says [{params}], the test has {sorted(got)}"
+
+
+def _product(groups: list[list[str]]) -> list[tuple[str, ...]]:
+    import itertools
+
+    return list(itertools.product(*groups))
