@@ -9,9 +9,12 @@ its pid. Locks are held by the test process itself (another process, as far as t
 # ruff: noqa: F811 - fixtures imported from scheduler_support are requested by name
 from __future__ import annotations
 
+import errno
 import json
 import os
 import re
+import shutil
+import socket
 import sqlite3
 import subprocess
 import threading
@@ -21,7 +24,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
-from sqlalchemy import create_engine, text
+from sqlalchemy import create_engine, inspect, text
 from typer.testing import CliRunner
 
 from tests.scheduler_support import (  # noqa: F401 - fixtures
@@ -29,6 +32,7 @@ from tests.scheduler_support import (  # noqa: F401 - fixtures
     backend_url,
     count,
     expected_counts,
+    free_port,
     local_ray,
     rows,
     submit_process,
@@ -77,12 +81,12 @@ def scheduler(url: str, artifacts: Path, address: str, log: Path, *extra: str) -
 def hold_lock(url: str, seconds: float, locked: threading.Event) -> None:
     """Hold the write lock as another process would: SQLite BEGIN EXCLUSIVE, PostgreSQL LOCK TABLE runs."""
     if url.startswith("sqlite"):
-        connection = sqlite3.connect(url.removeprefix("sqlite:///"), timeout=60, isolation_level=None)
-        connection.execute("BEGIN EXCLUSIVE")
+        lite = sqlite3.connect(url.removeprefix("sqlite:///"), timeout=60, isolation_level=None)
+        lite.execute("BEGIN EXCLUSIVE")
         locked.set()
         time.sleep(seconds)
-        connection.execute("COMMIT")
-        connection.close()
+        lite.execute("COMMIT")
+        lite.close()
         return
     engine = create_engine(url)
     with engine.connect() as connection:
@@ -95,7 +99,7 @@ def hold_lock(url: str, seconds: float, locked: threading.Event) -> None:
 
 def _locked_while_training(url: str, address: str, tmp_path: Path, seconds: float) -> None:
     store, log = Store.open(url), tmp_path / "scheduler.log"
-    lease = 3  # shorter than the lock: the leases run out while the scheduler cannot renew them
+    lease = 2  # shorter than the lock: the leases run out while the scheduler cannot renew them
     with scheduler(url, tmp_path / "artifacts", address, log, "--lease", str(lease), "--busy-timeout", "0.5") as process:
         wait_for(lambda: count(store, "episodes") >= 1, 300, "the first episode")
         locked = threading.Event()
@@ -119,9 +123,10 @@ def _locked_while_training(url: str, address: str, tmp_path: Path, seconds: floa
 
 
 def test_a_database_locked_for_seconds_while_training(local_ray, backend_url, tmp_path) -> None:  # type: ignore[no-untyped-def]
-    """The lock outlasts the busy timeout 30 times and the lease 5 times: the scheduler waits, says so,
-    keeps its runs and their records, and finishes every run when the lock goes."""
-    _locked_while_training(backend_url, local_ray, tmp_path, 15)
+    """The lock outlasts the busy timeout 14 times and the lease 3.5 times: the scheduler waits, says so,
+    keeps its runs and their records, and finishes every run when the lock goes. 7 s, not 15: the
+    backoff's tries come ~0, 1, 3, 7, 15, 30 s into the lock, so a 15 s lock was waited on to ~30 s."""
+    _locked_while_training(backend_url, local_ray, tmp_path, 7)
 
 
 @pytest.mark.slow
@@ -131,7 +136,8 @@ def test_a_database_locked_for_minutes_while_training(local_ray, backend_url, tm
 
 # --- PostgreSQL unreachable ---
 
-@pytest.mark.parametrize("command", [["submit", str(SPEC), "--study", "smoke"], ["resume", "smoke"], ["status"]])
+@pytest.mark.parametrize("command", [["submit", str(SPEC), "--study", "smoke"], ["resume", "smoke"], ["status"]],
+                         ids=["submit", "resume", "status"])
 def test_postgresql_unreachable_at_start_is_one_line_and_exit_1(tmp_path, command: list[str]) -> None:  # type: ignore[no-untyped-def]
     url = "postgresql+psycopg://postgres@127.0.0.1:1/test"  # nothing listens on port 1
     result = CliRunner().invoke(app, [*command, "--db", url], env={"COLUMNS": "200"})
@@ -171,25 +177,120 @@ def test_postgresql_connections_killed_again_and_again_mid_study(local_ray, tmp_
         drop_pg_database(url, admin)
 
 
+class Relay:
+    """A TCP relay to PostgreSQL that the test takes down: while down nothing listens on its port (a
+    connect is refused) and every relayed connection is cut, as when the server's host drops off the
+    network; the server itself, which others share, is left alone."""
+
+    def __init__(self, target: tuple[str, int] = ("127.0.0.1", 5432)) -> None:
+        self.port, self.target = free_port(), target
+        self._sockets: list[socket.socket] = []
+        self._lock = threading.Lock()
+
+    def up(self) -> None:
+        listener = socket.socket()
+        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        listener.bind(("127.0.0.1", self.port))
+        listener.listen(64)
+        self._keep(listener)
+        threading.Thread(target=self._accept, args=(listener,), daemon=True).start()
+
+    def down(self) -> None:
+        with self._lock:
+            gone, self._sockets = self._sockets, []
+        for sock in gone:
+            _close(sock)
+
+    def _keep(self, *sockets: socket.socket) -> None:
+        with self._lock:
+            self._sockets.extend(sockets)
+
+    def _accept(self, listener: socket.socket) -> None:
+        while True:
+            try:
+                client, _ = listener.accept()
+                server = socket.create_connection(self.target)
+            except OSError:
+                return
+            self._keep(client, server)
+            for source, sink in ((client, server), (server, client)):
+                threading.Thread(target=_pump, args=(source, sink), daemon=True).start()
+
+
+def _pump(source: socket.socket, sink: socket.socket) -> None:
+    try:
+        while data := source.recv(65536):
+            sink.sendall(data)
+    except OSError:
+        pass
+    _close(source)
+    _close(sink)
+
+
+def _close(sock: socket.socket) -> None:
+    try:
+        sock.shutdown(socket.SHUT_RDWR)  # wakes a thread blocked in accept() or recv() on it
+    except OSError:
+        pass
+    sock.close()
+
+
+@pytest.mark.postgres
+def test_postgresql_unreachable_mid_study(local_ray, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The scheduler reaches PostgreSQL through a relay that goes down for 12 s (over twice the lease)
+    while it trains: every call is refused, connections and reconnects alike; the scheduler waits with
+    backoff, says so, keeps its runs, and finishes each by its first attempt once the server is back."""
+    from tests.scheduler_support import drop_pg_database, pg_database
+
+    made = pg_database()
+    if made is None:
+        pytest.skip("PostgreSQL at 127.0.0.1:5432 is unreachable")
+    url, admin = made
+    relay = Relay()
+    relay.up()
+    store, log = Store.open(url), tmp_path / "scheduler.log"
+    try:
+        with scheduler(url.replace(":5432/", f":{relay.port}/"), tmp_path / "artifacts", local_ray, log,
+                       "--lease", "5") as process:
+            wait_for(lambda: count(store, "episodes") >= 1, 300, "the first episode")
+            relay.down()
+            time.sleep(12)
+            assert process.poll() is None, log.read_text()  # it waited: no exit, no traceback
+            relay.up()
+            back = time.time()
+            assert process.wait(timeout=300) == 0, log.read_text()
+        said = events(log)
+        waits = [e for e in said if e["event"] == "store_unavailable"]
+        assert waits and all(e["message"].startswith("database unavailable, retrying in ") for e in waits), said
+        assert any("Connection refused" in e["error"] for e in waits), said  # unreachable, not only dropped
+        assert len(waits) <= 6  # backoff 1, 2, 4, 8 s ... over 12 s, not once per poll
+        assert any(e["event"] == "store_available" and e["time"] >= back - 1 for e in said)
+        assert "Traceback" not in log.read_text()
+        assert_complete(store, smoke_plan())
+    finally:
+        relay.down()
+        store.close()
+        drop_pg_database(url, admin)
+
+
 # --- the artifacts folder ---
 
 def _fill(folder: Path) -> None:
-    with open(folder / "filler", "wb") as out:
-        try:
-            while True:
-                out.write(b"\0" * 65536)
-                out.flush()
-        except OSError:
-            pass
+    """Write zeros until the file system says ENOSPC. Unbuffered: a buffered file keeps the tail of the
+    last, partial write and raises ENOSPC again when it is closed (what made this test fail before)."""
+    block, fd = b"\0" * 65536, os.open(folder / "filler", os.O_WRONLY | os.O_CREAT, 0o600)
+    try:
+        while True:
+            os.write(fd, block)
+    except OSError as error:
+        if error.errno != errno.ENOSPC:
+            raise
+    finally:
+        os.close(fd)
+    assert shutil.disk_usage(folder).free < len(block), "the folder was not filled"
 
 
-# "full" fails since the session-4 merges: the 64 MB tmpfs is already full when the test comes to fill
-# it (open() itself gets ENOSPC), so checkpoints grew or multiplied; found at the last minute, to be
-# investigated (the read-only case, the same code path in the scheduler, passes)
-FULL_XFAIL = pytest.mark.xfail(reason="tmpfs full before the test fills it since the session-4 merges", strict=False)
-
-
-@pytest.mark.parametrize("fault", [pytest.param("full", marks=FULL_XFAIL), "read-only"])
+@pytest.mark.parametrize("fault", ["full", "read-only"])
 def test_an_artifacts_folder_full_or_read_only_mid_study(local_ray, backend_url, tmp_path, fault: str) -> None:  # type: ignore[no-untyped-def]
     """A small tmpfs fills up (or is remounted read-only) after the first checkpoints: each attempt in flight
     ends `lost` with a one-line cause, the scheduler claims no more and exits 1; once space is freed
@@ -198,13 +299,15 @@ def test_an_artifacts_folder_full_or_read_only_mid_study(local_ray, backend_url,
         pytest.skip("mounting a tmpfs needs root")
     artifacts = tmp_path / "artifacts"
     artifacts.mkdir()
-    # room for every checkpoint of the study (the smoke runs' fill ~8 MB by frame 3000): the folder fills
-    # when the test fills it, not by itself at a moment a loaded machine decides
+    # room for every checkpoint of the study (two smoke runs hold under 1 MB at any time: a resumable
+    # checkpoint with its 2,000-transition replay buffer is ~0.4 MB): the folder fills when the test
+    # fills it, not by itself at a moment a loaded machine decides
     subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64m", "tmpfs", str(artifacts)], check=True)
     try:
         store, log = Store.open(backend_url), tmp_path / "scheduler.log"
         with scheduler(backend_url, artifacts, local_ray, log, "--lease", "5", "--set", "budget.frames=4000") as process:
-            wait_for(lambda: count(store, "checkpoints") >= 2, 300, "both runs' first checkpoints")
+            wait_for(lambda: count(store, "(SELECT DISTINCT attempt_id FROM checkpoints) AS c") >= 2, 300,
+                     "both runs' first checkpoints")
             if fault == "full":
                 _fill(artifacts)
             else:
@@ -242,21 +345,29 @@ def test_an_artifacts_folder_full_or_read_only_mid_study(local_ray, backend_url,
         subprocess.run(["umount", "-l", str(artifacts)], check=False)
 
 
-def test_an_artifacts_folder_not_writable_at_start_is_one_line_and_exit_1(tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_an_artifacts_folder_not_writable_at_start_is_one_line_and_exit_1(backend_url, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """`chattr +i` (refused even to root): one line, exit 1, nothing in the folder and nothing queued."""
     if os.geteuid() != 0:
         pytest.skip("chattr needs root")
     artifacts = tmp_path / "artifacts"
     artifacts.mkdir()
     subprocess.run(["chattr", "+i", str(artifacts)], check=True)
-    url = f"sqlite:///{tmp_path / 'v.db'}"
     try:
-        result = CliRunner().invoke(app, ["submit", str(SPEC), "--study", "smoke", "--db", url, "--artifacts",
+        result = CliRunner().invoke(app, ["submit", str(SPEC), "--study", "smoke", "--db", backend_url, "--artifacts",
                                           str(artifacts)], env={"COLUMNS": "300"})
     finally:
         subprocess.run(["chattr", "-i", str(artifacts)], check=True)
     assert result.exit_code == 1, result.output
     assert result.output.startswith(f"error: artifacts folder {artifacts} refused a write: Operation not permitted")
+    assert len(result.output.strip().splitlines()) == 1
     assert "Traceback" not in result.output and not list(artifacts.iterdir())
+    if backend_url.startswith("sqlite") and not (tmp_path / "v.db").exists():
+        return  # refused before the database was opened
+    engine = create_engine(backend_url)
+    with engine.connect() as connection:
+        tables = inspect(connection).get_table_names()
+        assert "runs" not in tables or connection.execute(text("SELECT count(*) FROM runs")).scalar() == 0
+    engine.dispose()
 
 
 # --- status after a crash ---
@@ -277,7 +388,7 @@ def test_status_after_a_crash_says_no_scheduler_holds_the_study(backend_url) -> 
     store.write_records(resumed.attempt_id, [EpisodeRecord(2000, 1000, 1, 1.0, 1000)])
     store.write_records(other.attempt_id, [EpisodeRecord(1000, 500, 0, 1.0, 1000)])
     with store.engine.begin() as connection:  # the scheduler died 30 s ago; attempts ran [-100, -90], [-90, -30]
-        now = connection.execute(text("SELECT max(started_at) FROM attempts")).scalar()
+        now = connection.execute(text("SELECT max(started_at) FROM attempts")).scalar_one()
         connection.execute(text("UPDATE runs SET lease_expires_at = :t"), {"t": now - 30})
         connection.execute(text("UPDATE attempts SET started_at = :s, ended_at = :e WHERE id = :i"),
                            {"s": now - 100, "e": now - 90, "i": first.attempt_id})

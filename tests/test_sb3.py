@@ -20,6 +20,7 @@ pytest.importorskip("stable_baselines3")
 from agents import checkpoint, plugin  # noqa: E402
 from agents.config import Budget, EnvConfig, ObsMode, RunConfig, SeedStreams  # noqa: E402
 from agents.records import CheckpointRecord, EpisodeRecord, EvalRecord, RunSummary, TraceRecord  # noqa: E402
+from agents.settings import RunSettings
 from varstudy.worker import CheckpointSaved, Finished, Job, RecordBatch, stream_attempt  # noqa: E402
 
 TINY = {"learning_starts": 100, "batch_size": 32, "hidden_dim": 32, "buffer_size": 2000}
@@ -58,8 +59,8 @@ def sac_run() -> list[Any]:
 
 
 def test_a_tiny_sac_run_through_the_worker(tmp_path: Path) -> None:
-    job = Job("r1-sb3test", 1, 1, config().to_dict(), str(tmp_path), trace_every_updates=50,
-              resumable_every_frames=EVERY, flush_seconds=60.0)
+    job = Job("r1-sb3test", 1, 1, config().to_dict(), str(tmp_path),
+              settings=RunSettings(trace_every_updates=50, resumable_every_frames=EVERY), flush_seconds=60.0)
     messages = [m for batch in stream_attempt(job) for m in batch]
     finished = messages[-1]
     assert isinstance(finished, Finished) and finished.outcome == "done", finished
