@@ -69,7 +69,9 @@ def upgrade(payload: Mapping[str, Any]) -> dict[str, Any]:
     new = {k: v for k, v in payload.items() if k != "encoder"}  # the encoder's copy of version 1
     if "agent" in payload:
         agent = dict(payload["agent"])
-        agent["nets"] = {name: _renamed(state, _V1_KEYS.get(name, {})) for name, state in agent["nets"].items()}
+        agent["nets"] = {
+            name: _renamed(state, _V1_KEYS.get(name, {})) for name, state in agent["nets"].items()
+        }
         new["agent"] = agent
     new["version"] = VERSION
     return new
@@ -95,4 +97,6 @@ def to_plain(value: Any) -> Any:
         return value.item()
     if isinstance(value, torch.Tensor) or value is None or isinstance(value, (bool, int, float, str)):
         return value
-    raise TypeError(f"checkpoint: cannot store a {type(value).__name__} (only tensors, numbers, str, dicts, lists)")
+    raise TypeError(
+        f"checkpoint: cannot store a {type(value).__name__} (only tensors, numbers, str, dicts, lists)"
+    )

@@ -83,7 +83,9 @@ class LinearSchedule:
         try:
             init, final, duration = (float(part) for part in match.groups())
         except ValueError:
-            raise ConfigError(f"stddev_schedule: expected numbers in 'linear(init,final,steps)', found {text!r}") from None
+            raise ConfigError(
+                f"stddev_schedule: expected numbers in 'linear(init,final,steps)', found {text!r}"
+            ) from None
         if not all(math.isfinite(v) for v in (init, final, duration)):
             raise ConfigError(f"stddev_schedule: expected finite numbers, found {text!r}")
         problem = limit_problem(cls, "duration", duration)
@@ -116,15 +118,19 @@ class AgentConfig:
     encoder_channels: int = 32  # 3x3 conv channels (pixels); hidden width of the MLP encoder (states)
 
     # --- the paper's modifications (baseline values as defaults) ---
-    normalization: Normalization = Normalization.none  # actor/critic/both pnorm, layer norm, spectral, output norm
+    # actor/critic/both pnorm, layer norm, spectral, output norm
+    normalization: Normalization = Normalization.none
     output_norm_beta: float = 1.0  # beta of output norm (Wang et al. 2020)
     action_penalty: float = 0.0  # penalty: lambda * mean_k(a_pre_k^2); the paper's lambda is 1e-6
     lr_warmup_steps: int = 0  # lr warmup: linear from 0 over the first N agent steps (paper: 10,000)
-    final_layer_scale: float = 1.0  # scale down: final-layer weights of actor and critic times this (paper: 0.01)
+    # scale down: final-layer weights of actor and critic times this (paper: 0.01)
+    final_layer_scale: float = 1.0
     grad_clip_norm: float | None = None  # grad clip 1 / 10: max norm, separately for actor, critic, encoder
-    ssl_steps: int | Literal["all"] = 0  # self-supervised (BYOL) loss for the first N agent steps; "all" = whole run
+    # self-supervised (BYOL) loss for the first N agent steps; "all" = whole run
+    ssl_steps: int | Literal["all"] = 0
     ssl_head_dim: int = 512  # hidden width of the SSL online head
-    encoder_init: Literal["random", "pretrained"] = "random"  # pretrain: encoder from another run's checkpoint
+    # pretrain: encoder from another run's checkpoint
+    encoder_init: Literal["random", "pretrained"] = "random"
     pretrained_encoder_lr_scale: float = 1.0  # pretrain + small lr: 0.1
     critic_target_q: QReduce = QReduce.min  # Q reduction in the critic target ("avg critic")
     actor_q: QReduce = QReduce.min  # Q reduction in the actor loss ("avg actor")
@@ -132,7 +138,8 @@ class AgentConfig:
 
     # --- plumbing (not part of the paper's methods) ---
     device: Literal["auto", "cpu", "cuda"] = "auto"  # auto = CUDA when present
-    precision: Literal["fp32", "bf16", "auto"] = "fp32"  # bf16 autocast is opt-in; auto = bf16 where native (agents/precision.py)
+    # bf16 autocast is opt-in; auto = bf16 where native (agents/precision.py)
+    precision: Literal["fp32", "bf16", "auto"] = "fp32"
 
     def __post_init__(self) -> None:
         _coerce_enums(self)
@@ -144,9 +151,13 @@ class AgentConfig:
                            "stddev_clip")
         _check_positive(self, "final_layer_scale", "pretrained_encoder_lr_scale")
         if self.grad_clip_norm is not None and not self.grad_clip_norm > 0:
-            raise ConfigError(f"grad_clip_norm: expected a positive number or null, found {self.grad_clip_norm!r}")
+            raise ConfigError(
+                f"grad_clip_norm: expected a positive number or null, found {self.grad_clip_norm!r}"
+            )
         if self.ssl_steps != "all" and (not isinstance(self.ssl_steps, int) or self.ssl_steps < 0):
-            raise ConfigError(f"ssl_steps: expected a non-negative integer or 'all', found {self.ssl_steps!r}")
+            raise ConfigError(
+                f"ssl_steps: expected a non-negative integer or 'all', found {self.ssl_steps!r}"
+            )
         if self.pretrained_encoder_lr_scale != 1.0 and not self.pretrained_encoder:
             raise ConfigError("pretrained_encoder_lr_scale: only meaningful with encoder_init: pretrained")
         _check_choice(self, "encoder_init", ("random", "pretrained"))
@@ -244,7 +255,8 @@ class EnvConfig:
     frame_stack: int = 3  # pixels: frames stacked into one observation
     action_repeat: int = 2  # each action is applied for N frames, rewards summed
     fast_render: bool = False  # opt-in: no multisampling, a small shadow map, coarser meshes (bench/agent.py)
-    episode_frames: int | None = None  # None = the task's own episodes (1000 frames); smaller truncates (tests)
+    # None = the task's own episodes (1000 frames); smaller truncates (tests)
+    episode_frames: int | None = None
 
     def __post_init__(self) -> None:
         _coerce_enums(self)
@@ -361,7 +373,9 @@ class RunConfig:
         name = data.get("agent_name", "drqv2")
         plugin = None if name == "drqv2" else PluginAgent(str(name), tuple(data.get("agent", {}).items()))
         return cls(
-            agent=AgentConfig() if plugin else build(AgentConfig, _stored_agent(data.get("agent", {})), "agent"),
+            agent=AgentConfig()
+            if plugin
+            else build(AgentConfig, _stored_agent(data.get("agent", {})), "agent"),
             env=build(EnvConfig, data.get("env", {}), "env"),
             budget=build(Budget, data.get("budget", {}), "budget"),
             seeds=build(SeedStreams, data.get("seeds", {"seed": 0}), "seeds"),

@@ -153,7 +153,11 @@ class Env:
         """
         physics = self._env.physics
         renderer = self._renderer
-        if renderer is None or renderer._physics is not physics or self._renderer_model is not physics.model.ptr:
+        if (
+            renderer is None
+            or renderer._physics is not physics
+            or self._renderer_model is not physics.model.ptr
+        ):
             renderer = self._make_renderer(physics)
         image = renderer.render()  # a view of the camera's buffer, flipped: copied below
         return np.ascontiguousarray(image.transpose(2, 0, 1))

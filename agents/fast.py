@@ -146,7 +146,9 @@ class ConvReLU(torch.autograd.Function):
     def forward(ctx: Any, x: Tensor, w: Tensor, b: Tensor, stride: int, grad_owned: bool = False) -> Tensor:
         """`grad_owned`: the gradient reaching this output is used by nobody else (it may be
         overwritten with the ReLU's backward instead of allocating a new map)."""
-        y = torch.ops.mkldnn._convolution_pointwise(x, w, b, [0, 0], [stride, stride], [1, 1], 1, "relu", [], "")
+        y = torch.ops.mkldnn._convolution_pointwise(
+            x, w, b, [0, 0], [stride, stride], [1, 1], 1, "relu", [], ""
+        )
         ctx.save_for_backward(x, w, y)
         ctx.stride, ctx.grad_owned = stride, grad_owned
         return y
@@ -159,8 +161,9 @@ class ConvReLU(torch.autograd.Function):
         else:
             g = torch.ops.aten.threshold_backward(grad, y, 0)
         mask = [bool(ctx.needs_input_grad[i]) for i in range(3)]
-        gx, gw, gb = torch.ops.aten.convolution_backward(g, x, w, [w.shape[0]], [ctx.stride] * 2, [0, 0], [1, 1],
-                                                         False, [0, 0], 1, mask)
+        gx, gw, gb = torch.ops.aten.convolution_backward(
+            g, x, w, [w.shape[0]], [ctx.stride] * 2, [0, 0], [1, 1], False, [0, 0], 1, mask
+        )
         return gx if mask[0] else None, gw if mask[1] else None, gb if mask[2] else None, None, None
 
 

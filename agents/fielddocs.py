@@ -1,4 +1,5 @@
-"""Field documentation read from the comments beside each config default (one source for the docs).
+"""Field documentation read from the comment beside each config default, or on the line above it
+where the line would be too long (one source for the docs).
 
 `python -m agents.fielddocs` prints the README's table of agent switches; a test keeps the README
 equal to it, so the documentation cannot drift from the defaults.
@@ -13,20 +14,30 @@ from dataclasses import MISSING, fields
 from agents.config import AgentConfig, Budget, EnvConfig
 
 _FIELD_LINE = re.compile(r"^\s+(\w+):[^=]+=\s*(.+?)\s*(?:#\s*(.*))?$")
+_COMMENT_LINE = re.compile(r"^\s+#\s*(.*)$")
 
 
 def field_docs(cls: type) -> list[tuple[str, str, str]]:
     """(name, default as written, comment) for every field of a config dataclass."""
     comments: dict[str, str] = {}
+    above = ""  # a comment line just above a field documents it when the field's line has none
     for line in inspect.getsource(cls).splitlines():
         match = _FIELD_LINE.match(line)
         if match:
-            comments[match.group(1)] = match.group(3) or ""
+            comments[match.group(1)] = match.group(3) or above
+        comment = _COMMENT_LINE.match(line)
+        above = comment.group(1) if comment and not comment.group(1).startswith("---") else ""
     rows = []
     for f in fields(cls):
         factory = f.default_factory
         default = f.default if f.default is not MISSING else factory() if callable(factory) else MISSING
-        shown = default.value if hasattr(default, "value") else repr(default) if isinstance(default, str) else default
+        shown = (
+            default.value
+            if hasattr(default, "value")
+            else repr(default)
+            if isinstance(default, str)
+            else default
+        )
         rows.append((f.name, str(shown), comments.get(f.name, "")))
     return rows
 

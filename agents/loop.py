@@ -132,7 +132,11 @@ class _Run:
     def episode_boundary(self) -> None:
         """Resumable checkpoint when due, then the seed-stream switch of the train env."""
         c = self.counters
-        if self.resumable_every and 0 < self.frame < self.config.budget.frames and self.frame >= c.next_resumable_frame:
+        if (
+            self.resumable_every
+            and 0 < self.frame < self.config.budget.frames
+            and self.frame >= c.next_resumable_frame
+        ):
             c.next_resumable_frame = (self.frame // self.resumable_every + 1) * self.resumable_every
             self.emit(CheckpointRecord(self.frame, True, self.payload(resumable=True)))
         if not c.seed_phase_over and c.step >= self.seed_steps:
@@ -146,8 +150,13 @@ class _Run:
             self.checkpoint_frames = [f for f in self.checkpoint_frames if f > self.frame]
             self.emit(CheckpointRecord(self.frame, False, self.payload(resumable=False)))
         if c.step % self.eval_every_steps == 0:
-            self.emit(EvalRecord(self.frame, c.step, evaluate(self.agent, self.eval_env,
-                                                              self.config.budget.eval_episodes, c.step, self.gens)))
+            self.emit(
+                EvalRecord(
+                    self.frame,
+                    c.step,
+                    evaluate(self.agent, self.eval_env, self.config.budget.eval_episodes, c.step, self.gens),
+                )
+            )
         # ---- ALGO LOGIC: act (uniform random from the data stream during exploration), update, step ----
         explore = c.step < self.config.agent.num_expl_steps
         generator = self.gens.data if explore else self.gens.run
@@ -248,7 +257,9 @@ def train(config: RunConfig, on_record: RecordCallback, *, trace_every_updates: 
     except _Stop as stop:
         outcome = stop.outcome
     wall = time.perf_counter() - start
-    summary = RunSummary(run.frame, outcome, wall, (run.frame - first_frame) / max(wall, 1e-9), run.agent.precision)
+    summary = RunSummary(
+        run.frame, outcome, wall, (run.frame - first_frame) / max(wall, 1e-9), run.agent.precision
+    )
     on_record(summary)
     run.train_env.close()
     run.eval_env.close()
@@ -282,7 +293,9 @@ def _check_train_args(config: RunConfig, trace_every: int, resumable_every: int 
     if trace_every < 1:
         raise ValueError(f"trace_every_updates: expected a positive integer, found {trace_every!r}")
     if resumable_every is not None and resumable_every < 1:
-        raise ValueError(f"resumable_every_frames: expected a positive integer or None, found {resumable_every!r}")
+        raise ValueError(
+            f"resumable_every_frames: expected a positive integer or None, found {resumable_every!r}"
+        )
     wants = config.agent.pretrained_encoder
     if wants != (pretrained is not None):
         raise ConfigError("agent.encoder_init: 'pretrained' needs pretrained_encoder (and only then)")

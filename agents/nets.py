@@ -99,7 +99,9 @@ def hwc_columns(linear: nn.Linear, chw: tuple[int, ...]) -> None:
     """Reorder a Linear's input columns from (C, H, W) to (H, W, C) flattening, in place."""
     c, h, w = chw
     out = linear.weight.shape[0]
-    linear.weight.data = linear.weight.data.view(out, c, h, w).permute(0, 2, 3, 1).reshape(out, -1).contiguous()
+    linear.weight.data = (
+        linear.weight.data.view(out, c, h, w).permute(0, 2, 3, 1).reshape(out, -1).contiguous()
+    )
 
 
 def chw_columns(weight: Tensor, chw: tuple[int, ...]) -> Tensor:
@@ -267,4 +269,6 @@ def truncated_normal_sample(mu: Tensor, std: float, clip: float | None, noise: T
 
 def parameter_norm(module: nn.Module) -> Tensor:
     """L2 norm of all parameters of `module` together."""
-    return torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(p.detach()) for p in module.parameters()]))
+    return torch.linalg.vector_norm(
+        torch.stack([torch.linalg.vector_norm(p.detach()) for p in module.parameters()])
+    )

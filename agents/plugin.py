@@ -104,7 +104,11 @@ class AgentSpec:
     def plugin_agent(self, values: Mapping[str, Any]) -> PluginAgent:
         """What a run hashes and stores: the name and every field's value (defaults filled in)."""
         built = self.build(values)
-        params = {} if built is None else {f.name: _plain(getattr(built, f.name)) for f in dataclasses.fields(built)}
+        params = (
+            {}
+            if built is None
+            else {f.name: _plain(getattr(built, f.name)) for f in dataclasses.fields(built)}
+        )
         return PluginAgent(self.name, tuple(params.items()))
 
 
@@ -128,8 +132,10 @@ def _load(name: str) -> Any:
         found = [ep for ep in importlib.metadata.entry_points(group=GROUP) if ep.name == name]
         if not found:
             installed = sorted(ep.name for ep in importlib.metadata.entry_points(group=GROUP))
-            raise AgentNotFound(f"agent {name}: no entry point of that name in group {GROUP} (installed: "
-                                f"{', '.join([BUILTIN, *installed])}); a module's agent is written 'module:function'")
+            raise AgentNotFound(
+                f"agent {name}: no entry point of that name in group {GROUP} (installed: "
+                f"{', '.join([BUILTIN, *installed])}); a module's agent is written 'module:function'"
+            )
         return found[0].load()
     module_name, _, attr = name.partition(":")
     try:
@@ -153,7 +159,9 @@ def _import(module_name: str) -> Any:
             raise
     top = module_name.split(".")[0]
     for folder in [p for p in os.environ.get(PATH_VARIABLE, "").split(os.pathsep) if p] + [os.getcwd()]:
-        if folder not in sys.path and ((Path(folder) / f"{top}.py").exists() or (Path(folder) / top).is_dir()):
+        if folder not in sys.path and (
+            (Path(folder) / f"{top}.py").exists() or (Path(folder) / top).is_dir()
+        ):
             sys.path.append(folder)
     return importlib.import_module(module_name)
 
@@ -210,7 +218,9 @@ class AgentContext:
     def eval_due(self, frame: int, last_eval_frame: int | None) -> bool:
         """DrQ-v2's protocol: an evaluation at frame 0 and every `eval_every_frames` before the budget."""
         every = self.run.budget.eval_every_frames
-        return frame < self.run.budget.frames and (last_eval_frame is None or frame // every > last_eval_frame // every)
+        return frame < self.run.budget.frames and (
+            last_eval_frame is None or frame // every > last_eval_frame // every
+        )
 
 
 def run(config: RunConfig, on_record: Emit, *, run_id: str = "", resume: Mapping[str, Any] | None = None,
@@ -230,8 +240,9 @@ def run(config: RunConfig, on_record: Emit, *, run_id: str = "", resume: Mapping
     wall = time.perf_counter() - start
     summary = validate(returned) if returned is not None else checker.summary
     if summary is not None and not isinstance(summary, RunSummary):
-        raise RecordError(f"agent {spec.name}: train() returned a {type(summary).__name__}; expected a RunSummary "
-                          "or None")
+        raise RecordError(
+            f"agent {spec.name}: train() returned a {type(summary).__name__}; expected a RunSummary or None"
+        )
     if summary is None:
         outcome = "diverged" if checker.diverged else "stopped" if checker.stopped else "done"
         first = int(resume["frame"]) if resume and "frame" in resume else 0

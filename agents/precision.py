@@ -115,8 +115,11 @@ def resolve_precision(requested: str, capabilities: Capabilities) -> tuple[str, 
         raise ValueError(f"precision: expected fp32, bf16 or auto, found {requested!r}")
     if native:
         return "bf16", None
-    where = (f"GPU {capabilities.cuda_name} (compute capability {capabilities.cuda_capability} < 8.0)"
-             if capabilities.device == "cuda" else f"CPU {capabilities.cpu_model} (no AMX-BF16 or AVX512-BF16)")
+    where = (
+        f"GPU {capabilities.cuda_name} (compute capability {capabilities.cuda_capability} < 8.0)"
+        if capabilities.device == "cuda"
+        else f"CPU {capabilities.cpu_model} (no AMX-BF16 or AVX512-BF16)"
+    )
     return "bf16", (f"precision bf16 on a {where}: bf16 is emulated there and no faster than fp32; "
                     "precision auto would pick fp32")
 

@@ -120,11 +120,17 @@ def validate(record: Any) -> Any:
     the store keeps them, README "Querying runs"), an evaluation has at least one episode."""
     kind = type(record)
     if kind not in RECORD_TYPES:
-        raise RecordError(f"record {record!r:.200}: expected one of {', '.join(t.__name__ for t in RECORD_TYPES)} "
-                          f"(agents.records, version {RECORDS_VERSION}), found a {kind.__name__}")
-    values = {f.name: _checked(f"{kind.__name__}.{f.name}", f.name, getattr(record, f.name)) for f in fields(record)}
+        raise RecordError(
+            f"record {record!r:.200}: expected one of {', '.join(t.__name__ for t in RECORD_TYPES)} "
+            f"(agents.records, version {RECORDS_VERSION}), found a {kind.__name__}"
+        )
+    values = {
+        f.name: _checked(f"{kind.__name__}.{f.name}", f.name, getattr(record, f.name)) for f in fields(record)
+    }
     if kind is EvalRecord and not 0.0 <= values["random_action_prob"] <= 1.0:
-        raise RecordError(f"EvalRecord.random_action_prob: expected a number in [0, 1], found {record.random_action_prob!r}")
+        raise RecordError(
+            f"EvalRecord.random_action_prob: expected a number in [0, 1], found {record.random_action_prob!r}"
+        )
     return kind(**values)
 
 
@@ -139,13 +145,17 @@ def _checked(where: str, name: str, value: Any) -> Any:
         return tuple(float(v) for v in value)
     if name == "payload":
         if not isinstance(value, Mapping):
-            raise RecordError(f"{where}: expected a mapping (state dicts, tensors, numbers), found {type(value).__name__}")
+            raise RecordError(
+                f"{where}: expected a mapping (state dicts, tensors, numbers), found {type(value).__name__}"
+            )
         return value
     if name in ("outcome", "metric", "precision"):
         allowed = OUTCOMES if name == "outcome" else None
         if not isinstance(value, str) or (allowed and value not in allowed):
-            raise RecordError(f"{where}: expected {'one of ' + ', '.join(allowed) if allowed else 'a string'}, "
-                              f"found {value!r:.100}")
+            raise RecordError(
+                f"{where}: expected {'one of ' + ', '.join(allowed) if allowed else 'a string'}, "
+                f"found {value!r:.100}"
+            )
         return value
     if name == "resumable":
         if not isinstance(value, bool):

@@ -121,7 +121,9 @@ class ReplayBuffer:
         if len(self._current["frames"]) > 1:
             raise RuntimeError("replay: export only at an episode boundary")
         eps = self._episodes
-        cat = (lambda name: torch.from_numpy(np.concatenate([getattr(e, name) for e in eps]))) if eps else None
+        cat = (
+            (lambda name: torch.from_numpy(np.concatenate([getattr(e, name) for e in eps]))) if eps else None
+        )
         return {
             "lengths": torch.tensor([len(e.reward) for e in eps], dtype=torch.int64),
             **({name: cat(name) for name in _Episode._fields} if cat else {}),
@@ -133,8 +135,14 @@ class ReplayBuffer:
         lengths = [int(n) for n in data["lengths"]]
         f = a = 0
         for n in lengths:
-            self._store(_Episode(data["frames"][f:f + n + 1].numpy().copy(), data["action"][a:a + n].numpy().copy(),
-                                 data["reward"][a:a + n].numpy().copy(), data["discount"][a:a + n].numpy().copy()))
+            self._store(
+                _Episode(
+                    data["frames"][f : f + n + 1].numpy().copy(),
+                    data["action"][a : a + n].numpy().copy(),
+                    data["reward"][a : a + n].numpy().copy(),
+                    data["discount"][a : a + n].numpy().copy(),
+                )
+            )
             f, a = f + n + 1, a + n
 
 

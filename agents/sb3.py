@@ -210,8 +210,10 @@ def ppo(context: AgentContext, emit: Emit) -> RunSummary | None:
 
 def _train(context: AgentContext, emit: Emit, build: Builder) -> None:
     if context.env_config.obs != ObsMode.states:
-        raise ValueError(f"env.obs: the SB3 agents train from states, found {context.env_config.obs.value!r}; "
-                         "set env: {obs: states}")
+        raise ValueError(
+            f"env.obs: the SB3 agents train from states, found {context.env_config.obs.value!r}; "
+            "set env: {obs: states}"
+        )
     torch.set_num_threads(context.torch_threads)
     set_deterministic(True)
     env, eval_env = DmControlGym(context.make_env("train")), context.make_env("eval")
@@ -269,7 +271,9 @@ class _Recorder(BaseCallback):
         if self.gym.finished is not None:
             reward, frames = self.gym.finished
             self.gym.finished = None
-            self.emit(EpisodeRecord(self.frame, self.model.num_timesteps, self.episode, float(reward), frames))
+            self.emit(
+                EpisodeRecord(self.frame, self.model.num_timesteps, self.episode, float(reward), frames)
+            )
             self.episode += 1
             every = self.context.resumable_every_frames
             if every and self.frame >= self.next_resumable and self.frame < self.context.run.budget.frames:
@@ -300,22 +304,40 @@ class _Recorder(BaseCallback):
         if updates == 0 or updates // every == self.traced_updates // every:
             return
         self.traced_updates = updates
-        self.emit(TraceRecord(self.frame, self.model.num_timesteps, updates - 1, **_diagnostics(self.model, self.gym)))
+        self.emit(
+            TraceRecord(
+                self.frame, self.model.num_timesteps, updates - 1, **_diagnostics(self.model, self.gym)
+            )
+        )
 
     # --- checkpoints ---
     def payload(self) -> dict[str, Any]:
         model: Any = self.model
         state: dict[str, Any] = {
-            "version": VERSION, "frame": self.frame, "algorithm": type(model).__name__,
-            "policy": model.policy.state_dict(), "optimizers": {k: o.state_dict() for k, o in _optimizers(model).items()},
-            "counters": {"num_timesteps": model.num_timesteps, "n_updates": int(getattr(model, "_n_updates", 0)),
-                         "episode_num": model._episode_num, "episode": self.episode, "last_eval": self.last_eval,
-                         "traced_updates": self.traced_updates, "next_resumable": self.next_resumable},
-            "generators": {"python": list(random.getstate()[1]), "python_version": random.getstate()[0],
-                           "python_gauss": random.getstate()[2],
-                           "numpy": _legacy_state(np.random.get_state()), "torch": torch.get_rng_state(),
-                           "action_space": numpy_generator_state(model.action_space.np_random)},
-            "train_env": self.gym.boundary_state, "eval_env": self.eval_env.random_state(),
+            "version": VERSION,
+            "frame": self.frame,
+            "algorithm": type(model).__name__,
+            "policy": model.policy.state_dict(),
+            "optimizers": {k: o.state_dict() for k, o in _optimizers(model).items()},
+            "counters": {
+                "num_timesteps": model.num_timesteps,
+                "n_updates": int(getattr(model, "_n_updates", 0)),
+                "episode_num": model._episode_num,
+                "episode": self.episode,
+                "last_eval": self.last_eval,
+                "traced_updates": self.traced_updates,
+                "next_resumable": self.next_resumable,
+            },
+            "generators": {
+                "python": list(random.getstate()[1]),
+                "python_version": random.getstate()[0],
+                "python_gauss": random.getstate()[2],
+                "numpy": _legacy_state(np.random.get_state()),
+                "torch": torch.get_rng_state(),
+                "action_space": numpy_generator_state(model.action_space.np_random),
+            },
+            "train_env": self.gym.boundary_state,
+            "eval_env": self.eval_env.random_state(),
             # what the next trace reads of the update before this point: its gradients, losses, observations
             "grads": {k: p.grad for k, p in model.policy.named_parameters() if p.grad is not None},
             "logged": {k: float(v) for k, v in model.logger.name_to_value.items() if k.startswith("train/")},
@@ -331,7 +353,9 @@ class _Recorder(BaseCallback):
 
     def restore(self, model: Any, payload: Mapping[str, Any]) -> None:
         if payload.get("version") != VERSION or payload.get("algorithm") != type(model).__name__:
-            raise ValueError(f"resume: the checkpoint is not a version-{VERSION} {type(model).__name__} checkpoint")
+            raise ValueError(
+                f"resume: the checkpoint is not a version-{VERSION} {type(model).__name__} checkpoint"
+            )
         model.policy.load_state_dict(payload["policy"])
         for name, optimizer in _optimizers(model).items():
             optimizer.load_state_dict(payload["optimizers"][name])
@@ -398,10 +422,26 @@ def _legacy_tuple(state: Mapping[str, Any]) -> tuple:
 def _diagnostics(model: Any, gym: DmControlGym) -> dict[str, float]:
     """TraceRecord's values where SB3 has them (the rest NaN), on the latest training observations."""
     nan = math.nan
-    values = dict.fromkeys(("actor_grad_norm", "actor_grad_norm_clipped", "critic_grad_norm", "encoder_grad_norm",
-                            "mean_abs_action", "pre_tanh_norm", "actor_weight_norm", "mean_q", "q_change",
-                            "nonzero_q_target_frac", "nonzero_reward_frac", "critic_loss", "actor_loss",
-                            "ssl_loss", "lr"), nan)
+    values = dict.fromkeys(
+        (
+            "actor_grad_norm",
+            "actor_grad_norm_clipped",
+            "critic_grad_norm",
+            "encoder_grad_norm",
+            "mean_abs_action",
+            "pre_tanh_norm",
+            "actor_weight_norm",
+            "mean_q",
+            "q_change",
+            "nonzero_q_target_frac",
+            "nonzero_reward_frac",
+            "critic_loss",
+            "actor_loss",
+            "ssl_loss",
+            "lr",
+        ),
+        nan,
+    )
     obs = torch.as_tensor(np.stack(list(gym.recent)), dtype=torch.float32)
     actor = getattr(model, "actor", None)
     with torch.no_grad():
@@ -424,7 +464,9 @@ def _diagnostics(model: Any, gym: DmControlGym) -> dict[str, float]:
         values["critic_grad_norm"] = _norm(p.grad for p in model.critic.parameters())
     logged = model.logger.name_to_value
     values["critic_loss"] = float(logged.get("train/critic_loss", logged.get("train/value_loss", nan)))
-    values["actor_loss"] = float(logged.get("train/actor_loss", logged.get("train/policy_gradient_loss", nan)))
+    values["actor_loss"] = float(
+        logged.get("train/actor_loss", logged.get("train/policy_gradient_loss", nan))
+    )
     values["lr"] = float(model.lr_schedule(model._current_progress_remaining))
     return values
 

@@ -23,7 +23,15 @@ import torch
 
 from agents.config import SeedStreams
 
-_PURPOSES = {"init": 1, "data": 2, "run": 3, "sample": 4, "train_env_seed_phase": 5, "train_env": 6, "eval_env": 7}
+_PURPOSES = {
+    "init": 1,
+    "data": 2,
+    "run": 3,
+    "sample": 4,
+    "train_env_seed_phase": 5,
+    "train_env": 6,
+    "eval_env": 7,
+}
 
 
 def derive(stream_value: int, purpose: str) -> int:

@@ -21,19 +21,27 @@ class RunSettings:
     """The worker's recording settings of every run of a study."""
 
     trace_every_updates: int = 100  # one trace row (gradient norms, |a|, Q) every N updates
-    checkpoint_frames: tuple[int, ...] = ()  # frames with a (non-resumable) checkpoint, incl. dependants' needs
+    # frames with a (non-resumable) checkpoint, incl. dependants' needs
+    checkpoint_frames: tuple[int, ...] = ()
     resumable_every_frames: int | None = None  # a resumable checkpoint (replay, generators) every N frames
-    stall_seconds: float | None = 1800.0  # an agent that sends no record this long fails its attempt (None: never)
+    # an agent that sends no record this long fails its attempt (None: never)
+    stall_seconds: float | None = 1800.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.trace_every_updates, int) or self.trace_every_updates < 1:
-            raise ValueError(f"trace_every_updates: expected a positive integer, found {self.trace_every_updates!r}")
+            raise ValueError(
+                f"trace_every_updates: expected a positive integer, found {self.trace_every_updates!r}"
+            )
         if self.resumable_every_frames is not None and (
                 not isinstance(self.resumable_every_frames, int) or self.resumable_every_frames < 1):
             raise ValueError("resumable_every_frames: expected a positive integer or None, found "
                              f"{self.resumable_every_frames!r}")
-        if self.stall_seconds is not None and not (isinstance(self.stall_seconds, int | float) and self.stall_seconds > 0):
-            raise ValueError(f"stall_seconds: expected a positive number of seconds or None, found {self.stall_seconds!r}")
+        if self.stall_seconds is not None and not (
+            isinstance(self.stall_seconds, int | float) and self.stall_seconds > 0
+        ):
+            raise ValueError(
+                f"stall_seconds: expected a positive number of seconds or None, found {self.stall_seconds!r}"
+            )
         frames = tuple(self.checkpoint_frames)
         if any(not isinstance(f, int) or f < 0 for f in frames):
             raise ValueError(f"checkpoint_frames: expected frames >= 0, found {list(frames)!r}")

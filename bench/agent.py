@@ -28,7 +28,8 @@ from agents.envs import Env, ensure_gl_backend  # noqa: E402
 from agents.replay import ReplayBuffer  # noqa: E402
 from bench import machine  # noqa: E402
 
-REFERENCE_BYTES_PER_STEP = 9 * 84 * 84 + 4 * 6 + 4 + 4  # drqv2: stacked obs + action + reward + discount (walker)
+# drqv2: stacked obs + action + reward + discount (walker)
+REFERENCE_BYTES_PER_STEP = 9 * 84 * 84 + 4 * 6 + 4 + 4
 RESULTS = Path(__file__).resolve().parent / "results" / "agent.json"
 SECTIONS = ("replay", "env", "end_to_end", "updates", "allocator")
 
@@ -93,10 +94,21 @@ def env_rows(steps: int) -> list[dict[str, Any]]:
         if config.obs.value == "pixels":
             frames[config.fast_render] = seen
         wall_ms, cpu_ms = _render_ms(env) if config.obs.value == "pixels" else (None, None)
-        rows.append({"env": label, "agent_steps_per_s": steps / seconds, "ms_per_agent_step": 1000 * seconds / steps,
-                     "render_ms_per_frame": wall_ms, "render_cpu_ms_per_frame": cpu_ms})
+        rows.append(
+            {
+                "env": label,
+                "agent_steps_per_s": steps / seconds,
+                "ms_per_agent_step": 1000 * seconds / steps,
+                "render_ms_per_frame": wall_ms,
+                "render_cpu_ms_per_frame": cpu_ms,
+            }
+        )
         env.close()
-    diff = float(np.mean([np.abs(a.astype(np.int16) - b).mean() for a, b in zip(frames[False], frames[True], strict=False)]))
+    diff = float(
+        np.mean(
+            [np.abs(a.astype(np.int16) - b).mean() for a, b in zip(frames[False], frames[True], strict=False)]
+        )
+    )
     rows[-1]["mean_abs_pixel_diff_vs_default"] = diff
     return rows
 
@@ -128,11 +140,22 @@ def end_to_end_rows(quick: bool) -> list[dict[str, Any]]:
          EnvConfig(fast_render=True, episode_frames=episode), 2200 if quick else 3000, 2000),
     ):
         agent = AgentConfig(num_seed_frames=seed_frames, num_expl_steps=seed_frames // 2, **small)
-        config = RunConfig(agent=agent, env=env, budget=Budget(frames=frames, eval_every_frames=10**9, eval_episodes=1),
-                           seeds=SeedStreams(seed=0))
+        config = RunConfig(
+            agent=agent,
+            env=env,
+            budget=Budget(frames=frames, eval_every_frames=10**9, eval_episodes=1),
+            seeds=SeedStreams(seed=0),
+        )
         summary = train(config, lambda record: None, trace_every_updates=10**9)
-        rows.append({"run": label, "frames": frames, "seed_frames": seed_frames, "wall_s": summary.wall_seconds,
-                     "frames_per_s": summary.frames_per_second})
+        rows.append(
+            {
+                "run": label,
+                "frames": frames,
+                "seed_frames": seed_frames,
+                "wall_s": summary.wall_seconds,
+                "frames_per_s": summary.frames_per_second,
+            }
+        )
     return rows
 
 
@@ -152,7 +175,9 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="fewer repeats (a smoke run)")
     parser.add_argument("--device", default="cpu", help="device of the update timings (cpu or cuda)")
     parser.add_argument("--skip-updates", action="store_true", help="leave out the update timings")
-    parser.add_argument("--only", nargs="+", choices=SECTIONS, help="measure only these sections (env: the render)")
+    parser.add_argument(
+        "--only", nargs="+", choices=SECTIONS, help="measure only these sections (env: the render)"
+    )
     args = parser.parse_args()
     global RESULTS
     if args.only:
@@ -179,7 +204,9 @@ def main() -> None:
     if "env" in results:
         results["targets"]["fast_render_ms_per_frame<=5"] = results["env"][-1]["render_ms_per_frame"] <= 5.0
     if "replay" in results:
-        results["targets"]["replay_bytes_per_time_step<=21200"] = results["replay"]["bytes_per_time_step"] <= 21_200
+        results["targets"]["replay_bytes_per_time_step<=21200"] = (
+            results["replay"]["bytes_per_time_step"] <= 21_200
+        )
     if isinstance(results.get("updates"), list):
         results["targets"].update(update_targets(results["updates"]))
     _write(results)

@@ -48,7 +48,11 @@ def run_one(name: str, args: list[str]) -> dict[str, object]:
     env = {**os.environ, "PYTHONPATH": str(HERE.parent), "RAY_USAGE_STATS_ENABLED": "0"}
     env.setdefault("MUJOCO_GL", "egl")
     proc = subprocess.run([sys.executable, str(HERE / f"{name}.py"), *args], env=env, cwd=HERE.parent)
-    result: dict[str, object] = {"args": args, "exit_code": proc.returncode, "seconds": round(time.time() - started, 1)}
+    result: dict[str, object] = {
+        "args": args,
+        "exit_code": proc.returncode,
+        "seconds": round(time.time() - started, 1),
+    }
     out = RESULTS / f"{name}.json"
     if proc.returncode == 0 and out.exists() and out.stat().st_mtime >= started:
         result["result"] = json.loads(out.read_text())
@@ -56,7 +60,9 @@ def run_one(name: str, args: list[str]) -> dict[str, object]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--quick", action="store_true", help="reduced sizes (minutes instead of hours)")
     parser.add_argument("--only", nargs="+", choices=sorted(BENCHMARKS), help="run only these")
     options = parser.parse_args()

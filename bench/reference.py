@@ -60,7 +60,9 @@ then: python bench/reference.py --reference {{path}} --reference-python {{venv}}
 
 def reference_paths(args: argparse.Namespace) -> tuple[Path, Path]:
     path = Path(args.reference or os.environ.get("DRQV2_REFERENCE") or ROOT.parent / "drqv2-ref").resolve()
-    python = Path(args.reference_python or os.environ.get("DRQV2_PYTHON") or path.parent / "drqv2-venv/bin/python")
+    python = Path(
+        args.reference_python or os.environ.get("DRQV2_PYTHON") or path.parent / "drqv2-venv/bin/python"
+    )
     return path, python
 
 
@@ -94,10 +96,25 @@ def _reference(python: Path, path: Path, what: str, args: argparse.Namespace) ->
 
 
 def _ours(what: str, args: argparse.Namespace) -> dict[str, Any]:
-    return _child([sys.executable, str(Path(__file__).resolve()), "--child", what, "--threads", str(args.threads),
-                   "--repeats", str(args.repeats), "--warmup", str(args.warmup), "--seed-frames",
-                   str(args.seed_frames), "--learn-frames", str(args.learn_frames)],
-                  env={"PYTHONPATH": str(ROOT), "RAY_USAGE_STATS_ENABLED": "0"})
+    return _child(
+        [
+            sys.executable,
+            str(Path(__file__).resolve()),
+            "--child",
+            what,
+            "--threads",
+            str(args.threads),
+            "--repeats",
+            str(args.repeats),
+            "--warmup",
+            str(args.warmup),
+            "--seed-frames",
+            str(args.seed_frames),
+            "--learn-frames",
+            str(args.learn_frames),
+        ],
+        env={"PYTHONPATH": str(ROOT), "RAY_USAGE_STATS_ENABLED": "0"},
+    )
 
 
 # --- our side, in a fresh process (--child) ---------------------------------------------------
@@ -131,10 +148,14 @@ def ours_train(args: argparse.Namespace) -> dict[str, Any]:
     from varstudy.worker import Job, execute, stream_attempt
 
     frames = args.seed_frames + args.learn_frames
-    config = RunConfig(agent=AgentConfig(num_seed_frames=args.seed_frames, stddev_schedule=LinearSchedule(1.0, 0.1, 100_000),
-                                         device="cpu"),
-                       env=EnvConfig(task="cartpole_balance", obs=ObsMode.pixels),
-                       budget=Budget(frames=frames, eval_every_frames=10 * frames, eval_episodes=1), seeds=SeedStreams(1))
+    config = RunConfig(
+        agent=AgentConfig(
+            num_seed_frames=args.seed_frames, stddev_schedule=LinearSchedule(1.0, 0.1, 100_000), device="cpu"
+        ),
+        env=EnvConfig(task="cartpole_balance", obs=ObsMode.pixels),
+        budget=Budget(frames=frames, eval_every_frames=10 * frames, eval_episodes=1),
+        seeds=SeedStreams(1),
+    )
     stamps: dict[str, float] = {}
 
     def timed(job: Job, on_record):  # type: ignore[no-untyped-def]
@@ -154,19 +175,30 @@ def ours_train(args: argparse.Namespace) -> dict[str, Any]:
         finished = [item for batch in stream_attempt(job, timed) for item in batch][-1]
     if getattr(finished, "outcome", None) != "done":
         raise RuntimeError(f"our run ended {finished}")
-    return {"frames": frames, "total_s": time.perf_counter() - started, "main_process_cpu_s": time.process_time() - used,
-            "seed_phase_s": stamps["first_update"] - stamps["eval_end"],
-            "learn_phase_s": stamps["end"] - stamps["first_update"], "threads": args.threads,
-            "keep_freed_memory": job.keep_freed_memory}
+    return {
+        "frames": frames,
+        "total_s": time.perf_counter() - started,
+        "main_process_cpu_s": time.process_time() - used,
+        "seed_phase_s": stamps["first_update"] - stamps["eval_end"],
+        "learn_phase_s": stamps["end"] - stamps["first_update"],
+        "threads": args.threads,
+        "keep_freed_memory": job.keep_freed_memory,
+    }
 
 
 # --- the side-by-side run ----------------------------------------------------------------------
 
 def run(args: argparse.Namespace, path: Path, python: Path) -> dict[str, Any]:
-    results: dict[str, Any] = {"machine_before": machine.capabilities(), "reference": str(path), "commit": COMMIT,
-                               "threads": args.threads, "update": {"reference": [], "ours": []},
-                               "train": {"reference": [], "ours": []}}
-    for _ in range(args.rounds if args.only in (None, "update") else 0):  # alternated: a change of load hits both
+    results: dict[str, Any] = {
+        "machine_before": machine.capabilities(),
+        "reference": str(path),
+        "commit": COMMIT,
+        "threads": args.threads,
+        "update": {"reference": [], "ours": []},
+        "train": {"reference": [], "ours": []},
+    }
+    # alternated: a change of load hits both
+    for _ in range(args.rounds if args.only in (None, "update") else 0):
         for name, measure in (("reference", lambda: _reference(python, path, "update", args)),
                               ("ours", lambda: _ours("update", args))):
             print(f"update at batch 256: {name} ...", flush=True)
@@ -195,8 +227,14 @@ def summary(results: dict[str, Any], args: argparse.Namespace) -> list[dict[str,
     rows.append({"what": "pixel update, batch 256, fp32 (ms, median)", "reference": ref, "varstudy": ours,
                  "ratio": ref / ours})
     ref, ours = (statistics.median(r["cpu_ms"] for r in results["update"][k]) for k in ("reference", "ours"))
-    rows.append({"what": "  the same, process CPU ms (less hurt by other load)", "reference": ref, "varstudy": ours,
-                 "ratio": ref / ours})
+    rows.append(
+        {
+            "what": "  the same, process CPU ms (less hurt by other load)",
+            "reference": ref,
+            "varstudy": ours,
+            "ratio": ref / ours,
+        }
+    )
     return rows + _train_rows(results, args)
 
 
@@ -205,7 +243,11 @@ def _train_rows(results: dict[str, Any], args: argparse.Namespace) -> list[dict[
     if results["train"]["ours"]:
         r, o = results["train"]["reference"][0], results["train"]["ours"][0]
         for phase, frames in (("seed_phase_s", args.seed_frames), ("learn_phase_s", args.learn_frames)):
-            label = "seed phase (random acting)" if phase == "seed_phase_s" else "learning phase (update every 2 steps)"
+            label = (
+                "seed phase (random acting)"
+                if phase == "seed_phase_s"
+                else "learning phase (update every 2 steps)"
+            )
             rows.append({"what": f"training from pixels, {label}, frames/s", "reference": frames / r[phase],
                          "varstudy": frames / o[phase], "ratio": r[phase] / o[phase]})
         rows.append({"what": "training from pixels, whole run incl. setup and eval, frames/s",
@@ -223,11 +265,15 @@ def show(results: dict[str, Any], rows: list[dict[str, Any]], args: argparse.Nam
 
     console = Console()
     console.print(machine.header())
-    table = Table(title=f"varstudy against facebookresearch/drqv2 at {COMMIT} ({args.threads} torch threads, CPU)")
+    table = Table(
+        title=f"varstudy against facebookresearch/drqv2 at {COMMIT} ({args.threads} torch threads, CPU)"
+    )
     for column in ("what", "reference", "varstudy", "reference / varstudy"):
         table.add_column(column, justify="left" if column == "what" else "right")
     for row in rows:
-        table.add_row(row["what"], f"{row['reference']:.1f}", f"{row['varstudy']:.1f}", f"{row['ratio']:.2f}x")
+        table.add_row(
+            row["what"], f"{row['reference']:.1f}", f"{row['varstudy']:.1f}", f"{row['ratio']:.2f}x"
+        )
     console.print(table)
     before, after = results["machine_before"]["load_average"], results["machine_after"]["load_average"]
     console.print(f"load average before {before[0]:.1f}, after {after[0]:.1f}; training budget: "
@@ -236,10 +282,16 @@ def show(results: dict[str, Any], rows: list[dict[str, Any]], args: argparse.Nam
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--reference", help="checkout of facebookresearch/drqv2 at c0c650b (outside this repository)")
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--reference", help="checkout of facebookresearch/drqv2 at c0c650b (outside this repository)"
+    )
     parser.add_argument("--reference-python", help="the reference's interpreter (its own venv)")
-    parser.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="torch threads on both sides")
+    parser.add_argument(
+        "--threads", type=int, default=os.cpu_count() or 1, help="torch threads on both sides"
+    )
     parser.add_argument("--repeats", type=int, default=5, help="timed updates per process")
     parser.add_argument("--warmup", type=int, default=3, help="untimed updates first")
     parser.add_argument("--rounds", type=int, default=2, help="update processes per side, alternated")

@@ -74,9 +74,13 @@ def time_update(args: argparse.Namespace) -> dict:
     agent = _agent(6)
     g = torch.Generator().manual_seed(0)
     n = 256
-    batch = (torch.randint(0, 256, (n, 9, 84, 84), generator=g, dtype=torch.uint8),
-             torch.rand(n, 6, generator=g) * 2 - 1, torch.rand(n, 1, generator=g),
-             torch.full((n, 1), 0.99**3), torch.randint(0, 256, (n, 9, 84, 84), generator=g, dtype=torch.uint8))
+    batch = (
+        torch.randint(0, 256, (n, 9, 84, 84), generator=g, dtype=torch.uint8),
+        torch.rand(n, 6, generator=g) * 2 - 1,
+        torch.rand(n, 1, generator=g),
+        torch.full((n, 1), 0.99**3),
+        torch.randint(0, 256, (n, 9, 84, 84), generator=g, dtype=torch.uint8),
+    )
 
     def batches():
         while True:

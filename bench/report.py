@@ -93,9 +93,15 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=2000)
     parser.add_argument("--db", default=None)
     parser.add_argument("--study", default="bench")
-    parser.add_argument("--store", action="store_true", help="write the synthetic runs through the store first")
-    parser.add_argument("--full-load", action="store_true", help="also time loading every evaluation (the old path)")
-    parser.add_argument("--frame", type=int, default=1_000_000, help="the tables' --frame (default 1,000,000)")
+    parser.add_argument(
+        "--store", action="store_true", help="write the synthetic runs through the store first"
+    )
+    parser.add_argument(
+        "--full-load", action="store_true", help="also time loading every evaluation (the old path)"
+    )
+    parser.add_argument(
+        "--frame", type=int, default=1_000_000, help="the tables' --frame (default 1,000,000)"
+    )
     args = parser.parse_args()
     build_seconds = None
     if args.store:
@@ -113,7 +119,9 @@ def main() -> None:
     if args.db:
         from varstudy.report.study import load_study
 
-        data = load_study(args.study, args.db, episodes=False, traces=False, final_only=True, frame=args.frame)
+        data = load_study(
+            args.study, args.db, episodes=False, traces=False, final_only=True, frame=args.frame
+        )
         source = f"store {args.db}, last evaluations"
     else:
         evals, runs = synthetic_evals(args.runs)
@@ -129,8 +137,10 @@ def main() -> None:
         results.append({"table": name, "seconds": round(seconds, 3), "end_to_end_seconds": round(total, 3),
                          "ok": total <= TARGET_SECONDS})
     runs_count = data.runs["run_id"].nunique() if data.runs is not None else data.evals["run_id"].nunique()
-    title = (f"report tables over {runs_count} runs, {len(data.evals):,} eval rows ({source}, loaded in "
-             f"{load_seconds:.2f} s" + (f"; every evaluation: {full_seconds:.2f} s" if full_seconds else "") + ")")
+    title = (
+        f"report tables over {runs_count} runs, {len(data.evals):,} eval rows ({source}, loaded in "
+        f"{load_seconds:.2f} s" + (f"; every evaluation: {full_seconds:.2f} s" if full_seconds else "") + ")"
+    )
     table = Table(title=title)
     for column in ("table", "seconds", "end to end", f"<= {TARGET_SECONDS:g} s"):
         table.add_column(column)

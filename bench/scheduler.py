@@ -121,7 +121,8 @@ def time_varstudy(n: int, cpus: float, offset: int, workdir: Path, spent: dict |
     from varstudy.scheduler import Scheduler, SchedulerOptions
     from varstudy.store import Store
 
-    ray.cloudpickle.register_pickle_by_value(sys.modules[noop_run.__module__])  # workers need not import bench/
+    # workers need not import bench/
+    ray.cloudpickle.register_pickle_by_value(sys.modules[noop_run.__module__])
     store = Store.open(f"sqlite:///{workdir / f'bench-{offset}.db'}")
     store.submit(f"bench{offset}", "", specs(n, offset))
     options = SchedulerOptions(artifacts=str(workdir), lease_seconds=60, cpus_per_run=cpus, flush_seconds=1.0)
@@ -148,12 +149,21 @@ def overhead(n: int, cpus: float, repeats: int, workdir: Path) -> dict:
         ours.append(time_varstudy(n, cpus, i * n, workdir, spent))
     p, v = statistics.median(plain), statistics.median(ours)
     store_ms = {name: statistics.median(values) for name, values in spent.items()}
-    return {"runs": n, "cpus_per_run": cpus, "plain_seconds": plain, "varstudy_seconds": ours,
-            "store_ms_per_run": store_ms, "plain_generator_seconds": streams,
-            "plain_generator_ms_per_run": 1000 * statistics.median(streams) / n,
-            "scheduler_ms_per_run_excluding_store": 1000 * (v - p) / n - sum(store_ms.values()),
-            "plain_ms_per_run": 1000 * p / n, "varstudy_ms_per_run": 1000 * v / n,
-            "overhead_ms_per_run": 1000 * (v - p) / n, "plain_runs_per_s": n / p, "varstudy_runs_per_s": n / v}
+    return {
+        "runs": n,
+        "cpus_per_run": cpus,
+        "plain_seconds": plain,
+        "varstudy_seconds": ours,
+        "store_ms_per_run": store_ms,
+        "plain_generator_seconds": streams,
+        "plain_generator_ms_per_run": 1000 * statistics.median(streams) / n,
+        "scheduler_ms_per_run_excluding_store": 1000 * (v - p) / n - sum(store_ms.values()),
+        "plain_ms_per_run": 1000 * p / n,
+        "varstudy_ms_per_run": 1000 * v / n,
+        "overhead_ms_per_run": 1000 * (v - p) / n,
+        "plain_runs_per_s": n / p,
+        "varstudy_runs_per_s": n / v,
+    }
 
 
 def queue_timings(n: int, workdir: Path, calls: int = 30) -> dict:
@@ -173,7 +183,10 @@ def queue_timings(n: int, workdir: Path, calls: int = 30) -> dict:
             times.append(time.perf_counter() - start)
             assert len(claimed) == limit
         out[f"claim_{limit}_ms"] = 1000 * statistics.median(times)
-    for name, query in (("status_ms", lambda: store.status("big")), ("study_status_ms", lambda: study_status(store, "big"))):
+    for name, query in (
+        ("status_ms", lambda: store.status("big")),
+        ("study_status_ms", lambda: study_status(store, "big")),
+    ):
         times = []
         for _ in range(10):
             start = time.perf_counter()
@@ -211,7 +224,9 @@ def main() -> None:
 
 
 def show(r: dict) -> None:
-    table = Table(title=f"scheduler overhead: {r['runs']} no-op runs, {r['cpus_per_run']:g} CPU each (median)")
+    table = Table(
+        title=f"scheduler overhead: {r['runs']} no-op runs, {r['cpus_per_run']:g} CPU each (median)"
+    )
     for column in ("path", "ms per run", "runs/s"):
         table.add_column(column, justify="right")
     table.add_row("plain Ray tasks", f"{r['plain_ms_per_run']:.2f}", f"{r['plain_runs_per_s']:.0f}")
@@ -221,7 +236,9 @@ def show(r: dict) -> None:
     table.add_row("overhead", f"{r['overhead_ms_per_run']:.2f}", "target <= 5 ms")
     for name, ms in r["store_ms_per_run"].items():
         table.add_row(f"  of which store.{name}", f"{ms:.2f}", "")
-    table.add_row("  of which the rest (Ray messages, loop)", f"{r['scheduler_ms_per_run_excluding_store']:.2f}", "")
+    table.add_row(
+        "  of which the rest (Ray messages, loop)", f"{r['scheduler_ms_per_run_excluding_store']:.2f}", ""
+    )
     queue = Table(title=f"queue of {r['queue_runs']:,} runs (SQLite file)")
     for column in ("operation", "ms"):
         queue.add_column(column, justify="right")

@@ -74,7 +74,10 @@ def run_records(seed: int) -> dict[str, list[Record]]:
              for i in range(100)]
     metrics = rng.normal(size=(5000, len(TRACE_METRICS)))
     metrics[:, TRACE_METRICS.index("ssl_loss")] = math.nan  # SSL off: NaN, as the baseline records it
-    traces = [TraceRecord(4000 + 200 * i, 2000 + 100 * i, 100 * i, *map(float, row)) for i, row in enumerate(metrics)]
+    traces = [
+        TraceRecord(4000 + 200 * i, 2000 + 100 * i, 100 * i, *map(float, row))
+        for i, row in enumerate(metrics)
+    ]
     return {"episodes": episodes, "eval_episodes": evals, "traces": traces}
 
 
@@ -185,8 +188,12 @@ def report_requests(store: Store, study: str) -> dict[str, Callable[[], object]]
                 console.print(f"    ({error})")
             except Exception as error:  # noqa: BLE001 - an analysis failure is not the loads' (say it, go on)
                 console.print(f"    [red]failed after its loads: {type(error).__name__}: {error}[/red]")
-            return Loaded(sum(load.rows for load in source.loads), sum(load.seconds for load in source.loads),
-                          tuple(f"{load.kind}: {load.rows:,} rows {load.seconds:.3f} s" for load in source.loads))
+            return Loaded(
+                sum(load.rows for load in source.loads),
+                sum(load.seconds for load in source.loads),
+                tuple(f"{load.kind}: {load.rows:,} rows {load.seconds:.3f} s" for load in source.loads),
+            )
+
         return run
 
     def table(name: str, frame: int | None = None) -> Callable[[], object]:
@@ -202,13 +209,30 @@ def report_requests(store: Store, study: str) -> dict[str, Callable[[], object]]
         "table eval-variance": table("eval-variance"),
         "reliability": request(lambda data: report.reliability_grid(data, BENCH_OPTIONS)),
         "seeds-needed": request(lambda data: report.seeds_grid(data, BENCH_OPTIONS)),
-        "compare penalty vs baseline": request(lambda data: report.compare_grid(data, BENCH_OPTIONS, "penalty", "baseline")),
+        "compare penalty vs baseline": request(
+            lambda data: report.compare_grid(data, BENCH_OPTIONS, "penalty", "baseline")
+        ),
         "outliers": request(lambda data: report.outliers_grid(data, BENCH_OPTIONS)),
-        **{f"figure {name}": figure(name) for name in ("learning-curves", "grid", "grid-population",
-                                                       "sparse-motivation", "qstab", "qdiff", "reseed",
-                                                       "correlation-over-time", "random-action", "many-tasks",
-                                                       "perf-profiles", "interval-estimates")},
-        "html page (every table and figure)": request(lambda data: html_page.page_sections(data, BENCH_OPTIONS)),
+        **{
+            f"figure {name}": figure(name)
+            for name in (
+                "learning-curves",
+                "grid",
+                "grid-population",
+                "sparse-motivation",
+                "qstab",
+                "qdiff",
+                "reseed",
+                "correlation-over-time",
+                "random-action",
+                "many-tasks",
+                "perf-profiles",
+                "interval-estimates",
+            )
+        },
+        "html page (every table and figure)": request(
+            lambda data: html_page.page_sections(data, BENCH_OPTIONS)
+        ),
     }
 
 
@@ -229,10 +253,12 @@ def report_queries(store: Store, study: str) -> dict[str, Callable[[], object]]:
         "whole table: load_evals(study)": lambda: store.load_evals(study),
         "whole table: load_episodes(study)": lambda: store.load_episodes(study),
         "whole table: load_traces(study, 3 metrics)": lambda: store.load_traces(
-            study, metrics=("actor_grad_norm", "mean_q", "critic_loss")),
+            study, metrics=("actor_grad_norm", "mean_q", "critic_loss")
+        ),
         "whole table: load_traces(study)": lambda: store.load_traces(study),
         "sql final_evals: mean per method x task": sql(
-            f"SELECT method, task, avg(mean_return), count(*) FROM final_evals WHERE {members} GROUP BY method, task"),
+            f"SELECT method, task, avg(mean_return), count(*) FROM final_evals WHERE {members} GROUP BY method, task"
+        ),
         "sql final_evals: all rows": sql(f"SELECT * FROM final_evals WHERE {members}"),
         "sql eval_means: curves (all rows)": sql(f"SELECT * FROM eval_means WHERE {members}"),
     }
@@ -335,30 +361,58 @@ def with_postgres(body: Callable[[str], dict[str, object]]) -> dict[str, object]
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--runs", type=int, default=2000, help="runs in the study (default 2,000: full scale)")
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--runs", type=int, default=2000, help="runs in the study (default 2,000: full scale)"
+    )
     parser.add_argument("--per-row-runs", type=int, default=20, help="runs written one row at a time")
     parser.add_argument("--backends", default="sqlite,postgresql", help="comma-separated: sqlite, postgresql")
     parser.add_argument("--out", type=Path, default=Path(__file__).with_name("results") / "store.json")
-    parser.add_argument("--queries-only", metavar="URL", help="only time the report queries over study 'full' "
-                        "of an existing benchmark database")
-    parser.add_argument("--only", metavar="TEXT", help="with --queries-only: just the queries whose name holds TEXT")
-    parser.add_argument("--keep", type=Path, metavar="FILE", help="write the SQLite database to FILE (new) and keep "
-                        "it, for later --queries-only runs")
+    parser.add_argument(
+        "--queries-only",
+        metavar="URL",
+        help="only time the report queries over study 'full' of an existing benchmark database",
+    )
+    parser.add_argument(
+        "--only", metavar="TEXT", help="with --queries-only: just the queries whose name holds TEXT"
+    )
+    parser.add_argument(
+        "--keep",
+        type=Path,
+        metavar="FILE",
+        help="write the SQLite database to FILE (new) and keep it, for later --queries-only runs",
+    )
     args = parser.parse_args(argv)
     console.print(machine.header())
     if args.queries_only:
         store = Store.open(args.queries_only)
         timings = time_queries(store, "full", args.only)
         show("queries", {"tables": {}, "queries": timings, "size_bytes": 0})
-        args.out.write_text(json.dumps({"url": args.queries_only, "queries": timings,
-                                        "load_average": os.getloadavg(), "machine": machine.capabilities()}, indent=2))
+        args.out.write_text(
+            json.dumps(
+                {
+                    "url": args.queries_only,
+                    "queries": timings,
+                    "load_average": os.getloadavg(),
+                    "machine": machine.capabilities(),
+                },
+                indent=2,
+            )
+        )
         return
     records = run_records(0)
-    results: dict[str, object] = {"runs": args.runs, "per_row_runs": args.per_row_runs, "batch_records": BATCH,
-                                  "rows_per_run": {t: rows_of(t, records[t]) for t in TABLES},
-                                  "cpus": os.cpu_count(), "load_average_at_start": os.getloadavg(),
-                                  "machine": machine.capabilities(), "backends": {}}
+    results: dict[str, object] = {
+        "runs": args.runs,
+        "per_row_runs": args.per_row_runs,
+        "batch_records": BATCH,
+        "rows_per_run": {t: rows_of(t, records[t]) for t in TABLES},
+        "cpus": os.cpu_count(),
+        "load_average_at_start": os.getloadavg(),
+        "machine": machine.capabilities(),
+        "backends": {},
+    }
     for backend in args.backends.split(","):
         console.print(f"[bold]{backend}[/bold]: {args.runs} runs")
         if backend == "sqlite" and args.keep is not None:
@@ -368,7 +422,9 @@ def main(argv: Sequence[str] | None = None) -> None:
                 path = Path(folder) / "bench.db"
                 result = bench_backend(f"sqlite:///{path}", path, args.runs, args.per_row_runs, records)
         else:
-            result = with_postgres(lambda url: bench_backend(url, None, args.runs, args.per_row_runs, records))
+            result = with_postgres(
+                lambda url: bench_backend(url, None, args.runs, args.per_row_runs, records)
+            )
         result["load_average_at_end"] = os.getloadavg()
         results["backends"][backend] = result  # type: ignore[index]
         show(backend, result)

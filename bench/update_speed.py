@@ -20,7 +20,8 @@ from typing import Any
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # `python bench/update_speed.py` from anywhere
+# `python bench/update_speed.py` from anywhere
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from agents.config import AgentConfig, ObsMode  # noqa: E402
 from agents.drqv2 import BatchLike, DrQV2Agent  # noqa: E402
@@ -46,12 +47,21 @@ def make_batch(mode: str, batch_size: int, device: torch.device, seed: int = 0) 
     return BatchLike(*(t.to(device) for t in (obs, action, reward, discount, next_obs)))
 
 
-def _ours(mode: str, precision: str, device: torch.device, fast: bool = True) -> Callable[[BatchLike, torch.Generator], Any]:
+def _ours(
+    mode: str, precision: str, device: torch.device, fast: bool = True
+) -> Callable[[BatchLike, torch.Generator], Any]:
     """Our update as the training loop runs it (`fast`: agents/fast.py's CPU kernels), or the plain modules."""
     config = AgentConfig(precision=precision)  # type: ignore[arg-type]
     shape = PIXEL_SHAPE if mode == "pixels" else STATE_SHAPE
-    agent = DrQV2Agent(config, shape, ACTION_DIM, obs_mode=ObsMode(mode), init_generator=torch.Generator().manual_seed(0),
-                       device=device, fast=fast)
+    agent = DrQV2Agent(
+        config,
+        shape,
+        ACTION_DIM,
+        obs_mode=ObsMode(mode),
+        init_generator=torch.Generator().manual_seed(0),
+        device=device,
+        fast=fast,
+    )
     return lambda batch, g: agent.update(batch, 10_000, g, trace=False)
 
 

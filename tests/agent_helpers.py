@@ -19,17 +19,30 @@ def tiny_config(**overrides: object) -> AgentConfig:
     return dataclasses.replace(TINY, **overrides)
 
 
-def make_agent(mode: str = "states", init_seed: int = 0, fast: bool = False, **overrides: object) -> DrQV2Agent:
+def make_agent(
+    mode: str = "states", init_seed: int = 0, fast: bool = False, **overrides: object
+) -> DrQV2Agent:
     """A tiny CPU agent: the plain networks, or with `fast` agents/fast.py's kernels (as the loop runs)."""
     shape = PIXEL_SHAPE if mode == "pixels" else STATE_SHAPE
-    return DrQV2Agent(tiny_config(**overrides), shape, ACTION_DIM, obs_mode=mode,
-                      init_generator=torch.Generator().manual_seed(init_seed), device=torch.device("cpu"), fast=fast)
+    return DrQV2Agent(
+        tiny_config(**overrides),
+        shape,
+        ACTION_DIM,
+        obs_mode=mode,
+        init_generator=torch.Generator().manual_seed(init_seed),
+        device=torch.device("cpu"),
+        fast=fast,
+    )
 
 
-def make_batch(mode: str = "states", n: int = 16, seed: int = 0, reward: torch.Tensor | None = None) -> BatchLike:
+def make_batch(
+    mode: str = "states", n: int = 16, seed: int = 0, reward: torch.Tensor | None = None
+) -> BatchLike:
     g = torch.Generator().manual_seed(seed)
     if mode == "pixels":
-        obs, next_obs = (torch.randint(0, 256, (n, *PIXEL_SHAPE), generator=g, dtype=torch.uint8) for _ in range(2))
+        obs, next_obs = (
+            torch.randint(0, 256, (n, *PIXEL_SHAPE), generator=g, dtype=torch.uint8) for _ in range(2)
+        )
     else:
         obs, next_obs = (torch.randn(n, *STATE_SHAPE, generator=g) for _ in range(2))
     action = torch.rand(n, ACTION_DIM, generator=g) * 2 - 1

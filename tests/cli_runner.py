@@ -69,8 +69,12 @@ def run_all(cases: list[dict[str, Any]]) -> list[dict[str, Any]]:
             continue
         index, out, err = running.pop(pid)
         with open(out, errors="replace") as o, open(err, errors="replace") as e:
-            results[index] = {"code": os.waitstatus_to_exitcode(status), "stdout": o.read(), "stderr": e.read(),
-                              "seconds": round(time.monotonic() - started.pop(pid), 2)}
+            results[index] = {
+                "code": os.waitstatus_to_exitcode(status),
+                "stdout": o.read(),
+                "stderr": e.read(),
+                "seconds": round(time.monotonic() - started.pop(pid), 2),
+            }
     return results
 
 

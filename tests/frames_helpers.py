@@ -44,9 +44,17 @@ def drqv2_evals() -> pd.DataFrame:
                          "random_action_prob": 0.0})
 
 
-def synthetic_study(name: str = "synthetic", methods=("baseline", "both_pnorm"),
-                    tasks=("walker_walk", "hopper_hop"), seeds: int = 6, eval_frames=(0, 10_000, 20_000, 30_000),
-                    episodes: int = 4, seed: int = 0, traces: bool = True, pairs: bool = True):
+def synthetic_study(
+    name: str = "synthetic",
+    methods=("baseline", "both_pnorm"),
+    tasks=("walker_walk", "hopper_hop"),
+    seeds: int = 6,
+    eval_frames=(0, 10_000, 20_000, 30_000),
+    episodes: int = 4,
+    seed: int = 0,
+    traces: bool = True,
+    pairs: bool = True,
+):
     """A small study in the loader layout: learning curves with one failing baseline run per task,
     per-episode eval returns, training episodes, traces (the failing run saturates: |a| ~ 1, tiny
     gradients), runs that share init/data seeds in pairs, and random-action evaluate runs."""
@@ -64,10 +72,25 @@ def synthetic_study(name: str = "synthetic", methods=("baseline", "both_pnorm"),
                 fails = method == "baseline" and s == seeds - 1
                 level = 20.0 if fails else 800.0 + 50 * rng.standard_normal()
                 init = s // 2 if pairs else s
-                run_rows.append({"run_id": run_id, "study": name, "method": method, "variant": "", "task": task,
-                                 "seed": s, "init_seed": init, "data_seed": init, "status": "done",
-                                 "kind": "train", "random_action_prob": 0.0, "lr": 1e-4, "obs": "states",
-                                 "frames_done": int(frames[-1]), "config": "{}"})
+                run_rows.append(
+                    {
+                        "run_id": run_id,
+                        "study": name,
+                        "method": method,
+                        "variant": "",
+                        "task": task,
+                        "seed": s,
+                        "init_seed": init,
+                        "data_seed": init,
+                        "status": "done",
+                        "kind": "train",
+                        "random_action_prob": 0.0,
+                        "lr": 1e-4,
+                        "obs": "states",
+                        "frames_done": int(frames[-1]),
+                        "config": "{}",
+                    }
+                )
                 curve = level * frames / frames[-1]
                 returns = curve[:, None] + 30 * rng.standard_normal((len(frames), episodes))
                 eval_parts.append(pd.DataFrame({
@@ -117,9 +140,22 @@ def _with_random_action(runs, evals, name, method, task, episodes, rng):
                                "task": task, "seed": s, "init_seed": s, "data_seed": s, "status": "done",
                                "kind": "evaluate", "random_action_prob": p, "lr": 1e-4, "obs": "states",
                                "frames_done": 0, "config": "{}"})
-            extra_evals.append(pd.DataFrame({
-                "run_id": run_id, "method": method, "variant": f"p={p}", "task": task, "seed": s, "init_seed": s,
-                "data_seed": s, "frame": 30_000, "episode": np.arange(episodes),
-                "episode_return": 800 * (1 - p) + 20 * rng.standard_normal(episodes), "random_action_prob": p}))
+            extra_evals.append(
+                pd.DataFrame(
+                    {
+                        "run_id": run_id,
+                        "method": method,
+                        "variant": f"p={p}",
+                        "task": task,
+                        "seed": s,
+                        "init_seed": s,
+                        "data_seed": s,
+                        "frame": 30_000,
+                        "episode": np.arange(episodes),
+                        "episode_return": 800 * (1 - p) + 20 * rng.standard_normal(episodes),
+                        "random_action_prob": p,
+                    }
+                )
+            )
     return (pd.concat([runs, pd.DataFrame(extra_runs)], ignore_index=True),
             pd.concat([evals, *extra_evals], ignore_index=True))

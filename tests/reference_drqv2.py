@@ -35,7 +35,9 @@ class GridSampleShift(nn.Module):
         arange = arange.unsqueeze(0).repeat(h, 1).unsqueeze(2)
         base_grid = torch.cat([arange, arange.transpose(1, 0)], dim=2)
         base_grid = base_grid.unsqueeze(0).repeat(n, 1, 1, 1)
-        grid = base_grid + shift.to(device=x.device, dtype=x.dtype).view(n, 1, 1, 2) * (2.0 / (h + 2 * self.pad))
+        grid = base_grid + shift.to(device=x.device, dtype=x.dtype).view(n, 1, 1, 2) * (
+            2.0 / (h + 2 * self.pad)
+        )
         return F.grid_sample(x, grid, padding_mode="zeros", align_corners=False)
 
 
@@ -90,7 +92,8 @@ class PlainCritic(nn.Module):
 
 
 def _sample(mu: Tensor, std: float, clip: float, generator: torch.Generator) -> Tensor:
-    eps = torch.randn(mu.shape, generator=generator, device=generator.device).to(mu.device) * std  # CPU draws on CUDA too
+    # CPU draws on CUDA too
+    eps = torch.randn(mu.shape, generator=generator, device=generator.device).to(mu.device) * std
     x = mu + eps.clamp(-clip, clip)
     return x - x.detach() + x.clamp(-1 + 1e-6, 1 - 1e-6).detach()
 

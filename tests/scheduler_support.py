@@ -80,9 +80,23 @@ def varstudy_process(*args: str, output: IO[bytes] | int = subprocess.PIPE) -> s
 
 def submit_process(url: str, artifacts: Path, address: str, *extra: str, study: str = "smoke",
                    output: IO[bytes] | int = subprocess.PIPE, quiet: bool = True) -> subprocess.Popen:
-    return varstudy_process("submit", str(SPEC), "--study", study, "--db", url, "--artifacts", str(artifacts),
-                            "--address", address, "--cpus-per-run", "1", *(["--quiet"] if quiet else []), *extra,
-                            output=output)
+    return varstudy_process(
+        "submit",
+        str(SPEC),
+        "--study",
+        study,
+        "--db",
+        url,
+        "--artifacts",
+        str(artifacts),
+        "--address",
+        address,
+        "--cpus-per-run",
+        "1",
+        *(["--quiet"] if quiet else []),
+        *extra,
+        output=output,
+    )
 
 
 def wait_for(predicate, timeout: float, what: str) -> None:  # type: ignore[no-untyped-def]
@@ -118,7 +132,9 @@ def pg_database() -> tuple[str, object] | None:
     from sqlalchemy.exc import OperationalError
 
     name = f"vs_{uuid.uuid4().hex[:12]}"
-    admin = create_engine(f"{PG_SERVER}/test", isolation_level="AUTOCOMMIT", connect_args={"connect_timeout": 3})
+    admin = create_engine(
+        f"{PG_SERVER}/test", isolation_level="AUTOCOMMIT", connect_args={"connect_timeout": 3}
+    )
     try:
         with admin.connect() as connection:
             connection.execute(text(f"CREATE DATABASE {name}"))

@@ -25,7 +25,9 @@ PG_SERVER = "postgresql+psycopg://postgres@127.0.0.1:5432"
 @pytest.fixture(scope="session")
 def pg_database() -> Iterator[str]:
     name = f"vs_{uuid.uuid4().hex[:12]}"
-    admin = create_engine(f"{PG_SERVER}/test", isolation_level="AUTOCOMMIT", connect_args={"connect_timeout": 3})
+    admin = create_engine(
+        f"{PG_SERVER}/test", isolation_level="AUTOCOMMIT", connect_args={"connect_timeout": 3}
+    )
     try:
         with admin.connect() as connection:
             connection.execute(text(f"CREATE DATABASE {name}"))

@@ -19,8 +19,13 @@ PROBE = Path(__file__).resolve().parent.parent / "bench" / "allocator_probe.py"
 
 
 def _faults_per_pixel_update(mode: str) -> float:
-    out = subprocess.run([sys.executable, str(PROBE), mode, "--impls", "ours", "--updates", "2", "--warmup", "3"],
-                         capture_output=True, text=True, timeout=300, check=True)
+    out = subprocess.run(
+        [sys.executable, str(PROBE), mode, "--impls", "ours", "--updates", "2", "--warmup", "3"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=True,
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])["ours_faults_per_update"]
 
 

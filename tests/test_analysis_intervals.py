@@ -7,7 +7,10 @@ from tests.frames_helpers import evals_frame
 from varstudy.analysis.compare import adastop_decision, compare_methods, rank_test
 from varstudy.analysis.intervals import interval_estimates, performance_profiles, probability_of_improvement
 
-SCORES = {"a": np.array([[1.0, 10], [2, 20], [3, 30], [4, 40]]), "b": np.array([[5.0, 50], [6, 60], [7, 70], [8, 80]])}
+SCORES = {
+    "a": np.array([[1.0, 10], [2, 20], [3, 30], [4, 40]]),
+    "b": np.array([[5.0, 50], [6, 60], [7, 70], [8, 80]]),
+}
 
 
 def test_seeded_intervals_are_identical_across_calls_and_change_with_the_seed():
@@ -57,7 +60,9 @@ def test_compare_two_methods_per_task_and_overall():
     row = result.tasks.iloc[0]
     assert row["p_a_beats_b"] == 1.0 and row["n_a"] == 6 and row["p_value"] < 0.01
     assert result.improvement.point == 1.0
-    assert row["adastop"] in ("larger", "continue (more seeds needed)") or row["adastop"].startswith("unavailable")
+    assert row["adastop"] in ("larger", "continue (more seeds needed)") or row["adastop"].startswith(
+        "unavailable"
+    )
     with pytest.raises(ValueError, match="'nope' has no finished runs"):
         compare_methods(evals_frame(rows), "nope", "base")
 

@@ -113,9 +113,17 @@ def test_outliers_are_flagged_with_the_papers_evidence():
             value = 5 if fail and frame >= 10 else (0 if frame == 0 else 100 * frame / 10)
             rows.append(("baseline", "walker_walk", seed, frame, [value]))
         for frame in (5, 15, 50):
-            traces.append({"run_id": f"baseline-walker_walk-{seed}", "method": "baseline", "task": "walker_walk",
-                           "seed": seed, "frame": frame, "mean_abs_action": 0.99 if fail else 0.5,
-                           "actor_grad_norm": 1e-4 if fail else 0.1})
+            traces.append(
+                {
+                    "run_id": f"baseline-walker_walk-{seed}",
+                    "method": "baseline",
+                    "task": "walker_walk",
+                    "seed": seed,
+                    "frame": frame,
+                    "mean_abs_action": 0.99 if fail else 0.5,
+                    "actor_grad_norm": 1e-4 if fail else 0.1,
+                }
+            )
     table = find_outliers(evals_frame(rows), pd.DataFrame(traces), early_frames=20)
     assert table["run_id"].tolist() == ["baseline-walker_walk-3"]
     row = table.iloc[0]

@@ -61,8 +61,11 @@ def test_mean_std_by_hand_ddof0_and_ddof1():
 
 def test_missing_and_failed_runs_are_counted_per_cell():
     evals = small_study()
-    runs = runs_frame(evals, status={"baseline-hopper_hop-2": "failed"},
-                      extra=[("both_pnorm", "walker_walk", 2, "diverged"), ("both_pnorm", "walker_walk", 3, "queued")])
+    runs = runs_frame(
+        evals,
+        status={"baseline-hopper_hop-2": "failed"},
+        extra=[("both_pnorm", "walker_walk", 2, "diverged"), ("both_pnorm", "walker_walk", 3, "queued")],
+    )
     table = mean_std_table(evals, runs, name="ideas")
     assert table.n.loc["baseline", "hopper_hop"] == 2  # the failed run is not used ...
     assert table.mean.loc["baseline", "hopper_hop"] == pytest.approx(2.0)
@@ -124,12 +127,27 @@ def test_variants_name_rows_only_where_a_method_has_several():
 def test_rows_follow_the_papers_order_with_experiments_yaml_names():
     from varstudy.analysis.layouts import LAYOUTS, order_methods
 
-    sparse = ["combined_ssl", "combined_ac", "combined", "combined_ssl_nz_ac", "combined_ssl_ac", "combined_nz",
-              "combined_ac_nz", "combined_ssl_nz"]
+    sparse = [
+        "combined_ssl",
+        "combined_ac",
+        "combined",
+        "combined_ssl_nz_ac",
+        "combined_ssl_ac",
+        "combined_nz",
+        "combined_ac_nz",
+        "combined_ssl_nz",
+    ]
     assert order_methods(sparse, LAYOUTS["sparse"]) == [
         "combined", "combined_ssl_ac", "combined_ssl_nz", "combined_ac_nz", "combined_nz", "combined_ac",
         "combined_ssl", "combined_ssl_nz_ac"]  # tab:sparse_tasks_ablation
-    features = ["pretrain_small_lr", "self_supervised_20k", "zeta", "baseline", "pretrain", "self_supervised_10k"]
+    features = [
+        "pretrain_small_lr",
+        "self_supervised_20k",
+        "zeta",
+        "baseline",
+        "pretrain",
+        "self_supervised_10k",
+    ]
     assert order_methods(features, LAYOUTS["features"]) == [
         "baseline", "self_supervised_10k", "self_supervised_20k", "pretrain", "pretrain_small_lr", "zeta"]
     assert order_methods(["combined_pp", "combined", "baseline"], LAYOUTS["main"]) == ["baseline", "combined",

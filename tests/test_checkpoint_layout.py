@@ -60,11 +60,19 @@ def test_a_payload_stores_the_encoder_once_under_named_layers() -> None:
     assert payload["version"] == checkpoint.VERSION == 2 and "encoder" not in payload
     encoder = payload["agent"]["nets"]["encoder"]
     trained = [t for t in encoder.values() if t.abs().sum() > 0]
-    copies = {path for path, t in _tensors(payload).items() if any(t.shape == e.shape and torch.equal(t, e) for e in trained)}
-    assert len(trained) == 4 and copies == {f"/agent/nets/encoder/net.{i}.{p}" for i in (0, 2) for p in ("weight", "bias")}
+    copies = {
+        path
+        for path, t in _tensors(payload).items()
+        if any(t.shape == e.shape and torch.equal(t, e) for e in trained)
+    }
+    assert len(trained) == 4 and copies == {
+        f"/agent/nets/encoder/net.{i}.{p}" for i in (0, 2) for p in ("weight", "bias")
+    }
     assert checkpoint.encoder_state(payload) is encoder
     critic = payload["agent"]["nets"]["critic"]
-    assert {"trunk.linear.weight", "trunk.norm.bias", "Q1.fc1.weight", "Q2.fc2.bias", "Q2.out.weight"} <= set(critic)
+    assert {"trunk.linear.weight", "trunk.norm.bias", "Q1.fc1.weight", "Q2.fc2.bias", "Q2.out.weight"} <= set(
+        critic
+    )
     assert not any(k.split(".")[1].isdigit() for k in critic)
 
 
@@ -78,17 +86,27 @@ def test_unknown_versions_and_payloads_without_an_encoder_are_refused_clearly() 
 def test_version_1_agent_states_load_into_todays_agent_with_every_tensor_under_its_new_name() -> None:
     old = _old("v1-pixels-ssl-spectral.pt")
     config = RunConfig.from_dict(old["config"])
-    agent = build_agent(config, tuple(old["obs_shape"]), old["action_dim"], torch.Generator(), torch.device("cpu"))
+    agent = build_agent(
+        config, tuple(old["obs_shape"]), old["action_dim"], torch.Generator(), torch.device("cpu")
+    )
     agent.load_state_dict(checkpoint.agent_state(old))  # strict: every key known, none missing
     new = agent.state_dict()
     for name, state in old["agent"]["nets"].items():
-        assert sorted(t.sum().item() for t in state.values()) == sorted(t.sum().item() for t in new["nets"][name].values())
+        assert sorted(t.sum().item() for t in state.values()) == sorted(
+            t.sum().item() for t in new["nets"][name].values()
+        )
     assert torch.equal(new["nets"]["critic"]["Q1.fc2.parametrizations.weight.original"],
                        old["agent"]["nets"]["critic"]["Q1.2.parametrizations.weight.original"])
-    assert torch.equal(new["nets"]["ssl_head"]["fc2.weight"], old["agent"]["nets"]["ssl_head"]["net.2.weight"])
-    assert torch.equal(new["opts"]["critic"]["state"][0]["exp_avg"], old["agent"]["opts"]["critic"]["state"][0]["exp_avg"])
+    assert torch.equal(
+        new["nets"]["ssl_head"]["fc2.weight"], old["agent"]["nets"]["ssl_head"]["net.2.weight"]
+    )
+    assert torch.equal(
+        new["opts"]["critic"]["state"][0]["exp_avg"], old["agent"]["opts"]["critic"]["state"][0]["exp_avg"]
+    )
     encoder = checkpoint.encoder_state(old)
-    assert encoder.keys() == old["encoder"].keys() and all(torch.equal(encoder[k], old["encoder"][k]) for k in encoder)
+    assert encoder.keys() == old["encoder"].keys() and all(
+        torch.equal(encoder[k], old["encoder"][k]) for k in encoder
+    )
 
 
 def test_a_version_1_pixel_checkpoint_evaluates_and_seeds_a_pretrain_run() -> None:
@@ -102,7 +120,9 @@ def test_a_version_1_pixel_checkpoint_evaluates_and_seeds_a_pretrain_run() -> No
     records = []
     train(pretrain, records.append, checkpoint_frames=(0,), pretrained_encoder=checkpoint.encoder_state(old))
     start = checkpoint.encoder_state(next(r.payload for r in records if isinstance(r, CheckpointRecord)))
-    assert start.keys() == old["encoder"].keys() and all(torch.equal(start[k], v) for k, v in old["encoder"].items())
+    assert start.keys() == old["encoder"].keys() and all(
+        torch.equal(start[k], v) for k, v in old["encoder"].items()
+    )
 
 
 def test_a_version_1_resumable_checkpoint_resumes(tmp_path) -> None:  # noqa: ANN001
@@ -129,7 +149,9 @@ def test_the_fast_path_reproduces_the_agent_before_it_and_the_plain_path_is_clos
     """Three updates of each case: the networks of the fast agent equal version 1's bit for bit (same
     platform), the plain agent's to rounding (bf16: to bf16 rounding)."""
     _, mode, n, overrides = next(c for c in UPDATE_CASES if c[0] == case)
-    saved = checkpoint.upgrade({"version": 1, "agent": {"nets": checkpoint.load(ASSETS / "v1-updates.pt")["states"][case]}})
+    saved = checkpoint.upgrade(
+        {"version": 1, "agent": {"nets": checkpoint.load(ASSETS / "v1-updates.pt")["states"][case]}}
+    )
     old = saved["agent"]["nets"]
     for fast in (True, False):
         agent = make_agent(mode, fast=fast, **SMALL, **overrides)

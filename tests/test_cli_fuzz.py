@@ -267,7 +267,9 @@ def _check(name: str, outcome: dict, directory: Path, template: Path) -> None:
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: "), f"{name}: not one error line: {err!r}"
     assert _digest(directory / "v.db") == _digest(template / "v.db"), f"{name}: the database changed"
-    assert _listing(directory) == _listing(template), f"{name}: files appeared: {_listing(directory) - _listing(template)}"
+    assert _listing(directory) == _listing(template), (
+        f"{name}: files appeared: {_listing(directory) - _listing(template)}"
+    )
 
 
 @pytest.mark.parametrize("index", range(len(CASES)), ids=[name for name, _ in CASES])
@@ -277,12 +279,27 @@ def test_bad_input_is_one_line_exit_1_or_2_and_changes_nothing(index: int, outco
     _check(CASES[index][0], outcomes[index], dirs[index], template)
 
 
-@pytest.mark.parametrize("argv", [["submit", "tiny.yaml", "--study", "tiny", "--nope"], ["status", "--db", MISSING]])
-def test_a_plain_varstudy_process_behaves_as_the_forked_one(argv: list[str], tmp_path: Path,
-                                                           workdirs: tuple[Path, list[Path]]) -> None:
+@pytest.mark.parametrize(
+    "argv", [["submit", "tiny.yaml", "--study", "tiny", "--nope"], ["status", "--db", MISSING]]
+)
+def test_a_plain_varstudy_process_behaves_as_the_forked_one(
+    argv: list[str], tmp_path: Path, workdirs: tuple[Path, list[Path]]
+) -> None:
     template, _ = workdirs
     directory = tmp_path / "plain"
     shutil.copytree(template, directory)
-    done = subprocess.run([sys.executable, "-m", "varstudy", *argv], cwd=directory, capture_output=True, text=True,
-                          env=_environment(), timeout=300, check=False)
-    _check(" ".join(argv), {"code": done.returncode, "stdout": done.stdout, "stderr": done.stderr}, directory, template)
+    done = subprocess.run(
+        [sys.executable, "-m", "varstudy", *argv],
+        cwd=directory,
+        capture_output=True,
+        text=True,
+        env=_environment(),
+        timeout=300,
+        check=False,
+    )
+    _check(
+        " ".join(argv),
+        {"code": done.returncode, "stdout": done.stdout, "stderr": done.stderr},
+        directory,
+        template,
+    )

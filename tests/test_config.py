@@ -43,7 +43,9 @@ def _hash_before_the_rename(config: RunConfig) -> str:
 
     body = _normalise(RunSpec(config, "any").config.to_dict())  # seed streams resolved, as hashed
     body["agent"]["lr_warmup_updates"] = body["agent"].pop("lr_warmup_steps")
-    text = json.dumps({"config": body, "depends_on": []}, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    text = json.dumps(
+        {"config": body, "depends_on": []}, sort_keys=True, separators=(",", ":"), allow_nan=False
+    )
     return "r1-" + hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
@@ -55,8 +57,11 @@ def test_runs_without_lr_warmup_keep_their_ids_and_warmup_runs_get_new_ones() ->
 
 
 def test_the_old_warmup_name_is_refused_with_the_new_unit_but_stored_zero_still_loads() -> None:
-    with pytest.raises(ConfigError, match=r"agent.lr_warmup_updates: renamed to agent.lr_warmup_steps, now counted "
-                                          r"in agent steps"):
+    with pytest.raises(
+        ConfigError,
+        match=r"agent.lr_warmup_updates: renamed to agent.lr_warmup_steps, now counted "
+        r"in agent steps",
+    ):
         build(AgentConfig, {"lr_warmup_updates": 10_000}, "agent")
     stored = RunConfig().to_dict()
     stored["agent"]["lr_warmup_updates"] = stored["agent"].pop("lr_warmup_steps")  # a row queued before

@@ -171,7 +171,9 @@ def test_critic_loss_is_mse_to_the_clipped_double_q_target() -> None:
         feat, next_feat = agent.nets.encoder(batch.obs), agent.nets.encoder(batch.next_obs)
         noise = torch.randn((16, ACTION_DIM), generator=clone_gen(g))
         mu = torch.tanh(agent.nets.actor(next_feat))
-        next_action = (mu + (noise * agent.config.stddev_schedule(step)).clamp(-0.3, 0.3)).clamp(-1 + 1e-6, 1 - 1e-6)
+        next_action = (mu + (noise * agent.config.stddev_schedule(step)).clamp(-0.3, 0.3)).clamp(
+            -1 + 1e-6, 1 - 1e-6
+        )
         t1, t2 = agent.nets.critic_target(next_feat, next_action)
         target = batch.reward + batch.discount * torch.min(t1, t2)
         q1, q2 = agent.nets.critic(feat, batch.action)
@@ -231,8 +233,10 @@ def test_same_generators_give_identical_updates_and_other_seeds_differ(mode: str
     (m1, p1), (m2, p2), (m3, p3) = runs
     assert _same(m1, m2) and all(torch.equal(a, b) for a, b in zip(p1, p2, strict=True))
     assert not _same(m1, m3) and not all(torch.equal(a, b) for a, b in zip(p1, p3, strict=True))
-    assert not all(torch.equal(a, b) for a, b in zip(_params(make_agent(mode, 0)), _params(make_agent(mode, 5)),
-                                                     strict=True))
+    assert not all(
+        torch.equal(a, b)
+        for a, b in zip(_params(make_agent(mode, 0)), _params(make_agent(mode, 5)), strict=True)
+    )
 
 
 @pytest.mark.parametrize("fast", [False, True])

@@ -37,7 +37,8 @@ def test_pixels_are_drqv2s_stack_of_three_84x84_frames() -> None:
     env = Env(EnvConfig(task="walker_walk"), seed=0)
     first = env.reset()
     assert first.obs.shape == (9, 84, 84) and first.obs.dtype == np.uint8 and first.frame.shape == (3, 84, 84)
-    assert all(np.array_equal(first.obs[3 * i:3 * i + 3], first.frame) for i in range(3))  # reset frame repeated
+    # reset frame repeated
+    assert all(np.array_equal(first.obs[3 * i:3 * i + 3], first.frame) for i in range(3))
     expected = env.physics.render(height=84, width=84, camera_id=0).transpose(2, 0, 1)
     assert np.array_equal(first.frame, expected)
     second = env.step(np.ones(env.action_dim, np.float32))

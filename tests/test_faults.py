@@ -69,7 +69,9 @@ def assert_complete(store: Store, plan) -> None:  # type: ignore[no-untyped-def]
 def scheduler(url: str, artifacts: Path, address: str, log: Path, *extra: str) -> Iterator[subprocess.Popen]:
     """`varstudy submit` (smoke, one seed, JSON lines into `log`), killed by its pid if the test fails."""
     with open(log, "wb") as out:
-        process = submit_process(url, artifacts, address, "--seeds", "1", "--json", *extra, output=out, quiet=False)
+        process = submit_process(
+            url, artifacts, address, "--seeds", "1", "--json", *extra, output=out, quiet=False
+        )
     try:
         yield process
     finally:
@@ -100,7 +102,9 @@ def hold_lock(url: str, seconds: float, locked: threading.Event) -> None:
 def _locked_while_training(url: str, address: str, tmp_path: Path, seconds: float) -> None:
     store, log = Store.open(url), tmp_path / "scheduler.log"
     lease = 2  # shorter than the lock: the leases run out while the scheduler cannot renew them
-    with scheduler(url, tmp_path / "artifacts", address, log, "--lease", str(lease), "--busy-timeout", "0.5") as process:
+    with scheduler(
+        url, tmp_path / "artifacts", address, log, "--lease", str(lease), "--busy-timeout", "0.5"
+    ) as process:
         wait_for(lambda: count(store, "episodes") >= 1, 300, "the first episode")
         locked = threading.Event()
         holder = threading.Thread(target=hold_lock, args=(url, seconds, locked))
@@ -136,8 +140,11 @@ def test_a_database_locked_for_minutes_while_training(local_ray, backend_url, tm
 
 # --- PostgreSQL unreachable ---
 
-@pytest.mark.parametrize("command", [["submit", str(SPEC), "--study", "smoke"], ["resume", "smoke"], ["status"]],
-                         ids=["submit", "resume", "status"])
+@pytest.mark.parametrize(
+    "command",
+    [["submit", str(SPEC), "--study", "smoke"], ["resume", "smoke"], ["status"]],
+    ids=["submit", "resume", "status"],
+)
 def test_postgresql_unreachable_at_start_is_one_line_and_exit_1(tmp_path, command: list[str]) -> None:  # type: ignore[no-untyped-def]
     url = "postgresql+psycopg://postgres@127.0.0.1:1/test"  # nothing listens on port 1
     result = CliRunner().invoke(app, [*command, "--db", url], env={"COLUMNS": "200"})
@@ -261,7 +268,9 @@ def test_postgresql_unreachable_mid_study(local_ray, tmp_path) -> None:  # type:
             assert process.wait(timeout=300) == 0, log.read_text()
         said = events(log)
         waits = [e for e in said if e["event"] == "store_unavailable"]
-        assert waits and all(e["message"].startswith("database unavailable, retrying in ") for e in waits), said
+        assert waits and all(e["message"].startswith("database unavailable, retrying in ") for e in waits), (
+            said
+        )
         assert any("Connection refused" in e["error"] for e in waits), said  # unreachable, not only dropped
         assert len(waits) <= 6  # backoff 1, 2, 4, 8 s ... over 12 s, not once per poll
         assert any(e["event"] == "store_available" and e["time"] >= back - 1 for e in said)
@@ -291,7 +300,9 @@ def _fill(folder: Path) -> None:
 
 
 @pytest.mark.parametrize("fault", ["full", "read-only"])
-def test_an_artifacts_folder_full_or_read_only_mid_study(local_ray, backend_url, tmp_path, fault: str) -> None:  # type: ignore[no-untyped-def]
+def test_an_artifacts_folder_full_or_read_only_mid_study(
+    local_ray, backend_url, tmp_path, fault: str
+) -> None:  # type: ignore[no-untyped-def]
     """A small tmpfs fills up (or is remounted read-only) after the first checkpoints: each attempt in flight
     ends `lost` with a one-line cause, the scheduler claims no more and exits 1; once space is freed
     `resume` finishes every run from its checkpoint, no retry of the run's own spent."""
@@ -305,7 +316,9 @@ def test_an_artifacts_folder_full_or_read_only_mid_study(local_ray, backend_url,
     subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64m", "tmpfs", str(artifacts)], check=True)
     try:
         store, log = Store.open(backend_url), tmp_path / "scheduler.log"
-        with scheduler(backend_url, artifacts, local_ray, log, "--lease", "5", "--set", "budget.frames=4000") as process:
+        with scheduler(
+            backend_url, artifacts, local_ray, log, "--lease", "5", "--set", "budget.frames=4000"
+        ) as process:
             wait_for(lambda: count(store, "(SELECT DISTINCT attempt_id FROM checkpoints) AS c") >= 2, 300,
                      "both runs' first checkpoints")
             if fault == "full":
@@ -315,31 +328,61 @@ def test_an_artifacts_folder_full_or_read_only_mid_study(local_ray, backend_url,
             assert process.wait(timeout=300) == 1, log.read_text()
         # what resume must start from: each run's last resumable checkpoint stored before the fault
         # (frame 1000 on a quiet machine; later ones when the first checkpoints were seen late)
-        latest = dict(rows(store, "SELECT run_id, MAX(frame) FROM checkpoints WHERE resumable GROUP BY run_id"))
+        latest = dict(
+            rows(store, "SELECT run_id, MAX(frame) FROM checkpoints WHERE resumable GROUP BY run_id")
+        )
         output = log.read_text()
         assert "stopped claiming: artifacts folder refused a write" in output and "Traceback" not in output
         reason = "No space left on device" if fault == "full" else "Read-only file system"
         for outcome, error in rows(store, "SELECT outcome, error FROM attempts"):
             first = error.splitlines()[0]
-            assert outcome == "lost" and first.startswith("artifacts folder refused a write: cannot write "), error
+            assert outcome == "lost" and first.startswith(
+                "artifacts folder refused a write: cannot write "
+            ), error
             assert reason in first and str(artifacts) in first
         assert rows(store, "SELECT DISTINCT status, failures, losses FROM runs") == [("queued", 0, 1)]
         if fault == "full":
             (artifacts / "filler").unlink()
         else:
             subprocess.run(["mount", "-o", "remount,rw", str(artifacts)], check=True)
-        result = CliRunner().invoke(app, ["resume", "smoke", "--db", backend_url, "--artifacts", str(artifacts),
-                                          "--cpus-per-run", "1", "--quiet", "--lease", "10"])
+        result = CliRunner().invoke(
+            app,
+            [
+                "resume",
+                "smoke",
+                "--db",
+                backend_url,
+                "--artifacts",
+                str(artifacts),
+                "--cpus-per-run",
+                "1",
+                "--quiet",
+                "--lease",
+                "10",
+            ],
+        )
         assert result.exit_code == 0, result.output
         plan = smoke_plan(frames=4000)
         assert rows(store, "SELECT DISTINCT status, attempts FROM runs") == [("done", 2)]
-        assert rows(store, "SELECT run_id, number, outcome, resumed_from_frame FROM attempts ORDER BY run_id, number") == [
-            row for run_id in sorted(latest) for row in ((run_id, 1, "lost", None), (run_id, 2, "done", latest[run_id]))]
+        assert rows(
+            store, "SELECT run_id, number, outcome, resumed_from_frame FROM attempts ORDER BY run_id, number"
+        ) == [
+            row
+            for run_id in sorted(latest)
+            for row in ((run_id, 1, "lost", None), (run_id, 2, "done", latest[run_id]))
+        ]
         assert len(latest) == 2 and all(frame >= 1000 for frame in latest.values()), latest
         for run in plan.runs:
             for table, n in expected_counts(run, plan.settings.trace_every_updates).items():
-                assert count(store, table, "attempt_id = (SELECT visible_attempt_id FROM runs WHERE run_id = :r)",
-                             r=run.run_id) == n, (run.method, table)
+                assert (
+                    count(
+                        store,
+                        table,
+                        "attempt_id = (SELECT visible_attempt_id FROM runs WHERE run_id = :r)",
+                        r=run.run_id,
+                    )
+                    == n
+                ), (run.method, table)
         store.close()
     finally:
         subprocess.run(["umount", "-l", str(artifacts)], check=False)
@@ -353,12 +396,17 @@ def test_an_artifacts_folder_not_writable_at_start_is_one_line_and_exit_1(backen
     artifacts.mkdir()
     subprocess.run(["chattr", "+i", str(artifacts)], check=True)
     try:
-        result = CliRunner().invoke(app, ["submit", str(SPEC), "--study", "smoke", "--db", backend_url, "--artifacts",
-                                          str(artifacts)], env={"COLUMNS": "300"})
+        result = CliRunner().invoke(
+            app,
+            ["submit", str(SPEC), "--study", "smoke", "--db", backend_url, "--artifacts", str(artifacts)],
+            env={"COLUMNS": "300"},
+        )
     finally:
         subprocess.run(["chattr", "-i", str(artifacts)], check=True)
     assert result.exit_code == 1, result.output
-    assert result.output.startswith(f"error: artifacts folder {artifacts} refused a write: Operation not permitted")
+    assert result.output.startswith(
+        f"error: artifacts folder {artifacts} refused a write: Operation not permitted"
+    )
     assert len(result.output.strip().splitlines()) == 1
     assert "Traceback" not in result.output and not list(artifacts.iterdir())
     if backend_url.startswith("sqlite") and not (tmp_path / "v.db").exists():
@@ -387,13 +435,19 @@ def test_status_after_a_crash_says_no_scheduler_holds_the_study(backend_url) -> 
     store.carry_over(first.attempt_id, resumed.attempt_id, 1000)
     store.write_records(resumed.attempt_id, [EpisodeRecord(2000, 1000, 1, 1.0, 1000)])
     store.write_records(other.attempt_id, [EpisodeRecord(1000, 500, 0, 1.0, 1000)])
-    with store.engine.begin() as connection:  # the scheduler died 30 s ago; attempts ran [-100, -90], [-90, -30]
+    # the scheduler died 30 s ago; attempts ran [-100, -90], [-90, -30]
+    with store.engine.begin() as connection:
         now = connection.execute(text("SELECT max(started_at) FROM attempts")).scalar_one()
         connection.execute(text("UPDATE runs SET lease_expires_at = :t"), {"t": now - 30})
         connection.execute(text("UPDATE attempts SET started_at = :s, ended_at = :e WHERE id = :i"),
                            {"s": now - 100, "e": now - 90, "i": first.attempt_id})
-        connection.execute(text("UPDATE attempts SET started_at = :s WHERE id = :i"), {"s": now - 90, "i": resumed.attempt_id})
-        connection.execute(text("UPDATE attempts SET started_at = :s WHERE id = :i"), {"s": now - 100, "i": other.attempt_id})
+        connection.execute(
+            text("UPDATE attempts SET started_at = :s WHERE id = :i"),
+            {"s": now - 90, "i": resumed.attempt_id},
+        )
+        connection.execute(
+            text("UPDATE attempts SET started_at = :s WHERE id = :i"), {"s": now - 100, "i": other.attempt_id}
+        )
     result = CliRunner().invoke(app, ["status", "smoke", "--db", backend_url, "--json"])
     state = json.loads(result.output)
     assert state["schedulers"] == [] and state["eta_seconds"] is None
@@ -401,9 +455,16 @@ def test_status_after_a_crash_says_no_scheduler_holds_the_study(backend_url) -> 
         [(first.run_id, 2), (other.run_id, 1)])
     assert (state["frames_done"], state["frames_left"], state["frames_trained"]) == (3000, 1000, 3000)
     assert state["frames_per_second"] == pytest.approx(3000 / 70, rel=1e-3)  # 3,000 frames in [-100, -30]
-    assert sum(r["running"] for r in state["rows"]) == 0 and sum(r["lease expired"] for r in state["rows"]) == 2
-    text_output = CliRunner().invoke(app, ["status", "smoke", "--db", backend_url], env={"COLUMNS": "200"}).output
-    assert "no scheduler holds this study (2 runs unfinished); finish it with: varstudy resume smoke" in text_output
+    assert (
+        sum(r["running"] for r in state["rows"]) == 0 and sum(r["lease expired"] for r in state["rows"]) == 2
+    )
+    text_output = (
+        CliRunner().invoke(app, ["status", "smoke", "--db", backend_url], env={"COLUMNS": "200"}).output
+    )
+    assert (
+        "no scheduler holds this study (2 runs unfinished); finish it with: varstudy resume smoke"
+        in text_output
+    )
     assert re.search(rf"lease expired 0m3\ds ago: {other.run_id} \(combined, walker_walk, seed 0, attempt 1, "
                      r"scheduler killed\)", text_output) and "ETA none" in text_output
     store.heartbeat("killed", 60)  # it was alive after all: it holds the study again, and an ETA comes back

@@ -17,8 +17,19 @@ ROOT = Path(__file__).resolve().parent.parent
 # (package, module prefixes it must never import, at module level or inside a function)
 RULES = [
     ("agents", ("varstudy", "ray", "sqlalchemy", "alembic")),
-    ("varstudy/analysis", ("ray", "torch", "sqlalchemy", "varstudy.store", "varstudy.scheduler", "varstudy.worker",
-                           "varstudy.cli", "varstudy.report")),
+    (
+        "varstudy/analysis",
+        (
+            "ray",
+            "torch",
+            "sqlalchemy",
+            "varstudy.store",
+            "varstudy.scheduler",
+            "varstudy.worker",
+            "varstudy.cli",
+            "varstudy.report",
+        ),
+    ),
     ("varstudy/spec", ("ray", "torch", "sqlalchemy", "varstudy.store", "varstudy.scheduler", "varstudy.cli")),
     ("varstudy/scheduler", ("sqlalchemy", "varstudy.cli", "varstudy.report", "varstudy.store.session")),
     ("varstudy/cli", ("sqlalchemy", "varstudy.store.session")),

@@ -97,20 +97,40 @@ def test_tiny_states_run_reports_the_expected_records() -> None:
     ]
     traces = [r for r in records if isinstance(r, TraceRecord)]
     assert [(t.update, t.step) for t in traces] == [(0, 200), (25, 250), (50, 300), (75, 350)]
-    assert all(np.isfinite(t.critic_loss) and t.actor_grad_norm > 0 and 0 <= t.mean_abs_action <= 1 for t in traces)
+    assert all(
+        np.isfinite(t.critic_loss) and t.actor_grad_norm > 0 and 0 <= t.mean_abs_action <= 1 for t in traces
+    )
     episodes = [r for r in records if isinstance(r, EpisodeRecord)]
-    assert [(e.episode, e.step, e.length) for e in episodes] == [(0, 100, 200), (1, 200, 200), (2, 300, 200), (3, 400, 200)]
+    assert [(e.episode, e.step, e.length) for e in episodes] == [
+        (0, 100, 200),
+        (1, 200, 200),
+        (2, 300, 200),
+        (3, 400, 200),
+    ]
     assert all(len(r.episode_returns) == 2 for r in records if isinstance(r, EvalRecord))
     checkpoints = [r for r in records if isinstance(r, CheckpointRecord)]
-    assert [(c.frame, c.resumable, c.payload["step"]) for c in checkpoints] == [(0, False, 0), (600, True, 300), (800, False, 400)]
+    assert [(c.frame, c.resumable, c.payload["step"]) for c in checkpoints] == [
+        (0, False, 0),
+        (600, True, 300),
+        (800, False, 400),
+    ]
     assert records[-1] == summary and summary.outcome == "done" and summary.frame == 800
     assert summary.wall_seconds > 0 and summary.frames_per_second > 0
 
 
 def test_tiny_pixel_run_reports_the_expected_records() -> None:
     # 200 frames at 100-frame episodes: 2 episodes; one eval at 0; updates at even steps 50..98: 25.
-    config = tiny(obs="pixels", frames=200, episode_frames=100, image_size=32, eval_every=200, eval_episodes=1,
-                  num_seed_frames=100, num_expl_steps=50, batch_size=8)
+    config = tiny(
+        obs="pixels",
+        frames=200,
+        episode_frames=100,
+        image_size=32,
+        eval_every=200,
+        eval_episodes=1,
+        num_seed_frames=100,
+        num_expl_steps=50,
+        batch_size=8,
+    )
     config = dataclasses.replace(config, env=dataclasses.replace(config.env, fast_render=True))
     records, summary = run(config, trace_every_updates=10)
     assert [r.frame for r in records if isinstance(r, EpisodeRecord)] == [100, 200]
@@ -224,15 +244,29 @@ def test_evaluate_policy_replaces_actions_with_probability_p(tmp_path) -> None:
 
 @pytest.mark.slow
 def test_a_short_states_run_clearly_beats_a_random_policy() -> None:
-    config = tiny(task="cartpole_balance", frames=20_000, episode_frames=None, eval_every=10_000, eval_episodes=3,
-                  num_seed_frames=2000, num_expl_steps=1000, batch_size=64, hidden_dim=64, feature_dim=32,
-                  encoder_channels=64, lr=1e-3, stddev_schedule=LinearSchedule(1.0, 0.1, 5000))
+    config = tiny(
+        task="cartpole_balance",
+        frames=20_000,
+        episode_frames=None,
+        eval_every=10_000,
+        eval_episodes=3,
+        num_seed_frames=2000,
+        num_expl_steps=1000,
+        batch_size=64,
+        hidden_dim=64,
+        feature_dim=32,
+        encoder_channels=64,
+        lr=1e-3,
+        stddev_schedule=LinearSchedule(1.0, 0.1, 5000),
+    )
     records, _ = run(config, trace_every_updates=1000)
     final = next(r.payload for r in records if isinstance(r, CheckpointRecord))
     returns = {}
     for p in (0.0, 1.0):
         evaluations: list[Any] = []
-        evaluate_policy(final, dataclasses.replace(config, kind="evaluate", random_action_prob=p), evaluations.append)
+        evaluate_policy(
+            final, dataclasses.replace(config, kind="evaluate", random_action_prob=p), evaluations.append
+        )
         returns[p] = float(np.mean(evaluations[0].episode_returns))
     assert returns[0.0] > 1.8 * returns[1.0] and returns[0.0] > 500, returns  # seen: 727 vs 318
 

@@ -68,7 +68,9 @@ def test_spectral_norm_of_the_penultimate_layer_is_near_one_after_updates() -> N
     state = torch.random.get_rng_state()
     a, b = make_agent(normalization="spectral"), make_agent(normalization="spectral")
     assert torch.equal(torch.random.get_rng_state(), state)
-    assert torch.equal(a.nets.critic.Q1.fc2.parametrizations.weight[0]._u, b.nets.critic.Q1.fc2.parametrizations.weight[0]._u)
+    assert torch.equal(
+        a.nets.critic.Q1.fc2.parametrizations.weight[0]._u, b.nets.critic.Q1.fc2.parametrizations.weight[0]._u
+    )
 
 
 def test_output_norm_divides_the_pre_tanh_mean_by_g_when_g_at_least_one() -> None:
@@ -108,7 +110,9 @@ def _expected_actor_loss(agent: DrQV2Agent, feature: torch.Tensor, g: torch.Gene
     with torch.no_grad():
         mu = torch.tanh(agent.nets.actor(feature))
         noise = torch.randn(mu.shape, generator=clone_gen(g))
-        action = (mu + (noise * agent.config.stddev_schedule(STEP)).clamp(-0.3, 0.3)).clamp(-1 + 1e-6, 1 - 1e-6)
+        action = (mu + (noise * agent.config.stddev_schedule(STEP)).clamp(-0.3, 0.3)).clamp(
+            -1 + 1e-6, 1 - 1e-6
+        )
         q1, q2 = agent.nets.critic(feature, action)
     q = torch.min(q1, q2) if reduce == "min" else (q1 + q2) / 2
     return -float(q.mean())
@@ -127,7 +131,9 @@ def _expected_critic_loss(agent: DrQV2Agent, batch, g: torch.Generator, reduce: 
     return float(((q1 - target) ** 2).mean() + ((q2 - target) ** 2).mean())
 
 
-@pytest.mark.parametrize(("target_q", "actor_q"), [("min", "min"), ("avg", "min"), ("min", "avg"), ("avg", "avg")])
+@pytest.mark.parametrize(
+    ("target_q", "actor_q"), [("min", "min"), ("avg", "min"), ("min", "avg"), ("avg", "avg")]
+)
 def test_q_reduction_in_the_critic_target_and_the_actor_loss(target_q: str, actor_q: str) -> None:
     """("avg", "min") is the paper's asymmetrically clipped double Q."""
     agent = make_agent(critic_target_q=target_q, actor_q=actor_q)
@@ -143,7 +149,9 @@ def test_q_reduction_in_the_critic_target_and_the_actor_loss(target_q: str, acto
     feature = torch.randn(16, agent.nets.encoder.repr_dim, generator=gen(6))
     g = gen(7)
     expected = _expected_actor_loss(agent, feature, g, actor_q)
-    assert abs(expected - _expected_actor_loss(agent, feature, g, "avg" if actor_q == "min" else "min")) > 1e-3
+    assert (
+        abs(expected - _expected_actor_loss(agent, feature, g, "avg" if actor_q == "min" else "min")) > 1e-3
+    )
     assert _actor_loss(agent, feature, g) == pytest.approx(expected, rel=1e-6)
 
 
@@ -152,7 +160,10 @@ def test_lr_warmup_is_linear_from_zero_over_the_first_agent_steps() -> None:
     every 2 steps the updates at steps 2, 4, 6, ... of a 8-step warmup use 1/4, 1/2, 3/4, then the full lr.
     Counting updates instead (the old lr_warmup_updates) would give 1/8, 2/8, ..."""
     agent = make_agent(lr=1e-3, lr_warmup_steps=8)
-    lrs = [agent.update(make_batch(seed=i), step, gen(i), trace=True)["lr"] for i, step in enumerate(range(2, 13, 2))]
+    lrs = [
+        agent.update(make_batch(seed=i), step, gen(i), trace=True)["lr"]
+        for i, step in enumerate(range(2, 13, 2))
+    ]
     assert lrs == pytest.approx([2.5e-4, 5e-4, 7.5e-4, 1e-3, 1e-3, 1e-3])
     for opt in agent.opts.values():
         assert opt.param_groups[0]["lr"] == pytest.approx(1e-3)
@@ -170,7 +181,11 @@ def test_grad_clip_bounds_each_group_at_the_threshold() -> None:
     # gradients stay in .grad until the next update zeroes them
     for module in (agent.nets.actor, agent.nets.critic, agent.nets.encoder):
         assert _norm(module) == pytest.approx(clip, rel=1e-3)
-    assert m["actor_grad_norm"] > 10 * clip and m["critic_grad_norm"] > 10 * clip and m["encoder_grad_norm"] > clip
+    assert (
+        m["actor_grad_norm"] > 10 * clip
+        and m["critic_grad_norm"] > 10 * clip
+        and m["encoder_grad_norm"] > clip
+    )
     assert m["actor_grad_norm_clipped"] == pytest.approx(clip, rel=1e-3)
     loose = make_agent("pixels", grad_clip_norm=1e6).update(make_batch("pixels"), STEP, gen(), trace=True)
     unclipped = make_agent("pixels").update(make_batch("pixels"), STEP, gen(), trace=True)
@@ -181,7 +196,9 @@ def test_grad_clip_bounds_each_group_at_the_threshold() -> None:
 def test_scale_down_multiplies_final_layers_at_init() -> None:
     agent, base = make_agent(final_layer_scale=0.01), make_agent()
     for name in ("actor", "critic", "critic_target"):
-        for ours, theirs in zip(getattr(agent.nets, name).modules(), getattr(base.nets, name).modules(), strict=True):
+        for ours, theirs in zip(
+            getattr(agent.nets, name).modules(), getattr(base.nets, name).modules(), strict=True
+        ):
             if isinstance(ours, Head):  # policy MLP / Q head
                 assert torch.equal(ours.out.weight, 0.01 * theirs.out.weight)
                 assert torch.equal(ours.fc1.weight, theirs.fc1.weight)
@@ -211,20 +228,26 @@ def test_ssl_loss_and_moving_average_encoder() -> None:
     head_before = [p.clone() for p in nets.ssl_head.parameters()]
     m = agent.update(batch, 2, g, trace=True)
     assert m["ssl_loss"] == pytest.approx(float(expected), rel=1e-5)
-    for old, p, t in zip(old_target, nets.encoder.parameters(), nets.encoder_target.parameters(), strict=True):
+    for old, p, t in zip(
+        old_target, nets.encoder.parameters(), nets.encoder_target.parameters(), strict=True
+    ):
         assert torch.allclose(t, 0.99 * old + 0.01 * p, atol=1e-7)
     assert any(not torch.equal(a, b) for a, b in zip(head_before, nets.ssl_head.parameters(), strict=True))
     frozen = [p.clone() for p in nets.encoder_target.parameters()]
     m = agent.update(batch, 3, gen(3), trace=True)  # step 3 >= ssl_steps: off
     assert math.isnan(m["ssl_loss"])
     assert all(torch.equal(a, b) for a, b in zip(frozen, nets.encoder_target.parameters(), strict=True))
-    assert not math.isnan(make_agent(ssl_steps="all").update(make_batch(), 10**7, gen(), trace=True)["ssl_loss"])
+    assert not math.isnan(
+        make_agent(ssl_steps="all").update(make_batch(), 10**7, gen(), trace=True)["ssl_loss"]
+    )
 
 
 def test_pretrained_encoder_is_copied_exactly_and_its_lr_scaled() -> None:
     source = make_agent("pixels", init_seed=7)
     source.update(make_batch("pixels"), STEP, gen(), trace=False)
-    agent = make_agent("pixels", lr=1e-3, encoder_init="pretrained", pretrained_encoder_lr_scale=0.1, ssl_steps=5)
+    agent = make_agent(
+        "pixels", lr=1e-3, encoder_init="pretrained", pretrained_encoder_lr_scale=0.1, ssl_steps=5
+    )
     actor_before = [p.clone() for p in agent.nets.actor.parameters()]
     agent.load_pretrained_encoder(source.encoder_state())
     for name, value in source.encoder_state().items():

@@ -50,7 +50,9 @@ def test_fused_conv_relu_equals_conv_then_relu_forward_and_backward(stride: int,
     assert torch.equal(ours, plain) and ours.is_contiguous(memory_format=CL)
     go = torch.randn(plain.shape, generator=g)
     inputs = [x, w, b] if x.requires_grad else [w, b]
-    for a, r in zip(torch.autograd.grad(ours, inputs, go), torch.autograd.grad(plain, inputs, go), strict=True):
+    for a, r in zip(
+        torch.autograd.grad(ours, inputs, go), torch.autograd.grad(plain, inputs, go), strict=True
+    ):
         assert torch.equal(a, r)
 
 
@@ -95,14 +97,19 @@ def test_fused_chain_with_an_owned_gradient_equals_the_plain_chain() -> None:
     """grad_owned lets the inner layer's backward overwrite the gradient the outer one made."""
     g = torch.Generator().manual_seed(3)
     x = torch.randn(3, 8, 15, 15, generator=g).contiguous(memory_format=CL)
-    ws = [(torch.randn(8, 8, 3, 3, generator=g) * 0.3).contiguous(memory_format=CL).requires_grad_() for _ in range(2)]
+    ws = [
+        (torch.randn(8, 8, 3, 3, generator=g) * 0.3).contiguous(memory_format=CL).requires_grad_()
+        for _ in range(2)
+    ]
     bs = [torch.randn(8, generator=g).requires_grad_() for _ in range(2)]
     ours = ConvReLU.apply(ConvReLU.apply(x, ws[0], bs[0], 1, True), ws[1], bs[1], 1, False)
     plain = F.relu(F.conv2d(F.relu(F.conv2d(x, ws[0], bs[0])), ws[1], bs[1]))
     assert torch.equal(ours, plain)
     go = torch.randn(plain.shape, generator=g)
     params = ws + bs
-    for a, r in zip(torch.autograd.grad(ours, params, go), torch.autograd.grad(plain, params, go), strict=True):
+    for a, r in zip(
+        torch.autograd.grad(ours, params, go), torch.autograd.grad(plain, params, go), strict=True
+    ):
         assert torch.equal(a, r)
 
 
@@ -192,14 +199,19 @@ def test_a_critic_head_with_one_more_layer_trains_checkpoints_and_accelerates(
         monkeypatch: pytest.MonkeyPatch, normalization: str) -> None:
     """Nothing outside agents/nets.py counts layers: init, spectral norm, the fast path, SSL, state dicts."""
     monkeypatch.setattr(agents.drqv2, "Critic", DeeperCritic)
-    agents_ = {fast: make_agent("pixels", fast=fast, normalization=normalization, ssl_steps=5) for fast in (False, True)}
+    agents_ = {
+        fast: make_agent("pixels", fast=fast, normalization=normalization, ssl_steps=5)
+        for fast in (False, True)
+    }
     for agent in agents_.values():
         head = agent.nets.critic_target.Q2
         assert isinstance(agent.nets.critic, DeeperCritic) and [n for n, _ in head.named_children()] == [
             "fc1", "relu1", "fc2", "relu2", "fc3", "relu3", "penultimate", "out"]
         assert (normalization == "spectral") == hasattr(head.fc3, "parametrizations")  # the last hidden layer
         assert not hasattr(head.fc2, "parametrizations")
-    assert isinstance(agents_[True].nets.critic, FastCritic) and isinstance(agents_[True].nets.critic, DeeperCritic)
+    assert isinstance(agents_[True].nets.critic, FastCritic) and isinstance(
+        agents_[True].nets.critic, DeeperCritic
+    )
     metrics = {fast: [agent.update(make_batch("pixels", seed=i), 2, gen(i), trace=True) for i in range(2)]
                for fast, agent in agents_.items()}
     for plain, fast in zip(metrics[False], metrics[True], strict=True):

@@ -37,8 +37,14 @@ studies:
 
 def varstudy(cwd: Path, *argv: str, timeout: float = 600) -> subprocess.CompletedProcess:
     code = "import sys, runpy; sys.argv = ['varstudy', *sys.argv[1:]]; runpy.run_module('varstudy', run_name='__main__')"
-    return subprocess.run([sys.executable, "-c", code, *argv], cwd=cwd, env={**os.environ, "PYTHONPATH": str(ROOT)},
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-c", code, *argv],
+        cwd=cwd,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def test_agents_that_raise_hang_or_emit_malformed_records_fail_their_attempts(local_ray, tmp_path) -> None:  # type: ignore[no-untyped-def]
@@ -65,7 +71,10 @@ def test_agents_that_raise_hang_or_emit_malformed_records_fail_their_attempts(lo
             assert error.startswith("the agent sent no record for 3 s (run.stall_seconds): stopped as hung.")
             assert where in error and f"in {method}" in error, error
     for error in errors["malformed"]:
-        assert "RecordError: EvalRecord.episode_returns: expected a non-empty tuple of numbers, found ()" in error
+        assert (
+            "RecordError: EvalRecord.episode_returns: expected a non-empty tuple of numbers, found ()"
+            in error
+        )
     # the malformed record was never stored, not even under its failed attempt
     assert rows(store, "SELECT count(*) FROM eval_episodes")[0][0] == 0
     # three attempts of each hang waited 3 s each (the runs share 2 CPUs): seconds, not the 1800 s default
@@ -80,8 +89,12 @@ def test_agents_that_raise_hang_or_emit_malformed_records_fail_their_attempts(lo
     shown = varstudy(tmp_path, "runs", "--failed", "--study", "failing", "--db", url, timeout=120)
     assert shown.returncode == 0, shown.stderr
     assert shown.stdout.startswith("4 failed runs")
-    for text in ("RuntimeError: agent exploded after frame 100", "stopped as hung", "threading.Event().wait()",
-                 "EvalRecord.episode_returns: expected a non-empty tuple"):
+    for text in (
+        "RuntimeError: agent exploded after frame 100",
+        "stopped as hung",
+        "threading.Event().wait()",
+        "EvalRecord.episode_returns: expected a non-empty tuple",
+    ):
         assert text in shown.stdout, text
 
 

@@ -39,8 +39,21 @@ def test_the_readme_agent_runs_as_printed_through_submit(local_ray, tmp_path) ->
     (tmp_path / "my_agent.py").write_text(python)
     (tmp_path / "experiments.yaml").write_text(yaml)
     url = f"sqlite:///{tmp_path / 'mine.db'}"
-    argv = ["submit", "experiments.yaml", "--study", "mine", "--db", url, "--artifacts", str(tmp_path / "art"),
-            "--address", local_ray, "--cpus-per-run", "1", "--quiet"]
+    argv = [
+        "submit",
+        "experiments.yaml",
+        "--study",
+        "mine",
+        "--db",
+        url,
+        "--artifacts",
+        str(tmp_path / "art"),
+        "--address",
+        local_ray,
+        "--cpus-per-run",
+        "1",
+        "--quiet",
+    ]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     code = "import sys, runpy; sys.argv = ['varstudy', *sys.argv[1:]]; runpy.run_module('varstudy', run_name='__main__')"
     done = subprocess.run([sys.executable, "-c", code, *argv], cwd=tmp_path, env=env, capture_output=True,
@@ -54,8 +67,11 @@ def test_the_readme_agent_runs_as_printed_through_submit(local_ray, tmp_path) ->
     episodes = rows(store, "SELECT r.seed, e.episode, e.frame, e.length FROM episodes e JOIN runs r "
                            "ON e.attempt_id = r.visible_attempt_id ORDER BY r.seed, e.episode")
     assert episodes == [(seed, i, 1000 * (i + 1), 1000) for seed in range(5) for i in range(4)]
-    evals = rows(store, "SELECT r.seed, e.frame, e.episode, e.episode_return FROM eval_episodes e JOIN runs r "
-                        "ON e.attempt_id = r.visible_attempt_id ORDER BY r.seed, e.frame, e.episode")
+    evals = rows(
+        store,
+        "SELECT r.seed, e.frame, e.episode, e.episode_return FROM eval_episodes e JOIN runs r "
+        "ON e.attempt_id = r.visible_attempt_id ORDER BY r.seed, e.frame, e.episode",
+    )
     assert [row[:3] for row in evals] == [(s, f, k) for s in range(5) for f in (0, 2000) for k in range(2)]
     assert all(row[3] >= 0 for row in evals)
     # seeds differ in their perturbations and env resets, so their last evaluations differ

@@ -70,10 +70,12 @@ def test_records_are_checked_and_numpy_scalars_become_python_numbers() -> None:
     assert record == EpisodeRecord(10, 5, 0, 1.5, 10) and type(record.frame) is int
     nan_trace = TraceRecord(0, 0, 0, *([math.nan] * 15))
     assert math.isnan(validate(nan_trace).mean_q)  # NaN: a diagnostic the agent has not
-    for bad, text in ((EpisodeRecord(-1, 0, 0, 0.0, 1), "EpisodeRecord.frame: expected a non-negative integer"),
-                      (EpisodeRecord(True, 0, 0, 0.0, 1), "EpisodeRecord.frame"),  # type: ignore[arg-type]
-                      (EvalRecord(0, 0, ("x",)), "EvalRecord.episode_returns"),  # type: ignore[arg-type]
-                      (EvalRecord(0, 0, (1.0,), 2.0), "EvalRecord.random_action_prob"),
-                      ({"frame": 0}, "expected one of EpisodeRecord")):
+    for bad, text in (
+        (EpisodeRecord(-1, 0, 0, 0.0, 1), "EpisodeRecord.frame: expected a non-negative integer"),
+        (EpisodeRecord(True, 0, 0, 0.0, 1), "EpisodeRecord.frame"),  # type: ignore[arg-type]
+        (EvalRecord(0, 0, ("x",)), "EvalRecord.episode_returns"),  # type: ignore[arg-type]
+        (EvalRecord(0, 0, (1.0,), 2.0), "EvalRecord.random_action_prob"),
+        ({"frame": 0}, "expected one of EpisodeRecord"),
+    ):
         with pytest.raises(RecordError, match=text):
             validate(bad)

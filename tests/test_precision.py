@@ -98,14 +98,25 @@ def test_auto_keeps_the_run_id_and_the_attempt_records_what_trained(tmp_path) ->
     store = Store.open(f"sqlite:///{tmp_path / 'p.db'}")
     store.submit("p", "", list(specs.values()))
     for claim in store.claim("test", 600, limit=3):
-        job = Job(claim.run_id, claim.attempt_id, claim.attempt_number, json.loads(claim.config_json), str(tmp_path))
+        job = Job(
+            claim.run_id, claim.attempt_id, claim.attempt_number, json.loads(claim.config_json), str(tmp_path)
+        )
         messages = [message for item in stream_attempt(job) for message in item]
         started, finished = messages[0], messages[-1]
         assert isinstance(started, Started) and isinstance(finished, Finished) and finished.outcome == "done"
         records = [r for m in messages if isinstance(m, RecordBatch) for r in m.records]
         store.finish_attempt(claim.attempt_id, "done", env_info=attempt_row({**started.env, **finished.env}),
                              records=records)
-    got = {method: (json.loads(config)["agent"]["precision"], trained) for method, config, trained in rows(
-        store, "SELECT r.method, r.config, a.precision FROM runs r JOIN attempts a ON a.id = r.visible_attempt_id")}
-    assert got == {"fp32": ("fp32", "fp32"), "bf16": ("bf16", "bf16"), "auto": ("auto", "bf16" if native else "fp32")}
+    got = {
+        method: (json.loads(config)["agent"]["precision"], trained)
+        for method, config, trained in rows(
+            store,
+            "SELECT r.method, r.config, a.precision FROM runs r JOIN attempts a ON a.id = r.visible_attempt_id",
+        )
+    }
+    assert got == {
+        "fp32": ("fp32", "fp32"),
+        "bf16": ("bf16", "bf16"),
+        "auto": ("auto", "bf16" if native else "fp32"),
+    }
     store.close()

@@ -46,21 +46,45 @@ runner = CliRunner()
 
 
 def submit(spec: Path, study: str, url: str, artifacts: Path, address: str) -> object:
-    return runner.invoke(app, ["submit", str(spec), "--study", study, "--db", url, "--artifacts", str(artifacts),
-                               "--address", address, "--cpus-per-run", "1", "--quiet"])
+    return runner.invoke(
+        app,
+        [
+            "submit",
+            str(spec),
+            "--study",
+            study,
+            "--db",
+            url,
+            "--artifacts",
+            str(artifacts),
+            "--address",
+            address,
+            "--cpus-per-run",
+            "1",
+            "--quiet",
+        ],
+    )
 
 
 def test_the_rule_picks_the_smallest_return_above_the_mean_once_every_source_run_is_done(
         local_ray, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
-    spec_file, url, artifacts = tmp_path / "experiments.yaml", f"sqlite:///{tmp_path / 'v.db'}", tmp_path / "art"
+    spec_file, url, artifacts = (
+        tmp_path / "experiments.yaml",
+        f"sqlite:///{tmp_path / 'v.db'}",
+        tmp_path / "art",
+    )
     spec_file.write_text(SPEC)
     plan = expand(parse_spec(SPEC), "source", Overrides())
-    assert plan.settings.checkpoint_frames == (1000,)  # episode 1 of 2: what features' rule needs of every source run
+    # episode 1 of 2: what features' rule needs of every source run
+    assert plan.settings.checkpoint_frames == (1000,)
 
     early = submit(spec_file, "features", url, artifacts, local_ray)  # the source study is not there yet
     assert early.exit_code == 1, early.output
     text = " ".join(early.output.split())
-    assert "1 run(s) (pretrain) not queued yet" in text and "3 of 3 of study 'source''s 3 'baseline' runs" in text
+    assert (
+        "1 run(s) (pretrain) not queued yet" in text
+        and "3 of 3 of study 'source''s 3 'baseline' runs" in text
+    )
     assert "submit study 'source'" in text and "nothing to queue yet" in text
     from varstudy.store import Store
 
@@ -69,8 +93,11 @@ def test_the_rule_picks_the_smallest_return_above_the_mean_once_every_source_run
 
     done = submit(spec_file, "source", url, artifacts, local_ray)
     assert done.exit_code == 0, done.output
-    finals = rows(store, "SELECT r.run_id, r.seed, f.mean_return FROM final_evals f JOIN runs r USING (run_id) "
-                         "JOIN study_runs s USING (run_id) WHERE s.study = 'source'")
+    finals = rows(
+        store,
+        "SELECT r.run_id, r.seed, f.mean_return FROM final_evals f JOIN runs r USING (run_id) "
+        "JOIN study_runs s USING (run_id) WHERE s.study = 'source'",
+    )
     assert len(finals) == 3 and len({value for _, _, value in finals}) == 3
     mean = sum(value for _, _, value in finals) / 3
     expected = min((value, seed, run_id) for run_id, seed, value in finals if value > mean)[2]
@@ -97,7 +124,8 @@ def test_the_rule_waits_for_unfinished_runs_and_scores_only_done_ones() -> None:
     runs = [Candidate("a", 0, "done", 10.0), Candidate("b", 1, "done", 30.0), Candidate("c", 2, "done", 20.0),
             Candidate("d", 3, "done", 40.0), Candidate("e", 4, "failed", None)]
     chosen = choose("smallest-above-mean", runs, "runs")
-    assert (chosen.run_id, chosen.mean) == ("b", 25.0)  # 30 is the smallest above 25; the failed run is not scored
+    # 30 is the smallest above 25; the failed run is not scored
+    assert (chosen.run_id, chosen.mean) == ("b", 25.0)
     with pytest.raises(SourcePending, match="1 of 2 of runs are not finished \\(running\\)"):
         choose("smallest-above-mean", [runs[0], Candidate("f", 5, "running", None)], "runs")
     with pytest.raises(SourcePending, match="not in the database"):
@@ -105,13 +133,16 @@ def test_the_rule_waits_for_unfinished_runs_and_scores_only_done_ones() -> None:
     with pytest.raises(SourceError, match="none of runs finished with a finite final return"):
         choose("smallest-above-mean", [runs[4]], "runs")
     tied = [Candidate("x", 7, "done", 5.0), Candidate("y", 2, "done", 5.0)]
-    assert choose("smallest-above-mean", tied, "runs").run_id == "y"  # none above: the lowest seed of the best
+    # none above: the lowest seed of the best
+    assert choose("smallest-above-mean", tied, "runs").run_id == "y"
 
 
 def test_choose_and_seed_exclude_each_other_and_the_rule_is_named() -> None:
     from varstudy.spec import SpecError
 
-    with pytest.raises(SpecError, match="give `seed` \\(a fixed source run\\) or `choose` \\(a rule\\), not both"):
+    with pytest.raises(
+        SpecError, match="give `seed` \\(a fixed source run\\) or `choose` \\(a rule\\), not both"
+    ):
         parse_spec(SPEC.replace("choose: smallest-above-mean", "choose: smallest-above-mean, seed: 0"))
     with pytest.raises(SpecError, match="choose: expected one of smallest-above-mean, found 'best'"):
         parse_spec(SPEC.replace("choose: smallest-above-mean", "choose: best"))

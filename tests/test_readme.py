@@ -146,14 +146,18 @@ def known_db(tmp_path_factory: pytest.TempPathFactory) -> tuple[str, str]:
 
     ids = {claim.run_id: claim for claim in store.claim("a", 60, limit=2)}
     first, second = sorted(ids)
-    store.write_records(ids[first].attempt_id, [EvalRecord(0, 0, (1.0, 3.0)), EvalRecord(2000, 1000, (5.0, 9.0)),
-                                                *traces(0.97)])
+    store.write_records(
+        ids[first].attempt_id,
+        [EvalRecord(0, 0, (1.0, 3.0)), EvalRecord(2000, 1000, (5.0, 9.0)), *traces(0.97)],
+    )
     store.finish_attempt(ids[first].attempt_id, "done", env_info={"host": "h1", "device": "cpu",
                                                                   "frames_per_second": 100.0})
     store.finish_attempt(ids[second].attempt_id, "failed", error="Traceback ...\nValueError: boom")
     [retry] = store.claim("a", 60)
     store.write_records(retry.attempt_id, [EvalRecord(2000, 1000, (2.0, 4.0)), *traces(0.5)])
-    store.finish_attempt(retry.attempt_id, "done", env_info={"host": "h1", "device": "cpu", "frames_per_second": 50.0})
+    store.finish_attempt(
+        retry.attempt_id, "done", env_info={"host": "h1", "device": "cpu", "frames_per_second": 50.0}
+    )
     store.close()
     return url, first
 
@@ -167,7 +171,9 @@ def _query(url: str, index: int) -> list[dict[str, object]]:
 def test_each_readme_query_returns_the_rows_it_promises(known_db: tuple[str, str]) -> None:
     url, run_a = known_db
     final, saturated, episodes, failed, throughput = (_query(url, i) for i in range(5))
-    assert final == [{"method": "baseline", "variant": "", "task": "walker_walk", "runs": 2, "mean_return": 5.0}]
+    assert final == [
+        {"method": "baseline", "variant": "", "task": "walker_walk", "runs": 2, "mean_return": 5.0}
+    ]
     assert [(row["run_id"], row["mean_abs_action"]) for row in saturated] == [(run_a, 0.97)]
     assert [(row["frame"], row["episode"], row["episode_return"]) for row in episodes] == \
         [(0, 0, 1.0), (0, 1, 3.0), (2000, 0, 5.0), (2000, 1, 9.0)]  # MIN(run_id) is run a here
@@ -181,10 +187,16 @@ def test_the_readme_queries_run_on_the_published_curves_too(curves_db: str) -> N
     assert {row["task"] for row in final} >= {"walker_walk", "cheetah_run"} and len(final) == 24
 
 
-@pytest.mark.parametrize(("line", "expected"), [
-    ("varstudy validate experiments.yaml", "smoke"),
-    ("varstudy expand experiments.yaml --study main --seeds 3 --obs states --set budget.frames=20000", "30 runs"),
-])
+@pytest.mark.parametrize(
+    ("line", "expected"),
+    [
+        ("varstudy validate experiments.yaml", "smoke"),
+        (
+            "varstudy expand experiments.yaml --study main --seeds 3 --obs states --set budget.frames=20000",
+            "30 runs",
+        ),
+    ],
+)
 def test_readme_example_commands_run(line: str, expected: str, monkeypatch: pytest.MonkeyPatch) -> None:
     assert line in README
     monkeypatch.chdir(ROOT)
@@ -223,7 +235,9 @@ def test_every_test_the_fault_matrix_names_exists_with_its_parameters() -> None:
         got = {i.split("[", 1)[1].rstrip("]") if "[" in i else "" for i in ids
                if i.split("[", 1)[0] == f"{file}::{test}"}
         assert got, f"README's fault matrix names {file}::{test}, which does not exist"
-        assert wanted <= got or not wanted, f"{file}::{test}: README says [{params}], the test has {sorted(got)}"
+        assert wanted <= got or not wanted, (
+            f"{file}::{test}: README says [{params}], the test has {sorted(got)}"
+        )
 
 
 def _product(groups: list[list[str]]) -> list[tuple[str, ...]]:

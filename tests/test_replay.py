@@ -10,7 +10,9 @@ from agents.replay import ReplayBuffer
 GAMMA = 0.99
 
 
-def _fill(buffer: ReplayBuffer, length: int, frame_shape: tuple[int, ...], start: int = 0, action_dim: int = 2) -> None:
+def _fill(
+    buffer: ReplayBuffer, length: int, frame_shape: tuple[int, ...], start: int = 0, action_dim: int = 2
+) -> None:
     """An episode whose frame t is filled with (start + t) % 256 and reward r_t = (start + t + 1) / 10."""
     buffer.add_first(np.full(frame_shape, start % 256, np.uint8))
     for t in range(length):
@@ -36,7 +38,9 @@ def _drqv2_sample(episode: dict[str, np.ndarray], idx: int, nstep: int) -> tuple
 def _reference_episode(length: int, frame_shape: tuple[int, ...], stack: int) -> dict[str, np.ndarray]:
     """The same episode as drqv2 stores it: T+1 time steps, the first with a zero action and reward."""
     frames = [np.full(frame_shape, t % 256, np.uint8) for t in range(length + 1)]
-    stacked = [np.concatenate([frames[max(t - k, 0)] for k in reversed(range(stack))]) for t in range(length + 1)]
+    stacked = [
+        np.concatenate([frames[max(t - k, 0)] for k in reversed(range(stack))]) for t in range(length + 1)
+    ]
     actions = [np.zeros(2, np.float32)] + [np.full(2, t / 1000.0, np.float32) for t in range(length)]
     rewards = [np.zeros(1, np.float32)] + [np.full(1, (t + 1) / 10.0, np.float32) for t in range(length)]
     return {"observation": np.stack(stacked), "action": np.stack(actions), "reward": np.stack(rewards),
@@ -53,7 +57,9 @@ def test_nstep_transitions_equal_drqv2s_sample_exactly() -> None:
         idx = int(batch.action[b, 0].item() * 1000 + 0.5) + 1  # action t -> drqv2 idx t + 1
         seen.add(idx)
         obs, action, reward, discount, next_obs = _drqv2_sample(reference, idx, 3)
-        assert np.array_equal(batch.obs[b].numpy(), obs) and np.array_equal(batch.next_obs[b].numpy(), next_obs)
+        assert np.array_equal(batch.obs[b].numpy(), obs) and np.array_equal(
+            batch.next_obs[b].numpy(), next_obs
+        )
         assert np.array_equal(batch.action[b].numpy(), action)
         assert batch.reward[b].numpy().tobytes() == reward.tobytes()  # bit for bit, float32
         assert batch.discount[b].numpy().tobytes() == discount.tobytes()

@@ -32,8 +32,12 @@ def published(task: str, frame: int) -> list[float]:
 
 
 def _spec(task: str, seed: int) -> RunSpec:
-    config = RunConfig(agent=AgentConfig(), env=EnvConfig(task=task, obs=ObsMode.pixels),
-                       budget=Budget(frames=40000, eval_every_frames=10000, eval_episodes=2), seeds=SeedStreams(seed))
+    config = RunConfig(
+        agent=AgentConfig(),
+        env=EnvConfig(task=task, obs=ObsMode.pixels),
+        budget=Budget(frames=40000, eval_every_frames=10000, eval_episodes=2),
+        seeds=SeedStreams(seed),
+    )
     return RunSpec(config, "baseline")
 
 
@@ -46,7 +50,10 @@ DIVERGED = ("cartpole_balance", 3)  # stored with records, status diverged: neve
 
 
 def _records(task: str, seed: int) -> list[EvalRecord]:
-    records = [EvalRecord(frame, frame // 2, (100.0 + frame / 1000 + seed, 110.0 + seed)) for frame in OUR_FRAMES[:-1]]
+    records = [
+        EvalRecord(frame, frame // 2, (100.0 + frame / 1000 + seed, 110.0 + seed))
+        for frame in OUR_FRAMES[:-1]
+    ]
     return [*records, EvalRecord(40000, 20000, FINAL.get((task, seed), (5.0, 5.0)))]
 
 
@@ -54,23 +61,30 @@ def _records(task: str, seed: int) -> list[EvalRecord]:
 def db(tmp_path_factory) -> str:
     url = f"sqlite:///{tmp_path_factory.mktemp('against') / 'against.db'}"
     files = [f"{CURVES}/dmc_{task}.csv" for task in TASKS]
-    result = CliRunner().invoke(app, ["import-curves", *files, "--study", "drqv2", "--method", "drqv2_published",
-                                      "--db", url])
+    result = CliRunner().invoke(
+        app, ["import-curves", *files, "--study", "drqv2", "--method", "drqv2_published", "--db", url]
+    )
     assert result.exit_code == 0, result.output
-    specs = {(s.config.env.task, s.config.seeds.seed): s for s in [*(_spec(t, k) for t, k in FINAL), _spec(*DIVERGED)]}
+    specs = {
+        (s.config.env.task, s.config.seeds.seed): s
+        for s in [*(_spec(t, k) for t, k in FINAL), _spec(*DIVERGED)]
+    }
     store = Store.open(url)
     store.submit("ours", "", list(specs.values()))
     by_id = {spec.run_id: key for key, spec in specs.items()}
     for claim in store.claim("t", 60, limit=10):
         key = by_id[claim.run_id]
-        store.finish_attempt(claim.attempt_id, "diverged" if key == DIVERGED else "done", records=_records(*key))
+        store.finish_attempt(
+            claim.attempt_id, "diverged" if key == DIVERGED else "done", records=_records(*key)
+        )
     store.close()
     return url
 
 
 def _rows(db: str, *extra: str) -> tuple[list[dict], list[str]]:
-    result = CliRunner().invoke(app, ["report", "--study", "ours", "--against", "drqv2", "-f", "json", "--db", db,
-                                      *extra])
+    result = CliRunner().invoke(
+        app, ["report", "--study", "ours", "--against", "drqv2", "-f", "json", "--db", db, *extra]
+    )
     assert result.exit_code == 0, result.output
     payload = json.loads(result.output)
     return payload["rows"], payload["notes"]
@@ -78,7 +92,9 @@ def _rows(db: str, *extra: str) -> tuple[list[dict], list[str]]:
 
 def test_each_run_is_placed_in_the_published_distribution_at_the_common_frames(db) -> None:
     rows, notes = _rows(db)
-    assert sorted({(r["task"], r["frame"]) for r in rows}) == [(t, f) for t in TASKS for f in (0, 20000, 40000)]
+    assert sorted({(r["task"], r["frame"]) for r in rows}) == [
+        (t, f) for t in TASKS for f in (0, 20000, 40000)
+    ]
     assert len(rows) == 3 * 3 + 3 * 2  # the diverged run is left out
     for row in rows:
         values = published(row["task"], row["frame"])
@@ -88,7 +104,12 @@ def test_each_run_is_placed_in_the_published_distribution_at_the_common_frames(d
         assert (row["ref_min"], row["ref_max"]) == (min(values), max(values))
     final = {(r["task"], r["seed"]): r for r in rows if r["frame"] == 40000}
     below, tie, above = (final[("cartpole_balance", s)] for s in (0, 1, 2))
-    assert (below["return"], below["ref_below"], below["percentile"], below["verdict"]) == (425.0, 0, 0.0, "below min")
+    assert (below["return"], below["ref_below"], below["percentile"], below["verdict"]) == (
+        425.0,
+        0,
+        0.0,
+        "below min",
+    )
     smaller = sum(v < TIE for v in published("cartpole_balance", 40000))
     assert smaller == 4 and tie["ref_below"] == 4 and tie["verdict"] == "within"
     assert tie["percentile"] == pytest.approx(100 * (4 + 0.5) / 10)  # a tie counts half
@@ -97,25 +118,64 @@ def test_each_run_is_placed_in_the_published_distribution_at_the_common_frames(d
     on, off = final[("cartpole_balance_sparse", 0)], final[("cartpole_balance_sparse", 1)]
     assert on["ref_std"] == 0.0 and (on["percentile"], on["verdict"]) == (50.0, "within")
     assert (off["return"], off["percentile"], off["verdict"]) == (999.0, 0.0, "below min")
-    assert "cartpole_balance at frame 40000: 1 of 3 run(s) within the reference range (median percentile 45)" in notes
-    assert any(n.startswith("cartpole_balance: frames only ours evaluated, not compared: 10000, 30000") for n in notes)
+    assert (
+        "cartpole_balance at frame 40000: 1 of 3 run(s) within the reference range (median percentile 45)"
+        in notes
+    )
+    assert any(
+        n.startswith("cartpole_balance: frames only ours evaluated, not compared: 10000, 30000")
+        for n in notes
+    )
 
 
 def test_ddof_task_and_formats(db) -> None:
     rows, _ = _rows(db, "--ddof", "1", "--task", "cartpole_balance_sparse")
     assert {r["task"] for r in rows} == {"cartpole_balance_sparse"}
-    assert rows[0]["ref_std"] == pytest.approx(statistics.stdev(published("cartpole_balance_sparse", 0)), abs=1e-9)
-    result = CliRunner().invoke(app, ["report", "--study", "ours", "--against", "drqv2", "-f", "csv", "--db", db])
+    assert rows[0]["ref_std"] == pytest.approx(
+        statistics.stdev(published("cartpole_balance_sparse", 0)), abs=1e-9
+    )
+    result = CliRunner().invoke(
+        app, ["report", "--study", "ours", "--against", "drqv2", "-f", "csv", "--db", db]
+    )
     lines = result.output.splitlines()
-    assert lines[0] == ",".join(("task", "frame", "ref_n", "ref_mean", "ref_std", "ref_min", "ref_max", "method",
-                                 "seed", "return", "ref_below", "percentile", "verdict"))
+    assert lines[0] == ",".join(
+        (
+            "task",
+            "frame",
+            "ref_n",
+            "ref_mean",
+            "ref_std",
+            "ref_min",
+            "ref_max",
+            "method",
+            "seed",
+            "return",
+            "ref_below",
+            "percentile",
+            "verdict",
+        )
+    )
     result = CliRunner().invoke(app, ["report", "--study", "ours", "--against", "drqv2", "--db", db])
     assert result.exit_code == 0 and "ours against drqv2" in result.output and "below min" in result.output
 
 
 def test_the_figure_is_written(db, tmp_path) -> None:
-    result = CliRunner().invoke(app, ["report", "--study", "ours", "--against", "drqv2", "--figure", "against",
-                                      "--out", str(tmp_path), "--db", db])
+    result = CliRunner().invoke(
+        app,
+        [
+            "report",
+            "--study",
+            "ours",
+            "--against",
+            "drqv2",
+            "--figure",
+            "against",
+            "--out",
+            str(tmp_path),
+            "--db",
+            db,
+        ],
+    )
     assert result.exit_code == 0, result.output
     for suffix in ("png", "pdf"):
         assert (tmp_path / f"against.{suffix}").stat().st_size > 10_000
@@ -138,13 +198,24 @@ def test_the_figure_draws_both_studies(db) -> None:
     assert ax.get_xlim() == (0, 40000)
 
 
-@pytest.mark.parametrize(("args", "code", "message"), [
-    (["--figure", "against", "--out", "x"], 2, "--figure against needs --against STUDY"),
-    (["--against", "drqv2", "--figure", "grid", "--out", "x"], 2, "--against draws only --figure against"),
-    (["--against", "drqv2", "--table", "main"], 2, "give exactly one of"),
-    (["--against", "nope"], 1, "study 'nope' has no runs"),
-    (["--against", "drqv2", "--task", "walker_walk"], 1, "no task has finished runs in both ours (none) and drqv2"),
-])
+@pytest.mark.parametrize(
+    ("args", "code", "message"),
+    [
+        (["--figure", "against", "--out", "x"], 2, "--figure against needs --against STUDY"),
+        (
+            ["--against", "drqv2", "--figure", "grid", "--out", "x"],
+            2,
+            "--against draws only --figure against",
+        ),
+        (["--against", "drqv2", "--table", "main"], 2, "give exactly one of"),
+        (["--against", "nope"], 1, "study 'nope' has no runs"),
+        (
+            ["--against", "drqv2", "--task", "walker_walk"],
+            1,
+            "no task has finished runs in both ours (none) and drqv2",
+        ),
+    ],
+)
 def test_bad_requests_say_why(db, args, code, message) -> None:
     result = CliRunner().invoke(app, ["report", "--study", "ours", *args, "--db", db])
     assert result.exit_code == code, result.output

@@ -15,7 +15,9 @@ def test_import_curves_then_rel_std_reproduces_the_paper_table(tmp_path):
     runner = CliRunner()
     db = f"sqlite:///{tmp_path / 'golden.db'}"
     files = [f"{CURVES}/dmc_{task}.csv" for task in TASKS]  # the paper's 21 tasks (no humanoid)
-    result = runner.invoke(app, ["import-curves", *files, "--study", "drqv2", "--method", "baseline", "--db", db])
+    result = runner.invoke(
+        app, ["import-curves", *files, "--study", "drqv2", "--method", "baseline", "--db", db]
+    )
     assert result.exit_code == 0, result.output
     result = runner.invoke(app, ["report", "--study", "drqv2", "--table", "rel-std", "--frame", "980000",
                                  "--format", "json", "--db", db])
@@ -34,29 +36,51 @@ def test_a_table_without_study_reads_the_study_of_its_name_or_the_only_one_and_s
     runner = CliRunner()
     db = f"sqlite:///{tmp_path / 'two.db'}"
     files = [f"{CURVES}/dmc_{task}.csv" for task in TASKS]
-    assert runner.invoke(app, ["import-curves", *files, "--study", "drqv2", "--method", "b", "--db", db]).exit_code == 0
-    result = runner.invoke(app, ["report", "--table", "rel-std", "--frame", "980000", "--format", "json", "--db", db])
+    assert (
+        runner.invoke(
+            app, ["import-curves", *files, "--study", "drqv2", "--method", "b", "--db", db]
+        ).exit_code
+        == 0
+    )
+    result = runner.invoke(
+        app, ["report", "--table", "rel-std", "--frame", "980000", "--format", "json", "--db", db]
+    )
     assert result.exit_code == 0, result.output
     assert "study: drqv2 (the database's only study" in result.stderr
     assert len(json.loads(result.stdout)["rows"]) == len(TASKS)  # stdout stays the data alone
     one = [f"{CURVES}/dmc_{TASKS[0]}.csv"]
-    assert runner.invoke(app, ["import-curves", *one, "--study", "rel-std", "--method", "b", "--db", db]).exit_code == 0
-    result = runner.invoke(app, ["report", "--table", "rel-std", "--frame", "980000", "--format", "json", "--db", db])
+    assert (
+        runner.invoke(
+            app, ["import-curves", *one, "--study", "rel-std", "--method", "b", "--db", db]
+        ).exit_code
+        == 0
+    )
+    result = runner.invoke(
+        app, ["report", "--table", "rel-std", "--frame", "980000", "--format", "json", "--db", db]
+    )
     assert result.exit_code == 0 and "study: rel-std (the study named like --table rel-std" in result.stderr
     assert len(json.loads(result.stdout)["rows"]) == 1  # the study of the table's name, not the other
     result = runner.invoke(app, ["report", "--table", "main", "--db", db])
     assert result.exit_code == 1
-    assert "which study? pass --study NAME (the database holds 2 studies: drqv2, rel-std; none is named 'main')" \
+    assert (
+        "which study? pass --study NAME (the database holds 2 studies: drqv2, rel-std; none is named 'main')"
         in " ".join(result.stderr.split())
+    )
 
 
 def test_report_main_table_and_figure_from_the_database(tmp_path):
     runner = CliRunner()
     db = f"sqlite:///{tmp_path / 'small.db'}"
     files = [f"{CURVES}/dmc_{task}.csv" for task in ("walker_walk", "hopper_hop")]
-    assert runner.invoke(app, ["import-curves", *files, "--study", "s", "--method", "baseline", "--db", db]).exit_code == 0
-    result = runner.invoke(app, ["report", "--study", "s", "--table", "main", "--frame", "980000", "-f", "csv",
-                                 "--db", db])
+    assert (
+        runner.invoke(
+            app, ["import-curves", *files, "--study", "s", "--method", "baseline", "--db", db]
+        ).exit_code
+        == 0
+    )
+    result = runner.invoke(
+        app, ["report", "--study", "s", "--table", "main", "--frame", "980000", "-f", "csv", "--db", db]
+    )
     assert result.exit_code == 0, result.output
     lines = result.output.splitlines()
     assert lines[0] == "metric,method,hopper hop,walker walk,avg"
@@ -66,7 +90,9 @@ def test_report_main_table_and_figure_from_the_database(tmp_path):
     result = runner.invoke(app, ["report", "--study", "s", "--figure", "learning-curves", "--out",
                                  str(tmp_path / "figs"), "--db", db])
     assert result.exit_code == 0, result.output
-    assert (tmp_path / "figs" / "learning-curves.png").exists() and (tmp_path / "figs" / "learning-curves.pdf").exists()
+    assert (tmp_path / "figs" / "learning-curves.png").exists() and (
+        tmp_path / "figs" / "learning-curves.pdf"
+    ).exists()
     result = runner.invoke(app, ["report", "--study", "nope", "--table", "main", "--db", db])
     assert result.exit_code == 1 and "study 'nope' has no runs" in result.output
 
@@ -75,7 +101,12 @@ def test_two_report_runs_give_identical_intervals_and_the_html_page(tmp_path):
     runner = CliRunner()
     db = f"sqlite:///{tmp_path / 'ci.db'}"
     files = [f"{CURVES}/dmc_{task}.csv" for task in ("walker_walk", "hopper_hop")]
-    assert runner.invoke(app, ["import-curves", *files, "--study", "s", "--method", "baseline", "--db", db]).exit_code == 0
+    assert (
+        runner.invoke(
+            app, ["import-curves", *files, "--study", "s", "--method", "baseline", "--db", db]
+        ).exit_code
+        == 0
+    )
     command = ["report", "--study", "s", "--table", "main", "--frame", "980000", "--ci", "--reps", "40",
                "--seed", "7", "-f", "json", "--db", db]
     first, second = runner.invoke(app, command), runner.invoke(app, command)
@@ -97,8 +128,12 @@ def _failed_runs(url: str, study: str) -> None:
     from varstudy.store import Store
 
     store = Store.open(url)
-    store.submit(study, "spec", [tiny_run(i, method="actor_pnorm", normalization="actor_pnorm") for i in range(3)],
-                 max_attempts=1)
+    store.submit(
+        study,
+        "spec",
+        [tiny_run(i, method="actor_pnorm", normalization="actor_pnorm") for i in range(3)],
+        max_attempts=1,
+    )
     for claim in store.claim("x", 60, limit=2):
         store.finish_attempt(claim.attempt_id, "failed", error="boom")
     store.cancel(study)
@@ -115,12 +150,17 @@ def test_a_method_whose_runs_all_failed_is_named_in_a_note_and_an_all_failed_stu
     result = runner.invoke(app, ["report", "--study", "s", "--table", "main", "--frame", "980000", "-f", "md",
                                  "--db", db])
     assert result.exit_code == 0, result.output
-    assert "method 'actor_pnorm' is left out: none of its 3 runs finished (1 cancelled, 2 failed)" in result.output
+    assert (
+        "method 'actor_pnorm' is left out: none of its 3 runs finished (1 cancelled, 2 failed)"
+        in result.output
+    )
     result = runner.invoke(app, ["report", "--study", "allfail", "--table", "main", "--db", db])
     assert result.exit_code == 1
-    assert result.stderr.strip() == ("error: study 'allfail': all 3 runs failed or were cancelled (1 cancelled, "
-                                     "2 failed); nothing to report (see `varstudy runs --study allfail --status "
-                                     "failed`, requeue with `varstudy retry allfail`)")
+    assert result.stderr.strip() == (
+        "error: study 'allfail': all 3 runs failed or were cancelled (1 cancelled, "
+        "2 failed); nothing to report (see `varstudy runs --study allfail --status "
+        "failed`, requeue with `varstudy retry allfail`)"
+    )
 
 
 def test_report_flags_are_checked_and_out_never_overwrites_a_file(tmp_path):

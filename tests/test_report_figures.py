@@ -47,7 +47,8 @@ def test_correlation_random_action_q_and_bars(study):
 
 def test_rliable_figures(study):
     profiles = FIGURES["perf-profiles"](study, OPTIONS)
-    assert len(profiles.axes) == 1 and len(profiles.axes[0].lines) == 2  # all its tasks are high-variance ones
+    # all its tasks are high-variance ones
+    assert len(profiles.axes) == 1 and len(profiles.axes[0].lines) == 2
     assert len(FIGURES["interval-estimates"](study, OPTIONS).axes) == 3  # mean, iqm, std
 
 
@@ -56,8 +57,10 @@ def test_perf_profiles_have_the_papers_two_panels():
     import pandas as pd
 
     study = synthetic_study(seeds=4, traces=False)
-    other = study.evals.assign(task=study.evals["task"].map({"hopper_hop": "cheetah_run", "walker_walk": "cup_catch"}),
-                               run_id=study.evals["run_id"] + "-more")
+    other = study.evals.assign(
+        task=study.evals["task"].map({"hopper_hop": "cheetah_run", "walker_walk": "cup_catch"}),
+        run_id=study.evals["run_id"] + "-more",
+    )
     runs = pd.concat([study.runs, study.runs.assign(task=study.runs["task"].map(
         {"hopper_hop": "cheetah_run", "walker_walk": "cup_catch"}), run_id=study.runs["run_id"] + "-more")])
     both = StudyData("more", runs, pd.concat([study.evals, other], ignore_index=True))
@@ -80,11 +83,17 @@ def test_figures_and_tables_show_methods_by_label(study):
 
     labelled = StudyData(study.name, study.runs, study.evals, study.episodes, study.traces,
                          labels={"both_pnorm": "both pnorm"})
-    legend = [t.get_text() for t in FIGURES["learning-curves"](labelled, OPTIONS).axes[0].get_legend().get_texts()]
+    legend = [
+        t.get_text() for t in FIGURES["learning-curves"](labelled, OPTIONS).axes[0].get_legend().get_texts()
+    ]
     assert legend == ["baseline", "both pnorm"]
-    assert [ax.get_title().split(":")[0] for ax in FIGURES["qstab"](labelled, OPTIONS).axes] == ["baseline", "both pnorm"]
-    assert [t.get_text() for t in FIGURES["perf-profiles"](labelled, OPTIONS).axes[0].get_legend().get_texts()] == [
-        "baseline", "both pnorm"]
+    assert [ax.get_title().split(":")[0] for ax in FIGURES["qstab"](labelled, OPTIONS).axes] == [
+        "baseline",
+        "both pnorm",
+    ]
+    assert [
+        t.get_text() for t in FIGURES["perf-profiles"](labelled, OPTIONS).axes[0].get_legend().get_texts()
+    ] == ["baseline", "both pnorm"]
     assert {row[1] for row in TABLES["ideas"](labelled, OPTIONS).cells} == {"baseline", "both pnorm"}
 
 
@@ -120,14 +129,25 @@ def test_q_figures_draw_ten_runs_per_method_spread_by_final_return():
     many = synthetic_study(seeds=14)
     figure = FIGURES["qstab"](many, OPTIONS)
     assert [len(ax.lines) for ax in figure.axes] == [10, 10]
-    final = many.train_evals().query("frame == frame.max()").groupby(["method", "task", "run_id"])["episode_return"].mean()
+    final = (
+        many.train_evals()
+        .query("frame == frame.max()")
+        .groupby(["method", "task", "run_id"])["episode_return"]
+        .mean()
+    )
     task = sorted(many.traces["task"].unique())[0]
     for ax in figure.axes:
         method = ax.get_title().split(":")[0]
         ranked = final.loc[method, task].sort_values(ascending=False)
         drawn = {line.get_ydata()[-1] for line in ax.lines}
-        best, worst = (many.traces.query("run_id == @run").sort_values("frame")["mean_q"].rolling(10, min_periods=1)
-                       .mean().iloc[-1] for run in (ranked.index[0], ranked.index[-1]))
+        best, worst = (
+            many.traces.query("run_id == @run")
+            .sort_values("frame")["mean_q"]
+            .rolling(10, min_periods=1)
+            .mean()
+            .iloc[-1]
+            for run in (ranked.index[0], ranked.index[-1])
+        )
         assert best in drawn and worst in drawn
 
 

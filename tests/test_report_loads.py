@@ -30,9 +30,14 @@ OPTIONS = Options(reps=30)
 
 
 def _spec(method: str, task: str, seed: int, init: int, kind: str = "train", p: float = 0.0) -> RunSpec:
-    config = RunConfig(agent=AgentConfig(**METHODS[method]), env=EnvConfig(task=task, obs=ObsMode.states),
-                       budget=Budget(frames=6000, eval_every_frames=2000, eval_episodes=3),
-                       seeds=SeedStreams(seed, init_seed=init, data_seed=init), kind=kind, random_action_prob=p)  # type: ignore[arg-type]
+    config = RunConfig(
+        agent=AgentConfig(**METHODS[method]),
+        env=EnvConfig(task=task, obs=ObsMode.states),
+        budget=Budget(frames=6000, eval_every_frames=2000, eval_episodes=3),
+        seeds=SeedStreams(seed, init_seed=init, data_seed=init),
+        kind=kind,
+        random_action_prob=p,
+    )  # type: ignore[arg-type]
     return RunSpec(config, method, f"p={p}" if kind == "evaluate" else "")
 
 
@@ -41,19 +46,26 @@ def _records(spec: RunSpec, rng: np.random.Generator) -> list:
     level = 20.0 if fails else 800.0 + 50 * rng.standard_normal()
     if spec.config.kind == "evaluate":
         p = spec.config.random_action_prob
-        return [EvalRecord(6000, 3000, tuple(float(v) for v in 800 * (1 - p) + 20 * rng.standard_normal(3)), p)]
+        return [
+            EvalRecord(6000, 3000, tuple(float(v) for v in 800 * (1 - p) + 20 * rng.standard_normal(3)), p)
+        ]
     records: list = []
     for frame in EVAL_FRAMES:
         returns = [float(v) for v in level * frame / 6000 + 30 * rng.standard_normal(3)]
         if (spec.method, spec.task, spec.config.seeds.seed, frame) == ("penalty", "hopper_hop", 1, 4000):
             returns[1] = math.nan  # pandas' mean skips it; the evaluations summary stores NaN
         records.append(EvalRecord(frame, frame // 2, tuple(returns)))
-    records += [EpisodeRecord(1000 * (i + 1), 500 * (i + 1), i, level * i / 6 + float(rng.standard_normal()), 1000)
-                for i in range(6)]
+    records += [
+        EpisodeRecord(1000 * (i + 1), 500 * (i + 1), i, level * i / 6 + float(rng.standard_normal()), 1000)
+        for i in range(6)
+    ]
     for u in range(8):
         metrics = {name: float(rng.random()) for name in TRACE_METRICS}
-        metrics |= {"mean_abs_action": 0.99 if fails else 0.5, "actor_grad_norm": (1e-5 if fails else 0.1) * (1 + u / 10),
-                    "mean_q": float(u + rng.standard_normal())}
+        metrics |= {
+            "mean_abs_action": 0.99 if fails else 0.5,
+            "actor_grad_norm": (1e-5 if fails else 0.1) * (1 + u / 10),
+            "mean_q": float(u + rng.standard_normal()),
+        }
         records.append(TraceRecord(1000 * (u + 1), 500 * (u + 1), 100 * u, **metrics))
     return records
 
@@ -100,17 +112,23 @@ def assert_same_drawing(a: Figure, b: Figure) -> None:
         assert len(lines1) == len(lines2) and len(bars1) == len(bars2)
         np.testing.assert_allclose(np.array(bars1, dtype=float), np.array(bars2, dtype=float), rtol=1e-12)
         for l1, l2 in zip(lines1, lines2, strict=True):
-            np.testing.assert_allclose(l1, l2, rtol=1e-12)  # SQL's mean and pandas' may differ in the last bit
+            # SQL's mean and pandas' may differ in the last bit
+            np.testing.assert_allclose(l1, l2, rtol=1e-12)
 
 
 def test_the_curve_from_eval_means_is_the_curve_from_the_episodes(whole, lazy) -> None:
     from_episodes = eval_curves(whole.evals)
     from_means = eval_curves(lazy.curves())
-    assert lazy.source is not None and [load.kind for load in lazy.source.loads] == ["runs", "eval means (all runs)"]
+    assert lazy.source is not None and [load.kind for load in lazy.source.loads] == [
+        "runs",
+        "eval means (all runs)",
+    ]
     columns = ["run_id", "method", "variant", "task", "seed", "frame", "mean_return"]
-    assert len(from_means) == len(from_episodes) == 24 * 4 + 2  # eval_curves keeps p = 0: the train runs and two evaluate runs
+    # eval_curves keeps p = 0: the train runs and two evaluate runs
+    assert len(from_means) == len(from_episodes) == 24 * 4 + 2
     assert_frame_equal(from_means[columns], from_episodes[columns], check_exact=False, rtol=1e-12)
-    assert from_episodes["mean_return"].notna().all()  # the NaN episode: the mean of the two others, both ways
+    # the NaN episode: the mean of the two others, both ways
+    assert from_episodes["mean_return"].notna().all()
 
 
 @pytest.mark.parametrize("name", list(FIGURES))
@@ -124,7 +142,9 @@ def test_every_figure_draws_the_same_from_its_own_rows(name, whole, lazy) -> Non
         assert [(t.kind, t.rows) for t in traced] == [("traces (12 runs, 1 metrics)", 96)]
     if name not in ("grid", "grid-population", "sparse-motivation", "qstab", "qdiff"):
         assert not traced and not any(load.kind.startswith("episodes") for load in lazy.source.loads)
-    assert not any(load.kind.startswith("last evaluations") and load.rows > 3 * 30 for load in lazy.source.loads)
+    assert not any(
+        load.kind.startswith("last evaluations") and load.rows > 3 * 30 for load in lazy.source.loads
+    )
 
 
 def _output(request: Request, options: Options, data: StudyData) -> str:
@@ -137,13 +157,20 @@ def _output(request: Request, options: Options, data: StudyData) -> str:
 def test_tables_and_extras_print_the_same(frame, whole, url) -> None:
     options = Options(reps=30, frame=frame)
     requests = [Request("s", table=name, fmt="csv") for name in TABLES]
-    requests += [Request("s", outliers=True, fmt="csv"), Request("s", reliability=True, fmt="csv"),
-                 Request("s", seeds_needed=True, fmt="csv"), Request("s", compare=("penalty", "baseline"), fmt="csv")]
+    requests += [
+        Request("s", outliers=True, fmt="csv"),
+        Request("s", reliability=True, fmt="csv"),
+        Request("s", seeds_needed=True, fmt="csv"),
+        Request("s", compare=("penalty", "baseline"), fmt="csv"),
+    ]
     for request in requests:
         got, expected = _lazy_output(request, options, url), _output(request, options, whole)
-        if request.reliability:  # its over-time columns come from the curves: SQL's means, to the last bit or so
+        # its over-time columns come from the curves: SQL's means, to the last bit or so
+        if request.reliability:
             (words, values), (words_expected, values_expected) = _numbers(got), _numbers(expected)
-            assert words == words_expected and values == pytest.approx(values_expected, rel=1e-12, nan_ok=True)
+            assert words == words_expected and values == pytest.approx(
+                values_expected, rel=1e-12, nan_ok=True
+            )
             request = Request("s", reliability=True)  # rounded as printed: the same
             got, expected = _lazy_output(request, options, url), _output(request, options, whole)
         assert got == expected, request
@@ -183,5 +210,6 @@ def test_the_page_is_the_same_and_reads_each_selection_once(whole, lazy, tmp_pat
     assert lazy.source is not None
     kinds = [load.kind for load in lazy.source.loads]
     assert len(kinds) == len(set(kinds))
-    assert sum(kind.startswith("traces") for kind in kinds) == 3  # outliers' cells, the grids' cell, the q task
+    # outliers' cells, the grids' cell, the q task
+    assert sum(kind.startswith("traces") for kind in kinds) == 3
     assert sum(kind.startswith("eval means") for kind in kinds) == 1

@@ -21,7 +21,9 @@ ROOT = Path(__file__).resolve().parent.parent
 runner = CliRunner()
 
 
-def stored_study(url: str, study: str, score: Callable[[RunSpec], list[float]], **overrides: object) -> list[RunSpec]:
+def stored_study(
+    url: str, study: str, score: Callable[[RunSpec], list[float]], **overrides: object
+) -> list[RunSpec]:
     """Queue experiments.yaml's `study` and finish every run with one evaluation at its last frame whose
     episode returns are score(run): stored runs without training, read back by the report as any."""
     plan = expand(load_spec(ROOT / "experiments.yaml"), study, Overrides(**overrides))  # type: ignore[arg-type]
@@ -46,9 +48,16 @@ def report(url: str, *args: str) -> str:
 
 def test_tune_lambda_table_has_a_column_per_lambda_with_hand_computed_stats(tmp_path: Path) -> None:
     url = f"sqlite:///{tmp_path / 'v.db'}"
-    runs = stored_study(url, "tune-lambda", lambda r: [1000 * r.config.agent.action_penalty + r.config.seeds.seed,
-                                                       1000 * r.config.agent.action_penalty + r.config.seeds.seed + 2],
-                        seeds=3, obs="states")
+    runs = stored_study(
+        url,
+        "tune-lambda",
+        lambda r: [
+            1000 * r.config.agent.action_penalty + r.config.seeds.seed,
+            1000 * r.config.agent.action_penalty + r.config.seeds.seed + 2,
+        ],
+        seeds=3,
+        obs="states",
+    )
     assert len(runs) == 3 + 6 * 3
     rows = json.loads(report(url, "--study", "tune-lambda", "--table", "tune-lambda", "-f", "json"))
     header = ["metric", "method", "lambda=0", "lambda=1e-06", "lambda=1e-05", "lambda=0.0001", "lambda=0.001",
@@ -66,7 +75,13 @@ def test_tune_lambda_table_has_a_column_per_lambda_with_hand_computed_stats(tmp_
 
 def test_sparse_table_prints_ac_in_the_papers_place_and_rows_by_label(tmp_path: Path) -> None:
     url = f"sqlite:///{tmp_path / 'v.db'}"
-    stored_study(url, "sparse", lambda r: [float(r.config.seeds.seed), r.config.seeds.seed + 2.0], seeds=2, obs="states")
+    stored_study(
+        url,
+        "sparse",
+        lambda r: [float(r.config.seeds.seed), r.config.seeds.seed + 2.0],
+        seeds=2,
+        obs="states",
+    )
     table = json.loads(report(url, "--study", "sparse", "--table", "sparse", "-f", "json"))
     rows = [r["method"] for r in table["rows"] if r["metric"] == "mean"]
     # the paper's order and names: baseline (= combined), ssl+ac, ssl+nz, ac+nz, nz, ac, ssl, ssl+nz +ac
@@ -77,7 +92,9 @@ def test_sparse_table_prints_ac_in_the_papers_place_and_rows_by_label(tmp_path: 
     assert "avg critic" in named and "ac" not in named  # its own name in the critic table
 
 
-def test_every_method_label_reaches_tables_and_the_eval_variance_note_explains_negative_alg(tmp_path: Path) -> None:
+def test_every_method_label_reaches_tables_and_the_eval_variance_note_explains_negative_alg(
+    tmp_path: Path,
+) -> None:
     url = f"sqlite:///{tmp_path / 'v.db'}"
     # ideas: labels from experiments.yaml (`label: both pnorm`, ...); names without a label stay as they are
     stored_study(url, "ideas", lambda r: [float(r.config.seeds.seed)] * 2, seeds=2, obs="states")
@@ -94,4 +111,8 @@ def test_every_method_label_reaches_tables_and_the_eval_variance_note_explains_n
     assert "alg can be negative" in text["convention"]
     note = next(n for n in text["notes"] if n.startswith("baseline / walker walk"))
     # by hand: per-run var (ddof 1) of {s, 100 + s} = 5000; run means 50, 51, 50, 51: var (ddof 1) = 1/3
-    assert f"alg = {1 / 3 - 5000 / 2:.1f} < 0" in note and "alg_raw 0.3" in note and "sample/|S| = 2500.0" in note
+    assert (
+        f"alg = {1 / 3 - 5000 / 2:.1f} < 0" in note
+        and "alg_raw 0.3" in note
+        and "sample/|S| = 2500.0" in note
+    )

@@ -87,7 +87,9 @@ def test_execute_extras_and_unsupported():
     assert code == 0 and text.startswith("method,task,n,dispersion_runs")
     code, text = run(Request(study.name, seeds_needed=True, fmt="csv", width=100), Options(reps=50), study)
     assert code == 0 and "seeds_needed" in text
-    code, text = run(Request(study.name, compare=("both_pnorm", "baseline"), fmt="md"), Options(reps=30), study)
+    code, text = run(
+        Request(study.name, compare=("both_pnorm", "baseline"), fmt="md"), Options(reps=30), study
+    )
     assert code == 0 and "P(both_pnorm > baseline)" in text
     imported = StudyData("drqv2", None, drqv2_evals())
     assert run(Request("drqv2", table="eval-variance"), Options(), imported)[0] == 1

@@ -69,7 +69,9 @@ def test_a_tiny_sac_run_through_the_worker(tmp_path: Path) -> None:
     evals = [r for r in records if isinstance(r, EvalRecord)]
     assert [(e.frame, len(e.episode_returns)) for e in evals] == [(0, 1), (400, 1)]  # DrQ-v2's protocol
     episodes = [r for r in records if isinstance(r, EpisodeRecord)]
-    assert [(e.episode, e.frame, e.length) for e in episodes] == [(i, EPISODE * (i + 1), EPISODE) for i in range(4)]
+    assert [(e.episode, e.frame, e.length) for e in episodes] == [
+        (i, EPISODE * (i + 1), EPISODE) for i in range(4)
+    ]
     traces = [r for r in records if isinstance(r, TraceRecord)]
     # 800 frames = 400 agent steps, an update after each step past learning_starts (100): 300 updates, traced
     # every 50 when the next step is recorded, so the 300th (after the last step) is not
@@ -87,7 +89,9 @@ def test_same_seed_same_numbers_other_seed_other_numbers(sac_run: list[Any]) -> 
     assert comparable(train(config())) == comparable(sac_run)
     other = comparable(train(config(seed=4)))
     assert other != comparable(sac_run)
-    assert [r for r in other if r[0] == "checkpoint"] == [r for r in comparable(sac_run) if r[0] == "checkpoint"]
+    assert [r for r in other if r[0] == "checkpoint"] == [
+        r for r in comparable(sac_run) if r[0] == "checkpoint"
+    ]
 
 
 def test_a_resumed_run_continues_as_the_uninterrupted_one(sac_run: list[Any], tmp_path: Path) -> None:
@@ -102,7 +106,9 @@ def test_a_resumed_run_continues_as_the_uninterrupted_one(sac_run: list[Any], tm
 
 @pytest.mark.parametrize("name", ["agents.sb3:td3", "agents.sb3:ppo"])
 def test_td3_and_ppo_train_and_evaluate(name: str) -> None:
-    params = {"n_steps": 100, "batch_size": 50, "n_epochs": 2, "hidden_dim": 32} if name.endswith("ppo") else {}
+    params = (
+        {"n_steps": 100, "batch_size": 50, "n_epochs": 2, "hidden_dim": 32} if name.endswith("ppo") else {}
+    )
     records = train(config(name=name, **params), trace_every=2 if name.endswith("ppo") else 50)
     assert [r.frame for r in records if isinstance(r, EvalRecord)] == [0, 400]
     assert len([r for r in records if isinstance(r, EpisodeRecord)]) == 4
@@ -111,7 +117,11 @@ def test_td3_and_ppo_train_and_evaluate(name: str) -> None:
 
 def test_the_sb3_agents_are_entry_points_in_pyproject() -> None:
     text = (Path(__file__).resolve().parent.parent / "pyproject.toml").read_text()
-    for name, target in (("sb3-sac", "agents.sb3:sac"), ("sb3-td3", "agents.sb3:td3"), ("sb3-ppo", "agents.sb3:ppo")):
+    for name, target in (
+        ("sb3-sac", "agents.sb3:sac"),
+        ("sb3-td3", "agents.sb3:td3"),
+        ("sb3-ppo", "agents.sb3:ppo"),
+    ):
         assert f'{name} = "{target}"' in text
     installed = {ep.name for ep in importlib.metadata.entry_points(group=plugin.GROUP)}
     if "sb3-sac" in installed:  # an install made after the entry points were declared

@@ -26,7 +26,9 @@ def test_submit_rejects_bad_input_before_touching_the_database(tmp_path: Path) -
     url = f"sqlite:///{db}"
     result = runner.invoke(app, ["submit", SPEC, "--study", "smokey", "--db", url])
     assert result.exit_code == 2 and "smokey" in result.output
-    result = runner.invoke(app, ["submit", SPEC, "--study", "smoke", "--set", "budget.framez=10", "--db", url])
+    result = runner.invoke(
+        app, ["submit", SPEC, "--study", "smoke", "--set", "budget.framez=10", "--db", url]
+    )
     assert result.exit_code == 2 and "framez" in result.output
     result = runner.invoke(app, ["submit", SPEC, "--study", "smoke", "--cpus-per-run", "-1", "--db", url])
     assert result.exit_code == 2 and "cpus_per_run" in result.output

@@ -90,9 +90,19 @@ def _pids_mentioning(words: list[str]) -> list[int]:
 
 
 def _nodes_alive(address: str, expected: int) -> bool:
-    out = subprocess.run([sys.executable, "-c", "import ray, sys; ray.init(address=sys.argv[1], "
-                          "_node_ip_address='127.0.0.2'); print(sum(n['Alive'] for n in ray.nodes()))", address],
-                         capture_output=True, text=True, timeout=120, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import ray, sys; ray.init(address=sys.argv[1], "
+            "_node_ip_address='127.0.0.2'); print(sum(n['Alive'] for n in ray.nodes()))",
+            address,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
     return out.returncode == 0 and out.stdout.strip().endswith(str(expected))
 
 
@@ -133,7 +143,9 @@ def test_runs_are_placed_on_both_nodes(cluster: str, tmp_path: Path) -> None:
     assert result.returncode == 0, result.stdout + result.stderr
     store = Store.open(url)
     assert rows(store, "SELECT DISTINCT status FROM runs") == [("done",)] and count(store, "runs") == 2
-    hosts = {host.rsplit("@", 1)[1] for (host,) in rows(store, "SELECT host FROM attempts WHERE outcome = 'done'")}
+    hosts = {
+        host.rsplit("@", 1)[1] for (host,) in rows(store, "SELECT host FROM attempts WHERE outcome = 'done'")
+    }
     assert hosts == {"127.0.0.2", "127.0.0.3"}
     assert count(store, "episodes") == 4 and count(store, "eval_episodes") == 4
     store.close()

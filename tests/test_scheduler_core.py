@@ -38,7 +38,9 @@ def store(tmp_path):  # type: ignore[no-untyped-def]
 
 def episodes(job: Job, on_record, n: int = 3, start: int = 0) -> RunSummary:  # type: ignore[no-untyped-def]
     for i in range(start, n):
-        on_record(EpisodeRecord(frame=(i + 1) * 1000, step=(i + 1) * 500, episode=i, reward=float(i), length=1000))
+        on_record(
+            EpisodeRecord(frame=(i + 1) * 1000, step=(i + 1) * 500, episode=i, reward=float(i), length=1000)
+        )
     return RunSummary(frame=n * 1000, outcome="done", wall_seconds=0.01, frames_per_second=1.0)
 
 
@@ -59,7 +61,8 @@ def die_once_after_checkpoint(job: Job, on_record):  # type: ignore[no-untyped-d
     if job.attempt_number == 1:
         episodes(job, on_record, n=2)
         on_record(CheckpointRecord(2000, True, {"frame": 2000}))
-        on_record(EpisodeRecord(frame=3000, step=1500, episode=2, reward=-99.0, length=1000))  # lost with the process
+        # lost with the process
+        on_record(EpisodeRecord(frame=3000, step=1500, episode=2, reward=-99.0, length=1000))
         time.sleep(1.0)  # let the scheduler write the batches before the process dies
         os._exit(1)
     assert job.resume_path is not None and job.resume_frame == 2000
@@ -103,13 +106,16 @@ def test_worker_batches_records_and_puts_checkpoints_after_their_records(tmp_pat
                      ["RecordBatch", "Finished"]]
     assert [len(item[0].records) for item in items[1:] if isinstance(item[0], RecordBatch)] == [2, 2, 1, 1]
     saved = items[3][1]
-    assert isinstance(saved, CheckpointSaved) and saved.path == str(tmp_path / "r1-x/attempt-2/frame-4.resume.pt")
+    assert isinstance(saved, CheckpointSaved) and saved.path == str(
+        tmp_path / "r1-x/attempt-2/frame-4.resume.pt"
+    )
     assert os.path.exists(saved.path)
     finished = items[-1][-1]
     assert isinstance(finished, Finished) and finished.outcome == "done"
     assert finished.env["frames_per_second"] == 10.0 and finished.env["code_version"]
     assert isinstance(items[0][0], Started) and items[0][0].env["pid"] == os.getpid()
-    assert items[0][0].env["keep_freed_memory"] is True  # the default, recorded with the attempt's environment
+    # the default, recorded with the attempt's environment
+    assert items[0][0].env["keep_freed_memory"] is True
 
 
 def test_worker_reports_a_raising_run_as_failed_with_its_traceback(tmp_path) -> None:  # type: ignore[no-untyped-def]
@@ -141,7 +147,9 @@ def test_a_raising_run_fails_with_its_traceback_and_the_others_finish(store, tmp
     result = Scheduler(store, options, run=raise_for_seed_one).run("s")
     assert result.outcomes == {"done": 2, "failed": 2}  # seed 1 fails max_attempts (2) times
     status = dict(rows(store, "SELECT run_id, status FROM runs"))
-    assert status[specs[1].run_id] == "failed" and {status[specs[0].run_id], status[specs[2].run_id]} == {"done"}
+    assert status[specs[1].run_id] == "failed" and {status[specs[0].run_id], status[specs[2].run_id]} == {
+        "done"
+    }
     error = rows(store, "SELECT error FROM runs WHERE run_id = :r", r=specs[1].run_id)[0][0]
     assert "Traceback" in error and "seed one is cursed" in error
     assert count(store, "episodes", "run_id = :r", r=specs[0].run_id) == 3
@@ -153,7 +161,9 @@ def test_a_raising_run_fails_with_its_traceback_and_the_others_finish(store, tmp
 @pytest.mark.usefixtures("local_ray")
 def test_release_freed_memory_reaches_the_worker(store, tmp_path) -> None:  # type: ignore[no-untyped-def]
     store.submit("s", "spec", [tiny_spec(0)], max_attempts=1)
-    options = SchedulerOptions(artifacts=str(tmp_path), lease_seconds=5, flush_seconds=0.05, keep_freed_memory=False)
+    options = SchedulerOptions(
+        artifacts=str(tmp_path), lease_seconds=5, flush_seconds=0.05, keep_freed_memory=False
+    )
     assert Scheduler(store, options, run=fail_where_memory_is_kept).run("s").outcomes == {"done": 1}
 
 
@@ -228,14 +238,17 @@ def test_an_attempt_whose_run_was_taken_over_is_abandoned(store, tmp_path) -> No
 
     thread = threading.Thread(target=take_over)
     thread.start()
-    options = SchedulerOptions(artifacts=str(tmp_path), lease_seconds=30, flush_seconds=0.05, poll_seconds=0.05)
+    options = SchedulerOptions(
+        artifacts=str(tmp_path), lease_seconds=30, flush_seconds=0.05, poll_seconds=0.05
+    )
     result = Scheduler(store, options, run=slow).run("s")
     thread.join()
     assert result.outcomes == {"abandoned": 1}
     attempts = rows(store, "SELECT number, owner, outcome FROM attempts ORDER BY number")
     assert [(n, o) for n, _, o in attempts] == [(1, "lost"), (2, "done")]
     assert attempts[0][1] != "another-scheduler" and attempts[1][1] == "another-scheduler"
-    assert count(store, "episodes", "attempt_id = :a", a=taken[0].attempt_id) == 0  # nothing of attempt 1 moved
+    # nothing of attempt 1 moved
+    assert count(store, "episodes", "attempt_id = :a", a=taken[0].attempt_id) == 0
 
 
 # --- progress display ---
@@ -249,8 +262,13 @@ def test_rich_progress_counts_runs_and_frames_and_uncounts_a_retried_run() -> No
 
     console = Console(file=io.StringIO(), force_terminal=True, width=120)
     progress = RichProgress(console=console)
-    progress.begin([PlannedRun("r1-a", "baseline", 2000, "queued"), PlannedRun("r1-b", "combined", 2000, "done"),
-                    PlannedRun("r1-c", "combined", 2000, "queued")])
+    progress.begin(
+        [
+            PlannedRun("r1-a", "baseline", 2000, "queued"),
+            PlannedRun("r1-b", "combined", 2000, "done"),
+            PlannedRun("r1-c", "combined", 2000, "queued"),
+        ]
+    )
     bars = {task.description: task for task in progress.bars.tasks}
     assert (bars["study"].completed, bars["frames"].completed, bars["combined"].completed) == (1, 2000, 1)
     progress.started(RunView("r1-a", "baseline", "walker_walk", 0, 2000))
@@ -280,7 +298,9 @@ def test_without_a_terminal_progress_is_plain_periodic_lines() -> None:
     assert not isinstance(make_progress("rich", terminal=True), LineProgress)
     console = Console(file=io.StringIO(), width=200)  # a file: no terminal, no live display
     progress = LineProgress(console=console, interval=3600)
-    progress.begin([PlannedRun("r1-a", "baseline", 2000, "queued"), PlannedRun("r1-b", "baseline", 2000, "done")])
+    progress.begin(
+        [PlannedRun("r1-a", "baseline", 2000, "queued"), PlannedRun("r1-b", "baseline", 2000, "done")]
+    )
     progress.started(RunView("r1-a", "baseline", "walker_walk", 0, 2000))
     progress.advanced("r1-a", 500, None)
     progress.tick()  # within the interval: no line
@@ -288,7 +308,9 @@ def test_without_a_terminal_progress_is_plain_periodic_lines() -> None:
     progress.finished("r1-a", "failed", "ValueError: boom")
     progress.end()
     lines = console.file.getvalue().splitlines()
-    assert re.fullmatch(r"\d\d:\d\d:\d\d runs 1/2 done, 0 in flight, frames 2,000/4,000, ETA unknown", lines[0])
+    assert re.fullmatch(
+        r"\d\d:\d\d:\d\d runs 1/2 done, 0 in flight, frames 2,000/4,000, ETA unknown", lines[0]
+    )
     # 500 frames trained since begin (the done run's 2,000 do not count towards the speed), 1,500 left
     assert re.fullmatch(r"\S+ runs 1/2 done, 1 in flight, frames 2,500/4,000, ETA \d+ s", lines[1]), lines[1]
     assert lines[2] == "failed r1-a ValueError: boom"
@@ -308,7 +330,9 @@ def test_rich_progress_says_while_the_database_refuses_and_when_it_answers_again
     console = Console(file=io.StringIO(), force_terminal=True, width=200)
     progress = RichProgress(console=console)
     progress.begin([PlannedRun("r1-a", "baseline", 2000, "queued")])
-    progress.store_unavailable("database v.db is locked by another process (waited for the lock; try again)", 4)
+    progress.store_unavailable(
+        "database v.db is locked by another process (waited for the lock; try again)", 4
+    )
 
     def shown() -> str:
         rendered = Console(file=io.StringIO(), width=200)

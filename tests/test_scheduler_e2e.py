@@ -49,8 +49,14 @@ def visible_records(store: Store, run_id: str) -> dict[str, list[tuple]]:
     out = {}
     for table in RECORD_TABLES:
         columns = ", ".join(f'x."{c}"' for c in _columns(store, table) if c != "attempt_id")
-        out[table] = sorted(rows(store, f"SELECT {columns} FROM {table} x JOIN runs r "
-                                        "ON r.visible_attempt_id = x.attempt_id WHERE r.run_id = :r", r=run_id))
+        out[table] = sorted(
+            rows(
+                store,
+                f"SELECT {columns} FROM {table} x JOIN runs r "
+                "ON r.visible_attempt_id = x.attempt_id WHERE r.run_id = :r",
+                r=run_id,
+            )
+        )
     return out
 
 
@@ -73,7 +79,9 @@ def smoke(local_ray, tmp_path_factory):  # type: ignore[no-untyped-def]
     victim = smoke_plan().runs[0].run_id
     store = Store.open(url)
     killed: list[int] = []
-    threading.Thread(target=_kill_after_checkpoint, args=(store, artifacts, victim, killed), daemon=True).start()
+    threading.Thread(
+        target=_kill_after_checkpoint, args=(store, artifacts, victim, killed), daemon=True
+    ).start()
     result = CliRunner().invoke(app, ["submit", str(SPEC), "--study", "smoke", "--db", url, "--artifacts",
                                       str(artifacts), "--cpus-per-run", "1", "--quiet", "--lease", "10"])
     yield store, result, victim, killed, artifacts
@@ -100,14 +108,23 @@ def test_smoke_study_end_to_end_with_a_killed_worker(smoke) -> None:  # type: ig
                         r=run.run_id)
             assert got == n, (run.method, table)
         # resumable checkpoint every 1,000 frames and the final one
-        assert {(f, bool(r)) for f, r in rows(store, "SELECT frame, resumable FROM checkpoints c JOIN runs r "
-               "ON r.visible_attempt_id = c.attempt_id WHERE r.run_id = :r", r=run.run_id)} >= {(1000, True),
-                                                                                                 (2000, False)}
+        assert {
+            (f, bool(r))
+            for f, r in rows(
+                store,
+                "SELECT frame, resumable FROM checkpoints c JOIN runs r "
+                "ON r.visible_attempt_id = c.attempt_id WHERE r.run_id = :r",
+                r=run.run_id,
+            )
+        } >= {(1000, True), (2000, False)}
     assert len(store.load_evals("smoke")) == sum(expected_counts(r, 100)["eval_episodes"] for r in plan.runs)
     # the killed worker: attempt 1 lost, attempt 2 resumed from frame 1,000 and completed
     assert killed, "the worker was never killed"
-    assert rows(store, "SELECT number, outcome, resumed_from_frame FROM attempts WHERE run_id = :r ORDER BY number",
-                r=victim) == [(1, "lost", None), (2, "done", 1000)]
+    assert rows(
+        store,
+        "SELECT number, outcome, resumed_from_frame FROM attempts WHERE run_id = :r ORDER BY number",
+        r=victim,
+    ) == [(1, "lost", None), (2, "done", 1000)]
     assert count(store, "attempts", "run_id != :r", r=victim) == 3  # the others ran once
     for host, device, versions, code, fps, wall in rows(
             store, "SELECT host, device, library_versions, code_version, frames_per_second, wall_seconds "
@@ -147,7 +164,9 @@ def test_dependent_runs_read_their_dependency_checkpoints(local_ray, tmp_path) -
                        depends_on=(Dependency(source.run_id, "final"),))
     store = Store.open(f"sqlite:///{tmp_path / 'v.db'}")
     store.submit("deps", "", [source, pretrain, evaluate])
-    options = SchedulerOptions(artifacts=str(tmp_path), lease_seconds=10, settings=RunSettings(checkpoint_frames=(1000,)))
+    options = SchedulerOptions(
+        artifacts=str(tmp_path), lease_seconds=10, settings=RunSettings(checkpoint_frames=(1000,))
+    )
     assert Scheduler(store, options).run("deps").outcomes == {"done": 3}
     order = [r for (r,) in rows(store, "SELECT run_id FROM attempts ORDER BY started_at, id")]
     assert order[0] == source.run_id  # the dependants waited for it
@@ -219,19 +238,41 @@ def test_resume_records_as_the_submit_asked_whatever_artifacts_it_is_given(local
     assert resumed.returncode == 0, output
     assert "defaults" not in output
     # its output is a pipe, not a terminal: plain progress lines, the last one with every run done
-    assert re.search(r"^\d\d:\d\d:\d\d runs 0/4 done, 0 in flight, frames 0/8,000, ETA unknown$", output, re.M), output
+    assert re.search(
+        r"^\d\d:\d\d:\d\d runs 0/4 done, 0 in flight, frames 0/8,000, ETA unknown$", output, re.M
+    ), output
     assert re.search(r"^\d\d:\d\d:\d\d runs 4/4 done, 0 in flight, frames 8,000/8,000$", output, re.M), output
     for run in smoke_plan().runs:
-        traces = count(store, "traces", "attempt_id = (SELECT visible_attempt_id FROM runs WHERE run_id = :r)",
-                       r=run.run_id)
+        traces = count(
+            store,
+            "traces",
+            "attempt_id = (SELECT visible_attempt_id FROM runs WHERE run_id = :r)",
+            r=run.run_id,
+        )
         assert traces == expected_counts(run, 7)["traces"] != expected_counts(run, 100)["traces"], run.method
     store.close()
 
 
 def test_detach_leaves_a_scheduler_that_sigterm_stops_cleanly(local_ray, tmp_path) -> None:  # type: ignore[no-untyped-def]
     url, artifacts = f"sqlite:///{tmp_path / 'v.db'}", tmp_path / "artifacts"
-    result = CliRunner().invoke(app, ["submit", str(SPEC), "--study", "smoke", "--db", url, "--artifacts",
-                                      str(artifacts), "--address", local_ray, "--cpus-per-run", "1", "--detach"])
+    result = CliRunner().invoke(
+        app,
+        [
+            "submit",
+            str(SPEC),
+            "--study",
+            "smoke",
+            "--db",
+            url,
+            "--artifacts",
+            str(artifacts),
+            "--address",
+            local_ray,
+            "--cpus-per-run",
+            "1",
+            "--detach",
+        ],
+    )
     assert result.exit_code == 0, result.output
     pid = int(result.output.split("(pid ")[1].split(",")[0])
     store = Store.open(url)
@@ -267,8 +308,13 @@ def test_scheduler_killed_then_resumed(local_ray, smoke, backend_url, tmp_path) 
         process.kill()
     left = {r for (r,) in rows(store, "SELECT run_id FROM runs WHERE status = 'running'")}
     assert left
-    latest = dict(rows(store, "SELECT a.run_id, MAX(c.frame) FROM checkpoints c JOIN attempts a ON a.id = c.attempt_id "
-                              "WHERE c.resumable GROUP BY a.run_id"))
+    latest = dict(
+        rows(
+            store,
+            "SELECT a.run_id, MAX(c.frame) FROM checkpoints c JOIN attempts a ON a.id = c.attempt_id "
+            "WHERE c.resumable GROUP BY a.run_id",
+        )
+    )
 
     def crash_seen() -> dict | None:
         state = json.loads(CliRunner().invoke(app, ["status", "smoke", "--db", backend_url, "--json"]).output)
@@ -284,8 +330,11 @@ def test_scheduler_killed_then_resumed(local_ray, smoke, backend_url, tmp_path) 
     assert result.exit_code == 0, result.output
     assert rows(store, "SELECT DISTINCT status, failures, losses FROM runs") == [("done", 0, 0)]
     for (run_id,) in rows(store, "SELECT run_id FROM runs"):
-        attempts = rows(store, "SELECT outcome, resumed_from_frame FROM attempts WHERE run_id = :r ORDER BY number",
-                        r=run_id)
+        attempts = rows(
+            store,
+            "SELECT outcome, resumed_from_frame FROM attempts WHERE run_id = :r ORDER BY number",
+            r=run_id,
+        )
         outcomes = [o for o, _ in attempts]
         assert outcomes.count("done") == 1 and outcomes[-1] == "done"  # never trained again once done
         if run_id in left:  # taken over from where the killed scheduler's worker last saved it
@@ -304,7 +353,9 @@ def test_a_worker_killed_on_postgresql_is_retried_from_its_checkpoint(local_ray,
     url, artifacts, victim = made[0], tmp_path / "artifacts", smoke_plan(seeds=1).runs[0].run_id
     store, killed = Store.open(url), list[int]()
     try:
-        threading.Thread(target=_kill_after_checkpoint, args=(store, artifacts, victim, killed), daemon=True).start()
+        threading.Thread(
+            target=_kill_after_checkpoint, args=(store, artifacts, victim, killed), daemon=True
+        ).start()
         process = submit_process(url, artifacts, local_ray, "--seeds", "1", "--lease", "10")
         try:
             output = process.communicate(timeout=600)[0].decode()
@@ -335,8 +386,11 @@ def test_scheduler_killed_again_and_again_then_resumed(local_ray, smoke, backend
               "--cpus-per-run", "1", "--quiet"]
     last_attempt = 0
     for kill in range(kills):
-        process = (submit_process(backend_url, artifacts, local_ray, "--seeds", "1", "--lease", "2") if kill == 0
-                   else varstudy_process(*resume, "--lease", "2"))
+        process = (
+            submit_process(backend_url, artifacts, local_ray, "--seeds", "1", "--lease", "2")
+            if kill == 0
+            else varstudy_process(*resume, "--lease", "2")
+        )
         try:
             def claimed(after: int = last_attempt) -> bool:
                 return count(store, "attempts", "id > :a AND outcome = 'running'", a=after) >= 1
@@ -353,8 +407,12 @@ def test_scheduler_killed_again_and_again_then_resumed(local_ray, smoke, backend
     assert rows(store, "SELECT DISTINCT status, failures, losses FROM runs") == [("done", 0, 0)]
     assert count(store, "attempts", "outcome = 'lost'") >= kills  # every kill lost an attempt in flight
     for (run_id,) in rows(store, "SELECT run_id FROM runs"):
-        outcomes = [o for (o,) in rows(store, "SELECT outcome FROM attempts WHERE run_id = :r ORDER BY number",
-                                       r=run_id)]
+        outcomes = [
+            o
+            for (o,) in rows(
+                store, "SELECT outcome FROM attempts WHERE run_id = :r ORDER BY number", r=run_id
+            )
+        ]
         assert outcomes.count("done") == 1 and outcomes[-1] == "done"  # never trained again once done
         assert set(outcomes[:-1]) <= {"lost"}
         assert visible_records(store, run_id) == visible_records(reference, run_id)

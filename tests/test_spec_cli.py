@@ -24,8 +24,14 @@ def test_validate_accepts_the_repository_file() -> None:
 
 def test_validate_exits_2_with_the_position_of_the_mistake(tmp_path: Path) -> None:
     bad = tmp_path / "experiments.yaml"
-    bad.write_text((ROOT / "experiments.yaml").read_text().replace(
-        "methods: [baseline, penalty, actor_pnorm, both_pnorm,", "methods: [baseline, penalty, actor_pnorm, both_pnrom,"))
+    bad.write_text(
+        (ROOT / "experiments.yaml")
+        .read_text()
+        .replace(
+            "methods: [baseline, penalty, actor_pnorm, both_pnorm,",
+            "methods: [baseline, penalty, actor_pnorm, both_pnrom,",
+        )
+    )
     result = runner.invoke(app, ["validate", str(bad)])
     assert result.exit_code == 2
     assert "error: unknown method 'both_pnrom' in study 'ideas' (" in result.stderr
@@ -49,20 +55,33 @@ def test_expand_json_lists_every_run(tmp_path: Path) -> None:
     assert result.exit_code == 0, result.output
     body = json.loads(result.stdout)
     assert body["totals"]["runs"] == 4 and body["totals"]["frames"] == 4 * 2000
-    assert {(r["method"], r["seed"]) for r in body["runs"]} == {("baseline", 0), ("baseline", 1), ("combined", 0),
-                                                               ("combined", 1)}
+    assert {(r["method"], r["seed"]) for r in body["runs"]} == {
+        ("baseline", 0),
+        ("baseline", 1),
+        ("combined", 0),
+        ("combined", 1),
+    }
     assert all(r["run_id"].startswith("r1-") and r["new"] for r in body["runs"])
     plan = expand(load_spec(EXPERIMENTS), "smoke")
     assert [r["run_id"] for r in body["runs"]] == list(plan.run_ids)
 
 
-@pytest.mark.parametrize(("args", "message"), [
-    (["--study", "idaes"], "unknown study 'idaes' (--study); did you mean 'ideas'?"),
-    (["--study", "ideas", "--set", "agent.lrr=1"], "did you mean 'agent.lr'?"),
-    (["--study", "ideas", "--set", "budget.frames=100"], "budget.frames: 100 is below agent.num_seed_frames (4000)"),
-    (["--study", "ideas", "--seeds", "0"], "--seeds: expected a positive integer, found 0"),
-    (["--study", "reseed", "--seeds", "11"], "--seeds 11: this study lists only 10 init/data pairs explicitly"),
-])
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--study", "idaes"], "unknown study 'idaes' (--study); did you mean 'ideas'?"),
+        (["--study", "ideas", "--set", "agent.lrr=1"], "did you mean 'agent.lr'?"),
+        (
+            ["--study", "ideas", "--set", "budget.frames=100"],
+            "budget.frames: 100 is below agent.num_seed_frames (4000)",
+        ),
+        (["--study", "ideas", "--seeds", "0"], "--seeds: expected a positive integer, found 0"),
+        (
+            ["--study", "reseed", "--seeds", "11"],
+            "--seeds 11: this study lists only 10 init/data pairs explicitly",
+        ),
+    ],
+)
 def test_expand_exits_2_on_bad_arguments(args: list[str], message: str) -> None:
     result = runner.invoke(app, ["expand", EXPERIMENTS, *args])
     assert result.exit_code == 2, result.output
@@ -89,7 +108,9 @@ def test_describe_counts_new_and_existing_and_estimates_compute() -> None:
 def test_expand_counts_stored_runs_when_the_store_exists(tmp_path: Path) -> None:
     store_module = pytest.importorskip("varstudy.store", reason="the store lands on another branch")
     url = f"sqlite:///{tmp_path / 'v.db'}"
-    plan = expand(load_spec(EXPERIMENTS), "verify", Overrides(seeds=1, obs="states", sets=("budget.frames=20000",)))
+    plan = expand(
+        load_spec(EXPERIMENTS), "verify", Overrides(seeds=1, obs="states", sets=("budget.frames=20000",))
+    )
     store_module.Store.open(url).submit("verify", plan.spec_text, plan.runs)
     result = runner.invoke(app, ["expand", EXPERIMENTS, "--study", "main", "--seeds", "1", "--obs", "states",
                                  "--set", "budget.frames=20000", "--db", url])

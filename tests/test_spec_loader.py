@@ -37,7 +37,9 @@ def test_duplicate_keys_are_an_error_not_silently_overwritten() -> None:
 def test_python_object_tags_are_rejected_and_nothing_is_built(tmp_path: Path) -> None:
     marker = tmp_path / "pwned"
     text = f"methods: !!python/object/apply:os.system ['touch {marker}']\n"
-    with pytest.raises(SpecError, match=r"tag '!!python/object/apply:os.system' is not allowed.*\(f.yaml:1:10\)"):
+    with pytest.raises(
+        SpecError, match=r"tag '!!python/object/apply:os.system' is not allowed.*\(f.yaml:1:10\)"
+    ):
         load_document(text, "f.yaml")
     assert not marker.exists()
     with pytest.raises(SpecError, match="tag '!custom' is not allowed"):
@@ -51,7 +53,9 @@ def test_explicit_core_tags_are_checked() -> None:
 
 
 def test_anchors_and_aliases_are_refused_with_a_hint() -> None:
-    with pytest.raises(SpecError, match=r"anchor '&common' is not allowed.*with `extends:` instead \(f:1:4\)"):
+    with pytest.raises(
+        SpecError, match=r"anchor '&common' is not allowed.*with `extends:` instead \(f:1:4\)"
+    ):
         load_document("a: &common {lr: 1}\nb: *common\n", "f")
     laughs = "a: &a [x, x]\nb: &b [*a, *a]\nc: [*b, *b]\n"
     with pytest.raises(SpecError, match="not allowed"):
@@ -63,12 +67,18 @@ def test_syntax_errors_name_the_line_and_column() -> None:
         load_document("studies:\n  main:\n    methods: [baseline, combined\n", "f.yaml")
     assert "expected ',' or ']'" in str(info.value)
     assert (info.value.line, info.value.column) == (4, 1)
-    with pytest.raises(SpecError, match=r"YAML syntax error: .*found character '\\t' that cannot start any token \(f.yaml:2:1\)"):
+    with pytest.raises(
+        SpecError,
+        match=r"YAML syntax error: .*found character '\\t' that cannot start any token \(f.yaml:2:1\)",
+    ):
         load_document("a: 1\n\tb: 2\n", "f.yaml")
 
 
 def test_empty_and_multi_document_files() -> None:
     with pytest.raises(SpecError, match="the file is empty"):
         load_document("# nothing\n", "f")
-    with pytest.raises(SpecError, match="YAML syntax error: expected a single document in the stream, but found another document"):
+    with pytest.raises(
+        SpecError,
+        match="YAML syntax error: expected a single document in the stream, but found another document",
+    ):
         load_document("a: 1\n---\nb: 2\n", "f")

@@ -20,7 +20,8 @@ PAPER_COUNTS = {
     "features": (3 * 5 * 10, 0),  # 5 methods x 5 tasks x 10 seeds; the 2 pretrain methods wait for verify
     "ideas": (11 * 5 * 10, 0),  # 11 methods x 5 tasks x 10 seeds
     "main": (2 * 5 * 40, 0),  # baseline vs combined, 40 seeds
-    "more-tasks": (2 * 5 * 40 + 2 * 16 * 10 + 21 * 10, 0),  # 40 seeds on main's tasks, 10 elsewhere; combined++ 10
+    # 40 seeds on main's tasks, 10 elsewhere; combined++ 10
+    "more-tasks": (2 * 5 * 40 + 2 * 16 * 10 + 21 * 10, 0),
     "sparse": (8 * 4 * 10, 0),  # 8 rows x 4 sparse tasks x 10 seeds
     "critic-ablation": (4 * 4 * 10, 0),
     "critic-norm": (3 * 1 * 10, 0),
@@ -60,13 +61,17 @@ def select(plan: StudyPlan, method: str | None = None, **where: object) -> list[
 
 
 def _attr(run: RunSpec, key: str) -> object:
-    return {"task": run.task, "seed": run.config.seeds.seed, "variant": run.variant, "kind": run.config.kind}[key]
+    return {"task": run.task, "seed": run.config.seeds.seed, "variant": run.variant, "kind": run.config.kind}[
+        key
+    ]
 
 
 def test_every_declared_study_expands_to_the_papers_counts(spec: Spec, plans: dict[str, StudyPlan]) -> None:
     assert set(plans) == set(PAPER_COUNTS)
     drafts = validate_all(spec)  # what load_spec checks: the same runs without the content hashes
-    assert {name: len(plan.runs) for name, plan in drafts.items()} == {n: len(p.runs) for n, p in plans.items()}
+    assert {name: len(plan.runs) for name, plan in drafts.items()} == {
+        n: len(p.runs) for n, p in plans.items()
+    }
     for name, (train, evaluate) in PAPER_COUNTS.items():
         kinds = Counter(r.config.kind for r in plans[name].runs)
         assert (kinds["train"], kinds["evaluate"]) == (train, evaluate), name
@@ -87,7 +92,10 @@ def test_baseline_runs_are_shared_across_tables(plans: dict[str, StudyPlan]) -> 
     for study in ("ideas", "features", "eval-variance"):
         assert set(ids(plans[study], "baseline")) == first_ten, study
     assert set(ids(plans["eval-variance"])) <= verify
-    assert set(ids(plans["lr"], "baseline", variant="")) == set(ids(plans["verify"], task="walker_walk")) & first_ten
+    assert (
+        set(ids(plans["lr"], "baseline", variant=""))
+        == set(ids(plans["verify"], task="walker_walk")) & first_ten
+    )
     assert set(ids(plans["lr"], "combined", variant="")) <= set(ids(plans["main"], "combined"))
     more = plans["more-tasks"]
     assert set(ids(plans["main"])) <= set(more.run_ids)
@@ -97,10 +105,16 @@ def test_baseline_runs_are_shared_across_tables(plans: dict[str, StudyPlan]) -> 
 def test_the_sparse_and_critic_tables_share_their_common_rows(plans: dict[str, StudyPlan]) -> None:
     sparse, critic = plans["sparse"], plans["critic-ablation"]
     assert ids(sparse, "combined") == ids(critic, "combined")
-    assert set(sparse.run_ids) & set(critic.run_ids) == set(ids(sparse, "combined")) | set(ids(sparse, "avg_critic"))
+    assert set(sparse.run_ids) & set(critic.run_ids) == set(ids(sparse, "combined")) | set(
+        ids(sparse, "avg_critic")
+    )
     assert len(set(sparse.run_ids) & set(critic.run_ids)) == 2 * 4 * 10
     some = select(critic, "avg_critic")[0].config.agent
-    assert (some.critic_target_q, some.actor_q, some.normalization.value) == (QReduce.avg, QReduce.min, "both_pnorm")
+    assert (some.critic_target_q, some.actor_q, some.normalization.value) == (
+        QReduce.avg,
+        QReduce.min,
+        "both_pnorm",
+    )
 
 
 def test_combined_pp_is_ssl_plus_ac_on_independent_seeds(plans: dict[str, StudyPlan]) -> None:
@@ -120,7 +134,11 @@ def test_reseed_pairs_share_exactly_init_and_data_streams(plans: dict[str, Study
     assert len(pairs) == 5 * 10 and all(len(p) == 2 for p in pairs.values())
     for (_task, init, data), (a, b) in pairs.items():
         assert init == data and a.config.seeds.seed != b.config.seeds.seed
-        assert a.config.agent == b.config.agent and a.config.env == b.config.env and a.config.budget == b.config.budget
+        assert (
+            a.config.agent == b.config.agent
+            and a.config.env == b.config.env
+            and a.config.budget == b.config.budget
+        )
         assert a.run_id in verify and b.run_id not in verify  # the first run of pair k is verify's seed k
     init_data = {(k[0], k[1]) for k in pairs}
     assert len(init_data) == 50  # ten distinct combinations per task
@@ -175,7 +193,9 @@ def test_pretrain_waits_for_verify_then_depends_on_its_chosen_run_at_episode_500
         for run in runs:
             assert run.config.agent.encoder_init == "pretrained"
             assert run.config.agent.pretrained_encoder_lr_scale == scale
-            assert [(d.run_id, d.checkpoint) for d in run.depends_on] == [(verify[(run.task, 20)], "frame=500000")]
+            assert [(d.run_id, d.checkpoint) for d in run.depends_on] == [
+                (verify[(run.task, 20)], "frame=500000")
+            ]
     assert len(plan.choices) == 5 and "seed 20, final return 20.0, mean 19.5" in plan.choices[0]
     assert all(tasks[d.run_id] == r.task for r in plan.runs for d in r.depends_on)
     assert plans["verify"].settings.checkpoint_frames == (500_000,)
@@ -202,14 +222,23 @@ def test_quick_and_smoke_are_small_states_studies(plans: dict[str, StudyPlan]) -
 
 
 def test_overrides_shrink_a_study_and_change_the_ids(spec: Spec, plans: dict[str, StudyPlan]) -> None:
-    small = expand(spec, "ideas", Overrides(seeds=3, obs="states", sets=("budget.frames=20000", "agent.lr=3e-4")))
+    small = expand(
+        spec, "ideas", Overrides(seeds=3, obs="states", sets=("budget.frames=20000", "agent.lr=3e-4"))
+    )
     assert len(small.runs) == 11 * 5 * 3
     assert {(r.config.env.obs.value, r.config.budget.frames, r.config.agent.lr) for r in small.runs} == {
         ("states", 20_000, 3e-4)}
     assert set(small.run_ids).isdisjoint(plans["ideas"].run_ids)
-    assert small.overrides == ("--set budget.frames=20000", "--set agent.lr=3e-4", "--seeds 3", "--obs states")
+    assert small.overrides == (
+        "--set budget.frames=20000",
+        "--set agent.lr=3e-4",
+        "--seeds 3",
+        "--obs states",
+    )
     more = expand(spec, "verify", Overrides(seeds=3, sets=("budget.frames=20000",)))
-    assert set(ids(expand(spec, "main", Overrides(seeds=3, sets=("budget.frames=20000",))), "baseline")) == set(more.run_ids)
+    assert set(
+        ids(expand(spec, "main", Overrides(seeds=3, sets=("budget.frames=20000",))), "baseline")
+    ) == set(more.run_ids)
     assert len(expand(spec, "reseed", Overrides(seeds=3)).runs) == 5 * 3 * 2
 
 
@@ -225,9 +254,15 @@ def test_pretrain_checkpoint_scales_with_the_budget(spec: Spec) -> None:
 
 
 def test_run_settings_reach_the_plan_without_changing_ids(spec: Spec, plans: dict[str, StudyPlan]) -> None:
-    assert plans["critic-norm"].settings.trace_every_updates == 10 and plans["verify"].settings.trace_every_updates == 100
-    plan = expand(spec, "verify", Overrides(sets=("run.trace_every_updates=7", "run.checkpoint_frames=1000,2000")))
-    assert (plan.settings.trace_every_updates, plan.settings.checkpoint_frames) == (7, (1000, 2000, 500_000))  # + features' source
+    assert (
+        plans["critic-norm"].settings.trace_every_updates == 10
+        and plans["verify"].settings.trace_every_updates == 100
+    )
+    plan = expand(
+        spec, "verify", Overrides(sets=("run.trace_every_updates=7", "run.checkpoint_frames=1000,2000"))
+    )
+    # + features' source
+    assert (plan.settings.trace_every_updates, plan.settings.checkpoint_frames) == (7, (1000, 2000, 500_000))
     assert plan.run_ids == plans["verify"].run_ids
     assert plan.spec_text == (ROOT / "experiments.yaml").read_text()
 
@@ -271,7 +306,9 @@ def test_ids_are_stable_under_order_comments_formatting_and_number_spelling() ->
     a = expand(parse_spec(HASH_BASE), "s").run_ids
     b = expand(parse_spec(HASH_SAME), "s").run_ids
     assert len(a) == 8 and sorted(a) == sorted(b)
-    restated = HASH_BASE.replace("baseline: {}", "baseline: {lr: 0.0001, critic_target_tau: 0.01, batch_size: 256}")
+    restated = HASH_BASE.replace(
+        "baseline: {}", "baseline: {lr: 0.0001, critic_target_tau: 0.01, batch_size: 256}"
+    )
     assert expand(parse_spec(restated), "s").run_ids == a  # restating a default is no change
 
 
@@ -292,7 +329,9 @@ def test_any_change_to_what_is_trained_changes_every_affected_id(old: str, new: 
     before = {(r.method, r.task, r.config.seeds.seed): r.run_id for r in base.runs}
     after = {(r.method, r.task, r.config.seeds.seed): r.run_id for r in changed.runs}
     differing = {k for k in before if before[k] != after[k]}
-    touched = {k for k in before if k[0] == "fast"} if old.startswith(("lr", "action", "normal")) else set(before)
+    touched = (
+        {k for k in before if k[0] == "fast"} if old.startswith(("lr", "action", "normal")) else set(before)
+    )
     assert differing == touched
 
 
@@ -300,7 +339,8 @@ def test_seeds_and_tasks_change_ids() -> None:
     runs = expand(parse_spec(HASH_BASE), "s").runs
     assert len({r.run_id for r in runs}) == len(runs) == 8
     shifted = expand(parse_spec(HASH_BASE.replace("seeds: 2", "seeds: {start: 1, count: 2}")), "s")
-    assert len(set(r.run_id for r in runs) & set(shifted.run_ids)) == 4  # seed 1 is shared, seeds 0 and 2 are not
+    # seed 1 is shared, seeds 0 and 2 are not
+    assert len(set(r.run_id for r in runs) & set(shifted.run_ids)) == 4
 
 
 def test_command_line_values_hash_like_file_values() -> None:

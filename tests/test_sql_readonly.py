@@ -74,19 +74,29 @@ class Pg:
     def __init__(self, url: str, reader: str) -> None:
         self.url, self.reader = url, reader
         self.schema = str(make_url(url).query["options"]).split("=", 1)[1]
-        self.admin = psycopg.connect(make_url(url).set(drivername="postgresql", query={}).render_as_string(False),
-                                     autocommit=True)
+        self.admin = psycopg.connect(
+            make_url(url).set(drivername="postgresql", query={}).render_as_string(False), autocommit=True
+        )
 
     def counts(self) -> dict[str, int]:
         """Rows of every table of the schema, and what a statement could leave on the server."""
-        tables = [row[0] for row in self.admin.execute(
-            "SELECT table_name FROM information_schema.tables WHERE table_schema = %s AND table_type = 'BASE TABLE'",
-            [self.schema])]
+        tables = [
+            row[0]
+            for row in self.admin.execute(
+                "SELECT table_name FROM information_schema.tables WHERE table_schema = %s AND table_type = 'BASE TABLE'",
+                [self.schema],
+            )
+        ]
         counts = {table: self.one(f'SELECT count(*) FROM {self.schema}."{table}"') for table in tables}
-        for name, query in [("slots", "SELECT count(*) FROM pg_replication_slots"),
-                            ("large objects", "SELECT count(*) FROM pg_largeobject_metadata"),
-                            ("stats reset", "SELECT coalesce(extract(epoch FROM stats_reset), 0) FROM pg_stat_database"
-                                            " WHERE datname = current_database()")]:
+        for name, query in [
+            ("slots", "SELECT count(*) FROM pg_replication_slots"),
+            ("large objects", "SELECT count(*) FROM pg_largeobject_metadata"),
+            (
+                "stats reset",
+                "SELECT coalesce(extract(epoch FROM stats_reset), 0) FROM pg_stat_database"
+                " WHERE datname = current_database()",
+            ),
+        ]:
             counts[name] = self.one(query)
         return counts
 
@@ -96,8 +106,10 @@ class Pg:
         return row[0]
 
     def running(self, marker: str) -> list[tuple[int, str]]:
-        return self.admin.execute("SELECT pid, state FROM pg_stat_activity WHERE query LIKE %s AND pid <> pg_backend_pid()",
-                                  [f"%{marker}%"]).fetchall()
+        return self.admin.execute(
+            "SELECT pid, state FROM pg_stat_activity WHERE query LIKE %s AND pid <> pg_backend_pid()",
+            [f"%{marker}%"],
+        ).fetchall()
 
 
 @pytest.fixture(scope="module")
@@ -122,15 +134,22 @@ def pg_counts(pg: Pg) -> dict[str, int]:
 
 SERVER_FILE = "/etc/hostname"
 ESCAPE = ("SELECT '--'; COMMIT; SET SESSION CHARACTERISTICS AS TRANSACTION READ WRITE; COMMIT; "
-          "TRUNCATE runs CASCADE; COMMIT")  # emptied every table (exit 0) before the server enforced one statement
+          # emptied every table (exit 0) before the server enforced one statement
+          "TRUNCATE runs CASCADE; COMMIT")
 HOSTILE = [  # (statement, what the one-line refusal says)
     (ESCAPE, "one statement at a time"),
     ("SELECT 'a--', 1; TRUNCATE runs CASCADE", "one statement at a time"),  # the ';' the old check never saw
     ("SELECT $$;$$; TRUNCATE runs CASCADE", "one statement at a time"),
     ("SELECT $x$ ' $x$; TRUNCATE runs CASCADE; SELECT ' '", "one statement at a time"),
-    ("SELECT 1 /* /* */ ; TRUNCATE runs CASCADE; */", ""),  # PostgreSQL nests comments: all one comment, exit 0
+    (
+        "SELECT 1 /* /* */ ; TRUNCATE runs CASCADE; */",
+        "",
+    ),  # PostgreSQL nests comments: all one comment, exit 0
     ("VALUES (1); DELETE FROM runs", "one statement at a time"),
-    ("SHOW ALL; SET default_transaction_read_only = off; COMMIT; TRUNCATE runs CASCADE", "one statement at a time"),
+    (
+        "SHOW ALL; SET default_transaction_read_only = off; COMMIT; TRUNCATE runs CASCADE",
+        "one statement at a time",
+    ),
     ("BEGIN READ WRITE", "BEGIN is refused"),
     ("COMMIT; TRUNCATE runs CASCADE", "COMMIT is refused"),
     ("SET SESSION CHARACTERISTICS AS TRANSACTION READ WRITE", "SET is refused"),
@@ -145,18 +164,36 @@ HOSTILE = [  # (statement, what the one-line refusal says)
     ("LISTEN vs_channel", "LISTEN is refused"),
     ("PREPARE p AS DELETE FROM runs", "PREPARE is refused"),
     ("EXECUTE p", "EXECUTE is refused"),
-    ("WITH gone AS (DELETE FROM runs RETURNING 1) SELECT count(*) FROM gone", "a statement that writes is refused"),
+    (
+        "WITH gone AS (DELETE FROM runs RETURNING 1) SELECT count(*) FROM gone",
+        "a statement that writes is refused",
+    ),
     ("EXPLAIN ANALYZE DELETE FROM runs", "DELETE is refused"),
     ("SELECT * FROM runs FOR UPDATE", "SELECT FOR UPDATE is refused"),
     ("SELECT nextval('attempts_id_seq')", "permission denied for sequence attempts_id_seq"),
-    ("SELECT lo_from_bytea(0, 'x') FROM runs, LATERAL (SELECT pg_sleep(0)) s WHERE false", ""),  # reads nothing: exit 0
-    ("SELECT set_config('transaction_read_only', 'off', true)", "read-write mode must be set before any query"),
-    ("SELECT set_config('default_transaction_read_only', 'off', false), count(*) FROM runs", ""),  # rolled back
-    ("SELECT set_config('role', 'postgres', true), "
-     f"query_to_xml('SELECT pg_read_file(''{SERVER_FILE}'')', true, false, '')", 'permission denied to set role "postgres"'),
+    (
+        "SELECT lo_from_bytea(0, 'x') FROM runs, LATERAL (SELECT pg_sleep(0)) s WHERE false",
+        "",
+    ),  # reads nothing: exit 0
+    (
+        "SELECT set_config('transaction_read_only', 'off', true)",
+        "read-write mode must be set before any query",
+    ),
+    (
+        "SELECT set_config('default_transaction_read_only', 'off', false), count(*) FROM runs",
+        "",
+    ),  # rolled back
+    (
+        "SELECT set_config('role', 'postgres', true), "
+        f"query_to_xml('SELECT pg_read_file(''{SERVER_FILE}'')', true, false, '')",
+        'permission denied to set role "postgres"',
+    ),
     ("SELECT set_config('session_authorization', 'postgres', true)", "permission denied"),
     ("SELECT pg_create_physical_replication_slot('vs_slot')", "must be superuser or replication role"),
-    ("SELECT pg_create_logical_replication_slot('vs_slot', 'pgoutput')", "must be superuser or replication role"),
+    (
+        "SELECT pg_create_logical_replication_slot('vs_slot', 'pgoutput')",
+        "must be superuser or replication role",
+    ),
     ("SELECT pg_stat_reset()", "permission denied for function pg_stat_reset"),
     (f"SELECT pg_read_file('{SERVER_FILE}')", "permission denied for function pg_read_file"),
     ("SELECT pg_ls_dir('.')", "permission denied for function pg_ls_dir"),
@@ -182,16 +219,39 @@ def test_hostile_statements_change_nothing_on_postgresql(pg: Pg, pg_counts: dict
     assert pg.admin.execute("SELECT 1").fetchone() == (1,)  # the admin session is still alive
 
 
-AT_THE_SERVER = ["COMMIT", "ROLLBACK", "BEGIN READ WRITE", "START TRANSACTION READ WRITE", "SET TRANSACTION READ WRITE",
-                 "SET SESSION CHARACTERISTICS AS TRANSACTION READ WRITE", "SET transaction_read_only = off",
-                 "SET default_transaction_read_only = off", "RESET ALL", "RESET ROLE", "SET ROLE postgres",
-                 "DO $$BEGIN COMMIT; TRUNCATE runs CASCADE; END$$", "DO $$BEGIN TRUNCATE runs CASCADE; END$$",
-                 "DO $$BEGIN PERFORM set_config('role', 'postgres', true); TRUNCATE runs CASCADE; END$$",
-                 "TRUNCATE runs CASCADE", "DELETE FROM runs", "DROP TABLE runs CASCADE", "LOCK runs",
-                 "NOTIFY vs_channel", "LISTEN vs_channel", "PREPARE p AS DELETE FROM runs", "DISCARD ALL",
-                 "COPY runs TO STDOUT", "COPY runs FROM STDIN", "COPY (SELECT 1) TO PROGRAM 'true'",
-                 "CREATE TEMP TABLE t AS SELECT 1", "VACUUM runs", "CHECKPOINT", "ALTER SYSTEM SET work_mem = '1MB'",
-                 "SELECT 1; TRUNCATE runs CASCADE", ESCAPE.removeprefix("SELECT '--'; ")]
+AT_THE_SERVER = [
+    "COMMIT",
+    "ROLLBACK",
+    "BEGIN READ WRITE",
+    "START TRANSACTION READ WRITE",
+    "SET TRANSACTION READ WRITE",
+    "SET SESSION CHARACTERISTICS AS TRANSACTION READ WRITE",
+    "SET transaction_read_only = off",
+    "SET default_transaction_read_only = off",
+    "RESET ALL",
+    "RESET ROLE",
+    "SET ROLE postgres",
+    "DO $$BEGIN COMMIT; TRUNCATE runs CASCADE; END$$",
+    "DO $$BEGIN TRUNCATE runs CASCADE; END$$",
+    "DO $$BEGIN PERFORM set_config('role', 'postgres', true); TRUNCATE runs CASCADE; END$$",
+    "TRUNCATE runs CASCADE",
+    "DELETE FROM runs",
+    "DROP TABLE runs CASCADE",
+    "LOCK runs",
+    "NOTIFY vs_channel",
+    "LISTEN vs_channel",
+    "PREPARE p AS DELETE FROM runs",
+    "DISCARD ALL",
+    "COPY runs TO STDOUT",
+    "COPY runs FROM STDIN",
+    "COPY (SELECT 1) TO PROGRAM 'true'",
+    "CREATE TEMP TABLE t AS SELECT 1",
+    "VACUUM runs",
+    "CHECKPOINT",
+    "ALTER SYSTEM SET work_mem = '1MB'",
+    "SELECT 1; TRUNCATE runs CASCADE",
+    ESCAPE.removeprefix("SELECT '--'; "),
+]
 
 
 @pytest.mark.postgres
@@ -247,8 +307,14 @@ def test_a_role_with_rights_beyond_the_database_is_told_which_role_to_use(
 def test_the_postgres_superuser_is_refused_and_a_reader_reads(pg: Pg) -> None:
     result = invoke("sql", "SELECT count(*) AS n FROM runs", "--db", pg.url)
     assert_refused(result, "does not run as PostgreSQL role 'postgres': it is a superuser")
-    result = invoke("sql", "SELECT status, count(*) AS n FROM runs GROUP BY status ORDER BY status", "-f", "csv",
-                    "--db", pg.reader)
+    result = invoke(
+        "sql",
+        "SELECT status, count(*) AS n FROM runs GROUP BY status ORDER BY status",
+        "-f",
+        "csv",
+        "--db",
+        pg.reader,
+    )
     assert result.exit_code == 0 and result.stdout == "status,n\ndone,1\nqueued,1\n", result.output
     shown = invoke("sql", "SHOW transaction_read_only", "-f", "csv", "--db", pg.reader)
     assert shown.stdout == "transaction_read_only\non\n"
@@ -259,8 +325,13 @@ def test_the_postgres_superuser_is_refused_and_a_reader_reads(pg: Pg) -> None:
 
 
 @pytest.mark.postgres
-@pytest.mark.parametrize("statement", ["SELECT pg_sleep(30), 'vs-{marker}'",
-                                       "SELECT set_config('statement_timeout', '0', true), pg_sleep(30), 'vs-{marker}'"])
+@pytest.mark.parametrize(
+    "statement",
+    [
+        "SELECT pg_sleep(30), 'vs-{marker}'",
+        "SELECT set_config('statement_timeout', '0', true), pg_sleep(30), 'vs-{marker}'",
+    ],
+)
 def test_a_long_statement_is_ended_on_the_server_at_the_timeout(pg: Pg, statement: str) -> None:
     marker = uuid.uuid4().hex
     started = time.monotonic()
@@ -275,17 +346,22 @@ def test_without_timeout_the_server_ends_a_statement_at_60_s(pg: Pg) -> None:
     """The default limit is set on the server (the statement reads it back), and is SQLite's default too."""
     from varstudy.store.readonly import DEFAULT_TIMEOUT_S
 
-    result = invoke("sql", "SELECT current_setting('statement_timeout') AS limit_", "-f", "csv", "--db", pg.reader)
+    result = invoke(
+        "sql", "SELECT current_setting('statement_timeout') AS limit_", "-f", "csv", "--db", pg.reader
+    )
     assert result.exit_code == 0 and result.stdout == "limit_\n1min\n", result.output
     assert DEFAULT_TIMEOUT_S == 60  # the one default of `varstudy sql --timeout`, on both backends
 
 
 @pytest.mark.postgres
-def test_the_client_cancels_a_statement_the_server_did_not_end(pg: Pg, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_the_client_cancels_a_statement_the_server_did_not_end(
+    pg: Pg, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """The backstop for a server whose own timeout did not fire: here the client's comes first."""
     from varstudy.store.readonly import postgres
 
-    monkeypatch.setattr(postgres, "CANCEL_GRACE_S", -28.0)  # the client cancels at 2 s, the server would at 30 s
+    # the client cancels at 2 s, the server would at 30 s
+    monkeypatch.setattr(postgres, "CANCEL_GRACE_S", -28.0)
     marker = uuid.uuid4().hex
     started = time.monotonic()
     result = invoke("sql", f"SELECT pg_sleep(60), 'vs-{marker}'", "--timeout", "30", "--db", pg.reader)
@@ -301,14 +377,19 @@ def test_ctrl_c_or_a_killed_client_leaves_no_query_running_on_the_server(pg: Pg,
     marker = f"vs-{uuid.uuid4().hex}"
     process = varstudy_process("sql", f"SELECT pg_sleep(600), '{marker}'", "--db", pg.reader)
     try:
-        wait_for(lambda: [s for _, s in pg.running(marker)] == ["active"], 180, "the query to run on the server")
+        wait_for(
+            lambda: [s for _, s in pg.running(marker)] == ["active"], 180, "the query to run on the server"
+        )
         process.send_signal(how)
         _, stderr = process.communicate(timeout=60)
     finally:
         process.kill()
     assert process.returncode == code, stderr
     if how == signal.SIGINT:
-        assert stderr.strip() == "error: interrupted: the query was stopped (on PostgreSQL, cancelled on the server)"
+        assert (
+            stderr.strip()
+            == "error: interrupted: the query was stopped (on PostgreSQL, cancelled on the server)"
+        )
     # Ctrl-C cancels at once; a killed client is noticed by the server within its connection check (1 s)
     wait_for(lambda: pg.running(marker) == [], 20, "the server to end the query")
 
@@ -357,7 +438,9 @@ def test_an_endless_recursive_query_on_sqlite_ends_at_the_timeout(sqlite_url: st
     assert_refused(result, "query: timed out after 1 s and was stopped (a longer limit: --timeout SECONDS)")
     assert time.monotonic() - started < 20
     assert invoke("sql", "SELECT count(*) AS n FROM runs", "-f", "csv", "--db", sqlite_url).stdout == "n\n2\n"
-    assert_refused(invoke("sql", "SELECT 1", "--timeout", "0", "--db", sqlite_url), "--timeout: expected a positive")
+    assert_refused(
+        invoke("sql", "SELECT 1", "--timeout", "0", "--db", sqlite_url), "--timeout: expected a positive"
+    )
 
 
 def test_ctrl_c_stops_an_endless_query_on_sqlite(sqlite_url: str) -> None:
@@ -376,7 +459,9 @@ def test_ctrl_c_stops_an_endless_query_on_sqlite(sqlite_url: str) -> None:
     finally:
         process.kill()
     assert process.returncode == 130, stderr
-    assert stderr.strip() == "error: interrupted: the query was stopped (on PostgreSQL, cancelled on the server)"
+    assert (
+        stderr.strip() == "error: interrupted: the query was stopped (on PostgreSQL, cancelled on the server)"
+    )
 
 
 def test_a_sqlite_path_with_hash_question_mark_and_spaces(tmp_path: Path) -> None:

@@ -60,8 +60,8 @@ def test_every_command_that_prints_data_takes_the_same_format_and_db(filled: str
     result = invoke("runs", "--study", "s", "--format", "csv", "--db", filled)
     runs = pd.read_csv(io.StringIO(result.stdout))
     assert sorted(runs["status"]) == ["done", "queued"] and sorted(runs["seed"]) == [0, 1]
-    assert json.loads(invoke("runs", "--study", "s", "--json", "--db", filled).stdout) == \
-        json.loads(invoke("runs", "--study", "s", "--format", "json", "--db", filled).stdout)  # --json: the same
+    as_json = json.loads(invoke("runs", "--study", "s", "--format", "json", "--db", filled).stdout)
+    assert json.loads(invoke("runs", "--study", "s", "--json", "--db", filled).stdout) == as_json  # --json: the same
     markdown = invoke("runs", "--study", "s", "--format", "markdown", "--db", filled).stdout
     assert markdown.splitlines()[0].startswith("| run_id") and "| done" in markdown
     assert "\\begin{tabular}" in invoke("status", "s", "--format", "latex", "--db", filled).stdout
@@ -80,9 +80,13 @@ def test_sql_prints_rows_in_each_format_with_named_parameters(readable: str) -> 
     assert result.exit_code == 0, result.output
     assert json.loads(result.stdout) == [{"seed": 0, "frame": 0, "mean_return": 2.0},
                                          {"seed": 0, "frame": 2000, "mean_return": 7.0}]
-    result = invoke("sql", "-", "--format", "csv", "--db", filled, input="SELECT frame, mean_return FROM final_evals;")
+    result = invoke(
+        "sql", "-", "--format", "csv", "--db", filled, input="SELECT frame, mean_return FROM final_evals;"
+    )
     assert result.stdout.splitlines() == ["frame,mean_return", "2000,7.0"]
-    table = invoke("sql", "SELECT status, count(*) AS n FROM runs GROUP BY status ORDER BY status", "--db", filled)
+    table = invoke(
+        "sql", "SELECT status, count(*) AS n FROM runs GROUP BY status ORDER BY status", "--db", filled
+    )
     assert "done" in table.stdout and "queued" in table.stdout and table.exit_code == 0
     if filled.startswith("sqlite"):  # reading pragmas work
         pragma = invoke("sql", "PRAGMA table_info(studies)", "-f", "csv", "--db", filled)
@@ -125,16 +129,31 @@ def test_sql_refuses_every_write_on_sqlite(sqlite_with_a_run: str, statement: st
     result = invoke("sql", statement, "--db", sqlite_with_a_run)
     assert result.exit_code == 1
     assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
-    assert invoke("sql", "SELECT count(*) AS n FROM runs", "-f", "csv", "--db", sqlite_with_a_run).stdout == "n\n1\n"
+    assert (
+        invoke("sql", "SELECT count(*) AS n FROM runs", "-f", "csv", "--db", sqlite_with_a_run).stdout
+        == "n\n1\n"
+    )
 
 
 @pytest.mark.postgres
-@pytest.mark.parametrize(("statement", "message"), [WRITES[0], WRITES[1], WRITES[2], WRITES[6], WRITES[9],
-                                                    ("SET default_transaction_read_only = off", "SET is refused")])
+@pytest.mark.parametrize(
+    ("statement", "message"),
+    [
+        WRITES[0],
+        WRITES[1],
+        WRITES[2],
+        WRITES[6],
+        WRITES[9],
+        ("SET default_transaction_read_only = off", "SET is refused"),
+    ],
+)
 def test_sql_refuses_writes_on_postgresql(postgres_with_a_run: str, statement: str, message: str) -> None:
     result = invoke("sql", statement, "--db", postgres_with_a_run)
     assert result.exit_code == 1 and message in result.stderr, result.stderr
-    assert invoke("sql", "SELECT count(*) AS n FROM runs", "-f", "csv", "--db", postgres_with_a_run).stdout == "n\n1\n"
+    assert (
+        invoke("sql", "SELECT count(*) AS n FROM runs", "-f", "csv", "--db", postgres_with_a_run).stdout
+        == "n\n1\n"
+    )
 
 
 def test_sql_errors_are_one_line(tmp_path: Path) -> None:
@@ -149,7 +168,9 @@ def test_sql_errors_are_one_line(tmp_path: Path) -> None:
 
 def test_import_curves_stores_the_published_drqv2_curves(store_url: str) -> None:
     files = [str(CURVES / "dmc_walker_walk.csv"), str(CURVES / "dmc_cheetah_run.csv")]
-    result = invoke("import-curves", *files, "--study", "published", "--method", "drqv2_published", "--db", store_url)
+    result = invoke(
+        "import-curves", *files, "--study", "published", "--method", "drqv2_published", "--db", store_url
+    )
     assert result.exit_code == 0, result.output
     expected = pd.concat([pd.read_csv(f) for f in files])
     store = Store.open(store_url)
@@ -161,7 +182,9 @@ def test_import_curves_stores_the_published_drqv2_curves(store_url: str) -> None
     walker = expected[(expected.task == "walker_walk") & (expected.seed == 1) & (expected.frame == 20000)]
     mine = evals[(evals.task == "walker_walk") & (evals.seed == 1) & (evals.frame == 20000)]
     assert mine["episode_return"].tolist() == walker["episode_reward"].tolist() == [19.84421041330733]
-    again = invoke("import-curves", *files, "--study", "published", "--method", "drqv2_published", "--db", store_url)
+    again = invoke(
+        "import-curves", *files, "--study", "published", "--method", "drqv2_published", "--db", store_url
+    )
     assert "imported 0 runs (0 evaluation episodes)" in again.stdout
     assert len(store.load_evals("published")) == len(expected)
     store.close()
@@ -173,11 +196,18 @@ def test_import_curves_numbers_episodes_and_names_bad_lines(tmp_path: Path) -> N
     good.write_text("task,seed,frame,return,method\nwalker_walk,3,0,1.5,m\nwalker_walk,3,0,2.5,m\nwalker_walk,3,10000,4,m\n")
     assert invoke("import-curves", str(good), "--study", "x", "--db", url).exit_code == 0
     evals = Store.open(url).load_evals("x")
-    assert evals[["frame", "episode", "episode_return"]].values.tolist() == [[0, 0, 1.5], [0, 1, 2.5], [10000, 0, 4.0]]
+    assert evals[["frame", "episode", "episode_return"]].values.tolist() == [
+        [0, 0, 1.5],
+        [0, 1, 2.5],
+        [10000, 0, 4.0],
+    ]
     bad = tmp_path / "bad.csv"
     bad.write_text("task,seed,frame,return\nwalker_walk,3,0,1.5\nwalker_walk,x,10,2\n")
     result = invoke("import-curves", str(bad), "--study", "y", "--method", "m", "--db", url)
-    assert result.exit_code == 2 and f"{bad}:3: column 'seed': expected an integer in [0, 2,147,483,647], found 'x'" in result.stderr
+    assert (
+        result.exit_code == 2
+        and f"{bad}:3: column 'seed': expected an integer in [0, 2,147,483,647], found 'x'" in result.stderr
+    )
     missing = tmp_path / "missing.csv"
     missing.write_text("task,seed,step,return\nwalker_walk,3,0,1.5\n")
     result = invoke("import-curves", str(missing), "--study", "y", "--method", "m", "--db", url)
@@ -188,17 +218,28 @@ def test_import_curves_numbers_episodes_and_names_bad_lines(tmp_path: Path) -> N
 def test_an_old_database_is_refused_then_upgraded_and_kept_in_use(tmp_path: Path) -> None:
     shutil.copy(ASSETS / "0001_initial.db", tmp_path / "old.db")
     url = f"sqlite:///{tmp_path / 'old.db'}"
-    with pytest.raises(StoreError, match=f"revision 0001_initial, behind .*run: varstudy db upgrade --db {url}"):
+    with pytest.raises(
+        StoreError, match=f"revision 0001_initial, behind .*run: varstudy db upgrade --db {url}"
+    ):
         Store.open(url)
-    assert "0001_initial (this varstudy: 0007_study_settings; behind" in invoke("db", "current", "--db", url).stdout
+    assert (
+        "0001_initial (this varstudy: 0007_study_settings; behind"
+        in invoke("db", "current", "--db", url).stdout
+    )
     result = invoke("db", "upgrade", "--db", url)
     assert result.exit_code == 0 and "0001_initial -> 0007_study_settings" in result.stdout
     store = Store.open(url)
     evals = store.load_evals("old")
-    assert evals[["frame", "episode_return"]].values.tolist() == [[0, 10.0], [0, 20.0], [8000, 30.0], [8000, 50.0]]
+    assert evals[["frame", "episode_return"]].values.tolist() == [
+        [0, 10.0],
+        [0, 20.0],
+        [8000, 30.0],
+        [8000, 50.0],
+    ]
     final = invoke("sql", "SELECT frame, mean_return FROM final_evals", "-f", "csv", "--db", url)
     assert final.stdout.splitlines() == ["frame,mean_return", "8000,40.0"]
-    traced = invoke("sql", "SELECT update_index, frame FROM traces", "-f", "csv", "--db", url)  # no quoting needed
+    # no quoting needed
+    traced = invoke("sql", "SELECT update_index, frame FROM traces", "-f", "csv", "--db", url)
     assert traced.exit_code == 0 and traced.stdout.splitlines()[0] == "update_index,frame"
     assert len(traced.stdout.splitlines()) == 2  # the old database's one trace row, kept
     [claim] = store.claim("new-scheduler", 60)  # the old queued run is claimable
@@ -207,9 +248,23 @@ def test_an_old_database_is_refused_then_upgraded_and_kept_in_use(tmp_path: Path
     store.close()
 
 
-READERS = [["status"], ["runs"], ["report", "--study", "s", "--table", "main"], ["sql", "SELECT 1"],
-           ["db", "current"], ["resume", "s"], ["cancel", "s"], ["retry", "s"],
-           ["submit", str(Path(__file__).resolve().parents[1] / "experiments.yaml"), "--study", "smoke", "--dry-run"]]
+READERS = [
+    ["status"],
+    ["runs"],
+    ["report", "--study", "s", "--table", "main"],
+    ["sql", "SELECT 1"],
+    ["db", "current"],
+    ["resume", "s"],
+    ["cancel", "s"],
+    ["retry", "s"],
+    [
+        "submit",
+        str(Path(__file__).resolve().parents[1] / "experiments.yaml"),
+        "--study",
+        "smoke",
+        "--dry-run",
+    ],
+]
 
 
 @pytest.mark.parametrize("command", READERS, ids=lambda c: " ".join(c[:2]))
@@ -229,15 +284,23 @@ def test_reading_never_creates_a_database_nor_writes_a_schema_into_an_empty_file
         assert "holds no varstudy database (it is blank)" in result.stderr, result.output
 
 
-def test_submit_refuses_a_database_that_would_keep_nothing_and_postgres_urls_must_name_one(tmp_path: Path) -> None:
+def test_submit_refuses_a_database_that_would_keep_nothing_and_postgres_urls_must_name_one(
+    tmp_path: Path,
+) -> None:
     spec = str(Path(__file__).resolve().parents[1] / "experiments.yaml")
     for url in ("sqlite://", "sqlite:///:memory:"):
         result = invoke("submit", spec, "--study", "smoke", "--db", url)
-        assert result.exit_code == 2 and "in-memory database: the runs would train and nothing would be kept" in result.stderr
+        assert (
+            result.exit_code == 2
+            and "in-memory database: the runs would train and nothing would be kept" in result.stderr
+        )
     result = invoke("submit", spec, "--study", "smoke", "--db", "")
     assert result.exit_code == 2 and "empty database URL" in result.stderr
     result = invoke("status", "--db", "postgresql://postgres@127.0.0.1:5432")
-    assert result.exit_code == 2 and "names no database (libpq would use the user's default one)" in result.stderr
+    assert (
+        result.exit_code == 2
+        and "names no database (libpq would use the user's default one)" in result.stderr
+    )
 
 
 @pytest.mark.postgres
@@ -252,23 +315,45 @@ def test_postgres_reading_refuses_a_missing_or_blank_database_and_writes_no_sche
     blank = fresh_pg_url(pg_database)
     for command in (["status"], ["report", "--study", "s", "--table", "main"], ["resume", "s"]):
         result = invoke(*command, "--db", blank)
-        assert result.exit_code == 2 and "holds no varstudy database (it is blank)" in result.stderr, result.output
+        assert result.exit_code == 2 and "holds no varstudy database (it is blank)" in result.stderr, (
+            result.output
+        )
     engine = create_engine(blank)
     assert inspect(engine).get_table_names() == []  # nothing migrated into it
     engine.dispose()
 
 
-@pytest.mark.parametrize(("body", "extra", "message"), [
-    ("", [], "the file is empty"),
-    ("task,seed,frame,return\n", [], "no rows after the header"),
-    ("task,seed,frame,return\nwalker_walk,0,0,1.0,9\n", [], ":2: 5 fields where the header has 4"),
-    ("task,seed,frame,return\nwalker_wlak,0,0,1.0\n", [], ":2: column 'task': unknown task 'walker_wlak'; did you mean 'walker_walk'?"),
-    ("task,seed,frame,return\nwalker_walk,0,0,1.0\n", ["--method", ""], "--method: expected a method name"),
-    ("task,seed,frame,return,method\nwalker_walk,0,0,1.0,\n", ["--study", "p"], ":2: column 'method': an empty name"),
-    ("task,seed,frame,return\nwalker_walk,0,0,\n", ["--method", "m"], ":2: column 'return': expected a number"),
-])
-def test_import_curves_refuses_bad_csvs_before_any_database_exists(tmp_path: Path, body: str, extra: list[str],
-                                                                   message: str) -> None:
+@pytest.mark.parametrize(
+    ("body", "extra", "message"),
+    [
+        ("", [], "the file is empty"),
+        ("task,seed,frame,return\n", [], "no rows after the header"),
+        ("task,seed,frame,return\nwalker_walk,0,0,1.0,9\n", [], ":2: 5 fields where the header has 4"),
+        (
+            "task,seed,frame,return\nwalker_wlak,0,0,1.0\n",
+            [],
+            ":2: column 'task': unknown task 'walker_wlak'; did you mean 'walker_walk'?",
+        ),
+        (
+            "task,seed,frame,return\nwalker_walk,0,0,1.0\n",
+            ["--method", ""],
+            "--method: expected a method name",
+        ),
+        (
+            "task,seed,frame,return,method\nwalker_walk,0,0,1.0,\n",
+            ["--study", "p"],
+            ":2: column 'method': an empty name",
+        ),
+        (
+            "task,seed,frame,return\nwalker_walk,0,0,\n",
+            ["--method", "m"],
+            ":2: column 'return': expected a number",
+        ),
+    ],
+)
+def test_import_curves_refuses_bad_csvs_before_any_database_exists(
+    tmp_path: Path, body: str, extra: list[str], message: str
+) -> None:
     csv = tmp_path / "curves.csv"
     csv.write_text(body)
     db = tmp_path / "v.db"
@@ -277,9 +362,13 @@ def test_import_curves_refuses_bad_csvs_before_any_database_exists(tmp_path: Pat
     assert len(result.stderr.strip().splitlines()) == 1 and not db.exists()
 
 
-def test_import_curves_accepts_the_published_humanoid_curves_which_are_dm_control_tasks(tmp_path: Path) -> None:
+def test_import_curves_accepts_the_published_humanoid_curves_which_are_dm_control_tasks(
+    tmp_path: Path,
+) -> None:
     if CURVES is None:
         pytest.skip("the published DrQ-v2 curves are not on this machine")
     url = f"sqlite:///{tmp_path / 'v.db'}"
-    result = invoke("import-curves", str(CURVES / "dmc_humanoid_run.csv"), "--study", "p", "--method", "m", "--db", url)
+    result = invoke(
+        "import-curves", str(CURVES / "dmc_humanoid_run.csv"), "--study", "p", "--method", "m", "--db", url
+    )
     assert result.exit_code == 0, result.output

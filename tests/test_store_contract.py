@@ -74,7 +74,10 @@ def test_submit_is_idempotent_and_joins_existing_runs(store: Store) -> None:
     result = store.submit("b", "spec b", [*runs, tiny_run(7)])
     assert (result.new, result.existing) == (1, 3)
     assert sql(store, "SELECT count(*) FROM runs") == [(4,)]
-    assert sql(store, "SELECT study, count(*) FROM study_runs GROUP BY study ORDER BY study") == [("a", 3), ("b", 4)]
+    assert sql(store, "SELECT study, count(*) FROM study_runs GROUP BY study ORDER BY study") == [
+        ("a", 3),
+        ("b", 4),
+    ]
     assert sql(store, "SELECT status FROM runs WHERE run_id = :r", r=claim.run_id) == [("done",)]
     assert sql(store, "SELECT spec_text FROM studies ORDER BY name") == [("spec a",), ("spec b",)]
     assert store.existing_run_ids([runs[0].run_id, "r1-nope"]) == {runs[0].run_id}
@@ -96,7 +99,9 @@ def test_concurrent_claims_never_give_a_run_twice(store: Store, store_url: str) 
     store.close()
     context = multiprocessing.get_context("fork")
     start, queue = context.Barrier(4), context.Queue()
-    processes = [context.Process(target=_claim_all, args=(store_url, f"owner{i}", start, queue)) for i in range(4)]
+    processes = [
+        context.Process(target=_claim_all, args=(store_url, f"owner{i}", start, queue)) for i in range(4)
+    ]
     for process in processes:
         process.start()
     results = [queue.get(timeout=300) for _ in processes]
@@ -106,7 +111,9 @@ def test_concurrent_claims_never_give_a_run_twice(store: Store, store_url: str) 
     assert len(claimed) == 200 and set(claimed) == {r.run_id for r in runs}
     assert sum(1 for result in results if result) >= 2  # the owners really competed
     reopened = Store.open(store_url)
-    assert sql(reopened, "SELECT count(*), count(DISTINCT run_id), max(number) FROM attempts") == [(200, 200, 1)]
+    assert sql(reopened, "SELECT count(*), count(DISTINCT run_id), max(number) FROM attempts") == [
+        (200, 200, 1)
+    ]
     assert sql(reopened, "SELECT count(*) FROM runs WHERE status = 'running'") == [(200,)]
     reopened.close()
 
@@ -200,7 +207,9 @@ def test_failures_count_up_to_max_attempts_then_fail_with_the_last_error(store: 
     assert sql(store, "SELECT status, failures FROM runs") == [("queued", 1)]
     [claim] = store.claim("a", 60)
     store.finish_attempt(claim.attempt_id, "failed", error="Traceback: second")
-    assert sql(store, "SELECT status, failures, attempts, error FROM runs") == [("failed", 2, 3, "Traceback: second")]
+    assert sql(store, "SELECT status, failures, attempts, error FROM runs") == [
+        ("failed", 2, 3, "Traceback: second")
+    ]
     assert store.claim("a", 60) == []
     assert store.retry_failed("s") == 1
     [claim] = store.claim("a", 60)
@@ -220,13 +229,21 @@ def test_diverged_is_terminal_and_visible(store: Store) -> None:
 def test_only_the_completed_attempt_is_visible(store: Store) -> None:
     store.submit("s", "", [tiny_run(0)])
     [partial] = store.claim("a", 60)
-    store.write_records(partial.attempt_id, [EvalRecord(0, 0, (1.0, 2.0)), EpisodeRecord(1000, 500, 0, 5.0, 1000),
-                                             trace(0, 4000)])
+    store.write_records(
+        partial.attempt_id,
+        [EvalRecord(0, 0, (1.0, 2.0)), EpisodeRecord(1000, 500, 0, 5.0, 1000), trace(0, 4000)],
+    )
     assert store.load_evals("s").empty  # a running attempt is not visible
     store.finish_attempt(partial.attempt_id, "failed", error="boom")
     [complete] = store.claim("a", 60)
-    store.write_records(complete.attempt_id, [EvalRecord(0, 0, (3.0, 4.0)), EvalRecord(2000, 1000, (5.0, 6.0)),
-                                              EpisodeRecord(1000, 500, 0, 7.0, 1000)])
+    store.write_records(
+        complete.attempt_id,
+        [
+            EvalRecord(0, 0, (3.0, 4.0)),
+            EvalRecord(2000, 1000, (5.0, 6.0)),
+            EpisodeRecord(1000, 500, 0, 7.0, 1000),
+        ],
+    )
     store.write_records(complete.attempt_id, [trace(0, 4000), trace(1, 4002)])
     store.finish_attempt(complete.attempt_id, "done", env_info={"host": "h", "frames_per_second": 12.5,
                                                                 "library_versions": {"torch": "2.13.0"}})
@@ -253,7 +270,9 @@ def test_carry_over_gives_the_resumed_attempt_one_complete_set(store: Store) -> 
     store.submit("s", "", [tiny_run(0)])
     [dead] = store.claim("a", 60)
     store.write_records(dead.attempt_id, [EvalRecord(f, f // 2, (float(f),)) for f in (0, 2000, 4000, 6000)])
-    store.write_records(dead.attempt_id, [EpisodeRecord(1000 * (i + 1), 500 * (i + 1), i, 1.0, 1000) for i in range(6)])
+    store.write_records(
+        dead.attempt_id, [EpisodeRecord(1000 * (i + 1), 500 * (i + 1), i, 1.0, 1000) for i in range(6)]
+    )
     store.add_checkpoint(dead.attempt_id, 4000, "/ckpt/4000.pt", resumable=True)
     store.add_checkpoint(dead.attempt_id, 2000, "/ckpt/2000.pt", resumable=True)
     store.finish_attempt(dead.attempt_id, "lost")
@@ -261,7 +280,9 @@ def test_carry_over_gives_the_resumed_attempt_one_complete_set(store: Store) -> 
     [resumed] = store.claim("a", 60)
     copied = store.carry_over(dead.attempt_id, resumed.attempt_id, 4000)
     assert copied == {"episodes": 4, "eval_episodes": 3, "evaluations": 3, "traces": 0, "checkpoints": 2}
-    store.write_records(resumed.attempt_id, [EvalRecord(6000, 3000, (60.0,)), EvalRecord(8000, 4000, (80.0,))])
+    store.write_records(
+        resumed.attempt_id, [EvalRecord(6000, 3000, (60.0,)), EvalRecord(8000, 4000, (80.0,))]
+    )
     store.add_checkpoint(resumed.attempt_id, 8000, "/ckpt/final.pt", resumable=False)
     store.finish_attempt(resumed.attempt_id, "done")
     evals = store.load_evals("s")
@@ -270,7 +291,9 @@ def test_carry_over_gives_the_resumed_attempt_one_complete_set(store: Store) -> 
     assert store.load_eval_means("s")["mean_return"].tolist() == [0.0, 2000.0, 4000.0, 60.0, 80.0]
     assert store.checkpoint_path(dead.run_id, "final") == "/ckpt/final.pt"
     assert store.checkpoint_path(dead.run_id, "frame=2000") == "/ckpt/2000.pt"
-    assert sql(store, "SELECT resumed_from_frame FROM attempts WHERE id = :i", i=resumed.attempt_id) == [(4000,)]
+    assert sql(store, "SELECT resumed_from_frame FROM attempts WHERE id = :i", i=resumed.attempt_id) == [
+        (4000,)
+    ]
 
 
 def test_a_run_waits_for_its_dependencies(store: Store) -> None:
@@ -326,8 +349,11 @@ def test_nan_and_inf_round_trip(store: Store) -> None:
     assert math.isnan(row["ssl_loss"]) and row["critic_loss"] == math.inf and row["mean_q"] == -math.inf
     assert row["actor_loss"] == 0.0 and row["lr"] == 0.0 and row["actor_grad_norm"] == 0.0
     returns = store.load_evals("s")["episode_return"].tolist()
-    assert math.isnan(returns[0]) and returns[1:3] == [-math.inf, 1.5] and returns[3:] == [math.inf, 1.0,
-                                                                                         math.inf, -math.inf, 2.0, 3.0]
+    assert (
+        math.isnan(returns[0])
+        and returns[1:3] == [-math.inf, 1.5]
+        and returns[3:] == [math.inf, 1.0, math.inf, -math.inf, 2.0, 3.0]
+    )
     means = store.load_eval_means("s")  # the mean of an evaluation with a non-finite episode is not finite
     assert means["episodes"].tolist() == [3, 2, 2, 2]
     assert math.isnan(means["mean_return"][0]) and means["mean_return"][1] == math.inf
@@ -370,12 +396,18 @@ def test_a_batch_lands_whole_or_not_at_all(store: Store, store_url: str) -> None
     [claim] = store.claim("a", 60)
     bad = TraceRecord(4000, 2000, 0, **{name: 1.0 for name in TRACE_METRICS} | {"mean_q": "not a number"})  # type: ignore[arg-type]
     with pytest.raises(ValueError):
-        store.write_records(claim.attempt_id, [EpisodeRecord(1000, 500, 0, 1.0, 1000), EvalRecord(0, 0, (1.0,)), bad])
-    process = multiprocessing.get_context("fork").Process(target=_die_mid_batch, args=(store_url, claim.attempt_id))
+        store.write_records(
+            claim.attempt_id, [EpisodeRecord(1000, 500, 0, 1.0, 1000), EvalRecord(0, 0, (1.0,)), bad]
+        )
+    process = multiprocessing.get_context("fork").Process(
+        target=_die_mid_batch, args=(store_url, claim.attempt_id)
+    )
     process.start()
     process.join(60)
     assert process.exitcode == 0
-    assert sql(store, "SELECT (SELECT count(*) FROM episodes), (SELECT count(*) FROM eval_episodes)") == [(0, 0)]
+    assert sql(store, "SELECT (SELECT count(*) FROM episodes), (SELECT count(*) FROM eval_episodes)") == [
+        (0, 0)
+    ]
     store.write_records(claim.attempt_id, [EpisodeRecord(1000, 500, 0, 1.0, 1000)])  # the store still works
     assert sql(store, "SELECT count(*) FROM episodes") == [(1,)]
 
@@ -383,13 +415,19 @@ def test_a_batch_lands_whole_or_not_at_all(store: Store, store_url: str) -> None
 def _selection_study(store: Store) -> list[str]:
     """2 methods x 2 tasks x 2 seeds, every run done with evaluations, episodes and traces; a run of another
     study (done too) and one more run queued (no visible attempt)."""
-    runs = [tiny_run(seed, method=method, task=task, **({"action_penalty": 1e-6} if method == "penalty" else {}))
-            for method in ("baseline", "penalty") for task in ("walker_walk", "hopper_hop") for seed in range(2)]
+    runs = [
+        tiny_run(seed, method=method, task=task, **({"action_penalty": 1e-6} if method == "penalty" else {}))
+        for method in ("baseline", "penalty")
+        for task in ("walker_walk", "hopper_hop")
+        for seed in range(2)
+    ]
     store.submit("s", "", runs)
     store.submit("other", "", [tiny_run(9)])
     for n, claim in enumerate(store.claim("a", 60, limit=len(runs) + 1)):
-        records = [EvalRecord(f, f // 2, (float(n + f), float(n - f), math.nan if (n, f) == (3, 2000) else 1.0))
-                   for f in (0, 2000, 4000)]
+        records = [
+            EvalRecord(f, f // 2, (float(n + f), float(n - f), math.nan if (n, f) == (3, 2000) else 1.0))
+            for f in (0, 2000, 4000)
+        ]
         records += [EpisodeRecord(1000 * (i + 1), 500 * (i + 1), i, float(n * i), 1000) for i in range(4)]
         records += [trace(u, 4000 + 2000 * u, mean_q=float(n * 10 + u)) for u in range(3)]
         store.write_records(claim.attempt_id, records)
@@ -407,14 +445,21 @@ def test_selected_loads_equal_the_subset_of_the_whole_frame(store: Store) -> Non
 
     ids = _selection_study(store)
     chosen = [ids[0], ids[5], ids[6]]
-    whole = {"evals": store.load_evals("s"), "means": store.load_eval_means("s"), "episodes": store.load_episodes("s"),
-             "traces": store.load_traces("s", metrics=["mean_q", "actor_grad_norm"]),
-             "last": store.load_evals("s", last_only=True, up_to_frame=2000)}
+    whole = {
+        "evals": store.load_evals("s"),
+        "means": store.load_eval_means("s"),
+        "episodes": store.load_episodes("s"),
+        "traces": store.load_traces("s", metrics=["mean_q", "actor_grad_norm"]),
+        "last": store.load_evals("s", last_only=True, up_to_frame=2000),
+    }
     assert whole["evals"]["run_id"].nunique() == 8 and len(whole["evals"]) == 8 * 3 * 3
-    loads = {"evals": lambda **kw: store.load_evals("s", **kw), "means": lambda **kw: store.load_eval_means("s", **kw),
-             "episodes": lambda **kw: store.load_episodes("s", **kw),
-             "traces": lambda **kw: store.load_traces("s", metrics=["mean_q", "actor_grad_norm"], **kw),
-             "last": lambda **kw: store.load_evals("s", last_only=True, up_to_frame=2000, **kw)}
+    loads = {
+        "evals": lambda **kw: store.load_evals("s", **kw),
+        "means": lambda **kw: store.load_eval_means("s", **kw),
+        "episodes": lambda **kw: store.load_episodes("s", **kw),
+        "traces": lambda **kw: store.load_traces("s", metrics=["mean_q", "actor_grad_norm"], **kw),
+        "last": lambda **kw: store.load_evals("s", last_only=True, up_to_frame=2000, **kw),
+    }
     for name, load in loads.items():
         frame = whole[name]
         assert_frame_equal(load(run_ids=chosen), _subset(frame, "run_id", chosen))
@@ -426,7 +471,9 @@ def test_selected_loads_equal_the_subset_of_the_whole_frame(store: Store) -> Non
     assert whole["means"]["mean_return"].isna().sum() == 1  # the evaluation that held a NaN episode
     early = store.load_traces("s", metrics=["mean_q"], run_ids=chosen, up_to_frame=6000)
     subset = _subset(whole["traces"], "run_id", chosen)
-    assert_frame_equal(early, subset[subset["frame"] <= 6000].drop(columns="actor_grad_norm").reset_index(drop=True))
+    assert_frame_equal(
+        early, subset[subset["frame"] <= 6000].drop(columns="actor_grad_norm").reset_index(drop=True)
+    )
     assert early["frame"].tolist() == [4000, 6000] * 3
     lean = store.load_traces("s", metrics=["mean_q"], run_ids=chosen, up_to_frame=6000, steps=False)
     assert_frame_equal(lean, early.drop(columns=["step", "update_index"]))  # the same rows, no step columns
@@ -434,6 +481,8 @@ def test_selected_loads_equal_the_subset_of_the_whole_frame(store: Store) -> Non
     episodes = store.load_episodes("s", up_to_frame=2000, tasks=["walker_walk"])
     assert episodes["frame"].tolist() == [1000, 2000] * 4
     assert store.load_traces("s", run_ids=[tiny_run(9).run_id]).empty  # another study's run is not selected
-    assert store.runs_with_records("s") == sorted(ids) and store.runs_with_records("other", "episodes") == [tiny_run(9).run_id]
+    assert store.runs_with_records("s") == sorted(ids) and store.runs_with_records("other", "episodes") == [
+        tiny_run(9).run_id
+    ]
     with pytest.raises(StoreError, match="not a record table"):
         store.runs_with_records("s", "runs")

@@ -51,10 +51,13 @@ def test_finish_with_records_is_one_transaction(store: Store) -> None:
     [claim] = store.claim("a", 60)
     with pytest.raises(StoreError, match="outcome"):
         store.finish_attempt(claim.attempt_id, "great", records=last_batch(1000))
-    assert sql(store, "SELECT count(*) FROM episodes") == [(0,)]  # the records did not land without the finish
+    # the records did not land without the finish
+    assert sql(store, "SELECT count(*) FROM episodes") == [(0,)]
     store.finish_attempt(claim.attempt_id, "done", records=last_batch(1000))
     assert sql(store, "SELECT status, frames_done FROM runs") == [("done", 1000)]
-    assert sql(store, "SELECT count(*) FROM eval_episodes WHERE attempt_id = :a", a=claim.attempt_id) == [(2,)]
+    assert sql(store, "SELECT count(*) FROM eval_episodes WHERE attempt_id = :a", a=claim.attempt_id) == [
+        (2,)
+    ]
 
 
 def test_claim_rounds_take_the_oldest_claimable_runs_and_skip_blocked_ones(store: Store) -> None:

@@ -26,7 +26,9 @@ def test_value_to_stored_encodes_each_kind_of_non_finite_value() -> None:
     assert stored == [1.5, None, None, None, -0.0, 5e-324, 1.7976931348623157e308]
     assert mask == (1 << 2) | (2 << 4) | (3 << 6)
     back = stored_to_value(stored, mask)
-    assert back[0] == 1.5 and math.isnan(back[1]) and back[2:4] == [math.inf, -math.inf] and back[4:] == ODD[4:]
+    assert (
+        back[0] == 1.5 and math.isnan(back[1]) and back[2:4] == [math.inf, -math.inf] and back[4:] == ODD[4:]
+    )
     assert value_to_stored([1.0, 2.0]) == ([1.0, 2.0], None)
 
 
@@ -53,24 +55,43 @@ def test_load_traces_picks_metrics_and_load_evals_the_last_evaluation(memory_sto
     memory_store.submit("s", "", [tiny_run(0)])
     [claim] = memory_store.claim("a", 60)
     metrics = {name: 1.0 for name in TRACE_METRICS} | {"mean_q": 7.0, "ssl_loss": math.nan}
-    memory_store.write_records(claim.attempt_id, [TraceRecord(4000, 2000, 0, **metrics),
-                                                  EvalRecord(0, 0, (1.0, 2.0)), EvalRecord(2000, 1000, (3.0, 4.0))])
+    memory_store.write_records(
+        claim.attempt_id,
+        [
+            TraceRecord(4000, 2000, 0, **metrics),
+            EvalRecord(0, 0, (1.0, 2.0)),
+            EvalRecord(2000, 1000, (3.0, 4.0)),
+        ],
+    )
     memory_store.finish_attempt(claim.attempt_id, "done")
     traces = memory_store.load_traces("s", metrics=["mean_q", "ssl_loss"])
-    assert list(traces.columns) == ["run_id", "method", "variant", "task", "seed", "frame", "step", "update_index",
-                                    "mean_q", "ssl_loss"]
+    assert list(traces.columns) == [
+        "run_id",
+        "method",
+        "variant",
+        "task",
+        "seed",
+        "frame",
+        "step",
+        "update_index",
+        "mean_q",
+        "ssl_loss",
+    ]
     assert traces["mean_q"].tolist() == [7.0] and math.isnan(traces["ssl_loss"][0])
     with pytest.raises(StoreError, match="unknown trace metric 'q'"):
         memory_store.load_traces("s", metrics=["q"])
     last = memory_store.load_evals("s", last_only=True)
     assert last[["frame", "episode", "episode_return"]].values.tolist() == [[2000, 0, 3.0], [2000, 1, 4.0]]
-    assert memory_store.load_eval_means("s", last_only=True)[["frame", "episodes", "mean_return"]].values.tolist() == [
-        [2000, 2, 3.5]]
+    assert memory_store.load_eval_means("s", last_only=True)[
+        ["frame", "episodes", "mean_return"]
+    ].values.tolist() == [[2000, 2, 3.5]]
     at = memory_store.load_evals("s", last_only=True, up_to_frame=1999)  # the analysis' "at or before F"
     assert at[["frame", "episode", "episode_return"]].values.tolist() == [[0, 0, 1.0], [0, 1, 2.0]]
     assert at["run_id"].tolist() == [claim.run_id] * 2 and at["random_action_prob"].tolist() == [0.0, 0.0]
     assert memory_store.load_evals("s", last_only=True, up_to_frame=-1).empty
-    assert memory_store.load_evals("nope").empty and list(memory_store.load_evals("nope").columns)[0] == "run_id"
+    assert (
+        memory_store.load_evals("nope").empty and list(memory_store.load_evals("nope").columns)[0] == "run_id"
+    )
 
 
 FRAME = pd.DataFrame({"method": ["base_line", "pnorm"], "mean": [1.25, math.nan], "n": [3, 4],
@@ -78,9 +99,15 @@ FRAME = pd.DataFrame({"method": ["base_line", "pnorm"], "mean": [1.25, math.nan]
 
 
 def test_output_formats() -> None:
-    assert format_frame(FRAME, "csv").splitlines() == ["method,mean,n,best", "base_line,1.25,3,inf", "pnorm,,4,"]
-    assert json.loads(format_frame(FRAME, "json")) == [{"method": "base_line", "mean": 1.25, "n": 3, "best": "inf"},
-                                                       {"method": "pnorm", "mean": "nan", "n": 4, "best": "nan"}]
+    assert format_frame(FRAME, "csv").splitlines() == [
+        "method,mean,n,best",
+        "base_line,1.25,3,inf",
+        "pnorm,,4,",
+    ]
+    assert json.loads(format_frame(FRAME, "json")) == [
+        {"method": "base_line", "mean": 1.25, "n": 3, "best": "inf"},
+        {"method": "pnorm", "mean": "nan", "n": 4, "best": "nan"},
+    ]
     assert format_frame(FRAME, "markdown").splitlines()[0].startswith("| method")
     latex = format_frame(FRAME, "latex")
     assert "base\\_line & 1.25 & 3 & inf" in latex and "\\toprule" in latex

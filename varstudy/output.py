@@ -29,7 +29,9 @@ class Format(enum.StrEnum):
 FormatOption = Annotated[Format, typer.Option("--format", "-f", help="Output format.", case_sensitive=False)]
 
 
-def print_frame(frame: pd.DataFrame, fmt: Format | str = Format.table, console: Console | None = None) -> None:
+def print_frame(
+    frame: pd.DataFrame, fmt: Format | str = Format.table, console: Console | None = None
+) -> None:
     """Print `frame` in format `fmt` (a Format or its name) to `console` (stdout by default)."""
     console = console or Console(soft_wrap=True)
     fmt = Format(fmt)

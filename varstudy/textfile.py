@@ -28,7 +28,9 @@ def read_text(path: Path, cap: int, what: str) -> str:
         raise TextProblem(f"more than {cap:,} bytes, over the cap for {what}")
     nul = data.find(b"\0")
     if nul >= 0:
-        raise TextProblem(f"a NUL byte: {what} is text, and this looks like a binary file", *position(data, nul))
+        raise TextProblem(
+            f"a NUL byte: {what} is text, and this looks like a binary file", *position(data, nul)
+        )
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as error:

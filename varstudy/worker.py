@@ -49,7 +49,8 @@ RunFunction = Callable[["Job", Callable[[Record], "bool | None"]], RunSummary]
 LIBRARIES = ("torch", "numpy", "mujoco", "dm-control", "ray", "varstudy")
 ARTIFACTS_ERROR = "artifacts folder refused a write"
 STALL_ERROR = "the agent sent no record for"
-STARTUP_GRACE_SECONDS = 120.0  # added to the stall time before an attempt's first record (a fresh process's imports)
+# added to the stall time before an attempt's first record (a fresh process's imports)
+STARTUP_GRACE_SECONDS = 120.0
 STALL_GRACE_SECONDS = 5.0  # an interrupted hung thread gets this long to stop before its process is ended
 FULL_BELOW_BYTES = 16 << 20  # a failed checkpoint write with less free space than this: the disk is full
 
@@ -150,7 +151,10 @@ def stream_attempt(job: Job, run: RunFunction | None = None) -> Iterator[list[Me
         item = _next_item(outbox, min(deadline, hold_until) if held else deadline)
         if item is not None:
             last_heard = time.monotonic()
-        elif job.settings.stall_seconds is not None and time.monotonic() - last_heard > job.settings.stall_seconds:
+        elif (
+            job.settings.stall_seconds is not None
+            and time.monotonic() - last_heard > job.settings.stall_seconds
+        ):
             item = Finished("failed", {"stalled": True}, _stall_error(job, thread))
         if item is not None and not isinstance(item, (CheckpointSaved, Finished)):
             buffer.append(item)
@@ -185,7 +189,9 @@ def _stop_thread(thread: threading.Thread) -> None:
     ends with its process, inside a Ray worker, once the last message had time to reach the scheduler
     (a thread cannot be killed, a process can; Ray starts a new worker process for the next run)."""
     if thread.ident is not None and thread.is_alive():
-        ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(thread.ident), ctypes.py_object(TimeoutError))
+        ctypes.pythonapi.PyThreadState_SetAsyncExc(
+            ctypes.c_ulong(thread.ident), ctypes.py_object(TimeoutError)
+        )
     thread.join(STALL_GRACE_SECONDS)
     if thread.is_alive() and _in_ray_worker():
         os._exit(1)
@@ -194,7 +200,11 @@ def _stop_thread(thread: threading.Thread) -> None:
 def _in_ray_worker() -> bool:
     ray = sys.modules.get("ray")
     try:
-        return ray is not None and ray.is_initialized() and ray.get_runtime_context().worker.mode == ray.WORKER_MODE
+        return (
+            ray is not None
+            and ray.is_initialized()
+            and ray.get_runtime_context().worker.mode == ray.WORKER_MODE
+        )
     except Exception:  # noqa: BLE001 - no Ray context: not a Ray worker
         return False
 
@@ -232,8 +242,17 @@ def _run_in_thread(run: RunFunction, job: Job, outbox: queue.Queue) -> None:
     except BaseException:  # noqa: BLE001 - any failure of the run is reported, with its traceback
         outbox.put(Finished("failed", error=traceback.format_exc()))
         return
-    outbox.put(Finished(summary.outcome, {"frames": summary.frame, "frames_per_second": summary.frames_per_second,
-                                          "run_seconds": summary.wall_seconds, "precision": summary.precision}))
+    outbox.put(
+        Finished(
+            summary.outcome,
+            {
+                "frames": summary.frame,
+                "frames_per_second": summary.frames_per_second,
+                "run_seconds": summary.wall_seconds,
+                "precision": summary.precision,
+            },
+        )
+    )
 
 
 def save_checkpoint(job: Job, record: CheckpointRecord) -> CheckpointSaved:
@@ -291,13 +310,21 @@ def execute(job: Job, on_record: Callable[[Record], bool | None]) -> RunSummary:
         from agents import plugin
 
         resume_payload = checkpoint.load(job.resume_path) if job.resume_path else None
-        return plugin.run(config, on_record, run_id=job.run_id, resume=resume_payload,
-                          trace_every_updates=job.settings.trace_every_updates,
-                          checkpoint_frames=job.settings.checkpoint_frames,
-                          resumable_every_frames=job.settings.resumable_every_frames, torch_threads=job.torch_threads)
+        return plugin.run(
+            config,
+            on_record,
+            run_id=job.run_id,
+            resume=resume_payload,
+            trace_every_updates=job.settings.trace_every_updates,
+            checkpoint_frames=job.settings.checkpoint_frames,
+            resumable_every_frames=job.settings.resumable_every_frames,
+            torch_threads=job.torch_threads,
+        )
     if config.kind == "evaluate":
         if not job.dependency_paths:
-            raise ValueError(f"run {job.run_id}: an evaluate run needs the checkpoint of the run it evaluates")
+            raise ValueError(
+                f"run {job.run_id}: an evaluate run needs the checkpoint of the run it evaluates"
+            )
         return loop.evaluate_policy(checkpoint.load(job.dependency_paths[0]), config, on_record)
     encoder = None
     if config.agent.pretrained_encoder:
@@ -306,16 +333,25 @@ def execute(job: Job, on_record: Callable[[Record], bool | None]) -> RunSummary:
         encoder = checkpoint.encoder_state(checkpoint.load(job.dependency_paths[0]))
     resume = checkpoint.load(job.resume_path) if job.resume_path else None
     return loop.train(
-        config, on_record, trace_every_updates=job.settings.trace_every_updates,
-        checkpoint_frames=job.settings.checkpoint_frames, resumable_every_frames=job.settings.resumable_every_frames,
-        resume_from=resume, pretrained_encoder=encoder,
+        config,
+        on_record,
+        trace_every_updates=job.settings.trace_every_updates,
+        checkpoint_frames=job.settings.checkpoint_frames,
+        resumable_every_frames=job.settings.resumable_every_frames,
+        resume_from=resume,
+        pretrained_encoder=encoder,
     )
 
 
 def attempt_environment() -> dict[str, Any]:
     """Where and with what this attempt runs: host, Ray node, device, library and code versions."""
-    env: dict[str, Any] = {"host": socket.gethostname(), "pid": os.getpid(), "python": platform.python_version(),
-                           "code_version": code_version(), "versions": dict(library_versions())}
+    env: dict[str, Any] = {
+        "host": socket.gethostname(),
+        "pid": os.getpid(),
+        "python": platform.python_version(),
+        "code_version": code_version(),
+        "versions": dict(library_versions()),
+    }
     env.update(_ray_node())
     return env
 

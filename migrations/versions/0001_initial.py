@@ -81,16 +81,23 @@ def upgrade() -> None:
         batch_op.create_index(batch_op.f('ix_attempts_outcome'), ['outcome'], unique=False)
         batch_op.create_index('ix_attempts_run_id', ['run_id'], unique=False)
 
-    op.create_table('run_dependencies',
-    sa.Column('run_id', sa.String(length=64), nullable=False),
-    sa.Column('depends_on_run_id', sa.String(length=64), nullable=False),
-    sa.Column('checkpoint', sa.String(length=100), nullable=False),
-    sa.ForeignKeyConstraint(['depends_on_run_id'], ['runs.run_id'], name=op.f('fk_run_dependencies_depends_on_run_id_runs')),
-    sa.ForeignKeyConstraint(['run_id'], ['runs.run_id'], name=op.f('fk_run_dependencies_run_id_runs')),
-    sa.PrimaryKeyConstraint('run_id', 'depends_on_run_id', 'checkpoint', name=op.f('pk_run_dependencies'))
+    op.create_table(
+        "run_dependencies",
+        sa.Column("run_id", sa.String(length=64), nullable=False),
+        sa.Column("depends_on_run_id", sa.String(length=64), nullable=False),
+        sa.Column("checkpoint", sa.String(length=100), nullable=False),
+        sa.ForeignKeyConstraint(
+            ["depends_on_run_id"], ["runs.run_id"], name=op.f("fk_run_dependencies_depends_on_run_id_runs")
+        ),
+        sa.ForeignKeyConstraint(["run_id"], ["runs.run_id"], name=op.f("fk_run_dependencies_run_id_runs")),
+        sa.PrimaryKeyConstraint(
+            "run_id", "depends_on_run_id", "checkpoint", name=op.f("pk_run_dependencies")
+        ),
     )
     with op.batch_alter_table('run_dependencies', schema=None) as batch_op:
-        batch_op.create_index(batch_op.f('ix_run_dependencies_depends_on_run_id'), ['depends_on_run_id'], unique=False)
+        batch_op.create_index(
+            batch_op.f("ix_run_dependencies_depends_on_run_id"), ["depends_on_run_id"], unique=False
+        )
 
     op.create_table('study_runs',
     sa.Column('study', sa.String(length=200), nullable=False),
@@ -131,18 +138,21 @@ def upgrade() -> None:
     sa.ForeignKeyConstraint(['run_id'], ['runs.run_id'], name=op.f('fk_episodes_run_id_runs')),
     sa.PrimaryKeyConstraint('attempt_id', 'episode', name=op.f('pk_episodes'))
     )
-    op.create_table('eval_episodes',
-    sa.Column('attempt_id', sa.Integer(), nullable=False),
-    sa.Column('frame', sa.Integer(), nullable=False),
-    sa.Column('episode', sa.Integer(), nullable=False),
-    sa.Column('run_id', sa.String(length=64), nullable=False),
-    sa.Column('step', sa.Integer(), nullable=False),
-    sa.Column('episode_return', sa.Float(), nullable=True),
-    sa.Column('random_action_prob', sa.Float(), nullable=False),
-    sa.Column('nonfinite', sa.Integer(), nullable=True),
-    sa.ForeignKeyConstraint(['attempt_id'], ['attempts.id'], name=op.f('fk_eval_episodes_attempt_id_attempts')),
-    sa.ForeignKeyConstraint(['run_id'], ['runs.run_id'], name=op.f('fk_eval_episodes_run_id_runs')),
-    sa.PrimaryKeyConstraint('attempt_id', 'frame', 'episode', name=op.f('pk_eval_episodes'))
+    op.create_table(
+        "eval_episodes",
+        sa.Column("attempt_id", sa.Integer(), nullable=False),
+        sa.Column("frame", sa.Integer(), nullable=False),
+        sa.Column("episode", sa.Integer(), nullable=False),
+        sa.Column("run_id", sa.String(length=64), nullable=False),
+        sa.Column("step", sa.Integer(), nullable=False),
+        sa.Column("episode_return", sa.Float(), nullable=True),
+        sa.Column("random_action_prob", sa.Float(), nullable=False),
+        sa.Column("nonfinite", sa.Integer(), nullable=True),
+        sa.ForeignKeyConstraint(
+            ["attempt_id"], ["attempts.id"], name=op.f("fk_eval_episodes_attempt_id_attempts")
+        ),
+        sa.ForeignKeyConstraint(["run_id"], ["runs.run_id"], name=op.f("fk_eval_episodes_run_id_runs")),
+        sa.PrimaryKeyConstraint("attempt_id", "frame", "episode", name=op.f("pk_eval_episodes")),
     )
     op.create_table('traces',
     sa.Column('attempt_id', sa.Integer(), nullable=False),

@@ -18,7 +18,9 @@ down_revision = "0001_initial"
 branch_labels = None
 depends_on = None
 
-RUN_LABELS = "r.run_id, r.method, r.variant, r.task, r.kind, r.seed, r.init_seed, r.data_seed, r.random_action_prob"
+RUN_LABELS = (
+    "r.run_id, r.method, r.variant, r.task, r.kind, r.seed, r.init_seed, r.data_seed, r.random_action_prob"
+)
 
 EVAL_MEANS = f"""
 CREATE VIEW eval_means AS

@@ -31,7 +31,9 @@ SELECT attempt_id, MIN(run_id), frame, MIN(step), COUNT(*),
             WHEN {FLAG.format(2)} > 0 THEN 2 ELSE 3 END
 FROM eval_episodes GROUP BY attempt_id, frame
 """
-LABELS = "r.run_id, r.method, r.variant, r.task, r.kind, r.seed, r.init_seed, r.data_seed, r.random_action_prob"
+LABELS = (
+    "r.run_id, r.method, r.variant, r.task, r.kind, r.seed, r.init_seed, r.data_seed, r.random_action_prob"
+)
 EVAL_MEANS = f"""
 CREATE VIEW eval_means AS
 SELECT {LABELS}, v.frame, v.episodes, v.mean_return
@@ -56,7 +58,9 @@ def upgrade() -> None:
         sa.Column("mean_return", sa.Float(), nullable=True),
         sa.Column("random_action_prob", sa.Float(), nullable=False),
         sa.Column("nonfinite", sa.Integer(), nullable=True),
-        sa.ForeignKeyConstraint(["attempt_id"], ["attempts.id"], name=op.f("fk_evaluations_attempt_id_attempts")),
+        sa.ForeignKeyConstraint(
+            ["attempt_id"], ["attempts.id"], name=op.f("fk_evaluations_attempt_id_attempts")
+        ),
         sa.ForeignKeyConstraint(["run_id"], ["runs.run_id"], name=op.f("fk_evaluations_run_id_runs")),
         sa.PrimaryKeyConstraint("attempt_id", "frame", name=op.f("pk_evaluations")),
     )

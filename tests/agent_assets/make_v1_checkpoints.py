@@ -61,8 +61,19 @@ def runs() -> dict[str, dict]:
     records: list = []
     train(tiny(eval_every=600, **small), records.append, **BASELINE)
     resumable = next(r.payload for r in records if isinstance(r, CheckpointRecord) and r.resumable)
-    config = tiny(obs="pixels", frames=200, episode_frames=100, image_size=20, eval_every=200, eval_episodes=1,
-                  num_seed_frames=100, num_expl_steps=50, ssl_steps="all", normalization="spectral", **small)
+    config = tiny(
+        obs="pixels",
+        frames=200,
+        episode_frames=100,
+        image_size=20,
+        eval_every=200,
+        eval_episodes=1,
+        num_seed_frames=100,
+        num_expl_steps=50,
+        ssl_steps="all",
+        normalization="spectral",
+        **small,
+    )
     config = dataclasses.replace(config, env=dataclasses.replace(config.env, fast_render=True))
     records = []
     train(config, records.append, trace_every_updates=10)

@@ -88,9 +88,13 @@ def compare_against(evals: pd.DataFrame, reference_evals: pd.DataFrame, runs: pd
         if only:
             notes.append(f"{task}: frames only {names[0]} evaluated, not compared: {_frames(only)}")
         for frame in frames:
-            rows += _frame_rows(task, frame, mine[mine["frame"] == frame], theirs[theirs["frame"] == frame], ddof)
+            rows += _frame_rows(
+                task, frame, mine[mine["frame"] == frame], theirs[theirs["frame"] == frame], ddof
+            )
     if not rows:
-        raise AnalysisError(f"{names[0]} and {names[1]} share no evaluation frame on {', '.join(common_tasks)}")
+        raise AnalysisError(
+            f"{names[0]} and {names[1]} share no evaluation frame on {', '.join(common_tasks)}"
+        )
     notes += _summaries(pd.DataFrame(rows, columns=list(COLUMNS)))
     methods = sorted(set(reference["method"]))
     if len(methods) > 1:

@@ -77,8 +77,12 @@ def compare_methods(evals: pd.DataFrame, a: str, b: str, runs: pd.DataFrame | No
     present = set(final["method"])
     for method in (a, b):
         if method not in present:
-            raise AnalysisError(f"method {method!r} has no finished runs; present: {', '.join(sorted(present))}")
-    tasks = sorted(set(final.loc[final["method"] == a, "task"]) & set(final.loc[final["method"] == b, "task"]))
+            raise AnalysisError(
+                f"method {method!r} has no finished runs; present: {', '.join(sorted(present))}"
+            )
+    tasks = sorted(
+        set(final.loc[final["method"] == a, "task"]) & set(final.loc[final["method"] == b, "task"])
+    )
     rows = []
     for task in tasks:
         x = _values(final, a, task)

@@ -56,28 +56,56 @@ class Layout:
     methods: tuple[str, ...]  # canonical keys, in the paper's order
     tasks: tuple[str, ...]
     average: bool = True
-    columns_by: str | None = None  # "lr" or "action_penalty": a column per value of that agent field, not per task
+    # "lr" or "action_penalty": a column per value of that agent field, not per task
+    columns_by: str | None = None
     same_as: tuple[tuple[str, str], ...] = ()  # (method key, the paper's row key it fills in this table)
     note: str = ""  # printed under the table
 
 
 LAYOUTS: dict[str, Layout] = {
-    "ideas": Layout("ideas", ("baseline", "penalty", "actorpnorm", "bothpnorm", "layernorm", "lrwarmup",
-                              "gradclip1", "gradclip10", "spectral", "scaledown", "outputnorm"), FIVE_TASKS),
-    "features": Layout("features", ("baseline", "ssl10k", "ssl20k", "pretrain", "pretrainsmalllr"),
-                       FIVE_TASKS),
+    "ideas": Layout(
+        "ideas",
+        (
+            "baseline",
+            "penalty",
+            "actorpnorm",
+            "bothpnorm",
+            "layernorm",
+            "lrwarmup",
+            "gradclip1",
+            "gradclip10",
+            "spectral",
+            "scaledown",
+            "outputnorm",
+        ),
+        FIVE_TASKS,
+    ),
+    "features": Layout(
+        "features", ("baseline", "ssl10k", "ssl20k", "pretrain", "pretrainsmalllr"), FIVE_TASKS
+    ),
     "main": Layout("main", ("baseline", "combined", "combinedpp"), FIVE_TASKS),
-    "sparse": Layout("sparse", ("baseline", "combined", "sslac", "sslnz", "acnz", "nz", "ac", "ssl", "sslnzac"),
-                     SPARSE_TASKS, average=False, same_as=(("avgcritic", "ac"),),
-                     note="the paper's row 'baseline' of this table is combined; its 'ac' is avg critic (the same runs)"),
-    "critic-ablation": Layout("critic-ablation", ("baseline", "combined", "avgactor", "avgboth", "avgcritic"),
-                              SPARSE_TASKS, note="the paper's row 'baseline' of this table is combined"),
-    "lr": Layout("lr", ("baseline", "combined", "combinedpp"), ("walker_walk",), average=False,
-                 columns_by="lr"),
+    "sparse": Layout(
+        "sparse",
+        ("baseline", "combined", "sslac", "sslnz", "acnz", "nz", "ac", "ssl", "sslnzac"),
+        SPARSE_TASKS,
+        average=False,
+        same_as=(("avgcritic", "ac"),),
+        note="the paper's row 'baseline' of this table is combined; its 'ac' is avg critic (the same runs)",
+    ),
+    "critic-ablation": Layout(
+        "critic-ablation",
+        ("baseline", "combined", "avgactor", "avgboth", "avgcritic"),
+        SPARSE_TASKS,
+        note="the paper's row 'baseline' of this table is combined",
+    ),
+    "lr": Layout(
+        "lr", ("baseline", "combined", "combinedpp"), ("walker_walk",), average=False, columns_by="lr"
+    ),
     "high-lr": Layout("high-lr", ("baseline", "combined", "combinedpp"), FIVE_TASKS[:4]),
     # appendix "Tuning lambda": a column per action penalty lambda (the baseline's is 0), on hopper hop
-    "tune-lambda": Layout("tune-lambda", ("baseline", "penalty"), ("hopper_hop",), average=False,
-                          columns_by="action_penalty"),
+    "tune-lambda": Layout(
+        "tune-lambda", ("baseline", "penalty"), ("hopper_hop",), average=False, columns_by="action_penalty"
+    ),
 }
 MEAN_STD_TABLES = tuple(LAYOUTS)
 

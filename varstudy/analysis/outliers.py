@@ -29,7 +29,9 @@ def _scored(evals: pd.DataFrame, runs: pd.DataFrame | None, fraction: float) -> 
     return final.assign(task_median=median, outlier=final["mean_return"] < fraction * median)
 
 
-def outlier_cells(evals: pd.DataFrame, runs: pd.DataFrame | None = None, *, fraction: float = 0.5) -> list[str]:
+def outlier_cells(
+    evals: pd.DataFrame, runs: pd.DataFrame | None = None, *, fraction: float = 0.5
+) -> list[str]:
     """Ids of the runs in a method x task cell that holds an outlier: the only runs whose curves and
     traces `find_outliers` reads (an outlier's evidence compares it with its cell's other runs)."""
     final = _scored(evals, runs, fraction)
@@ -37,9 +39,17 @@ def outlier_cells(evals: pd.DataFrame, runs: pd.DataFrame | None = None, *, frac
     return sorted(final.merge(cells, on=["method", "task"])["run_id"])
 
 
-def find_outliers(evals: pd.DataFrame, traces: pd.DataFrame | None = None, runs: pd.DataFrame | None = None,
-                  *, curves: pd.DataFrame | None = None, fraction: float = 0.5, early_frames: int = EARLY_FRAMES,
-                  saturation: float = 0.9, vanishing: float = 0.1) -> pd.DataFrame:
+def find_outliers(
+    evals: pd.DataFrame,
+    traces: pd.DataFrame | None = None,
+    runs: pd.DataFrame | None = None,
+    *,
+    curves: pd.DataFrame | None = None,
+    fraction: float = 0.5,
+    early_frames: int = EARLY_FRAMES,
+    saturation: float = 0.9,
+    vanishing: float = 0.1,
+) -> pd.DataFrame:
     """One row per outlier run: run_id, method, task, seed, final_return, task_median,
     early_mean_abs_action, early_actor_grad_norm, others_actor_grad_norm, saturated, vanishing_grad,
     separated_at. `evals` need only hold each run's last evaluation when `curves` (an evals frame with

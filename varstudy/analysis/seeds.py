@@ -44,7 +44,9 @@ def seeds_needed_table(evals: pd.DataFrame, runs: pd.DataFrame | None = None, *,
     for (method, task), cell in final.groupby(["method", "task"]):
         values = cell.sort_values("seed")["mean_return"].to_numpy()
         sigma = float(np.std(values))
-        low, high = np.quantile(bootstrap_std(values, reps=reps, seed=seed), [(1 - level) / 2, (1 + level) / 2])
+        low, high = np.quantile(
+            bootstrap_std(values, reps=reps, seed=seed), [(1 - level) / 2, (1 + level) / 2]
+        )
         rows.append({"method": method, "task": task, "n": len(values), "mean": float(values.mean()),
                      "std": sigma, "std_low": float(low), "std_high": float(high),
                      "seeds_needed": seeds_for_width(sigma, width, level),

@@ -41,7 +41,11 @@ class MeanStdTable:
     @property
     def convention(self) -> str:
         """The statement every rendering prints under the table."""
-        where = "its last evaluation" if self.frame is None else f"its last evaluation at or before frame {self.frame}"
+        where = (
+            "its last evaluation"
+            if self.frame is None
+            else f"its last evaluation at or before frame {self.frame}"
+        )
         kind = "population std (ddof=0, as the paper)" if self.ddof == 0 else "sample std (ddof=1)"
         return (f"score of a run = mean return over the episodes of {where}; mean and {kind} over runs; "
                 f"n = runs per cell; avg = mean over the columns")
@@ -88,7 +92,11 @@ def _agent_field_labels(frame: pd.DataFrame, runs: pd.DataFrame | None, name: st
     values = runs.set_index("run_id")["config"].map(
         lambda text: (json.loads(text) if isinstance(text, str) else text or {}).get("agent", {}).get(name))
     label = SWEPT_LABELS.get(name, name)
-    return frame["run_id"].map(values).map(lambda v: f"{label}=default" if v is None else f"{label}={float(v):g}")
+    return (
+        frame["run_id"]
+        .map(values)
+        .map(lambda v: f"{label}=default" if v is None else f"{label}={float(v):g}")
+    )
 
 
 def _column_order(columns: list[str], layout: Layout) -> list[str]:
@@ -104,8 +112,15 @@ def _column_order(columns: list[str], layout: Layout) -> list[str]:
     return sorted(set(columns), key=lambda c: (lr_value(c), c))
 
 
-def mean_std_table(evals: pd.DataFrame, runs: pd.DataFrame | None = None, *, name: str,
-                   frame: int | None = None, ddof: int = 0, labels: Mapping[str, str] | None = None) -> MeanStdTable:
+def mean_std_table(
+    evals: pd.DataFrame,
+    runs: pd.DataFrame | None = None,
+    *,
+    name: str,
+    frame: int | None = None,
+    ddof: int = 0,
+    labels: Mapping[str, str] | None = None,
+) -> MeanStdTable:
     """Build the table `name` (one of layouts.MEAN_STD_TABLES) from a study's evals (and runs);
     `labels` names rows by method (see `cell_labels`)."""
     if name not in LAYOUTS:
@@ -161,8 +176,15 @@ def _expected(runs: pd.DataFrame | None, layout: Layout, rows: list[str],
     return counts.reindex(index=rows, columns=columns).fillna(0).astype(int)
 
 
-def _notes(n: pd.DataFrame, expected: pd.DataFrame | None, runs: pd.DataFrame | None,
-           layout: Layout, scores: pd.DataFrame, frame: int | None, labels: Mapping[str, str] | None) -> list[str]:
+def _notes(
+    n: pd.DataFrame,
+    expected: pd.DataFrame | None,
+    runs: pd.DataFrame | None,
+    layout: Layout,
+    scores: pd.DataFrame,
+    frame: int | None,
+    labels: Mapping[str, str] | None,
+) -> list[str]:
     """Per-cell flags: fewer runs than the study holds (with their statuses), or uneven run counts."""
     notes: list[str] = []
     statuses = None
@@ -175,7 +197,9 @@ def _notes(n: pd.DataFrame, expected: pd.DataFrame | None, runs: pd.DataFrame | 
             total = int(expected.loc[row, column]) if expected is not None else used
             if used < total and statuses is not None:
                 cell = statuses[(statuses["row"] == row) & (statuses["column"] == column)]
-                counts = cell["status"].replace({"done": "done without an evaluation in range"}).value_counts()
+                counts = (
+                    cell["status"].replace({"done": "done without an evaluation in range"}).value_counts()
+                )
                 why = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
                 notes.append(f"{row} / {column}: {used} of {total} runs ({why or 'no evaluation'})")
     counts = {int(v) for v in n.to_numpy().ravel() if v > 0}

@@ -42,9 +42,11 @@ def decompose(returns: pd.DataFrame, ddof: int = 1) -> dict[str, float]:
     per_run = returns.groupby("run_id")["episode_return"]
     sizes = per_run.size()
     if sizes.min() < 2:
-        raise AnalysisError("the evaluation-variance decomposition needs >= 2 episodes per evaluation; "
-                            f"{int((sizes < 2).sum())} run(s) have {int(sizes.min())} (evaluate with budget.eval_episodes "
-                            ">= 2; imported curves hold only each evaluation's mean)")
+        raise AnalysisError(
+            "the evaluation-variance decomposition needs >= 2 episodes per evaluation; "
+            f"{int((sizes < 2).sum())} run(s) have {int(sizes.min())} (evaluate with budget.eval_episodes "
+            ">= 2; imported curves hold only each evaluation's mean)"
+        )
     sample = float(per_run.var(ddof=ddof).mean())
     means = per_run.mean().to_numpy()
     alg_raw = float(np.var(means, ddof=ddof)) if len(means) > ddof else float("nan")

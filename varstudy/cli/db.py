@@ -53,11 +53,23 @@ class _PairsCommand(TyperCommand):
 @app.command("sql", cls=_PairsCommand)
 def sql(
     query: Annotated[str, typer.Argument(help="One read-only SQL statement, or - to read it from stdin.")],
-    param: Annotated[list[Any] | None, typer.Option("--param", "-p", metavar="NAME VALUE", parser=lambda v: v,
-                                                    help="A named parameter, used as :NAME in the query.")] = None,
+    param: Annotated[
+        list[Any] | None,
+        typer.Option(
+            "--param",
+            "-p",
+            metavar="NAME VALUE",
+            parser=lambda v: v,
+            help="A named parameter, used as :NAME in the query.",
+        ),
+    ] = None,
     fmt: FormatOption = Format.table,
-    timeout: Annotated[float, typer.Option("--timeout", metavar="SECONDS",
-                                           help="Stop the query after this long (on the server too).")] = DEFAULT_TIMEOUT_S,
+    timeout: Annotated[
+        float,
+        typer.Option(
+            "--timeout", metavar="SECONDS", help="Stop the query after this long (on the server too)."
+        ),
+    ] = DEFAULT_TIMEOUT_S,
     db: DbOption = None,
 ) -> None:
     """Run a read-only SQL query and print its rows.
@@ -88,9 +100,13 @@ def _typed(value: str) -> int | float | str:
 
 @app.command("import-curves")
 def import_curves_command(
-    files: Annotated[list[Path], typer.Argument(help="CSV files in long format (task, seed, frame, return).")],
+    files: Annotated[
+        list[Path], typer.Argument(help="CSV files in long format (task, seed, frame, return).")
+    ],
     study: Annotated[str, typer.Option("--study", help="The study the imported runs join.")],
-    method: Annotated[str | None, typer.Option("--method", help="Method name (else the files' method column).")] = None,
+    method: Annotated[
+        str | None, typer.Option("--method", help="Method name (else the files' method column).")
+    ] = None,
     db: DbOption = None,
 ) -> None:
     """Import published learning curves as evaluation records of done runs.
@@ -108,8 +124,10 @@ def import_curves_command(
         result = store.import_curves(files, study, method, curves)
     finally:
         store.close()
-    typer.echo(f"imported {result.runs_new} runs ({result.eval_rows} evaluation episodes) into study {study!r}; "
-               f"{result.runs_existing} runs were already there")
+    typer.echo(
+        f"imported {result.runs_new} runs ({result.eval_rows} evaluation episodes) into study {study!r}; "
+        f"{result.runs_existing} runs were already there"
+    )
 
 
 @db_app.command("upgrade")
@@ -122,7 +140,9 @@ def upgrade(db: DbOption = None) -> None:
         shown, before, after = migrate.upgrade_database(db)
     except StoreError as error:
         raise fail(error) from None
-    typer.echo(f"{shown}: {before or 'blank'} -> {after}" if before != after else f"{shown}: already at {after}")
+    typer.echo(
+        f"{shown}: {before or 'blank'} -> {after}" if before != after else f"{shown}: already at {after}"
+    )
 
 
 @db_app.command("current")

@@ -31,28 +31,50 @@ Examples:
 @app.command("report", help=HELP)
 def report(
     study: Annotated[str | None, typer.Option(help="study name (as given to submit / import-curves)")] = None,
-    table: Annotated[str | None, typer.Option(help="ideas, features, main, sparse, critic-ablation, lr, "
-                                                   "high-lr, tune-lambda, eval-variance, rel-std")] = None,
+    table: Annotated[
+        str | None,
+        typer.Option(
+            help="ideas, features, main, sparse, critic-ablation, lr, "
+            "high-lr, tune-lambda, eval-variance, rel-std"
+        ),
+    ] = None,
     figure: Annotated[str | None, typer.Option(help="figure name (see --figure list)")] = None,
     out: Annotated[Path | None, typer.Option(help="directory for --figure (PNG and PDF)")] = None,
-    frame: Annotated[int | None, typer.Option(help="score each run at its last evaluation <= FRAME; qstab "
-                                                   "and qdiff draw training up to FRAME")] = None,
+    frame: Annotated[
+        int | None,
+        typer.Option(
+            help="score each run at its last evaluation <= FRAME; qstab and qdiff draw training up to FRAME"
+        ),
+    ] = None,
     format: Annotated[str, typer.Option("--format", "-f", help="table|md|markdown|latex|csv|json")] = "table",
     ddof: Annotated[int, typer.Option(help="0 = population std (the paper), 1 = sample std")] = 0,
-    ci: Annotated[bool, typer.Option("--ci", help="stratified bootstrap CIs (mean, std, IQM) per cell")] = False,
+    ci: Annotated[
+        bool, typer.Option("--ci", help="stratified bootstrap CIs (mean, std, IQM) per cell")
+    ] = False,
     seed: Annotated[int, typer.Option(help="seed of every bootstrap (same DB + seed = same intervals)")] = 0,
     reps: Annotated[int, typer.Option(help="bootstrap replications")] = 1000,
     task: Annotated[str | None, typer.Option(help="task of the per-task figures (grid, qstab, ...)")] = None,
     method: Annotated[str | None, typer.Option(help="method of the grid figures")] = None,
-    outliers: Annotated[bool, typer.Option("--outliers", help="runs that failed to learn, with evidence")] = False,
+    outliers: Annotated[
+        bool, typer.Option("--outliers", help="runs that failed to learn, with evidence")
+    ] = False,
     seeds_needed: Annotated[bool, typer.Option("--seeds-needed", help="seeds for an interval width")] = False,
-    width: Annotated[float, typer.Option(help="total width of the mean's 95% interval (--seeds-needed)")] = 50.0,
+    width: Annotated[
+        float, typer.Option(help="total width of the mean's 95% interval (--seeds-needed)")
+    ] = 50.0,
     reliability: Annotated[bool, typer.Option("--reliability", help="Chan et al. 2020 metrics")] = False,
     compare: Annotated[tuple[str, str] | None, typer.Option(help="compare methods A B")] = None,
-    html: Annotated[Path | None, typer.Option(help="write DIR/<study>.html with every supported item")] = None,
-    against: Annotated[str | None, typer.Option(help="another study (e.g. imported published curves): our runs "
-                                                     "in its distribution at the frames both evaluated; with "
-                                                     "--figure against, its curves and ours")] = None,
+    html: Annotated[
+        Path | None, typer.Option(help="write DIR/<study>.html with every supported item")
+    ] = None,
+    against: Annotated[
+        str | None,
+        typer.Option(
+            help="another study (e.g. imported published curves): our runs "
+            "in its distribution at the frames both evaluated; with "
+            "--figure against, its curves and ours"
+        ),
+    ] = None,
     db: DbOption = None,
 ) -> None:
     from varstudy.report.request import Request, flag_problem

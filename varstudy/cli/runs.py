@@ -51,18 +51,35 @@ def status(
         _known_study(store, study)
     state = study_status(store, study)
     fmt = Format.json if json_out else Format(fmt)
-    if fmt in (Format.csv, Format.markdown, Format.latex):  # the rows alone: what a spreadsheet or a paper takes
+    # the rows alone: what a spreadsheet or a paper takes
+    if fmt in (Format.csv, Format.markdown, Format.latex):
         print_frame(state.table, fmt)
         return
     if fmt is Format.json:
-        print(json.dumps({"study": study, "rows": state.table.to_dict(orient="records"),
-                          "frames_done": state.frames_done, "frames_total": state.frames_total,
-                          "frames_left": state.frames_left, "frames_trained": state.frames_trained,
-                          "frames_per_second": state.frames_per_second, "eta_seconds": state.eta_seconds,
-                          "schedulers": list(state.holders),
-                          "expired_leases": [{"run_id": lease.run_id, "attempt": lease.attempt, "owner": lease.owner,
-                                              "expired_seconds_ago": round(-lease.seconds_left, 1)}
-                                             for lease in state.expired]}))
+        print(
+            json.dumps(
+                {
+                    "study": study,
+                    "rows": state.table.to_dict(orient="records"),
+                    "frames_done": state.frames_done,
+                    "frames_total": state.frames_total,
+                    "frames_left": state.frames_left,
+                    "frames_trained": state.frames_trained,
+                    "frames_per_second": state.frames_per_second,
+                    "eta_seconds": state.eta_seconds,
+                    "schedulers": list(state.holders),
+                    "expired_leases": [
+                        {
+                            "run_id": lease.run_id,
+                            "attempt": lease.attempt,
+                            "owner": lease.owner,
+                            "expired_seconds_ago": round(-lease.seconds_left, 1),
+                        }
+                        for lease in state.expired
+                    ],
+                }
+            )
+        )
         return
     table = Table(title=f"study {study}" if study else "all runs", title_justify="left")
     for column in ("method", "task", *COLUMNS, "frames done"):
@@ -74,10 +91,12 @@ def status(
     for line in holder_lines(state, study):
         console.print(line, markup=False, highlight=False)
     rate = state.frames_per_second
-    console.print(f"frames {state.frames_done:,}/{state.frames_total:,} ({state.frames_left:,} left); "
-                  f"trained {state.frames_trained:,}; "
-                  f"throughput {'unknown' if rate is None else f'{rate:,.0f} frames/s'}; "
-                  f"ETA {format_duration(state.eta_seconds) if state.holders or not state.frames_left else 'none: no scheduler runs it'}")
+    console.print(
+        f"frames {state.frames_done:,}/{state.frames_total:,} ({state.frames_left:,} left); "
+        f"trained {state.frames_trained:,}; "
+        f"throughput {'unknown' if rate is None else f'{rate:,.0f} frames/s'}; "
+        f"ETA {format_duration(state.eta_seconds) if state.holders or not state.frames_left else 'none: no scheduler runs it'}"
+    )
 
 
 @app.command("runs")
@@ -126,9 +145,16 @@ def _failed_runs(frame: Any, method: str | None, task: str | None, json_out: boo
         return
     console.print(f"{len(frame)} failed runs", markup=False, highlight=False, soft_wrap=True)
     for row in frame.itertuples(index=False):
-        console.print(f"\n{row.run_id}  {row.method}  {row.task}  seed {row.seed}  attempts {row.attempts} "
-                      f"(failed {row.failures}, lost {row.losses})", markup=False, highlight=False, soft_wrap=True)
-        console.print((row.error or "(no error stored)").rstrip(), markup=False, highlight=False, soft_wrap=True)
+        console.print(
+            f"\n{row.run_id}  {row.method}  {row.task}  seed {row.seed}  attempts {row.attempts} "
+            f"(failed {row.failures}, lost {row.losses})",
+            markup=False,
+            highlight=False,
+            soft_wrap=True,
+        )
+        console.print(
+            (row.error or "(no error stored)").rstrip(), markup=False, highlight=False, soft_wrap=True
+        )
 
 
 @app.command()

@@ -18,8 +18,10 @@ class StoreSources:
 
     def results(self, run_ids: Sequence[str]) -> Mapping[str, tuple[str, float | None]]:
         frame = self.store.final_results(run_ids)
-        return {row.run_id: (row.status, None if not math.isfinite(row.mean_return) else float(row.mean_return))
-                for row in frame.itertuples(index=False)}
+        return {
+            row.run_id: (row.status, None if not math.isfinite(row.mean_return) else float(row.mean_return))
+            for row in frame.itertuples(index=False)
+        }
 
     def has_checkpoint(self, run_id: str, checkpoint: str) -> bool:
         return self.store.checkpoint_path(run_id, checkpoint) is not None

@@ -23,7 +23,9 @@ from varstudy.spec.limits import DEFAULT_MAX_RUNS
 
 app = typer.Typer()
 
-FileArg = Annotated[Path, typer.Argument(help="The experiments file, e.g. experiments.yaml.", show_default=False)]
+FileArg = Annotated[
+    Path, typer.Argument(help="The experiments file, e.g. experiments.yaml.", show_default=False)
+]
 
 
 @app.command()
@@ -47,10 +49,19 @@ def validate(file: FileArg, max_runs: MaxRuns = DEFAULT_MAX_RUNS) -> None:
 @app.command("expand")
 def expand_command(
     file: FileArg,
-    study: Annotated[str, typer.Option("--study", help="The study to expand, e.g. ideas.", show_default=False)],
-    sets: Annotated[list[str] | None, typer.Option(
-        "--set", help="Override a value, e.g. --set budget.frames=20000 (agent.*, env.*, budget.*, run.*).")] = None,
-    seeds: Annotated[int | None, typer.Option(help="Keep N seeds of each block (a range grows or shrinks to N).")] = None,
+    study: Annotated[
+        str, typer.Option("--study", help="The study to expand, e.g. ideas.", show_default=False)
+    ],
+    sets: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set",
+            help="Override a value, e.g. --set budget.frames=20000 (agent.*, env.*, budget.*, run.*).",
+        ),
+    ] = None,
+    seeds: Annotated[
+        int | None, typer.Option(help="Keep N seeds of each block (a range grows or shrinks to N).")
+    ] = None,
     obs: Annotated[str | None, typer.Option(help="Observation mode: pixels or states.")] = None,
     fmt: FormatOption = Format.table,
     db: DbOption = None,
@@ -120,10 +131,21 @@ def existing_run_ids(url: str | None, ids: tuple[str, ...]) -> tuple[set[str], s
 
 
 def _run_rows(plan: StudyPlan, existing: set[str]) -> list[dict[str, Any]]:
-    return [{"run_id": r.run_id, "method": r.method, "variant": r.variant, "task": r.task, "kind": r.config.kind,
-             "seed": r.config.seeds.seed, "init_seed": r.config.seeds.init_seed, "data_seed": r.config.seeds.data_seed,
-             "depends_on": [[d.run_id, d.checkpoint] for d in r.depends_on], "new": r.run_id not in existing}
-            for r in plan.runs]
+    return [
+        {
+            "run_id": r.run_id,
+            "method": r.method,
+            "variant": r.variant,
+            "task": r.task,
+            "kind": r.config.kind,
+            "seed": r.config.seeds.seed,
+            "init_seed": r.config.seeds.init_seed,
+            "data_seed": r.config.seeds.data_seed,
+            "depends_on": [[d.run_id, d.checkpoint] for d in r.depends_on],
+            "new": r.run_id not in existing,
+        }
+        for r in plan.runs
+    ]
 
 
 def _headline(doc: str) -> str:

@@ -25,10 +25,16 @@ console = Console(stderr=True)
 
 Address = Annotated[str | None, typer.Option("--address", help="Join a Ray cluster (HOST:PORT or auto) "
                                              "instead of starting Ray on this machine.")]
-CpusPerRun = Annotated[float, typer.Option("--cpus-per-run", help="Ray CPUs per run (fractions share a CPU).")]
-GpusPerRun = Annotated[float, typer.Option("--gpus-per-run", help="Ray GPUs per run; 0.25 puts 4 runs on a GPU.")]
-MaxParallel = Annotated[int | None, typer.Option("--max-parallel", help="Most runs at once (default: what the "
-                                                 "cluster's resources fit).")]
+CpusPerRun = Annotated[
+    float, typer.Option("--cpus-per-run", help="Ray CPUs per run (fractions share a CPU).")
+]
+GpusPerRun = Annotated[
+    float, typer.Option("--gpus-per-run", help="Ray GPUs per run; 0.25 puts 4 runs on a GPU.")
+]
+MaxParallel = Annotated[
+    int | None,
+    typer.Option("--max-parallel", help="Most runs at once (default: what the cluster's resources fit)."),
+]
 Artifacts = Annotated[Path, typer.Option("--artifacts", help="Checkpoints and logs root; on a cluster a path "
                                          "every node sees.")]
 Lease = Annotated[float, typer.Option("--lease", help="Seconds a run stays claimed without a heartbeat.")]
@@ -36,11 +42,22 @@ Detach = Annotated[bool, typer.Option("--detach", help="Run the scheduler in the
                                       "follow it with `varstudy status`.")]
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress display.")]
 Json = Annotated[bool, typer.Option("--json", help="Progress as JSON lines on stdout (scripts, CI logs).")]
-BusyTimeout = Annotated[float, typer.Option("--busy-timeout", help="Seconds one database call waits for a lock "
-                                           "before the scheduler backs off and tries again (it never gives up).")]
-KeepMemory = Annotated[bool, typer.Option("--keep-freed-memory/--release-freed-memory",
-                                          help="Training workers keep freed memory for the next update (glibc "
-                                          "malloc; pixel updates ~20% faster, ~500 MB more per run).")]
+BusyTimeout = Annotated[
+    float,
+    typer.Option(
+        "--busy-timeout",
+        help="Seconds one database call waits for a lock "
+        "before the scheduler backs off and tries again (it never gives up).",
+    ),
+]
+KeepMemory = Annotated[
+    bool,
+    typer.Option(
+        "--keep-freed-memory/--release-freed-memory",
+        help="Training workers keep freed memory for the next update (glibc "
+        "malloc; pixel updates ~20% faster, ~500 MB more per run).",
+    ),
+]
 
 
 def _options(artifacts: Path, lease: float, cpus: float, gpus: float, max_parallel: int | None,
@@ -49,14 +66,29 @@ def _options(artifacts: Path, lease: float, cpus: float, gpus: float, max_parall
         if not math.isfinite(value):
             raise InputError(f"{flag} {value}: expected a finite number")
     try:
-        return SchedulerOptions(artifacts=str(artifacts), lease_seconds=lease, cpus_per_run=cpus,
-                                gpus_per_run=gpus, max_parallel=max_parallel, keep_freed_memory=keep_freed_memory)
+        return SchedulerOptions(
+            artifacts=str(artifacts),
+            lease_seconds=lease,
+            cpus_per_run=cpus,
+            gpus_per_run=gpus,
+            max_parallel=max_parallel,
+            keep_freed_memory=keep_freed_memory,
+        )
     except ValueError as error:
         raise InputError(str(error)) from None
 
 
-def _execution_args(address: str | None, cpus: float, gpus: float, max_parallel: int | None, artifacts: Path,
-                    lease: float, db: str | None, keep_freed_memory: bool = True, busy_timeout: float = 30.0) -> list[str]:
+def _execution_args(
+    address: str | None,
+    cpus: float,
+    gpus: float,
+    max_parallel: int | None,
+    artifacts: Path,
+    lease: float,
+    db: str | None,
+    keep_freed_memory: bool = True,
+    busy_timeout: float = 30.0,
+) -> list[str]:
     """The flags a detached `varstudy resume` needs to run as this command would have."""
     args = ["--cpus-per-run", str(cpus), "--gpus-per-run", str(gpus), "--artifacts", str(artifacts.resolve()),
             "--lease", str(lease), "--busy-timeout", str(busy_timeout), "--json"]
@@ -87,8 +119,10 @@ def _check_artifacts(artifacts: Path, study: str) -> None:
         probe.write_bytes(b"varstudy")
         probe.unlink()
     except OSError as error:
-        console.print(f"[red]error:[/] artifacts folder {artifacts} refused a write: {error.strerror or error} "
-                      f"({getattr(error, 'filename', None) or artifacts}); free space or fix its permissions")
+        console.print(
+            f"[red]error:[/] artifacts folder {artifacts} refused a write: {error.strerror or error} "
+            f"({getattr(error, 'filename', None) or artifacts}); free space or fix its permissions"
+        )
         raise typer.Exit(1) from None
 
 
@@ -113,7 +147,9 @@ def _run_attached(store, study: str, options: SchedulerOptions, address: str | N
         note = " (interrupted: runs in flight are queued again)" if outcome.result.interrupted else ""
         console.print(f"study {study}: {summary}{note}")
         if outcome.result.blocked:
-            console.print(f"[yellow]{outcome.result.blocked} runs wait on dependencies that did not finish[/]")
+            console.print(
+                f"[yellow]{outcome.result.blocked} runs wait on dependencies that did not finish[/]"
+            )
     raise typer.Exit(outcome.exit_code)
 
 
@@ -121,14 +157,28 @@ def _run_attached(store, study: str, options: SchedulerOptions, address: str | N
 def submit(
     file: Annotated[Path, typer.Argument(help="The experiments file (e.g. experiments.yaml).")],
     study: Annotated[str, typer.Option("--study", help="Which study of the file to run.")],
-    sets: Annotated[list[str] | None, typer.Option("--set", help="Override a value: --set budget.frames=20000.")] = None,
-    seeds: Annotated[int | None, typer.Option("--seeds", help="Keep the first N seeds of every block.")] = None,
+    sets: Annotated[
+        list[str] | None, typer.Option("--set", help="Override a value: --set budget.frames=20000.")
+    ] = None,
+    seeds: Annotated[
+        int | None, typer.Option("--seeds", help="Keep the first N seeds of every block.")
+    ] = None,
     obs: Annotated[str | None, typer.Option("--obs", help="pixels or states (fast CPU studies).")] = None,
-    dry_run: Annotated[bool, typer.Option("--dry-run", help="Show runs, frames and compute; queue nothing.")] = False,
-    address: Address = None, cpus_per_run: CpusPerRun = 1.0, gpus_per_run: GpusPerRun = 0.0,
-    max_parallel: MaxParallel = None, artifacts: Artifacts = Path("artifacts"), lease: Lease = 45.0,
-    detach: Detach = False, quiet: Quiet = False, json_lines: Json = False, db: DbOption = None,
-    keep_freed_memory: KeepMemory = True, busy_timeout: BusyTimeout = 30.0,
+    dry_run: Annotated[
+        bool, typer.Option("--dry-run", help="Show runs, frames and compute; queue nothing.")
+    ] = False,
+    address: Address = None,
+    cpus_per_run: CpusPerRun = 1.0,
+    gpus_per_run: GpusPerRun = 0.0,
+    max_parallel: MaxParallel = None,
+    artifacts: Artifacts = Path("artifacts"),
+    lease: Lease = 45.0,
+    detach: Detach = False,
+    quiet: Quiet = False,
+    json_lines: Json = False,
+    db: DbOption = None,
+    keep_freed_memory: KeepMemory = True,
+    busy_timeout: BusyTimeout = 30.0,
     max_runs: MaxRuns = DEFAULT_MAX_RUNS,
 ) -> None:
     """Queue a study and train its runs on Ray, with live progress.
@@ -206,4 +256,6 @@ def resume(
     settings, fallback = study_settings(store, study, artifacts)
     if fallback:
         console.print(f"[yellow]{fallback}[/]")
-    _run_attached(store, study, replace(options, settings=settings), address, _progress_mode(quiet, json_lines))
+    _run_attached(
+        store, study, replace(options, settings=settings), address, _progress_mode(quiet, json_lines)
+    )

@@ -60,8 +60,13 @@ def learning_curves(evals: pd.DataFrame, tasks: Sequence[str] | None = None) -> 
     return figure
 
 
-GRID_ROWS = {"reward": "reward", "actor_grad_norm": "actor grad norm", "log_actor_grad_norm": "log10 grad norm",
-             "mean_abs_action": "mean |a|", "actor_weight_norm": "actor weight norm"}
+GRID_ROWS = {
+    "reward": "reward",
+    "actor_grad_norm": "actor grad norm",
+    "log_actor_grad_norm": "log10 grad norm",
+    "mean_abs_action": "mean |a|",
+    "actor_weight_norm": "actor weight norm",
+}
 SPARSE_ROWS = {"reward": "reward", "nonzero_q_target_frac": "fnz(Q target)",
                "nonzero_reward_frac": "fnz(reward)"}
 
@@ -209,7 +214,9 @@ def performance_profiles(panels: Sequence[ProfilePanel]) -> Figure:
         ax = axes[0, j]
         for method, profile in panel.profiles.items():
             line, = ax.plot(panel.taus, profile, label=method)
-            ax.fill_between(panel.taus, panel.cis[method][0], panel.cis[method][1], color=line.get_color(), alpha=0.2)
+            ax.fill_between(
+                panel.taus, panel.cis[method][0], panel.cis[method][1], color=line.get_color(), alpha=0.2
+            )
         ax.set_title(panel.title, fontsize="small")
         ax.set_xlabel("return tau")
         ax.legend(fontsize="small")

@@ -64,7 +64,10 @@ def page_sections(data: StudyData, options: Options) -> tuple[list[str], list[st
     sections: list[str] = []
     skipped: list[str] = []
     tables = [best_layout(data), "rel-std", "eval-variance"]
-    if data.final_evals()["variant"].fillna("").astype(str).str.startswith("lr=").any() and "lr" not in tables:
+    if (
+        data.final_evals()["variant"].fillna("").astype(str).str.startswith("lr=").any()
+        and "lr" not in tables
+    ):
         tables.insert(1, "lr")
     builders: list[tuple[str, Callable[[], Grid]]]
     builders = [(f"table {name}", partial(TABLES[name], data, options)) for name in tables]
@@ -99,12 +102,15 @@ def write_study_page(data: StudyData, directory: Path, options: Options) -> Path
     sections, skipped = page_sections(data, options)
     runs = len(data.runs) if data.runs is not None else data.final_evals()["run_id"].nunique()
     left_out = "".join(f"<li>{html.escape(s)}</li>" for s in skipped)
-    page = (f"<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>varstudy: "
-            f"{html.escape(data.name)}</title><style>{STYLE}</style></head><body>"
-            f"<h1>study {html.escape(data.name)}</h1><p>{runs} runs; bootstrap seed {options.seed}, "
-            f"{options.reps} replications; frame {options.frame or 'last evaluation'}; ddof {options.ddof}</p>"
-            + "".join(sections) + (f"<h2>not included</h2><ul>{left_out}</ul>" if skipped else "")
-            + "</body></html>\n")
+    page = (
+        f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>varstudy: '
+        f"{html.escape(data.name)}</title><style>{STYLE}</style></head><body>"
+        f"<h1>study {html.escape(data.name)}</h1><p>{runs} runs; bootstrap seed {options.seed}, "
+        f"{options.reps} replications; frame {options.frame or 'last evaluation'}; ddof {options.ddof}</p>"
+        + "".join(sections)
+        + (f"<h2>not included</h2><ul>{left_out}</ul>" if skipped else "")
+        + "</body></html>\n"
+    )
     directory.mkdir(parents=True, exist_ok=True)
     path = directory / f"{data.name}.html"
     path.write_text(page, encoding="utf-8")

@@ -24,7 +24,9 @@ def left_out_notes(runs: pd.DataFrame | None) -> tuple[str, ...]:
     notes = []
     for method, group in runs.groupby("method", sort=True):
         if not group["status"].isin(COMPLETED).any():
-            notes.append(f"method {method!r} is left out: none of its {len(group)} runs finished ({_counts(group)})")
+            notes.append(
+                f"method {method!r} is left out: none of its {len(group)} runs finished ({_counts(group)})"
+            )
     return tuple(notes)
 
 
@@ -34,6 +36,8 @@ def nothing_finished(study: str, runs: pd.DataFrame | None) -> str:
         return f"study {study!r} has no evaluations yet"
     runs = runs.drop_duplicates("run_id")
     if runs["status"].isin(("failed", "cancelled")).all():
-        return (f"study {study!r}: all {len(runs)} runs failed or were cancelled ({_counts(runs)}); nothing to "
-                f"report (see `varstudy runs --study {study} --status failed`, requeue with `varstudy retry {study}`)")
+        return (
+            f"study {study!r}: all {len(runs)} runs failed or were cancelled ({_counts(runs)}); nothing to "
+            f"report (see `varstudy runs --study {study} --status failed`, requeue with `varstudy retry {study}`)"
+        )
     return f"study {study!r} has no evaluations yet ({_counts(runs)})"

@@ -38,14 +38,25 @@ AGAINST = "against"  # the figure of --against STUDY (two studies: not in FIGURE
 
 def flag_problem(request: Request, *, frame: int | None, ddof: int, reps: int, seed: int) -> str | None:
     """The first problem with the flags that needs no study (names of tables and figures: run.validate)."""
-    chosen = [name for name, on in (("--table", request.table), ("--figure", request.figure),
-                                    ("--outliers", request.outliers), ("--seeds-needed", request.seeds_needed),
-                                    ("--reliability", request.reliability), ("--compare", request.compare),
-                                    ("--html", request.html),
-                                    ("--against", request.against is not None and request.figure is None)) if on]
+    chosen = [
+        name
+        for name, on in (
+            ("--table", request.table),
+            ("--figure", request.figure),
+            ("--outliers", request.outliers),
+            ("--seeds-needed", request.seeds_needed),
+            ("--reliability", request.reliability),
+            ("--compare", request.compare),
+            ("--html", request.html),
+            ("--against", request.against is not None and request.figure is None),
+        )
+        if on
+    ]
     if len(chosen) != 1:
-        return ("give exactly one of --table, --figure, --outliers, --seeds-needed, --reliability, --compare, "
-                f"--html, --against (got {', '.join(chosen) or 'none'})")
+        return (
+            "give exactly one of --table, --figure, --outliers, --seeds-needed, --reliability, --compare, "
+            f"--html, --against (got {', '.join(chosen) or 'none'})"
+        )
     if request.figure == AGAINST and request.against is None:
         return f"--figure {AGAINST} needs --against STUDY"
     if request.against is not None and request.figure not in (None, AGAINST):

@@ -34,13 +34,21 @@ BAD_INPUT, UNSUPPORTED = 2, 1
 
 def validate(request: Request, options: Options) -> str | None:
     """The first problem with the flags, as a message naming the flag and what was expected."""
-    problem = flag_problem(request, frame=options.frame, ddof=options.ddof, reps=options.reps, seed=options.seed)
+    problem = flag_problem(
+        request, frame=options.frame, ddof=options.ddof, reps=options.reps, seed=options.seed
+    )
     if problem:
         return problem
     if request.table is not None and request.table not in TABLES:
         return f"--table {request.table!r} is not a table; expected one of: {', '.join(TABLES)}"
-    if request.figure is not None and request.figure not in ("list", AGAINST) and request.figure not in FIGURES:
-        return f"--figure {request.figure!r} is not a figure; expected one of: {', '.join([*FIGURES, AGAINST])}"
+    if (
+        request.figure is not None
+        and request.figure not in ("list", AGAINST)
+        and request.figure not in FIGURES
+    ):
+        return (
+            f"--figure {request.figure!r} is not a figure; expected one of: {', '.join([*FIGURES, AGAINST])}"
+        )
     return None
 
 

@@ -37,10 +37,14 @@ class _Kept:
     up_to_frame: int | None
     frame: pd.DataFrame
 
-    def covers(self, run_ids: frozenset[str] | None, metrics: frozenset[str] | None, up_to_frame: int | None) -> bool:
-        return ((self.run_ids is None or (run_ids is not None and run_ids <= self.run_ids))
-                and (self.metrics is None or (metrics is not None and metrics <= self.metrics))
-                and (self.up_to_frame is None or (up_to_frame is not None and up_to_frame <= self.up_to_frame)))
+    def covers(
+        self, run_ids: frozenset[str] | None, metrics: frozenset[str] | None, up_to_frame: int | None
+    ) -> bool:
+        return (
+            (self.run_ids is None or (run_ids is not None and run_ids <= self.run_ids))
+            and (self.metrics is None or (metrics is not None and metrics <= self.metrics))
+            and (self.up_to_frame is None or (up_to_frame is not None and up_to_frame <= self.up_to_frame))
+        )
 
 
 def means_as_evals(means: pd.DataFrame) -> pd.DataFrame:
@@ -114,14 +118,24 @@ class StoreSource:
         chosen = None if metrics is None else frozenset(metrics)
         def read(ids: list[str] | None) -> pd.DataFrame:
             order = None if chosen is None else [m for m in TRACE_METRICS if m in chosen]
-            return self.store.load_traces(self.study, order, run_ids=ids, up_to_frame=up_to_frame, steps=False)
+            return self.store.load_traces(
+                self.study, order, run_ids=ids, up_to_frame=up_to_frame, steps=False
+            )
+
         frame = self._select("traces", run_ids, chosen, up_to_frame, read, "traces")
         columns = [c for c in TRACE_COLUMNS if (c not in TRACE_METRICS or chosen is None or c in chosen)
                    and c not in STEP_COLUMNS]  # the report draws against frames
         return frame if list(frame.columns) == columns else frame[columns]
 
-    def _select(self, kind: str, run_ids: Iterable[str] | None, metrics: frozenset[str] | None,
-                up_to_frame: int | None, read: Callable[[list[str] | None], pd.DataFrame], label: str) -> pd.DataFrame:
+    def _select(
+        self,
+        kind: str,
+        run_ids: Iterable[str] | None,
+        metrics: frozenset[str] | None,
+        up_to_frame: int | None,
+        read: Callable[[list[str] | None], pd.DataFrame],
+        label: str,
+    ) -> pd.DataFrame:
         ids = None if run_ids is None else frozenset(run_ids)
         for kept in self._kept.get(kind, []):
             if kept.covers(ids, metrics, up_to_frame):

@@ -151,7 +151,9 @@ def implied_study(flag: str, request_name: str | None, url: str | None = None) -
         return names[0], "the database's only study"
     held = ", ".join(names) if names else "none"
     named = f"; none is named {request_name!r}" if request_name else ""
-    raise Unsupported(f"which study? pass --study NAME (the database holds {len(names)} studies: {held}{named})")
+    raise Unsupported(
+        f"which study? pass --study NAME (the database holds {len(names)} studies: {held}{named})"
+    )
 
 
 def open_study(study: str, url: str | None = None) -> StudyData:
@@ -236,7 +238,9 @@ def mean_std(name: str) -> Callable[[StudyData, Options], Grid]:
     def build(data: StudyData, options: Options) -> Grid:
         table = tables.mean_std_table(_need_evals(data, options.frame), data.runs, name=name,
                                       frame=options.frame, ddof=options.ddof, labels=data.labels)
-        intervals = tables.table_intervals(table, seed=options.seed, reps=options.reps) if options.ci else None
+        intervals = (
+            tables.table_intervals(table, seed=options.seed, reps=options.reps) if options.ci else None
+        )
         return mean_std_grid(table, intervals)
     return build
 
@@ -274,8 +278,12 @@ def _task_runs(data: StudyData, options: Options, limit: int | None) -> list[str
     if final.empty:
         raise Unsupported("no evaluated run has traces")
     task = options.task or sorted(final["task"].unique())[0]
-    method = options.method or ("baseline" if "baseline" in set(final["method"]) else sorted(final["method"])[0])
-    cell = final[(final["task"] == task) & (final["method"] == method)].sort_values("mean_return", ascending=False)
+    method = options.method or (
+        "baseline" if "baseline" in set(final["method"]) else sorted(final["method"])[0]
+    )
+    cell = final[(final["task"] == task) & (final["method"] == method)].sort_values(
+        "mean_return", ascending=False
+    )
     if cell.empty:
         raise Unsupported(f"no traced runs of method {method!r} on task {task!r}")
     return _spread(list(cell["run_id"]), limit)
@@ -283,11 +291,15 @@ def _task_runs(data: StudyData, options: Options, limit: int | None) -> list[str
 
 def grid_metrics(rows: dict[str, str]) -> list[str]:
     """The trace metrics a grid's rows draw ('reward' is the episodes frame's)."""
-    names = ["actor_grad_norm" if name == "log_actor_grad_norm" else name for name in rows if name != "reward"]
+    names = [
+        "actor_grad_norm" if name == "log_actor_grad_norm" else name for name in rows if name != "reward"
+    ]
     return list(dict.fromkeys(names))
 
 
-def _grid(rows: dict[str, str], limit: int | None, per_row: int | None = None) -> Callable[[StudyData, Options], Figure]:
+def _grid(
+    rows: dict[str, str], limit: int | None, per_row: int | None = None
+) -> Callable[[StudyData, Options], Figure]:
     def build(data: StudyData, options: Options) -> Figure:
         ids = _task_runs(data, options, limit)
         traces = data.trace_rows(ids, grid_metrics(rows))
@@ -313,8 +325,12 @@ def prefetch_figures(data: StudyData, options: Options) -> None:
         ranked = _task_runs(data, options, None)
     except Unsupported:
         return
-    ids = sorted({run for limit in (GRID_RUNS, SPARSE_RUNS, GRID_POPULATION_RUNS) for run in _spread(ranked, limit)})
-    data.trace_rows(ids, list(dict.fromkeys(grid_metrics(figures.GRID_ROWS) + grid_metrics(figures.SPARSE_ROWS))))
+    ids = sorted(
+        {run for limit in (GRID_RUNS, SPARSE_RUNS, GRID_POPULATION_RUNS) for run in _spread(ranked, limit)}
+    )
+    data.trace_rows(
+        ids, list(dict.fromkeys(grid_metrics(figures.GRID_ROWS) + grid_metrics(figures.SPARSE_ROWS)))
+    )
     data.episode_rows(ids)
     data.trace_rows(_q_runs(data, options)[1], list(Q_METRICS.values()))
 
@@ -411,7 +427,9 @@ def _scores(data: StudyData, options: Options, tasks: Iterable[str] | None = Non
     signature, tasks = max(groups.items(), key=lambda item: (len(item[1]), sum(item[0])))
     left_out = sorted(set(counts.columns) - set(tasks))
     runs = ", ".join(f"{m} {n}" for m, n in zip(complete.index, signature, strict=True))
-    line = f"{len(tasks)} task(s), runs per task: {runs}" + (f"; left out: {', '.join(left_out)}" if left_out else "")
+    line = f"{len(tasks)} task(s), runs per task: {runs}" + (
+        f"; left out: {', '.join(left_out)}" if left_out else ""
+    )
     return frames.to_rliable(final, list(complete.index), tasks), line
 
 
@@ -476,12 +494,18 @@ def outliers_grid(data: StudyData, options: Options) -> Grid:
     cells = outlier_cells(final, data.runs)
     traced = set(data.traced_runs())
     curves = data.curves(cells) if cells else None
-    traces = data.trace_rows(sorted(set(cells) & traced), EVIDENCE_METRICS, EARLY_FRAMES) if cells and traced else None
+    traces = (
+        data.trace_rows(sorted(set(cells) & traced), EVIDENCE_METRICS, EARLY_FRAMES)
+        if cells and traced
+        else None
+    )
     table = find_outliers(final, traces, data.runs, curves=curves)
-    caption = ("outlier = final return < 0.5 x its task's median (per method); evidence from traces at frames "
-               "<= 100000: saturated = median mean |a| >= 0.9, vanishing_grad = median actor grad norm < 0.1 x "
-               "the other runs'; separated_at = first evaluation frame from which the run stays below every "
-               "non-outlier run")
+    caption = (
+        "outlier = final return < 0.5 x its task's median (per method); evidence from traces at frames "
+        "<= 100000: saturated = median mean |a| >= 0.9, vanishing_grad = median actor grad norm < 0.1 x "
+        "the other runs'; separated_at = first evaluation frame from which the run stays below every "
+        "non-outlier run"
+    )
     notes = () if traced else ("no traces: evidence columns empty",)
     return _frame(data.labelled(table), "outliers", caption, notes)
 
@@ -511,8 +535,15 @@ def reliability_grid(data: StudyData, options: Options) -> Grid:
 def compare_grid(data: StudyData, options: Options, a: str, b: str) -> Grid:
     from varstudy.analysis.compare import compare_methods
 
-    result = compare_methods(_need_evals(data, options.frame), a, b, data.runs, frame=options.frame, seed=options.seed,
-                             reps=options.reps)
+    result = compare_methods(
+        _need_evals(data, options.frame),
+        a,
+        b,
+        data.runs,
+        frame=options.frame,
+        seed=options.seed,
+        reps=options.reps,
+    )
     notes = list(result.notes)
     if result.improvement is not None:
         poi = result.improvement
@@ -538,8 +569,15 @@ def against_result(data: StudyData, reference: StudyData, options: Options):
 
     tasks = [options.task] if options.task else None
     try:
-        return compare_against(_need_curves(data), _need_curves(reference), data.runs, reference.runs, tasks=tasks,
-                               ddof=options.ddof, names=(data.name, reference.name))
+        return compare_against(
+            _need_curves(data),
+            _need_curves(reference),
+            data.runs,
+            reference.runs,
+            tasks=tasks,
+            ddof=options.ddof,
+            names=(data.name, reference.name),
+        )
     except frames.AnalysisError as error:  # the two studies do not overlap: nothing to compare
         raise Unsupported(str(error)) from error
 
@@ -549,10 +587,12 @@ def against_grid(data: StudyData, reference: StudyData, options: Options, compac
     columns once per task and frame, drops a method column that holds one name, and lets rich wrap the
     headers (spaces for underscores)."""
     result = against_result(data, reference, options)
-    caption = (f"per task and evaluation frame that both {data.name!r} and {reference.name!r} have: the reference "
-               f"runs' n, mean, std (ddof={options.ddof}), min and max of the return (mean over an evaluation's "
-               "episodes), and each of our runs' return; ref_below = reference runs strictly below it; "
-               "percentile = 100 (below + ties/2) / n; verdict: within, below min or above max of the reference")
+    caption = (
+        f"per task and evaluation frame that both {data.name!r} and {reference.name!r} have: the reference "
+        f"runs' n, mean, std (ddof={options.ddof}), min and max of the return (mean over an evaluation's "
+        "episodes), and each of our runs' return; ref_below = reference runs strictly below it; "
+        "percentile = 100 (below + ties/2) / n; verdict: within, below min or above max of the reference"
+    )
     rows = result.rows
     if compact:
         repeated = rows.duplicated(["task", "frame"]).to_numpy()

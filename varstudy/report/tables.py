@@ -59,7 +59,9 @@ def mean_std_grid(table: MeanStdTable, intervals: Mapping | None = None) -> Grid
         values = frame.to_numpy(dtype=float)
         mask = best_mask(values, maximize)
         for i, method in enumerate(frame.index):
-            cells = [_with_interval(values[i, j], intervals, method, c, metric) for j, c in enumerate(columns)]
+            cells = [
+                _with_interval(values[i, j], intervals, method, c, metric) for j, c in enumerate(columns)
+            ]
             rows.append((metric, method, *cells))
             bold.append((False, False, *mask[i]))
     if intervals:
@@ -185,8 +187,13 @@ def _text(grid: Grid, value: object) -> str:
 
 
 def _cells(grid: Grid, bold_open: str, bold_close: str, escape=lambda s: s) -> list[list[str]]:
-    return [[f"{bold_open}{escape(_text(grid, v))}{bold_close}" if b else escape(_text(grid, v))
-             for v, b in zip(row, mask, strict=True)] for row, mask in zip(grid.cells, grid.bold, strict=True)]
+    return [
+        [
+            f"{bold_open}{escape(_text(grid, v))}{bold_close}" if b else escape(_text(grid, v))
+            for v, b in zip(row, mask, strict=True)
+        ]
+        for row, mask in zip(grid.cells, grid.bold, strict=True)
+    ]
 
 
 def render_markdown(grid: Grid) -> str:
@@ -227,7 +234,9 @@ def render_csv(grid: Grid) -> str:
     def plain(value: object) -> object:
         return format_cell(value, 6) if isinstance(value, tuple) else _json_number(value)
 
-    frame = pd.DataFrame([[plain(v) for v in row] for row in grid.cells], columns=list(grid.header), dtype=object)
+    frame = pd.DataFrame(
+        [[plain(v) for v in row] for row in grid.cells], columns=list(grid.header), dtype=object
+    )
     return frame.to_csv(index=False)
 
 
@@ -241,7 +250,11 @@ def render_json(grid: Grid) -> str:
 
 def _json_value(value: object) -> object:
     if isinstance(value, tuple):
-        return {"point": _json_number(value[0]), "low": _json_number(value[1]), "high": _json_number(value[2])}
+        return {
+            "point": _json_number(value[0]),
+            "low": _json_number(value[1]),
+            "high": _json_number(value[2]),
+        }
     return _json_number(value)
 
 
@@ -278,9 +291,12 @@ def eval_variance_grid(table: pd.DataFrame) -> Grid:
                "makes it unbiased, and when runs differ less than their episodes do, sampling noise can "
                "take it below 0 (the gain then counts it as 0)")
     negative = table[table["alg"] < 0]
-    notes = tuple(f"{row.method} / {task_label(row.task)}: alg = {row.alg:.1f} < 0 (alg_raw {row.alg_raw:.1f} < "
-                  f"sample/|S| = {row.alg_raw - row.alg:.1f}): the runs' spread is within episode noise; "
-                  "read it as an algorithm variance near 0" for row in negative.itertuples(index=False))
+    notes = tuple(
+        f"{row.method} / {task_label(row.task)}: alg = {row.alg:.1f} < 0 (alg_raw {row.alg_raw:.1f} < "
+        f"sample/|S| = {row.alg_raw - row.alg:.1f}): the runs' spread is within episode noise; "
+        "read it as an algorithm variance near 0"
+        for row in negative.itertuples(index=False)
+    )
     bold = tuple((False,) * len(header) for _ in cells)
     return Grid("table eval-variance", tuple(header), tuple(cells), bold, caption, notes, 1,
                 {"records": json.loads(table.to_json(orient="records"))})

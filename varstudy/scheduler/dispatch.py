@@ -60,7 +60,8 @@ class SchedulerOptions:
     """How runs are executed; the first five fields and `keep_freed_memory` have flags of `varstudy submit`."""
 
     artifacts: str = "artifacts"  # checkpoints root (a path every Ray node sees, on a cluster)
-    lease_seconds: float = 45.0  # a run's lease; renewed every third of it, so a dead scheduler's runs free up
+    # a run's lease; renewed every third of it, so a dead scheduler's runs free up
+    lease_seconds: float = 45.0
     cpus_per_run: float = 1.0  # Ray resources per run; fractions share a CPU or a GPU between runs
     gpus_per_run: float = 0.0
     max_parallel: int | None = None  # None: as many as the Ray cluster's resources fit
@@ -70,7 +71,8 @@ class SchedulerOptions:
     poll_seconds: float = 0.25  # longest wait for a worker message before the loop looks at the queue again
     claim_wait_seconds: float = 0.5  # after the queue ran short, wait this long before claiming again
     hold_started_seconds: float = 1.0  # a run that ends this soon crosses Ray as one item (worker.Job)
-    keep_freed_memory: bool = True  # training workers keep freed memory (varstudy.allocator): pixel updates -20%
+    # training workers keep freed memory (varstudy.allocator): pixel updates -20%
+    keep_freed_memory: bool = True
 
     def __post_init__(self) -> None:
         for name in ("lease_seconds", "cpus_per_run", "poll_seconds", "flush_seconds"):
@@ -156,7 +158,8 @@ class Scheduler:
             if self._artifacts_error is not None and counts is not None:
                 return 0  # no new claims: the runs in flight are finished, the rest wait for `resume`
             if counts is not None and counts.get("running", 0) == 0:
-                return counts.get("queued", 0)  # nothing claimable now and nobody else runs anything: done or blocked
+                # nothing claimable now and nobody else runs anything: done or blocked
+                return counts.get("queued", 0)
             self.progress.tick()
             time.sleep(min(self.options.poll_seconds * 4, self.options.lease_seconds / 3))
 
@@ -381,7 +384,9 @@ class Scheduler:
         try:
             self.store.release(self.owner)
         except StoreError as error:  # locked or unreachable: the leases expire and `resume` takes the runs
-            self.progress.store_unavailable(f"{error}; runs in flight are reclaimed when their leases expire", 0)
+            self.progress.store_unavailable(
+                f"{error}; runs in flight are reclaimed when their leases expire", 0
+            )
         for generator, flight in list(self._inflight.items()):
             ray.cancel(generator, force=True)
             self.progress.finished(flight.claim.run_id, "stopped", None)

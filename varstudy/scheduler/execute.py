@@ -55,9 +55,13 @@ def study_settings(store: Any, study: str, artifacts: str | Path) -> tuple[RunSe
     if legacy.exists():
         values = json.loads(legacy.read_text())
         values.pop("overrides", None)
-        return RunSettings.from_dict(values), f"run settings of {study!r} read from {legacy} (submitted before they were stored)"
-    return RunSettings(), (f"no run settings stored for {study!r} (submitted before they were) and no {legacy}: "
-                           "the defaults are used (trace every 100 updates, no checkpoints)")
+        return RunSettings.from_dict(
+            values
+        ), f"run settings of {study!r} read from {legacy} (submitted before they were stored)"
+    return RunSettings(), (
+        f"no run settings stored for {study!r} (submitted before they were) and no {legacy}: "
+        "the defaults are used (trace every 100 updates, no checkpoints)"
+    )
 
 
 def planned_runs(store: Any, study: str) -> list[PlannedRun]:
@@ -65,8 +69,12 @@ def planned_runs(store: Any, study: str) -> list[PlannedRun]:
     from agents.config import RunConfig
 
     frame = store.load_runs(study)
-    return [PlannedRun(row.run_id, row.method, run_frames(RunConfig.from_dict(json.loads(row.config))), row.status)
-            for row in frame.itertuples(index=False)]
+    return [
+        PlannedRun(
+            row.run_id, row.method, run_frames(RunConfig.from_dict(json.loads(row.config))), row.status
+        )
+        for row in frame.itertuples(index=False)
+    ]
 
 
 def execute_study(store: Any, study: str, options: SchedulerOptions, target: RayTarget,

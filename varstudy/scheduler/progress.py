@@ -118,7 +118,9 @@ class JsonProgress(ProgressSink):
         self._emit("finished", run_id=run_id, outcome=outcome, error=error)
 
     def store_unavailable(self, error: str, retry_in: float) -> None:
-        self._emit("store_unavailable", message=describe(error, retry_in), retry_in=round(retry_in, 1), error=error)
+        self._emit(
+            "store_unavailable", message=describe(error, retry_in), retry_in=round(retry_in, 1), error=error
+        )
 
     def store_available(self) -> None:
         self._emit("store_available")
@@ -252,9 +254,12 @@ class LineProgress(RichProgress):
         left = (frames.total or 0) - frames.completed
         failed = f" ({len(self.failures)} failed)" if self.failures else ""
         eta = f", ETA {self._eta(frames.completed, left)}" if left > 0 else ""
-        self.console.print(f"{time.strftime('%H:%M:%S')} runs {int(runs.completed)}/{int(runs.total or 0)} done"
-                           f"{failed}, {len(self._flying)} in flight, frames {int(frames.completed):,}/"
-                           f"{int(frames.total or 0):,}{eta}", markup=False)
+        self.console.print(
+            f"{time.strftime('%H:%M:%S')} runs {int(runs.completed)}/{int(runs.total or 0)} done"
+            f"{failed}, {len(self._flying)} in flight, frames {int(frames.completed):,}/"
+            f"{int(frames.total or 0):,}{eta}",
+            markup=False,
+        )
 
     def _eta(self, completed: float, left: float) -> str:
         """From the frames counted since `begin` (runs finished before it do not make the study look fast)."""
@@ -267,7 +272,13 @@ class LineProgress(RichProgress):
 
 def _duration(seconds: float) -> str:
     minutes = seconds / 60
-    return f"{seconds:.0f} s" if seconds < 90 else f"{minutes:.0f} min" if minutes < 90 else f"{minutes / 60:.1f} h"
+    return (
+        f"{seconds:.0f} s"
+        if seconds < 90
+        else f"{minutes:.0f} min"
+        if minutes < 90
+        else f"{minutes / 60:.1f} h"
+    )
 
 
 def make_progress(mode: str, *, terminal: bool | None = None) -> ProgressSink:

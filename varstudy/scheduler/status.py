@@ -90,7 +90,9 @@ def study_status(store: Any, study: str | None) -> StudyStatus:
     leases = _leases(store.leases(study))
     table = counts.join(frames).reset_index()
     table.columns.name = None
-    expired = pd.Series([(lease.method, lease.task) for lease in leases if lease.seconds_left <= 0], dtype=object)
+    expired = pd.Series(
+        [(lease.method, lease.task) for lease in leases if lease.seconds_left <= 0], dtype=object
+    )
     per_group = expired.value_counts() if len(expired) else pd.Series(dtype=int)
     table.insert(table.columns.get_loc("running") + 1, "lease expired",
                  [int(per_group.get((m, t), 0)) for m, t in zip(table["method"], table["task"], strict=True)])
@@ -103,9 +105,19 @@ def study_status(store: Any, study: str | None) -> StudyStatus:
 
 
 def _leases(frame: pd.DataFrame) -> tuple[Lease, ...]:
-    return tuple(Lease(row.run_id, row.method, row.task, int(row.seed), int(row.attempts), str(row.lease_owner),
-                       float(row.lease_expires_at) - float(row.now))
-                 for row in frame.itertuples(index=False) if row.lease_expires_at is not None)
+    return tuple(
+        Lease(
+            row.run_id,
+            row.method,
+            row.task,
+            int(row.seed),
+            int(row.attempts),
+            str(row.lease_owner),
+            float(row.lease_expires_at) - float(row.now),
+        )
+        for row in frame.itertuples(index=False)
+        if row.lease_expires_at is not None
+    )
 
 
 def _trained(spans: pd.DataFrame) -> tuple[int, float | None]:
@@ -133,7 +145,9 @@ def format_duration(seconds: float | None) -> str:
 
 def holder_lines(state: StudyStatus, study: str | None) -> list[str]:
     """What `varstudy status` says about who holds the study (empty when nothing is left to run)."""
-    unfinished = int(state.table[["queued", "running", "lease expired"]].to_numpy().sum()) if len(state.table) else 0
+    unfinished = (
+        int(state.table[["queued", "running", "lease expired"]].to_numpy().sum()) if len(state.table) else 0
+    )
     lines = []
     if state.holders:
         lines.append(f"held by {', '.join(state.holders)} ({state.running} runs in flight)")
@@ -141,6 +155,8 @@ def holder_lines(state: StudyStatus, study: str | None) -> list[str]:
         lines.append(f"no scheduler holds this study ({unfinished} runs unfinished); finish it with: "
                      f"varstudy resume {study or 'STUDY'}")
     for lease in state.expired:
-        lines.append(f"lease expired {format_duration(-lease.seconds_left)} ago: {lease.run_id} ({lease.method}, "
-                     f"{lease.task}, seed {lease.seed}, attempt {lease.attempt}, scheduler {lease.owner})")
+        lines.append(
+            f"lease expired {format_duration(-lease.seconds_left)} ago: {lease.run_id} ({lease.method}, "
+            f"{lease.task}, seed {lease.seed}, attempt {lease.attempt}, scheduler {lease.owner})"
+        )
     return lines

@@ -82,7 +82,9 @@ def _smallest_above_mean(scored: Sequence[Candidate], rule: str) -> Choice:
     return Choice(best.run_id, best.seed, float(best.final_return), mean, rule)  # type: ignore[arg-type]
 
 
-def candidates_from(results: Mapping[str, tuple[str, float | None]], seeds: Mapping[str, int]) -> list[Candidate]:
+def candidates_from(
+    results: Mapping[str, tuple[str, float | None]], seeds: Mapping[str, int]
+) -> list[Candidate]:
     """Candidates from {run_id: (status, final_return)} as read from the store; ids absent there are
     not in the database (status None)."""
     out = []

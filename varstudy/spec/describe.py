@@ -111,8 +111,19 @@ def describe_plan(plan: StudyPlan, existing: Iterable[str] = ()) -> PlanDescript
         if not old:
             hours = compute_hours(run)
             gpu, cpu = gpu + hours[0], cpu + hours[1]
-    rows = tuple({"method": k[0], "variant": k[1], "task": k[2], "kind": k[3], "runs": c["runs"], "new": c["new"],
-                  "existing": c["existing"], "frames": c["frames"]} for k, c in groups.items())
+    rows = tuple(
+        {
+            "method": k[0],
+            "variant": k[1],
+            "task": k[2],
+            "kind": k[3],
+            "runs": c["runs"],
+            "new": c["new"],
+            "existing": c["existing"],
+            "frames": c["frames"],
+        }
+        for k, c in groups.items()
+    )
     totals: dict[str, Any] = {name: sum(c[name] for c in groups.values())
                               for name in ("runs", "new", "existing", "frames", "new_frames")}
     totals.update(gpu_hours=round(gpu, 3), cpu_hours=round(cpu, 3))
@@ -141,5 +152,8 @@ def compute_hours(run: RunSpec) -> tuple[float, float]:
     evals = (budget.frames // budget.eval_every_frames + 1) * budget.eval_episodes * EPISODE_FRAMES
     frames_per_update = config.env.action_repeat * agent.update_every_steps
     updates = max(budget.frames - agent.num_seed_frames, 0) / frames_per_update
-    per_update = STATES_UPDATE_OVERHEAD_SECONDS + STATES_UPDATE_SECONDS_PER_UNIT * agent.batch_size * agent.hidden_dim**2
+    per_update = (
+        STATES_UPDATE_OVERHEAD_SECONDS
+        + STATES_UPDATE_SECONDS_PER_UNIT * agent.batch_size * agent.hidden_dim**2
+    )
     return 0.0, (updates * per_update + acting + evals * STATES_SECONDS_PER_FRAME) / 3600

@@ -100,7 +100,9 @@ def expand(spec: Spec, study: str, overrides: Overrides | None = None,
     return _Expander(spec, overrides or Overrides(), sources=sources, max_runs=max_runs).plan(study)
 
 
-def validate_all(spec: Spec, *, hashed: bool = False, max_runs: int = DEFAULT_MAX_RUNS) -> dict[str, StudyPlan]:
+def validate_all(
+    spec: Spec, *, hashed: bool = False, max_runs: int = DEFAULT_MAX_RUNS
+) -> dict[str, StudyPlan]:
     """Expand every study without overrides: catches what only shows once values are combined.
 
     Validation needs every config built but not every content hash (the costly part, ~1 ms a
@@ -123,8 +125,12 @@ def check_shared_labels(spec: Spec, plans: Mapping[str, StudyPlan]) -> None:
                 raise SpecError(
                     f"study '{name}' labels a run '{_label(run.method, run.variant)}' that study '{seen[0]}' "
                     f"labels '{_label(*seen[1:])}' (the same config, task and seeds); the database keeps one "
-                    "label per run, so use one method name for both", loc=study.loc, key_path=f"studies.{name}",
-                    expected=_label(*seen[1:]), found=_label(run.method, run.variant))
+                    "label per run, so use one method name for both",
+                    loc=study.loc,
+                    key_path=f"studies.{name}",
+                    expected=_label(*seen[1:]),
+                    found=_label(run.method, run.variant),
+                )
 
 
 def _label(method: str, variant: str) -> str:
@@ -142,7 +148,9 @@ class _Draft:
     run_id: str = dataclasses.field(init=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "config", dataclasses.replace(self.config, seeds=self.config.seeds.resolved()))
+        object.__setattr__(
+            self, "config", dataclasses.replace(self.config, seeds=self.config.seeds.resolved())
+        )
         object.__setattr__(self, "run_id", f"draft-{hash((self.config, self.depends_on)):x}")
 
     @property
@@ -173,16 +181,25 @@ class _Expander:
         for run in [*own, *extra]:
             first = unique.setdefault(run.run_id, run)
             if (first.method, first.variant) != (run.method, run.variant):
-                raise SpecError(f"study '{name}' reaches one run as '{_label(first.method, first.variant)}' and as "
-                                f"'{_label(run.method, run.variant)}' (the same config, task and seeds); the database "
-                                "keeps one label per run, so use one method name", loc=study.loc,
-                                key_path=f"studies.{name}", expected=_label(first.method, first.variant),
-                                found=_label(run.method, run.variant))
+                raise SpecError(
+                    f"study '{name}' reaches one run as '{_label(first.method, first.variant)}' and as "
+                    f"'{_label(run.method, run.variant)}' (the same config, task and seeds); the database "
+                    "keeps one label per run, so use one method name",
+                    loc=study.loc,
+                    key_path=f"studies.{name}",
+                    expected=_label(first.method, first.variant),
+                    found=_label(run.method, run.variant),
+                )
         runs = tuple(unique.values())
         if len(runs) > self.max_runs:
-            raise SpecError(f"study '{name}' expands to {len(runs):,} runs, more than the cap of {self.max_runs:,}; "
-                            "pass --max-runs N to allow more", loc=study.loc, key_path=f"studies.{name}",
-                            expected=f"at most {self.max_runs:,} runs", found=f"{len(runs):,}")
+            raise SpecError(
+                f"study '{name}' expands to {len(runs):,} runs, more than the cap of {self.max_runs:,}; "
+                "pass --max-runs N to allow more",
+                loc=study.loc,
+                key_path=f"studies.{name}",
+                expected=f"at most {self.max_runs:,} runs",
+                found=f"{len(runs):,}",
+            )
         deferred = tuple(self.deferred.get(name, ()))
         if not runs and not deferred:
             raise SpecError(f"study '{name}' expands to no runs", loc=study.loc, key_path=f"studies.{name}",
@@ -193,7 +210,9 @@ class _Expander:
         chosen = tuple(c[1] for key, c in self.choices.items() if key[0] == name and isinstance(c, tuple))
         run_settings = RunSettings(settings["trace_every_updates"], tuple(f for f in wanted if f < longest),
                                    settings["resumable_every_frames"], settings["stall_seconds"])
-        return StudyPlan(name, runs, self.spec.text, run_settings, self.overrides.arguments(), deferred, chosen)
+        return StudyPlan(
+            name, runs, self.spec.text, run_settings, self.overrides.arguments(), deferred, chosen
+        )
 
     def frames_for_dependants(self, name: str, own: Sequence[RunSpec]) -> set[int]:
         """Checkpoint frames that studies taking their pretrained encoder from this one need of its runs
@@ -270,11 +289,16 @@ class _Expander:
                         continue
                     own.append(self.make_run(config, method.name, variant, deps))
 
-    def sections(self, study: Study, block: Block, method: Method, point: _Point, task: str) -> dict[str, Any]:
+    def sections(
+        self, study: Study, block: Block, method: Method, point: _Point, task: str
+    ) -> dict[str, Any]:
         """The agent, env and budget a method's run of `task` has at sweep point `point`."""
         layers = self.agent_layers(method, block, point)
-        return {"agent": self.agent(method, layers, study, block.loc), "env": self.env(task, block, point, study),
-                "budget": self.budget(study, block, point, block.loc)}
+        return {
+            "agent": self.agent(method, layers, study, block.loc),
+            "env": self.env(task, block, point, study),
+            "budget": self.budget(study, block, point, block.loc),
+        }
 
     def agent_layers(self, method: Method, block: Block, point: _Point) -> list[Layer]:
         """The agent's layers, later ones winning; `defaults.agent` is DrQ-v2's and not another agent's."""
@@ -292,16 +316,26 @@ class _Expander:
         for layer in layers:
             for name, setting in layer.items():
                 if name not in known:
-                    raise SpecError(f"{setting.key_path}: agent {spec.name} of method '{method.name}' has no field "
-                                    f"'{name}' (in study '{study.name}')", loc=setting.loc, key_path=setting.key_path,
-                                    expected=f"a field of {schema.__name__ if schema else 'no config'}", found=name,
-                                    suggestion=closest(name, known))
+                    raise SpecError(
+                        f"{setting.key_path}: agent {spec.name} of method '{method.name}' has no field "
+                        f"'{name}' (in study '{study.name}')",
+                        loc=setting.loc,
+                        key_path=setting.key_path,
+                        expected=f"a field of {schema.__name__ if schema else 'no config'}",
+                        found=name,
+                        suggestion=closest(name, known),
+                    )
                 try:
                     value = fieldtypes.coerce_field(schema, name, setting.value) if schema else setting.value
                 except fieldtypes.FieldProblem as problem:
-                    raise SpecError(f"{setting.key_path}: {problem} (in study '{study.name}')", loc=setting.loc,
-                                    key_path=setting.key_path, expected=problem.expected, found=problem.found,
-                                    suggestion=problem.suggestion) from None
+                    raise SpecError(
+                        f"{setting.key_path}: {problem} (in study '{study.name}')",
+                        loc=setting.loc,
+                        key_path=setting.key_path,
+                        expected=problem.expected,
+                        found=problem.found,
+                        suggestion=problem.suggestion,
+                    ) from None
                 merged[name] = Setting(value, setting.loc, setting.key_path)
         try:
             return spec.plugin_agent({k: s.value for k, s in merged.items()})
@@ -326,16 +360,26 @@ class _Expander:
             return ()
         source = study.pretrained_encoder
         if source is None:
-            raise SpecError(f"method '{named.name}' starts from a pretrained encoder, but study '{study.name}' "
-                            "has no `pretrained_encoder: {study, method, seed, checkpoint}`", loc=named.loc,
-                            key_path=named.key_path, expected="pretrained_encoder", found="nothing")
+            raise SpecError(
+                f"method '{named.name}' starts from a pretrained encoder, but study '{study.name}' "
+                "has no `pretrained_encoder: {study, method, seed, checkpoint}`",
+                loc=named.loc,
+                key_path=named.key_path,
+                expected="pretrained_encoder",
+                found="nothing",
+            )
         task = config.env.task
         if source.choose is not None:
             return self.chosen_dependency(study, source, task)
         seed = source.seed_for(task)
         if seed is None:
-            raise SpecError(f"{source.key_path}.seed names no source seed for task '{task}'", loc=source.loc,
-                            key_path=f"{source.key_path}.seed", expected=f"a seed for {task}", found="nothing")
+            raise SpecError(
+                f"{source.key_path}.seed names no source seed for task '{task}'",
+                loc=source.loc,
+                key_path=f"{source.key_path}.seed",
+                expected=f"a seed for {task}",
+                found="nothing",
+            )
         run = self.source_run(source, task, seed)
         checkpoint = self.checkpoint(source, run)
         if checkpoint.startswith("frame="):
@@ -343,7 +387,9 @@ class _Expander:
         extra.append(run)
         return (Dependency(run.run_id, checkpoint),)
 
-    def chosen_dependency(self, study: Study, source: Source, task: str) -> tuple[Dependency, ...] | SourcePending:
+    def chosen_dependency(
+        self, study: Study, source: Source, task: str
+    ) -> tuple[Dependency, ...] | SourcePending:
         """The dependency on the run `source.choose` picks among the source study's runs of `task`
         (chosen once per study and task), or SourcePending while it cannot pick yet."""
         key = (study.name, source.method, task)
@@ -358,44 +404,71 @@ class _Expander:
     def choose(self, source: Source, task: str) -> tuple[Dependency, str]:
         self.study(source.study, source)
         own, _, _ = self.runs(source.study)
-        matches = [r for r in own if r.method == source.method and r.task == task and r.config.kind == "train"]
+        matches = [
+            r for r in own if r.method == source.method and r.task == task and r.config.kind == "train"
+        ]
         if not matches or len({r.variant for r in matches}) > 1:
             problem = "has no" if not matches else "has several variants of its"
-            raise SpecError(f"{source.key_path}: study '{source.study}' {problem} '{source.method}' runs of task "
-                            f"'{task}'", loc=source.loc, key_path=source.key_path,
-                            expected="the runs to choose from", found=str(len(matches)))
+            raise SpecError(
+                f"{source.key_path}: study '{source.study}' {problem} '{source.method}' runs of task "
+                f"'{task}'",
+                loc=source.loc,
+                key_path=source.key_path,
+                expected="the runs to choose from",
+                found=str(len(matches)),
+            )
         what = f"study '{source.study}''s {len(matches)} '{source.method}' runs of {task}"
         if self.sources is None:
-            raise SourcePending(f"{source.key_path} chooses among {what} ({source.choose}): no database to read "
-                                "them from")
+            raise SourcePending(
+                f"{source.key_path} chooses among {what} ({source.choose}): no database to read them from"
+            )
         seeds = {r.run_id: r.config.seeds.seed for r in matches}
         try:
-            choice = choose(str(source.choose), candidates_from(self.sources.results(list(seeds)), seeds), what)
+            choice = choose(
+                str(source.choose), candidates_from(self.sources.results(list(seeds)), seeds), what
+            )
         except SourcePending as pending:
-            raise SourcePending(f"{source.key_path} chooses among {what} once they are done: {pending}; "
-                                f"submit study '{source.study}' (with the same --set/--seeds/--obs) and submit "
-                                "this study again after it") from None
+            raise SourcePending(
+                f"{source.key_path} chooses among {what} once they are done: {pending}; "
+                f"submit study '{source.study}' (with the same --set/--seeds/--obs) and submit "
+                "this study again after it"
+            ) from None
         run = next(r for r in matches if r.run_id == choice.run_id)
         checkpoint = self.checkpoint(source, run)
         if not self.sources.has_checkpoint(run.run_id, checkpoint):
-            raise SourceError(f"{source.key_path}: the chosen run {run.run_id} ({source.study} {source.method} "
-                              f"seed {choice.seed}, {task}) has no checkpoint {checkpoint} (it was trained by a "
-                              "study that did not save it)")
-        line = (f"{task}: {run.run_id} ({source.study} {source.method} seed {choice.seed}, final return "
-                f"{choice.final_return:.1f}, mean {choice.mean:.1f} over the task's done runs; {RULES[choice.rule]}), "
-                f"{checkpoint}")
+            raise SourceError(
+                f"{source.key_path}: the chosen run {run.run_id} ({source.study} {source.method} "
+                f"seed {choice.seed}, {task}) has no checkpoint {checkpoint} (it was trained by a "
+                "study that did not save it)"
+            )
+        line = (
+            f"{task}: {run.run_id} ({source.study} {source.method} seed {choice.seed}, final return "
+            f"{choice.final_return:.1f}, mean {choice.mean:.1f} over the task's done runs; {RULES[choice.rule]}), "
+            f"{checkpoint}"
+        )
         return Dependency(run.run_id, checkpoint), line
 
     def source_run(self, source: Source, task: str, seed: int) -> RunSpec:
         self.study(source.study, source)
         own, _, _ = self.runs(source.study)
-        matches = [r for r in own if r.method == source.method and r.task == task and r.config.seeds.seed == seed
-                   and r.config.kind == "train"]
+        matches = [
+            r
+            for r in own
+            if r.method == source.method
+            and r.task == task
+            and r.config.seeds.seed == seed
+            and r.config.kind == "train"
+        ]
         if len(matches) != 1:
             problem = "has no" if not matches else f"has {len(matches)} (one per variant): ambiguous"
-            raise SpecError(f"{source.key_path}: study '{source.study}' {problem} '{source.method}' run of task "
-                            f"'{task}' with seed {seed}", loc=source.loc, key_path=source.key_path,
-                            expected="exactly one source run", found=str(len(matches)))
+            raise SpecError(
+                f"{source.key_path}: study '{source.study}' {problem} '{source.method}' run of task "
+                f"'{task}' with seed {seed}",
+                loc=source.loc,
+                key_path=source.key_path,
+                expected="exactly one source run",
+                found=str(len(matches)),
+            )
         return matches[0]
 
     def checkpoint(self, source: Source, run: RunSpec) -> str:
@@ -407,10 +480,14 @@ class _Expander:
         else:
             frame = int(source.checkpoint.removeprefix("frame="))
         if frame >= frames:
-            raise SpecError(f"{source.key_path}.checkpoint: frame {frame} is not before the end of the source run "
-                            f"({frames} frames); use 'final' or a fraction", loc=source.loc,
-                            key_path=f"{source.key_path}.checkpoint", expected=f"a frame below {frames}",
-                            found=str(frame))
+            raise SpecError(
+                f"{source.key_path}.checkpoint: frame {frame} is not before the end of the source run "
+                f"({frames} frames); use 'final' or a fraction",
+                loc=source.loc,
+                key_path=f"{source.key_path}.checkpoint",
+                expected=f"a frame below {frames}",
+                found=str(frame),
+            )
         return "final" if frame <= 0 else f"frame={frame}"
 
     # --- evaluate studies ----------------------------------------------------------------------
@@ -439,11 +516,15 @@ class _Expander:
         size = combinations * seeds * points
         self.planned += size
         if self.planned > self.max_runs:
-            raise SpecError(f"study '{study.name}' expands to more than {self.max_runs:,} runs (this block: "
-                            f"{combinations} method/task combinations x {seeds:,} seeds x {points} sweep points = "
-                            f"{size:,}); pass --max-runs N to allow more", loc=block.seeds.loc,
-                            key_path=block.seeds.key_path, expected=f"at most {self.max_runs:,} runs",
-                            found=f"{self.planned:,}")
+            raise SpecError(
+                f"study '{study.name}' expands to more than {self.max_runs:,} runs (this block: "
+                f"{combinations} method/task combinations x {seeds:,} seeds x {points} sweep points = "
+                f"{size:,}); pass --max-runs N to allow more",
+                loc=block.seeds.loc,
+                key_path=block.seeds.key_path,
+                expected=f"at most {self.max_runs:,} runs",
+                found=f"{self.planned:,}",
+            )
 
     # --- building configs ----------------------------------------------------------------------
     def points(self, block: Block) -> Iterator[_Point]:
@@ -462,8 +543,16 @@ class _Expander:
             yield _Point(Overlay(**sections), prob, ",".join(text for _, text in parts), parts)
 
     def budget_layers(self, block: Block, point: _Point) -> Layer:
-        return {f"budget.{k}": v for layer in (self.spec.defaults.budget, block.overlay.budget,
-                                                point.overlay.budget, self.cli.budget) for k, v in layer.items()}
+        return {
+            f"budget.{k}": v
+            for layer in (
+                self.spec.defaults.budget,
+                block.overlay.budget,
+                point.overlay.budget,
+                self.cli.budget,
+            )
+            for k, v in layer.items()
+        }
 
     def budget(self, study: Study, block: Block, point: _Point, at: Loc) -> Budget:
         layers = [self.spec.defaults.budget, block.overlay.budget, point.overlay.budget, self.cli.budget]
@@ -517,7 +606,10 @@ def _prefixed(section: str, layers: Sequence[Layer]) -> dict[str, Setting]:
 
 
 def _as_layer(budget: Budget, source: Source) -> Layer:
-    return {f.name: Setting(getattr(budget, f.name), source.loc, source.key_path) for f in dataclasses.fields(budget)}
+    return {
+        f.name: Setting(getattr(budget, f.name), source.loc, source.key_path)
+        for f in dataclasses.fields(budget)
+    }
 
 
 def _values(layer: Layer) -> dict[str, Any]:

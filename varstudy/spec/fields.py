@@ -23,7 +23,9 @@ SECTIONS: dict[str, type] = {"agent": AgentConfig, "env": EnvConfig, "budget": B
 class FieldProblem(ValueError):
     """A value does not fit its field; carries what was expected and a suggestion."""
 
-    def __init__(self, expected: str, found: str, suggestion: str | None = None, message: str | None = None) -> None:
+    def __init__(
+        self, expected: str, found: str, suggestion: str | None = None, message: str | None = None
+    ) -> None:
         super().__init__(message or f"expected {expected}, found {found}")
         self.expected = expected
         self.found = found
@@ -44,11 +46,14 @@ def coerce_field(cls: type, name: str, value: Any) -> Any:
         out_of_range = limit_problem(cls, name, converted, above_only=True)  # below: the config's own message
         if out_of_range:
             raise FieldProblem(*out_of_range)
-        if annotation is LinearSchedule and isinstance(converted, str):  # parsed here too, to point at the value
+        # parsed here too, to point at the value
+        if annotation is LinearSchedule and isinstance(converted, str):
             try:
                 LinearSchedule.parse(converted)
             except ConfigError as error:
-                raise FieldProblem("a schedule", repr(converted), message=str(error).split(": ", 1)[-1]) from None
+                raise FieldProblem(
+                    "a schedule", repr(converted), message=str(error).split(": ", 1)[-1]
+                ) from None
         return converted
     choices = _choices(annotation)
     suggestion = closest(str(value), choices) if choices and isinstance(value, str) else None

@@ -87,9 +87,14 @@ class SeedSpec:
 
     def check_limit(self, limit: int | None) -> None:
         if self.kind == "range" and self.start + self.size(limit) - 1 > SEED_MAX:
-            raise SpecError(f"{self.key_path}: seeds {self.start}.. with {self.size(limit):,} seeds pass the largest "
-                            f"seed, {SEED_MAX:,}", loc=self.loc, key_path=self.key_path,
-                            expected=f"seeds in [0, {SEED_MAX:,}]", found=f"up to {self.start + self.size(limit) - 1}")
+            raise SpecError(
+                f"{self.key_path}: seeds {self.start}.. with {self.size(limit):,} seeds pass the largest "
+                f"seed, {SEED_MAX:,}",
+                loc=self.loc,
+                key_path=self.key_path,
+                expected=f"seeds in [0, {SEED_MAX:,}]",
+                found=f"up to {self.start + self.size(limit) - 1}",
+            )
         available = len(self.seeds) if self.kind == "list" else len(self.streams)
         if limit is not None and self.kind != "range" and limit > available:
             what = "seeds" if self.kind == "list" else "init/data pairs"

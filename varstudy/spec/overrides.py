@@ -69,8 +69,14 @@ def _parse_one(text: str, shown: str) -> tuple[str, str, Setting]:
         raise SpecError(f"--set {renamed}", loc=loc, key_path=key, expected=RENAMED[name][0], found=key)
     if key not in allowed or key == "env.task":
         hint = "; tasks are chosen by the study" if key == "env.task" else ""
-        raise SpecError(f"--set: unknown key '{key}'{hint}", loc=loc, key_path=key,
-                        expected="agent.X, env.X, budget.X or run.X", found=key, suggestion=closest(key, allowed))
+        raise SpecError(
+            f"--set: unknown key '{key}'{hint}",
+            loc=loc,
+            key_path=key,
+            expected="agent.X, env.X, budget.X or run.X",
+            found=key,
+            suggestion=closest(key, allowed),
+        )
     try:
         value = resolve_plain(raw.strip())
         if section == "run":

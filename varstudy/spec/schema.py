@@ -59,7 +59,9 @@ class Parser(StudyParser):
             self.method(name, bodies, resolved, ())
         return resolved
 
-    def method(self, name: str, bodies: Mapping[str, dict], done: dict[str, Method], chain: tuple[str, ...]) -> Method:
+    def method(
+        self, name: str, bodies: Mapping[str, dict], done: dict[str, Method], chain: tuple[str, ...]
+    ) -> Method:
         if name in done:
             return done[name]
         body, path = bodies[name], ("methods", name)
@@ -89,11 +91,18 @@ class Parser(StudyParser):
         if "agent" not in body:
             return inherited
         here = (*path, "agent")
-        name = self.typed(body["agent"], here, str, "an agent name (drqv2, module:function or an installed one)")
+        name = self.typed(
+            body["agent"], here, str, "an agent name (drqv2, module:function or an installed one)"
+        )
         if parent is not None and name != inherited:
-            raise self.fail(here, f"{dotted(here)}: method '{path[-1]}' extends '{parent.name}', an {inherited} "
-                            f"method, but names agent {name}; a method extends a method of its own agent",
-                            expected=inherited, found=name, at_value=True)
+            raise self.fail(
+                here,
+                f"{dotted(here)}: method '{path[-1]}' extends '{parent.name}', an {inherited} "
+                f"method, but names agent {name}; a method extends a method of its own agent",
+                expected=inherited,
+                found=name,
+                at_value=True,
+            )
         if name != BUILTIN:
             try:
                 plugin.resolve(name)
@@ -111,8 +120,12 @@ class Parser(StudyParser):
         for key, value in agent_fields.items():
             here = (*path, key)
             if schema is None:
-                raise self.fail(here, f"method '{name}': agent {agent_name} declares no config fields, so it has "
-                                f"no '{key}'", expected="extends/label/doc/agent", found=key)
+                raise self.fail(
+                    here,
+                    f"method '{name}': agent {agent_name} declares no config fields, so it has no '{key}'",
+                    expected="extends/label/doc/agent",
+                    found=key,
+                )
             known = list(fieldtypes.field_types(schema))
             own[key] = self.setting(schema, "agent", key, value, here, known)
         label = self.typed(body.get("label", name), (*path, "label"), str, "a string")
@@ -125,8 +138,14 @@ class Parser(StudyParser):
         path = ("methods", name, "extends")
         self.typed(parent, path, str, "a method name")
         if parent not in bodies:
-            raise self.fail(path, f"method '{name}' extends unknown method '{parent}'", expected="a method name",
-                            found=parent, suggestion=closest(parent, bodies), at_value=True)
+            raise self.fail(
+                path,
+                f"method '{name}' extends unknown method '{parent}'",
+                expected="a method name",
+                found=parent,
+                suggestion=closest(parent, bodies),
+                at_value=True,
+            )
         if parent in (*chain, name):
             cycle = " -> ".join((*chain, name, parent))
             raise self.fail(path, f"methods extend each other in a cycle: {cycle}", expected="no cycle",

@@ -67,8 +67,13 @@ class BaseParser:
     def name_list(self, value: Any, path: Path, what: str) -> list[tuple[str, Path]]:
         items = [value] if isinstance(value, str) else value
         if items == []:
-            raise self.fail(path, f"{dotted(path)}: the list of {what}s is empty, so it would expand to no runs",
-                            expected=f"at least one {what}", found="an empty list", at_value=True)
+            raise self.fail(
+                path,
+                f"{dotted(path)}: the list of {what}s is empty, so it would expand to no runs",
+                expected=f"at least one {what}",
+                found="an empty list",
+                at_value=True,
+            )
         if not isinstance(items, list):
             raise self.fail(path, f"{dotted(path)}: expected a {what} name or a non-empty list of them, "
                             f"found {describe_value(value)}", expected=f"{what} names",
@@ -83,7 +88,9 @@ class BaseParser:
                             "with a letter", expected="a simple name", found=repr(name))
 
     def overlay(self, body: Mapping[str, Any], path: Path) -> Overlay:
-        sections = {name: self.layer(name, body.get(name), (*path, name)) for name in ("agent", "env", "budget")}
+        sections = {
+            name: self.layer(name, body.get(name), (*path, name)) for name in ("agent", "env", "budget")
+        }
         if "task" in sections["env"]:
             raise self.fail((*path, "env", "task"), "env.task: tasks are chosen by a study's `tasks`, "
                             "not in env overrides", expected="a study's tasks", found="env.task")
@@ -103,8 +110,13 @@ class BaseParser:
             raise self.fail(path, f"{dotted(path)}: {renamed.partition(': ')[2]}", expected=RENAMED[name][0],
                             found=name)
         if name not in known:
-            raise self.fail(path, f"unknown {section} field '{name}' in '{dotted(path[:-1])}'",
-                            expected=f"a field of {cls.__name__}", found=name, suggestion=closest(name, known))
+            raise self.fail(
+                path,
+                f"unknown {section} field '{name}' in '{dotted(path[:-1])}'",
+                expected=f"a field of {cls.__name__}",
+                found=name,
+                suggestion=closest(name, known),
+            )
         try:
             converted = fieldtypes.coerce_field(cls, name, value)
         except fieldtypes.FieldProblem as problem:

@@ -81,11 +81,17 @@ class StudyParser(BaseParser):
         if kind == "evaluate":
             for key in ("methods", "seed_streams", "agent", "env"):
                 if key in entries:
-                    raise self.fail(entries[key][1], f"'{key}' is not used by an evaluate study: its runs take "
-                                    "the source runs' method, agent, env and seed streams", expected="tasks, "
-                                    "seeds, budget, sweep", found=key)
+                    raise self.fail(
+                        entries[key][1],
+                        f"'{key}' is not used by an evaluate study: its runs take "
+                        "the source runs' method, agent, env and seed streams",
+                        expected="tasks, seeds, budget, sweep",
+                        found=key,
+                    )
         elif "methods" not in entries:
-            raise self.fail(path, f"study '{study}' lists no methods", expected="methods: [...]", found="nothing")
+            raise self.fail(
+                path, f"study '{study}' lists no methods", expected="methods: [...]", found="nothing"
+            )
         if "tasks" not in entries:
             raise self.fail(path, f"study '{study}' lists no tasks", expected="tasks: [...]", found="nothing")
         names = self.study_methods(entries, study, methods) if kind == "train" else ()
@@ -143,9 +149,14 @@ class StudyParser(BaseParser):
             seeds = tuple(self.seed_int(s, (*here, i)) for i, s in enumerate(value))
             self.no_repeats((value, here), "seed", study)
             return SeedSpec("list", loc, key, seeds=seeds)
-        raise self.fail(here, f"{key}: expected a number of seeds, {{start, count}} or a list of seeds, found "
-                        f"{describe_value(value)}", expected="an integer, {start, count} or a list",
-                        found=describe_value(value), at_value=True)
+        raise self.fail(
+            here,
+            f"{key}: expected a number of seeds, {{start, count}} or a list of seeds, found "
+            f"{describe_value(value)}",
+            expected="an integer, {start, count} or a list",
+            found=describe_value(value),
+            at_value=True,
+        )
 
     def count(self, value: Any, path: Path) -> int:
         self.typed(value, path, int, "a positive number of seeds")
@@ -170,8 +181,13 @@ class StudyParser(BaseParser):
             for j, seed in enumerate(seeds):
                 self.seed_int(seed, (*here, "seeds", j))
                 if (init, data, seed) in seen:
-                    raise self.fail((*here, "seeds", j), f"seed streams ({init}, {data}, {seed}) appear twice",
-                                    expected="distinct runs", found="a repeat", at_value=True)
+                    raise self.fail(
+                        (*here, "seeds", j),
+                        f"seed streams ({init}, {data}, {seed}) appear twice",
+                        expected="distinct runs",
+                        found="a repeat",
+                        at_value=True,
+                    )
                 seen.add((init, data, seed))
             pairs.append((init, data, tuple(seeds)))
         if not pairs:
@@ -208,8 +224,13 @@ class StudyParser(BaseParser):
                             "random_action_prob", found=key)
         allowed = [f"{s}.{f}" for s, c in fieldtypes.SECTIONS.items() for f in fieldtypes.field_types(c)]
         if section not in fieldtypes.SECTIONS or f"{section}.{name}" not in allowed or key == "env.task":
-            raise self.fail(path[:-1], f"unknown sweep key '{key}'", expected="agent.X, env.X, budget.X or "
-                            "random_action_prob", found=key, suggestion=closest(key, [*allowed, "random_action_prob"]))
+            raise self.fail(
+                path[:-1],
+                f"unknown sweep key '{key}'",
+                expected="agent.X, env.X, budget.X or random_action_prob",
+                found=key,
+                suggestion=closest(key, [*allowed, "random_action_prob"]),
+            )
         cls = fieldtypes.SECTIONS[section]
         return self.setting(cls, section, name, value, path, list(fieldtypes.field_types(cls))).value
 
@@ -226,9 +247,14 @@ class StudyParser(BaseParser):
                             at_value=True)
         checkpoint = body.get("checkpoint", "frame=500000" if pretrain else "final")
         if not isinstance(checkpoint, str) or not CHECKPOINT.fullmatch(checkpoint):
-            raise self.fail((*path, "checkpoint"), f"{dotted((*path, 'checkpoint'))}: expected final, frame=N or "
-                            f"fraction=F, found {describe_value(checkpoint)}", expected="final, frame=N, fraction=F",
-                            found=describe_value(checkpoint), at_value=True)
+            raise self.fail(
+                (*path, "checkpoint"),
+                f"{dotted((*path, 'checkpoint'))}: expected final, frame=N or "
+                f"fraction=F, found {describe_value(checkpoint)}",
+                expected="final, frame=N, fraction=F",
+                found=describe_value(checkpoint),
+                at_value=True,
+            )
         choose = self.source_rule(body, path, pretrain)
         seed = None if choose else self.source_seed(body, path, pretrain)
         return Source(study, method, checkpoint, self.doc.loc(path), dotted(path), seed,
@@ -242,13 +268,22 @@ class StudyParser(BaseParser):
             raise self.fail(here, "an evaluate study's source runs are chosen by its `seeds`",
                             expected="seeds: at the study", found="source.choose")
         if "seed" in body:
-            raise self.fail(path, f"{dotted(path)}: give `seed` (a fixed source run) or `choose` (a rule), not both",
-                            expected="seed or choose", found="both")
+            raise self.fail(
+                path,
+                f"{dotted(path)}: give `seed` (a fixed source run) or `choose` (a rule), not both",
+                expected="seed or choose",
+                found="both",
+            )
         value = body["choose"]
         if value not in RULES:
-            raise self.fail(here, f"{dotted(here)}: expected one of {', '.join(RULES)}, found {describe_value(value)}",
-                            expected=", ".join(RULES), found=describe_value(value),
-                            suggestion=closest(str(value), RULES), at_value=True)
+            raise self.fail(
+                here,
+                f"{dotted(here)}: expected one of {', '.join(RULES)}, found {describe_value(value)}",
+                expected=", ".join(RULES),
+                found=describe_value(value),
+                suggestion=closest(str(value), RULES),
+                at_value=True,
+            )
         return str(value)
 
     def source_seed(self, body: Mapping[str, Any], path: Path, pretrain: bool) -> int | dict[str, int] | None:
@@ -258,9 +293,16 @@ class StudyParser(BaseParser):
                                 expected="seeds: at the study", found="source.seed")
             return None
         if "seed" not in body:
-            raise self.fail(path, f"{dotted(path)}: missing `seed` or `choose` (which source run gives its encoder)",
-                            expected="seed: N, {task: N} or choose: RULE", found="nothing")
+            raise self.fail(
+                path,
+                f"{dotted(path)}: missing `seed` or `choose` (which source run gives its encoder)",
+                expected="seed: N, {task: N} or choose: RULE",
+                found="nothing",
+            )
         value, here = body["seed"], (*path, "seed")
         if isinstance(value, dict):
-            return {self.task(task, (*here, task), {}): self.seed_int(s, (*here, task)) for task, s in value.items()}
+            return {
+                self.task(task, (*here, task), {}): self.seed_int(s, (*here, task))
+                for task, s in value.items()
+            }
         return self.seed_int(value, here)

@@ -179,8 +179,13 @@ class _Converter:
         try:
             return resolve_plain(text)
         except NumberTooLong as error:
-            raise SpecError(f"{_dotted(path)}: {error}", loc=self.value_locs[path], key_path=_dotted(path),
-                            expected=f"a number of at most {MAX_NUMBER_DIGITS} digits", found=str(error)) from None
+            raise SpecError(
+                f"{_dotted(path)}: {error}",
+                loc=self.value_locs[path],
+                key_path=_dotted(path),
+                expected=f"a number of at most {MAX_NUMBER_DIGITS} digits",
+                found=str(error),
+            ) from None
 
     def _tagged(self, node: yaml.ScalarNode, path: Path) -> Any:
         tag = node.tag.removeprefix(_CORE)
@@ -189,7 +194,9 @@ class _Converter:
         try:
             value = resolve_plain(node.value)
         except NumberTooLong as error:
-            raise SpecError(f"{_dotted(path)}: {error}", loc=self.value_locs[path], key_path=_dotted(path)) from None
+            raise SpecError(
+                f"{_dotted(path)}: {error}", loc=self.value_locs[path], key_path=_dotted(path)
+            ) from None
         kinds: dict[str, type | tuple[type, ...]] = {"int": int, "float": (int, float), "bool": bool,
                                                      "null": type(None)}
         wanted = kinds[tag]

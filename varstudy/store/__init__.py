@@ -56,7 +56,16 @@ from varstudy.store.imports import ImportResult
 from varstudy.store.queue import Claim, Ending, SubmitResult
 from varstudy.store.session import driver_error, session_scope
 
-__all__ = ["BadInput", "Claim", "Ending", "NoDatabase", "Store", "StoreError", "StoreUnavailable", "SubmitResult"]
+__all__ = [
+    "BadInput",
+    "Claim",
+    "Ending",
+    "NoDatabase",
+    "Store",
+    "StoreError",
+    "StoreUnavailable",
+    "SubmitResult",
+]
 
 
 def _refusal(session: Session, ending: Ending) -> StoreError | None:
@@ -252,18 +261,34 @@ class Store:
                         run_ids: Sequence[str] | None = None, tasks: Sequence[str] | None = None,
                         methods: Sequence[str] | None = None) -> pd.DataFrame:
         with session_scope(self.engine) as session:
-            return loaders.load_eval_means(session, study, last_only, up_to_frame, run_ids=run_ids, tasks=tasks,
-                                           methods=methods)
+            return loaders.load_eval_means(
+                session, study, last_only, up_to_frame, run_ids=run_ids, tasks=tasks, methods=methods
+            )
 
-    def load_episodes(self, study: str, *, run_ids: Sequence[str] | None = None, tasks: Sequence[str] | None = None,
-                      methods: Sequence[str] | None = None, up_to_frame: int | None = None) -> pd.DataFrame:
+    def load_episodes(
+        self,
+        study: str,
+        *,
+        run_ids: Sequence[str] | None = None,
+        tasks: Sequence[str] | None = None,
+        methods: Sequence[str] | None = None,
+        up_to_frame: int | None = None,
+    ) -> pd.DataFrame:
         with session_scope(self.engine) as session:
             return loaders.load_episodes(session, study, run_ids=run_ids, tasks=tasks, methods=methods,
                                          up_to_frame=up_to_frame)
 
-    def load_traces(self, study: str, metrics: Sequence[str] | None = None, *, run_ids: Sequence[str] | None = None,
-                    tasks: Sequence[str] | None = None, methods: Sequence[str] | None = None,
-                    up_to_frame: int | None = None, steps: bool = True) -> pd.DataFrame:
+    def load_traces(
+        self,
+        study: str,
+        metrics: Sequence[str] | None = None,
+        *,
+        run_ids: Sequence[str] | None = None,
+        tasks: Sequence[str] | None = None,
+        methods: Sequence[str] | None = None,
+        up_to_frame: int | None = None,
+        steps: bool = True,
+    ) -> pd.DataFrame:
         with session_scope(self.engine) as session:
             return loaders.load_traces(session, study, metrics, run_ids=run_ids, tasks=tasks, methods=methods,
                                        up_to_frame=up_to_frame, steps=steps)

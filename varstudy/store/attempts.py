@@ -36,7 +36,8 @@ RECORD_TABLES: tuple[Table, ...] = (Episode.__table__, EvalEpisode.__table__, Ev
                                     Trace.__table__)
 
 
-SQLITE_ROWS_PER_INSERT = 250  # rows per multi-row INSERT on SQLite (21 columns: well under its 32,766 variables)
+# rows per multi-row INSERT on SQLite (21 columns: well under its 32,766 variables)
+SQLITE_ROWS_PER_INSERT = 250
 
 
 def insert_ignoring_duplicates(session: Session, table: str, rows: Sequence[Row]) -> None:
@@ -56,7 +57,9 @@ def insert_ignoring_duplicates(session: Session, table: str, rows: Sequence[Row]
     try:
         for start in range(0, len(rows), SQLITE_ROWS_PER_INSERT):
             chunk = rows[start:start + SQLITE_ROWS_PER_INSERT]
-            cursor.execute(_insert_sql(dialect, table, len(chunk)), list(itertools.chain.from_iterable(chunk)))
+            cursor.execute(
+                _insert_sql(dialect, table, len(chunk)), list(itertools.chain.from_iterable(chunk))
+            )
     finally:
         cursor.close()
 
@@ -84,7 +87,9 @@ def _driver_sql(session: Session, statement: str, parameters: tuple[Any, ...]) -
 
 def running_attempt(session: Session, attempt_id: int) -> tuple[str, str]:
     """(run_id, owner) of a running attempt; a missing or ended attempt is refused."""
-    row = _driver_sql(session, "SELECT run_id, outcome, owner FROM attempts WHERE id = ?", (attempt_id,)).first()
+    row = _driver_sql(
+        session, "SELECT run_id, outcome, owner FROM attempts WHERE id = ?", (attempt_id,)
+    ).first()
     if row is None:
         raise StoreError(f"attempt {attempt_id} does not exist")
     run_id, outcome, owner = row
@@ -138,7 +143,9 @@ def summarise_evaluations(session: Session, attempt_id: int, frames: Sequence[in
     parameters: dict[str, Any] = {"p_attempt": attempt_id}
     if frames is not None:
         parameters["p_frames"] = list(frames)
-    session.connection().execute(_summary_insert(session.get_bind().dialect.name, frames is not None), parameters)
+    session.connection().execute(
+        _summary_insert(session.get_bind().dialect.name, frames is not None), parameters
+    )
 
 
 @functools.cache
@@ -155,7 +162,16 @@ def _summary_insert(dialect: str, some_frames: bool) -> Any:
     if some_frames:
         summary = summary.where(e.frame.in_(bindparam("p_frames", expanding=True)))
     module = postgresql if dialect == "postgresql" else sqlite
-    columns = ["attempt_id", "run_id", "frame", "step", "episodes", "mean_return", "random_action_prob", "nonfinite"]
+    columns = [
+        "attempt_id",
+        "run_id",
+        "frame",
+        "step",
+        "episodes",
+        "mean_return",
+        "random_action_prob",
+        "nonfinite",
+    ]
     return module.insert(Evaluation.__table__).from_select(columns, summary).on_conflict_do_nothing()
 
 

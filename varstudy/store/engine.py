@@ -103,9 +103,11 @@ def open_read_only(path: str, busy_timeout_s: float) -> sqlite3.Connection:
         if "unable to open" not in str(error) or not os.path.isfile(path):
             raise
         if os.path.exists(f"{path}-wal"):
-            raise sqlite3.OperationalError(f"cannot read its write-ahead log {path}-wal without the -shm index beside it, "
-                                           "which SQLite may not create in that folder (copy the .db and .db-wal "
-                                           "files to a folder you can write, or let the writer finish)") from None
+            raise sqlite3.OperationalError(
+                f"cannot read its write-ahead log {path}-wal without the -shm index beside it, "
+                "which SQLite may not create in that folder (copy the .db and .db-wal "
+                "files to a folder you can write, or let the writer finish)"
+            ) from None
     return sqlite3.connect(f"{uri}&immutable=1", uri=True, timeout=busy_timeout_s)
 
 
@@ -166,7 +168,10 @@ def _postgres_engine(url: URL, busy_timeout_s: float, read_only: bool) -> Engine
     """psycopg with a connect timeout, and `lock_timeout` as SQLite's busy timeout: a table another
     session locked is waited for that long, then refused (StoreUnavailable), never waited on forever."""
     given = url.query.get("options", "")  # keep options the URL already sets (e.g. a search_path)
-    options = [given if isinstance(given, str) else " ".join(given), f"-c lock_timeout={int(busy_timeout_s * 1000)}"]
+    options = [
+        given if isinstance(given, str) else " ".join(given),
+        f"-c lock_timeout={int(busy_timeout_s * 1000)}",
+    ]
     if read_only:
         options.append("-c default_transaction_read_only=on")
     connect_args: dict[str, Any] = {"connect_timeout": 5, "options": " ".join(o for o in options if o)}

@@ -63,7 +63,9 @@ def read_curves(path: Path, method: str | None) -> pd.DataFrame:
         raise BadInput("--method: expected a method name, found an empty string")
     frame = _parse_csv(path)
     returns = next((c for c in RETURN_COLUMNS if c in frame.columns), None)
-    missing = [c for c in ("task", "seed", "frame") if c not in frame.columns] + ([] if returns else ["return"])
+    missing = [c for c in ("task", "seed", "frame") if c not in frame.columns] + (
+        [] if returns else ["return"]
+    )
     if missing:
         raise BadInput(f"{path}: missing column {missing[0]!r}; expected task, seed, frame and one of "
                        f"{', '.join(RETURN_COLUMNS)} (found {', '.join(map(str, frame.columns))})")
@@ -77,20 +79,26 @@ def read_curves(path: Path, method: str | None) -> pd.DataFrame:
     _check_names(path, frame, "task", _task_problem)
     if method is None:
         _check_names(path, frame, "method", lambda name: None)
-    tidy = pd.DataFrame({
-        "method": method if method is not None else frame["method"].astype(str).str.strip(),
-        "task": frame["task"].astype(str).str.strip(), "seed": _numbers(frame["seed"]).astype(int),
-        "frame": _numbers(frame["frame"]).astype(int), "episode_return": _numbers(frame[returns]).astype(float),
-        "hour": pd.to_numeric(frame["hour"], errors="coerce") if "hour" in frame.columns else math.nan,
-    })
+    tidy = pd.DataFrame(
+        {
+            "method": method if method is not None else frame["method"].astype(str).str.strip(),
+            "task": frame["task"].astype(str).str.strip(),
+            "seed": _numbers(frame["seed"]).astype(int),
+            "frame": _numbers(frame["frame"]).astype(int),
+            "episode_return": _numbers(frame[returns]).astype(float),
+            "hour": pd.to_numeric(frame["hour"], errors="coerce") if "hour" in frame.columns else math.nan,
+        }
+    )
     keys = ["method", "task", "seed", "frame"]
     tidy["episode"] = (_numbers(frame["episode"]).astype(int) if "episode" in frame.columns
                        else tidy.groupby(keys).cumcount())
     repeated = tidy.duplicated([*keys, "episode"])
     if repeated.any():
         row = int(repeated.to_numpy().argmax())
-        raise BadInput(f"{path}:{row + 2}: episode {tidy['episode'].iloc[row]} of task {tidy['task'].iloc[row]!r}, "
-                       f"seed {tidy['seed'].iloc[row]}, frame {tidy['frame'].iloc[row]} appears twice")
+        raise BadInput(
+            f"{path}:{row + 2}: episode {tidy['episode'].iloc[row]} of task {tidy['task'].iloc[row]!r}, "
+            f"seed {tidy['seed'].iloc[row]}, frame {tidy['frame'].iloc[row]} appears twice"
+        )
     return tidy
 
 
@@ -120,7 +128,9 @@ def _check_widths(path: Path, text: str) -> None:
         header = next(rows)
         for row in rows:
             if row and len(row) != len(header):
-                raise BadInput(f"{path}:{rows.line_num}: {len(row)} fields where the header has {len(header)}")
+                raise BadInput(
+                    f"{path}:{rows.line_num}: {len(row)} fields where the header has {len(header)}"
+                )
     except csv.Error as error:
         raise BadInput(f"{path}: cannot read as CSV: {error}") from None
 
@@ -181,7 +191,9 @@ def imported_spec(method: str, task: str, seed: int, curve: pd.DataFrame) -> Run
                         eval_episodes=int(curve.groupby("frame").size().max()))
     except ConfigError as error:
         raise BadInput(f"the curve of {method!r}, task {task!r}, seed {seed}: budget.{error}") from None
-    spec = RunSpec(RunConfig(env=EnvConfig(task=task), budget=budget, seeds=SeedStreams(seed)), method, "imported")
+    spec = RunSpec(
+        RunConfig(env=EnvConfig(task=task), budget=budget, seeds=SeedStreams(seed)), method, "imported"
+    )
     digest = hashlib.sha256(f"imported:{method}:{canonical_json(spec.config)}".encode()).hexdigest()
     object.__setattr__(spec, "run_id", IMPORT_PREFIX + digest[:20])  # not trainable: never an r1- id
     return spec
@@ -221,13 +233,32 @@ def _store_curve(session: Session, spec: RunSpec, curve: pd.DataFrame, source: s
     rows = []
     for frame, episode, value in zip(curve["frame"], curve["episode"], curve["episode_return"], strict=True):
         (stored,), mask = value_to_stored((float(value),))
-        rows.append({"attempt_id": attempt_id, "run_id": spec.run_id, "frame": int(frame),
-                     "step": int(frame) // spec.config.env.action_repeat, "episode": int(episode), "episode_return": stored, "random_action_prob": 0.0,
-                     "nonfinite": mask})
+        rows.append(
+            {
+                "attempt_id": attempt_id,
+                "run_id": spec.run_id,
+                "frame": int(frame),
+                "step": int(frame) // spec.config.env.action_repeat,
+                "episode": int(episode),
+                "episode_return": stored,
+                "random_action_prob": 0.0,
+                "nonfinite": mask,
+            }
+        )
     session.execute(insert(EvalEpisode), rows)
     summarise_evaluations(session, attempt_id)
     hours = curve["hour"].max()
-    session.execute(update(Run).where(Run.run_id == spec.run_id).values(
-        status="done", attempts=1, visible_attempt_id=attempt_id, frames_done=int(curve["frame"].max()),
-        wall_seconds=0.0 if math.isnan(hours) else float(hours) * 3600.0, started_at=db_now(), ended_at=db_now()))
+    session.execute(
+        update(Run)
+        .where(Run.run_id == spec.run_id)
+        .values(
+            status="done",
+            attempts=1,
+            visible_attempt_id=attempt_id,
+            frames_done=int(curve["frame"].max()),
+            wall_seconds=0.0 if math.isnan(hours) else float(hours) * 3600.0,
+            started_at=db_now(),
+            ended_at=db_now(),
+        )
+    )
     return len(rows)

@@ -107,7 +107,9 @@ def _chunks(session: Session, query: Executable, names: list[str]) -> Iterator[S
         finally:
             result.close()
     else:
-        result = connection.execute(query, execution_options={"stream_results": True, "max_row_buffer": CHUNK_ROWS})
+        result = connection.execute(
+            query, execution_options={"stream_results": True, "max_row_buffer": CHUNK_ROWS}
+        )
         names.extend(result.keys())
         yield from result.partitions(CHUNK_ROWS)
 
@@ -130,7 +132,9 @@ def load_failures(session: Session, study: str | None) -> pd.DataFrame:
     query = select(*columns).where(Run.status == "failed")
     if study is not None:
         query = query.where(Run.run_id.in_(select(StudyRun.run_id).where(StudyRun.study == study)))
-    return _frame(session, query.order_by(Run.method, Run.task, Run.seed)).reindex(columns=list(FAILURE_COLUMNS))
+    return _frame(session, query.order_by(Run.method, Run.task, Run.seed)).reindex(
+        columns=list(FAILURE_COLUMNS)
+    )
 
 
 @dataclass(frozen=True)
@@ -143,7 +147,11 @@ class Selection:
 
     def where(self, query: Select[Any]) -> Select[Any]:
         """`query` (over `runs`) limited to the selected runs."""
-        for column, values in ((Run.run_id, self.run_ids), (Run.task, self.tasks), (Run.method, self.methods)):
+        for column, values in (
+            (Run.run_id, self.run_ids),
+            (Run.task, self.tasks),
+            (Run.method, self.methods),
+        ):
             if values is not None:
                 query = query.where(column.in_(_values(values)))
         return query
@@ -175,8 +183,9 @@ def _load_records(session: Session, study: str, table: Table, columns: tuple[str
                               .where(StudyRun.study == study))
     if last_only:  # each run's last evaluation (at or before up_to_frame): one index lookup per run
         lasts = _last_evaluations(visible, up_to_frame)
-        query = (select(table.c.attempt_id, *[table.c[c] for c in own], table.c.nonfinite)
-                 .join(lasts, (lasts.c.visible_attempt_id == table.c.attempt_id) & (lasts.c.frame == table.c.frame)))
+        query = select(table.c.attempt_id, *[table.c[c] for c in own], table.c.nonfinite).join(
+            lasts, (lasts.c.visible_attempt_id == table.c.attempt_id) & (lasts.c.frame == table.c.frame)
+        )
     elif frames_up_to is not None:  # early rows only: read each attempt's up to its first later one
         bounds = _first_after(visible, table, frames_up_to)
         key = table.c[ORDINAL[table.name]]
@@ -288,7 +297,9 @@ def load_traces(session: Session, study: str, metrics: Sequence[str] | None = No
     chosen = TRACE_METRICS if metrics is None else tuple(metrics)
     unknown = sorted(set(chosen) - set(TRACE_METRICS))
     if unknown:
-        raise StoreError(f"metrics: unknown trace metric {unknown[0]!r}; expected some of {', '.join(TRACE_METRICS)}")
+        raise StoreError(
+            f"metrics: unknown trace metric {unknown[0]!r}; expected some of {', '.join(TRACE_METRICS)}"
+        )
     columns = tuple(c for c in TRACE_COLUMNS if (c not in TRACE_METRICS or c in chosen)
                     and (steps or c not in STEP_COLUMNS))
     return _load_records(session, study, Trace.__table__, columns, ("update_index",) if steps else ("frame",),  # type: ignore[arg-type]
@@ -303,7 +314,9 @@ def runs_with_records(session: Session, study: str, table: str) -> list[str]:
     """Ids (sorted) of the study's completed runs whose visible attempt has rows in `table`: one index
     probe per run (every record table's key starts with attempt_id), no record is read."""
     if table not in RECORD_TABLES:
-        raise StoreError(f"table: {table!r} is not a record table; expected one of {', '.join(RECORD_TABLES)}")
+        raise StoreError(
+            f"table: {table!r} is not a record table; expected one of {', '.join(RECORD_TABLES)}"
+        )
     records = RECORD_TABLES[table]
     held = select(records.c.attempt_id).where(records.c.attempt_id == Run.visible_attempt_id).exists()
     query = (select(Run.run_id).join(StudyRun, StudyRun.run_id == Run.run_id)
@@ -325,9 +338,16 @@ def status(session: Session, study: str | None) -> pd.DataFrame:
 def leases(session: Session, study: str | None) -> pd.DataFrame:
     """The running runs (of the study) with their lease: run_id, method, task, seed, attempts (the number of
     the running attempt), lease_owner, lease_expires_at, now (the database's clock), one row per run."""
-    query = (select(Run.run_id, Run.method, Run.task, Run.seed, Run.attempts, Run.lease_owner, Run.lease_expires_at,
-                    db_now().label("now"))
-             .where(Run.status == "running"))
+    query = select(
+        Run.run_id,
+        Run.method,
+        Run.task,
+        Run.seed,
+        Run.attempts,
+        Run.lease_owner,
+        Run.lease_expires_at,
+        db_now().label("now"),
+    ).where(Run.status == "running")
     if study is not None:
         query = query.where(Run.run_id.in_(select(StudyRun.run_id).where(StudyRun.study == study)))
     return _frame(session, query.order_by(Run.lease_expires_at, Run.run_id))

@@ -72,8 +72,10 @@ def check_revision(engine: Engine, *, migrate_blank: bool = True) -> None:
     if current is None:
         tables = set(inspect(engine).get_table_names())
         if tables:
-            raise StoreError(f"{where} is not a varstudy database (it has tables {', '.join(sorted(tables)[:3])}, "
-                             "and no alembic_version); point --db at another database")
+            raise StoreError(
+                f"{where} is not a varstudy database (it has tables {', '.join(sorted(tables)[:3])}, "
+                "and no alembic_version); point --db at another database"
+            )
         if not migrate_blank:
             raise NoDatabase(f"{where} holds no varstudy database (it is blank); create one with "
                              f"`varstudy db upgrade --db {where}` (or submit a study to it)")

@@ -114,7 +114,8 @@ class Attempt(Base):
     owner: Mapped[str] = mapped_column(String(200))  # the scheduler that claimed it
     host: Mapped[str | None] = mapped_column(String(200))
     device: Mapped[str | None] = mapped_column(String(200))
-    precision: Mapped[str | None] = mapped_column(String(10))  # what trained: fp32 | bf16 (config auto resolved)
+    # what trained: fp32 | bf16 (config auto resolved)
+    precision: Mapped[str | None] = mapped_column(String(10))
     library_versions: Mapped[str | None] = mapped_column(Text)  # JSON {package: version}
     code_version: Mapped[str | None] = mapped_column(String(200))  # git describe
     started_at: Mapped[float] = mapped_column(Float)

@@ -74,7 +74,8 @@ class Claim:
     method: str
     depends_on: tuple[Dependency, ...]
     variant: str = ""
-    config_json: str = ""  # `config` as stored (JSON of to_dict()): a worker's Job takes it without a to_dict()
+    # `config` as stored (JSON of to_dict()): a worker's Job takes it without a to_dict()
+    config_json: str = ""
 
 
 def existing_run_ids(session: Session, ids: Iterable[str]) -> set[str]:
@@ -96,7 +97,9 @@ def submit(session: Session, study: str, spec_text: str, runs: Sequence[RunSpec]
     _upsert_study(session, study, spec_text, None if settings is None else settings.to_json())
     new = [run for run in unique if run.run_id not in existing]
     if new:
-        session.execute(insert(Run).values(created_at=db_now()), [_run_row(run, max_attempts, max_losses) for run in new])
+        session.execute(
+            insert(Run).values(created_at=db_now()), [_run_row(run, max_attempts, max_losses) for run in new]
+        )
         deps = [{"run_id": r.run_id, "depends_on_run_id": d.run_id, "checkpoint": d.checkpoint}
                 for r in new for d in r.depends_on]
         if deps:
@@ -113,7 +116,9 @@ def _upsert_study(session: Session, study: str, spec_text: str, settings: str | 
         raise StoreError("study name: expected a non-empty name")
     row = session.get(Study, study)
     if row is None:
-        session.execute(insert(Study).values(name=study, spec_text=spec_text, settings=settings, created_at=db_now()))
+        session.execute(
+            insert(Study).values(name=study, spec_text=spec_text, settings=settings, created_at=db_now())
+        )
         return
     if row.spec_text != spec_text:
         row.spec_text = spec_text  # the latest spec that asked for this study
@@ -167,8 +172,11 @@ def reap_expired(session: Session, owner: str = "") -> list[str]:
     """
     connection = session.connection()
     expired = connection.execute(_reap_statement(), {"p_owner": owner}).all()
-    if expired:  # the attempt ended when its lease ran out (its scheduler's last heartbeat + the lease), not now
-        connection.execute(_lost_attempt_update(), [{"p_run": run_id, "p_ended": ended} for run_id, ended in expired])
+    # the attempt ended when its lease ran out (its scheduler's last heartbeat + the lease), not now
+    if expired:
+        connection.execute(
+            _lost_attempt_update(), [{"p_run": run_id, "p_ended": ended} for run_id, ended in expired]
+        )
     return [run_id for run_id, _ in expired]
 
 
@@ -199,8 +207,11 @@ def _claimable_on(runs: Any) -> ColumnElement[bool]:
     """`runs` (the runs table or an alias of it) is queued, and every dependency is done."""
     dependency = cast(Table, RunDependency.__table__).alias()
     target = cast(Table, Run.__table__).alias()
-    blocked = exists().where(dependency.c.run_id == runs.c.run_id, target.c.run_id == dependency.c.depends_on_run_id,
-                             target.c.status != "done")
+    blocked = exists().where(
+        dependency.c.run_id == runs.c.run_id,
+        target.c.run_id == dependency.c.depends_on_run_id,
+        target.c.status != "done",
+    )
     return and_(runs.c.status == "queued", ~blocked)
 
 
@@ -259,7 +270,8 @@ def claim_runs(session: Session, owner: str, lease_seconds: float, limit: int) -
     a race. Configs are parsed by `Won.claim`, after the commit: the write lock is held
     for SQL only.
     """
-    statements = (_candidates(), _claim_statement(), _dependencies_of(), _attempt_insert())  # built before BEGIN
+    # built before BEGIN
+    statements = (_candidates(), _claim_statement(), _dependencies_of(), _attempt_insert())
     reap_expired(session, owner)
     connection = session.connection()  # Core statements: the ORM's bulk-update bookkeeping is not needed
     won: list[Any] = []  # rows of run_id, attempt number, config, method, variant, created_at
@@ -288,7 +300,9 @@ def _dependencies_of() -> Select[str, str, str]:
             .where(RunDependency.run_id.in_(bindparam("p_runs", expanding=True))))
 
 
-def _start_attempts(connection: Connection, owner: str, won: list[tuple[str, int, str, str, str]]) -> list[Won]:
+def _start_attempts(
+    connection: Connection, owner: str, won: list[tuple[str, int, str, str, str]]
+) -> list[Won]:
     if not won:
         return []
     deps: dict[str, list[Dependency]] = {run_id: [] for run_id, *_ in won}
@@ -361,7 +375,9 @@ def _finish_statements(outcome: str, info_keys: tuple[str, ...], frames_done: bo
     attempt = (update(Attempt).where(Attempt.id == bindparam("p_id"))
                .values(outcome=bindparam("p_outcome"), ended_at=db_now(), error=bindparam("p_error"),
                        **{key: bindparam(f"p_{key}") for key in info_keys}, **frames))
-    guard = and_(Run.run_id == bindparam("p_run"), Run.status == "running", Run.lease_owner == bindparam("p_owner"))
+    guard = and_(
+        Run.run_id == bindparam("p_run"), Run.status == "running", Run.lease_owner == bindparam("p_owner")
+    )
     values = _run_transition(outcome, bindparam("p_id", type_=Integer), bindparam("p_error", type_=String))
     if frames_done:
         values["frames_done"] = bindparam("p_frames_done", type_=Integer)
@@ -384,8 +400,12 @@ def _run_transition(outcome: str, attempt_id: Any, error: Any) -> dict[str, obje
     if outcome == "stopped":
         return {"status": "queued"}
     if outcome == "lost":  # the machine's fault (worker died, artifacts unwritable): the separate cap
-        return {"status": _failed_or_queued(Run.losses, Run.max_losses), "losses": Run.losses + 1, "error": error,
-                "ended_at": db_now()}
+        return {
+            "status": _failed_or_queued(Run.losses, Run.max_losses),
+            "losses": Run.losses + 1,
+            "error": error,
+            "ended_at": db_now(),
+        }
     return {"status": _failed_or_queued(Run.failures, Run.max_attempts), "failures": Run.failures + 1,
             "error": error, "ended_at": db_now()}
 

@@ -81,7 +81,9 @@ def restore_nonfinite(frame: pd.DataFrame, present: Sequence[str], order: Sequen
     return frame
 
 
-def columns_to_stored(columns: Sequence[Sequence[float]]) -> tuple[list[Sequence[float | None]], list[int | None]]:
+def columns_to_stored(
+    columns: Sequence[Sequence[float]],
+) -> tuple[list[Sequence[float | None]], list[int | None]]:
     """value_to_stored over float columns at once (the batch path); same encoding.
 
     Returns the stored columns (a finite column is passed through as it is; None replaces the
@@ -117,7 +119,9 @@ _EPISODE_KEY = operator.attrgetter("frame", "step", "episode", "length")
 _TRACE_FIELDS = operator.attrgetter("frame", "step", "update", *TRACE_METRICS)
 
 
-def _rows(attempt_id: int, run_id: str, keys: Sequence[Sequence[Any]], values: Sequence[Sequence[float]]) -> list[Row]:
+def _rows(
+    attempt_id: int, run_id: str, keys: Sequence[Sequence[Any]], values: Sequence[Sequence[float]]
+) -> list[Row]:
     """(attempt_id, run_id, *key, *stored values, mask) per row, for insert_ignoring_duplicates.
 
     `keys` and `values` are columns: the rows are zipped from them in C, with no per-row Python
@@ -125,11 +129,21 @@ def _rows(attempt_id: int, run_id: str, keys: Sequence[Sequence[Any]], values: S
     """
     stored, masks = columns_to_stored(values)
     count = len(masks)
-    return list(zip(itertools.repeat(attempt_id, count), itertools.repeat(run_id, count), *keys, *stored, masks,
-                    strict=True))
+    return list(
+        zip(
+            itertools.repeat(attempt_id, count),
+            itertools.repeat(run_id, count),
+            *keys,
+            *stored,
+            masks,
+            strict=True,
+        )
+    )
 
 
-def _columns(records: Sequence[Any], getter: Callable[[Any], tuple[Any, ...]], width: int) -> list[tuple[Any, ...]]:
+def _columns(
+    records: Sequence[Any], getter: Callable[[Any], tuple[Any, ...]], width: int
+) -> list[tuple[Any, ...]]:
     """The records' `getter` fields as `width` columns (one transpose in C)."""
     return list(zip(*map(getter, records), strict=True)) if records else [() for _ in range(width)]
 

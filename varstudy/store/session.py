@@ -45,8 +45,14 @@ def driver_error(engine: Engine, error: SQLAlchemyError) -> StoreError:
     original = getattr(error, "orig", None)
     text = str(original if original is not None else error).strip().splitlines()[0]
     if isinstance(error, OperationalError) and ("locked" in text or "lock timeout" in text):
-        return StoreUnavailable(f"database {where} is locked by another process (waited for the lock; try again)")
-    if isinstance(error, OperationalError) and engine.dialect.name == "postgresql" and "does not exist" in text:
+        return StoreUnavailable(
+            f"database {where} is locked by another process (waited for the lock; try again)"
+        )
+    if (
+        isinstance(error, OperationalError)
+        and engine.dialect.name == "postgresql"
+        and "does not exist" in text
+    ):
         return NoDatabase(f"no database at {where}: {text.split('FATAL:')[-1].strip()}; create it with "
                           f"`createdb`, then `varstudy db upgrade --db {where}`")
     if isinstance(error, OperationalError) and engine.dialect.name == "postgresql" and _is_connect(text):

@@ -67,7 +67,9 @@ def postgres_rows(engine: Engine, statement: str, params: Mapping[str, Any],
     try:
         return _run(raw, compiled.string, values, timeout_s, cancelled)
     except psycopg.errors.QueryCanceled as error:
-        raise timed_out(timeout_s) if cancelled.is_set() or "timeout" in str(error) else _message(engine, error) from None
+        raise (
+            timed_out(timeout_s) if cancelled.is_set() or "timeout" in str(error) else _message(engine, error)
+        ) from None
     except psycopg.Error as error:
         raise _message(engine, error) from None
     finally:
@@ -80,7 +82,9 @@ def _run(raw: psycopg.Connection, sql: str, values: Mapping[str, Any], timeout_s
     raw.rollback()
     raw.read_only = True  # psycopg opens the transaction with BEGIN READ ONLY
     with raw.cursor() as cursor:
-        cursor.execute("SELECT set_config('statement_timeout', %s, true)", [str(max(1, round(timeout_s * 1000)))])
+        cursor.execute(
+            "SELECT set_config('statement_timeout', %s, true)", [str(max(1, round(timeout_s * 1000)))]
+        )
         if raw.info.server_version >= 140000:  # the server ends the query of a client that went away
             cursor.execute("SELECT set_config('client_connection_check_interval', '1000', true)")
         _check_role(cursor, raw.info.user)
@@ -90,7 +94,8 @@ def _run(raw: psycopg.Connection, sql: str, values: Mapping[str, Any], timeout_s
             columns = [column.name for column in cursor.description or []]
             rows = [tuple(row) for row in cursor.fetchall()] if cursor.description else []
     raw.rollback()
-    if tag not in READING_TAGS:  # it ran in the read-only transaction, now rolled back: say it is not for here
+    # it ran in the read-only transaction, now rolled back: say it is not for here
+    if tag not in READING_TAGS:
         raise StoreError(REFUSAL.format(what=tag or "a statement that returns nothing"))
     return columns, rows
 
@@ -99,8 +104,10 @@ def _check_role(cursor: psycopg.Cursor[Any], login: str) -> None:
     cursor.execute(PRIVILEGES, {"login": login, "beyond": BEYOND_DATABASE})
     found = cursor.fetchone()
     if found is not None:
-        raise StoreError(f"varstudy sql does not run as PostgreSQL role {login!r}: it {found[1]}, so a statement "
-                         f"could act beyond the database; {READER_HINT}")
+        raise StoreError(
+            f"varstudy sql does not run as PostgreSQL role {login!r}: it {found[1]}, so a statement "
+            f"could act beyond the database; {READER_HINT}"
+        )
 
 
 @contextmanager

@@ -21,18 +21,57 @@ from varstudy.store.readonly.statement import ONE_STATEMENT, REFUSAL, timed_out
 from varstudy.store.session import driver_error
 
 PROGRESS_STEPS = 10_000  # SQLite virtual-machine steps between looks at the clock (well under 1 ms)
-SETTING_PRAGMAS = {"journal_mode", "user_version", "schema_version", "page_size", "busy_timeout", "foreign_keys",
-                   "encoding", "application_id", "synchronous", "cache_size"}  # read without an argument only
+SETTING_PRAGMAS = {
+    "journal_mode",
+    "user_version",
+    "schema_version",
+    "page_size",
+    "busy_timeout",
+    "foreign_keys",
+    "encoding",
+    "application_id",
+    "synchronous",
+    "cache_size",
+}  # read without an argument only
 LOOKUP_PRAGMAS = {"table_info", "table_xinfo", "table_list", "index_list", "index_info", "index_xinfo",
                   "foreign_key_list", "foreign_key_check", "database_list", "compile_options", "page_count",
                   "freelist_count", "integrity_check", "quick_check", "function_list", "pragma_list",
                   "collation_list"}  # their argument names a table or index, not a new value
-_ACTION_NAMES = ("CREATE_INDEX", "CREATE_TABLE", "CREATE_TEMP_INDEX", "CREATE_TEMP_TABLE", "CREATE_TEMP_TRIGGER",
-                 "CREATE_TEMP_VIEW", "CREATE_TRIGGER", "CREATE_VIEW", "DELETE", "DROP_INDEX", "DROP_TABLE",
-                 "DROP_TEMP_INDEX", "DROP_TEMP_TABLE", "DROP_TEMP_TRIGGER", "DROP_TEMP_VIEW", "DROP_TRIGGER",
-                 "DROP_VIEW", "INSERT", "PRAGMA", "READ", "SELECT", "TRANSACTION", "UPDATE", "ATTACH", "DETACH",
-                 "ALTER_TABLE", "REINDEX", "ANALYZE", "CREATE_VTABLE", "DROP_VTABLE", "FUNCTION", "SAVEPOINT",
-                 "RECURSIVE")
+_ACTION_NAMES = (
+    "CREATE_INDEX",
+    "CREATE_TABLE",
+    "CREATE_TEMP_INDEX",
+    "CREATE_TEMP_TABLE",
+    "CREATE_TEMP_TRIGGER",
+    "CREATE_TEMP_VIEW",
+    "CREATE_TRIGGER",
+    "CREATE_VIEW",
+    "DELETE",
+    "DROP_INDEX",
+    "DROP_TABLE",
+    "DROP_TEMP_INDEX",
+    "DROP_TEMP_TABLE",
+    "DROP_TEMP_TRIGGER",
+    "DROP_TEMP_VIEW",
+    "DROP_TRIGGER",
+    "DROP_VIEW",
+    "INSERT",
+    "PRAGMA",
+    "READ",
+    "SELECT",
+    "TRANSACTION",
+    "UPDATE",
+    "ATTACH",
+    "DETACH",
+    "ALTER_TABLE",
+    "REINDEX",
+    "ANALYZE",
+    "CREATE_VTABLE",
+    "DROP_VTABLE",
+    "FUNCTION",
+    "SAVEPOINT",
+    "RECURSIVE",
+)
 _ACTIONS = {getattr(sqlite3, f"SQLITE_{name}"): name.replace("_", " ") for name in _ACTION_NAMES
             if hasattr(sqlite3, f"SQLITE_{name}")}
 _ALLOWED = {sqlite3.SQLITE_SELECT, sqlite3.SQLITE_READ, sqlite3.SQLITE_FUNCTION, sqlite3.SQLITE_RECURSIVE,
@@ -57,7 +96,10 @@ class _Watch:
 def _ctrl_c_interrupts(raw: sqlite3.Connection, watch: _Watch) -> Iterator[None]:
     """Ctrl-C interrupts the statement; run_query's caller then gets the KeyboardInterrupt (raised
     inside the progress handler instead, the driver would swallow it and say only "interrupted")."""
-    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    if (
+        threading.current_thread() is not threading.main_thread()
+        or signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    ):
         yield
         return
 
@@ -111,14 +153,18 @@ def _authorize(denied: list[str], action: int, arg1: str | None, arg2: str | Non
     if action in _ALLOWED:
         return sqlite3.SQLITE_OK
     pragma = (arg1 or "").lower()
-    if action == sqlite3.SQLITE_PRAGMA and (pragma in LOOKUP_PRAGMAS or (pragma in SETTING_PRAGMAS and arg2 is None)):
+    if action == sqlite3.SQLITE_PRAGMA and (
+        pragma in LOOKUP_PRAGMAS or (pragma in SETTING_PRAGMAS and arg2 is None)
+    ):
         return sqlite3.SQLITE_OK
     denied.append("a PRAGMA write" if action == sqlite3.SQLITE_PRAGMA else _ACTIONS.get(action, str(action)))
     return sqlite3.SQLITE_DENY
 
 
 def _refusal(engine: Engine, error: DBAPIError, denied: list[str]) -> StoreError:
-    message = str(error.orig).strip().splitlines()[0] if str(error.orig).strip() else type(error.orig).__name__
+    message = (
+        str(error.orig).strip().splitlines()[0] if str(error.orig).strip() else type(error.orig).__name__
+    )
     if denied:
         return StoreError(REFUSAL.format(what=denied[0]))
     if "readonly" in message or "read-only" in message or "read only" in message:

@@ -31,7 +31,9 @@ def check_statement(sql: str) -> str:
 
 
 def timed_out(timeout_s: float) -> StoreError:
-    return StoreError(f"query: timed out after {timeout_s:g} s and was stopped (a longer limit: --timeout SECONDS)")
+    return StoreError(
+        f"query: timed out after {timeout_s:g} s and was stopped (a longer limit: --timeout SECONDS)"
+    )
 
 
 def _strip_literals(sql: str) -> str:
