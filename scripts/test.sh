@@ -19,4 +19,14 @@ if ! command -v chromium >/dev/null; then
     || echo "[test] could not install chromium; the HTML browser test will be skipped" >&2
 fi
 export MUJOCO_GL=${MUJOCO_GL:-egl} RAY_USAGE_STATS_ENABLED=0
-exec .venv/bin/python -m pytest "$@"
+# In parallel (pytest-xdist): most of the suite's time is spent waiting on processes it starts
+# (schedulers, Ray workers, leases running out), so 3 workers on 2 cores halve it. Tests that share
+# an expensive module fixture name an xdist_group and stay on one worker. VARSTUDY_TEST_WORKERS=0
+# (or any -n / -p no:xdist of yours) runs it in one process.
+workers=${VARSTUDY_TEST_WORKERS:-3}
+parallel=(-n "$workers" --dist loadgroup)
+for arg in "$@"; do
+  case "$arg" in -n|-n*|--numprocesses*|no:xdist) parallel=() ;; esac
+done
+[ "$workers" = "0" ] && parallel=()
+exec .venv/bin/python -m pytest "${parallel[@]}" "$@"

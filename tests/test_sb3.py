@@ -53,6 +53,9 @@ def comparable(records: list[Any]) -> list[Any]:
     return out
 
 
+pytestmark = pytest.mark.xdist_group("sb3")  # the module's reference SAC run, trained once
+
+
 @pytest.fixture(scope="module")
 def sac_run() -> list[Any]:
     return train(config())

@@ -23,7 +23,7 @@ import pytest
 from tests.scheduler_support import count, free_port, rows
 from varstudy.store import Store
 
-pytestmark = pytest.mark.cluster
+pytestmark = [pytest.mark.cluster, pytest.mark.xdist_group("cluster")]  # one two-node cluster
 ROOT = Path(__file__).resolve().parent.parent
 RAY = str(Path(sys.executable).with_name("ray"))
 

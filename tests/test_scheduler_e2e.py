@@ -96,6 +96,7 @@ def _kill_after_checkpoint(store: Store, artifacts: Path, run_id: str, killed: l
     killed.append(pid)
 
 
+@pytest.mark.xdist_group("smoke-study")  # the smoke fixture, computed by one worker
 def test_smoke_study_end_to_end_with_a_killed_worker(smoke) -> None:  # type: ignore[no-untyped-def]
     store, result, victim, killed, _ = smoke
     assert result.exit_code == 0, result.output
@@ -292,6 +293,7 @@ def test_detach_leaves_a_scheduler_that_sigterm_stops_cleanly(local_ray, tmp_pat
     store.close()
 
 
+@pytest.mark.xdist_group("smoke-study")  # the smoke fixture, computed by one worker
 def test_scheduler_killed_then_resumed(local_ray, smoke, backend_url, tmp_path) -> None:  # type: ignore[no-untyped-def]
     """kill -9 of `varstudy submit` mid-study; `status` then says no scheduler holds the study and names
     the expired leases; `varstudy resume` finishes every run once, each run from the latest resumable
@@ -343,6 +345,7 @@ def test_scheduler_killed_then_resumed(local_ray, smoke, backend_url, tmp_path) 
     store.close()
 
 
+@pytest.mark.xdist_group("smoke-study")  # the smoke fixture, computed by one worker
 @pytest.mark.postgres
 def test_a_worker_killed_on_postgresql_is_retried_from_its_checkpoint(local_ray, smoke, tmp_path) -> None:  # type: ignore[no-untyped-def]
     """The smoke study's worker kill -9 (its SQLite twin is the module's smoke study) on PostgreSQL:
@@ -374,6 +377,7 @@ def test_a_worker_killed_on_postgresql_is_retried_from_its_checkpoint(local_ray,
         drop_pg_database(*made)
 
 
+@pytest.mark.xdist_group("smoke-study")  # the smoke fixture, computed by one worker
 @pytest.mark.parametrize("kills", [3, 5])
 def test_scheduler_killed_again_and_again_then_resumed(local_ray, smoke, backend_url, tmp_path,  # type: ignore[no-untyped-def]
                                                        kills: int) -> None:
