@@ -117,7 +117,10 @@ class ReplayBuffer:
         return sum(sum(a.nbytes for a in e) for e in self._episodes)
 
     def export(self) -> dict[str, Any]:
-        """Completed episodes as tensors (torch.load(weights_only=True) safe); the loop exports at episode ends."""
+        """Completed episodes as tensors (torch.load(weights_only=True) safe).
+
+        The loop exports at episode ends.
+        """
         if len(self._current["frames"]) > 1:
             raise RuntimeError("replay: export only at an episode boundary")
         eps = self._episodes

@@ -57,7 +57,10 @@ class RunSettings:
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> RunSettings:
-        """The settings a dict names (unknown keys refused: a newer varstudy's settings are not guessed at)."""
+        """The settings a dict names.
+
+        Unknown keys are refused: a newer varstudy's settings are not guessed at.
+        """
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:

@@ -3,7 +3,8 @@
 Per run at full scale (1M frames, action repeat 2, an update every 2 steps, a trace every 100
 updates): 1,000 training episodes, 100 evaluations of 10 episodes, 5,000 trace rows; 2,000 runs
 make 14M rows, laid out as a study is: 5 tasks x 4 methods (the ideas table's baseline, penalty,
-both pnorm, layer norm) x 100 seeds, one baseline run in ten failing (returns x 0.05: the outliers). Written through `Store.write_records` (one transaction per batch, as the scheduler
+both pnorm, layer norm) x 100 seeds, one baseline run in ten failing (returns x 0.05: the outliers).
+Written through `Store.write_records` (one transaction per batch, as the scheduler
 writes), into SQLite and PostgreSQL (a database of its own, dropped at the end). Then the queries
 a report makes are timed over the full database. The one-insert-per-row rate is measured in the
 same run on `--per-row-runs` runs (a hundredth of each of their records), both as one transaction
@@ -257,7 +258,8 @@ def report_queries(store: Store, study: str) -> dict[str, Callable[[], object]]:
         ),
         "whole table: load_traces(study)": lambda: store.load_traces(study),
         "sql final_evals: mean per method x task": sql(
-            f"SELECT method, task, avg(mean_return), count(*) FROM final_evals WHERE {members} GROUP BY method, task"
+            f"SELECT method, task, avg(mean_return), count(*) FROM final_evals WHERE {members} "
+            "GROUP BY method, task"
         ),
         "sql final_evals: all rows": sql(f"SELECT * FROM final_evals WHERE {members}"),
         "sql eval_means: curves (all rows)": sql(f"SELECT * FROM eval_means WHERE {members}"),

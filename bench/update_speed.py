@@ -50,7 +50,10 @@ def make_batch(mode: str, batch_size: int, device: torch.device, seed: int = 0) 
 def _ours(
     mode: str, precision: str, device: torch.device, fast: bool = True
 ) -> Callable[[BatchLike, torch.Generator], Any]:
-    """Our update as the training loop runs it (`fast`: agents/fast.py's CPU kernels), or the plain modules."""
+    """Our update as the training loop runs it (`fast`), or the plain modules.
+
+    `fast`: agents/fast.py's CPU kernels.
+    """
     config = AgentConfig(precision=precision)  # type: ignore[arg-type]
     shape = PIXEL_SHAPE if mode == "pixels" else STATE_SHAPE
     agent = DrQV2Agent(

@@ -2,8 +2,8 @@
 
 Each case runs bench/allocator_probe.py in its own Python process (the setting is process-wide and
 must not reach the test process): pixel updates at batch 256, whose 40-65 MB feature maps glibc
-by default maps anew (and the kernel zero-fills) on every update, ~100,000 minor page faults each. With the memory kept,
-the maps come from the heap that the previous update freed.
+by default maps anew (and the kernel zero-fills) on every update, ~100,000 minor page faults each.
+With the memory kept, the maps come from the heap that the previous update freed.
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""Malformed command lines and files, through the real CLI: exit 2 or 1, one line, no traceback, nothing changed.
+"""Malformed command lines and files, through the real CLI: exit 2 or 1, one line, no traceback,
+nothing changed.
 
 Every case runs as its own process (tests/cli_runner.py forks the console script's `main` once the
 CLI is imported; two cases also run as plain `python -m varstudy` to show the two agree) in its own

@@ -1,4 +1,6 @@
-"""The train/eval loop with the real DrQV2Agent on tiny budgets: records, seeds, resume, nz, stop, divergence."""
+"""The train/eval loop with the real DrQV2Agent on tiny budgets: records, seeds, resume, nz, stop,
+divergence.
+"""
 
 from __future__ import annotations
 

@@ -36,7 +36,10 @@ studies:
 
 
 def varstudy(cwd: Path, *argv: str, timeout: float = 600) -> subprocess.CompletedProcess:
-    code = "import sys, runpy; sys.argv = ['varstudy', *sys.argv[1:]]; runpy.run_module('varstudy', run_name='__main__')"
+    code = (
+        "import sys, runpy; sys.argv = ['varstudy', *sys.argv[1:]]; "
+        "runpy.run_module('varstudy', run_name='__main__')"
+    )
     return subprocess.run(
         [sys.executable, "-c", code, *argv],
         cwd=cwd,

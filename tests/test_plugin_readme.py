@@ -55,7 +55,10 @@ def test_the_readme_agent_runs_as_printed_through_submit(local_ray, tmp_path) ->
         "--quiet",
     ]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    code = "import sys, runpy; sys.argv = ['varstudy', *sys.argv[1:]]; runpy.run_module('varstudy', run_name='__main__')"
+    code = (
+        "import sys, runpy; sys.argv = ['varstudy', *sys.argv[1:]]; "
+        "runpy.run_module('varstudy', run_name='__main__')"
+    )
     done = subprocess.run([sys.executable, "-c", code, *argv], cwd=tmp_path, env=env, capture_output=True,
                           text=True, timeout=600)
     assert done.returncode == 0, done.stdout + done.stderr

@@ -111,7 +111,8 @@ def test_auto_keeps_the_run_id_and_the_attempt_records_what_trained(tmp_path) ->
         method: (json.loads(config)["agent"]["precision"], trained)
         for method, config, trained in rows(
             store,
-            "SELECT r.method, r.config, a.precision FROM runs r JOIN attempts a ON a.id = r.visible_attempt_id",
+            "SELECT r.method, r.config, a.precision FROM runs r "
+            "JOIN attempts a ON a.id = r.visible_attempt_id",
         )
     }
     assert got == {

@@ -40,7 +40,8 @@ studies:
     methods: [pretrain]
     tasks: [walker_walk]
     seeds: {start: 50, count: 1}
-    pretrained_encoder: {study: source, method: baseline, choose: smallest-above-mean, checkpoint: fraction=0.5}
+    pretrained_encoder: {study: source, method: baseline, choose: smallest-above-mean,
+                         checkpoint: fraction=0.5}
 """
 runner = CliRunner()
 

@@ -53,7 +53,10 @@ def test_rliable_figures(study):
 
 
 def test_perf_profiles_have_the_papers_two_panels():
-    """Left: the five high-variance tasks; right: the others (more-tasks' sixteen), each its own rliable set."""
+    """Left: the five high-variance tasks; right: the others (more-tasks' sixteen).
+
+    Each panel is its own rliable set.
+    """
     import pandas as pd
 
     study = synthetic_study(seeds=4, traces=False)

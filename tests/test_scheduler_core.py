@@ -320,7 +320,10 @@ def test_without_a_terminal_progress_is_plain_periodic_lines() -> None:
 
 
 def test_rich_progress_says_while_the_database_refuses_and_when_it_answers_again() -> None:
-    """The terminal display (not only --json, which tests/test_faults.py reads) names a lock and the next try."""
+    """The terminal display names a lock and the next try.
+
+    Not only --json does so; tests/test_faults.py reads that one.
+    """
     import io
 
     from rich.console import Console

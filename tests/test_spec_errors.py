@@ -233,7 +233,10 @@ def test_empty_expansions_are_errors() -> None:
 
 
 def test_dependencies_on_missing_studies_methods_and_runs() -> None:
-    pretrain = "  ideas:\n    pretrained_encoder: {study: verfy, method: baseline, seed: 0}\n    methods: [baseline, pretrain]"
+    pretrain = (
+        "  ideas:\n    pretrained_encoder: {study: verfy, method: baseline, seed: 0}\n"
+        "    methods: [baseline, pretrain]"
+    )
     error = error_of(edit("  ideas:\n    methods: [baseline, both_pnorm]", pretrain))
     assert str(error) == (
         "unknown study 'verfy' in studies.ideas.pretrained_encoder (experiments.yaml:18:33); "

@@ -83,7 +83,8 @@ class Pg:
         tables = [
             row[0]
             for row in self.admin.execute(
-                "SELECT table_name FROM information_schema.tables WHERE table_schema = %s AND table_type = 'BASE TABLE'",
+                "SELECT table_name FROM information_schema.tables "
+                "WHERE table_schema = %s AND table_type = 'BASE TABLE'",
                 [self.schema],
             )
         ]

@@ -61,7 +61,8 @@ def test_every_command_that_prints_data_takes_the_same_format_and_db(filled: str
     runs = pd.read_csv(io.StringIO(result.stdout))
     assert sorted(runs["status"]) == ["done", "queued"] and sorted(runs["seed"]) == [0, 1]
     as_json = json.loads(invoke("runs", "--study", "s", "--format", "json", "--db", filled).stdout)
-    assert json.loads(invoke("runs", "--study", "s", "--json", "--db", filled).stdout) == as_json  # --json: the same
+    # --json: the same
+    assert json.loads(invoke("runs", "--study", "s", "--json", "--db", filled).stdout) == as_json
     markdown = invoke("runs", "--study", "s", "--format", "markdown", "--db", filled).stdout
     assert markdown.splitlines()[0].startswith("| run_id") and "| done" in markdown
     assert "\\begin{tabular}" in invoke("status", "s", "--format", "latex", "--db", filled).stdout

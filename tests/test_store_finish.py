@@ -1,4 +1,6 @@
-"""Finishing attempts in groups, with their last record batch (the scheduler's hot path), on SQLite and PostgreSQL."""
+"""Finishing attempts in groups, with their last record batch (the scheduler's hot path), on SQLite
+and PostgreSQL.
+"""
 
 from __future__ import annotations
 

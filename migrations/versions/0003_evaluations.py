@@ -22,7 +22,8 @@ depends_on = None
 
 FLAG = "SUM(CASE WHEN nonfinite = {} THEN 1 ELSE 0 END)"
 FILL = f"""
-INSERT INTO evaluations (attempt_id, run_id, frame, step, episodes, mean_return, random_action_prob, nonfinite)
+INSERT INTO evaluations (attempt_id, run_id, frame, step, episodes, mean_return, random_action_prob,
+                         nonfinite)
 SELECT attempt_id, MIN(run_id), frame, MIN(step), COUNT(*),
        CASE WHEN COUNT(nonfinite) = 0 THEN AVG(episode_return) END,
        MIN(random_action_prob),

@@ -32,7 +32,10 @@ errors = Console(stderr=True, soft_wrap=True)
 
 
 def fail(error: StoreError, code: int | None = None) -> typer.Exit:
-    """Print the error as errors.Cli does (one line) and exit with its code (2: a --db that points nowhere)."""
+    """Print the error as errors.Cli does (one line) and exit with its code.
+
+    The code is `code` if given, else the error's (2: a --db that points nowhere).
+    """
     print_error(error)
     return typer.Exit(error.exit_code if code is None else code)
 
@@ -74,7 +77,7 @@ def sql(
 ) -> None:
     """Run a read-only SQL query and print its rows.
 
-    Example: varstudy sql "SELECT task, avg(mean_return) FROM final_evals WHERE method = :m GROUP BY task" -p m baseline
+    Example: varstudy sql "SELECT task, seed, mean_return FROM final_evals WHERE method = :m" -p m baseline
     """
     if not timeout > 0:
         raise fail(StoreError(f"--timeout: expected a positive number of seconds, found {timeout:g}"), 2)
@@ -114,7 +117,7 @@ def import_curves_command(
     Every file is read and checked first: a malformed one is a one-line error (exit 2) and nothing
     is written (no database is created).
 
-    Example: varstudy import-curves data/drqv2-curves/dmc_walker_walk.csv --study drqv2 --method drqv2_published
+    Example: varstudy import-curves data/drqv2-curves/*.csv --study drqv2 --method drqv2_published
     """
     if not study.strip():
         raise BadInput("--study: expected a study name, found an empty string")

@@ -40,7 +40,7 @@ def status(
     study: Annotated[str | None, typer.Argument(help="A study (default: every run in the database).")] = None,
     db: DbOption = None, fmt: FormatOption = Format.table, json_out: Json = False,
 ) -> None:
-    """Runs per status, method and task; who holds the study (and whose leases expired); frames, throughput, ETA.
+    """Runs per status, method, task; who holds the study (and whose leases expired); frames, throughput, ETA.
 
     Example: varstudy status smoke
     """
@@ -91,11 +91,16 @@ def status(
     for line in holder_lines(state, study):
         console.print(line, markup=False, highlight=False)
     rate = state.frames_per_second
+    eta = (
+        format_duration(state.eta_seconds)
+        if state.holders or not state.frames_left
+        else "none: no scheduler runs it"
+    )
     console.print(
         f"frames {state.frames_done:,}/{state.frames_total:,} ({state.frames_left:,} left); "
         f"trained {state.frames_trained:,}; "
         f"throughput {'unknown' if rate is None else f'{rate:,.0f} frames/s'}; "
-        f"ETA {format_duration(state.eta_seconds) if state.holders or not state.frames_left else 'none: no scheduler runs it'}"
+        f"ETA {eta}"
     )
 
 

@@ -31,9 +31,11 @@ from varstudy.report.study import (
 )
 from varstudy.report.tables import Grid, format_cell
 
-STYLE = """body{font-family:sans-serif;margin:2em;max-width:1400px}table{border-collapse:collapse;margin:1em 0}
-td,th{border:1px solid #ccc;padding:2px 8px;text-align:right}th{background:#eee}
-td.l{text-align:left}p.c{color:#444;font-size:90%}img{max-width:100%;border:1px solid #ddd}"""
+STYLE = (
+    "body{font-family:sans-serif;margin:2em;max-width:1400px}table{border-collapse:collapse;margin:1em 0}\n"
+    "td,th{border:1px solid #ccc;padding:2px 8px;text-align:right}th{background:#eee}\n"
+    "td.l{text-align:left}p.c{color:#444;font-size:90%}img{max-width:100%;border:1px solid #ddd}"
+)
 
 
 def grid_html(grid: Grid) -> str:
@@ -56,7 +58,10 @@ def figure_html(name: str, figure: Figure) -> str:
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=80)
     encoded = base64.b64encode(buffer.getvalue()).decode("ascii")
-    return f'<h2>figure {html.escape(name)}</h2><img alt="{html.escape(name)}" src="data:image/png;base64,{encoded}">'
+    return (
+        f"<h2>figure {html.escape(name)}</h2>"
+        f'<img alt="{html.escape(name)}" src="data:image/png;base64,{encoded}">'
+    )
 
 
 def page_sections(data: StudyData, options: Options) -> tuple[list[str], list[str]]:

@@ -38,6 +38,7 @@ def nothing_finished(study: str, runs: pd.DataFrame | None) -> str:
     if runs["status"].isin(("failed", "cancelled")).all():
         return (
             f"study {study!r}: all {len(runs)} runs failed or were cancelled ({_counts(runs)}); nothing to "
-            f"report (see `varstudy runs --study {study} --status failed`, requeue with `varstudy retry {study}`)"
+            f"report (see `varstudy runs --study {study} --status failed`, "
+            f"requeue with `varstudy retry {study}`)"
         )
     return f"study {study!r} has no evaluations yet ({_counts(runs)})"

@@ -57,7 +57,10 @@ from varstudy.worker import (
 
 @dataclass(frozen=True, slots=True)
 class SchedulerOptions:
-    """How runs are executed; the first five fields and `keep_freed_memory` have flags of `varstudy submit`."""
+    """How runs are executed.
+
+    The first five fields and `keep_freed_memory` have flags of `varstudy submit`.
+    """
 
     artifacts: str = "artifacts"  # checkpoints root (a path every Ray node sees, on a cluster)
     # a run's lease; renewed every third of it, so a dead scheduler's runs free up
@@ -418,7 +421,10 @@ def attempt_row(env: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _job_config(claim: Any) -> dict[str, Any]:
-    """The run's config as the worker takes it (to_dict() form); the stored JSON is that, and parses 5x faster."""
+    """The run's config as the worker takes it (to_dict() form).
+
+    The stored JSON is that, and parses 5x faster.
+    """
     text = getattr(claim, "config_json", "")
     return json.loads(text) if text else claim.config.to_dict()
 

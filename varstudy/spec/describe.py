@@ -33,11 +33,12 @@ STATES_UPDATE_SECONDS_PER_UNIT = 2.6e-9  # per update and per batch x hidden^2
 STATES_SECONDS_PER_FRAME = 0.0005  # physics + acting
 
 ASSUMPTIONS = (
-    f"pixels: {PIXEL_GPU_HOURS_PER_MILLION_FRAMES:g} GPU-hours per 1M training frames (DrQ-v2, one V100-class "
-    f"GPU, evaluation included); evaluate runs {PIXEL_EVAL_GPU_SECONDS_PER_FRAME * 1000:g} GPU-ms per frame",
-    f"states: {STATES_UPDATE_OVERHEAD_SECONDS * 1000:g} ms + {STATES_UPDATE_SECONDS_PER_UNIT * 1000:g} ms x batch "
-    f"x hidden^2 per update, plus {STATES_SECONDS_PER_FRAME * 1000:g} ms per frame acting and physics, on one "
-    "CPU core (measured on a busy 2-core machine)",
+    f"pixels: {PIXEL_GPU_HOURS_PER_MILLION_FRAMES:g} GPU-hours per 1M training frames (DrQ-v2, one "
+    f"V100-class GPU, evaluation included); evaluate runs {PIXEL_EVAL_GPU_SECONDS_PER_FRAME * 1000:g} "
+    "GPU-ms per frame",
+    f"states: {STATES_UPDATE_OVERHEAD_SECONDS * 1000:g} ms + {STATES_UPDATE_SECONDS_PER_UNIT * 1000:g} "
+    f"ms x batch x hidden^2 per update, plus {STATES_SECONDS_PER_FRAME * 1000:g} ms per frame acting and "
+    "physics, on one CPU core (measured on a busy 2-core machine)",
     f"an episode is {EPISODE_FRAMES} frames; only new runs are counted",
 )
 

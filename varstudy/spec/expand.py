@@ -443,8 +443,8 @@ class _Expander:
             )
         line = (
             f"{task}: {run.run_id} ({source.study} {source.method} seed {choice.seed}, final return "
-            f"{choice.final_return:.1f}, mean {choice.mean:.1f} over the task's done runs; {RULES[choice.rule]}), "
-            f"{checkpoint}"
+            f"{choice.final_return:.1f}, mean {choice.mean:.1f} over the task's done runs; "
+            f"{RULES[choice.rule]}), {checkpoint}"
         )
         return Dependency(run.run_id, checkpoint), line
 
@@ -510,7 +510,10 @@ class _Expander:
                 own.append(self.make_run(config, run.method, point.variant, dependency))
 
     def reserve(self, study: Study, block: Block, combinations: int) -> None:
-        """Count a block's runs (combinations x seeds x sweep points) before building any: over the cap, refuse."""
+        """Count a block's runs (combinations x seeds x sweep points) before building any.
+
+        Over the cap, refuse.
+        """
         seeds = block.seeds.size(self.overrides.seeds)
         points = math.prod(len(sweep.values) for sweep in block.sweeps)
         size = combinations * seeds * points

@@ -12,7 +12,8 @@ The contract (the same on every backend; tests/test_store_contract.py checks eac
   study submitted twice creates nothing, and done runs are reused by later studies.
 - Status moves `queued -> running -> done | failed | diverged | cancelled`, only by guarded UPDATEs:
   `claim` takes queued runs whose dependencies are all done, with a guarded UPDATE whose
-  RETURNING lists the runs this owner won (no run is won twice), and starts a new attempt (numbered 1, 2, ... per run). A lease is renewed by
+  RETURNING lists the runs this owner won (no run is won twice), and starts a new attempt
+  (numbered 1, 2, ... per run). A lease is renewed by
   `heartbeat`; leases are compared on the database's clock. At the next claim of another owner, a
   run whose lease expired is requeued and its attempt becomes `lost`, without spending a retry (its
   scheduler died, not the run); an owner never reaps its own runs.

@@ -135,10 +135,11 @@ def write_records(session: Session, attempt_id: int, records: Sequence[Record]) 
 
 
 def summarise_evaluations(session: Session, attempt_id: int, frames: Sequence[int] | None = None) -> None:
-    """Insert the `evaluations` rows (episodes' mean, by the database) of an attempt's evaluations at `frames`.
+    """Insert the `evaluations` rows of an attempt's evaluations at `frames`.
 
-    The mean is non-finite when an episode is: NaN if any is NaN or both infinities occur, else
-    that infinity (the encoding of records.py). 0003_evaluations computes the same for old rows.
+    Each row is the episodes' mean, computed by the database. The mean is non-finite when an
+    episode is: NaN if any is NaN or both infinities occur, else that infinity (the encoding of
+    records.py). 0003_evaluations computes the same for old rows.
     """
     parameters: dict[str, Any] = {"p_attempt": attempt_id}
     if frames is not None:

@@ -19,7 +19,10 @@ class StoreUnavailable(StoreError):
 
 
 class NoDatabase(StoreError):
-    """The database named does not exist (or holds no varstudy schema), and this command does not create one."""
+    """The database named does not exist (or holds no varstudy schema).
+
+    This command does not create one.
+    """
 
     exit_code = 2  # the --db given points nowhere: a usage mistake
 

@@ -122,7 +122,10 @@ def _parse_csv(path: Path) -> pd.DataFrame:
 
 
 def _check_widths(path: Path, text: str) -> None:
-    """Every row has the header's number of fields (pandas would take a wider row's first field as an index)."""
+    """Every row has the header's number of fields.
+
+    Otherwise pandas would take a wider row's first field as an index.
+    """
     try:
         rows = csv.reader(io.StringIO(text))
         header = next(rows)
@@ -208,7 +211,10 @@ def read_all(paths: Sequence[Path], method: str | None) -> pd.DataFrame:
 
 def import_curves(session: Session, paths: Sequence[Path], study: str, method: str | None, *,
                   curves: pd.DataFrame | None = None) -> ImportResult:
-    """Store the curves of `paths` (`curves`: as read_all read them) as done runs of `study`, in one transaction."""
+    """Store the curves of `paths` as done runs of `study`, in one transaction.
+
+    `curves`: the curves as read_all read them.
+    """
     if not study.strip():
         raise BadInput("--study: expected a study name, found an empty string")
     curves = read_all(paths, method) if curves is None else curves

@@ -167,7 +167,10 @@ def _values(values: Sequence[str]) -> list[str]:
 
 
 def _visible_meta(session: Session, study: str, selection: Selection = ALL) -> pd.DataFrame:
-    """Run labels keyed by the visible attempt id, for the study's selected completed runs, sorted by run_id."""
+    """Run labels keyed by the visible attempt id, for the study's selected completed runs.
+
+    Sorted by run_id.
+    """
     query = (select(Run.visible_attempt_id.label("attempt_id"), *[Run.__table__.c[n] for n in _META])
              .join(StudyRun, StudyRun.run_id == Run.run_id)
              .where(StudyRun.study == study, Run.visible_attempt_id.is_not(None)))
@@ -355,7 +358,8 @@ def leases(session: Session, study: str | None) -> pd.DataFrame:
 
 def attempt_spans(session: Session, study: str | None) -> pd.DataFrame:
     """Every attempt of the study's train runs: started_at, end (ended_at; a running attempt: now, or its
-    lease's end if that is earlier), frames_trained (frames it reached past the checkpoint it resumed from)."""
+    lease's end if that is earlier), frames_trained (frames it reached past the checkpoint it resumed from).
+    """
     end = case((Attempt.outcome != "running", Attempt.ended_at),
                (Run.lease_expires_at < db_now(), Run.lease_expires_at), else_=db_now())
     trained = func.coalesce(Attempt.frames_done, 0) - func.coalesce(Attempt.resumed_from_frame, 0)

@@ -40,7 +40,8 @@ WITH reach AS (SELECT oid, rolname, rolsuper, rolreplication FROM pg_roles
                WHERE pg_has_role(%(login)s, oid, 'MEMBER'))
 SELECT 1, 'is a superuser' FROM reach WHERE rolsuper AND rolname = %(login)s
 UNION ALL SELECT 2, 'can become superuser ' || rolname FROM reach WHERE rolsuper
-UNION ALL SELECT 3, 'has the REPLICATION attribute (through ' || rolname || ')' FROM reach WHERE rolreplication
+UNION ALL SELECT 3, 'has the REPLICATION attribute (through ' || rolname || ')'
+  FROM reach WHERE rolreplication
 UNION ALL SELECT 4, 'is a member of ' || rolname FROM reach WHERE rolname = ANY(%(beyond)s)
 UNION ALL SELECT 5, 'may run ' || p.oid::regprocedure::text || ', which PostgreSQL keeps from PUBLIC'
   FROM pg_proc p WHERE p.pronamespace = 'pg_catalog'::regnamespace

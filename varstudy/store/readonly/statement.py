@@ -12,7 +12,10 @@ from varstudy.store.errors import StoreError
 
 DEFAULT_TIMEOUT_S = 60.0
 READING = ("SELECT", "WITH", "VALUES", "EXPLAIN", "PRAGMA", "SHOW", "TABLE")
-REFUSAL = "varstudy sql is read-only: {what} is refused (change the database with varstudy commands: submit, cancel, retry)"
+REFUSAL = (
+    "varstudy sql is read-only: {what} is refused "
+    "(change the database with varstudy commands: submit, cancel, retry)"
+)
 ONE_STATEMENT = "query: one statement at a time (the database found several)"
 
 
