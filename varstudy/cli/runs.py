@@ -18,7 +18,7 @@ from varstudy.cli.options import DbOption
 from varstudy.output import Format, FormatOption, format_frame, print_frame, rich_table
 
 app = typer.Typer()
-console = Console()
+console = Console(soft_wrap=True)  # a line of text is one line (tables still fit the width)
 
 Json = Annotated[bool, typer.Option("--json", hidden=True, help="The same as --format json (older scripts).")]
 

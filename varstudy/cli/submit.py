@@ -21,7 +21,7 @@ from varstudy.scheduler.ray_setup import RayTarget
 from varstudy.spec.limits import DEFAULT_MAX_RUNS
 
 app = typer.Typer()
-console = Console(stderr=True)
+console = Console(stderr=True, soft_wrap=True)  # a message is one line, whatever the width
 
 Address = Annotated[str | None, typer.Option("--address", help="Join a Ray cluster (HOST:PORT or auto) "
                                              "instead of starting Ray on this machine.")]
