@@ -168,15 +168,18 @@ def test_postgresql_connections_killed_again_and_again_mid_study(local_ray, tmp_
     try:
         with scheduler(url, tmp_path / "artifacts", local_ray, log, "--lease", "5") as process:
             wait_for(lambda: count(store, "episodes") >= 1, 300, "the first episode")
-            killed = 0
+            rounds_that_killed = 0
             for _ in range(12):
                 with admin.connect() as connection:  # type: ignore[attr-defined]
-                    killed += len(connection.execute(text(
+                    ended = connection.execute(text(
                         "SELECT pg_terminate_backend(pid) FROM pg_stat_activity WHERE datname = :d "
-                        "AND pid <> pg_backend_pid()"), {"d": name}).all())
+                        "AND pid <> pg_backend_pid()"), {"d": name}).all()
+                rounds_that_killed += bool(ended)
                 time.sleep(1)
             assert process.wait(timeout=300) == 0, log.read_text()
-        assert killed >= 12  # the scheduler's connections (and this test's) really went, again and again
+        # the scheduler's connections really went, again and again (a round finds none while it backs
+        # off before reconnecting, more of them on a loaded machine)
+        assert rounds_that_killed >= 4, rounds_that_killed
         assert "Traceback" not in log.read_text()
         assert_complete(store, smoke_plan())
     finally:
