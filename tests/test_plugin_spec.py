@@ -79,3 +79,21 @@ def test_records_are_checked_and_numpy_scalars_become_python_numbers() -> None:
     ):
         with pytest.raises(RecordError, match=text):
             validate(bad)
+
+
+def test_the_compute_estimate_of_another_agents_run_counts_physics_and_evaluations_only() -> None:
+    """SAC's updates have no cost model: 30,000 frames at 0.5 ms plus 4 evaluations x 5 episodes x
+    1,000 frames at 0.5 ms = 25 s, where DrQ-v2's price would add its updates (minutes)."""
+    from pathlib import Path
+
+    from varstudy.spec import Overrides, load_spec
+    from varstudy.spec.describe import STATES_SECONDS_PER_FRAME, compute_hours
+
+    spec = load_spec(Path(__file__).resolve().parent.parent / "experiments.yaml")
+    plan = expand(spec, "sac-vs-drqv2-cpu", Overrides())
+    sac = [run for run in plan.runs if run.method == "sb3_sac"]
+    drqv2 = [run for run in plan.runs if run.method == "baseline"]
+    assert len(sac) == len(drqv2) == 5
+    assert STATES_SECONDS_PER_FRAME == 0.0005
+    assert all(compute_hours(run) == (0.0, pytest.approx(25 / 3600)) for run in sac)
+    assert all(compute_hours(run)[1] > 10 * 25 / 3600 for run in drqv2)

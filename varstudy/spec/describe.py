@@ -40,6 +40,8 @@ ASSUMPTIONS = (
     f"ms x batch x hidden^2 per update, plus {STATES_SECONDS_PER_FRAME * 1000:g} ms per frame acting and "
     "physics, on one CPU core (measured on a busy 2-core machine)",
     f"an episode is {EPISODE_FRAMES} frames; only new runs are counted",
+    "another agent's runs (agent: module:function) count their physics and evaluations only: its own "
+    "updates have no model here",
 )
 
 
@@ -151,6 +153,8 @@ def compute_hours(run: RunSpec) -> tuple[float, float]:
     if config.kind == "evaluate":
         return 0.0, acting / 3600
     evals = (budget.frames // budget.eval_every_frames + 1) * budget.eval_episodes * EPISODE_FRAMES
+    if config.plugin is not None:  # not DrQ-v2: its update cost is unknown here (see ASSUMPTIONS)
+        return 0.0, (acting + evals * STATES_SECONDS_PER_FRAME) / 3600
     frames_per_update = config.env.action_repeat * agent.update_every_steps
     updates = max(budget.frames - agent.num_seed_frames, 0) / frames_per_update
     per_update = (
