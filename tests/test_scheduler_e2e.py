@@ -215,8 +215,13 @@ def test_ctrl_c_at_any_moment_exits_130_without_a_traceback(local_ray, tmp_path,
         process.kill()
     assert process.returncode == 130, output
     assert "Traceback" not in output, output
-    assert rows(store, "SELECT DISTINCT status FROM runs") == [("queued",)]
+    # the runs in flight went back to the queue (a run that finished before the signal stays done:
+    # a quiet machine trains a smoke run in seconds)
+    statuses = dict(rows(store, "SELECT status, count(*) FROM runs GROUP BY status"))
+    assert set(statuses) <= {"queued", "done"} and statuses.get("queued", 0) >= 1, statuses
     assert count(store, "runs", "lease_owner IS NOT NULL") == 0
+    unfinished = rows(store, "SELECT DISTINCT outcome FROM attempts WHERE outcome <> 'done'")
+    assert unfinished in ([], [("stopped",)]), unfinished
     store.close()
 
 
