@@ -78,25 +78,17 @@ def varstudy_process(*args: str, output: IO[bytes] | int = subprocess.PIPE) -> s
                             stderr=subprocess.STDOUT)
 
 
+def submit_args(url: str, artifacts: Path, address: str, *extra: str, study: str = "smoke",
+                spec: Path = SPEC, quiet: bool = True) -> list[str]:
+    """`varstudy submit` of a study onto the test's database, artifacts and Ray (one CPU a run)."""
+    return ["submit", str(spec), "--study", study, "--db", url, "--artifacts", str(artifacts),
+            "--address", address, "--cpus-per-run", "1", *(["--quiet"] if quiet else []), *extra]
+
+
 def submit_process(url: str, artifacts: Path, address: str, *extra: str, study: str = "smoke",
                    output: IO[bytes] | int = subprocess.PIPE, quiet: bool = True) -> subprocess.Popen:
-    return varstudy_process(
-        "submit",
-        str(SPEC),
-        "--study",
-        study,
-        "--db",
-        url,
-        "--artifacts",
-        str(artifacts),
-        "--address",
-        address,
-        "--cpus-per-run",
-        "1",
-        *(["--quiet"] if quiet else []),
-        *extra,
-        output=output,
-    )
+    return varstudy_process(*submit_args(url, artifacts, address, *extra, study=study, quiet=quiet),
+                            output=output)
 
 
 def wait_for(predicate, timeout: float, what: str) -> None:  # type: ignore[no-untyped-def]

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from tests.scheduler_support import count, local_ray, rows  # noqa: F401 - fixture
+from tests.scheduler_support import count, local_ray, rows, submit_args  # noqa: F401 - fixture
 from varstudy.cli import app
 from varstudy.cli.sources import StoreSources
 from varstudy.runspec import Dependency, RunSpec
@@ -47,24 +47,7 @@ runner = CliRunner()
 
 
 def submit(spec: Path, study: str, url: str, artifacts: Path, address: str) -> object:
-    return runner.invoke(
-        app,
-        [
-            "submit",
-            str(spec),
-            "--study",
-            study,
-            "--db",
-            url,
-            "--artifacts",
-            str(artifacts),
-            "--address",
-            address,
-            "--cpus-per-run",
-            "1",
-            "--quiet",
-        ],
-    )
+    return runner.invoke(app, submit_args(url, artifacts, address, study=study, spec=spec))
 
 
 def test_the_rule_picks_the_smallest_return_above_the_mean_once_every_source_run_is_done(

@@ -15,47 +15,12 @@ from agents.records import TraceRecord
 TRACE_METRICS: tuple[str, ...] = tuple(
     f.name for f in dataclasses.fields(TraceRecord) if f.name not in ("frame", "step", "update"))
 
-META_COLUMNS = ("run_id", "method", "variant", "task", "seed", "init_seed", "data_seed")  # a run's identity
-RUN_COLUMNS = (
-    "run_id",
-    "study",
-    "method",
-    "variant",
-    "task",
-    "seed",
-    "init_seed",
-    "data_seed",
-    "status",
-    "kind",
-    "random_action_prob",
-    "lr",
-    "obs",
-    "frames_done",
-    "config",
-)
+RUN_KEY = ("run_id", "method", "variant", "task", "seed")  # what every record frame names its run by
+META_COLUMNS = (*RUN_KEY, "init_seed", "data_seed")  # a run's identity, seed streams included
+RUN_COLUMNS = ("run_id", "study", *META_COLUMNS[1:], "status", "kind", "random_action_prob", "lr", "obs",
+               "frames_done", "config")
 EVAL_COLUMNS = (*META_COLUMNS, "frame", "episode", "episode_return", "random_action_prob")
 EVAL_MEAN_COLUMNS = (*META_COLUMNS, "frame", "episodes", "mean_return", "random_action_prob")
-EPISODE_COLUMNS = (
-    "run_id",
-    "method",
-    "variant",
-    "task",
-    "seed",
-    "frame",
-    "step",
-    "episode",
-    "reward",
-    "length",
-)
-TRACE_COLUMNS = (
-    "run_id",
-    "method",
-    "variant",
-    "task",
-    "seed",
-    "frame",
-    "step",
-    "update_index",
-    *TRACE_METRICS,
-)
+EPISODE_COLUMNS = (*RUN_KEY, "frame", "step", "episode", "reward", "length")
+TRACE_COLUMNS = (*RUN_KEY, "frame", "step", "update_index", *TRACE_METRICS)
 STEP_COLUMNS = ("step", "update_index")  # of traces: what load_traces(steps=False) leaves out
