@@ -8,15 +8,16 @@ import torch
 
 from agents.config import AgentConfig
 from agents.drqv2 import BatchLike, DrQV2Agent
+from tests.tiny import UNIT
 
 PIXEL_SHAPE = (9, 20, 20)
 STATE_SHAPE = (5,)
 ACTION_DIM = 2
-TINY = AgentConfig(feature_dim=8, hidden_dim=32, encoder_channels=8, batch_size=16, num_expl_steps=10)
+TINY = UNIT
 
 
 def tiny_config(**overrides: object) -> AgentConfig:
-    return dataclasses.replace(TINY, **overrides)
+    return dataclasses.replace(UNIT, **overrides)  # type: ignore[arg-type]
 
 
 def make_agent(

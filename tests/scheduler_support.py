@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import socket
@@ -17,17 +18,15 @@ from typing import IO
 import pytest
 from sqlalchemy import text
 
-from agents.config import AgentConfig, Budget, EnvConfig, ObsMode, RunConfig, SeedStreams
+from agents.config import Budget, EnvConfig, ObsMode, RunConfig, SeedStreams
+from tests.tiny import SMOKE
 from varstudy.runspec import RunSpec
-
-TINY_AGENT = dict(hidden_dim=32, feature_dim=16, encoder_channels=16, ssl_head_dim=32, batch_size=32,
-                  replay_capacity=2_000, num_seed_frames=1_000, num_expl_steps=500)
 
 
 def tiny_spec(seed: int, method: str = "baseline", task: str = "walker_walk", frames: int = 2000,
               **agent: object) -> RunSpec:
     """The smoke study's tiny states-mode run (one episode of seed frames, evals every episode)."""
-    config = RunConfig(agent=AgentConfig(**{**TINY_AGENT, **agent}),  # type: ignore[arg-type]
+    config = RunConfig(agent=dataclasses.replace(SMOKE, **agent),  # type: ignore[arg-type]
                        env=EnvConfig(task=task, obs=ObsMode.states),
                        budget=Budget(frames=frames, eval_every_frames=1000, eval_episodes=1),
                        seeds=SeedStreams(seed))

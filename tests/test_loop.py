@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from agents import checkpoint
-from agents.config import AgentConfig, Budget, ConfigError, EnvConfig, LinearSchedule, RunConfig, SeedStreams
+from agents.config import Budget, ConfigError, EnvConfig, LinearSchedule, RunConfig, SeedStreams
 from agents.loop import evaluate_policy, train
 from agents.records import (
     CheckpointRecord,
@@ -23,9 +23,7 @@ from agents.records import (
     RunSummary,
     TraceRecord,
 )
-
-TINY_AGENT = dict(num_seed_frames=400, num_expl_steps=200, batch_size=16, hidden_dim=32, feature_dim=16,
-                  encoder_channels=8, replay_capacity=10_000, ssl_head_dim=16, device="cpu")
+from tests.tiny import LOOP
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -41,7 +39,7 @@ def tiny(task: str = "cartpole_balance", obs: str = "states", frames: int = 800,
          seed: int = 0, init_seed: int | None = None, data_seed: int | None = None, image_size: int = 84,
          eval_every: int = 400, eval_episodes: int = 2, **agent: Any) -> RunConfig:
     return RunConfig(
-        agent=AgentConfig(**{**TINY_AGENT, **agent}),
+        agent=dataclasses.replace(LOOP, **agent),
         env=EnvConfig(task=task, obs=obs, episode_frames=episode_frames, image_size=image_size),
         budget=Budget(frames=frames, eval_every_frames=eval_every, eval_episodes=eval_episodes),
         seeds=SeedStreams(seed=seed, init_seed=init_seed, data_seed=data_seed),
