@@ -23,6 +23,11 @@ console = Console(soft_wrap=True)  # a line of text is one line (tables still fi
 Json = Annotated[bool, typer.Option("--json", hidden=True, help="The same as --format json (older scripts).")]
 
 
+def _chosen_format(fmt: Format | str, json_out: bool) -> Format:
+    """--format, or json where the older --json is given."""
+    return Format.json if json_out else Format(fmt)
+
+
 def _store(db: str | None, *, read_only: bool = True):  # noqa: ANN202
     """The database as it is: never created here (a missing one is a one-line error, raised to errors.Cli)."""
     from varstudy.store import Store
@@ -50,7 +55,7 @@ def status(
     if study is not None:
         _known_study(store, study)
     state = study_status(store, study)
-    fmt = Format.json if json_out else Format(fmt)
+    fmt = _chosen_format(fmt, json_out)
     # the rows alone: what a spreadsheet or a paper takes
     if fmt in (Format.csv, Format.markdown, Format.latex):
         print_frame(state.table, fmt)
@@ -121,7 +126,7 @@ def list_runs(
     """
     from varstudy.vocabulary import RUN_STATUSES
 
-    fmt = Format.json if json_out else Format(fmt)
+    fmt = _chosen_format(fmt, json_out)
     if failed:
         _failed_runs(_store(db).load_failures(study), method, task, fmt is Format.json)
         return

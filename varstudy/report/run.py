@@ -21,6 +21,7 @@ from varstudy.report.study import (
     against_grid,
     compare_grid,
     implied_study,
+    open_store,
     open_study,
     outliers_grid,
     reliability_grid,
@@ -64,27 +65,28 @@ def execute(request: Request, options: Options, data: StudyData | None = None,
     if request.figure == "list":
         console.print("\n".join([*FIGURES, f"{AGAINST} (with --against STUDY)"]))
         return 0
-    opened: list[StudyData] = []
+    store = None
     try:
+        if data is None or request.against is not None:
+            store = open_store(request.db)  # one store for every study this report reads
         if data is None:
+            assert store is not None
             if request.study is None:
                 flag = "--table" if request.table else "--figure"
-                name, why = implied_study(flag, request.table or request.figure, request.db)
+                name, why = implied_study(flag, request.table or request.figure, store.study_names())
                 errors.print(f"study: {name} ({why}; --study NAME picks another)")
                 request = replace(request, study=name)
             assert request.study is not None
-            data = open_study(request.study, request.db)  # each builder reads only its rows
-            opened.append(data)
+            data = open_study(request.study, store=store)  # each builder reads only its rows
         if request.against is not None:
-            opened.append(open_study(request.against, request.db))
-            return _produce_against(request, options, data, opened[-1], console)
+            return _produce_against(request, options, data, open_study(request.against, store=store), console)
         return _produce(request, options, data, console)
     except (Unsupported, AnalysisError) as error:
         errors.print(f"error: {error}")
         return UNSUPPORTED if isinstance(error, Unsupported) else BAD_INPUT
     finally:
-        for study in opened:
-            study.close()
+        if store is not None:
+            store.close()
 
 
 def _produce_against(request: Request, options: Options, data: StudyData, reference: StudyData,

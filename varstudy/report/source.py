@@ -57,8 +57,8 @@ def means_as_evals(means: pd.DataFrame) -> pd.DataFrame:
 class StoreSource:
     """Lazy, memoised reads of one study through an open store (closed by `close`)."""
 
-    def __init__(self, store: Store, study: str) -> None:
-        self.store, self.study = store, study
+    def __init__(self, store: Store, study: str, *, owns_store: bool = True) -> None:
+        self.store, self.study, self.owns_store = store, study, owns_store
         self.loads: list[Load] = []
         self._kept: dict[str, list[_Kept]] = {}
         self._single: dict[object, object] = {}
@@ -69,7 +69,8 @@ class StoreSource:
         return cls(Store.open(url, read_only=True), study)
 
     def close(self) -> None:
-        self.store.close()
+        if self.owns_store:
+            self.store.close()
 
     def _timed(self, kind: str, read: Callable[[], object]) -> object:
         start = time.perf_counter()

@@ -29,6 +29,7 @@ from varstudy.report.tables import Grid, eval_variance_grid, mean_std_grid, rel_
 
 if TYPE_CHECKING:
     from varstudy.report.source import StoreSource
+    from varstudy.store import Store
 
 
 class Unsupported(Exception):
@@ -134,17 +135,10 @@ class Options:
     method: str | None = None
 
 
-def implied_study(flag: str, request_name: str | None, url: str | None = None) -> tuple[str, str]:
-    """The study a report without --study reads, and why: the one named like the table or figure
-    (`--table ideas` reads study `ideas`), else the database's only study; else Unsupported, naming
-    the studies there."""
-    from varstudy.store import Store
-
-    store = Store.open(url, read_only=True)
-    try:
-        names = store.study_names()
-    finally:
-        store.close()
+def implied_study(flag: str, request_name: str | None, names: list[str]) -> tuple[str, str]:
+    """The study a report without --study reads, and why: of the database's studies `names`, the one
+    named like the table or figure (`--table ideas` reads study `ideas`), else the only one; else
+    Unsupported, naming them."""
     if request_name is not None and request_name in names:
         return request_name, f"the study named like {flag} {request_name}"
     if len(names) == 1:
@@ -156,15 +150,24 @@ def implied_study(flag: str, request_name: str | None, url: str | None = None) -
     )
 
 
-def open_study(study: str, url: str | None = None) -> StudyData:
-    """The study on its database, read lazily: each builder reads only the rows it shows (close it after)."""
-    from varstudy.report.source import StoreSource  # imported late: the analysis itself never needs the store
+def open_store(url: str | None = None) -> Store:
+    """The database, read-only (a report never creates or writes one); one store serves every study
+    a report reads (its study, --against's, the lookup of an implied study)."""
+    from varstudy.store import Store  # imported late: the analysis itself never needs the store
 
-    source = StoreSource.open(study, url)
+    return Store.open(url, read_only=True)
+
+
+def open_study(study: str, url: str | None = None, store: Store | None = None) -> StudyData:
+    """The study on its database, read lazily: each builder reads only the rows it shows (close it
+    after). Through `store` when given (its opener closes it), else a store of its own on `url`."""
+    from varstudy.report.source import StoreSource
+
+    source = StoreSource.open(study, url) if store is None else StoreSource(store, study, owns_store=False)
     try:
         runs = source.runs()
         if runs.empty:
-            raise Unsupported(f"study {study!r} has no runs in {url or 'the default database'}")
+            raise Unsupported(f"study {study!r} has no runs in {source.store.url}")
         labels = method_labels(source.store.study_spec_text(study))
     except BaseException:
         source.close()
