@@ -94,3 +94,39 @@ def test_status_runs_cancel_retry_read_the_store(tmp_path: Path) -> None:
     assert dict(rows(store, "SELECT status, count(*) FROM runs GROUP BY status")) == {
         "done": 1, "queued": 1, "cancelled": 2}
     assert runner.invoke(app, ["cancel", "nope", "--db", url]).exit_code == 2
+
+
+def test_cancel_and_retry_take_one_method_task_or_run(tmp_path: Path) -> None:
+    """`cancel`/`retry --method/--task/--run` touch the runs they name and no other; a filter naming
+    nothing of the study is refused (exit 2, what the study has) and changes nothing."""
+    url = f"sqlite:///{tmp_path / 'v.db'}"
+    store = Store.open(url)
+    plan = expand(load_spec(SPEC), "smoke", Overrides())
+    store.submit("smoke", plan.spec_text, plan.runs, max_attempts=1)
+    statuses = "SELECT method, seed, status FROM runs ORDER BY method, seed"
+
+    result = runner.invoke(app, ["cancel", "smoke", "--method", "combined", "--db", url])
+    assert result.exit_code == 0 and "2 queued runs cancelled" in result.output, result.output
+    assert rows(store, statuses) == [("baseline", 0, "queued"), ("baseline", 1, "queued"),
+                                     ("combined", 0, "cancelled"), ("combined", 1, "cancelled")]
+    for flag, value, held in (("--task", "walker_run", "walker_walk"),
+                              ("--method", "baseline2", "baseline, combined"),
+                              ("--run", "r1-nope", plan.runs[0].run_id)):
+        for command in ("cancel", "retry"):
+            bad = runner.invoke(app, [command, "smoke", flag, value, "--db", url])
+            assert bad.exit_code == 2, bad.output
+            assert f"{flag}: study 'smoke' has no run with" in bad.output and repr(value) in bad.output
+            assert held in bad.output
+    assert [status for *_, status in rows(store, statuses)] == ["queued", "queued", "cancelled", "cancelled"]
+
+    combined_seed_1 = next(run.run_id for run in plan.runs
+                           if (run.method, run.config.seeds.seed) == ("combined", 1))
+    assert "0 failed runs queued again" in runner.invoke(app, ["retry", "smoke", "--run", combined_seed_1,
+                                                                "--db", url]).output
+    result = runner.invoke(app, ["retry", "smoke", "--run", combined_seed_1, "--cancelled", "--db", url])
+    assert "1 failed or cancelled runs queued again" in result.output, result.output
+    result = runner.invoke(app, ["cancel", "smoke", "--task", "walker_walk", "--method", "baseline",
+                                 "--db", url])
+    assert "2 queued runs cancelled" in result.output
+    assert rows(store, statuses) == [("baseline", 0, "cancelled"), ("baseline", 1, "cancelled"),
+                                     ("combined", 0, "cancelled"), ("combined", 1, "queued")]

@@ -167,26 +167,54 @@ def _failed_runs(frame: Any, method: str | None, task: str | None, json_out: boo
         )
 
 
+MethodFilter = Annotated[str | None, typer.Option("--method", help="Only this method's runs.")]
+TaskFilter = Annotated[str | None, typer.Option("--task", help="Only this task's runs.")]
+RunFilter = Annotated[str | None, typer.Option("--run", help="Only this run (its run_id).")]
+
+
+def _selection(store, study: str, method: str | None, task: str | None, run_id: str | None):  # noqa: ANN001, ANN202
+    """The study's runs the filters name; a filter that matches none of them is an error naming what
+    the study holds."""
+    from varstudy.store import RunSelection
+
+    runs = store.load_runs(study).drop_duplicates("run_id")
+    for option, column, value in (("--method", "method", method), ("--task", "task", task),
+                                  ("--run", "run_id", run_id)):
+        if value is not None and value not in set(runs[column]):
+            held = ", ".join(sorted(set(runs[column])))
+            raise InputError(f"{option}: study {study!r} has no run with {column} {value!r} (it has: {held})")
+    return RunSelection(method=method, task=task, run_id=run_id)
+
+
 @app.command()
 def cancel(study: Annotated[str, typer.Argument(help="The study whose queued runs to cancel.")],
+           method: MethodFilter = None, task: TaskFilter = None, run_id: RunFilter = None,
            db: DbOption = None) -> None:
-    """Cancel a study's queued runs (running and finished runs are untouched).
+    """Cancel a study's queued runs, or those of one method, task or run (running and finished runs
+    are untouched).
 
-    Example: varstudy cancel smoke
+    Example: varstudy cancel smoke; varstudy cancel pixels-cpu --task cartpole_balance
     """
     store = _store(db, read_only=False)
     _known_study(store, study)
-    console.print(f"study {study}: {store.cancel(study)} queued runs cancelled")
+    selection = _selection(store, study, method, task, run_id)
+    console.print(f"study {study}: {store.cancel(study, selection)} queued runs cancelled")
 
 
 @app.command()
 def retry(study: Annotated[str, typer.Argument(help="The study whose failed runs to queue again.")],
+          method: MethodFilter = None, task: TaskFilter = None, run_id: RunFilter = None,
+          cancelled: Annotated[bool, typer.Option("--cancelled", help="Cancelled runs too.")] = False,
           db: DbOption = None) -> None:
-    """Queue a study's failed runs again (then `varstudy resume STUDY` runs them).
+    """Queue a study's failed runs again, or those of one method, task or run (then `varstudy resume STUDY`
+    runs them); with --cancelled, its cancelled runs too. A run queued again goes on from its latest
+    resumable checkpoint.
 
-    Example: varstudy retry smoke
+    Example: varstudy retry smoke; varstudy retry pixels-cpu --task cartpole_balance --cancelled
     """
     store = _store(db, read_only=False)
     _known_study(store, study)
-    console.print(f"study {study}: {store.retry_failed(study)} failed runs queued again; "
-                  f"run them with: varstudy resume {study}")
+    selection = _selection(store, study, method, task, run_id)
+    queued = store.retry_failed(study, include_cancelled=cancelled, selection=selection)
+    what = "failed or cancelled" if cancelled else "failed"
+    console.print(f"study {study}: {queued} {what} runs queued again; run them with: varstudy resume {study}")

@@ -424,19 +424,40 @@ def study_run_ids(study: str) -> Select[Any]:
     return select(StudyRun.run_id).where(StudyRun.study == study)
 
 
-def cancel(session: Session, study: str) -> int:
+@dataclass(frozen=True, slots=True)
+class RunSelection:
+    """Which of a study's runs a queue command touches: all of them, or those of one method, task
+    and/or run id (each given one narrows the others)."""
+
+    method: str | None = None
+    task: str | None = None
+    run_id: str | None = None
+
+    def where(self, study: str) -> list[Any]:
+        conditions: list[Any] = [Run.run_id.in_(study_run_ids(study))]
+        for column, value in ((Run.method, self.method), (Run.task, self.task), (Run.run_id, self.run_id)):
+            if value is not None:
+                conditions.append(column == value)
+        return conditions
+
+
+EVERY_RUN = RunSelection()
+
+
+def cancel(session: Session, study: str, selection: RunSelection = EVERY_RUN) -> int:
     """Queued runs of the study become cancelled (never claimed); running and finished runs are untouched."""
-    statement = (update(Run).where(Run.status == "queued", Run.run_id.in_(study_run_ids(study)))
+    statement = (update(Run).where(Run.status == "queued", *selection.where(study))
                  .values(status="cancelled", ended_at=db_now()))
     result = cast(CursorResult[Any], session.execute(statement))
     return int(result.rowcount)
 
 
-def retry_failed(session: Session, study: str, *, include_cancelled: bool = False) -> int:
+def retry_failed(session: Session, study: str, *, include_cancelled: bool = False,
+                 selection: RunSelection = EVERY_RUN) -> int:
     """Failed runs of the study (and cancelled ones, if asked) go back to the queue with fresh failures
     and losses."""
     statuses = ("failed", "cancelled") if include_cancelled else ("failed",)
-    statement = (update(Run).where(Run.status.in_(statuses), Run.run_id.in_(study_run_ids(study)))
+    statement = (update(Run).where(Run.status.in_(statuses), *selection.where(study))
                  .values(status="queued", failures=0, losses=0, ended_at=None))
     result = cast(CursorResult[Any], session.execute(statement))
     return int(result.rowcount)
