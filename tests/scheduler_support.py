@@ -10,7 +10,6 @@ import socket
 import subprocess
 import sys
 import time
-import uuid
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
@@ -19,6 +18,7 @@ import pytest
 from sqlalchemy import text
 
 from agents.config import Budget, EnvConfig, ObsMode, RunConfig, SeedStreams
+from tests.pg import UNREACHABLE, drop_pg_database, pg_database
 from tests.tiny import SMOKE
 from varstudy.runspec import RunSpec
 
@@ -63,7 +63,6 @@ def free_port() -> int:
 
 ROOT = Path(__file__).resolve().parent.parent
 SPEC = ROOT / "experiments.yaml"
-PG_SERVER = "postgresql+psycopg://postgres@127.0.0.1:5432"
 
 
 def varstudy_process(*args: str, output: IO[bytes] | int = subprocess.PIPE) -> subprocess.Popen:
@@ -117,30 +116,6 @@ def expected_counts(plan_run, trace_every: int) -> dict[str, int]:  # type: igno
             "traces": math.ceil(updates / trace_every)}
 
 
-def pg_database() -> tuple[str, object] | None:
-    """A new PostgreSQL database of this test's own: (URL, admin engine), or None if the server is down."""
-    from sqlalchemy import create_engine
-    from sqlalchemy.exc import OperationalError
-
-    name = f"vs_{uuid.uuid4().hex[:12]}"
-    admin = create_engine(
-        f"{PG_SERVER}/test", isolation_level="AUTOCOMMIT", connect_args={"connect_timeout": 3}
-    )
-    try:
-        with admin.connect() as connection:
-            connection.execute(text(f"CREATE DATABASE {name}"))
-    except OperationalError:
-        admin.dispose()
-        return None
-    return f"{PG_SERVER}/{name}", admin
-
-
-def drop_pg_database(url: str, admin: object) -> None:
-    with admin.connect() as connection:  # type: ignore[attr-defined]
-        connection.execute(text(f"DROP DATABASE IF EXISTS {url.rsplit('/', 1)[1]} WITH (FORCE)"))
-    admin.dispose()  # type: ignore[attr-defined]
-
-
 @pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.postgres)])
 def backend_url(request, tmp_path):  # type: ignore[no-untyped-def]
     """A SQLite file, and a PostgreSQL database of its own (skipped if the server is down)."""
@@ -149,6 +124,6 @@ def backend_url(request, tmp_path):  # type: ignore[no-untyped-def]
         return
     made = pg_database()
     if made is None:
-        pytest.skip("PostgreSQL at 127.0.0.1:5432 is unreachable")
+        pytest.skip(UNREACHABLE)
     yield made[0]
     drop_pg_database(*made)

@@ -13,30 +13,21 @@ from contextlib import contextmanager
 import pytest
 from sqlalchemy import create_engine, text
 from sqlalchemy.engine import make_url
-from sqlalchemy.exc import OperationalError
 
 from agents.records import EvalRecord
+from tests import pg
 from tests.store_runs import tiny_run
 from varstudy.store import Store
-
-PG_SERVER = "postgresql+psycopg://postgres@127.0.0.1:5432"
 
 
 @pytest.fixture(scope="session")
 def pg_database() -> Iterator[str]:
-    name = f"vs_{uuid.uuid4().hex[:12]}"
-    admin = create_engine(
-        f"{PG_SERVER}/test", isolation_level="AUTOCOMMIT", connect_args={"connect_timeout": 3}
-    )
-    try:
-        with admin.connect() as connection:
-            connection.execute(text(f"CREATE DATABASE {name}"))
-    except OperationalError as error:
-        pytest.skip(f"PostgreSQL at 127.0.0.1:5432 is unreachable: {str(error.orig).splitlines()[0]}")
-    yield f"{PG_SERVER}/{name}"
-    with admin.connect() as connection:
-        connection.execute(text(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)"))
-    admin.dispose()
+    """One PostgreSQL database for the session's store tests (each takes a schema of it: fresh_pg_url)."""
+    made = pg.pg_database()
+    if made is None:
+        pytest.skip(pg.UNREACHABLE)
+    yield made[0]
+    pg.drop_pg_database(*made)
 
 
 def fresh_pg_url(database_url: str) -> str:
@@ -77,7 +68,7 @@ def pg_reader(url: str) -> Iterator[str]:
     Roles are shared by the whole server, so the name is unique and the role is dropped after.
     """
     role = f"vs_reader_{uuid.uuid4().hex[:10]}"
-    admin = create_engine(f"{PG_SERVER}/test", isolation_level="AUTOCOMMIT")
+    admin = pg.admin_engine()
     with admin.connect() as connection:
         connection.execute(text(f"CREATE ROLE {role} LOGIN"))
         connection.execute(text(f"GRANT pg_read_all_data TO {role}"))

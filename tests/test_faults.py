@@ -158,11 +158,11 @@ def test_postgresql_unreachable_at_start_is_one_line_and_exit_1(tmp_path, comman
 def test_postgresql_connections_killed_again_and_again_mid_study(local_ray, tmp_path) -> None:  # type: ignore[no-untyped-def]
     """pg_terminate_backend of every connection of the study's database, every second for 12 s, while
     it trains: the scheduler reconnects and carries on; no run lost, every record there."""
-    from tests.scheduler_support import drop_pg_database, pg_database
+    from tests.pg import UNREACHABLE, drop_pg_database, pg_database
 
     made = pg_database()
     if made is None:
-        pytest.skip("PostgreSQL at 127.0.0.1:5432 is unreachable")
+        pytest.skip(UNREACHABLE)
     url, admin = made
     store, log, name = Store.open(url), tmp_path / "scheduler.log", url.rsplit("/", 1)[1]
     try:
@@ -250,11 +250,11 @@ def test_postgresql_unreachable_mid_study(local_ray, tmp_path) -> None:  # type:
     """The scheduler reaches PostgreSQL through a relay that goes down for 12 s (over twice the lease)
     while it trains: every call is refused, connections and reconnects alike; the scheduler waits with
     backoff, says so, keeps its runs, and finishes each by its first attempt once the server is back."""
-    from tests.scheduler_support import drop_pg_database, pg_database
+    from tests.pg import UNREACHABLE, drop_pg_database, pg_database
 
     made = pg_database()
     if made is None:
-        pytest.skip("PostgreSQL at 127.0.0.1:5432 is unreachable")
+        pytest.skip(UNREACHABLE)
     url, admin = made
     relay = Relay()
     relay.up()

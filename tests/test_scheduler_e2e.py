@@ -21,14 +21,13 @@ import pytest
 from typer.testing import CliRunner
 
 from agents.settings import RunSettings
+from tests.pg import UNREACHABLE, drop_pg_database, pg_database
 from tests.scheduler_support import (  # noqa: F401 - fixtures
     SPEC,
     backend_url,
     count,
-    drop_pg_database,
     expected_counts,
     local_ray,
-    pg_database,
     rows,
     submit_process,
     table_ready,
@@ -357,7 +356,7 @@ def test_a_worker_killed_on_postgresql_is_retried_from_its_checkpoint(local_ray,
     attempt 1 lost, attempt 2 resumed from frame 1,000, the others ran once, records equal SQLite's."""
     made = pg_database()
     if made is None:
-        pytest.skip("PostgreSQL at 127.0.0.1:5432 is unreachable")
+        pytest.skip(UNREACHABLE)
     url, artifacts, victim = made[0], tmp_path / "artifacts", smoke_plan(seeds=1).runs[0].run_id
     store, killed = Store.open(url), list[int]()
     try:
