@@ -68,16 +68,19 @@ def test_a_table_without_study_reads_the_study_of_its_name_or_the_only_one_and_s
     )
 
 
+def _two_published_tasks(tmp_path) -> str:  # type: ignore[no-untyped-def]
+    """A database holding study `s`: the published walker walk and hopper hop curves as `baseline`."""
+    db = f"sqlite:///{tmp_path / 'curves.db'}"
+    files = [f"{CURVES}/dmc_{task}.csv" for task in ("walker_walk", "hopper_hop")]
+    result = CliRunner().invoke(app, ["import-curves", *files, "--study", "s", "--method", "baseline",
+                                      "--db", db])
+    assert result.exit_code == 0, result.output
+    return db
+
+
 def test_report_main_table_and_figure_from_the_database(tmp_path):
     runner = CliRunner()
-    db = f"sqlite:///{tmp_path / 'small.db'}"
-    files = [f"{CURVES}/dmc_{task}.csv" for task in ("walker_walk", "hopper_hop")]
-    assert (
-        runner.invoke(
-            app, ["import-curves", *files, "--study", "s", "--method", "baseline", "--db", db]
-        ).exit_code
-        == 0
-    )
+    db = _two_published_tasks(tmp_path)
     result = runner.invoke(
         app, ["report", "--study", "s", "--table", "main", "--frame", "980000", "-f", "csv", "--db", db]
     )
@@ -99,14 +102,7 @@ def test_report_main_table_and_figure_from_the_database(tmp_path):
 
 def test_two_report_runs_give_identical_intervals_and_the_html_page(tmp_path):
     runner = CliRunner()
-    db = f"sqlite:///{tmp_path / 'ci.db'}"
-    files = [f"{CURVES}/dmc_{task}.csv" for task in ("walker_walk", "hopper_hop")]
-    assert (
-        runner.invoke(
-            app, ["import-curves", *files, "--study", "s", "--method", "baseline", "--db", db]
-        ).exit_code
-        == 0
-    )
+    db = _two_published_tasks(tmp_path)
     command = ["report", "--study", "s", "--table", "main", "--frame", "980000", "--ci", "--reps", "40",
                "--seed", "7", "-f", "json", "--db", db]
     first, second = runner.invoke(app, command), runner.invoke(app, command)
