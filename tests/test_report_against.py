@@ -81,9 +81,9 @@ def db(tmp_path_factory) -> str:
     return url
 
 
-def _rows(db: str, *extra: str) -> tuple[list[dict], list[str]]:
+def _rows(db: str, *extra: str, study: str = "ours") -> tuple[list[dict], list[str]]:
     result = CliRunner().invoke(
-        app, ["report", "--study", "ours", "--against", "drqv2", "-f", "json", "--db", db, *extra]
+        app, ["report", "--study", study, "--against", "drqv2", "-f", "json", "--db", db, *extra]
     )
     assert result.exit_code == 0, result.output
     payload = json.loads(result.output)
@@ -104,12 +104,8 @@ def test_each_run_is_placed_in_the_published_distribution_at_the_common_frames(d
         assert (row["ref_min"], row["ref_max"]) == (min(values), max(values))
     final = {(r["task"], r["seed"]): r for r in rows if r["frame"] == 40000}
     below, tie, above = (final[("cartpole_balance", s)] for s in (0, 1, 2))
-    assert (below["return"], below["ref_below"], below["percentile"], below["verdict"]) == (
-        425.0,
-        0,
-        0.0,
-        "below min",
-    )
+    below_min = (below["return"], below["ref_below"], below["percentile"], below["verdict"])
+    assert below_min == (425.0, 0, 0.0, "below min")
     smaller = sum(v < TIE for v in published("cartpole_balance", 40000))
     assert smaller == 4 and tie["ref_below"] == 4 and tie["verdict"] == "within"
     assert tie["percentile"] == pytest.approx(100 * (4 + 0.5) / 10)  # a tie counts half
@@ -138,43 +134,16 @@ def test_ddof_task_and_formats(db) -> None:
         app, ["report", "--study", "ours", "--against", "drqv2", "-f", "csv", "--db", db]
     )
     lines = result.output.splitlines()
-    assert lines[0] == ",".join(
-        (
-            "task",
-            "frame",
-            "ref_n",
-            "ref_mean",
-            "ref_std",
-            "ref_min",
-            "ref_max",
-            "method",
-            "seed",
-            "return",
-            "ref_below",
-            "percentile",
-            "verdict",
-        )
-    )
+    assert lines[0] == ("task,frame,ref_n,ref_mean,ref_std,ref_min,ref_max,method,seed,return,ref_below,"
+                        "percentile,verdict")
     result = CliRunner().invoke(app, ["report", "--study", "ours", "--against", "drqv2", "--db", db])
     assert result.exit_code == 0 and "ours against drqv2" in result.output and "below min" in result.output
 
 
 def test_the_figure_is_written(db, tmp_path) -> None:
     result = CliRunner().invoke(
-        app,
-        [
-            "report",
-            "--study",
-            "ours",
-            "--against",
-            "drqv2",
-            "--figure",
-            "against",
-            "--out",
-            str(tmp_path),
-            "--db",
-            db,
-        ],
+        app, ["report", "--study", "ours", "--against", "drqv2", "--figure", "against",
+              "--out", str(tmp_path), "--db", db],
     )
     assert result.exit_code == 0, result.output
     for suffix in ("png", "pdf"):
@@ -220,3 +189,29 @@ def test_bad_requests_say_why(db, args, code, message) -> None:
     result = CliRunner().invoke(app, ["report", "--study", "ours", *args, "--db", db])
     assert result.exit_code == code, result.output
     assert message in result.output and "Traceback" not in result.output
+
+
+
+def test_a_task_whose_runs_did_not_finish_is_named_in_a_note(db, tmp_path) -> None:
+    """A study stopped part-way (one task's run done, the other's stopped, then cancelled): the table
+    compares the finished task and says why the other is missing, as does the figure."""
+    done, stopped = _spec("cartpole_balance_sparse", 7), _spec("cartpole_balance", 7)
+    store = Store.open(db)
+    store.submit("half", "", [done, stopped])
+    claims = {claim.run_id: claim for claim in store.claim("t", 60, limit=2)}
+    store.finish_attempt(claims[done.run_id].attempt_id, "done",
+                         records=_records("cartpole_balance_sparse", 7))
+    store.finish_attempt(claims[stopped.run_id].attempt_id, "stopped",
+                         records=_records("cartpole_balance", 7)[:2])
+    assert store.cancel("half") == 1
+    store.close()
+    rows, notes = _rows(db, study="half")
+    assert {r["task"] for r in rows} == {"cartpole_balance_sparse"}
+    note = ("method 'baseline' on cartpole_balance is left out: none of its 1 runs there finished "
+            "(1 cancelled)")
+    assert note in notes
+    result = CliRunner().invoke(
+        app, ["report", "--study", "half", "--against", "drqv2", "--figure", "against",
+              "--out", str(tmp_path), "--db", db],
+    )
+    assert result.exit_code == 0 and f"note: {note}" in result.output, result.output

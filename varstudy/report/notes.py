@@ -17,7 +17,8 @@ def _counts(runs: pd.DataFrame) -> str:
 
 
 def left_out_notes(runs: pd.DataFrame | None) -> tuple[str, ...]:
-    """One note per method none of whose runs finished, with its runs' statuses."""
+    """One note per method none of whose runs finished, and per task of another method where none of
+    the method's runs on it finished, with those runs' statuses: no cell vanishes without a word."""
     if runs is None or runs.empty or "status" not in runs.columns:
         return ()
     runs = runs.drop_duplicates("run_id")
@@ -27,6 +28,13 @@ def left_out_notes(runs: pd.DataFrame | None) -> tuple[str, ...]:
             notes.append(
                 f"method {method!r} is left out: none of its {len(group)} runs finished ({_counts(group)})"
             )
+            continue
+        for task, cell in group.groupby("task", sort=True):
+            if not cell["status"].isin(COMPLETED).any():
+                notes.append(
+                    f"method {method!r} on {task} is left out: none of its {len(cell)} runs there finished "
+                    f"({_counts(cell)})"
+                )
     return tuple(notes)
 
 

@@ -94,8 +94,11 @@ def _produce_against(request: Request, options: Options, data: StudyData, refere
     if request.figure == AGAINST and request.out is not None:
         for path in figures.save(against_figure(data, reference, options), request.out, AGAINST):
             console.print(f"wrote {path}")
+        for note in left_out_notes(data.runs):
+            console.print(f"note: {note}", markup=False, highlight=False, soft_wrap=True)
         return 0
     grid = against_grid(data, reference, options, compact=request.fmt == "table")
+    grid = replace(grid, notes=(*grid.notes, *left_out_notes(data.runs)))
     if request.fmt == "table" and not console.is_terminal:  # piped: rich's 80 columns would cut every cell
         console.file.write(render(grid, "table"))
     else:
@@ -113,7 +116,7 @@ def _produce(request: Request, options: Options, data: StudyData, console: Conso
         for path in figures.save(figure, request.out, request.figure):
             console.print(f"wrote {path}")
         for note in left_out_notes(data.runs):
-            console.print(f"note: {note}", markup=False, highlight=False)
+            console.print(f"note: {note}", markup=False, highlight=False, soft_wrap=True)
         return 0
     if request.table is not None:
         grid = _with_progress(lambda: TABLES[request.table](data, options), options.ci)
