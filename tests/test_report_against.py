@@ -192,19 +192,27 @@ def test_bad_requests_say_why(db, args, code, message) -> None:
 
 
 
-def test_a_task_whose_runs_did_not_finish_is_named_in_a_note(db, tmp_path) -> None:
-    """A study stopped part-way (one task's run done, the other's stopped, then cancelled): the table
-    compares the finished task and says why the other is missing, as does the figure."""
-    done, stopped = _spec("cartpole_balance_sparse", 7), _spec("cartpole_balance", 7)
+def _half(db: str) -> str:
+    """Study `half` (once per database): its sparse run done, its balance run stopped after two
+    evaluations (0 and 10,000), then cancelled; as `pixels-cpu` stood when one run was stopped."""
     store = Store.open(db)
-    store.submit("half", "", [done, stopped])
-    claims = {claim.run_id: claim for claim in store.claim("t", 60, limit=2)}
-    store.finish_attempt(claims[done.run_id].attempt_id, "done",
-                         records=_records("cartpole_balance_sparse", 7))
-    store.finish_attempt(claims[stopped.run_id].attempt_id, "stopped",
-                         records=_records("cartpole_balance", 7)[:2])
-    assert store.cancel("half") == 1
+    if "half" not in store.study_names():
+        done, stopped = _spec("cartpole_balance_sparse", 7), _spec("cartpole_balance", 7)
+        store.submit("half", "", [done, stopped])
+        claims = {claim.run_id: claim for claim in store.claim("t", 60, limit=2)}
+        store.finish_attempt(claims[done.run_id].attempt_id, "done",
+                             records=_records("cartpole_balance_sparse", 7))
+        store.finish_attempt(claims[stopped.run_id].attempt_id, "stopped",
+                             records=_records("cartpole_balance", 7)[:2])
+        assert store.cancel("half") == 1
     store.close()
+    return "half"
+
+
+def test_a_task_whose_runs_did_not_finish_is_named_in_a_note(db, tmp_path) -> None:
+    """A study stopped part-way: the table compares the finished task and says why the other is
+    missing, as does the figure."""
+    _half(db)
     rows, notes = _rows(db, study="half")
     assert {r["task"] for r in rows} == {"cartpole_balance_sparse"}
     note = ("method 'baseline' on cartpole_balance is left out: none of its 1 runs there finished "
@@ -215,3 +223,19 @@ def test_a_task_whose_runs_did_not_finish_is_named_in_a_note(db, tmp_path) -> No
               "--out", str(tmp_path), "--db", db],
     )
     assert result.exit_code == 0 and f"note: {note}" in result.output, result.output
+
+
+def test_in_progress_compares_the_unfinished_runs_too_and_names_them(db) -> None:
+    """--in-progress: the stopped-then-cancelled balance run of `half` is compared through its latest
+    attempt, at the frames it reached, and a note says it has not finished; without --against the
+    flag is refused."""
+    _half(db)
+    rows, notes = _rows(db, "--in-progress", study="half")
+    balance = [(r["frame"], r["return"]) for r in rows if r["task"] == "cartpole_balance"]
+    assert balance == [(0, 112.0)]  # the frame-0 episodes of _records(balance, 7): (107 + 117) / 2
+    assert ("in progress: cartpole_balance seed 7 has not finished (cancelled, 10,000 frames trained); "
+            "its latest attempt's evaluations up to frame 10,000 are compared") in notes
+    assert not any("left out" in note for note in notes)
+    refused = CliRunner().invoke(app, ["report", "--study", "half", "--table", "main", "--in-progress",
+                                       "--db", db])
+    assert refused.exit_code == 2 and "--in-progress goes with --against" in refused.stderr

@@ -13,7 +13,7 @@ from agents.records import EpisodeRecord, EvalRecord, TraceRecord
 from agents.settings import RunSettings
 from tests.store_runs import tiny_run
 from varstudy.runspec import Dependency
-from varstudy.store import Store, StoreError, SubmitResult
+from varstudy.store import RunSelection, Store, StoreError, SubmitResult
 from varstudy.store.models import TRACE_METRICS
 
 pytest_plugins = ("tests.store_support",)  # store_url / store / memory_store fixtures
@@ -255,6 +255,40 @@ def test_only_the_completed_attempt_is_visible(store: Store) -> None:
     assert sql(store, "SELECT host, frames_per_second, library_versions FROM attempts WHERE id = :i",
                i=complete.attempt_id) == [("h", 12.5, '{"torch": "2.13.0"}')]
 
+
+
+def test_in_progress_reads_each_unfinished_run_through_its_latest_attempt(store: Store) -> None:
+    """Asked for by name (`in_progress`), an unfinished run shows its latest attempt (the running one,
+    or the last one stopped), never an earlier one; a finished run shows its completed attempt; by
+    default neither unfinished run shows."""
+    store.submit("s", "", [tiny_run(0), tiny_run(1), tiny_run(2)], max_attempts=2)
+    claims = {claim.run_id: claim for claim in store.claim("a", 60, limit=3)}
+    done, resumed, stopped = (claims[tiny_run(seed).run_id] for seed in (0, 1, 2))
+    store.finish_attempt(done.attempt_id, "done", records=[EvalRecord(0, 0, (1.0, 2.0)),
+                                                           EvalRecord(2000, 1000, (3.0, 4.0))])
+    store.finish_attempt(resumed.attempt_id, "stopped",
+                         records=[EvalRecord(0, 0, (10.0,)), EvalRecord(2000, 1000, (20.0,))])
+    store.finish_attempt(stopped.attempt_id, "stopped",
+                         records=[EvalRecord(0, 0, (100.0,)), EvalRecord(2000, 1000, (200.0,))])
+    assert store.cancel("s") == 2
+    store.retry_failed("s", include_cancelled=True, selection=RunSelection(run_id=resumed.run_id))
+    [again] = store.claim("a", 60, limit=2)  # the cancelled run stays cancelled
+    assert again.run_id == resumed.run_id and again.attempt_id > resumed.attempt_id
+    store.write_records(again.attempt_id, [EvalRecord(0, 0, (11.0,))])  # running: frame 0 only so far
+
+    def returns(frame) -> list[tuple[int, int, float]]:  # type: ignore[no-untyped-def]
+        rows = frame[["seed", "frame", "episode_return"]].values
+        return [(int(seed), int(f), float(r)) for seed, f, r in rows]
+
+    assert returns(store.load_evals("s")) == [(0, 0, 1.0), (0, 0, 2.0), (0, 2000, 3.0), (0, 2000, 4.0)]
+    shown = store.load_evals("s", in_progress=True)
+    assert sorted(returns(shown)) == [(0, 0, 1.0), (0, 0, 2.0), (0, 2000, 3.0), (0, 2000, 4.0), (1, 0, 11.0),
+                                      (2, 0, 100.0), (2, 2000, 200.0)]
+    last = store.load_evals("s", last_only=True, in_progress=True)
+    assert sorted(returns(last)) == [(0, 2000, 3.0), (0, 2000, 4.0), (1, 0, 11.0), (2, 2000, 200.0)]
+    means = store.load_eval_means("s", in_progress=True, up_to_frame=0, last_only=True)
+    assert sorted(zip(means["seed"], means["mean_return"], strict=True)) == [(0, 1.5), (1, 11.0), (2, 100.0)]
+    assert store.load_eval_means("s", in_progress=True, tasks=["hopper_hop"]).empty
 
 def test_a_resent_batch_changes_nothing(store: Store) -> None:
     store.submit("s", "", [tiny_run(0)])

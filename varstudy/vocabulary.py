@@ -13,6 +13,8 @@ RUN_STATUSES = ("queued", "running", "done", "failed", "diverged", "cancelled")
 UNFINISHED = ("queued", "running")  # a scheduler still has to do something about the run
 SETTLED = ("done", "failed", "diverged", "cancelled")  # will not change by itself (only `retry` changes it)
 COMPLETED = ("done", "diverged")  # its records are visible: an attempt ended with a result to show
+# not finished, nor failed: `report --against --in-progress` reads such a run's latest attempt
+IN_PROGRESS = ("queued", "running", "cancelled")
 
 ATTEMPT_OUTCOMES = ("running", "done", "failed", "diverged", "stopped", "lost")
 FINISH_OUTCOMES = ATTEMPT_OUTCOMES[1:]  # what an attempt may end with

@@ -21,7 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from varstudy.analysis.frames import AnalysisError, eval_curves, usable_runs
+from varstudy.analysis.frames import USABLE_STATUS, AnalysisError, eval_curves, usable_runs
+from varstudy.vocabulary import IN_PROGRESS
 
 WITHIN, BELOW, ABOVE = "within", "below min", "above max"
 
@@ -54,9 +55,10 @@ def verdict(value: float, low: float, high: float) -> str:
     return BELOW if value < low else ABOVE if value > high else WITHIN
 
 
-def _curves(evals: pd.DataFrame, runs: pd.DataFrame | None, tasks: Sequence[str] | None) -> pd.DataFrame:
+def _curves(evals: pd.DataFrame, runs: pd.DataFrame | None, tasks: Sequence[str] | None,
+            statuses: Sequence[str] = USABLE_STATUS) -> pd.DataFrame:
     curves = eval_curves(evals)
-    usable = usable_runs(runs)
+    usable = usable_runs(runs, statuses)
     if usable is not None:
         curves = curves[curves["run_id"].isin(usable)]
     if tasks is not None:
@@ -66,15 +68,18 @@ def _curves(evals: pd.DataFrame, runs: pd.DataFrame | None, tasks: Sequence[str]
 
 def compare_against(evals: pd.DataFrame, reference_evals: pd.DataFrame, runs: pd.DataFrame | None = None,
                     reference_runs: pd.DataFrame | None = None, *, tasks: Sequence[str] | None = None,
-                    ddof: int = 0, names: tuple[str, str] = ("ours", "reference")) -> AgainstResult:
+                    ddof: int = 0, names: tuple[str, str] = ("ours", "reference"),
+                    in_progress: bool = False) -> AgainstResult:
     """Place each of our runs (`evals`) in the reference runs' distribution at every common frame.
 
     `evals` / `reference_evals`: load_evals-layout frames (one row per evaluation episode, or one per
     evaluation holding its mean); `runs` / `reference_runs`: their runs frames (statuses), optional.
-    `ddof` is the std's (0: population, the report's default). Raises AnalysisError when the two
-    have no task, or no frame of a shared task, in common.
+    `ddof` is the std's (0: population, the report's default). `in_progress`: our unfinished runs
+    count too (`evals` then holds their latest attempts' evaluations), each named in a note. Raises
+    AnalysisError when the two have no task, or no frame of a shared task, in common.
     """
-    ours, reference = _curves(evals, runs, tasks), _curves(reference_evals, reference_runs, tasks)
+    statuses = (*USABLE_STATUS, *IN_PROGRESS) if in_progress else USABLE_STATUS
+    ours, reference = _curves(evals, runs, tasks, statuses), _curves(reference_evals, reference_runs, tasks)
     common_tasks = sorted(set(ours["task"]) & set(reference["task"]))
     if not common_tasks:
         raise AnalysisError(f"no task has finished runs in both {names[0]} ({_listed(ours['task'])}) and "
@@ -96,6 +101,8 @@ def compare_against(evals: pd.DataFrame, reference_evals: pd.DataFrame, runs: pd
             f"{names[0]} and {names[1]} share no evaluation frame on {', '.join(common_tasks)}"
         )
     notes += _summaries(pd.DataFrame(rows, columns=list(COLUMNS)))
+    if in_progress and runs is not None:
+        notes += _unfinished(ours, runs)
     methods = sorted(set(reference["method"]))
     if len(methods) > 1:
         notes.insert(0, f"{names[1]} pools the methods {', '.join(methods)}")
@@ -149,3 +156,15 @@ def _listed(tasks: pd.Series) -> str:
 def _frames(frames: list[int]) -> str:
     shown = ", ".join(str(int(f)) for f in frames[:8])
     return shown + (f", ... ({len(frames)} in all)" if len(frames) > 8 else "")
+
+
+def _unfinished(ours: pd.DataFrame, runs: pd.DataFrame) -> list[str]:
+    """One note per unfinished run compared: provisional, read up to its latest evaluation."""
+    shown = runs[runs["run_id"].isin(set(ours["run_id"])) & runs["status"].isin(IN_PROGRESS)]
+    last = ours.groupby("run_id")["frame"].max()
+    return [
+        f"in progress: {run.task} seed {run.seed} has not finished ({run.status}, "
+        f"{int(run.frames_done):,} frames trained); its latest attempt's evaluations up to frame "
+        f"{int(last[run.run_id]):,} are compared"
+        for run in shown.drop_duplicates("run_id").sort_values(["task", "seed"]).itertuples(index=False)
+    ]

@@ -114,7 +114,7 @@ def by_variant(final: pd.DataFrame) -> pd.DataFrame:
     return final.assign(method=labels)
 
 
-def usable_runs(runs: pd.DataFrame | None) -> set[str] | None:
+def usable_runs(runs: pd.DataFrame | None, statuses: Sequence[str] = USABLE_STATUS) -> set[str] | None:
     """Ids of the training runs whose status counts in a table (None without a runs frame: all count).
 
     Evaluate-kind runs (the random-action study) are never scored as training runs.
@@ -122,7 +122,7 @@ def usable_runs(runs: pd.DataFrame | None) -> set[str] | None:
     if runs is None:
         return None
     runs = require(runs, "runs")
-    usable = runs["status"].isin(USABLE_STATUS)
+    usable = runs["status"].isin(statuses)
     if "kind" in runs.columns:
         usable &= runs["kind"].fillna("train") == "train"
     return set(runs.loc[usable, "run_id"])

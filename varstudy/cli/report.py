@@ -25,6 +25,7 @@ Examples:
   varstudy report --study ideas --html site/
   varstudy report --study pixels-cpu --against drqv2 --task cartpole_balance
   varstudy report --study pixels-cpu --against drqv2 --figure against --out figs/
+  varstudy report --study pixels-cpu --against drqv2 --in-progress   (before its runs finish)
 """
 
 
@@ -75,13 +76,21 @@ def report(
             "--figure against, its curves and ours"
         ),
     ] = None,
+    in_progress: Annotated[
+        bool,
+        typer.Option(
+            "--in-progress",
+            help="with --against: our unfinished runs too (running, queued, cancelled), each read "
+            "through its latest attempt and named in a note",
+        ),
+    ] = False,
     db: DbOption = None,
 ) -> None:
     from varstudy.report.request import Request, flag_problem
 
     request = Request(study=study, table=table, figure=figure, out=out, fmt=format, outliers=outliers,
                       seeds_needed=seeds_needed, width=width, reliability=reliability, compare=compare,
-                      html=html, db=db, against=against)
+                      html=html, db=db, against=against, in_progress=in_progress)
     problem = flag_problem(request, frame=frame, ddof=ddof, reps=reps, seed=seed)
     if problem:  # before the analysis is imported (seconds): a bad flag fails at once
         raise InputError(problem)

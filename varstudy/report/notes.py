@@ -6,9 +6,15 @@ all failed, were cancelled or have not finished would otherwise vanish from it w
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
 import pandas as pd
 
-from varstudy.vocabulary import COMPLETED
+from varstudy.vocabulary import COMPLETED, IN_PROGRESS
+
+if TYPE_CHECKING:
+    from varstudy.report.study import StudyData
 
 
 def _counts(runs: pd.DataFrame) -> str:
@@ -16,26 +22,32 @@ def _counts(runs: pd.DataFrame) -> str:
     return ", ".join(f"{n} {status}" for status, n in sorted(counts.items()))
 
 
-def left_out_notes(runs: pd.DataFrame | None) -> tuple[str, ...]:
+def left_out_notes(runs: pd.DataFrame | None, shown: Sequence[str] = COMPLETED) -> tuple[str, ...]:
     """One note per method none of whose runs finished, and per task of another method where none of
-    the method's runs on it finished, with those runs' statuses: no cell vanishes without a word."""
+    the method's runs on it finished, with those runs' statuses: no cell vanishes without a word.
+    `shown`: the statuses whose runs the report shows (--in-progress shows unfinished ones too)."""
     if runs is None or runs.empty or "status" not in runs.columns:
         return ()
     runs = runs.drop_duplicates("run_id")
     notes = []
     for method, group in runs.groupby("method", sort=True):
-        if not group["status"].isin(COMPLETED).any():
+        if not group["status"].isin(shown).any():
             notes.append(
                 f"method {method!r} is left out: none of its {len(group)} runs finished ({_counts(group)})"
             )
             continue
         for task, cell in group.groupby("task", sort=True):
-            if not cell["status"].isin(COMPLETED).any():
+            if not cell["status"].isin(shown).any():
                 notes.append(
                     f"method {method!r} on {task} is left out: none of its {len(cell)} runs there finished "
                     f"({_counts(cell)})"
                 )
     return tuple(notes)
+
+
+def shown_notes(data: StudyData) -> tuple[str, ...]:
+    """`left_out_notes` of a study as the report read it (with --in-progress, unfinished runs are shown)."""
+    return left_out_notes(data.runs, (*COMPLETED, *IN_PROGRESS) if data.in_progress else COMPLETED)
 
 
 def nothing_finished(study: str, runs: pd.DataFrame | None) -> str:

@@ -31,6 +31,7 @@ class Request:
     html: Path | None = None
     db: str | None = None
     against: str | None = None  # a second study of the same database: --figure against, or the table
+    in_progress: bool = False  # --against: our unfinished runs too, through their latest attempts
 
 
 AGAINST = "against"  # the figure of --against STUDY (two studies: not in FIGURES, which take one)
@@ -59,6 +60,8 @@ def flag_problem(request: Request, *, frame: int | None, ddof: int, reps: int, s
         )
     if request.figure == AGAINST and request.against is None:
         return f"--figure {AGAINST} needs --against STUDY"
+    if request.in_progress and request.against is None:
+        return "--in-progress goes with --against (a table counts finished runs only)"
     if request.against is not None and request.figure not in (None, AGAINST):
         return f"--against draws only --figure {AGAINST} (or, without --figure, the table)"
     if request.figure not in (None, "list") and request.out is None:

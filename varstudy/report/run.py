@@ -9,7 +9,7 @@ from rich.console import Console
 from varstudy.analysis.frames import AnalysisError
 from varstudy.report import figures
 from varstudy.report import html as html_page
-from varstudy.report.notes import left_out_notes
+from varstudy.report.notes import left_out_notes, shown_notes
 from varstudy.report.request import AGAINST, Request, flag_problem
 from varstudy.report.study import (
     FIGURES,
@@ -77,7 +77,7 @@ def execute(request: Request, options: Options, data: StudyData | None = None,
                 errors.print(f"study: {name} ({why}; --study NAME picks another)")
                 request = replace(request, study=name)
             assert request.study is not None
-            data = open_study(request.study, store=store)  # each builder reads only its rows
+            data = open_study(request.study, store=store, in_progress=request.in_progress)  # reads lazily
         if request.against is not None:
             return _produce_against(request, options, data, open_study(request.against, store=store), console)
         return _produce(request, options, data, console)
@@ -94,11 +94,11 @@ def _produce_against(request: Request, options: Options, data: StudyData, refere
     if request.figure == AGAINST and request.out is not None:
         for path in figures.save(against_figure(data, reference, options), request.out, AGAINST):
             console.print(f"wrote {path}")
-        for note in left_out_notes(data.runs):
+        for note in shown_notes(data):
             console.print(f"note: {note}", markup=False, highlight=False, soft_wrap=True)
         return 0
     grid = against_grid(data, reference, options, compact=request.fmt == "table")
-    grid = replace(grid, notes=(*grid.notes, *left_out_notes(data.runs)))
+    grid = replace(grid, notes=(*grid.notes, *shown_notes(data)))
     if request.fmt == "table" and not console.is_terminal:  # piped: rich's 80 columns would cut every cell
         console.file.write(render(grid, "table"))
     else:

@@ -57,16 +57,18 @@ def means_as_evals(means: pd.DataFrame) -> pd.DataFrame:
 class StoreSource:
     """Lazy, memoised reads of one study through an open store (closed by `close`)."""
 
-    def __init__(self, store: Store, study: str, *, owns_store: bool = True) -> None:
+    def __init__(self, store: Store, study: str, *, owns_store: bool = True,
+                 in_progress: bool = False) -> None:
         self.store, self.study, self.owns_store = store, study, owns_store
+        self.in_progress = in_progress  # evaluations of unfinished runs too (store.load_evals)
         self.loads: list[Load] = []
         self._kept: dict[str, list[_Kept]] = {}
         self._single: dict[object, object] = {}
 
     @classmethod
-    def open(cls, study: str, url: str | None = None) -> StoreSource:
+    def open(cls, study: str, url: str | None = None, *, in_progress: bool = False) -> StoreSource:
         """Read-only: a report never creates a database or writes to one (a missing one is NoDatabase)."""
-        return cls(Store.open(url, read_only=True), study)
+        return cls(Store.open(url, read_only=True), study, in_progress=in_progress)
 
     def close(self) -> None:
         if self.owns_store:
@@ -89,7 +91,8 @@ class StoreSource:
     def final_evals(self, frame: int | None) -> pd.DataFrame:
         """The episodes of each run's last evaluation at or before `frame` (the tables' rows)."""
         return self._once(("final", frame), f"last evaluations (frame {frame})",  # type: ignore[return-value]
-                          lambda: self.store.load_evals(self.study, last_only=True, up_to_frame=frame))
+                          lambda: self.store.load_evals(self.study, last_only=True, up_to_frame=frame,
+                                                        in_progress=self.in_progress))
 
     def traced_runs(self) -> list[str]:
         return self._once("traced", "runs with traces",  # type: ignore[return-value]
@@ -100,12 +103,12 @@ class StoreSource:
         from the `evaluations` summary. A run with an evaluation whose stored mean is NaN (an episode was
         NaN) gets its episodes instead, so its curve is the pandas mean over the finite ones, as before."""
         def read(ids: list[str] | None) -> pd.DataFrame:
-            means = self.store.load_eval_means(self.study, run_ids=ids)
+            means = self.store.load_eval_means(self.study, run_ids=ids, in_progress=self.in_progress)
             odd = sorted(set(means.loc[means["mean_return"].isna(), "run_id"]))
             frame = means_as_evals(means)
             if not odd:
                 return frame
-            episodes = self.store.load_evals(self.study, run_ids=odd)
+            episodes = self.store.load_evals(self.study, run_ids=odd, in_progress=self.in_progress)
             frame = pd.concat([frame[~frame["run_id"].isin(odd)], episodes], ignore_index=True)
             return frame.sort_values(["run_id", "frame", "episode"], kind="stable", ignore_index=True)
         return self._select("curves", run_ids, None, None, read, "eval means")

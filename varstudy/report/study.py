@@ -48,6 +48,7 @@ class StudyData:
     traces: pd.DataFrame | None = None
     source: StoreSource | None = field(default=None, repr=False, compare=False)
     labels: Mapping[str, str] = field(default_factory=dict)  # method -> its experiments.yaml `label:`
+    in_progress: bool = False  # the source reads unfinished runs too (their latest attempts)
 
     def label(self, method: str) -> str:
         """How tables and figures show a method: its `label:` when the study's file gives one."""
@@ -158,12 +159,17 @@ def open_store(url: str | None = None) -> Store:
     return Store.open(url, read_only=True)
 
 
-def open_study(study: str, url: str | None = None, store: Store | None = None) -> StudyData:
+def open_study(study: str, url: str | None = None, store: Store | None = None, *,
+               in_progress: bool = False) -> StudyData:
     """The study on its database, read lazily: each builder reads only the rows it shows (close it
-    after). Through `store` when given (its opener closes it), else a store of its own on `url`."""
+    after). Through `store` when given (its opener closes it), else a store of its own on `url`.
+    `in_progress`: evaluations of unfinished runs too, from their latest attempts (--against only)."""
     from varstudy.report.source import StoreSource
 
-    source = StoreSource.open(study, url) if store is None else StoreSource(store, study, owns_store=False)
+    if store is None:
+        source = StoreSource.open(study, url, in_progress=in_progress)
+    else:
+        source = StoreSource(store, study, owns_store=False, in_progress=in_progress)
     try:
         runs = source.runs()
         if runs.empty:
@@ -172,7 +178,7 @@ def open_study(study: str, url: str | None = None, store: Store | None = None) -
     except BaseException:
         source.close()
         raise
-    return StudyData(study, runs, source=source, labels=labels)
+    return StudyData(study, runs, source=source, labels=labels, in_progress=in_progress)
 
 
 def method_labels(spec_text: str | None) -> dict[str, str]:
@@ -580,6 +586,7 @@ def against_result(data: StudyData, reference: StudyData, options: Options):
             tasks=tasks,
             ddof=options.ddof,
             names=(data.name, reference.name),
+            in_progress=data.in_progress,
         )
     except frames.AnalysisError as error:  # the two studies do not overlap: nothing to compare
         raise Unsupported(str(error)) from error

@@ -256,19 +256,19 @@ class Store:
 
     def load_evals(self, study: str, *, last_only: bool = False, up_to_frame: int | None = None,
                    run_ids: Sequence[str] | None = None, tasks: Sequence[str] | None = None,
-                   methods: Sequence[str] | None = None) -> pd.DataFrame:
-        """Evaluation episodes; `run_ids` / `tasks` / `methods` select runs in SQL (loaders.py)."""
+                   methods: Sequence[str] | None = None, in_progress: bool = False) -> pd.DataFrame:
+        """Evaluation episodes; `run_ids` / `tasks` / `methods` select runs in SQL; `in_progress` reads
+        unfinished runs too, through their latest attempt (loaders.py)."""
         with session_scope(self.engine) as session:
             return loaders.load_evals(session, study, last_only, up_to_frame, run_ids=run_ids, tasks=tasks,
-                                      methods=methods)
+                                      methods=methods, in_progress=in_progress)
 
     def load_eval_means(self, study: str, *, last_only: bool = False, up_to_frame: int | None = None,
                         run_ids: Sequence[str] | None = None, tasks: Sequence[str] | None = None,
-                        methods: Sequence[str] | None = None) -> pd.DataFrame:
+                        methods: Sequence[str] | None = None, in_progress: bool = False) -> pd.DataFrame:
         with session_scope(self.engine) as session:
-            return loaders.load_eval_means(
-                session, study, last_only, up_to_frame, run_ids=run_ids, tasks=tasks, methods=methods
-            )
+            return loaders.load_eval_means(session, study, last_only, up_to_frame, run_ids=run_ids,
+                                           tasks=tasks, methods=methods, in_progress=in_progress)
 
     def load_episodes(
         self,

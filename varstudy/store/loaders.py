@@ -13,7 +13,10 @@ Layouts (columns in this order; README "Querying runs" documents each):
             <every TraceRecord metric>
 
 Record rows are those of each run's visible attempt (runs.visible_attempt_id: the attempt that
-completed as done or diverged), so a crashed or retried attempt never shows. Rows are sorted by
+completed as done or diverged), so a crashed or retried attempt never shows. The one exception is
+asked for by name: `in_progress` reads each unfinished run's latest attempt instead (the one running
+now, or the last one stopped, with the records carried into it from earlier ones), for watching a
+long study before it completes; a finished run is read as always. Rows are sorted by
 run_id then frame (then episode / update_index). Non-finite values come back as NaN / inf.
 
 Selections: every record loader takes `run_ids`, `tasks` and `methods` (None: all; several given:
@@ -144,6 +147,14 @@ class Selection:
     run_ids: Sequence[str] | None = None
     tasks: Sequence[str] | None = None
     methods: Sequence[str] | None = None
+    in_progress: bool = False  # unfinished runs too, through their latest attempt
+
+    def attempt(self) -> Any:
+        """The attempt whose rows a run shows (a column expression over `runs`, correlated)."""
+        if not self.in_progress:
+            return Run.visible_attempt_id
+        latest = select(func.max(Attempt.id)).where(Attempt.run_id == Run.run_id).correlate(Run)
+        return func.coalesce(Run.visible_attempt_id, latest.scalar_subquery())
 
     def where(self, query: Select[Any]) -> Select[Any]:
         """`query` (over `runs`) limited to the selected runs."""
@@ -171,9 +182,10 @@ def _visible_meta(session: Session, study: str, selection: Selection = ALL) -> p
 
     Sorted by run_id.
     """
-    query = (select(Run.visible_attempt_id.label("attempt_id"), *[Run.__table__.c[n] for n in _META])
+    attempt = selection.attempt()
+    query = (select(attempt.label("attempt_id"), *[Run.__table__.c[n] for n in _META])
              .join(StudyRun, StudyRun.run_id == Run.run_id)
-             .where(StudyRun.study == study, Run.visible_attempt_id.is_not(None)))
+             .where(StudyRun.study == study, attempt.is_not(None)))
     return _frame(session, selection.where(query).order_by(Run.run_id))
 
 
@@ -182,15 +194,16 @@ def _load_records(session: Session, study: str, table: Table, columns: tuple[str
                   selection: Selection = ALL, frames_up_to: int | None = None) -> pd.DataFrame:
     meta = _visible_meta(session, study, selection)
     own = [c for c in columns if c not in _META]
-    visible = selection.where(select(Run.visible_attempt_id).join(StudyRun, StudyRun.run_id == Run.run_id)
-                              .where(StudyRun.study == study))
+    attempt = selection.attempt()
+    visible = selection.where(select(attempt.label("visible_attempt_id"))
+                              .join(StudyRun, StudyRun.run_id == Run.run_id).where(StudyRun.study == study))
     if last_only:  # each run's last evaluation (at or before up_to_frame): one index lookup per run
-        lasts = _last_evaluations(visible, up_to_frame)
+        lasts = _last_evaluations(visible, attempt, up_to_frame)
         query = select(table.c.attempt_id, *[table.c[c] for c in own], table.c.nonfinite).join(
             lasts, (lasts.c.visible_attempt_id == table.c.attempt_id) & (lasts.c.frame == table.c.frame)
         )
     elif frames_up_to is not None:  # early rows only: read each attempt's up to its first later one
-        bounds = _first_after(visible, table, frames_up_to)
+        bounds = _first_after(visible, attempt, table, frames_up_to)
         key = table.c[ORDINAL[table.name]]
         query = (select(table.c.attempt_id, *[table.c[c] for c in own], table.c.nonfinite)
                  .join(bounds, (bounds.c.visible_attempt_id == table.c.attempt_id) & (key < bounds.c.bound))
@@ -216,26 +229,26 @@ ORDINAL = {"traces": "update_index", "episodes": "episode"}  # per attempt, incr
 _NO_BOUND = 2**62
 
 
-def _first_after(visible: Select[Any], table: Table, frame: int) -> Subquery:
+def _first_after(visible: Select[Any], attempt: Any, table: Table, frame: int) -> Subquery:
     """(visible_attempt_id, bound): the ordinal (update_index, episode) of each attempt's first row
     after `frame`. Rows are keyed by (attempt_id, ordinal) and frames grow with the ordinal, so the
     probe stops at that row and the read below is a key range: without it, `frame <= F` alone
     visits every row of every run (the outliers' early traces: 10x the rows they keep)."""
     after = table.alias("after")
     ordinal = after.c[ORDINAL[table.name]]
-    first = (select(ordinal).where(after.c.attempt_id == Run.visible_attempt_id, after.c.frame > frame)
+    first = (select(ordinal).where(after.c.attempt_id == attempt, after.c.frame > frame)
              .order_by(ordinal).limit(1).scalar_subquery())
     return visible.add_columns(func.coalesce(first, _NO_BOUND).label("bound")).subquery()
 
 
-def _last_evaluations(visible: Select[Any], up_to_frame: int | None) -> Subquery:
+def _last_evaluations(visible: Select[Any], attempt: Any, up_to_frame: int | None) -> Subquery:
     """(visible_attempt_id, frame) of each visible attempt's last evaluation at or before `up_to_frame`.
 
     Read off the `evaluations` summary (one row per evaluation, keyed by attempt and frame), so it
     is one index probe per run whichever eval table the caller reads.
     """
     e = Evaluation.__table__.c
-    last = select(func.max(e.frame)).where(e.attempt_id == Run.visible_attempt_id)
+    last = select(func.max(e.frame)).where(e.attempt_id == attempt)
     if up_to_frame is not None:
         last = last.where(e.frame <= up_to_frame)
     return visible.add_columns(last.scalar_subquery().label("frame")).subquery()
@@ -266,19 +279,20 @@ def final_results(session: Session, run_ids: Sequence[str]) -> pd.DataFrame:
 
 def load_evals(session: Session, study: str, last_only: bool = False, up_to_frame: int | None = None, *,
                run_ids: Sequence[str] | None = None, tasks: Sequence[str] | None = None,
-               methods: Sequence[str] | None = None) -> pd.DataFrame:
-    """Every evaluation episode of the study's (selected) completed runs; `last_only`: only the episodes of
-    each run's last evaluation at or before `up_to_frame` (None: its last one), the final-return rows."""
+               methods: Sequence[str] | None = None, in_progress: bool = False) -> pd.DataFrame:
+    """Every evaluation episode of the study's (selected) completed runs (`in_progress`: unfinished
+    ones too); `last_only`: only the episodes of each run's last evaluation at or before `up_to_frame`
+    (None: its last one), the final-return rows."""
     return _load_records(session, study, EvalEpisode.__table__, EVAL_COLUMNS, ("frame", "episode"),  # type: ignore[arg-type]
-                         last_only, up_to_frame, Selection(run_ids, tasks, methods))
+                         last_only, up_to_frame, Selection(run_ids, tasks, methods, in_progress))
 
 
 def load_eval_means(session: Session, study: str, last_only: bool = False, up_to_frame: int | None = None, *,
                     run_ids: Sequence[str] | None = None, tasks: Sequence[str] | None = None,
-                    methods: Sequence[str] | None = None) -> pd.DataFrame:
+                    methods: Sequence[str] | None = None, in_progress: bool = False) -> pd.DataFrame:
     """One row per evaluation (its episodes' mean): learning curves, or with `last_only` final results."""
     return _load_records(session, study, Evaluation.__table__, EVAL_MEAN_COLUMNS, ("frame",),  # type: ignore[arg-type]
-                         last_only, up_to_frame, Selection(run_ids, tasks, methods))
+                         last_only, up_to_frame, Selection(run_ids, tasks, methods, in_progress))
 
 
 def load_episodes(session: Session, study: str, *, run_ids: Sequence[str] | None = None,
