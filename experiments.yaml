@@ -431,10 +431,14 @@ studies:
       easy-task schedule linear(1.0,0.1,100000) in agent steps (drqv2 cfgs/task/easy.yaml; both
       cartpole balance tasks are easy there), not the medium tasks' 500,000 of the appendix table.
       Compare with `varstudy report --study pixels-cpu --against drqv2` (drqv2: the imported curves).
+      Precision auto: bf16 autocast where the CPU or GPU computes it natively (AVX512-BF16, AMX, compute
+      capability 8.0+; 2.3x our fp32 on the AVX512-BF16 CPU it ran on), fp32 elsewhere; each attempt
+      records the precision it trained in. The reference trains in fp32 (a CPU without native bf16 too).
     methods: [baseline]
     tasks: [cartpole_balance_sparse, cartpole_balance]
     seeds: 1
     agent:
       stddev_schedule: linear(1.0,0.1,100000)
+      precision: auto
     budget: {frames: 40_000, eval_every_frames: 10_000, eval_episodes: 10}
     run: {trace_every_updates: 100, checkpoint_frames: [], resumable_every_frames: 5_000}

@@ -375,3 +375,23 @@ def test_cpu_studies_share_their_baseline_runs(plans: dict[str, StudyPlan]) -> N
     lr_ids = {r.run_id for r in plans["lr-cpu"].runs if r.method == "baseline" and r.variant == "lr=0.001"}
     pnorm_ids = {r.run_id for r in plans["pnorm-cpu"].runs if r.method == "baseline"}
     assert len(pnorm_ids) == 3 and pnorm_ids < lr_ids
+
+
+def test_pixels_cpu_is_the_papers_pixel_agent_with_nothing_narrowed(plans: dict[str, StudyPlan]) -> None:
+    """The study compared with the published DrQ-v2 runs: the appendix agent (AgentConfig's defaults)
+    but for the declared exploration schedule and precision, 84x84 pixels, frame stack 3, action
+    repeat 2, 40,000 frames, an evaluation of 10 episodes every 10,000 frames."""
+    import dataclasses
+
+    from agents.config import AgentConfig, EnvConfig, ObsMode
+
+    runs = plans["pixels-cpu"].runs
+    assert sorted(r.task for r in runs) == ["cartpole_balance", "cartpole_balance_sparse"]
+    for run in runs:
+        agent, env, budget = run.config.agent, run.config.env, run.config.budget
+        schedule = agent.stddev_schedule
+        assert agent == dataclasses.replace(AgentConfig(), stddev_schedule=schedule, precision="auto")
+        assert str(schedule) == "linear(1,0.1,100000)"  # the reference's easy-task schedule
+        assert (env.obs, env.image_size, env.frame_stack, env.action_repeat) == (ObsMode.pixels, 84, 3, 2)
+        assert env == dataclasses.replace(EnvConfig(task=run.task), obs=ObsMode.pixels)
+        assert (budget.frames, budget.eval_every_frames, budget.eval_episodes) == (40_000, 10_000, 10)
