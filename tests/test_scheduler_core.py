@@ -319,6 +319,38 @@ def test_without_a_terminal_progress_is_plain_periodic_lines() -> None:
     assert "\x1b" not in console.file.getvalue()  # no terminal codes in a log
 
 
+def test_progress_lines_name_cancelled_runs_and_a_resumed_start_frame_is_no_speed() -> None:
+    """A study resumed with one run cancelled and one resumed at frame 20,000 (pixels-cpu as it was
+    resumed): the cancelled run is said to be cancelled, and the ETA comes from frames trained
+    since, not from the 20,000 the resumed attempt started at (which once gave an ETA of 30 s)."""
+    import io
+
+    from rich.console import Console
+
+    from varstudy.scheduler.progress import LineProgress, PlannedRun, RunView
+
+    console = Console(file=io.StringIO(), width=200)
+    progress = LineProgress(console=console, interval=3600)
+    progress.begin([PlannedRun("r1-a", "baseline", 40_000, "queued"),
+                    PlannedRun("r1-b", "baseline", 40_000, "cancelled")])
+    progress.started(RunView("r1-a", "baseline", "cartpole_balance_sparse", 0, 40_000, 2, 20_000))
+    progress.line()  # nothing trained yet: no speed
+    progress._start -= 100.0  # type: ignore[operator]  # 100 s since begin
+    progress.advanced("r1-a", 21_000, None)  # 1,000 frames trained in 100 s; 19,000 left
+    progress.line()
+    progress.finished("r1-a", "lost", "worker died")
+    progress.end()
+    lines = console.file.getvalue().splitlines()
+    assert lines[0].endswith(" runs 1/2 done (1 cancelled), 0 in flight, frames 40,000/80,000, ETA unknown")
+    assert lines[1].endswith(" runs 1/2 done (1 cancelled), 1 in flight, frames 60,000/80,000, ETA unknown")
+    assert re.fullmatch(r"\S+ runs 1/2 done \(1 cancelled\), 1 in flight, frames 61,000/80,000, "
+                        r"ETA 32 min", lines[2]), lines[2]  # 19,000 frames at 10 frames/s: 31.7 min
+    assert lines[3] == "lost r1-a worker died"
+    # the lost attempt's frames go back: 40,000 left at 10 frames/s
+    assert lines[4].endswith(" runs 1/2 done (1 cancelled, 1 attempts lost), 0 in flight, "
+                             "frames 40,000/80,000, ETA 67 min"), lines[4]
+
+
 def test_rich_progress_says_while_the_database_refuses_and_when_it_answers_again() -> None:
     """The terminal display names a lock and the next try.
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from collections import Counter
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 from typing import Any, TextIO
@@ -136,7 +137,9 @@ class RichProgress(ProgressSink):
         self._tasks: dict[tuple[str, str], TaskID] = {}  # (method or "all", "runs"|"frames") -> bar
         self._planned: dict[str, PlannedRun] = {}
         self._flying: dict[str, tuple[RunView, int, float | None]] = {}
-        self._settled: set[str] = set()
+        self._settled: dict[str, str] = {}  # run_id -> the status it settled with
+        self._trained = 0  # frames trained by this scheduler's attempts (not their start frames)
+        self._lost = 0  # attempts lost (their runs go back to the queue)
         self.failures: list[str] = []
         self._outage: tuple[str, float] | None = None  # (error, monotonic time of the next try)
         self._live = Live(console=self.console, refresh_per_second=refresh_per_second, transient=False,
@@ -154,7 +157,7 @@ class RichProgress(ProgressSink):
                 unit="frames")
         for run in self._planned.values():
             if run.status in SETTLED:
-                self._settle(run.run_id, +1)
+                self._settle(run.run_id, +1, run.status)
         self._show()
 
     def _show(self) -> None:
@@ -171,26 +174,31 @@ class RichProgress(ProgressSink):
             view, before, _ = self._flying[run_id]
             self._flying[run_id] = (view, frame, last_return)
             self._add_frames(run_id, frame - before)
+            self._trained += frame - before
 
     def finished(self, run_id: str, outcome: str, error: str | None) -> None:
         _, frame, _ = self._flying.pop(run_id, (None, 0, None))
         self._add_frames(run_id, -frame)  # the live count goes; a settled run counts its whole budget
         if outcome in SETTLED:
-            self._settle(run_id, +1)
+            self._settle(run_id, +1, outcome)
+        self._lost += outcome == "lost"
         if outcome not in ("done", "stopped"):
             last_line = (error or "").strip().splitlines()[-1:] or [""]
             self.failures.append(f"[red]{outcome}[/] {run_id} {last_line[0][:120]}")
             self.console.print(self.failures[-1])
 
-    def _settle(self, run_id: str, sign: int) -> None:
-        """Count a finished run (sign +1) or un-count it when it starts again (-1)."""
+    def _settle(self, run_id: str, sign: int, status: str = "done") -> None:
+        """Count a finished run (sign +1, with its status) or un-count it when it starts again (-1)."""
         planned = self._planned.get(run_id)
         if planned is None:
             return
         for scope in ("all", planned.method):
             self.bars.advance(self._tasks[scope, "runs"], sign)
         self._add_frames(run_id, sign * planned.frames)
-        (self._settled.add if sign > 0 else self._settled.discard)(run_id)
+        if sign > 0:
+            self._settled[run_id] = status
+        else:
+            self._settled.pop(run_id, None)
 
     def _add_frames(self, run_id: str, frames: int) -> None:
         planned = self._planned.get(run_id)
@@ -234,10 +242,10 @@ class LineProgress(RichProgress):
         super().__init__(console or Console(stderr=True, soft_wrap=True, highlight=False))
         self.interval = interval
         self._next_line = 0.0
-        self._start: tuple[float, float] | None = None  # (monotonic time, frames counted) at begin
+        self._start: float | None = None  # monotonic time at begin
 
     def _show(self) -> None:
-        self._start = time.monotonic(), self.bars.tasks[self._tasks["all", "frames"]].completed
+        self._start = time.monotonic()
         self.line()
 
     def tick(self) -> None:
@@ -248,26 +256,30 @@ class LineProgress(RichProgress):
         self.line()
 
     def line(self) -> None:
-        """`HH:MM:SS runs 3/10 done, 2 in flight, frames 45,000/100,000, ETA 12 min`."""
+        """`HH:MM:SS runs 3/10 done (1 cancelled), 2 in flight, frames 45,000/100,000, ETA 12 min`: done
+        counts every finished run, the parenthesis says which did not end done."""
         self._next_line = time.monotonic() + self.interval
         runs, frames = (self.bars.tasks[self._tasks["all", kind]] for kind in ("runs", "frames"))
         left = (frames.total or 0) - frames.completed
-        failed = f" ({len(self.failures)} failed)" if self.failures else ""
-        eta = f", ETA {self._eta(frames.completed, left)}" if left > 0 else ""
+        others = Counter(status for status in self._settled.values() if status != "done")
+        said = [f"{n} {status}" for status, n in sorted(others.items())]
+        said += [f"{self._lost} attempts lost"] if self._lost else []
+        aside = f" ({', '.join(said)})" if said else ""
+        eta = f", ETA {self._eta(left)}" if left > 0 else ""
         self.console.print(
             f"{time.strftime('%H:%M:%S')} runs {int(runs.completed)}/{int(runs.total or 0)} done"
-            f"{failed}, {len(self._flying)} in flight, frames {int(frames.completed):,}/"
+            f"{aside}, {len(self._flying)} in flight, frames {int(frames.completed):,}/"
             f"{int(frames.total or 0):,}{eta}",
             markup=False,
         )
 
-    def _eta(self, completed: float, left: float) -> str:
-        """From the frames counted since `begin` (runs finished before it do not make the study look fast)."""
+    def _eta(self, left: float) -> str:
+        """From the frames trained since `begin`: neither runs finished before it nor a resumed run's
+        start frame make the study look fast."""
         if self._start is None:
             return "unknown"
-        since, counted = self._start
-        elapsed, gained = time.monotonic() - since, completed - counted
-        return _duration(left * elapsed / gained) if gained > 0 and elapsed > 0 else "unknown"
+        elapsed = time.monotonic() - self._start
+        return _duration(left * elapsed / self._trained) if self._trained > 0 and elapsed > 0 else "unknown"
 
 
 def _duration(seconds: float) -> str:
