@@ -13,7 +13,7 @@ from agents.records import EpisodeRecord, EvalRecord, TraceRecord
 from agents.settings import RunSettings
 from tests.store_runs import tiny_run
 from varstudy.runspec import Dependency
-from varstudy.store import RunSelection, Store, StoreError, SubmitResult
+from varstudy.store import Selection, Store, StoreError, SubmitResult
 from varstudy.store.models import TRACE_METRICS
 
 pytest_plugins = ("tests.store_support",)  # store_url / store / memory_store fixtures
@@ -271,7 +271,7 @@ def test_in_progress_reads_each_unfinished_run_through_its_latest_attempt(store:
     store.finish_attempt(stopped.attempt_id, "stopped",
                          records=[EvalRecord(0, 0, (100.0,)), EvalRecord(2000, 1000, (200.0,))])
     assert store.cancel("s") == 2
-    store.retry_failed("s", include_cancelled=True, selection=RunSelection(run_id=resumed.run_id))
+    store.retry_failed("s", include_cancelled=True, selection=Selection(run_ids=[resumed.run_id]))
     [again] = store.claim("a", 60, limit=2)  # the cancelled run stays cancelled
     assert again.run_id == resumed.run_id and again.attempt_id > resumed.attempt_id
     store.write_records(again.attempt_id, [EvalRecord(0, 0, (11.0,))])  # running: frame 0 only so far

@@ -175,7 +175,7 @@ RunFilter = Annotated[str | None, typer.Option("--run", help="Only this run (its
 def _selection(store, study: str, method: str | None, task: str | None, run_id: str | None):  # noqa: ANN001, ANN202
     """The study's runs the filters name; a filter that matches none of them is an error naming what
     the study holds."""
-    from varstudy.store import RunSelection
+    from varstudy.store import Selection
 
     runs = store.load_runs(study).drop_duplicates("run_id")
     for option, column, value in (("--method", "method", method), ("--task", "task", task),
@@ -183,7 +183,10 @@ def _selection(store, study: str, method: str | None, task: str | None, run_id: 
         if value is not None and value not in set(runs[column]):
             held = ", ".join(sorted(set(runs[column])))
             raise InputError(f"{option}: study {study!r} has no run with {column} {value!r} (it has: {held})")
-    return RunSelection(method=method, task=task, run_id=run_id)
+    def one(value: str | None) -> list[str] | None:
+        return None if value is None else [value]
+
+    return Selection(run_ids=one(run_id), tasks=one(task), methods=one(method))
 
 
 @app.command()

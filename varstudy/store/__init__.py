@@ -26,7 +26,7 @@ The contract (the same on every backend; tests/test_store_contract.py checks eac
   without counting. `release(owner)` stops all of an owner's attempts that way (Ctrl-C).
 - `cancel(study)` cancels the study's queued runs; running and finished runs are untouched.
   `retry_failed(study)` requeues its failed runs with their failure count reset. Both take a
-  `RunSelection` (one method, task or run id of the study).
+  `Selection` (loaders: the study's runs of given run ids, tasks, methods).
 - Records are written in batches, one transaction per batch, tagged with their attempt; only the
   running attempt may write. A run's records are visible (loaders, views) only through its
   completed attempt (`runs.visible_attempt_id`, set when an attempt ends done or diverged), so a
@@ -55,7 +55,8 @@ from varstudy.store import attempts, imports, loaders, migrate, queue
 from varstudy.store.engine import describe, is_in_memory, make_engine, resolve_url
 from varstudy.store.errors import BadInput, NoDatabase, StoreError, StoreUnavailable
 from varstudy.store.imports import ImportResult
-from varstudy.store.queue import EVERY_RUN, Claim, Ending, RunSelection, SubmitResult
+from varstudy.store.loaders import ALL, Selection
+from varstudy.store.queue import Claim, Ending, SubmitResult
 from varstudy.store.session import driver_error, session_scope
 
 __all__ = [
@@ -63,7 +64,7 @@ __all__ = [
     "Claim",
     "Ending",
     "NoDatabase",
-    "RunSelection",
+    "Selection",
     "Store",
     "StoreError",
     "StoreUnavailable",
@@ -173,12 +174,12 @@ class Store:
             return error
         return None
 
-    def cancel(self, study: str, selection: RunSelection = EVERY_RUN) -> int:
+    def cancel(self, study: str, selection: Selection = ALL) -> int:
         with session_scope(self.engine, write=True) as session:
             return queue.cancel(session, study, selection)
 
     def retry_failed(self, study: str, *, include_cancelled: bool = False,
-                     selection: RunSelection = EVERY_RUN) -> int:
+                     selection: Selection = ALL) -> int:
         with session_scope(self.engine, write=True) as session:
             return queue.retry_failed(session, study, include_cancelled=include_cancelled,
                                       selection=selection)

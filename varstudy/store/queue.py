@@ -51,6 +51,7 @@ from varstudy.runspec import Dependency, RunSpec
 from varstudy.store import attempts
 from varstudy.store.clock import db_now
 from varstudy.store.errors import StoreError
+from varstudy.store.loaders import ALL, Selection
 from varstudy.store.models import Attempt, Run, RunDependency, Study, StudyRun
 from varstudy.vocabulary import COMPLETED, FINISH_OUTCOMES
 
@@ -424,40 +425,26 @@ def study_run_ids(study: str) -> Select[Any]:
     return select(StudyRun.run_id).where(StudyRun.study == study)
 
 
-@dataclass(frozen=True, slots=True)
-class RunSelection:
-    """Which of a study's runs a queue command touches: all of them, or those of one method, task
-    and/or run id (each given one narrows the others)."""
-
-    method: str | None = None
-    task: str | None = None
-    run_id: str | None = None
-
-    def where(self, study: str) -> list[Any]:
-        conditions: list[Any] = [Run.run_id.in_(study_run_ids(study))]
-        for column, value in ((Run.method, self.method), (Run.task, self.task), (Run.run_id, self.run_id)):
-            if value is not None:
-                conditions.append(column == value)
-        return conditions
+def _selected(study: str, selection: Selection) -> Any:
+    """The condition `Run.run_id in` the study's runs that `selection` (loaders.Selection) names."""
+    runs = select(Run.run_id).join(StudyRun, StudyRun.run_id == Run.run_id).where(StudyRun.study == study)
+    return Run.run_id.in_(selection.where(runs))
 
 
-EVERY_RUN = RunSelection()
-
-
-def cancel(session: Session, study: str, selection: RunSelection = EVERY_RUN) -> int:
+def cancel(session: Session, study: str, selection: Selection = ALL) -> int:
     """Queued runs of the study become cancelled (never claimed); running and finished runs are untouched."""
-    statement = (update(Run).where(Run.status == "queued", *selection.where(study))
+    statement = (update(Run).where(Run.status == "queued", _selected(study, selection))
                  .values(status="cancelled", ended_at=db_now()))
     result = cast(CursorResult[Any], session.execute(statement))
     return int(result.rowcount)
 
 
 def retry_failed(session: Session, study: str, *, include_cancelled: bool = False,
-                 selection: RunSelection = EVERY_RUN) -> int:
+                 selection: Selection = ALL) -> int:
     """Failed runs of the study (and cancelled ones, if asked) go back to the queue with fresh failures
     and losses."""
     statuses = ("failed", "cancelled") if include_cancelled else ("failed",)
-    statement = (update(Run).where(Run.status.in_(statuses), *selection.where(study))
+    statement = (update(Run).where(Run.status.in_(statuses), _selected(study, selection))
                  .values(status="queued", failures=0, losses=0, ended_at=None))
     result = cast(CursorResult[Any], session.execute(statement))
     return int(result.rowcount)
