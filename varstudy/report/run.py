@@ -9,7 +9,7 @@ from rich.console import Console
 from varstudy.analysis.frames import AnalysisError
 from varstudy.report import figures
 from varstudy.report import html as html_page
-from varstudy.report.notes import left_out_notes, shown_notes
+from varstudy.report.notes import shown_notes
 from varstudy.report.request import AGAINST, Request, flag_problem
 from varstudy.report.study import (
     FIGURES,
@@ -115,7 +115,7 @@ def _produce(request: Request, options: Options, data: StudyData, console: Conso
         figure = FIGURES[request.figure](data, options)
         for path in figures.save(figure, request.out, request.figure):
             console.print(f"wrote {path}")
-        for note in left_out_notes(data.runs):
+        for note in shown_notes(data):
             console.print(f"note: {note}", markup=False, highlight=False, soft_wrap=True)
         return 0
     if request.table is not None:
@@ -129,7 +129,7 @@ def _produce(request: Request, options: Options, data: StudyData, console: Conso
     else:
         assert request.compare is not None  # validate() admits exactly one action
         grid = compare_grid(data, options, request.compare[0], request.compare[1])
-    grid = replace(grid, notes=(*grid.notes, *left_out_notes(data.runs)))  # no method vanishes without a word
+    grid = replace(grid, notes=(*grid.notes, *shown_notes(data)))  # no method vanishes without a word
     _print(grid, request.fmt, console)
     return 0
 
