@@ -2,8 +2,10 @@
 
 Order within one agent step, as the reference: (episode boundary: record, reset) -> evaluate when
 due -> act -> update when due -> env step -> store the transition. The global step counts agent
-steps; frame = step * action_repeat. Evaluations run at frame 0 and every `eval_every_frames`
-while frame < budget.frames (the reference never evaluates at the very end); updates run every
+steps; frame = step * action_repeat. Evaluations run at frame 0, every `eval_every_frames`,
+and at the budget's last frame when it is an evaluation frame (the reference's budgets run one
+interval past the last frame they report, 1,100,000 frames for a 1M curve; a budget here ends on the
+frame it reports); updates run every
 `update_every_steps` once frame >= num_seed_frames (and a completed episode is in the replay).
 
 The loop never prints or writes files. Every record goes to `on_record`; returning True stops the
@@ -149,14 +151,7 @@ class _Run:
         if self.checkpoint_frames and self.checkpoint_frames[0] <= self.frame:  # first step at or past it
             self.checkpoint_frames = [f for f in self.checkpoint_frames if f > self.frame]
             self.emit(CheckpointRecord(self.frame, False, self.payload(resumable=False)))
-        if c.step % self.eval_every_steps == 0:
-            self.emit(
-                EvalRecord(
-                    self.frame,
-                    c.step,
-                    evaluate(self.agent, self.eval_env, self.config.budget.eval_episodes, c.step, self.gens),
-                )
-            )
+        self.evaluate_if_due()
         # ---- ALGO LOGIC: act (uniform random from the data stream during exploration), update, step ----
         explore = c.step < self.config.agent.num_expl_steps
         generator = self.gens.data if explore else self.gens.run
@@ -169,6 +164,12 @@ class _Run:
             c.nonzero_reward_seen = True
         c.step += 1
         return result
+
+    def evaluate_if_due(self) -> None:
+        c = self.counters
+        if c.step % self.eval_every_steps == 0:
+            returns = evaluate(self.agent, self.eval_env, self.config.budget.eval_episodes, c.step, self.gens)
+            self.emit(EvalRecord(self.frame, c.step, returns))
 
     def update_due(self) -> bool:
         c = self.counters
@@ -253,6 +254,7 @@ def train(config: RunConfig, on_record: RecordCallback, *, trace_every_updates: 
     first_frame, outcome = run.frame, "done"
     try:
         run.run()
+        run.evaluate_if_due()  # the budget's last frame
         run.emit(CheckpointRecord(config.budget.frames, False, run.payload(resumable=False)))
     except _Stop as stop:
         outcome = stop.outcome

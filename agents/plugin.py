@@ -216,9 +216,9 @@ class AgentContext:
         return make_env(self.run.env, seeds.train if which == "train" else seeds.eval)
 
     def eval_due(self, frame: int, last_eval_frame: int | None) -> bool:
-        """DrQ-v2's protocol: an evaluation at frame 0 and every `eval_every_frames` before the budget."""
+        """DrQ-v2's protocol: an evaluation at frame 0 and every `eval_every_frames` up to the budget."""
         every = self.run.budget.eval_every_frames
-        return frame < self.run.budget.frames and (
+        return frame <= self.run.budget.frames and (
             last_eval_frame is None or frame // every > last_eval_frame // every
         )
 

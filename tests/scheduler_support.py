@@ -111,7 +111,7 @@ def expected_counts(plan_run, trace_every: int) -> dict[str, int]:  # type: igno
     repeat, agent, budget = config.env.action_repeat, config.agent, config.budget
     steps, seed_steps = budget.frames // repeat, agent.num_seed_frames // repeat
     updates = sum(1 for step in range(seed_steps, steps) if step % agent.update_every_steps == 0)
-    evals = len(range(0, steps, budget.eval_every_frames // repeat)) * budget.eval_episodes
+    evals = len(range(0, steps + 1, budget.eval_every_frames // repeat)) * budget.eval_episodes
     return {"episodes": budget.frames // 1000, "eval_episodes": evals,
             "traces": math.ceil(updates / trace_every)}
 

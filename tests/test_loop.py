@@ -84,7 +84,8 @@ def baseline_run(config: RunConfig) -> tuple[tuple[Any, ...], RunSummary]:
 
 
 def test_tiny_states_run_reports_the_expected_records() -> None:
-    # 800 frames = 400 agent steps = 4 episodes of 200 frames; evals at frames 0 and 600; updates at
+    # 800 frames = 400 agent steps = 4 episodes of 200 frames; evals at frames 0 and 600 (800 is no
+    # evaluation frame: none at the end); updates at
     # even steps from step 200 (frame 400): 100 updates, traced every 25 -> updates 0, 25, 50, 75;
     # a resumable checkpoint at the episode boundary of frame 600, the final one at 800.
     records, summary = baseline_run(tiny(eval_every=600))
@@ -119,7 +120,7 @@ def test_tiny_states_run_reports_the_expected_records() -> None:
 
 
 def test_tiny_pixel_run_reports_the_expected_records() -> None:
-    # 200 frames at 100-frame episodes: 2 episodes; one eval at 0; updates at even steps 50..98: 25.
+    # 200 frames at 100-frame episodes: 2 episodes; evals at 0 and at the budget's end; updates at even steps 50..98: 25.
     config = tiny(
         obs="pixels",
         frames=200,
@@ -134,7 +135,7 @@ def test_tiny_pixel_run_reports_the_expected_records() -> None:
     config = dataclasses.replace(config, env=dataclasses.replace(config.env, fast_render=True))
     records, summary = run(config, trace_every_updates=10)
     assert [r.frame for r in records if isinstance(r, EpisodeRecord)] == [100, 200]
-    assert [r.frame for r in records if isinstance(r, EvalRecord)] == [0]
+    assert [r.frame for r in records if isinstance(r, EvalRecord)] == [0, 200]
     assert [r.update for r in records if isinstance(r, TraceRecord)] == [0, 10, 20]
     assert summary.outcome == "done" and summary.frame == 200
     payload = next(r.payload for r in records if isinstance(r, CheckpointRecord))

@@ -66,7 +66,8 @@ def test_the_readme_agent_runs_as_printed_through_submit(local_ray, tmp_path) ->
     runs = rows(store, "SELECT run_id, status, attempts, config FROM runs ORDER BY seed")
     assert [r[1:3] for r in runs] == [("done", 1)] * 5
     assert all('"agent_name": "my_agent:train"' in r[3] and '"noise": 0.1' in r[3] for r in runs)
-    # walker episodes are 1000 frames: 4 training episodes in 4000 frames, evaluations at frames 0 and 2000
+    # walker episodes are 1000 frames: 4 training episodes in 4000 frames, evaluations at frames 0, 2000 and
+    # 4000 (the budget's end)
     episodes = rows(store, "SELECT r.seed, e.episode, e.frame, e.length FROM episodes e JOIN runs r "
                            "ON e.attempt_id = r.visible_attempt_id ORDER BY r.seed, e.episode")
     assert episodes == [(seed, i, 1000 * (i + 1), 1000) for seed in range(5) for i in range(4)]
@@ -75,8 +76,8 @@ def test_the_readme_agent_runs_as_printed_through_submit(local_ray, tmp_path) ->
         "SELECT r.seed, e.frame, e.episode, e.episode_return FROM eval_episodes e JOIN runs r "
         "ON e.attempt_id = r.visible_attempt_id ORDER BY r.seed, e.frame, e.episode",
     )
-    assert [row[:3] for row in evals] == [(s, f, k) for s in range(5) for f in (0, 2000) for k in range(2)]
+    assert [row[:3] for row in evals] == [(s, f, k) for s in range(5) for f in (0, 2000, 4000) for k in range(2)]
     assert all(row[3] >= 0 for row in evals)
     # seeds differ in their perturbations and env resets, so their last evaluations differ
-    finals = {row[0]: row[3] for row in evals if row[1] == 2000}
+    finals = {row[0]: row[3] for row in evals if row[1] == 4000}
     assert len(set(finals.values())) > 1, "five seeds gave one and the same result"
