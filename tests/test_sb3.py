@@ -70,7 +70,7 @@ def test_a_tiny_sac_run_through_the_worker(tmp_path: Path) -> None:
     assert finished.env["frames"] == FRAMES
     records = [r for m in messages if isinstance(m, RecordBatch) for r in m.records]
     evals = [r for r in records if isinstance(r, EvalRecord)]
-    assert [(e.frame, len(e.episode_returns)) for e in evals] == [(0, 1), (400, 1)]  # DrQ-v2's protocol
+    assert [(e.frame, len(e.episode_returns)) for e in evals] == [(0, 1), (400, 1), (800, 1)]  # DrQ-v2
     episodes = [r for r in records if isinstance(r, EpisodeRecord)]
     assert [(e.episode, e.frame, e.length) for e in episodes] == [
         (i, EPISODE * (i + 1), EPISODE) for i in range(4)
@@ -113,7 +113,7 @@ def test_td3_and_ppo_train_and_evaluate(name: str) -> None:
         {"n_steps": 100, "batch_size": 50, "n_epochs": 2, "hidden_dim": 32} if name.endswith("ppo") else {}
     )
     records = train(config(name=name, **params), trace_every=2 if name.endswith("ppo") else 50)
-    assert [r.frame for r in records if isinstance(r, EvalRecord)] == [0, 400]
+    assert [r.frame for r in records if isinstance(r, EvalRecord)] == [0, 400, 800]
     assert len([r for r in records if isinstance(r, EpisodeRecord)]) == 4
     assert any(isinstance(r, TraceRecord) and 0 < r.mean_abs_action <= 1 for r in records)
 
