@@ -271,7 +271,7 @@ class Budget:
     """How long a run trains and how it is evaluated."""
 
     frames: int = 1_000_000  # environment frames (action repeat included)
-    eval_every_frames: int = 10_000  # an evaluation at frame 0 and every N frames
+    eval_every_frames: int = 10_000  # evaluations at frame 0, every N frames, and the last frame if it is one
     eval_episodes: int = 10  # episodes per evaluation, acting with the mean action
 
     def __post_init__(self) -> None:

@@ -147,5 +147,6 @@ def test_runs_are_placed_on_both_nodes(cluster: str, tmp_path: Path) -> None:
         host.rsplit("@", 1)[1] for (host,) in rows(store, "SELECT host FROM attempts WHERE outcome = 'done'")
     }
     assert hosts == {"127.0.0.2", "127.0.0.3"}
-    assert count(store, "episodes") == 4 and count(store, "eval_episodes") == 4
+    # two runs of 2,000 frames: 2 episodes each, and an evaluation episode at frames 0, 1,000 and 2,000
+    assert count(store, "episodes") == 4 and count(store, "eval_episodes") == 6
     store.close()
