@@ -120,7 +120,8 @@ def test_tiny_states_run_reports_the_expected_records() -> None:
 
 
 def test_tiny_pixel_run_reports_the_expected_records() -> None:
-    # 200 frames at 100-frame episodes: 2 episodes; evals at 0 and at the budget's end; updates at even steps 50..98: 25.
+    # 200 frames at 100-frame episodes: 2 episodes; evals at 0 and at the budget's end; updates at even
+    # steps 50..98: 25.
     config = tiny(
         obs="pixels",
         frames=200,

@@ -76,7 +76,8 @@ def test_the_readme_agent_runs_as_printed_through_submit(local_ray, tmp_path) ->
         "SELECT r.seed, e.frame, e.episode, e.episode_return FROM eval_episodes e JOIN runs r "
         "ON e.attempt_id = r.visible_attempt_id ORDER BY r.seed, e.frame, e.episode",
     )
-    assert [row[:3] for row in evals] == [(s, f, k) for s in range(5) for f in (0, 2000, 4000) for k in range(2)]
+    frames = (0, 2000, 4000)
+    assert [row[:3] for row in evals] == [(s, f, k) for s in range(5) for f in frames for k in range(2)]
     assert all(row[3] >= 0 for row in evals)
     # seeds differ in their perturbations and env resets, so their last evaluations differ
     finals = {row[0]: row[3] for row in evals if row[1] == 4000}
