@@ -183,10 +183,7 @@ def _selection(store, study: str, method: str | None, task: str | None, run_id: 
         if value is not None and value not in set(runs[column]):
             held = ", ".join(sorted(set(runs[column])))
             raise InputError(f"{option}: study {study!r} has no run with {column} {value!r} (it has: {held})")
-    def one(value: str | None) -> list[str] | None:
-        return None if value is None else [value]
-
-    return Selection(run_ids=one(run_id), tasks=one(task), methods=one(method))
+    return Selection(run_ids=run_id, tasks=task, methods=method)  # a lone name is one value (loaders._values)
 
 
 @app.command()

@@ -427,8 +427,7 @@ def study_run_ids(study: str) -> Select[Any]:
 
 def _selected(study: str, selection: Selection) -> Any:
     """The condition `Run.run_id in` the study's runs that `selection` (loaders.Selection) names."""
-    runs = select(Run.run_id).join(StudyRun, StudyRun.run_id == Run.run_id).where(StudyRun.study == study)
-    return Run.run_id.in_(selection.where(runs))
+    return Run.run_id.in_(selection.where(select(Run.run_id).where(Run.run_id.in_(study_run_ids(study)))))
 
 
 def cancel(session: Session, study: str, selection: Selection = ALL) -> int:
