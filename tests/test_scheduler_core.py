@@ -99,7 +99,7 @@ def test_worker_batches_records_and_puts_checkpoints_after_their_records(tmp_pat
         on_record(EvalRecord(frame=5, step=5, episode_returns=(2.0,)))
         return RunSummary(frame=5, outcome="done", wall_seconds=0.5, frames_per_second=10.0)
 
-    job = Job("r1-x", 7, 2, {}, str(tmp_path), flush_records=2, flush_seconds=30.0)
+    job = Job("r1-x", 7, 2, {}, str(tmp_path), flush_records=2, flush_seconds=30.0, torch_threads=3)
     items = list(stream_attempt(job, run))
     kinds = [[type(m).__name__ for m in item] for item in items]
     assert kinds == [["Started"], ["RecordBatch"], ["RecordBatch"], ["RecordBatch", "CheckpointSaved"],
@@ -116,6 +116,7 @@ def test_worker_batches_records_and_puts_checkpoints_after_their_records(tmp_pat
     assert isinstance(items[0][0], Started) and items[0][0].env["pid"] == os.getpid()
     # the default, recorded with the attempt's environment
     assert items[0][0].env["keep_freed_memory"] is True
+    assert items[0][0].env["torch_threads"] == 3  # bf16 numbers depend on it: recorded with the attempt
 
 
 def test_worker_reports_a_raising_run_as_failed_with_its_traceback(tmp_path) -> None:  # type: ignore[no-untyped-def]
@@ -153,9 +154,11 @@ def test_a_raising_run_fails_with_its_traceback_and_the_others_finish(store, tmp
     error = rows(store, "SELECT error FROM runs WHERE run_id = :r", r=specs[1].run_id)[0][0]
     assert "Traceback" in error and "seed one is cursed" in error
     assert count(store, "episodes", "run_id = :r", r=specs[0].run_id) == 3
-    host, versions, code = rows(store, "SELECT host, library_versions, code_version FROM attempts "
-                                       "WHERE run_id = :r", r=specs[0].run_id)[0]
+    host, versions, code, threads = rows(
+        store, "SELECT host, library_versions, code_version, torch_threads FROM attempts WHERE run_id = :r",
+        r=specs[0].run_id)[0]
     assert host.endswith("@127.0.0.2") and '"torch"' in versions and code
+    assert threads == 1  # cpus_per_run 0.5: one whole thread
 
 
 @pytest.mark.usefixtures("local_ray")

@@ -16,6 +16,7 @@ from tests.store_runs import tiny_run
 from tests.store_support import fill
 from varstudy.cli import app
 from varstudy.store import Store, StoreError
+from varstudy.store.migrate import head_revision
 
 pytest_plugins = ("tests.store_support",)
 CURVES = paths.CURVES
@@ -224,11 +225,11 @@ def test_an_old_database_is_refused_then_upgraded_and_kept_in_use(tmp_path: Path
     ):
         Store.open(url)
     assert (
-        "0001_initial (this varstudy: 0007_study_settings; behind"
+        f"0001_initial (this varstudy: {head_revision()}; behind"
         in invoke("db", "current", "--db", url).stdout
     )
     result = invoke("db", "upgrade", "--db", url)
-    assert result.exit_code == 0 and "0001_initial -> 0007_study_settings" in result.stdout
+    assert result.exit_code == 0 and f"0001_initial -> {head_revision()}" in result.stdout
     store = Store.open(url)
     evals = store.load_evals("old")
     assert evals[["frame", "episode_return"]].values.tolist() == [

@@ -130,7 +130,8 @@ def stream_attempt(job: Job, run: RunFunction | None = None) -> Iterator[list[Me
     (each item costs the scheduler a round of Ray's streaming protocol).
     """
     started = time.time()
-    env = {**attempt_environment(), "keep_freed_memory": job.keep_freed_memory}
+    env = {**attempt_environment(), "keep_freed_memory": job.keep_freed_memory,
+           "torch_threads": job.torch_threads}
     try:
         _write_worker_file(job, env)
     except ArtifactsUnwritable as error:

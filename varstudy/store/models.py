@@ -116,6 +116,8 @@ class Attempt(Base):
     device: Mapped[str | None] = mapped_column(String(200))
     # what trained: fp32 | bf16 (config auto resolved)
     precision: Mapped[str | None] = mapped_column(String(10))
+    # torch threads it trained with (bf16 sums differ across thread counts)
+    torch_threads: Mapped[int | None] = mapped_column(Integer)
     library_versions: Mapped[str | None] = mapped_column(Text)  # JSON {package: version}
     code_version: Mapped[str | None] = mapped_column(String(200))  # git describe
     started_at: Mapped[float] = mapped_column(Float)

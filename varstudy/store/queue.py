@@ -56,7 +56,7 @@ from varstudy.store.models import Attempt, Run, RunDependency, Study, StudyRun
 from varstudy.vocabulary import COMPLETED, FINISH_OUTCOMES
 
 ENV_FIELDS = ("host", "device", "library_versions", "code_version", "frames_per_second", "wall_seconds",
-              "resumed_from_frame", "frames_done", "precision")
+              "resumed_from_frame", "frames_done", "precision", "torch_threads")
 _CHUNK = 500
 
 
