@@ -77,6 +77,12 @@ def test_expand_json_lists_every_run(tmp_path: Path) -> None:
         ),
         (["--study", "ideas", "--seeds", "0"], "--seeds: expected a positive integer, found 0"),
         (
+            ["--study", "pixels-cpu", "--task", "cartpole_balanse"],
+            "study 'pixels-cpu' has no task 'cartpole_balanse' (it has cartpole_balance, cartpole_balance_sparse) "
+            "(--task cartpole_balanse); did you mean 'cartpole_balance'?",
+        ),
+        (["--study", "ideas", "--method", "baseline", "--method", "clip"], "has no method 'clip'"),
+        (
             ["--study", "reseed", "--seeds", "11"],
             "--seeds 11: this study lists only 10 init/data pairs explicitly",
         ),
@@ -116,3 +122,30 @@ def test_expand_counts_stored_runs_when_the_store_exists(tmp_path: Path) -> None
                                  "--set", "budget.frames=20000", "--db", url])
     assert result.exit_code == 0, result.output
     assert "study main: 10 runs (5 new, 5 already in the database)" in result.output
+
+
+def test_task_and_method_narrow_a_study_to_their_runs_and_what_those_depend_on(tmp_path: Path) -> None:
+    """`--task` / `--method` keep the matching runs with unchanged ids, plus the runs they depend on, so
+    one task of a study can train first and the rest join it later with one submit of the whole study."""
+    spec = load_spec(EXPERIMENTS)
+    whole = expand(spec, "random-action", Overrides(seeds=2))
+    task = whole.runs[0].task
+    narrow = expand(spec, "random-action", Overrides(seeds=2, tasks=(task,)))
+    evaluated = [r for r in whole.runs if r.task == task and r.config.kind == "evaluate"]
+    assert len(evaluated) == 2 * 11 and {r.run_id for r in evaluated} <= set(narrow.run_ids)
+    sources = {d.run_id for r in evaluated for d in r.depends_on}
+    assert len(sources) == 2 and set(narrow.run_ids) == {r.run_id for r in evaluated} | sources
+    assert {r.task for r in narrow.runs} == {task} and narrow.overrides == ("--seeds 2", f"--task {task}")
+    methods = expand(spec, "ideas", Overrides(seeds=1, methods=("baseline", "penalty")))
+    assert {r.method for r in methods.runs} == {"baseline", "penalty"}
+    assert len(methods.runs) == 2 * 5  # two methods, five tasks, one seed
+    both = expand(spec, "ideas", Overrides(seeds=1, methods=("baseline",), tasks=(task,)))
+    assert [(r.method, r.task) for r in both.runs] == [("baseline", task)]
+
+    store_module = pytest.importorskip("varstudy.store")
+    store = store_module.Store.open(f"sqlite:///{tmp_path / 'v.db'}")
+    first = store.submit("random-action", narrow.spec_text, narrow.runs)
+    rest = store.submit("random-action", whole.spec_text, whole.runs)
+    assert (first.new, first.existing) == (len(narrow.runs), 0)
+    assert (rest.new, rest.existing) == (len(whole.runs) - len(narrow.runs), len(narrow.runs))
+    store.close()

@@ -16,3 +16,12 @@ MaxRuns = Annotated[
     typer.Option("--max-runs", min=1, help="Refuse a study that expands to more runs than this (a typo's "
                  "extra zero would queue millions)."),
 ]
+OnlyTasks = Annotated[
+    list[str] | None,
+    typer.Option("--task", help="Only this task's runs (repeatable), and the runs they depend on; "
+                 "the rest of the study can be submitted later."),
+]
+OnlyMethods = Annotated[
+    list[str] | None,
+    typer.Option("--method", help="Only this method's runs (repeatable), and the runs they depend on."),
+]

@@ -15,7 +15,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from varstudy.cli.options import DbOption, MaxRuns
+from varstudy.cli.options import DbOption, MaxRuns, OnlyMethods, OnlyTasks
 from varstudy.output import Format, FormatOption, print_frame
 from varstudy.spec import Overrides, Spec, describe_plan, expand, load_spec
 from varstudy.spec.expand import StudyPlan, validate_all
@@ -63,6 +63,8 @@ def expand_command(
         int | None, typer.Option(help="Keep N seeds of each block (a range grows or shrinks to N).")
     ] = None,
     obs: Annotated[str | None, typer.Option(help="Observation mode: pixels or states.")] = None,
+    tasks: OnlyTasks = None,
+    methods: OnlyMethods = None,
     fmt: FormatOption = Format.table,
     db: DbOption = None,
     max_runs: MaxRuns = DEFAULT_MAX_RUNS,
@@ -73,7 +75,8 @@ def expand_command(
     Example: varstudy expand experiments.yaml --study main --seeds 3 --obs states --set budget.frames=20000
     """
     spec = load_spec(file)
-    overrides = Overrides(sets=tuple(sets or ()), seeds=seeds, obs=obs)
+    overrides = Overrides(sets=tuple(sets or ()), seeds=seeds, obs=obs, tasks=tuple(tasks or ()),
+                          methods=tuple(methods or ()))
     plan = expand(spec, study, overrides, max_runs=max_runs)
     if plan.deferred:
         plan = _with_sources(spec, study, overrides, db, plan, max_runs)

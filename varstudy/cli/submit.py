@@ -15,7 +15,7 @@ import typer
 from rich.console import Console
 
 from varstudy.cli.errors import InputError
-from varstudy.cli.options import DbOption, MaxRuns
+from varstudy.cli.options import DbOption, MaxRuns, OnlyMethods, OnlyTasks
 from varstudy.scheduler.dispatch import SchedulerOptions
 from varstudy.scheduler.ray_setup import RayTarget
 from varstudy.spec.limits import DEFAULT_MAX_RUNS
@@ -164,6 +164,8 @@ def submit(
         int | None, typer.Option("--seeds", help="Keep the first N seeds of every block.")
     ] = None,
     obs: Annotated[str | None, typer.Option("--obs", help="pixels or states (fast CPU studies).")] = None,
+    tasks: OnlyTasks = None,
+    methods: OnlyMethods = None,
     dry_run: Annotated[
         bool, typer.Option("--dry-run", help="Show runs, frames and compute; queue nothing.")
     ] = False,
@@ -183,7 +185,8 @@ def submit(
 ) -> None:
     """Queue a study and train its runs on Ray, with live progress.
 
-    Example: varstudy submit experiments.yaml --study smoke --obs states --set budget.frames=4000
+    Example: varstudy submit experiments.yaml --study smoke --obs states --set budget.frames=4000;
+    varstudy submit experiments.yaml --study pixels-cpu --task cartpole_balance
     """
     from varstudy.cli.sources import expand_with_sources
     from varstudy.scheduler.execute import detach as start_detached
@@ -191,7 +194,7 @@ def submit(
     from varstudy.store import StoreError
 
     options = _options(artifacts, lease, cpus_per_run, gpus_per_run, max_parallel, keep_freed_memory)
-    overrides = Overrides(tuple(sets or ()), seeds, obs)
+    overrides = Overrides(tuple(sets or ()), seeds, obs, tuple(tasks or ()), tuple(methods or ()))
     spec = load_spec(file)
     plan = expand(spec, study, overrides, max_runs=max_runs)  # checked before any database is opened
     # a dry run writes nothing and creates nothing

@@ -191,6 +191,8 @@ class _Expander:
                     found=_label(run.method, run.variant),
                 )
         runs = tuple(unique.values())
+        deferred = tuple(self.deferred.get(name, ()))
+        runs, deferred = self.narrowed(name, runs, deferred)
         if len(runs) > self.max_runs:
             raise SpecError(
                 f"study '{name}' expands to {len(runs):,} runs, more than the cap of {self.max_runs:,}; "
@@ -200,7 +202,6 @@ class _Expander:
                 expected=f"at most {self.max_runs:,} runs",
                 found=f"{len(runs):,}",
             )
-        deferred = tuple(self.deferred.get(name, ()))
         if not runs and not deferred:
             raise SpecError(f"study '{name}' expands to no runs", loc=study.loc, key_path=f"studies.{name}",
                             expected="at least one run", found="none")
@@ -213,6 +214,40 @@ class _Expander:
         return StudyPlan(
             name, runs, self.spec.text, run_settings, self.overrides.arguments(), deferred, chosen
         )
+
+    def narrowed(self, name: str, runs: tuple[RunSpec, ...], deferred: tuple[tuple[str, str, str], ...]
+                 ) -> tuple[tuple[RunSpec, ...], tuple[tuple[str, str, str], ...]]:
+        """The runs of `--task` / `--method` and every run they depend on (a plan stays self-contained);
+        SpecError for a name the study does not have."""
+        wanted = {"task": self.overrides.tasks, "method": self.overrides.methods}
+        if not any(wanted.values()):
+            return runs, deferred
+        have = {"task": {r.task for r in runs} | {d[1] for d in deferred},
+                "method": {r.method for r in runs} | {d[0] for d in deferred}}
+        for key, names in wanted.items():
+            for word in names:
+                if word not in have[key]:
+                    raise SpecError(
+                        f"study '{name}' has no {key} '{word}' (it has {', '.join(sorted(have[key]))})",
+                        loc=Loc(f"--{key} {word}", 0, 0), key_path=f"--{key}",
+                        expected=f"one of {', '.join(sorted(have[key]))}", found=word,
+                        suggestion=closest(word, have[key]),
+                    )
+
+        def selected(method: str, task: str) -> bool:
+            return all(not names or value in names
+                       for value, names in ((task, wanted["task"]), (method, wanted["method"])))
+
+        by_id = {run.run_id: run for run in runs}
+        keep: dict[str, RunSpec] = {}
+        stack = [run for run in runs if selected(run.method, run.task)]
+        while stack:
+            run = stack.pop()
+            if run.run_id not in keep:
+                keep[run.run_id] = run
+                stack += [by_id[d.run_id] for d in run.depends_on if d.run_id in by_id]
+        return (tuple(run for run in runs if run.run_id in keep),
+                tuple(d for d in deferred if selected(d[0], d[1])))
 
     def frames_for_dependants(self, name: str, own: Sequence[RunSpec]) -> set[int]:
         """Checkpoint frames that studies taking their pretrained encoder from this one need of its runs

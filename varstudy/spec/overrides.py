@@ -1,6 +1,7 @@
-"""Command-line overrides: `--set agent.lr=3e-4`, `--seeds 3`, `--obs states`.
+"""Command-line overrides: `--set agent.lr=3e-4`, `--seeds 3`, `--obs states`, `--task T`, `--method M`.
 
-They shrink or vary any study without editing the file (`--set budget.frames=20000` for a CPU).
+They shrink or vary any study without editing the file (`--set budget.frames=20000` for a CPU;
+`--task cartpole_balance` for one task of a study that a machine cannot train whole at once).
 They apply last, on top of the file's defaults, method, study and sweep values, so the effective
 values are what each run's id hashes: a study submitted with `--obs states` is a different set of
 runs from the same study in pixels. `run.*` keys set worker settings (not hashed).
@@ -25,12 +26,16 @@ class Overrides:
     sets: tuple[str, ...] = ()
     seeds: int | None = None  # each block keeps its first N seeds (a range grows or shrinks to N)
     obs: str | None = None  # shorthand for --set env.obs=...
+    # only these tasks' / methods' runs (and the runs they depend on); their ids do not change
+    tasks: tuple[str, ...] = ()
+    methods: tuple[str, ...] = ()
 
     def arguments(self) -> tuple[str, ...]:
         """The overrides as command-line words, for the study's record."""
         words = [f"--set {text}" for text in self.sets]
         words += [f"--seeds {self.seeds}"] if self.seeds is not None else []
         words += [f"--obs {self.obs}"] if self.obs is not None else []
+        words += [f"--task {task}" for task in self.tasks] + [f"--method {method}" for method in self.methods]
         return tuple(words)
 
     def parsed(self) -> tuple[Overlay, Layer]:
@@ -68,7 +73,7 @@ def _parse_one(text: str, shown: str) -> tuple[str, str, Setting]:
     if renamed:
         raise SpecError(f"--set {renamed}", loc=loc, key_path=key, expected=RENAMED[name][0], found=key)
     if key not in allowed or key == "env.task":
-        hint = "; tasks are chosen by the study" if key == "env.task" else ""
+        hint = "; tasks are chosen by the study (--task T keeps one of them)" if key == "env.task" else ""
         raise SpecError(
             f"--set: unknown key '{key}'{hint}",
             loc=loc,
