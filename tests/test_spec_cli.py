@@ -78,8 +78,8 @@ def test_expand_json_lists_every_run(tmp_path: Path) -> None:
         (["--study", "ideas", "--seeds", "0"], "--seeds: expected a positive integer, found 0"),
         (
             ["--study", "pixels-cpu", "--task", "cartpole_balanse"],
-            "study 'pixels-cpu' has no task 'cartpole_balanse' (it has cartpole_balance, cartpole_balance_sparse) "
-            "(--task cartpole_balanse); did you mean 'cartpole_balance'?",
+            "study 'pixels-cpu' has no task 'cartpole_balanse' (it has cartpole_balance, "
+            "cartpole_balance_sparse) (--task cartpole_balanse); did you mean 'cartpole_balance'?",
         ),
         (["--study", "ideas", "--method", "baseline", "--method", "clip"], "has no method 'clip'"),
         (
