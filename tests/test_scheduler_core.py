@@ -354,6 +354,35 @@ def test_progress_lines_name_cancelled_runs_and_a_resumed_start_frame_is_no_spee
                              "frames 40,000/80,000, ETA 67 min"), lines[4]
 
 
+def test_the_bars_time_left_comes_from_frames_trained_not_from_a_resumed_start_frame() -> None:
+    """The terminal bars' ETA, per scope, as the plain lines': a run resumed at frame 20,000 that
+    trains 1,000 frames in 100 s has 19,000 left (32 min); rich's own estimate took the 20,000 as
+    speed. A method that has trained nothing yet says unknown; a finished scope says nothing."""
+    import io
+
+    from rich.console import Console
+
+    from varstudy.scheduler.progress import PlannedRun, RichProgress, RunView
+
+    console = Console(file=io.StringIO(), force_terminal=True, width=160)
+    progress = RichProgress(console=console)
+    progress.begin([PlannedRun("r1-a", "baseline", 40_000, "queued"),
+                    PlannedRun("r1-b", "combined", 40_000, "queued"),
+                    PlannedRun("r1-c", "sparse", 40_000, "done")])
+    progress.started(RunView("r1-a", "baseline", "cartpole_balance", 0, 40_000, 2, 20_000))
+    progress._start -= 100.0  # type: ignore[operator]  # 100 s since begin
+    progress.advanced("r1-a", 21_000, None)
+    progress.end()
+    bar = {task.description: task.id for task in progress.bars.tasks}
+    # the study: 59,000 frames left (19,000 + 40,000) at 10 frames/s: 98 min
+    assert [progress.eta(bar[name]) for name in ("study", "frames")] == ["1.6 h", "1.6 h"]
+    assert [progress.eta(bar[name]) for name in ("baseline", "baseline frames")] == ["32 min", "32 min"]
+    assert progress.eta(bar["combined frames"]) == "unknown" and progress.eta(bar["sparse"]) == ""
+    shown = Console(file=io.StringIO(), width=160)
+    shown.print(progress.bars)
+    assert "32 min" in shown.file.getvalue() and "1.6 h" in shown.file.getvalue()  # type: ignore[attr-defined]
+
+
 def test_rich_progress_says_while_the_database_refuses_and_when_it_answers_again() -> None:
     """The terminal display names a lock and the next try.
 

@@ -21,8 +21,9 @@ from typing import Any, TextIO
 
 from rich.console import Console, Group
 from rich.live import Live
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeRemainingColumn
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, ProgressColumn, Task, TaskID, TextColumn
 from rich.table import Table
+from rich.text import Text
 
 from varstudy.scheduler.outage import describe
 from varstudy.vocabulary import SETTLED  # a run the bars count as finished
@@ -127,18 +128,32 @@ class JsonProgress(ProgressSink):
         self._emit("store_available")
 
 
+class _EtaColumn(ProgressColumn):
+    """The time left of a bar's scope (the study or a method), from the frames trained since `begin`:
+    rich's own estimate would count runs finished before and a resumed run's start frame as speed."""
+
+    def __init__(self, sink: RichProgress) -> None:
+        super().__init__()
+        self.sink = sink
+
+    def render(self, task: Task) -> Text:
+        return Text(self.sink.eta(task.id), style="progress.remaining")
+
+
 class RichProgress(ProgressSink):
     """The live display of an attached scheduler."""
 
     def __init__(self, console: Console | None = None, refresh_per_second: float = 4.0) -> None:
         self.console = console or Console(stderr=True)
         self.bars = Progress(TextColumn("{task.description:<24}"), BarColumn(), MofNCompleteColumn(),
-                             TextColumn("{task.fields[unit]}"), TimeRemainingColumn(), console=self.console)
+                             TextColumn("{task.fields[unit]}"), _EtaColumn(self), console=self.console)
         self._tasks: dict[tuple[str, str], TaskID] = {}  # (method or "all", "runs"|"frames") -> bar
+        self._scope: dict[TaskID, str] = {}  # bar -> its method or "all"
+        self._start: float | None = None  # monotonic time at begin
         self._planned: dict[str, PlannedRun] = {}
         self._flying: dict[str, tuple[RunView, int, float | None]] = {}
         self._settled: dict[str, str] = {}  # run_id -> the status it settled with
-        self._trained = 0  # frames trained by this scheduler's attempts (not their start frames)
+        self._trained: Counter[str] = Counter()  # frames trained by this scheduler's attempts, per scope
         self._lost = 0  # attempts lost (their runs go back to the queue)
         self.failures: list[str] = []
         self._outage: tuple[str, float] | None = None  # (error, monotonic time of the next try)
@@ -146,6 +161,7 @@ class RichProgress(ProgressSink):
                           get_renderable=self._render)
 
     def begin(self, runs: Iterable[PlannedRun]) -> None:
+        self._start = time.monotonic()
         self._planned = {run.run_id: run for run in runs}
         methods = sorted({run.method for run in self._planned.values()})
         for scope in ["all", *methods]:
@@ -155,6 +171,7 @@ class RichProgress(ProgressSink):
             self._tasks[scope, "frames"] = self.bars.add_task(
                 "frames" if scope == "all" else f"{scope} frames", total=sum(r.frames for r in members),
                 unit="frames")
+            self._scope[self._tasks[scope, "runs"]] = self._scope[self._tasks[scope, "frames"]] = scope
         for run in self._planned.values():
             if run.status in SETTLED:
                 self._settle(run.run_id, +1, run.status)
@@ -174,7 +191,8 @@ class RichProgress(ProgressSink):
             view, before, _ = self._flying[run_id]
             self._flying[run_id] = (view, frame, last_return)
             self._add_frames(run_id, frame - before)
-            self._trained += frame - before
+            for scope in ("all", view.method):
+                self._trained[scope] += frame - before
 
     def finished(self, run_id: str, outcome: str, error: str | None) -> None:
         _, frame, _ = self._flying.pop(run_id, (None, 0, None))
@@ -205,6 +223,18 @@ class RichProgress(ProgressSink):
         if planned is not None and frames:
             for scope in ("all", planned.method):
                 self.bars.advance(self._tasks[scope, "frames"], frames)
+
+    def eta(self, bar: TaskID) -> str:
+        """The time left of the bar's scope: its frames left at the speed it trained at since `begin`
+        (empty once none are left)."""
+        scope = self._scope.get(bar, "all")
+        frames = next(task for task in self.bars.tasks if task.id == self._tasks[scope, "frames"])
+        left = (frames.total or 0) - frames.completed
+        if left <= 0:
+            return ""
+        elapsed = time.monotonic() - self._start if self._start is not None else 0.0
+        trained = self._trained[scope]
+        return _duration(left * elapsed / trained) if trained > 0 and elapsed > 0 else "unknown"
 
     def store_unavailable(self, error: str, retry_in: float) -> None:
         self._outage = error, time.monotonic() + retry_in
@@ -242,10 +272,8 @@ class LineProgress(RichProgress):
         super().__init__(console or Console(stderr=True, soft_wrap=True, highlight=False))
         self.interval = interval
         self._next_line = 0.0
-        self._start: float | None = None  # monotonic time at begin
 
     def _show(self) -> None:
-        self._start = time.monotonic()
         self.line()
 
     def tick(self) -> None:
@@ -265,21 +293,13 @@ class LineProgress(RichProgress):
         said = [f"{n} {status}" for status, n in sorted(others.items())]
         said += [f"{self._lost} attempts lost"] if self._lost else []
         aside = f" ({', '.join(said)})" if said else ""
-        eta = f", ETA {self._eta(left)}" if left > 0 else ""
+        eta = f", ETA {self.eta(self._tasks['all', 'frames'])}" if left > 0 else ""
         self.console.print(
             f"{time.strftime('%H:%M:%S')} runs {int(runs.completed)}/{int(runs.total or 0)} done"
             f"{aside}, {len(self._flying)} in flight, frames {int(frames.completed):,}/"
             f"{int(frames.total or 0):,}{eta}",
             markup=False,
         )
-
-    def _eta(self, left: float) -> str:
-        """From the frames trained since `begin`: neither runs finished before it nor a resumed run's
-        start frame make the study look fast."""
-        if self._start is None:
-            return "unknown"
-        elapsed = time.monotonic() - self._start
-        return _duration(left * elapsed / self._trained) if self._trained > 0 and elapsed > 0 else "unknown"
 
 
 def _duration(seconds: float) -> str:
