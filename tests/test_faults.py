@@ -468,8 +468,11 @@ def test_status_after_a_crash_says_no_scheduler_holds_the_study(backend_url) -> 
         "no scheduler holds this study (2 runs unfinished); finish it with: varstudy resume smoke"
         in text_output
     )
-    assert re.search(rf"lease expired 0m3\ds ago: {other.run_id} \(combined, walker_walk, seed 0, attempt 1, "
-                     r"scheduler killed\)", text_output) and "ETA none" in text_output
+    expired = re.search(rf"lease expired (\d+)m(\d\d)s ago: {other.run_id} \(combined, walker_walk, seed 0, "
+                        r"attempt 1, scheduler killed\)", text_output)
+    assert expired and "ETA none" in text_output, text_output
+    # 30 s before the first status call, plus however long a loaded machine took to reach this one
+    assert 30 <= 60 * int(expired[1]) + int(expired[2]) < 300, expired[0]
     store.heartbeat("killed", 60)  # it was alive after all: it holds the study again, and an ETA comes back
     state = json.loads(CliRunner().invoke(app, ["status", "smoke", "--db", backend_url, "--json"]).output)
     assert state["schedulers"] == ["killed"] and state["expired_leases"] == []

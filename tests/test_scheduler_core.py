@@ -406,7 +406,8 @@ def test_rich_progress_says_while_the_database_refuses_and_when_it_answers_again
         rendered.print(progress._render())
         return rendered.file.getvalue()  # type: ignore[attr-defined]
 
-    assert "database locked, retrying in 4s (database v.db is locked" in shown()
+    # the countdown from 4 s (a starved machine may take a second or more to get here)
+    assert re.search(r"database locked, retrying in [0-4]s \(database v.db is locked", shown())
     assert "database locked, retrying in 4s" in console.file.getvalue()  # type: ignore[attr-defined]
     progress.store_available()
     assert "retrying" not in shown() and "database answers again" in console.file.getvalue()  # type: ignore[attr-defined]
