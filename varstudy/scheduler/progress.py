@@ -288,12 +288,12 @@ class LineProgress(RichProgress):
         counts every finished run, the parenthesis says which did not end done."""
         self._next_line = time.monotonic() + self.interval
         runs, frames = (self.bars.tasks[self._tasks["all", kind]] for kind in ("runs", "frames"))
-        left = (frames.total or 0) - frames.completed
         others = Counter(status for status in self._settled.values() if status != "done")
         said = [f"{n} {status}" for status, n in sorted(others.items())]
         said += [f"{self._lost} attempts lost"] if self._lost else []
         aside = f" ({', '.join(said)})" if said else ""
-        eta = f", ETA {self.eta(self._tasks['all', 'frames'])}" if left > 0 else ""
+        time_left = self.eta(self._tasks["all", "frames"])  # empty once no frames are left
+        eta = f", ETA {time_left}" if time_left else ""
         self.console.print(
             f"{time.strftime('%H:%M:%S')} runs {int(runs.completed)}/{int(runs.total or 0)} done"
             f"{aside}, {len(self._flying)} in flight, frames {int(frames.completed):,}/"
