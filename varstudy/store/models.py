@@ -118,6 +118,8 @@ class Attempt(Base):
     precision: Mapped[str | None] = mapped_column(String(10))
     # torch threads it trained with (bf16 sums differ across thread counts)
     torch_threads: Mapped[int | None] = mapped_column(Integer)
+    # update kernels it trained with: plain | cpu (run setting auto resolved)
+    kernels: Mapped[str | None] = mapped_column(String(10))
     library_versions: Mapped[str | None] = mapped_column(Text)  # JSON {package: version}
     code_version: Mapped[str | None] = mapped_column(String(200))  # git describe
     started_at: Mapped[float] = mapped_column(Float)
