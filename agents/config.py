@@ -26,6 +26,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any, Literal
 
+from agents.identity import identity_names
+
 
 class ConfigError(ValueError):
     """A configuration value is not allowed; the message names the field, the value and what is allowed."""
@@ -431,12 +433,22 @@ def _stored_agent(values: Mapping[str, Any]) -> Mapping[str, Any]:
 
 
 def hashed_form(config: RunConfig) -> dict[str, Any]:
-    """The config as every content hash sees it (run ids, and a checkpoint's config hash).
+    """The config as every content hash sees it (run ids, and a checkpoint's config hash): the fields
+    agents/identity.py says enter it (a field added after r1 only when it is not at its default).
 
     `agent.lr_warmup_steps` is hashed under its old name `lr_warmup_updates` while it is 0 (no
     warmup means the same in either unit), so every run without lr warmup keeps its id and its
     resumable checkpoints; a run with warmup hashes the new name, a new id, as its lrs changed."""
     plain = config.to_dict()
+    sections: dict[str, Any] = {"env": config.env, "budget": config.budget, "seeds": config.seeds}
+    if config.plugin is None:  # a plugin's params already are its identity (agents.plugin.AgentSpec)
+        sections["agent"] = config.agent
+    for key, value in sections.items():
+        kept = identity_names(value, _to_plain)
+        plain[key] = {k: v for k, v in plain[key].items() if k in kept}
+    own = {f.name for f in fields(config)}
+    kept_top = identity_names(config, _to_plain)
+    plain = {k: v for k, v in plain.items() if k in kept_top or k not in own}
     agent = plain.get("agent", {})
     if config.plugin is None and agent.get("lr_warmup_steps") == 0:
         plain["agent"] = {("lr_warmup_updates" if k == "lr_warmup_steps" else k): v for k, v in agent.items()}

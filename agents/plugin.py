@@ -37,6 +37,7 @@ from typing import Any, Literal
 import numpy as np
 
 from agents.config import ConfigError, EnvConfig, PluginAgent, RunConfig, SeedStreams, build, limit_problem
+from agents.identity import identity_names
 from agents.records import (
     RECORDS_VERSION,
     CheckpointRecord,
@@ -102,12 +103,13 @@ class AgentSpec:
             raise ConfigError(f"agent: {self.config.__name__} refused the values: {error}") from None
 
     def plugin_agent(self, values: Mapping[str, Any]) -> PluginAgent:
-        """What a run hashes and stores: the name and every field's value (defaults filled in)."""
+        """What a run hashes and stores: the name and its identity's values (agents/identity.py: the
+        fields listed there, defaults filled in, and every other field whose value is not its default)."""
         built = self.build(values)
         params = (
             {}
             if built is None
-            else {f.name: _plain(getattr(built, f.name)) for f in dataclasses.fields(built)}
+            else {name: _plain(getattr(built, name)) for name in identity_names(built, _plain)}
         )
         return PluginAgent(self.name, tuple(params.items()))
 

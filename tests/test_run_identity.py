@@ -1,0 +1,99 @@
+"""A run's identity survives change: today's ids stay, and a new field enters the hash only off its default.
+
+tests/golden/run_ids.json holds every study of experiments.yaml (as written, and shrunk as the README
+shrinks them for a CPU) with each run's id and the first 16 hex digits of its checkpoint config hash,
+as the code before agents/identity.py made them. Regenerate it only when identity changes on purpose
+(a new HASH_PREFIX), never to make this test pass.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import pytest
+
+from agents.config import AgentConfig, EnvConfig, RunConfig
+from agents.loop import config_hash
+from agents.plugin import AgentSpec
+from agents.sb3 import SacConfig
+from varstudy.runspec import RunSpec
+from varstudy.spec import Overrides, expand, load_spec
+
+ROOT = Path(__file__).resolve().parent.parent
+GOLDEN = json.loads((ROOT / "tests" / "golden" / "run_ids.json").read_text())
+SHRUNK = " --seeds 2 --obs states --set budget.frames=20000"
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return load_spec(ROOT / "experiments.yaml")
+
+
+def _plan(spec, label: str):
+    name, shrunk = label.removesuffix(SHRUNK), label.endswith(SHRUNK)
+    overrides = Overrides(sets=("budget.frames=20000",), seeds=2, obs="states") if shrunk else Overrides()
+    return expand(spec, name, overrides, max_runs=100_000)
+
+
+def test_the_golden_list_covers_the_studies_the_issue_names():
+    for study in ("smoke", "quick", "main", "ideas", "lr-cpu", "pixels-cpu", "sac-vs-drqv2-cpu"):
+        assert GOLDEN[study] and GOLDEN[study + SHRUNK]
+
+
+@pytest.mark.parametrize("label", sorted(GOLDEN))
+def test_every_run_id_and_checkpoint_hash_is_what_it_was(spec, label):
+    now = [[run.run_id, config_hash(run.config)[:16]] for run in _plan(spec, label).runs]
+    assert now == GOLDEN[label]
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class ExtendedAgent(AgentConfig):
+    """DrQ-v2's config with one field added, as a contributor would add it."""
+
+    new_knob: float = 0.5
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class ExtendedEnv(EnvConfig):
+    new_env_knob: str = "off"
+
+
+def _extended(config: RunConfig, **values) -> RunConfig:
+    agent = ExtendedAgent(**{f.name: getattr(config.agent, f.name) for f in dataclasses.fields(AgentConfig)},
+                          **{k: v for k, v in values.items() if k == "new_knob"})
+    env = ExtendedEnv(**{f.name: getattr(config.env, f.name) for f in dataclasses.fields(EnvConfig)},
+                      **{k: v for k, v in values.items() if k == "new_env_knob"})
+    return dataclasses.replace(config, agent=agent, env=env)
+
+
+@pytest.mark.parametrize("study", ["smoke", "main", "ideas", "random-action"])
+def test_a_new_field_at_its_default_changes_no_id_and_no_checkpoint_hash(spec, study):
+    for run in _plan(spec, study).runs:
+        extended = _extended(run.config)
+        assert RunSpec(extended, run.method, depends_on=run.depends_on).run_id == run.run_id
+        assert config_hash(extended) == config_hash(run.config)
+
+
+@pytest.mark.parametrize("values", [{"new_knob": 0.7}, {"new_env_knob": "on"}])
+def test_a_new_field_off_its_default_is_a_new_run(spec, values):
+    runs = _plan(spec, "smoke").runs
+    changed = {RunSpec(_extended(run.config, **values), run.method).run_id for run in runs}
+    assert changed.isdisjoint(run.run_id for run in runs) and len(changed) == len(runs)
+    assert all(config_hash(_extended(run.config, **values)) != config_hash(run.config) for run in runs)
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class ExtendedSac(SacConfig):
+    new_knob: int = 3
+
+
+def _sac_id(config_type: type, values: dict) -> str:
+    agent = AgentSpec("sb3-sac", lambda context, emit: None, config_type, 1).plugin_agent(values)
+    return RunSpec(RunConfig(env=EnvConfig(obs="states"), plugin=agent), "sac").run_id
+
+
+def test_a_plugin_config_gains_a_field_without_changing_its_runs():
+    assert _sac_id(ExtendedSac, {"learning_rate": 1e-3}) == _sac_id(SacConfig, {"learning_rate": 1e-3})
+    assert _sac_id(ExtendedSac, {"new_knob": 4}) != _sac_id(SacConfig, {})
