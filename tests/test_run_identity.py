@@ -10,6 +10,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import shutil
+import sqlite3
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -97,3 +102,37 @@ def _sac_id(config_type: type, values: dict) -> str:
 def test_a_plugin_config_gains_a_field_without_changing_its_runs():
     assert _sac_id(ExtendedSac, {"learning_rate": 1e-3}) == _sac_id(SacConfig, {"learning_rate": 1e-3})
     assert _sac_id(ExtendedSac, {"new_knob": 4}) != _sac_id(SacConfig, {})
+
+
+def _varstudy(*argv: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    command = [str(Path(sys.executable).with_name("varstudy")), *argv]
+    return subprocess.run(command, cwd=cwd, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"})
+
+
+def test_a_database_of_the_previous_version_upgrades_and_its_resubmit_trains_nothing(tmp_path):
+    """tests/store_assets/smoke-done-8ec406a.db: `varstudy submit experiments.yaml --study smoke` by the
+    code at 8ec406a (schema 0008), before run identity moved to agents/identity.py."""
+    db = tmp_path / "smoke.db"
+    shutil.copy(ROOT / "tests" / "store_assets" / "smoke-done-8ec406a.db", db)
+    url = f"sqlite:///{db}"
+    before = _rows(db, "SELECT run_id, status FROM runs ORDER BY run_id")
+    assert [status for _, status in before] == ["done"] * 4
+    upgraded = _varstudy("db", "upgrade", "--db", url, cwd=ROOT)
+    assert upgraded.returncode == 0, upgraded.stderr
+    planned = _varstudy("expand", "experiments.yaml", "--study", "smoke", "--db", url, "--format", "json",
+                        cwd=ROOT)
+    assert planned.returncode == 0, planned.stderr
+    rows = json.loads(planned.stdout)["runs"]
+    assert sorted(row["run_id"] for row in rows) == [run_id for run_id, _ in before]
+    assert not any(row["new"] for row in rows), rows
+    again = _varstudy("submit", "experiments.yaml", "--study", "smoke", "--db", url,
+                      "--artifacts", str(tmp_path / "artifacts"), cwd=ROOT)
+    assert again.returncode == 0, again.stderr
+    assert _rows(db, "SELECT run_id, status FROM runs ORDER BY run_id") == before
+    assert _rows(db, "SELECT count(*) FROM attempts") == [(4,)]
+
+
+def _rows(db: Path, sql: str) -> list[tuple]:
+    with sqlite3.connect(db) as connection:
+        return connection.execute(sql).fetchall()
