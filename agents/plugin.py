@@ -29,6 +29,7 @@ import importlib.metadata
 import os
 import sys
 import time
+import traceback
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -59,17 +60,42 @@ class AgentNotFound(ValueError):
     """An agent name that names nothing importable; the message says what was tried."""
 
 
+@dataclass(frozen=True, slots=True)
+class _Declaration:
+    """What `@agent` attaches to a train function: only a function carrying one is an agent."""
+
+    config: type | None
+    records_version: int
+
+
+MARK = "__varstudy_agent__"  # the attribute `@agent` sets (a _Declaration; nothing else counts)
+
+
 def agent(config: type | None = None, *, records_version: int = RECORDS_VERSION) -> Callable[[Any], Any]:
-    """Declare a train function's config schema (a frozen dataclass) and the record version it emits."""
-    if config is not None and not dataclasses.is_dataclass(config):
-        raise TypeError(f"agent(config=...): expected a dataclass type, found {config!r}")
+    """Declare a train function's config schema (a frozen dataclass) and the record version it emits.
+
+    A config that is not a frozen dataclass is refused here, at the decorator's line: the agent could
+    mutate a plain one, and the values stored with the run would then not be what it trained with."""
+    if config is not None and not _frozen_dataclass(config):
+        if not isinstance(config, type):
+            what = f"a {type(config).__name__}"
+        else:
+            what = "a dataclass that is not frozen" if dataclasses.is_dataclass(config) else "a plain class"
+        name = getattr(config, "__name__", None) or repr(config)[:80]
+        raise TypeError(
+            f"agent(config={name}): expected a frozen dataclass (@dataclass(frozen=True)), found {what}"
+        )
 
     def mark(train: Any) -> Any:
-        train.varstudy_config = config
-        train.varstudy_records_version = records_version
+        setattr(train, MARK, _Declaration(config, records_version))
         return train
 
     return mark
+
+
+def _frozen_dataclass(config: Any) -> bool:
+    params = getattr(config, "__dataclass_params__", None)
+    return isinstance(config, type) and dataclasses.is_dataclass(config) and getattr(params, "frozen", False)
 
 
 @dataclass(frozen=True, slots=True)
@@ -116,17 +142,22 @@ class AgentSpec:
 
 @functools.cache
 def resolve(name: str) -> AgentSpec:
-    """The agent `name` names (AgentNotFound if none; `drqv2` is not resolved here: agents/loop.py)."""
+    """The agent `name` names (AgentNotFound if none; `drqv2` is not resolved here: agents/loop.py).
+
+    Only a function marked with `@agent` is an agent (`os:system` is importable and callable, not one);
+    a module that fails to import is an AgentNotFound naming its file, line and error, not a traceback."""
     if name == BUILTIN:
         raise AgentNotFound("drqv2 is the built-in agent (agents/loop.py), not a plugin")
     train = _load(name)
-    if not callable(train):
-        raise AgentNotFound(f"agent {name}: {train!r} is not callable (expected train(context, emit))")
-    version = getattr(train, "varstudy_records_version", RECORDS_VERSION)
-    if version != RECORDS_VERSION:
-        raise AgentNotFound(f"agent {name}: emits records of version {version}; this varstudy reads version "
-                            f"{RECORDS_VERSION} (agents/records.py)")
-    return AgentSpec(name, train, getattr(train, "varstudy_config", None), version)
+    declared = getattr(train, MARK, None) if callable(train) else None
+    if not isinstance(declared, _Declaration):
+        what = "is not callable" if not callable(train) else "is not marked @agent"
+        raise AgentNotFound(f"agent {name} {what}: an agent is a function train(context, emit) declared "
+                            "with @agent(config=...) of agents.plugin")
+    if declared.records_version != RECORDS_VERSION:
+        raise AgentNotFound(f"agent {name}: emits records of version {declared.records_version}; this "
+                            f"varstudy reads version {RECORDS_VERSION} (agents/records.py)")
+    return AgentSpec(name, train, declared.config, declared.records_version)
 
 
 def _load(name: str) -> Any:
@@ -138,19 +169,42 @@ def _load(name: str) -> Any:
                 f"agent {name}: no entry point of that name in group {GROUP} (installed: "
                 f"{', '.join([BUILTIN, *installed])}); a module's agent is written 'module:function'"
             )
-        return found[0].load()
-    module_name, _, attr = name.partition(":")
+        module_name, _, attr = found[0].value.partition(":")
+        where = f"entry point {name} of group {GROUP} ({found[0].value})"
+    else:
+        module_name, _, attr = name.partition(":")
+        where = f"agent {name}"
+    if not module_name.strip() or not attr.strip():
+        raise AgentNotFound(f"{where}: expected 'module:function' with both parts, found {name!r}")
     try:
         module = _import(module_name)
-    except ImportError as error:
-        raise AgentNotFound(f"agent {name}: cannot import {module_name}: {error} (looked in sys.path, "
+    except ModuleNotFoundError as error:
+        if error.name is None or not f"{module_name}.".startswith(f"{error.name}."):  # one it imports
+            raise AgentNotFound(f"{where}: importing {module_name} failed{_failure(error)}") from None
+        raise AgentNotFound(f"{where}: cannot import {module_name}: {error} (looked in sys.path, "
                             f"${PATH_VARIABLE} and the working directory)") from None
+    except (Exception, SystemExit) as error:  # noqa: BLE001 - the agent module's failure: a message
+        raise AgentNotFound(f"{where}: importing {module_name} failed{_failure(error)}") from None
     target: Any = module
     for part in attr.split("."):
         if not hasattr(target, part):
-            raise AgentNotFound(f"agent {name}: module {module_name} has no {attr}")
+            raise AgentNotFound(f"{where}: module {module_name} has no {attr}")
         target = getattr(target, part)
     return target
+
+
+def _failure(error: BaseException) -> str:
+    """Where an import failed (the agent's file and line, not importlib's) and what failed, in one line."""
+    at = ""
+    if isinstance(error, SyntaxError) and error.filename:
+        at, text = f" at {error.filename}:{error.lineno}", str(error.msg)
+    else:
+        machinery = (__file__, importlib.__file__)
+        frames = [f for f in traceback.extract_tb(error.__traceback__)
+                  if not f.filename.startswith("<frozen") and f.filename not in machinery]
+        at, text = (f" at {frames[0].filename}:{frames[0].lineno}" if frames else ""), str(error)
+    text = " ".join(text.split())[:300]
+    return f"{at}: {type(error).__name__}" + (f": {text}" if text else "")
 
 
 def _import(module_name: str) -> Any:
@@ -248,7 +302,8 @@ def run(config: RunConfig, on_record: Emit, *, run_id: str = "", resume: Mapping
     if summary is None:
         outcome = "diverged" if checker.diverged else "stopped" if checker.stopped else "done"
         first = int(resume["frame"]) if resume and "frame" in resume else 0
-        summary = RunSummary(checker.frame, outcome, wall, (checker.frame - first) / max(wall, 1e-9))
+        frame = max(checker.frame, first)  # a resumed attempt starts at its checkpoint's frame
+        summary = RunSummary(frame, outcome, wall, (frame - first) / max(wall, 1e-9))
     on_record(summary)
     return summary
 
@@ -264,6 +319,8 @@ class _Checker:
         self.stopped = self.diverged = False
 
     def emit(self, record: Any) -> bool:
+        if self.error is not None:  # nothing after a refused record goes on (the agent swallowed the error)
+            raise self.error
         try:
             checked = validate(record)
         except RecordError as error:
