@@ -61,21 +61,41 @@ def memory_store() -> Iterator[Store]:
     opened.close()
 
 
+def readme_reader_recipe(role: str, schema: str) -> list[str]:
+    """The statements of the README's reader-role recipe (Querying runs), for `role` and `schema`."""
+    import re
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    [recipe] = re.findall(r"```plpgsql\n(.*?)```", readme, flags=re.S)
+    recipe = recipe.replace("varstudy_reader", role).replace("SCHEMA public", f"SCHEMA {schema}")
+    return [statement.strip() for statement in recipe.split(";")[:-1]]
+
+
+def url_schema(url: str) -> str:
+    """The schema a fresh_pg_url URL's search_path names (`public` for a plain URL)."""
+    options = str(make_url(url).query.get("options", ""))
+    return options.split("search_path=", 1)[1] if "search_path=" in options else "public"
+
+
 @contextmanager
 def pg_reader(url: str) -> Iterator[str]:
-    """`url` as a new login role that only reads (pg_read_all_data), the role `varstudy sql` runs as.
+    """`url` as a new login role made by the README's recipe, the role `varstudy sql` runs as.
 
-    Roles are shared by the whole server, so the name is unique and the role is dropped after.
+    Roles are shared by the whole server, so the name is unique and the role is dropped after (its
+    grants first: DROP OWNED in the database the recipe ran in). The recipe's REVOKE from PUBLIC
+    changes only `url`'s database (function privileges are per database).
     """
     role = f"vs_reader_{uuid.uuid4().hex[:10]}"
-    admin = pg.admin_engine()
+    admin = create_engine(make_url(url).set(query={}), isolation_level="AUTOCOMMIT")
     with admin.connect() as connection:
-        connection.execute(text(f"CREATE ROLE {role} LOGIN"))
-        connection.execute(text(f"GRANT pg_read_all_data TO {role}"))
+        for statement in readme_reader_recipe(role, url_schema(url)):
+            connection.execute(text(statement))
     try:
         yield make_url(url).set(username=role).render_as_string(hide_password=False)
     finally:
         with admin.connect() as connection:
+            connection.execute(text(f"DROP OWNED BY {role}"))
             connection.execute(text(f"DROP ROLE {role}"))
         admin.dispose()
 

@@ -25,7 +25,7 @@ import pytest
 from sqlalchemy.engine import make_url
 from typer.testing import CliRunner
 
-from tests.store_support import fill
+from tests.store_support import fill, readme_reader_recipe
 from varstudy.cli import app
 from varstudy.store import StoreError
 from varstudy.store.engine import describe, make_engine
@@ -276,12 +276,13 @@ def pg_role(pg: Pg, *grants: str, attributes: str = "") -> Iterator[str]:
     role = f"vs_role_{uuid.uuid4().hex[:10]}"
     pg.admin.execute(f"CREATE ROLE {role} LOGIN {attributes}")
     try:
-        pg.admin.execute(f"GRANT pg_read_all_data TO {role}")
+        pg.admin.execute(f"GRANT USAGE ON SCHEMA {pg.schema} TO {role}")
+        pg.admin.execute(f"GRANT SELECT ON ALL TABLES IN SCHEMA {pg.schema} TO {role}")
         for grant in grants:
             pg.admin.execute(grant.format(role=role))
         yield make_url(pg.reader).set(username=role).render_as_string(hide_password=False)
     finally:
-        pg.admin.execute(f"REVOKE ALL ON FUNCTION pg_ls_dir(text) FROM {role}")
+        pg.admin.execute(f"DROP OWNED BY {role}")  # its grants in this database (functions' too)
         pg.admin.execute(f"DROP ROLE {role}")
 
 
@@ -420,7 +421,10 @@ def sqlite_counts(path: Path) -> dict[str, int]:
     ("WITH t AS (SELECT 1) UPDATE runs SET status = 'done'", "UPDATE is refused"),
     ("SELECT * FROM pragma_journal_mode('DELETE')", "is refused"),
     ("PRAGMA query_only(0)", "a PRAGMA write is refused"),
-    ("SELECT load_extension('/tmp/x')", "not authorized"),
+    ("SELECT load_extension('/tmp/x')", "the function load_extension() is refused"),
+    ("SELECT hex(fts3_tokenizer('simple'))", "the function fts3_tokenizer() is refused"),  # a native pointer
+    ("SELECT Fts3_Tokenizer('simple', x'00')", "the function fts3_tokenizer() is refused"),  # would set one
+    ("SELECT (SELECT fts3_tokenizer(run_id) FROM runs LIMIT 1)", "the function fts3_tokenizer() is refused"),
 ])
 def test_hostile_statements_change_nothing_on_sqlite(sqlite_url: str, statement: str, message: str) -> None:
     path = Path(str(make_url(sqlite_url).database))
@@ -565,16 +569,91 @@ def test_a_wal_without_its_index_in_a_read_only_folder_is_a_clear_error(tmp_path
 
 @pytest.mark.postgres
 def test_the_readme_reader_role_is_one_varstudy_sql_runs_as(pg: Pg) -> None:
-    [recipe] = re.findall(r"```plpgsql\n(.*?)```", (ROOT / "README.md").read_text(), flags=re.S)
     role = f"vs_readme_{uuid.uuid4().hex[:10]}"
     try:
-        for statement in recipe.replace("varstudy_reader", role).split(";")[:-1]:
+        for statement in readme_reader_recipe(role, pg.schema):
             pg.admin.execute(statement)
         url = make_url(pg.reader).set(username=role).render_as_string(hide_password=False)
         result = invoke("sql", "SELECT count(*) AS n FROM runs", "-f", "csv", "--db", url)
         assert result.exit_code == 0 and result.stdout == "n\n2\n", result.output
-        plain = psycopg.connect(make_url(url).set(drivername="postgresql", query={}).render_as_string(False))
+        plain = psycopg.connect(make_url(url).set(drivername="postgresql", query={}).render_as_string(False),
+                                autocommit=True)
         assert plain.execute("SHOW default_transaction_read_only").fetchone() == ("on",)  # any client
+        for denied in ("SELECT count(*) FROM pg_authid", "SELECT pg_logical_emit_message(false, 'vs', 'x')",
+                       "SELECT pg_logical_emit_message(false, 'vs', 'x'::bytea)"):
+            with pytest.raises(psycopg.errors.InsufficientPrivilege):  # from any client, not only ours
+                plain.execute(denied)
         plain.close()
     finally:
+        pg.admin.execute(f"DROP OWNED BY {role}")
         pg.admin.execute(f"DROP ROLE IF EXISTS {role}")
+
+
+@pytest.mark.postgres
+def test_a_role_that_reads_pg_authid_is_refused_with_the_statement_that_fixes_it(pg: Pg) -> None:
+    with pg_role(pg, "GRANT pg_read_all_data TO {role}") as url:
+        role = str(make_url(url).username)
+        assert pg.one(f"SELECT has_table_privilege('{role}', 'pg_authid', 'SELECT')")  # it really could
+        result = invoke("sql", "SELECT count(*) AS n FROM runs", "--db", url)
+        assert_refused(result, "is a member of pg_read_all_data, which reads pg_catalog.pg_authid")
+        [fix] = re.findall(r"instead: (REVOKE .*?) \(README", result.stderr)
+        assert fix == (f"REVOKE pg_read_all_data FROM {role}; "
+                       f"GRANT SELECT ON ALL TABLES IN SCHEMA {pg.schema} TO {role}"), fix
+        for statement in fix.split("; "):
+            pg.admin.execute(statement)
+        fixed = invoke("sql", "SELECT count(*) AS n FROM runs", "-f", "csv", "--db", url)
+        assert fixed.exit_code == 0 and fixed.stdout == "n\n2\n", fixed.output
+
+
+@pytest.mark.postgres
+@pytest.mark.parametrize("form", ["(boolean, text, text)", "(boolean, text, bytea)"])
+def test_a_role_granted_pg_logical_emit_message_is_refused(pg: Pg, form: str) -> None:
+    assert not pg.one(f"SELECT has_function_privilege('public', 'pg_logical_emit_message{form}', 'EXECUTE')")
+    with pg_role(pg, f"GRANT EXECUTE ON FUNCTION pg_logical_emit_message{form} TO {{role}}") as url:
+        result = invoke("sql", "SELECT count(*) AS n FROM runs", "--db", url)
+    assert_refused(result, "may run pg_logical_emit_message(boolean,text,")
+
+
+@pytest.mark.postgres
+def test_until_the_one_time_setup_every_reader_is_refused_and_db_upgrade_does_it() -> None:
+    """A database as PostgreSQL makes it (PUBLIC may run pg_logical_emit_message: its WAL is
+    unbounded); its own database, so the REVOKE changes nothing another test or helper sees."""
+    from tests import pg as server
+    from tests.store_support import pg_reader
+
+    made = server.pg_database()
+    if made is None:
+        pytest.skip(server.UNREACHABLE)
+    url, admin = made
+    emit = "pg_logical_emit_message(boolean,text,text)"
+    try:
+        fill(url)
+        with psycopg.connect(make_url(url).set(drivername="postgresql").render_as_string(False)) as raw:
+            public = raw.execute(f"SELECT has_function_privilege('public', '{emit}', 'EXECUTE')").fetchone()
+            assert public == (True,)
+            role = f"vs_bare_{uuid.uuid4().hex[:10]}"
+            raw.execute(f"CREATE ROLE {role} LOGIN")
+            raw.execute(f"GRANT SELECT ON ALL TABLES IN SCHEMA public TO {role}")
+            raw.commit()
+        reader = make_url(url).set(username=role).render_as_string(hide_password=False)
+        try:
+            result = invoke("sql", "SELECT count(*) AS n FROM runs", "--db", reader)
+            assert_refused(result, "may run pg_logical_emit_message(boolean,text,")
+            assert "which PUBLIC may run in this database (it writes WAL without bound" in result.stderr
+            assert "varstudy db upgrade --db postgresql+psycopg://SUPERUSER@127.0.0.1:5432/" in result.stderr
+            assert ("REVOKE EXECUTE ON FUNCTION pg_logical_emit_message(boolean,text,bytea), "
+                    "pg_logical_emit_message(boolean,text,text) FROM PUBLIC" in result.stderr)
+            upgraded = invoke("db", "upgrade", "--db", url)  # as postgres, the superuser
+            assert upgraded.exit_code == 0 and "note:" not in upgraded.output, upgraded.output
+            fixed = invoke("sql", "SELECT count(*) AS n FROM runs", "-f", "csv", "--db", reader)
+            assert fixed.exit_code == 0 and fixed.stdout == "n\n2\n", fixed.output
+            with pg_reader(url) as readme_reader:  # and the README's recipe alone, on a database made so
+                read = invoke("sql", "SELECT 1 AS one", "-f", "csv", "--db", readme_reader)
+                assert read.stdout == "one\n1\n", read.output
+        finally:
+            with psycopg.connect(make_url(url).set(drivername="postgresql").render_as_string(False),
+                                 autocommit=True) as raw:
+                raw.execute(f"DROP OWNED BY {role}")
+                raw.execute(f"DROP ROLE {role}")
+    finally:
+        server.drop_pg_database(url, admin)

@@ -3,7 +3,8 @@
     varstudy sql "SELECT method, avg(mean_return) FROM final_evals GROUP BY method"
     varstudy sql - --format csv < query.sql
     varstudy import-curves data/drqv2-curves/*.csv --study published --method drqv2_published
-    varstudy db upgrade          # migrate the database to this varstudy's schema
+    varstudy db upgrade          # migrate the database to this varstudy's schema (PostgreSQL: and
+                                 # revoke pg_logical_emit_message from PUBLIC, which `varstudy sql` needs)
     varstudy db current          # which schema revision the database is at
 """
 
@@ -135,7 +136,8 @@ def import_curves_command(
 
 @db_app.command("upgrade")
 def upgrade(db: DbOption = None) -> None:
-    """Migrate the database to this varstudy's schema (a blank database is created).
+    """Migrate the database to this varstudy's schema (a blank database is created); on PostgreSQL, as
+    the superuser, also revoke pg_logical_emit_message from PUBLIC (`varstudy sql` needs it, once).
 
     Example: varstudy db upgrade --db sqlite:///varstudy.db
     """
@@ -146,6 +148,26 @@ def upgrade(db: DbOption = None) -> None:
     typer.echo(
         f"{shown}: {before or 'blank'} -> {after}" if before != after else f"{shown}: already at {after}"
     )
+    _revoke_unbounded(db)
+
+
+def _revoke_unbounded(db: str | None) -> None:
+    """PostgreSQL: the one-time setup `varstudy sql` needs (PUBLIC may not run pg_logical_emit_message),
+    done here when the role upgrading may do it, else said with the statement that does it."""
+    from varstudy.store.engine import make_engine, resolve_url
+    from varstudy.store.readonly.postgres import revoke_unbounded_from_public
+
+    engine = make_engine(resolve_url(db))
+    try:
+        if engine.dialect.name != "postgresql":
+            return
+        left = revoke_unbounded_from_public(engine)
+    finally:
+        engine.dispose()
+    if left:
+        errors.print(f"[yellow]note:[/] PUBLIC may still run {', '.join(left)} in this database (it writes "
+                     "WAL without bound, and `varstudy sql` refuses every role until it cannot); as the "
+                     f"superuser, run: REVOKE EXECUTE ON FUNCTION {', '.join(left)} FROM PUBLIC")
 
 
 @db_app.command("current")

@@ -55,6 +55,10 @@ def parse_url(text: str) -> URL:
         url = make_url(text)
     except ArgumentError:
         raise BadInput(f"malformed database URL {text!r}: {URL_HELP}") from None
+    except ValueError:  # SQLAlchemy's int() of a port that is not a number
+        raise BadInput(f"malformed database URL {text!r}: its port is not a number; {URL_HELP}") from None
+    if url.port is not None and not 0 < url.port < 65536:
+        raise BadInput(f"malformed database URL {text!r}: port {url.port} is not in 1..65535; {URL_HELP}")
     if url.drivername in ("postgresql", "postgres", "postgresql+psycopg"):
         if not url.database:
             raise BadInput(f"database URL {describe(url)} names no database (libpq would use the user's "
@@ -100,7 +104,10 @@ def open_read_only(path: str, busy_timeout_s: float) -> sqlite3.Connection:
         return connection
     except sqlite3.OperationalError as error:
         connection.close()
-        if "unable to open" not in str(error) or not os.path.isfile(path):
+        # no -shm and no right to make one: "unable to open" (a folder it may not write) or, for a
+        # user who may not write the file either, "attempt to write a readonly database"
+        refused = any(s in str(error) for s in ("unable to open", "readonly database"))
+        if not refused or not os.path.isfile(path):
             raise
         if os.path.exists(f"{path}-wal"):
             raise sqlite3.OperationalError(

@@ -10,8 +10,11 @@
   reset statistics, create replication slots, end other sessions), and a session that logged in
   as a superuser can take its rights back inside one statement (set_config('role', ...)), whatever
   role it was switched to. So the statement runs only for a login role that reaches none of these
-  rights: not a superuser, no REPLICATION, no predefined role with rights outside the database, and
-  no built-in function that PostgreSQL keeps from PUBLIC. The README says how to make one.
+  rights: not a superuser, no REPLICATION, no predefined role with rights outside the database, no
+  catalog table or built-in function that PostgreSQL keeps from PUBLIC (pg_read_all_data reads
+  pg_authid, every role's password hash), and no function that writes WAL without bound
+  (pg_logical_emit_message, which PUBLIC may run until `varstudy db upgrade` revokes it). The README
+  says how to make one.
 """
 
 from __future__ import annotations
@@ -35,19 +38,42 @@ BEYOND_DATABASE = ["pg_read_server_files", "pg_write_server_files", "pg_execute_
                    "pg_signal_backend", "pg_checkpoint"]  # predefined roles whose rights reach outside
 CANCEL_GRACE_S = 5.0  # the client cancels a statement the server's own timeout has not ended by then
 READER_HINT = "connect as a read-only role instead (README, Querying runs: CREATE ROLE varstudy_reader ...)"
+# PUBLIC may run these, and a READ ONLY transaction does not stop the WAL they write (without bound)
+UNBOUNDED_FUNCTIONS = ["pg_logical_emit_message"]
 PRIVILEGES = """
 WITH reach AS (SELECT oid, rolname, rolsuper, rolreplication FROM pg_roles
-               WHERE pg_has_role(%(login)s, oid, 'MEMBER'))
-SELECT 1, 'is a superuser' FROM reach WHERE rolsuper AND rolname = %(login)s
-UNION ALL SELECT 2, 'can become superuser ' || rolname FROM reach WHERE rolsuper
-UNION ALL SELECT 3, 'has the REPLICATION attribute (through ' || rolname || ')'
+               WHERE pg_has_role(%(login)s, oid, 'MEMBER')),
+     kept AS (SELECT c.oid FROM pg_class c WHERE c.relnamespace = 'pg_catalog'::regnamespace
+              AND c.relkind IN ('r', 'v') AND NOT has_table_privilege('public', c.oid, 'SELECT')),
+     unbounded AS (SELECT p.oid FROM pg_proc p WHERE p.pronamespace = 'pg_catalog'::regnamespace
+                   AND p.proname = ANY(%(unbounded)s))
+SELECT 1, 'is a superuser', %(hint)s FROM reach WHERE rolsuper AND rolname = %(login)s
+UNION ALL SELECT 2, 'can become superuser ' || rolname, %(hint)s FROM reach WHERE rolsuper
+UNION ALL SELECT 3, 'has the REPLICATION attribute (through ' || rolname || ')', %(hint)s
   FROM reach WHERE rolreplication
-UNION ALL SELECT 4, 'is a member of ' || rolname FROM reach WHERE rolname = ANY(%(beyond)s)
-UNION ALL SELECT 5, 'may run ' || p.oid::regprocedure::text || ', which PostgreSQL keeps from PUBLIC'
-  FROM pg_proc p WHERE p.pronamespace = 'pg_catalog'::regnamespace
+UNION ALL SELECT 4, 'is a member of ' || rolname, %(hint)s FROM reach WHERE rolname = ANY(%(beyond)s)
+UNION ALL SELECT 5, 'is a member of pg_read_all_data, which reads pg_catalog.pg_authid (every role''s '
+  || 'password hash)', 'give it SELECT on the varstudy tables instead: REVOKE pg_read_all_data FROM '
+  || quote_ident(%(login)s) || '; GRANT SELECT ON ALL TABLES IN SCHEMA ' || quote_ident(current_schema())
+  || ' TO ' || quote_ident(%(login)s) || ' (README, Querying runs)'
+  FROM reach WHERE rolname = 'pg_read_all_data'
+UNION ALL SELECT 6, 'can read ' || c.oid::regclass::text || ', which PostgreSQL keeps from PUBLIC', %(hint)s
+  FROM kept c WHERE has_table_privilege(%(login)s, c.oid, 'SELECT')
+UNION ALL SELECT 7, 'may run ' || p.oid::regprocedure::text || ', which PostgreSQL keeps from PUBLIC',
+  %(hint)s FROM pg_proc p WHERE p.pronamespace = 'pg_catalog'::regnamespace
   AND NOT has_function_privilege('public', p.oid, 'EXECUTE')
   AND EXISTS (SELECT 1 FROM reach WHERE has_function_privilege(reach.oid, p.oid, 'EXECUTE'))
+UNION ALL SELECT 8, 'may run ' || min(p.oid::regprocedure::text) || ', which PUBLIC may run in this '
+  || 'database (it writes WAL without bound, read-only transaction or not)',
+  'revoke it from PUBLIC once, as the superuser: varstudy db upgrade --db ' || %(superuser_url)s
+  || ' (or REVOKE EXECUTE ON FUNCTION ' || string_agg(p.oid::regprocedure::text, ', ') || ' FROM PUBLIC)'
+  FROM unbounded u JOIN pg_proc p ON p.oid = u.oid
+  WHERE has_function_privilege('public', p.oid, 'EXECUTE') HAVING count(*) > 0
 ORDER BY 1, 2 LIMIT 1
+"""
+PUBLIC_UNBOUNDED = """
+SELECT p.oid::regprocedure::text FROM pg_proc p WHERE p.pronamespace = 'pg_catalog'::regnamespace
+AND p.proname = ANY(%(unbounded)s) AND has_function_privilege('public', p.oid, 'EXECUTE') ORDER BY 1
 """
 
 
@@ -66,7 +92,8 @@ def postgres_rows(engine: Engine, statement: str, params: Mapping[str, Any],
     assert isinstance(raw, psycopg.Connection)
     cancelled = threading.Event()
     try:
-        return _run(raw, compiled.string, values, timeout_s, cancelled)
+        superuser_url = describe(engine.url.set(username="SUPERUSER", password=None))
+        return _run(raw, compiled.string, values, timeout_s, cancelled, superuser_url)
     except psycopg.errors.QueryCanceled as error:
         raise (
             timed_out(timeout_s) if cancelled.is_set() or "timeout" in str(error) else _message(engine, error)
@@ -79,7 +106,7 @@ def postgres_rows(engine: Engine, statement: str, params: Mapping[str, Any],
 
 
 def _run(raw: psycopg.Connection, sql: str, values: Mapping[str, Any], timeout_s: float,
-         cancelled: threading.Event) -> tuple[list[str], list[tuple[Any, ...]]]:
+         cancelled: threading.Event, superuser_url: str) -> tuple[list[str], list[tuple[Any, ...]]]:
     raw.rollback()
     raw.read_only = True  # psycopg opens the transaction with BEGIN READ ONLY
     with raw.cursor() as cursor:
@@ -88,7 +115,7 @@ def _run(raw: psycopg.Connection, sql: str, values: Mapping[str, Any], timeout_s
         )
         if raw.info.server_version >= 140000:  # the server ends the query of a client that went away
             cursor.execute("SELECT set_config('client_connection_check_interval', '1000', true)")
-        _check_role(cursor, raw.info.user)
+        _check_role(cursor, raw.info.user, superuser_url)
         with _cancel_after(raw, timeout_s + CANCEL_GRACE_S, cancelled):
             cursor.execute(sql, values, prepare=True)  # one Parse message: one statement, or none runs
             tag = (cursor.statusmessage or "").split(" ")[0]
@@ -101,14 +128,37 @@ def _run(raw: psycopg.Connection, sql: str, values: Mapping[str, Any], timeout_s
     return columns, rows
 
 
-def _check_role(cursor: psycopg.Cursor[Any], login: str) -> None:
-    cursor.execute(PRIVILEGES, {"login": login, "beyond": BEYOND_DATABASE})
+def _check_role(cursor: psycopg.Cursor[Any], login: str, superuser_url: str) -> None:
+    cursor.execute(PRIVILEGES, {"login": login, "beyond": BEYOND_DATABASE, "unbounded": UNBOUNDED_FUNCTIONS,
+                                "hint": READER_HINT, "superuser_url": superuser_url})
     found = cursor.fetchone()
     if found is not None:
         raise StoreError(
             f"varstudy sql does not run as PostgreSQL role {login!r}: it {found[1]}, so a statement "
-            f"could act beyond the database; {READER_HINT}"
+            f"could act beyond the database; {found[2]}"
         )
+
+
+def revoke_unbounded_from_public(engine: Engine) -> list[str]:
+    """The one-time setup of a database `varstudy sql` reads (run by `varstudy db upgrade`): PUBLIC may
+    no longer run UNBOUNDED_FUNCTIONS. Only a superuser (their owner) may revoke them; returns the
+    forms PUBLIC may still run (none when it worked), for the caller to say how to finish it."""
+    raw_connection = engine.raw_connection()
+    try:
+        raw = raw_connection.driver_connection
+        assert isinstance(raw, psycopg.Connection)
+        raw.autocommit = True
+        params = {"unbounded": UNBOUNDED_FUNCTIONS}
+        forms = [row[0] for row in raw.execute(PUBLIC_UNBOUNDED, params)]
+        superuser = raw.execute("SELECT rolsuper FROM pg_roles WHERE rolname = current_user").fetchone()
+        if forms and superuser is not None and superuser[0]:
+            raw.execute(f"REVOKE EXECUTE ON FUNCTION {', '.join(forms)} FROM PUBLIC")
+            forms = [row[0] for row in raw.execute(PUBLIC_UNBOUNDED, params)]
+        return forms
+    except psycopg.Error as error:
+        raise _message(engine, error) from None
+    finally:
+        raw_connection.close()
 
 
 @contextmanager

@@ -1,5 +1,6 @@
 """`varstudy sql` on SQLite: the file is opened read-only (mode=ro, query_only, see engine.py), an
-authorizer refuses writes, ATTACH, DETACH and PRAGMA writes, the driver runs one statement only,
+authorizer refuses writes, ATTACH, DETACH, PRAGMA writes and the functions that reach past the data
+(fts3_tokenizer, load_extension), the driver runs one statement only,
 and a progress handler stops the statement at the time limit; Ctrl-C interrupts it.
 """
 
@@ -76,6 +77,9 @@ _ACTIONS = {getattr(sqlite3, f"SQLITE_{name}"): name.replace("_", " ") for name 
             if hasattr(sqlite3, f"SQLITE_{name}")}
 _ALLOWED = {sqlite3.SQLITE_SELECT, sqlite3.SQLITE_READ, sqlite3.SQLITE_FUNCTION, sqlite3.SQLITE_RECURSIVE,
             sqlite3.SQLITE_TRANSACTION}
+# functions that reach past the data: fts3_tokenizer returns (and with two arguments sets) a native
+# pointer, load_extension loads a shared library
+REFUSED_FUNCTIONS = {"fts3_tokenizer", "load_extension"}
 
 
 class _Watch:
@@ -150,6 +154,9 @@ def _driver_connection(connection: Connection) -> sqlite3.Connection:
 
 
 def _authorize(denied: list[str], action: int, arg1: str | None, arg2: str | None) -> int:
+    if action == sqlite3.SQLITE_FUNCTION and (arg2 or "").lower() in REFUSED_FUNCTIONS:
+        denied.append(f"the function {(arg2 or '').lower()}()")
+        return sqlite3.SQLITE_DENY
     if action in _ALLOWED:
         return sqlite3.SQLITE_OK
     pragma = (arg1 or "").lower()
