@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import typer
 
-from varstudy.cli import db, report, runs, spec, submit
+from varstudy.cli import db, report, runs, serve, spec, submit
 from varstudy.cli.errors import Cli
 
 app = typer.Typer(
@@ -20,6 +20,7 @@ app.add_typer(runs.app)  # status, runs, cancel, retry
 app.add_typer(spec.app)  # validate, expand
 app.add_typer(db.app)  # sql, import-curves, and the `db` group (upgrade, current)
 app.add_typer(report.app)  # report
+app.add_typer(serve.app)  # serve: the live web view
 
 
 def main() -> None:

@@ -16,19 +16,8 @@ from pathlib import Path
 from matplotlib.figure import Figure
 
 from varstudy.analysis.frames import AnalysisError
-from varstudy.report.study import (
-    FIGURES,
-    TABLES,
-    Options,
-    StudyData,
-    Unsupported,
-    best_layout,
-    compare_grid,
-    outliers_grid,
-    prefetch_figures,
-    reliability_grid,
-    seeds_grid,
-)
+from varstudy.report.registry import REPORTS, paper_tables
+from varstudy.report.study import FIGURES, Options, StudyData, Unsupported, compare_grid, prefetch_figures
 from varstudy.report.tables import Grid, format_cell
 
 STYLE = (
@@ -68,17 +57,12 @@ def page_sections(data: StudyData, options: Options) -> tuple[list[str], list[st
     """(HTML sections, 'name: reason' for each item the study does not support)."""
     sections: list[str] = []
     skipped: list[str] = []
-    tables = [best_layout(data), "rel-std", "eval-variance"]
-    if (
-        data.final_evals()["variant"].fillna("").astype(str).str.startswith("lr=").any()
-        and "lr" not in tables
-    ):
-        tables.insert(1, "lr")
     builders: list[tuple[str, Callable[[], Grid]]]
-    builders = [(f"table {name}", partial(TABLES[name], data, options)) for name in tables]
-    builders += [("reliability", partial(reliability_grid, data, options)),
-                 ("seeds needed", partial(seeds_grid, data, options)),
-                 ("outliers", partial(outliers_grid, data, options))]
+    builders = [(f"table {name}", partial(REPORTS[name].build, data, options))  # type: ignore[misc]
+                for name in paper_tables(data)]
+    builders += [(label, partial(REPORTS[name].build, data, options))  # type: ignore[misc]
+                 for label, name in (("reliability", "reliability"), ("seeds needed", "seeds-needed"),
+                                     ("outliers", "outliers"))]
     builders += [(f"compare {a} vs {b}", partial(compare_grid, data, options, a, b)) for a, b in _pairs(data)]
     for label, build in builders:
         try:
@@ -86,9 +70,9 @@ def page_sections(data: StudyData, options: Options) -> tuple[list[str], list[st
         except (Unsupported, AnalysisError) as error:
             skipped.append(f"{label}: {error}")
     prefetch_figures(data, options)  # the grids' runs and the q figures' task, each read once for all
-    for name, make in FIGURES.items():
+    for name in FIGURES:
         try:
-            sections.append(figure_html(name, make(data, options)))
+            sections.append(figure_html(name, REPORTS[name].build(data, options)))  # type: ignore[arg-type]
         except (Unsupported, AnalysisError) as error:
             skipped.append(f"figure {name}: {error}")
     return sections, skipped

@@ -1,0 +1,115 @@
+"""The study views that `varstudy report` also makes, built by the report's own functions.
+
+Tables through `report.registry.REPORTS` (the numbers `varstudy report --table` prints: finished
+runs only, the report's default options), outliers likewise; learning curves through
+`report.curves` over every run's latest evaluations (unfinished runs too: a study is watched while
+it trains). Each view is cached under the study's `reads.fingerprint`, so a page polled every few
+seconds is rebuilt only when a run changed.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from typing import Any
+
+from varstudy.analysis.frames import AnalysisError
+from varstudy.report.curves import curve_bands
+from varstudy.report.registry import REPORTS, paper_tables
+from varstudy.report.study import Options, StudyData, Unsupported, open_study
+from varstudy.report.tables import Grid, render
+from varstudy.serve.reads import fingerprint
+from varstudy.store import Store
+
+DEFAULTS = Options()  # what `varstudy report` uses without flags
+SEED_LINES_MAX = 400  # runs per method and task whose own line is drawn (all of them below this)
+
+
+class Cache:
+    """The latest value of each (view, study), kept while the study's fingerprint stays the same."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._kept: dict[tuple[str, str], tuple[tuple[Any, ...], Any]] = {}
+
+    def get(self, store: Store, view: str, study: str, build: Callable[[], Any]) -> Any:
+        key, mark = (view, study), fingerprint(store, study)
+        with self._lock:
+            kept = self._kept.get(key)
+        if kept is not None and kept[0] == mark:
+            return kept[1]
+        value = build()
+        with self._lock:
+            self._kept[key] = (mark, value)
+        return value
+
+
+def _with_study(store: Store, study: str, build: Callable[[StudyData], Any], *,
+                in_progress: bool = False) -> Any:
+    data = open_study(study, store=store, in_progress=in_progress)
+    try:
+        return build(data)
+    finally:
+        data.close()
+
+
+def table_grids(store: Store, study: str) -> list[tuple[str, Grid | str]]:
+    """(name, grid or the reason it does not apply) of each paper table that applies to the study."""
+    def build(data: StudyData) -> list[tuple[str, Grid | str]]:
+        try:
+            names = paper_tables(data)
+        except (Unsupported, AnalysisError) as error:
+            return [("tables", str(error))]
+        return [(name, _grid_or_reason(name, data)) for name in names]
+    return _with_study(store, study, build)
+
+
+def outliers(store: Store, study: str) -> Grid | str:
+    return _with_study(store, study, lambda data: _grid_or_reason("outliers", data))
+
+
+def table_text(store: Store, study: str, table: str, fmt: str) -> str:
+    """One table as `varstudy report --study S --table T --format F` prints it."""
+    def build(data: StudyData) -> str:
+        grid = REPORTS[table].build(data, DEFAULTS)
+        assert isinstance(grid, Grid)
+        return render(grid, fmt)
+    return _with_study(store, study, build)
+
+
+def _grid_or_reason(name: str, data: StudyData) -> Grid | str:
+    try:
+        grid = REPORTS[name].build(data, DEFAULTS)
+    except (Unsupported, AnalysisError) as error:
+        return str(error)
+    assert isinstance(grid, Grid)
+    return grid
+
+
+def curves(store: Store, study: str) -> dict[str, Any]:
+    """Per task, per method: mean, bootstrap band and each run's line (JSON for the page's plots)."""
+    def build(data: StudyData) -> dict[str, Any]:
+        frame = data.train_curves()
+        if frame.empty:
+            return {"tasks": []}
+        tasks: dict[str, list[dict[str, Any]]] = {}
+        for curve in curve_bands(data.labelled(frame)):
+            runs = curve.runs[:SEED_LINES_MAX]
+            tasks.setdefault(curve.task, []).append({
+                "method": curve.method,
+                "frames": curve.frames.tolist(),
+                "mean": _rounded(curve.mean), "low": _rounded(curve.low), "high": _rounded(curve.high),
+                "runs": len(curve.runs),
+                # every run's line in one trace, separated by nulls: one legend entry per method
+                "seeds_x": [x for _, _, frames, _ in runs for x in [*frames.tolist(), None]],
+                "seeds_y": [y for _, _, _, values in runs for y in [*_rounded(values), None]],
+                "seeds_text": [text for run, seed, frames, _ in runs
+                               for text in [f"seed {seed} ({run})"] * len(frames) + [None]],
+            })
+        return {"tasks": [{"task": task, "methods": methods} for task, methods in sorted(tasks.items())]}
+    return _with_study(store, study, build, in_progress=True)
+
+
+def _rounded(values: Any) -> list[float | None]:
+    return [None if not (v == v) or v in (float("inf"), float("-inf")) else round(float(v), 2)
+            for v in values]
