@@ -54,7 +54,10 @@ methods:
 
   # --- "Improving stability" (table: stability ideas) ---
   penalty:
-    action_penalty: 1.0e-6  # lambda * ||a_pre||^2, lambda tuned on hopper (appendix)
+    # lambda times the mean over batch and action dimensions of a_pre^2 (a_pre: the actor's pre-tanh
+    # mean, after output norm when that is on), added to the actor loss; the paper writes
+    # lambda * ||a_pre||^2; lambda tuned on hopper (appendix)
+    action_penalty: 1.0e-6
   actor_pnorm:
     label: actor pnorm
     normalization: actor_pnorm

@@ -123,7 +123,7 @@ class AgentConfig:
     # actor/critic/both pnorm, layer norm, spectral, output norm
     normalization: Normalization = Normalization.none
     output_norm_beta: float = 1.0  # beta of output norm (Wang et al. 2020)
-    action_penalty: float = 0.0  # penalty: lambda * mean_k(a_pre_k^2); the paper's lambda is 1e-6
+    action_penalty: float = 0.0  # penalty: lambda * mean over batch and actions of a_pre^2 (paper: 1e-6)
     lr_warmup_steps: int = 0  # lr warmup: linear from 0 over the first N agent steps (paper: 10,000)
     # scale down: final-layer weights of actor and critic times this (paper: 0.01)
     final_layer_scale: float = 1.0
