@@ -66,11 +66,16 @@ def serve(url: str | None, host: str, port: int, token: str | None) -> None:
     store = Store.open(url, create=False, read_only=True)
     try:
         sock = bind(host, port)
+    except BaseException:
+        store.close()
+        raise
+    app = create_app(store, token=token, loopback=is_loopback(host))  # the store is the app's from here
+    try:
         shown = f"[{host.strip('[]')}]" if ":" in host else host
         address = f"http://{shown}:{sock.getsockname()[1]}/" + (f"?token={token}" if token else "")
         print(f"varstudy serve: {address} over {store.url} (read-only; Ctrl-C stops)", flush=True)
-        app = create_app(store, token=token, loopback=is_loopback(host))
         config = uvicorn.Config(app, log_level="warning", access_log=False, lifespan="off")
         uvicorn.Server(config).run(sockets=[sock])
     finally:
-        store.close()
+        sock.close()
+        app.state.site.close()

@@ -65,6 +65,11 @@ class Site:
         self.templates = Environment(loader=PackageLoader("varstudy.serve", "templates"),
                                      autoescape=select_autoescape(["html"]))
 
+    def close(self) -> None:
+        """Close the store on the thread whose connections it holds (SQLite's rule), then that thread."""
+        self.reader.submit(self.store.close).result()
+        self.reader.shutdown()
+
     def page(self, request: Request, template: str, status: int = 200, **values: Any) -> HTMLResponse:
         root = str(request.scope.get("root_path", "")) + "/"
         context = {"root": root, "database": self.store.url, "poll_ms": POLL_MS,
@@ -293,7 +298,7 @@ async def _http_error(request: Request, error: Exception) -> Response:
 
 
 def create_app(store: Store, *, token: str | None = None, loopback: bool = True) -> Starlette:
-    """The application over an open read-only store (the caller closes it)."""
+    """The application over an open read-only store (closed by `app.state.site.close()`)."""
     middleware = []
     if loopback:
         middleware.append(Middleware(TrustedHostMiddleware, allowed_hosts=LOOPBACK_HOSTS))
