@@ -23,12 +23,13 @@ from agents import plugin
 from agents.config import Budget, ConfigError, PluginAgent, RunConfig, SeedStreams, build
 from agents.settings import RunSettings
 from varstudy.runspec import Dependency, RunSpec
+from varstudy.spec import agent_fields
 from varstudy.spec import fields as fieldtypes
 from varstudy.spec.choose import RULES, SourceError, SourcePending, candidates_from, choose
 from varstudy.spec.errors import Loc, SpecError, closest
 from varstudy.spec.limits import DEFAULT_MAX_RUNS
 from varstudy.spec.model import Block, Layer, Method, Overlay, Setting, Source, Spec, Study
-from varstudy.spec.overrides import Overrides
+from varstudy.spec.overrides import Overrides, known_keys, unknown_key
 
 RUN_DEFAULTS: dict[str, Any] = RunSettings().to_dict()  # `run:` keys a file may leave out
 
@@ -175,6 +176,7 @@ class _Expander:
 
     def plan(self, name: str) -> StudyPlan:
         study = self.study(name, None)
+        self.check_cli_agent(name)
         self.planned = 0
         own, extra, frames = self.runs(name)
         unique: dict[str, RunSpec] = {}
@@ -210,10 +212,33 @@ class _Expander:
         wanted = set(settings["checkpoint_frames"]) | frames | self.frames_for_dependants(name, own)
         chosen = tuple(c[1] for key, c in self.choices.items() if key[0] == name and isinstance(c, tuple))
         run_settings = RunSettings(settings["trace_every_updates"], tuple(f for f in wanted if f < longest),
-                                   settings["resumable_every_frames"], settings["stall_seconds"])
+                                   settings["resumable_every_frames"], settings["stall_seconds"],
+                                   settings["stop_grace_seconds"])
         return StudyPlan(
             name, runs, self.spec.text, run_settings, self.overrides.arguments(), deferred, chosen
         )
+
+    def check_cli_agent(self, name: str) -> None:
+        """Each `--set agent.X` must reach one of the study's agents (its own or its sources' studies')."""
+        agents = self.study_agents(name, set())
+        for field, setting in self.cli.agent.items():
+            if not agent_fields.having(field, agents):
+                hint = "" if agents == (plugin.BUILTIN,) else (
+                    f": none of the agents of study '{name}' has it ({agent_fields.described(agents)})")
+                allowed = known_keys(agent_fields.all_fields(agents))
+                raise unknown_key(setting.key_path, setting.loc, allowed, hint)
+
+    def study_agents(self, name: str, seen: set[str]) -> tuple[str, ...]:
+        """The agents of a study's methods and of the studies it takes runs from, DrQ-v2 first."""
+        if name in seen or name not in self.spec.studies:
+            return ()
+        seen.add(name)
+        study = self.spec.studies[name]
+        found = [self.spec.methods[m.name].agent_name for block in study.blocks for m in block.methods]
+        for source in (study.source, study.pretrained_encoder):
+            if source is not None:
+                found += self.study_agents(source.study, seen)
+        return agent_fields.ordered(found)
 
     def narrowed(self, name: str, runs: tuple[RunSpec, ...], deferred: tuple[tuple[str, str, str], ...]
                  ) -> tuple[tuple[RunSpec, ...], tuple[tuple[str, str, str], ...]]:
@@ -341,27 +366,28 @@ class _Expander:
         return [*first, method.agent, block.overlay.agent, point.overlay.agent, self.cli.agent]
 
     def agent(self, method: Method, layers: Sequence[Layer], study: Study, at: Loc) -> Any:
-        """DrQ-v2's AgentConfig, or another agent's PluginAgent built from the schema it declares: a study,
-        sweep or --set value its schema lacks is an error at that value's position."""
+        """DrQ-v2's AgentConfig, or another agent's PluginAgent built from the schema it declares; a study,
+        sweep or --set value reaches the method when its agent's config has the field."""
+        merged = self.own_fields(method.agent_name, layers, study)
         if method.agent_name == plugin.BUILTIN:
-            return self.section("agent", layers, study, at)
-        spec = plugin.resolve(method.agent_name)
-        schema, merged = spec.config, {}
-        known = spec.fields()
+            return self.section("agent", [merged], study, at)
+        try:
+            return plugin.resolve(method.agent_name).plugin_agent({k: s.value for k, s in merged.items()})
+        except ConfigError as error:
+            raise _attributed(error, {f"agent.{k}": s for k, s in merged.items()}, study, at) from None
+
+    @staticmethod
+    def own_fields(agent_name: str, layers: Sequence[Layer], study: Study) -> dict[str, Setting]:
+        """The layers' values of the fields the agent's config has (later layers winning), each read with
+        that field's type (a --set value comes as written; a file's was checked where it was written)."""
+        schema, known = agent_fields.schema(agent_name), set(agent_fields.fields_of(agent_name))
+        merged: dict[str, Setting] = {}
         for layer in layers:
             for name, setting in layer.items():
-                if name not in known:
-                    raise SpecError(
-                        f"{setting.key_path}: agent {spec.name} of method '{method.name}' has no field "
-                        f"'{name}' (in study '{study.name}')",
-                        loc=setting.loc,
-                        key_path=setting.key_path,
-                        expected=f"a field of {schema.__name__ if schema else 'no config'}",
-                        found=name,
-                        suggestion=closest(name, known),
-                    )
+                if name not in known or schema is None:
+                    continue
                 try:
-                    value = fieldtypes.coerce_field(schema, name, setting.value) if schema else setting.value
+                    value = fieldtypes.coerce_field(schema, name, setting.value)
                 except fieldtypes.FieldProblem as problem:
                     raise SpecError(
                         f"{setting.key_path}: {problem} (in study '{study.name}')",
@@ -372,10 +398,7 @@ class _Expander:
                         suggestion=problem.suggestion,
                     ) from None
                 merged[name] = Setting(value, setting.loc, setting.key_path)
-        try:
-            return spec.plugin_agent({k: s.value for k, s in merged.items()})
-        except ConfigError as error:
-            raise _attributed(error, {f"agent.{k}": s for k, s in merged.items()}, study, at) from None
+        return merged
 
     @staticmethod
     def variant(point: _Point, effective: Mapping[str, Any], unswept: Any) -> str:
@@ -633,7 +656,8 @@ def _attributed(error: ConfigError, settings: Mapping[str, Setting], study: Stud
 
 
 def _field(section: Any, name: str) -> Any:
-    return section.values().get(name) if isinstance(section, PluginAgent) else getattr(section, name)
+    """A field's value; None where the run's agent has no such field (a sweep of another agent's)."""
+    return section.values().get(name) if isinstance(section, PluginAgent) else getattr(section, name, None)
 
 
 def _prefixed(section: str, layers: Sequence[Layer]) -> dict[str, Setting]:

@@ -4,11 +4,14 @@ They shrink or vary any study without editing the file (`--set budget.frames=200
 `--task cartpole_balance` for one task of a study that a machine cannot train whole at once).
 They apply last, on top of the file's defaults, method, study and sweep values, so the effective
 values are what each run's id hashes: a study submitted with `--obs states` is a different set of
-runs from the same study in pixels. `run.*` keys set worker settings (not hashed).
+runs from the same study in pixels. `run.*` keys set worker settings (not hashed). `agent.*` keys reach
+every method of the study whose agent's config has the field (varstudy/spec/agent_fields.py), so they
+are checked when the study is expanded, against its agents.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 from agents.config import RENAMED, renamed_message
@@ -67,25 +70,21 @@ def _parse_one(text: str, shown: str) -> tuple[str, str, Setting]:
         raise SpecError(f"--set {text!r}: expected key=value, e.g. budget.frames=20000", loc=loc,
                         key_path=key, expected="key=value", found=text)
     section, _, name = key.partition(".")
-    allowed = [f"{s}.{f}" for s, c in fieldtypes.SECTIONS.items() for f in fieldtypes.field_types(c)]
-    allowed += [f"run.{k}" for k in RUN_KEYS]
+    allowed = known_keys(fieldtypes.field_types(fieldtypes.SECTIONS["agent"]))
     renamed = renamed_message(name, section) if section == "agent" else None
     if renamed:
         raise SpecError(f"--set {renamed}", loc=loc, key_path=key, expected=RENAMED[name][0], found=key)
+    if section == "agent" and name.isidentifier():  # checked against the study's agents (expand.py)
+        allowed.append(key)
     if key not in allowed or key == "env.task":
         hint = "; tasks are chosen by the study (--task T keeps one of them)" if key == "env.task" else ""
-        raise SpecError(
-            f"--set: unknown key '{key}'{hint}",
-            loc=loc,
-            key_path=key,
-            expected="agent.X, env.X, budget.X or run.X",
-            found=key,
-            suggestion=closest(key, allowed),
-        )
+        raise unknown_key(key, loc, allowed, hint)
     try:
         value = resolve_plain(raw.strip())
         if section == "run":
             return section, name, Setting(_run_value(name, value, loc), loc, key)
+        if section == "agent":  # as written: each agent it reaches reads it with its own field's type
+            return section, name, Setting(value, loc, key)
     except NumberTooLong as error:
         raise SpecError(f"{key}: {error}", loc=loc, key_path=key, expected="a shorter number",
                         found=error.text[:20] + "...") from None
@@ -96,6 +95,19 @@ def _parse_one(text: str, shown: str) -> tuple[str, str, Setting]:
         raise SpecError(f"{key}: {problem}", loc=loc, key_path=key, expected=problem.expected,
                         found=problem.found, suggestion=problem.suggestion) from None
     return section, name, Setting(value, loc, key)
+
+
+def known_keys(agent_fields: Iterable[str]) -> list[str]:
+    """Every key `--set` takes, with these agent fields (a study's agents' fields, or DrQ-v2's)."""
+    keys = [f"agent.{field}" for field in agent_fields]
+    keys += [f"{s}.{f}" for s in ("env", "budget") for f in fieldtypes.field_types(fieldtypes.SECTIONS[s])]
+    return keys + [f"run.{k}" for k in RUN_KEYS]
+
+
+def unknown_key(key: str, loc: Loc, allowed: Sequence[str], hint: str = "") -> SpecError:
+    return SpecError(f"--set: unknown key '{key}'{hint}", loc=loc, key_path=key,
+                     expected="agent.X, env.X, budget.X or run.X", found=key,
+                     suggestion=closest(key, allowed))
 
 
 def _run_value(name: str, value: object, loc: Loc) -> object:

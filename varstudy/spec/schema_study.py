@@ -12,10 +12,13 @@ import re
 from collections.abc import Mapping
 from typing import Any
 
+from agents.config import renamed_message
+from agents.plugin import BUILTIN
+from varstudy.spec import agent_fields
 from varstudy.spec import fields as fieldtypes
 from varstudy.spec.choose import RULES
 from varstudy.spec.errors import closest, describe_value
-from varstudy.spec.model import Block, Method, Named, Overlay, SeedSpec, Source, Study, Sweep
+from varstudy.spec.model import Block, Layer, Method, Named, Overlay, SeedSpec, Setting, Source, Study, Sweep
 from varstudy.spec.schema_base import BaseParser
 from varstudy.spec.yaml_loader import Path, dotted
 
@@ -97,13 +100,46 @@ class StudyParser(BaseParser):
         names = self.study_methods(entries, study, methods) if kind == "train" else ()
         tasks = self.resolve_tasks(*entries["tasks"], groups)
         self.no_repeats(entries["tasks"], "task", study)
-        overlay = Overlay(**{s: self.layer(s, entries[s][0], entries[s][1]) if s in entries else {}
-                             for s in ("agent", "env", "budget")})
+        agents = agent_fields.ordered(methods[named.name].agent_name for named in names)
+        overlay = Overlay(
+            agent=self.agent_layer(*entries["agent"], agents) if "agent" in entries else {},
+            **{s: self.layer(s, *entries[s]) if s in entries else {} for s in ("env", "budget")},
+        )
         if "task" in overlay.env:
             raise self.fail(entries["env"][1] + ("task",), "env.task: tasks are chosen by `tasks`",
                             expected="tasks: [...]", found="env.task")
-        sweeps = self.sweeps(*entries["sweep"], kind) if "sweep" in entries else ()
+        sweeps = self.sweeps(*entries["sweep"], kind, agents) if "sweep" in entries else ()
         return Block(names, tasks, self.seeds(entries, path, study), overlay, sweeps, self.doc.loc(path))
+
+    def agent_layer(self, body: Any, path: Path, agents: tuple[str, ...]) -> Layer:
+        """A study's (or block's) agent values: each reaches the block's methods whose agent has the field."""
+        values = self.mapping(body, path)
+        return {name: self.agent_setting(name, value, (*path, name), agents)
+                for name, value in values.items()}
+
+    def agent_setting(self, name: str, value: Any, path: Path, agents: tuple[str, ...]) -> Setting:
+        """One study-level agent value, checked (at its position) against every agent of the block whose
+        config has the field; kept as the first of them reads it (DrQ-v2 first). None has it: an error
+        with a "did you mean" among the fields of the block's agents."""
+        having = agent_fields.having(name, agents)
+        if not having and (agents in ((), (BUILTIN,)) or (BUILTIN in agents and renamed_message(name))):
+            having = (BUILTIN,)  # DrQ-v2's own message: an unknown field or a renamed one
+        if not having:
+            raise self.fail(
+                path,
+                f"unknown agent field '{name}' in '{dotted(path[:-1])}': none of the agents of its methods "
+                f"has it ({agent_fields.described(agents)})",
+                expected=f"a field of {agent_fields.described(agents)}",
+                found=name,
+                suggestion=closest(name, agent_fields.all_fields(agents)),
+            )
+        settings = []
+        for agent in having:
+            schema = agent_fields.schema(agent)
+            assert schema is not None  # it has the field
+            known = list(agent_fields.fields_of(agent))
+            settings.append(self.setting(schema, "agent", name, value, path, known))
+        return settings[0]
 
     def study_methods(self, entries: Entries, study: str, methods: Mapping[str, Method]) -> tuple[Named, ...]:
         value, path = entries["methods"]
@@ -195,23 +231,23 @@ class StudyParser(BaseParser):
                             found="an empty list", at_value=True)
         return SeedSpec("streams", self.doc.loc(path), dotted(path), streams=tuple(pairs))
 
-    def sweeps(self, value: Any, path: Path, kind: str) -> tuple[Sweep, ...]:
+    def sweeps(self, value: Any, path: Path, kind: str, agents: tuple[str, ...]) -> tuple[Sweep, ...]:
         body = self.mapping(value, path)
-        return tuple(self.sweep(key, items, (*path, key), kind) for key, items in body.items())
+        return tuple(self.sweep(key, items, (*path, key), kind, agents) for key, items in body.items())
 
-    def sweep(self, key: str, items: Any, path: Path, kind: str) -> Sweep:
+    def sweep(self, key: str, items: Any, path: Path, kind: str, agents: tuple[str, ...]) -> Sweep:
         values = self.typed(items, path, list, "a non-empty list of values")
         if not values:
             raise self.fail(path, f"{dotted(path)}: expected at least one value", expected="values",
                             found="an empty list", at_value=True)
-        converted = [self.sweep_value(key, v, (*path, i), kind) for i, v in enumerate(values)]
+        converted = [self.sweep_value(key, v, (*path, i), kind, agents) for i, v in enumerate(values)]
         for i, v in enumerate(converted):
             if v in converted[:i]:
                 raise self.fail((*path, i), f"{dotted(path)}: value {v!r} is listed twice",
                                 expected="distinct values", found=repr(v), at_value=True)
         return Sweep(key, tuple(converted), self.doc.loc(path), dotted(path))
 
-    def sweep_value(self, key: str, value: Any, path: Path, kind: str) -> Any:
+    def sweep_value(self, key: str, value: Any, path: Path, kind: str, agents: tuple[str, ...]) -> Any:
         if key == "random_action_prob":
             if kind != "evaluate":
                 raise self.fail(path[:-1], "random_action_prob is swept in evaluate studies only",
@@ -222,7 +258,10 @@ class StudyParser(BaseParser):
             raise self.fail(path[:-1], f"sweep key '{key}': an evaluate study evaluates its source runs as "
                             "trained; only budget.* and random_action_prob can vary", expected="budget.X or "
                             "random_action_prob", found=key)
-        allowed = [f"{s}.{f}" for s, c in fieldtypes.SECTIONS.items() for f in fieldtypes.field_types(c)]
+        reached = agents if agents not in ((), (BUILTIN,)) else (BUILTIN,)  # DrQ-v2's keys as before
+        allowed = [f"agent.{f}" for f in agent_fields.all_fields(reached)]
+        allowed += [f"{s}.{f}" for s in ("env", "budget")
+                    for f in fieldtypes.field_types(fieldtypes.SECTIONS[s])]
         if section not in fieldtypes.SECTIONS or f"{section}.{name}" not in allowed or key == "env.task":
             raise self.fail(
                 path[:-1],
@@ -231,6 +270,8 @@ class StudyParser(BaseParser):
                 found=key,
                 suggestion=closest(key, [*allowed, "random_action_prob"]),
             )
+        if section == "agent":
+            return self.agent_setting(name, value, path, reached).value
         cls = fieldtypes.SECTIONS[section]
         return self.setting(cls, section, name, value, path, list(fieldtypes.field_types(cls))).value
 
