@@ -48,6 +48,7 @@ from agents.records import (
     RunSummary,
     validate,
 )
+from agents.settings import RunSettings
 
 BUILTIN = "drqv2"
 GROUP = "varstudy.agents"
@@ -232,7 +233,7 @@ class AgentContext:
     config: Any  # the agent's own config: an instance of its declared dataclass (None without one)
     run: RunConfig  # env (task, obs, action repeat), budget (frames, eval_every_frames, eval_episodes), seeds
     resume: Mapping[str, Any] | None = None  # the payload of its latest resumable CheckpointRecord, if any
-    trace_every_updates: int = 100
+    trace_every_updates: int = RunSettings().trace_every_updates
     checkpoint_frames: tuple[int, ...] = ()  # frames at which to emit a (non-resumable) CheckpointRecord
     resumable_every_frames: int | None = None  # emit a resumable CheckpointRecord every N frames
     torch_threads: int = 1
@@ -280,7 +281,7 @@ class AgentContext:
 
 
 def run(config: RunConfig, on_record: Emit, *, run_id: str = "", resume: Mapping[str, Any] | None = None,
-        trace_every_updates: int = 100, checkpoint_frames: Sequence[int] = (),
+        trace_every_updates: int = RunSettings().trace_every_updates, checkpoint_frames: Sequence[int] = (),
         resumable_every_frames: int | None = None, torch_threads: int = 1) -> RunSummary:
     """Run a plugin agent's attempt; every record it emits is checked before it goes on."""
     if config.plugin is None:

@@ -11,7 +11,6 @@ database file is the same bytes (sha256), and no file appeared (a SQLite reader'
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -21,6 +20,7 @@ from pathlib import Path
 
 import pytest
 
+from agents.digest import file_sha256
 from agents.records import EvalRecord
 from tests import paths
 from tests.store_runs import tiny_run
@@ -218,7 +218,7 @@ def _filled_database(path: Path) -> None:
 
 
 def _digest(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    return file_sha256(path)
 
 
 def _listing(directory: Path) -> set[str]:

@@ -7,13 +7,13 @@ same run twice, or from two studies, yields the same id, so it is trained once.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from dataclasses import dataclass, field
 from typing import Any
 
 from agents.config import RunConfig, hashed_form
+from agents.digest import sha256_hex
 
 HASH_PREFIX = "r1-"  # bump when the canonical form changes, so old ids stay recognisable
 
@@ -60,8 +60,7 @@ def canonical_json(config: RunConfig, depends_on: tuple[Dependency, ...] = ()) -
 
 
 def run_id_of(config: RunConfig, depends_on: tuple[Dependency, ...] = ()) -> str:
-    digest = hashlib.sha256(canonical_json(config, depends_on).encode()).hexdigest()
-    return HASH_PREFIX + digest[:20]
+    return HASH_PREFIX + sha256_hex(canonical_json(config, depends_on))[:20]
 
 
 def _normalise(value: Any) -> Any:

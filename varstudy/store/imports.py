@@ -12,7 +12,6 @@ the same curves again changes nothing.
 from __future__ import annotations
 
 import csv
-import hashlib
 import io
 import math
 from collections.abc import Sequence
@@ -33,6 +32,7 @@ from agents.config import (
     RunConfig,
     SeedStreams,
 )
+from agents.digest import sha256_hex
 from varstudy.runspec import RunSpec, canonical_json
 from varstudy.store import queue
 from varstudy.store.attempts import summarise_evaluations
@@ -197,7 +197,7 @@ def imported_spec(method: str, task: str, seed: int, curve: pd.DataFrame) -> Run
     spec = RunSpec(
         RunConfig(env=EnvConfig(task=task), budget=budget, seeds=SeedStreams(seed)), method, "imported"
     )
-    digest = hashlib.sha256(f"imported:{method}:{canonical_json(spec.config)}".encode()).hexdigest()
+    digest = sha256_hex(f"imported:{method}:{canonical_json(spec.config)}")
     object.__setattr__(spec, "run_id", IMPORT_PREFIX + digest[:20])  # not trainable: never an r1- id
     return spec
 

@@ -22,9 +22,8 @@ from sqlalchemy import (
     String,
     Text,
     UniqueConstraint,
-    select,
 )
-from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
 from varstudy.columns import TRACE_METRICS
 
@@ -81,10 +80,6 @@ class Run(Base):
     frames_done: Mapped[int] = mapped_column(Integer)
     wall_seconds: Mapped[float] = mapped_column(Float)
 
-    @classmethod
-    def find(cls, session: Session, run_id: str) -> Run | None:
-        return session.get(cls, run_id)
-
 
 class StudyRun(Base):
     """Membership: a run belongs to every study that asked for it."""
@@ -131,10 +126,6 @@ class Attempt(Base):
     resumed_from_frame: Mapped[int | None] = mapped_column(Integer)
     frames_done: Mapped[int | None] = mapped_column(Integer)  # the last frame this attempt reached
 
-    @classmethod
-    def running_of(cls, session: Session, run_id: str) -> list[Attempt]:
-        return list(session.scalars(select(cls).where(cls.run_id == run_id, cls.outcome == "running")))
-
 
 class Episode(Base):
     __tablename__ = "episodes"
@@ -166,7 +157,7 @@ class Evaluation(Base):
     """One evaluation's summary (its episodes' mean), computed by the database from eval_episodes.
 
     Written in the same transaction as the episodes (attempts.summarise_evaluations), so curves
-    and final results read 100x fewer rows than the per-episode table.
+    and final results read one row per evaluation, not one per episode.
     """
 
     __tablename__ = "evaluations"
