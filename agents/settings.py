@@ -15,6 +15,8 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
+KERNELS = ("auto", "plain", "cpu")  # the `kernels` setting's values (agents/kernels.py)
+
 
 @dataclass(frozen=True, slots=True)
 class RunSettings:
@@ -26,6 +28,10 @@ class RunSettings:
     resumable_every_frames: int | None = None  # a resumable checkpoint (replay, generators) every N frames
     # an agent that sends no record this long fails its attempt (None: never)
     stall_seconds: float | None = 1800.0
+    # an agent asked to stop (emit returned True) that is still running this long after is stopped
+    stop_grace_seconds: float = 30.0
+    # how the DrQ-v2 update runs (agents/kernels.py): auto (cpu on a CPU where it applies), plain or cpu
+    kernels: str = "auto"
 
     def __post_init__(self) -> None:
         if not isinstance(self.trace_every_updates, int) or self.trace_every_updates < 1:
@@ -42,6 +48,13 @@ class RunSettings:
             raise ValueError(
                 f"stall_seconds: expected a positive number of seconds or None, found {self.stall_seconds!r}"
             )
+        if not (isinstance(self.stop_grace_seconds, int | float) and self.stop_grace_seconds > 0):
+            raise ValueError(
+                "stop_grace_seconds: expected a positive number of seconds, "
+                f"found {self.stop_grace_seconds!r}"
+            )
+        if self.kernels not in KERNELS:
+            raise ValueError(f"kernels: expected one of {', '.join(KERNELS)}, found {self.kernels!r}")
         frames = tuple(self.checkpoint_frames)
         if any(not isinstance(f, int) or f < 0 for f in frames):
             raise ValueError(f"checkpoint_frames: expected frames >= 0, found {list(frames)!r}")
