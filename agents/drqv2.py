@@ -1,30 +1,22 @@
-"""The DrQ-v2 agent (Yarats et al. 2021) with every modification of the paper as one config field.
+"""DrQ-v2 (Yarats et al. 2021) with every modification of the paper, in the reference's shape.
 
-Behaves as facebookresearch/drqv2's `DrQV2Agent`: augment obs and next obs (random shift), encode
-obs with gradient and next obs without, update the critic (and encoder) on the clipped double-Q
-target, update the actor on detached features, then soft-update the target critic. The paper's
-switches of `AgentConfig` are each read in one function here (grep the field name):
+facebookresearch/drqv2's drqv2.py, top to bottom: Encoder, Actor, Critic, then the agent, whose update
+augments obs and next obs (random shift), encodes obs with gradient and next obs without, steps the
+critic (and encoder) on the clipped double-Q target, steps the actor on detached features, then
+soft-updates the target critic. Each switch of `AgentConfig` is read where it acts (grep the field).
+The action penalty is lambda * the mean over batch and action dimensions of a_pre^2 (the authors' code
+averages; the paper writes lambda * ||a_pre||^2).
 
-- normalization, output_norm_beta, final_layer_scale, ssl_head_dim: `build_networks`
-- critic_target_q: `update_critic`;  actor_q, action_penalty: `update_actor`
-- lr_warmup_steps: `_apply_lr`;  grad_clip_norm: `_clip`;  ssl_steps: `ssl_active`
-- encoder_init, pretrained_encoder_lr_scale: `load_pretrained_encoder`
-- device: `resolve_device`;  precision: `__init__` (resolved, agents/precision.py), used by `_autocast`
+Layout, not function, differs from the reference: layers have names (`trunk.linear`, `Q1.fc2`,
+`policy.out`); the encoder flattens its last map in (H, W, C) order and the trunks' first Linear
+stores its columns in that order (`hwc_columns`, applied once to the reference's initial weights; a
+channels-last map flattens for free); the random shift is an exact integer crop (agents/augment.py).
 
-The action penalty is lambda * mean over action dimensions (and the batch) of a_pre^2, the
-authors' convention (their code averages); the paper writes lambda * ||a_pre||^2.
-
-`fast=True` runs the same networks through agents/fast.py's CPU kernels (what the training loop
-uses); without it every device runs the plain modules of agents/nets.py.
-
-Trace metrics (update(trace=True)) follow agents.records.TraceRecord. q_change is the mean over the
-batch and both heads of |Q_after - Q_before| on the same augmented obs and replayed action, Q_after
-from the encoder and critic after their step; mean_q is the mean of the actor loss's Q (reduced
-by actor_q) at the actor's sampled actions; gradient norms are before clipping, except
-actor_grad_norm_clipped.
-
-Randomness comes only from the generators passed in: `init_generator` at construction, the
-`generator` argument of `act` and `update` for noise and augmentation.
+`kernels` (a worker setting; agents/kernels.py) says how the update runs: `plain` calls these modules;
+`cpu` calls them too, with the critic held constant in the actor's objective, and computes the pixel
+encoder with fused CPU kernels checked against `Encoder.forward` when the agent is built. Diagnostics
+(agents.records.TraceRecord) come from `diagnostics`, on traced updates only. Randomness comes only
+from the generators passed in: `init_generator` at construction, `generator` in `act` and `update`.
 """
 
 from __future__ import annotations
@@ -32,33 +24,179 @@ from __future__ import annotations
 import contextlib
 import copy
 import math
+from collections import OrderedDict
 from collections.abc import Mapping
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+from torch.nn.utils.parametrizations import spectral_norm
 
 from agents.augment import RandomShift
-from agents.config import AgentConfig, Normalization, ObsMode
-from agents.fast import accelerate
-from agents.nets import (
-    Actor,
-    Critic,
-    Encoder,
-    Networks,
-    Penultimate,
-    SSLHead,
-    byol_loss,
-    finish_head,
-    hwc_columns,
-    init_weights,
-    parameter_norm,
-    reduce_q,
-    truncated_normal_sample,
-)
+from agents.config import AgentConfig, Normalization, ObsMode, QReduce
+from agents.kernels import CpuEncoder, choose_kernels, constant
 from agents.precision import training_precision
+
+Penultimate = Literal["none", "pnorm", "layer_norm", "spectral"]
+# what each normalization puts at the penultimate place of the (actor, critic) heads
+PENULTIMATE: dict[Normalization, tuple[Penultimate, Penultimate]] = {
+    Normalization.none: ("none", "none"), Normalization.output_norm: ("none", "none"),
+    Normalization.actor_pnorm: ("pnorm", "none"), Normalization.critic_pnorm: ("none", "pnorm"),
+    Normalization.both_pnorm: ("pnorm", "pnorm"), Normalization.layer_norm: ("layer_norm", "layer_norm"),
+    Normalization.spectral: ("spectral", "spectral"),
+}
+NETWORK_NAMES = ("encoder", "actor", "critic", "critic_target", "ssl_head", "encoder_target")
+
+
+def weight_init(module: nn.Module, generator: torch.Generator) -> None:
+    """drqv2's `utils.weight_init`: orthogonal weights (conv gain sqrt 2), zero biases."""
+    if isinstance(module, nn.Linear | nn.Conv2d):
+        gain = nn.init.calculate_gain("relu") if isinstance(module, nn.Conv2d) else 1.0
+        nn.init.orthogonal_(module.weight.data, gain, generator=generator)
+        if module.bias is not None:
+            module.bias.data.fill_(0.0)
+
+
+class Encoder(nn.Module):
+    """Pixels: four 3x3 convs (strides 2, 1, 1, 1) on obs/255 - 0.5; states: a two-layer MLP.
+    `repr_dim` comes from a dummy forward pass, so any image size works."""
+
+    def __init__(self, obs_shape: tuple[int, ...], channels: int, pixels: bool) -> None:
+        super().__init__()
+        self.pixels = pixels
+        if len(obs_shape) != (3 if pixels else 1):
+            raise ValueError(f"{'pixel' if pixels else 'state'} obs_shape must be "
+                             f"{'(C, H, W)' if pixels else '(D,)'}, found {obs_shape}")
+        if pixels:
+            self.net = nn.Sequential(
+                nn.Conv2d(obs_shape[0], channels, 3, stride=2), nn.ReLU(inplace=True),
+                nn.Conv2d(channels, channels, 3, stride=1), nn.ReLU(inplace=True),
+                nn.Conv2d(channels, channels, 3, stride=1), nn.ReLU(inplace=True),
+                nn.Conv2d(channels, channels, 3, stride=1), nn.ReLU(inplace=True))
+        else:
+            self.net = nn.Sequential(nn.Linear(obs_shape[0], channels), nn.ReLU(),
+                                     nn.Linear(channels, channels), nn.ReLU())
+        with torch.no_grad():
+            out = self.net(torch.zeros(1, *obs_shape))
+        self.out_shape = tuple(out.shape[1:])  # (C, H, W) of the last feature map, or (channels,)
+        self.repr_dim = int(out.numel())
+
+    def forward(self, obs: Tensor) -> Tensor:
+        if not self.pixels:
+            return self.net(obs)
+        h = self.net(obs / 255.0 - 0.5)
+        return h.permute(0, 2, 3, 1).reshape(h.shape[0], -1)  # (H, W, C) order: see the module docstring
+
+
+def hwc_columns(linear: nn.Linear, chw: tuple[int, ...]) -> None:
+    """Reorder a Linear's input columns from (C, H, W) to (H, W, C) flattening, in place."""
+    c, h, w = chw
+    out = linear.weight.shape[0]
+    weight = linear.weight.data.view(out, c, h, w)
+    linear.weight.data = weight.permute(0, 2, 3, 1).reshape(out, -1).contiguous()
+
+
+class Trunk(nn.Sequential):
+    """drqv2's trunk: linear -> norm (LayerNorm) -> tanh."""
+
+    linear: nn.Linear
+
+    def __init__(self, repr_dim: int, feature_dim: int) -> None:
+        super().__init__(OrderedDict(linear=nn.Linear(repr_dim, feature_dim), norm=nn.LayerNorm(feature_dim),
+                                     tanh=nn.Tanh()))
+
+
+class L2Normalize(nn.Module):
+    """Penultimate normalisation: features divided by their L2 norm (no mean subtraction, no gain)."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        return x / x.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+
+
+class Head(nn.Sequential):
+    """drqv2's MLP (fc1-relu1-fc2-relu2-out) with the paper's penultimate place before `out`: identity,
+    L2 normalisation or LayerNorm (spectral norm acts on `last_hidden` instead)."""
+
+    fc1: nn.Linear
+    out: nn.Linear
+
+    def __init__(self, in_dim: int, hidden_dim: int, out_dim: int, penultimate: Penultimate,
+                 hidden_layers: int = 2) -> None:
+        layers: OrderedDict[str, nn.Module] = OrderedDict()
+        for i in range(1, hidden_layers + 1):
+            layers[f"fc{i}"] = nn.Linear(in_dim if i == 1 else hidden_dim, hidden_dim)
+            layers[f"relu{i}"] = nn.ReLU(inplace=True)
+        layers["penultimate"] = (L2Normalize() if penultimate == "pnorm" else nn.LayerNorm(hidden_dim)
+                                 if penultimate == "layer_norm" else nn.Identity())
+        layers["out"] = nn.Linear(hidden_dim, out_dim)
+        super().__init__(layers)
+        self.hidden_layers = hidden_layers
+
+    @property
+    def last_hidden(self) -> nn.Linear:
+        layer = getattr(self, f"fc{self.hidden_layers}")
+        assert isinstance(layer, nn.Linear)
+        return layer
+
+
+class Actor(nn.Module):
+    """Trunk, then the policy MLP giving the pre-tanh mean a_pre (the agent applies tanh).
+    `output_norm_beta` (Wang et al. 2020): a_pre / G where G = mean_k |a_pre_k| / beta, when G >= 1."""
+
+    def __init__(self, repr_dim: int, action_dim: int, feature_dim: int, hidden_dim: int,
+                 penultimate: Penultimate, output_norm_beta: float | None) -> None:
+        super().__init__()
+        self.trunk = Trunk(repr_dim, feature_dim)
+        self.policy = Head(feature_dim, hidden_dim, action_dim, penultimate)
+        self.output_norm_beta = output_norm_beta
+
+    def forward(self, feature: Tensor) -> Tensor:
+        pre = self.policy(self.trunk(feature))
+        if self.output_norm_beta is not None:
+            g = pre.abs().mean(dim=-1, keepdim=True) / self.output_norm_beta
+            pre = torch.where(g >= 1.0, pre / g, pre)
+        return pre
+
+
+class Critic(nn.Module):
+    """Trunk, then two Q heads on (trunk features, action), as drqv2."""
+
+    def __init__(self, repr_dim: int, action_dim: int, feature_dim: int, hidden_dim: int,
+                 penultimate: Penultimate) -> None:
+        super().__init__()
+        self.trunk = Trunk(repr_dim, feature_dim)
+        self.Q1 = Head(feature_dim + action_dim, hidden_dim, 1, penultimate)
+        self.Q2 = Head(feature_dim + action_dim, hidden_dim, 1, penultimate)
+
+    def forward(self, feature: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
+        h = self.trunk(feature)
+        h_action = torch.cat([h, action.to(h.dtype)], dim=-1)
+        return self.Q1(h_action), self.Q2(h_action)
+
+
+class SSLHead(nn.Sequential):
+    """BYOL online head: fc1 (feature -> hidden) - relu - fc2 (hidden -> feature)."""
+
+    def __init__(self, feature_dim: int, hidden_dim: int) -> None:
+        super().__init__(OrderedDict(fc1=nn.Linear(feature_dim, hidden_dim), relu=nn.ReLU(),
+                                     fc2=nn.Linear(hidden_dim, feature_dim)))
+
+
+def byol_loss(online: Tensor, target: Tensor) -> Tensor:
+    """Negative cosine similarity of L2-normalised vectors, averaged over the batch."""
+    return -(F.normalize(online, dim=-1) * F.normalize(target, dim=-1)).sum(-1).mean()
+
+
+def truncated_normal_sample(mu: Tensor, std: float, clip: float | None, noise: Tensor) -> Tensor:
+    """drqv2's `TruncatedNormal.sample`: mu + clip(std * noise), clamped to [-1+1e-6, 1-1e-6] with a
+    straight-through gradient to mu. `noise` is a standard normal draw shaped like mu."""
+    eps = noise * std
+    if clip is not None:
+        eps = eps.clamp(-clip, clip)
+    x = mu + eps
+    return x - x.detach() + x.clamp(-1.0 + 1e-6, 1.0 - 1e-6).detach()
 
 
 class BatchLike(NamedTuple):
@@ -78,285 +216,252 @@ def resolve_device(config: AgentConfig) -> torch.device:
     return torch.device(config.device)
 
 
-def _penultimate_choice(normalization: Normalization) -> tuple[Penultimate, Penultimate]:
-    """(actor, critic) penultimate modification for a normalization value."""
-    choices: dict[Normalization, tuple[Penultimate, Penultimate]] = {
-        Normalization.none: ("none", "none"),
-        Normalization.output_norm: ("none", "none"),
-        Normalization.actor_pnorm: ("pnorm", "none"),
-        Normalization.critic_pnorm: ("none", "pnorm"),
-        Normalization.both_pnorm: ("pnorm", "pnorm"),
-        Normalization.layer_norm: ("layer_norm", "layer_norm"),
-        Normalization.spectral: ("spectral", "spectral"),
-    }
-    return choices[normalization]
-
-
-def build_networks(config: AgentConfig, obs_shape: tuple[int, ...], action_dim: int, pixels: bool,
-                   generator: torch.Generator) -> Networks:
-    """Every network, initialised from `generator` in a fixed order (encoder, actor, critic, SSL).
-
-    Module constructors draw torch's default init from the global RNG before we overwrite it;
-    they run on a forked global RNG so that building an agent leaves the global state untouched.
-    """
-    actor_pen, critic_pen = _penultimate_choice(config.normalization)
-    beta = config.output_norm_beta if config.normalization == Normalization.output_norm else None
-    with torch.random.fork_rng(devices=[]):
-        encoder = Encoder(obs_shape, config.encoder_channels, pixels)
-        actor = Actor(encoder.repr_dim, action_dim, config.feature_dim, config.hidden_dim, actor_pen, beta)
-        critic = Critic(encoder.repr_dim, action_dim, config.feature_dim, config.hidden_dim, critic_pen)
-        ssl_head = SSLHead(config.feature_dim, config.ssl_head_dim) if ssl_active(config, step=0) else None
-    for module in (encoder, actor, critic):
-        init_weights(module, generator)
-    if pixels:
-        for trunk in (actor.trunk, critic.trunk):  # the encoder flattens (H, W, C): see agents/nets.py
-            hwc_columns(trunk.linear, encoder.out_shape)
-    finish_head(actor.policy, actor_pen, config.final_layer_scale, generator)
-    for head in (critic.Q1, critic.Q2):
-        finish_head(head, critic_pen, config.final_layer_scale, generator)
-    encoder_target = None
-    if ssl_head is not None:
-        init_weights(ssl_head, generator)
-        encoder_target = copy.deepcopy(encoder).requires_grad_(False)
-    critic_target = copy.deepcopy(critic).requires_grad_(False)
-    return Networks(encoder, actor, critic, critic_target, ssl_head, encoder_target)
-
-
-def ssl_active(config: AgentConfig, step: int) -> bool:
-    """The self-supervised loss is on for the first `ssl_steps` agent steps ("all": always)."""
-    return config.ssl_steps == "all" or step < config.ssl_steps
-
-
-def _grad_norm(params: list[nn.Parameter]) -> Tensor:
-    grads = [p.grad for p in params if p.grad is not None]
-    if not grads:
-        return torch.zeros(())  # no gradient reached this group
-    return torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads]))
+def _grad_norm(params: list[nn.Parameter], device: torch.device) -> Tensor:
+    grads = [torch.linalg.vector_norm(p.grad) for p in params if p.grad is not None]
+    return torch.linalg.vector_norm(torch.stack(grads)) if grads else torch.zeros((), device=device)
 
 
 class DrQV2Agent:
-    """DrQ-v2 with the paper's switches; the interface of COMMON.md section 1."""
+    """DrQ-v2 with the paper's switches: `act`, `update`, state dicts, a pretrained encoder."""
 
     def __init__(self, config: AgentConfig, obs_shape: tuple[int, ...], action_dim: int, *,
                  obs_mode: ObsMode, init_generator: torch.Generator, device: torch.device,
-                 fast: bool = False) -> None:
-        self.config = config
-        self.device = torch.device(device)
+                 kernels: str = "auto") -> None:
+        self.config, self.device, self.action_dim = config, torch.device(device), action_dim
         self.pixels = ObsMode(obs_mode) == ObsMode.pixels
-        self.action_dim = action_dim
         self.precision = training_precision(config.precision, self.device)  # what trains: fp32 or bf16
-        self.nets = build_networks(config, tuple(obs_shape), action_dim, self.pixels, init_generator)
-        for module in self.nets.modules():
-            module.to(self.device)
-        if fast:
-            accelerate(self.nets, self.device)
+        g = init_generator
+        actor_pen, critic_pen = PENULTIMATE[config.normalization]
+        beta = config.output_norm_beta if config.normalization == Normalization.output_norm else None
+        with torch.random.fork_rng(devices=[]):  # constructors draw torch's default init: overwritten below
+            self.encoder = Encoder(tuple(obs_shape), config.encoder_channels, self.pixels)
+            self.actor = Actor(self.encoder.repr_dim, action_dim, config.feature_dim, config.hidden_dim,
+                               actor_pen, beta)
+            self.critic = Critic(self.encoder.repr_dim, action_dim, config.feature_dim, config.hidden_dim,
+                                 critic_pen)
+            self.ssl_head = SSLHead(config.feature_dim, config.ssl_head_dim) if self.ssl_on(0) else None
+        for module in (self.encoder, self.actor, self.critic):
+            module.apply(lambda m: weight_init(m, g))
+        if self.pixels:
+            for trunk in (self.actor.trunk, self.critic.trunk):
+                hwc_columns(trunk.linear, self.encoder.out_shape)
+        heads = ((self.actor.policy, actor_pen), (self.critic.Q1, critic_pen), (self.critic.Q2, critic_pen))
+        for head, pen in heads:
+            head.out.weight.data.mul_(config.final_layer_scale)
+            if pen == "spectral":  # torch draws its vectors from the global RNG: a fork seeded from g
+                seed = int(torch.randint(0, 2**62, (1,), generator=g))
+                with torch.random.fork_rng(devices=[]):
+                    torch.manual_seed(seed)
+                    spectral_norm(head.last_hidden)
+        self.encoder_target: Encoder | None = None
+        if self.ssl_head is not None:
+            self.ssl_head.apply(lambda m: weight_init(m, g))
+            self.encoder_target = copy.deepcopy(self.encoder).requires_grad_(False)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.names = [name for name in NETWORK_NAMES if getattr(self, name) is not None]
+        for name in self.names:
+            getattr(self, name).to(self.device)
+        self.kernels = choose_kernels(kernels, self.device, self.encoder, tuple(obs_shape))  # plain | cpu
+        fused = self.kernels == "cpu" and self.pixels
+        self.encode = CpuEncoder(self.encoder) if fused else self.encoder
+        self.encode_target = (CpuEncoder(self.encoder_target) if fused and self.encoder_target is not None
+                              else self.encoder_target)
         self.aug = RandomShift(pad=4) if self.pixels else None
-        # each network's parameter list, made once (cheaper than walking the modules every update)
-        self.params = {name: list(getattr(self.nets, name).parameters()) for name in self.nets.names()}
-        self.opts = {name: self._adam(getattr(self.nets, name)) for name in ("encoder", "actor", "critic")}
-        if self.nets.ssl_head is not None:
-            self.opts["ssl_head"] = self._adam(self.nets.ssl_head)
+        self.params = {name: list(getattr(self, name).parameters()) for name in self.names}  # made once
+        self.opts = {name: self._adam(name) for name in ("encoder", "actor", "critic", "ssl_head")
+                     if name in self.names}
+        self.norm_before_clip: dict[str, Tensor] = {}
         self.num_updates = 0
 
-    def _adam(self, module: nn.Module) -> torch.optim.Adam:
-        opt = torch.optim.Adam(module.parameters(), lr=self.config.lr, fused=True)  # one pass, same math
+    def _adam(self, name: str) -> torch.optim.Adam:
+        opt = torch.optim.Adam(self.params[name], lr=self.config.lr, fused=True)  # one pass, same math
         for group in opt.param_groups:
-            group["base_lr"] = self.config.lr  # lr before warm-up; pretrain scales it
+            group["base_lr"] = self.config.lr  # lr before warm-up; a pretrained encoder scales it
         return opt
 
-    # --- switches read in one place each ---------------------------------------------------
+    def ssl_on(self, step: int) -> bool:
+        """The self-supervised loss is on for the first `ssl_steps` agent steps ("all": always)."""
+        return self.config.ssl_steps == "all" or step < self.config.ssl_steps
 
-    def _autocast(self) -> contextlib.AbstractContextManager[Any]:
+    def autocast(self) -> contextlib.AbstractContextManager[Any]:
         if self.precision == "bf16":
             return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
-    def _apply_lr(self, step: int) -> float:
-        """Linear warm-up from 0 over the first N agent steps (the unit of ssl_steps and of drqv2's
-        schedules): the update at agent step s uses base_lr * min(1, s / N)."""
-        warmup = self.config.lr_warmup_steps
-        factor = 1.0 if warmup == 0 else min(1.0, step / warmup)
-        for opt in self.opts.values():
-            for group in opt.param_groups:
-                group["lr"] = group["base_lr"] * factor
-        return self.opts["actor"].param_groups[0]["lr"]
+    def train(self, training: bool = True) -> None:
+        for name in self.names:
+            getattr(self, name).train(training)
 
-    def _clip(self, params: list[nn.Parameter], trace: bool) -> tuple[Tensor, Tensor]:
-        """Clip one parameter group's gradient norm; (norm before, norm after) when traced."""
-        max_norm = self.config.grad_clip_norm
-        nan = torch.tensor(math.nan, device=self.device)
-        if max_norm is None:
-            norm = _grad_norm(params) if trace else nan
-            return norm, norm
-        before = torch.nn.utils.clip_grad_norm_(params, max_norm)
-        return before, (_grad_norm(params) if trace else nan)
-
-    # --- acting ----------------------------------------------------------------------------
-
-    def _noise(self, shape: tuple[int, ...], generator: torch.Generator) -> Tensor:
-        return torch.randn(shape, generator=generator, device=generator.device).to(self.device)
+    def noise(self, like: Tensor, generator: torch.Generator) -> Tensor:
+        return torch.randn(tuple(like.shape), generator=generator, device=generator.device).to(self.device)
 
     def act(self, obs: np.ndarray, step: int, eval_mode: bool, generator: torch.Generator) -> np.ndarray:
         """An action in [-1, 1]: tanh mean (eval), uniform (exploration), or mean + std noise."""
         if not eval_mode and step < self.config.num_expl_steps:
             uniform = torch.rand((self.action_dim,), generator=generator, device=generator.device)
             return (uniform * 2.0 - 1.0).cpu().numpy().astype(np.float32)
-        self._train_mode(False)
-        with torch.no_grad(), self._autocast():
+        self.train(False)
+        with torch.no_grad(), self.autocast():
             obs_t = torch.as_tensor(obs, device=self.device).unsqueeze(0)
-            mu = torch.tanh(self.nets.actor(self.nets.encoder(obs_t)).float())
+            mu = torch.tanh(self.actor(self.encode(obs_t)).float())
             if not eval_mode:
                 std = self.config.stddev_schedule(step)
-                mu = truncated_normal_sample(mu, std, None, self._noise(tuple(mu.shape), generator))
-        self._train_mode(True)
+                mu = truncated_normal_sample(mu, std, None, self.noise(mu, generator))
+        self.train(True)
         return mu[0].cpu().numpy().astype(np.float32)
 
-    def _train_mode(self, on: bool) -> None:
-        for module in self.nets.modules():
-            module.train(on)
-
-    # --- learning --------------------------------------------------------------------------
-
     def update(self, batch: Any, step: int, generator: torch.Generator, trace: bool) -> dict[str, float]:
-        """One DrQ-v2 update; every TraceRecord metric when `trace` (losses always)."""
-        obs, action, reward, discount, next_obs = (batch.obs, batch.action, batch.reward, batch.discount,
-                                                   batch.next_obs)
+        """One DrQ-v2 update; every TraceRecord metric when `trace` (the losses always)."""
+        obs, action, reward, next_obs = batch.obs, batch.action, batch.reward, batch.next_obs
         if self.aug is not None:
             obs, next_obs = self.aug(obs, generator), self.aug(next_obs, generator)
-        lr = self._apply_lr(step)
-        with self._autocast():
-            feature = self.nets.encoder(obs)
+        warmup = self.config.lr_warmup_steps  # linear from 0 over the first N agent steps
+        for opt in self.opts.values():
+            for group in opt.param_groups:
+                group["lr"] = group["base_lr"] * (1.0 if warmup == 0 else min(1.0, step / warmup))
+        with self.autocast():
+            feature = self.encode(obs)
             with torch.no_grad():
-                next_feature = self.nets.encoder(next_obs)
-        ssl = self._ssl_loss(feature, next_obs) if ssl_active(self.config, step) else None
-        metrics = self.update_critic(feature, action, reward, discount, next_feature, step, generator,
-                                     ssl=ssl, obs=obs if trace else None)
-        metrics.update(self.update_actor(feature.detach(), step, generator, trace))
-        self._soft_updates(ssl is not None)
+                next_feature = self.encode(next_obs)
+        ssl_on = self.ssl_on(step)
+        seen = self.update_critic(feature, action, reward, batch.discount, next_feature, step, generator,
+                                  next_obs if ssl_on else None)
+        seen.update(self.update_actor(feature.detach(), step, generator))
+        self.soft_update(ssl_on)
         self.num_updates += 1
-        if not trace:
-            metrics = {k: metrics[k] for k in ("critic_loss", "actor_loss")}
-        keys = list(metrics)
-        values = torch.stack([metrics[k].float().to(self.device) for k in keys]).tolist()  # one sync
-        out = dict(zip(keys, values, strict=True))
+        metrics = self.diagnostics(seen, obs, action, reward) if trace else {
+            k: seen[k] for k in ("critic_loss", "actor_loss")}
+        values = torch.stack([v.float().to(self.device) for v in metrics.values()]).tolist()  # one sync
+        out = dict(zip(metrics, values, strict=True))
         if trace:
-            out["lr"] = lr
+            out["lr"] = self.opts["actor"].param_groups[0]["lr"]
         return out
 
-    def _ssl_loss(self, feature: Tensor, next_obs: Tensor) -> Tensor:
-        """BYOL: head(critic trunk's linear(enc(obs))) vs the target critic's (enc_target(next_obs))."""
-        assert self.nets.ssl_head is not None and self.nets.encoder_target is not None
-        with self._autocast():
-            online = self.nets.ssl_head(self.nets.critic.trunk.linear(feature))
-            with torch.no_grad():
-                target = self.nets.critic_target.trunk.linear(self.nets.encoder_target(next_obs))
-        return byol_loss(online.float(), target.float())
-
     def update_critic(self, feature: Tensor, action: Tensor, reward: Tensor, discount: Tensor,
-                      next_feature: Tensor, step: int, generator: torch.Generator, *,
-                      ssl: Tensor | None = None, obs: Tensor | None = None) -> dict[str, Tensor]:
-        """Critic + encoder (+ SSL head) step on the TD target; `obs` (augmented) given only when tracing."""
+                      next_feature: Tensor, step: int, generator: torch.Generator,
+                      next_obs: Tensor | None = None) -> dict[str, Tensor]:
+        """Critic + encoder step on the TD target; with `next_obs` (augmented) the BYOL loss too."""
         std = self.config.stddev_schedule(step)
-        with torch.no_grad(), self._autocast():
-            mu = torch.tanh(self.nets.actor(next_feature).float())
-            next_action = truncated_normal_sample(mu, std, self.config.stddev_clip,
-                                                  self._noise(tuple(mu.shape), generator))
-            tq1, tq2 = self.nets.critic_target(next_feature, next_action)
-            target_q = reward + discount * reduce_q(tq1.float(), tq2.float(), self.config.critic_target_q)
-        with self._autocast():
-            q1, q2 = self.nets.critic(feature, action)
+        with torch.no_grad(), self.autocast():
+            mu = torch.tanh(self.actor(next_feature).float())
+            noise = self.noise(mu, generator)
+            next_action = truncated_normal_sample(mu, std, self.config.stddev_clip, noise)
+            tq1, tq2 = (q.float() for q in self.critic_target(next_feature, next_action))
+            clipped = self.config.critic_target_q == QReduce.min
+            target_v = torch.min(tq1, tq2) if clipped else 0.5 * (tq1 + tq2)
+            target_q = reward + discount * target_v
+        with self.autocast():
+            q1, q2 = self.critic(feature, action)
         critic_loss = F.mse_loss(q1.float(), target_q) + F.mse_loss(q2.float(), target_q)
-        loss = critic_loss if ssl is None else critic_loss + ssl
+        loss, ssl_loss = critic_loss, torch.tensor(math.nan, device=self.device)
+        if next_obs is not None:  # BYOL: head(critic trunk's linear(enc(obs))) vs the targets' on next obs
+            assert self.ssl_head is not None and self.encode_target is not None
+            with self.autocast():
+                online = self.ssl_head(self.critic.trunk.linear(feature))
+                with torch.no_grad():
+                    target = self.critic_target.trunk.linear(self.encode_target(next_obs))
+            ssl_loss = byol_loss(online.float(), target.float())
+            loss = critic_loss + ssl_loss
         learners = [name for name in self.opts if name != "actor"]  # encoder, critic (, ssl_head)
         for name in learners:
             self.opts[name].zero_grad(set_to_none=True)
         loss.backward()
-        norms = {name: self._clip(self.params[name], trace=obs is not None)[0] for name in learners}
+        for name in learners:
+            self._clip(name)
         for name in learners:
             self.opts[name].step()
-        metrics: dict[str, Tensor] = {"critic_loss": critic_loss.detach()}
-        if obs is not None:
-            metrics.update(
-                critic_grad_norm=norms["critic"], encoder_grad_norm=norms["encoder"],
-                q_change=self._q_change(obs, action, q1.detach(), q2.detach()),
-                nonzero_q_target_frac=(target_q != 0).float().mean(),
-                nonzero_reward_frac=(reward != 0).float().mean(),
-                ssl_loss=ssl.detach() if ssl is not None else torch.tensor(math.nan, device=self.device),
-            )
-        return metrics
+        return {"critic_loss": critic_loss.detach(), "ssl_loss": ssl_loss.detach(), "q1": q1.detach(),
+                "q2": q2.detach(), "target_q": target_q}
 
-    def _q_change(self, obs: Tensor, action: Tensor, q1: Tensor, q2: Tensor) -> Tensor:
-        """Mean |Q_after - Q_before| over both heads, Q_after in eval mode (no spectral-norm
-        iteration), so that tracing changes nothing."""
-        self._train_mode(False)
-        with torch.no_grad(), self._autocast():
-            a1, a2 = self.nets.critic(self.nets.encoder(obs), action)
-        self._train_mode(True)
-        return (0.5 * ((a1.float() - q1.float()).abs() + (a2.float() - q2.float()).abs())).mean()
-
-    def update_actor(self, feature: Tensor, step: int, generator: torch.Generator,
-                     trace: bool) -> dict[str, Tensor]:
-        """Actor step on -Q(features, sampled action) (+ the pre-tanh penalty)."""
+    def update_actor(self, feature: Tensor, step: int, generator: torch.Generator) -> dict[str, Tensor]:
+        """Actor step on -Q(features, sampled action) (+ the pre-tanh penalty); trains the actor only."""
         std = self.config.stddev_schedule(step)
-        with self._autocast():
-            pre = self.nets.actor(feature).float()
+        with self.autocast():
+            pre = self.actor(feature).float()
             mu = torch.tanh(pre)
-            action = truncated_normal_sample(mu, std, self.config.stddev_clip,
-                                             self._noise(tuple(mu.shape), generator))
-            q = self.nets.critic.value_for_actor(feature, action, self.config.actor_q)
+            action = truncated_normal_sample(mu, std, self.config.stddev_clip, self.noise(mu, generator))
+            with constant(self.critic) if self.kernels == "cpu" else contextlib.nullcontext():
+                q1, q2 = (q.float() for q in self.critic(feature, action))
+        q = torch.min(q1, q2) if self.config.actor_q == QReduce.min else 0.5 * (q1 + q2)
         actor_loss = -q.mean()
         if self.config.action_penalty:
             actor_loss = actor_loss + self.config.action_penalty * pre.pow(2).mean()
-        params = self.params["actor"]
         self.opts["actor"].zero_grad(set_to_none=True)
-        actor_loss.backward(inputs=params)  # the actor's loss trains the actor only
-        before, after = self._clip(params, trace)
+        actor_loss.backward(inputs=self.params["actor"])
+        self._clip("actor")
         self.opts["actor"].step()
-        metrics: dict[str, Tensor] = {"actor_loss": actor_loss.detach()}
-        if trace:
-            metrics.update(
-                actor_grad_norm=before, actor_grad_norm_clipped=after, mean_q=q.detach().mean(),
-                mean_abs_action=mu.detach().abs().mean(), pre_tanh_norm=pre.detach().abs().mean(),
-                actor_weight_norm=parameter_norm(self.nets.actor),
-            )
-        return metrics
+        return {"actor_loss": actor_loss.detach(), "q": q.detach(), "mu": mu.detach(), "pre": pre.detach()}
 
-    def _soft_updates(self, ssl_on: bool) -> None:
-        """target <- tau * online + (1 - tau) * target (critic always; SSL encoder while SSL is on)."""
-        tau = self.config.critic_target_tau
+    def _clip(self, name: str) -> None:
+        """Clip one network's gradient norm (grad clip); the norm before clipping is kept for the trace."""
+        if self.config.grad_clip_norm is not None:
+            self.norm_before_clip[name] = torch.nn.utils.clip_grad_norm_(self.params[name],
+                                                                         self.config.grad_clip_norm)
+
+    def soft_update(self, ssl_on: bool) -> None:
+        """target <- target + tau * (online - target): the critic always, the SSL encoder while SSL is on."""
         pairs = [("critic", "critic_target")]
-        if ssl_on and self.nets.encoder_target is not None:
+        if ssl_on and self.encoder_target is not None:
             pairs.append(("encoder", "encoder_target"))
         with torch.no_grad():
             for online, target in pairs:
-                # target + tau * (online - target): one pass over the weights, not a scale and an add
-                torch._foreach_lerp_(self.params[target], [p.detach() for p in self.params[online]], tau)
+                torch._foreach_lerp_(self.params[target], [p.detach() for p in self.params[online]],
+                                     self.config.critic_target_tau)
 
-    # --- checkpoints and pretrain (the payload around these: agents/checkpoint.py) -----------
+    def diagnostics(self, seen: Mapping[str, Tensor], obs: Tensor, action: Tensor,
+                    reward: Tensor) -> dict[str, Tensor]:
+        """TraceRecord's metrics of the update just made (`seen`: what its steps kept), as tensors.
+
+        Gradient norms are before clipping (but actor_grad_norm_clipped); q_change is the mean over the
+        batch and both heads of |Q_after - Q_before| on the same augmented obs and replayed action,
+        Q_after from the stepped encoder and critic in eval mode (no spectral-norm iteration, so that
+        tracing changes nothing); mean_q is the mean of the actor loss's Q (reduced by actor_q)."""
+        def norm(name: str) -> Tensor:
+            before = self.norm_before_clip.get(name)
+            return before if before is not None else _grad_norm(self.params[name], self.device)
+
+        self.train(False)
+        with torch.no_grad(), self.autocast():
+            a1, a2 = self.critic(self.encode(obs), action)
+        self.train(True)
+        q_change = 0.5 * ((a1.float() - seen["q1"].float()).abs() + (a2.float() - seen["q2"].float()).abs())
+        return {
+            **{k: seen[k] for k in ("critic_loss", "actor_loss", "ssl_loss")},
+            "actor_grad_norm": norm("actor"),
+            "actor_grad_norm_clipped": _grad_norm(self.params["actor"], self.device),
+            "critic_grad_norm": norm("critic"), "encoder_grad_norm": norm("encoder"),
+            "q_change": q_change.mean(),
+            "nonzero_q_target_frac": (seen["target_q"] != 0).float().mean(),
+            "nonzero_reward_frac": (reward != 0).float().mean(), "mean_q": seen["q"].mean(),
+            "mean_abs_action": seen["mu"].abs().mean(), "pre_tanh_norm": seen["pre"].abs().mean(),
+            "actor_weight_norm": torch.linalg.vector_norm(
+                torch.stack([torch.linalg.vector_norm(p.detach()) for p in self.params["actor"]])),
+        }
+
+    # --- checkpoints and pretrain (the payload around these: agents/checkpoint.py) ---------------
 
     def state_dict(self) -> dict[str, Any]:
         """Networks, optimisers and the update count, as copies (later updates do not change it)."""
-        nets = {name: getattr(self.nets, name).state_dict() for name in self.nets.names()}
+        nets = {name: getattr(self, name).state_dict() for name in self.names}
         opts = {name: opt.state_dict() for name, opt in self.opts.items()}
         return copy.deepcopy({"nets": nets, "opts": opts, "num_updates": self.num_updates})
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        for name in self.nets.names():
-            getattr(self.nets, name).load_state_dict(state["nets"][name])
+        for name in self.names:
+            getattr(self, name).load_state_dict(state["nets"][name])
         for name, opt in self.opts.items():
             opt.load_state_dict(state["opts"][name])
         self.num_updates = int(state["num_updates"])
 
     def encoder_state(self) -> dict[str, Tensor]:
-        return {k: v.detach().clone() for k, v in self.nets.encoder.state_dict().items()}
+        return {k: v.detach().clone() for k, v in self.encoder.state_dict().items()}
 
     def load_pretrained_encoder(self, encoder_state: Mapping[str, Tensor]) -> None:
         """Pretrain: copy another run's encoder weights exactly; scale the encoder's lr."""
         if not self.config.pretrained_encoder:
             raise ValueError("load_pretrained_encoder: agent.encoder_init must be 'pretrained'")
-        self.nets.encoder.load_state_dict(dict(encoder_state))
-        if self.nets.encoder_target is not None:
-            self.nets.encoder_target.load_state_dict(dict(encoder_state))
+        for encoder in (self.encoder, self.encoder_target):
+            if encoder is not None:
+                encoder.load_state_dict(dict(encoder_state))
         for group in self.opts["encoder"].param_groups:
-            group["base_lr"] = self.config.lr * self.config.pretrained_encoder_lr_scale
-            group["lr"] = group["base_lr"]
+            group["base_lr"] = group["lr"] = self.config.lr * self.config.pretrained_encoder_lr_scale

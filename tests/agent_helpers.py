@@ -21,9 +21,9 @@ def tiny_config(**overrides: object) -> AgentConfig:
 
 
 def make_agent(
-    mode: str = "states", init_seed: int = 0, fast: bool = False, **overrides: object
+    mode: str = "states", init_seed: int = 0, kernels: str = "auto", **overrides: object
 ) -> DrQV2Agent:
-    """A tiny CPU agent: the plain networks, or with `fast` agents/fast.py's kernels (as the loop runs)."""
+    """A tiny CPU agent on `kernels` (agents/kernels.py; auto, as the loop runs by default)."""
     shape = PIXEL_SHAPE if mode == "pixels" else STATE_SHAPE
     return DrQV2Agent(
         tiny_config(**overrides),
@@ -32,7 +32,7 @@ def make_agent(
         obs_mode=mode,
         init_generator=torch.Generator().manual_seed(init_seed),
         device=torch.device("cpu"),
-        fast=fast,
+        kernels=kernels,
     )
 
 

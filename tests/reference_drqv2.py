@@ -16,7 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from agents.nets import init_weights
+from agents.drqv2 import weight_init
 
 
 class GridSampleShift(nn.Module):
@@ -107,7 +107,7 @@ class PlainDrQV2:
         self.actor = PlainActor(self.encoder.repr_dim, action_dim, feature_dim, hidden_dim)
         self.critic = PlainCritic(self.encoder.repr_dim, action_dim, feature_dim, hidden_dim)
         for module in (self.encoder, self.actor, self.critic):
-            init_weights(module, generator)
+            module.apply(lambda m: weight_init(m, generator))
         self.critic_target = copy.deepcopy(self.critic)
         self.encoder_opt = torch.optim.Adam(self.encoder.parameters(), lr=lr)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=lr)

@@ -1,8 +1,8 @@
 """Checkpoint payloads: the encoder stored once, named layers, and version-1 files (tests/agent_assets,
 made by the agent before named layers) still loading, resuming, evaluating and seeding a pretrain run.
 
-Where this machine and torch match the ones the assets were made on, today's fast CPU path must also
-reproduce them bit for bit: the guard that moving the speed work into agents/fast.py changed no number.
+Where this machine and torch match the ones the assets were made on, today's CPU kernels must also
+reproduce them bit for bit: the guard that moving the speed work into agents/kernels.py changed no number.
 """
 
 from __future__ import annotations
@@ -145,16 +145,17 @@ def test_a_version_1_resumable_checkpoint_resumes(tmp_path) -> None:  # noqa: AN
 
 
 @pytest.mark.parametrize("case", [c[0] for c in UPDATE_CASES])
-def test_the_fast_path_reproduces_the_agent_before_it_and_the_plain_path_is_close(case: str) -> None:
-    """Three updates of each case: the networks of the fast agent equal version 1's bit for bit (same
-    platform), the plain agent's to rounding (bf16: to bf16 rounding)."""
+def test_the_cpu_kernels_reproduce_the_agent_before_them_and_both_kernels_are_close(case: str) -> None:
+    """Three updates of each case: the networks of the cpu kernels equal version 1's bit for bit (same
+    platform), both kernels' to rounding (bf16: to bf16 rounding)."""
     _, mode, n, overrides = next(c for c in UPDATE_CASES if c[0] == case)
     saved = checkpoint.upgrade(
         {"version": 1, "agent": {"nets": checkpoint.load(ASSETS / "v1-updates.pt")["states"][case]}}
     )
     old = saved["agent"]["nets"]
-    for fast in (True, False):
-        agent = make_agent(mode, fast=fast, **SMALL, **overrides)
+    for kernels in ("cpu", "plain"):
+        agent = make_agent(mode, kernels=kernels, **SMALL, **overrides)
+        assert agent.kernels == kernels
         g = torch.Generator().manual_seed(11)
         for i in range(3):
             agent.update(make_batch(mode, n=n, seed=i), 1000 + i, g, trace=i == 1)
@@ -163,7 +164,7 @@ def test_the_fast_path_reproduces_the_agent_before_it_and_the_plain_path_is_clos
         tol = 2e-3 if overrides.get("precision") == "bf16" else 1e-5
         for name in old:
             for key, value in old[name].items():
-                if fast and _same_platform():
+                if kernels == "cpu" and _same_platform():
                     assert torch.equal(nets[name][key], value), (name, key)
                 else:
                     torch.testing.assert_close(nets[name][key], value, rtol=tol, atol=tol)

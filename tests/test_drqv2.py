@@ -11,13 +11,19 @@ import torch
 import torch.nn.functional as F
 
 from agents.augment import RandomShift, random_shifts, shift_crop
-from agents.drqv2 import DrQV2Agent, resolve_device
-from agents.nets import Actor, Critic, Encoder, chw_columns, truncated_normal_sample
+from agents.drqv2 import Actor, Critic, DrQV2Agent, Encoder, resolve_device, truncated_normal_sample
 from agents.records import TraceRecord
 from tests.agent_helpers import ACTION_DIM, PIXEL_SHAPE, clone_gen, gen, make_agent, make_batch, tiny_config
 from tests.reference_drqv2 import GridSampleShift, PlainDrQV2
 
 TRACE_FIELDS = [f.name for f in dataclasses.fields(TraceRecord) if f.name not in ("frame", "step", "update")]
+KERNELS = ["plain", "cpu"]
+
+
+def chw_columns(weight: torch.Tensor, chw: tuple[int, ...]) -> torch.Tensor:
+    """The inverse of `agents.drqv2.hwc_columns`: a trunk weight in drqv2's (C, H, W) column order."""
+    c, h, w = chw
+    return weight.view(weight.shape[0], h, w, c).permute(0, 3, 1, 2).reshape(weight.shape[0], -1)
 
 
 def _count(module: torch.nn.Module) -> int:
@@ -38,10 +44,10 @@ def test_full_size_parameter_counts_match_the_reference_architecture() -> None:
 
 def test_agent_networks_have_the_reference_layout() -> None:
     agent = make_agent("pixels", encoder_channels=32)
-    assert agent.nets.ssl_head is None and agent.nets.encoder_target is None
-    assert _count(agent.nets.critic_target) == _count(agent.nets.critic)
+    assert agent.ssl_head is None and agent.encoder_target is None
+    assert _count(agent.critic_target) == _count(agent.critic)
     plain = PlainDrQV2(PIXEL_SHAPE, ACTION_DIM, True, gen(0), feature_dim=8, hidden_dim=32)
-    for ours, ref in [(agent.nets.actor, plain.actor), (agent.nets.critic, plain.critic)]:
+    for ours, ref in [(agent.actor, plain.actor), (agent.critic, plain.critic)]:
         assert [p.shape for p in ours.parameters()] == [p.shape for p in ref.parameters()]
 
 
@@ -53,19 +59,19 @@ def test_encoder_output_size_comes_from_a_dummy_forward() -> None:
 
 def test_orthogonal_init_with_relu_gain_for_convs_and_zero_biases() -> None:
     agent = make_agent("pixels")
-    for module in agent.nets.encoder.modules():
+    for module in agent.encoder.modules():
         if isinstance(module, torch.nn.Conv2d):
             w = module.weight.flatten(1)
             assert torch.allclose(w @ w.T, 2.0 * torch.eye(w.shape[0]), atol=1e-5)
             assert torch.all(module.bias == 0)
-    for net in (agent.nets.actor, agent.nets.critic):
+    for net in (agent.actor, agent.critic):
         for module in net.modules():
             if isinstance(module, torch.nn.Linear):
                 w = module.weight if module.weight.shape[0] <= module.weight.shape[1] else module.weight.T
                 assert torch.allclose(w @ w.T, torch.eye(w.shape[0]), atol=1e-5)
                 assert torch.all(module.bias == 0)
-    for name, p in agent.nets.critic.named_parameters():
-        assert torch.equal(p, dict(agent.nets.critic_target.named_parameters())[name])
+    for name, p in agent.critic.named_parameters():
+        assert torch.equal(p, dict(agent.critic_target.named_parameters())[name])
 
 
 def test_random_shift_equals_the_reference_grid_sample_and_an_integer_crop() -> None:
@@ -96,7 +102,7 @@ def test_act_explores_uniformly_then_adds_scheduled_unclipped_noise() -> None:
     step, g = 250_000, gen(8)
     noise = torch.randn((1, ACTION_DIM), generator=clone_gen(g))
     with torch.no_grad():
-        mean = torch.tanh(agent.nets.actor(agent.nets.encoder(torch.as_tensor(obs)[None])))
+        mean = torch.tanh(agent.actor(agent.encoder(torch.as_tensor(obs)[None])))
     std = agent.config.stddev_schedule(step)
     assert std == pytest.approx(0.55)
     expected = (mean + std * noise).clamp(-1 + 1e-6, 1 - 1e-6)
@@ -127,28 +133,29 @@ def _reference_order(agent: DrQV2Agent, module: torch.nn.Module) -> list[torch.T
     out = []
     for name, p in module.named_parameters():
         if agent.pixels and name == "trunk.linear.weight":
-            p = chw_columns(p.detach(), agent.nets.encoder.out_shape)
+            p = chw_columns(p.detach(), agent.encoder.out_shape)
         out.append(p.detach())
     return out
 
 
-@pytest.mark.parametrize("fast", [False, True])
+@pytest.mark.parametrize("kernels", KERNELS)
 @pytest.mark.parametrize("mode", ["states", "pixels"])
-def test_update_matches_the_plain_reference_layout(mode: str, fast: bool) -> None:
+def test_update_matches_the_plain_reference_layout(mode: str, kernels: str) -> None:
     """Same init and same draws: our update equals drqv2's structure (fused Adam, crop vs grid_sample,
-    (H, W, C) flattening), plain and on agents/fast.py's CPU kernels."""
+    (H, W, C) flattening), on both kernels (agents/kernels.py)."""
     shape = PIXEL_SHAPE if mode == "pixels" else (5,)
     config = tiny_config(encoder_channels=32)
     agent = DrQV2Agent(config, shape, ACTION_DIM, obs_mode=mode, init_generator=gen(0),
-                       device=torch.device("cpu"), fast=fast)
+                       device=torch.device("cpu"), kernels=kernels)
+    assert agent.kernels == kernels
     plain = PlainDrQV2(shape, ACTION_DIM, mode == "pixels", gen(0), feature_dim=8, hidden_dim=32)
-    for ours, ref in [(agent.nets.encoder, plain.encoder), (agent.nets.critic, plain.critic),
-                      (agent.nets.actor, plain.actor)]:
+    for ours, ref in [(agent.encoder, plain.encoder), (agent.critic, plain.critic),
+                      (agent.actor, plain.actor)]:
         for p, q in zip(_reference_order(agent, ours), ref.parameters(), strict=True):
             assert torch.equal(p, q)
     with torch.no_grad():
         obs = make_batch(mode).obs
-        assert torch.allclose(agent.nets.critic.trunk(agent.nets.encoder(obs)),
+        assert torch.allclose(agent.critic.trunk(agent.encoder(obs)),
                               plain.critic.trunk(plain.encoder(obs.float())), atol=1e-5)
     step = 300_000
     for i in range(3):
@@ -157,8 +164,8 @@ def test_update_matches_the_plain_reference_layout(mode: str, fast: bool) -> Non
         r = plain.update(*batch, gen(10 + i), std=config.stddev_schedule(step))
         assert m["critic_loss"] == pytest.approx(r["critic_loss"], rel=1e-4)
         assert m["actor_loss"] == pytest.approx(r["actor_loss"], rel=1e-4, abs=1e-6)
-    for ours, ref in [(agent.nets.actor, plain.actor), (agent.nets.critic_target, plain.critic_target),
-                      (agent.nets.encoder, plain.encoder)]:
+    for ours, ref in [(agent.actor, plain.actor), (agent.critic_target, plain.critic_target),
+                      (agent.encoder, plain.encoder)]:
         for p, q in zip(_reference_order(agent, ours), ref.parameters(), strict=True):
             assert torch.allclose(p, q, atol=1e-5)
 
@@ -168,21 +175,21 @@ def test_critic_loss_is_mse_to_the_clipped_double_q_target() -> None:
     batch, g = make_batch("states"), gen(3)
     step = 1000
     with torch.no_grad():
-        feat, next_feat = agent.nets.encoder(batch.obs), agent.nets.encoder(batch.next_obs)
+        feat, next_feat = agent.encoder(batch.obs), agent.encoder(batch.next_obs)
         noise = torch.randn((16, ACTION_DIM), generator=clone_gen(g))
-        mu = torch.tanh(agent.nets.actor(next_feat))
+        mu = torch.tanh(agent.actor(next_feat))
         next_action = (mu + (noise * agent.config.stddev_schedule(step)).clamp(-0.3, 0.3)).clamp(
             -1 + 1e-6, 1 - 1e-6
         )
-        t1, t2 = agent.nets.critic_target(next_feat, next_action)
+        t1, t2 = agent.critic_target(next_feat, next_action)
         target = batch.reward + batch.discount * torch.min(t1, t2)
-        q1, q2 = agent.nets.critic(feat, batch.action)
+        q1, q2 = agent.critic(feat, batch.action)
         expected = ((q1 - target) ** 2).mean() + ((q2 - target) ** 2).mean()
-    old_target = [p.clone() for p in agent.nets.critic_target.parameters()]
+    old_target = [p.clone() for p in agent.critic_target.parameters()]
     m = agent.update(batch, step, g, trace=True)
     assert m["critic_loss"] == pytest.approx(float(expected), rel=1e-6)
     assert m["nonzero_q_target_frac"] == pytest.approx(float((target != 0).float().mean()))
-    for old, p, t in zip(old_target, agent.nets.critic.parameters(), agent.nets.critic_target.parameters(),
+    for old, p, t in zip(old_target, agent.critic.parameters(), agent.critic_target.parameters(),
                          strict=True):
         assert torch.allclose(t, 0.99 * old + 0.01 * p, atol=1e-7)
 
@@ -219,15 +226,15 @@ def _same(a: list[dict[str, float]], b: list[dict[str, float]]) -> bool:
 
 
 def _params(agent: DrQV2Agent) -> list[torch.Tensor]:
-    return [p.detach().clone() for m in agent.nets.modules() for p in m.parameters()]
+    return [p.detach().clone() for m in (getattr(agent, n) for n in agent.names) for p in m.parameters()]
 
 
-@pytest.mark.parametrize("fast", [False, True])
+@pytest.mark.parametrize("kernels", KERNELS)
 @pytest.mark.parametrize("mode", ["states", "pixels"])
-def test_same_generators_give_identical_updates_and_other_seeds_differ(mode: str, fast: bool) -> None:
+def test_same_generators_give_identical_updates_and_other_seeds_differ(mode: str, kernels: str) -> None:
     runs = []
     for seed in (1, 1, 2):
-        agent, g = make_agent(mode, fast=fast), gen(seed)
+        agent, g = make_agent(mode, kernels=kernels), gen(seed)
         metrics = [agent.update(make_batch(mode, seed=i), 500, g, trace=True) for i in range(3)]
         runs.append((metrics, _params(agent)))
     (m1, p1), (m2, p2), (m3, p3) = runs
@@ -239,9 +246,9 @@ def test_same_generators_give_identical_updates_and_other_seeds_differ(mode: str
     )
 
 
-@pytest.mark.parametrize("fast", [False, True])
-def test_tracing_does_not_change_training(fast: bool) -> None:
-    a, b = (make_agent("pixels", fast=fast, normalization="spectral") for _ in range(2))
+@pytest.mark.parametrize("kernels", KERNELS)
+def test_tracing_does_not_change_training(kernels: str) -> None:
+    a, b = (make_agent("pixels", kernels=kernels, normalization="spectral") for _ in range(2))
     for i in range(2):
         ma = a.update(make_batch("pixels", seed=i), 500, gen(i), trace=True)
         mb = b.update(make_batch("pixels", seed=i), 500, gen(i), trace=False)
@@ -263,7 +270,7 @@ def test_encoder_state_is_a_copy() -> None:
     agent = make_agent("pixels")
     state = agent.encoder_state()
     state["net.0.weight"].zero_()
-    assert agent.nets.encoder.net[0].weight.abs().sum() > 0
+    assert agent.encoder.net[0].weight.abs().sum() > 0
 
 
 def test_state_dict_loads_with_weights_only(tmp_path) -> None:  # noqa: ANN001
@@ -283,14 +290,14 @@ def test_resolve_device() -> None:
     assert resolve_device(tiny_config(device="auto")).type == expected
 
 
-@pytest.mark.parametrize("fast", [False, True])
+@pytest.mark.parametrize("kernels", KERNELS)
 @pytest.mark.parametrize("mode", ["states", "pixels"])
-def test_bf16_update_is_close_to_fp32(mode: str, fast: bool) -> None:
+def test_bf16_update_is_close_to_fp32(mode: str, kernels: str) -> None:
     """bf16 autocast is opt-in; it computes the same update to bf16 precision, and stays fp32 at rest."""
-    fp32, bf16 = make_agent(mode, fast=fast), make_agent(mode, fast=fast, precision="bf16")
+    fp32, bf16 = make_agent(mode, kernels=kernels), make_agent(mode, kernels=kernels, precision="bf16")
     a = fp32.update(make_batch(mode), 1000, gen(), trace=True)
     b = bf16.update(make_batch(mode), 1000, gen(), trace=True)
     for key in ("critic_loss", "mean_q", "mean_abs_action"):
         assert b[key] == pytest.approx(a[key], rel=0.05, abs=1e-3)
-    assert all(p.dtype == torch.float32 for m in bf16.nets.modules() for p in m.parameters())
+    assert all(p.dtype == torch.float32 for n in bf16.names for p in getattr(bf16, n).parameters())
     assert bf16.act(make_batch(mode).obs[0].numpy(), 100, True, gen()).dtype == np.float32

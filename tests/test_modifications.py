@@ -4,16 +4,31 @@ from __future__ import annotations
 
 import math
 import re
+import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
 
-from agents.drqv2 import DrQV2Agent
-from agents.nets import Actor, Head, L2Normalize, byol_loss
+from agents.drqv2 import Actor, DrQV2Agent, Head, L2Normalize, byol_loss
+from tests import agent_helpers
 from tests.agent_helpers import ACTION_DIM, clone_gen, gen, make_agent, make_batch
 
 STEP = 1000
+KERNELS = ["plain", "cpu"]
+
+
+@pytest.fixture(autouse=True, params=KERNELS)
+def kernels(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    """Every test here runs on both kernels (agents/kernels.py): each switch's numbers hold on each."""
+    def on_kernels(*args: Any, **kwargs: Any) -> DrQV2Agent:
+        agent = agent_helpers.make_agent(*args, kernels=request.param, **kwargs)
+        assert agent.kernels == request.param
+        return agent
+
+    monkeypatch.setattr(sys.modules[__name__], "make_agent", on_kernels)
+    return str(request.param)
 
 
 def _capture(module: torch.nn.Module) -> list[torch.Tensor]:
@@ -27,13 +42,13 @@ def _capture(module: torch.nn.Module) -> list[torch.Tensor]:
 def test_penultimate_normalisation_gives_unit_norm_features_and_keeps_the_trunk(
         normalization: str, actor_on: bool, critic_on: bool) -> None:
     agent, base = make_agent("pixels", normalization=normalization), make_agent("pixels")
-    heads = [(agent.nets.actor.policy, actor_on), (agent.nets.critic.Q1, critic_on),
-             (agent.nets.critic.Q2, critic_on), (agent.nets.critic_target.Q1, critic_on)]
+    heads = [(agent.actor.policy, actor_on), (agent.critic.Q1, critic_on),
+             (agent.critic.Q2, critic_on), (agent.critic_target.Q1, critic_on)]
     for head, on in heads:
         assert isinstance(head.penultimate, L2Normalize) == on
     captured = [_capture(head.penultimate) for head, _ in heads]
-    before = _capture(agent.nets.actor.policy.relu2)  # the last hidden ReLU
-    trunks = [_capture(agent.nets.actor.trunk), _capture(base.nets.actor.trunk)]
+    before = _capture(agent.actor.policy.relu2)  # the last hidden ReLU
+    trunks = [_capture(agent.actor.trunk), _capture(base.actor.trunk)]
     agent.update(make_batch("pixels"), STEP, gen(), trace=False)
     base.update(make_batch("pixels"), STEP, gen(), trace=False)
     for (_, on), outs in zip(heads, captured, strict=True):
@@ -47,9 +62,9 @@ def test_penultimate_normalisation_gives_unit_norm_features_and_keeps_the_trunk(
 
 def test_layer_norm_at_the_penultimate_place() -> None:
     agent = make_agent(normalization="layer_norm")
-    for head in (agent.nets.actor.policy, agent.nets.critic.Q1, agent.nets.critic.Q2):
+    for head in (agent.actor.policy, agent.critic.Q1, agent.critic.Q2):
         assert isinstance(head.penultimate, torch.nn.LayerNorm)
-    out = _capture(agent.nets.actor.policy.penultimate)
+    out = _capture(agent.actor.policy.penultimate)
     agent.update(make_batch(), STEP, gen(), trace=False)
     assert torch.allclose(out[0].mean(-1), torch.zeros(16), atol=1e-5)
 
@@ -58,7 +73,7 @@ def test_spectral_norm_of_the_penultimate_layer_is_near_one_after_updates() -> N
     agent = make_agent(normalization="spectral", lr=1e-2)
     for i in range(5):
         agent.update(make_batch(seed=i), STEP, gen(i), trace=False)
-    for head in (agent.nets.actor.policy, agent.nets.critic.Q1, agent.nets.critic.Q2):
+    for head in (agent.actor.policy, agent.critic.Q1, agent.critic.Q2):
         head.eval()
         sigma = torch.linalg.matrix_norm(head.fc2.weight.detach(), ord=2)
         assert sigma == pytest.approx(1.0, abs=0.05)
@@ -69,7 +84,7 @@ def test_spectral_norm_of_the_penultimate_layer_is_near_one_after_updates() -> N
     a, b = make_agent(normalization="spectral"), make_agent(normalization="spectral")
     assert torch.equal(torch.random.get_rng_state(), state)
     assert torch.equal(
-        a.nets.critic.Q1.fc2.parametrizations.weight[0]._u, b.nets.critic.Q1.fc2.parametrizations.weight[0]._u
+        a.critic.Q1.fc2.parametrizations.weight[0]._u, b.critic.Q1.fc2.parametrizations.weight[0]._u
     )
 
 
@@ -88,19 +103,19 @@ def test_output_norm_divides_the_pre_tanh_mean_by_g_when_g_at_least_one() -> Non
     assert big.any() and (~big).any()
     assert torch.allclose(normed[big].abs().mean(-1), torch.full((int(big.sum()),), 0.5), atol=1e-6)
     agent = make_agent(normalization="output_norm", output_norm_beta=0.7)
-    assert agent.nets.actor.output_norm_beta == 0.7 and make_agent().nets.actor.output_norm_beta is None
+    assert agent.actor.output_norm_beta == 0.7 and make_agent().actor.output_norm_beta is None
 
 
 def _actor_loss(agent: DrQV2Agent, feature: torch.Tensor, g: torch.Generator) -> float:
-    return float(agent.update_actor(feature, STEP, g, trace=False)["actor_loss"])
+    return float(agent.update_actor(feature, STEP, g)["actor_loss"])
 
 
 def test_action_penalty_adds_lambda_times_mean_squared_pre_tanh() -> None:
     lam = 0.25
     agent, base = make_agent(action_penalty=lam), make_agent()
-    feature = torch.randn(16, agent.nets.encoder.repr_dim, generator=gen(3))
+    feature = torch.randn(16, agent.encoder.repr_dim, generator=gen(3))
     with torch.no_grad():
-        pre = agent.nets.actor(feature)
+        pre = agent.actor(feature)
     penalty = lam * float(pre.pow(2).mean())  # mean over action dims and batch (the authors' convention)
     assert _actor_loss(agent, feature, gen(4)) == pytest.approx(_actor_loss(base, feature, gen(4)) + penalty,
                                                                 rel=1e-6)
@@ -108,26 +123,26 @@ def test_action_penalty_adds_lambda_times_mean_squared_pre_tanh() -> None:
 
 def _expected_actor_loss(agent: DrQV2Agent, feature: torch.Tensor, g: torch.Generator, reduce: str) -> float:
     with torch.no_grad():
-        mu = torch.tanh(agent.nets.actor(feature))
+        mu = torch.tanh(agent.actor(feature))
         noise = torch.randn(mu.shape, generator=clone_gen(g))
         action = (mu + (noise * agent.config.stddev_schedule(STEP)).clamp(-0.3, 0.3)).clamp(
             -1 + 1e-6, 1 - 1e-6
         )
-        q1, q2 = agent.nets.critic(feature, action)
+        q1, q2 = agent.critic(feature, action)
     q = torch.min(q1, q2) if reduce == "min" else (q1 + q2) / 2
     return -float(q.mean())
 
 
 def _expected_critic_loss(agent: DrQV2Agent, batch, g: torch.Generator, reduce: str) -> float:  # noqa: ANN001
     with torch.no_grad():
-        feat, nfeat = agent.nets.encoder(batch.obs), agent.nets.encoder(batch.next_obs)
-        mu = torch.tanh(agent.nets.actor(nfeat))
+        feat, nfeat = agent.encoder(batch.obs), agent.encoder(batch.next_obs)
+        mu = torch.tanh(agent.actor(nfeat))
         noise = torch.randn(mu.shape, generator=clone_gen(g))
         nact = (mu + (noise * agent.config.stddev_schedule(STEP)).clamp(-0.3, 0.3)).clamp(-1 + 1e-6, 1 - 1e-6)
-        t1, t2 = agent.nets.critic_target(nfeat, nact)
+        t1, t2 = agent.critic_target(nfeat, nact)
         v = torch.min(t1, t2) if reduce == "min" else (t1 + t2) / 2
         target = batch.reward + batch.discount * v
-        q1, q2 = agent.nets.critic(feat, batch.action)
+        q1, q2 = agent.critic(feat, batch.action)
     return float(((q1 - target) ** 2).mean() + ((q2 - target) ** 2).mean())
 
 
@@ -138,15 +153,15 @@ def test_q_reduction_in_the_critic_target_and_the_actor_loss(target_q: str, acto
     """("avg", "min") is the paper's asymmetrically clipped double Q."""
     agent = make_agent(critic_target_q=target_q, actor_q=actor_q)
     # make the two heads disagree so min and avg differ
-    agent.nets.critic.Q2.out.bias.data.fill_(1.0)
-    agent.nets.critic_target.Q2.out.bias.data.fill_(1.0)
+    agent.critic.Q2.out.bias.data.fill_(1.0)
+    agent.critic_target.Q2.out.bias.data.fill_(1.0)
     batch = make_batch()
     g = gen(5)
     expected = _expected_critic_loss(agent, batch, g, target_q)
     other = _expected_critic_loss(agent, batch, g, "avg" if target_q == "min" else "min")
     assert abs(expected - other) > 1e-3
     assert agent.update(batch, STEP, g, trace=False)["critic_loss"] == pytest.approx(expected, rel=1e-6)
-    feature = torch.randn(16, agent.nets.encoder.repr_dim, generator=gen(6))
+    feature = torch.randn(16, agent.encoder.repr_dim, generator=gen(6))
     g = gen(7)
     expected = _expected_actor_loss(agent, feature, g, actor_q)
     assert (
@@ -179,7 +194,7 @@ def test_grad_clip_bounds_each_group_at_the_threshold() -> None:
     agent = make_agent("pixels", grad_clip_norm=clip)
     m = agent.update(make_batch("pixels"), STEP, gen(), trace=True)
     # gradients stay in .grad until the next update zeroes them
-    for module in (agent.nets.actor, agent.nets.critic, agent.nets.encoder):
+    for module in (agent.actor, agent.critic, agent.encoder):
         assert _norm(module) == pytest.approx(clip, rel=1e-3)
     assert (
         m["actor_grad_norm"] > 10 * clip
@@ -197,12 +212,12 @@ def test_scale_down_multiplies_final_layers_at_init() -> None:
     agent, base = make_agent(final_layer_scale=0.01), make_agent()
     for name in ("actor", "critic", "critic_target"):
         for ours, theirs in zip(
-            getattr(agent.nets, name).modules(), getattr(base.nets, name).modules(), strict=True
+            getattr(agent, name).modules(), getattr(base, name).modules(), strict=True
         ):
             if isinstance(ours, Head):  # policy MLP / Q head
                 assert torch.equal(ours.out.weight, 0.01 * theirs.out.weight)
                 assert torch.equal(ours.fc1.weight, theirs.fc1.weight)
-    assert torch.equal(agent.nets.actor.trunk.linear.weight, base.nets.actor.trunk.linear.weight)
+    assert torch.equal(agent.actor.trunk.linear.weight, base.actor.trunk.linear.weight)
 
 
 def test_byol_loss_on_a_hand_computed_case() -> None:
@@ -213,7 +228,7 @@ def test_byol_loss_on_a_hand_computed_case() -> None:
 
 def test_ssl_loss_and_moving_average_encoder() -> None:
     agent = make_agent("pixels", ssl_steps=3)
-    nets = agent.nets
+    nets = agent
     assert nets.ssl_head is not None and nets.encoder_target is not None and "ssl_head" in agent.opts
     for p, q in zip(nets.encoder.parameters(), nets.encoder_target.parameters(), strict=True):
         assert torch.equal(p, q)
@@ -248,12 +263,12 @@ def test_pretrained_encoder_is_copied_exactly_and_its_lr_scaled() -> None:
     agent = make_agent(
         "pixels", lr=1e-3, encoder_init="pretrained", pretrained_encoder_lr_scale=0.1, ssl_steps=5
     )
-    actor_before = [p.clone() for p in agent.nets.actor.parameters()]
+    actor_before = [p.clone() for p in agent.actor.parameters()]
     agent.load_pretrained_encoder(source.encoder_state())
     for name, value in source.encoder_state().items():
-        assert torch.equal(agent.nets.encoder.state_dict()[name], value)
-        assert torch.equal(agent.nets.encoder_target.state_dict()[name], value)
-    assert all(torch.equal(a, b) for a, b in zip(actor_before, agent.nets.actor.parameters(), strict=True))
+        assert torch.equal(agent.encoder.state_dict()[name], value)
+        assert torch.equal(agent.encoder_target.state_dict()[name], value)
+    assert all(torch.equal(a, b) for a, b in zip(actor_before, agent.actor.parameters(), strict=True))
     assert agent.opts["encoder"].param_groups[0]["lr"] == pytest.approx(1e-4)
     agent.update(make_batch("pixels"), STEP, gen(), trace=False)
     assert agent.opts["encoder"].param_groups[0]["lr"] == pytest.approx(1e-4)
