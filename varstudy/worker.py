@@ -15,6 +15,10 @@ STARTUP_GRACE_SECONDS: never calling back) ends the attempt
 not stop, its Ray worker process exits after that last message. The scheduler retries it as any
 failed attempt.
 
+Every record is checked against the run before it goes on (agents/record_rules.py: frames within the
+budget, evaluations and episodes in order, ...): the first one refused fails the attempt with its one-line
+message, and nothing the agent sends after it is batched, so no progress or throughput comes of it.
+
 An artifacts folder that refuses a write (full, read-only, not ours) ends the attempt `lost` with
 an error that starts with ARTIFACTS_ERROR and names the path and the reason: it is the machine's
 fault, not the run's, and the scheduler stops claiming until someone frees the space.
@@ -41,7 +45,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agents.records import CheckpointRecord, Record, RunSummary
+from agents.config import RunConfig
+from agents.record_rules import RunRecords
+from agents.records import CheckpointRecord, Record, RecordError, RunSummary
 from agents.settings import RunSettings
 from varstudy.allocator import keep_freed_memory
 
@@ -229,19 +235,29 @@ def _next_item(outbox: queue.Queue, deadline: float) -> Any:
 
 
 def _run_in_thread(run: RunFunction, job: Job, outbox: queue.Queue) -> None:
+    try:
+        records = RunRecords(RunConfig.from_dict(job.config), job.resume_frame)  # agents/record_rules.py
+    except Exception:  # noqa: BLE001 - a config the run could not read either
+        outbox.put(Finished("failed", error=traceback.format_exc()))
+        return
+
     def on_record(record: Record) -> None:
+        record = records.check(record)  # a refused record (and every one after it) goes no further
         if isinstance(record, CheckpointRecord):
             outbox.put(save_checkpoint(job, record))
         elif not isinstance(record, RunSummary):
             outbox.put(record)
 
     try:
-        summary = run(job, on_record)
+        summary = records.summary_of(run(job, on_record))
     except ArtifactsUnwritable as error:  # the machine's fault, not the run's
         outbox.put(Finished("lost", error=str(error)))  # one line: the file, the reason, the fix
         return
-    except BaseException:  # noqa: BLE001 - any failure of the run is reported, with its traceback
-        outbox.put(Finished("failed", error=traceback.format_exc()))
+    except BaseException as error:  # noqa: BLE001 - any failure of the run is reported, with its traceback
+        outbox.put(Finished("failed", error=records.message() or _failure(error)))
+        return
+    if records.refused is not None:  # the agent swallowed the refusal and went on: it fails all the same
+        outbox.put(Finished("failed", error=records.message()))
         return
     outbox.put(
         Finished(
@@ -254,6 +270,12 @@ def _run_in_thread(run: RunFunction, job: Job, outbox: queue.Queue) -> None:
             },
         )
     )
+
+
+def _failure(error: BaseException) -> str:
+    """A failed run's error: a refused record's one line (the record, the field, the value, the rule),
+    anything else's traceback."""
+    return f"RecordError: {error}" if isinstance(error, RecordError) else traceback.format_exc()
 
 
 def save_checkpoint(job: Job, record: CheckpointRecord) -> CheckpointSaved:

@@ -41,7 +41,7 @@ from varstudy.scheduler.interrupt import StopRequest
 from varstudy.scheduler.outage import Backoff
 from varstudy.scheduler.progress import NullProgress, ProgressSink, RunView
 from varstudy.scheduler.status import status_counts
-from varstudy.store.errors import StoreError, StoreUnavailable
+from varstudy.store.errors import AttemptEnded, StoreError, StoreUnavailable
 from varstudy.store.queue import Ending
 from varstudy.worker import (
     ARTIFACTS_ERROR,
@@ -53,6 +53,8 @@ from varstudy.worker import (
     Started,
     stream_attempt,
 )
+
+STORE_REFUSED = "the database refused a write of this attempt"  # the error of an attempt failed so
 
 
 @dataclass(frozen=True, slots=True)
@@ -317,8 +319,11 @@ class Scheduler:
                     self._handle(flight, flight.backlog[0])
                 except StoreUnavailable:
                     raise
-                except StoreError as error:  # the attempt is not ours any more (lease taken over, run ended)
+                except AttemptEnded as error:  # not ours any more (lease taken over, run ended)
                     self._abandon(generator, flight, error)
+                    break
+                except StoreError as error:  # the database refused what this attempt sent: it alone fails
+                    self._fail_refused(generator, flight, error)
                     break
                 flight.backlog.pop(0)
         endings = [(generator, *flight.ending) for generator, flight in self._inflight.items()
@@ -335,6 +340,18 @@ class Scheduler:
         self._inflight.pop(generator, None)
         self._outcomes["abandoned"] += 1
         self.progress.finished(flight.claim.run_id, "stopped", f"abandoned: {error}")
+
+    def _fail_refused(self, generator: Any, flight: InFlight, error: StoreError) -> None:
+        """The database refused a write of this attempt (a value out of a column's range, a constraint, a
+        value the driver will not take): its worker is stopped and the attempt ends `failed` with the
+        reason, retried as failures are; what it wrote stays invisible, and the other runs go on."""
+        import ray
+
+        ray.cancel(generator, force=True)
+        flight.backlog.clear()
+        ended = flight.ending[0].error if flight.ending is not None else None
+        own = f"; the attempt's own error was:\n{ended.replace(chr(0), '?')}" if ended else ""
+        flight.ending = Finished("failed", error=f"{STORE_REFUSED} ({error}){own}"), ()
 
     def _handle(self, flight: InFlight, message: Any) -> None:
         claim = flight.claim
@@ -366,8 +383,13 @@ class Scheduler:
                    attempt_row({**flight.env, **message.env}), records)
             for flight, (_, message, records) in zip(flights, endings, strict=True)])
         for flight, (generator, message, _), refusal in zip(flights, endings, refusals, strict=True):
-            if refusal is not None:
+            if isinstance(refusal, AttemptEnded):
                 self._abandon(generator, flight, refusal)
+                continue
+            if refusal is not None:  # what the attempt sent was refused: it fails with the reason
+                if (message.error or "").startswith(STORE_REFUSED):
+                    raise refusal  # even its bare failure: the database refuses this scheduler's writes
+                self._fail_refused(generator, flight, refusal)
                 continue
             self._inflight.pop(generator)
             if message.outcome == "done":

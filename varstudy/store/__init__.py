@@ -153,26 +153,18 @@ class Store:
 
     def finish_attempts(self, endings: Sequence[Ending]) -> list[StoreError | None]:
         """End several attempts (each with its last batch) in one transaction; per ending, None or the
-        StoreError that refused it (the attempt ended already, a bad outcome): a refused ending writes
-        nothing and the others still land. A database error retries the endings one by one."""
+        StoreError that refused it (AttemptEnded: the attempt ended already; else what it sent: a bad
+        outcome, a value the database refuses): a refused ending writes nothing and the others still
+        land. A database error retries the endings one by one; StoreUnavailable refuses them all."""
         try:
             with session_scope(self.engine, write=True) as session:
                 return [_refusal(session, ending) for ending in endings]
         except StoreUnavailable:
             raise  # nothing was written, and no ending was refused: the caller tries again later
-        except StoreError:
-            if len(endings) == 1:
-                raise
-        return [self._finish_alone(ending) for ending in endings]
-
-    def _finish_alone(self, ending: Ending) -> StoreError | None:
-        try:
-            self.finish_attempts([ending])
-        except StoreUnavailable:
-            raise
         except StoreError as error:
-            return error
-        return None
+            if len(endings) == 1:
+                return [error]
+        return [self.finish_attempts([ending])[0] for ending in endings]
 
     def cancel(self, study: str, selection: Selection = ALL) -> int:
         with session_scope(self.engine, write=True) as session:

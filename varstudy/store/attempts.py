@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import functools
 import itertools
+import sqlite3
 from collections.abc import Callable, Sequence
 from typing import Any, cast
 
 from sqlalchemy import Table, bindparam, case, func, insert, literal, select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.engine import Dialect
+from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session
 
 from agents.records import (
@@ -28,7 +30,7 @@ from agents.records import (
     TraceRecord,
 )
 from varstudy.store.clock import db_now
-from varstudy.store.errors import StoreError
+from varstudy.store.errors import AttemptEnded, StoreError
 from varstudy.store.models import Attempt, Checkpoint, Episode, EvalEpisode, Evaluation, Run, Trace
 from varstudy.store.records import ROW_COLUMNS, Row, episode_rows, eval_rows, trace_rows
 
@@ -57,9 +59,11 @@ def insert_ignoring_duplicates(session: Session, table: str, rows: Sequence[Row]
     try:
         for start in range(0, len(rows), SQLITE_ROWS_PER_INSERT):
             chunk = rows[start:start + SQLITE_ROWS_PER_INSERT]
-            cursor.execute(
-                _insert_sql(dialect, table, len(chunk)), list(itertools.chain.from_iterable(chunk))
-            )
+            statement = _insert_sql(dialect, table, len(chunk))
+            try:
+                cursor.execute(statement, list(itertools.chain.from_iterable(chunk)))
+            except (sqlite3.Error, OverflowError) as error:  # the raw cursor's: said as SQLAlchemy's are
+                raise DBAPIError.instance(statement, None, error, sqlite3.Error) from error
     finally:
         cursor.close()
 
@@ -91,10 +95,10 @@ def running_attempt(session: Session, attempt_id: int) -> tuple[str, str]:
         session, "SELECT run_id, outcome, owner FROM attempts WHERE id = ?", (attempt_id,)
     ).first()
     if row is None:
-        raise StoreError(f"attempt {attempt_id} does not exist")
+        raise AttemptEnded(f"attempt {attempt_id} does not exist")
     run_id, outcome, owner = row
     if outcome != "running":
-        raise StoreError(f"attempt {attempt_id} of run {run_id} ended as {outcome!r}; "
+        raise AttemptEnded(f"attempt {attempt_id} of run {run_id} ended as {outcome!r}; "
                          "its records are refused (the run was reclaimed or finished)")
     return run_id, owner
 

@@ -18,6 +18,15 @@ class StoreUnavailable(StoreError):
     """
 
 
+class AttemptEnded(StoreError):
+    """The attempt a write names is not running any more (its lease was taken over, or it was finished).
+
+    Nothing was written. The run is not this attempt's to finish: whoever holds it now does. Every other
+    refusal of a write (a value out of the column's range, a constraint, a value the driver refuses) is
+    about what the attempt sent, and fails that attempt alone (varstudy/scheduler/dispatch.py).
+    """
+
+
 class NoDatabase(StoreError):
     """The database named does not exist (or holds no varstudy schema).
 

@@ -50,7 +50,7 @@ from agents.settings import RunSettings
 from varstudy.runspec import Dependency, RunSpec
 from varstudy.store import attempts
 from varstudy.store.clock import db_now
-from varstudy.store.errors import StoreError
+from varstudy.store.errors import AttemptEnded, StoreError
 from varstudy.store.loaders import ALL, Selection
 from varstudy.store.models import Attempt, Run, RunDependency, Study, StudyRun
 from varstudy.vocabulary import COMPLETED, FINISH_OUTCOMES
@@ -349,9 +349,11 @@ def finish_attempt(session: Session, attempt_id: int, outcome: str, error: str |
     connection = session.connection()
     attempt = connection.execute(_attempt_row(), {"p_id": attempt_id}).first()
     if attempt is None:
-        raise StoreError(f"attempt {attempt_id} does not exist")
+        raise AttemptEnded(f"attempt {attempt_id} does not exist")
     if attempt.outcome != "running":
-        raise StoreError(f"attempt {attempt_id} of run {attempt.run_id} already ended as {attempt.outcome!r}")
+        raise AttemptEnded(
+            f"attempt {attempt_id} of run {attempt.run_id} already ended as {attempt.outcome!r}"
+        )
     if records:
         attempts.write_records(session, attempt_id, records)
     frames_done = info.pop("frames_done", None)
