@@ -252,6 +252,8 @@ class _Recorder(BaseCallback):
         return self.model.num_timesteps * self.repeat
 
     def emit(self, record: Any) -> None:
+        if self.stopped:  # told to stop: nothing more is sent (the step ends, SB3's learn returns)
+            return
         if self.emit_record(record) is True:
             self.stopped = True
 
@@ -284,7 +286,7 @@ class _Recorder(BaseCallback):
 
     # --- evaluation: DrQ-v2's protocol ---
     def evaluate_if_due(self) -> None:
-        if not self.context.eval_due(self.frame, self.last_eval):
+        if self.stopped or not self.context.eval_due(self.frame, self.last_eval):
             return
         self.last_eval = self.frame
         returns = []

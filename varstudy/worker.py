@@ -15,6 +15,14 @@ STARTUP_GRACE_SECONDS: never calling back) ends the attempt
 not stop, its Ray worker process exits after that last message. The scheduler retries it as any
 failed attempt.
 
+A run that must stop (cancelled, or its scheduler stopped by Ctrl-C or SIGTERM) is told so by the
+scheduler's stop board (varstudy/scheduler/stops.py), which this worker asks once per attempt; a
+stall sets the same stop first. From then on the agent's `emit` returns True (varstudy/stopping.py):
+the agent sees it at its next record and ends, and the attempt ends `stopped` with the reason. An
+agent still running `job.settings.stop_grace_seconds` after the stop was asked for is interrupted
+as a hung one is; the records it sent after True are dropped and counted in the attempt's error.
+Processes the agent started end with its attempt, whichever way it ends.
+
 Every record is checked against the run before it goes on (agents/record_rules.py: frames within the
 budget, evaluations and episodes in order, ...): the first one refused fails the attempt with its one-line
 message, and nothing the agent sends after it is batched, so no progress or throughput comes of it.
@@ -50,6 +58,7 @@ from agents.record_rules import RunRecords
 from agents.records import CheckpointRecord, Record, RecordError, RunSummary
 from agents.settings import RunSettings
 from varstudy.allocator import keep_freed_memory
+from varstudy.stopping import ChildProcesses, StopFlag, watch
 
 RunFunction = Callable[["Job", Callable[[Record], "bool | None"]], RunSummary]
 LIBRARIES = ("torch", "numpy", "mujoco", "dm-control", "ray", "varstudy")
@@ -58,6 +67,13 @@ STALL_ERROR = "the agent sent no record for"
 # added to the stall time before an attempt's first record (a fresh process's imports)
 STARTUP_GRACE_SECONDS = 120.0
 STALL_GRACE_SECONDS = 5.0  # an interrupted hung thread gets this long to stop before its process is ended
+STALL_REASON = "the agent stalled (run.stall_seconds)"
+_WAKE = object()  # put in the outbox when a stop is asked for, so the loop starts the grace at once
+
+
+class AttemptStopped(BaseException):
+    """Raised in an agent's thread that did not stop in time (BaseException: `except Exception` in
+    the agent does not swallow it)."""
 FULL_BELOW_BYTES = 16 << 20  # a failed checkpoint write with less free space than this: the disk is full
 
 
@@ -126,14 +142,16 @@ class Finished:
 Message = Started | RecordBatch | CheckpointSaved | Finished
 
 
-def stream_attempt(job: Job, run: RunFunction | None = None) -> Iterator[list[Message]]:
+def stream_attempt(job: Job, run: RunFunction | None = None, board: Any = None, *,
+                   stop_wait: Callable[[], str | None] | None = None) -> Iterator[list[Message]]:
     """The body of the Ray task: run `run(job, on_record)` in a thread and yield its output in batches.
 
     Each item is a list of messages, so a batch and the checkpoint or outcome behind it cross Ray as one
     object: `Started` alone first, then `[RecordBatch]`, `[RecordBatch, CheckpointSaved]`, ...,
     and finally `[RecordBatch, Finished]`. With `job.hold_started_seconds`, `Started` waits that long
     for company: a run that ends by then crosses Ray as one item, `[Started, RecordBatch, Finished]`
-    (each item costs the scheduler a round of Ray's streaming protocol).
+    (each item costs the scheduler a round of Ray's streaming protocol). `board`: the scheduler's
+    stop board (an actor handle); `stop_wait`, without Ray: a call that blocks until a stop's reason.
     """
     started = time.time()
     env = {**attempt_environment(), "keep_freed_memory": job.keep_freed_memory,
@@ -149,20 +167,23 @@ def stream_attempt(job: Job, run: RunFunction | None = None) -> Iterator[list[Me
         held = []
     hold_until = time.monotonic() + job.hold_started_seconds
     outbox: queue.Queue = queue.Queue()
-    thread = threading.Thread(target=_run_in_thread, args=(run or execute, job, outbox), daemon=True)
+    stop, children = StopFlag(), ChildProcesses()
+    if board is not None or stop_wait is not None:
+        watch(stop_wait or _board_wait(board, job.attempt_id), stop, wake=lambda: outbox.put(_WAKE))
+    grace = job.settings.stop_grace_seconds
+    thread = threading.Thread(target=_run_in_thread, args=(run or execute, job, outbox, stop), daemon=True)
     thread.start()
     buffer: list[Record] = []
     deadline = time.monotonic() + job.flush_seconds
     last_heard = time.monotonic() + STARTUP_GRACE_SECONDS  # imports and env building before a first record
     while True:
-        item = _next_item(outbox, min(deadline, hold_until) if held else deadline)
-        if item is not None:
+        item = _next_item(outbox, min(deadline, hold_until if held else deadline, stop.deadline(grace)))
+        if item is _WAKE:
+            item = None
+        elif item is not None:
             last_heard = time.monotonic()
-        elif (
-            job.settings.stall_seconds is not None
-            and time.monotonic() - last_heard > job.settings.stall_seconds
-        ):
-            item = Finished("failed", {"stalled": True}, _stall_error(job, thread))
+        if item is None:
+            item = _quiet_end(job, thread, stop, last_heard)
         if item is not None and not isinstance(item, (CheckpointSaved, Finished)):
             buffer.append(item)
             if len(buffer) < job.flush_records:
@@ -172,15 +193,72 @@ def stream_attempt(job: Job, run: RunFunction | None = None) -> Iterator[list[Me
         buffer, held = [], []
         deadline = time.monotonic() + job.flush_seconds
         if isinstance(item, Finished):
+            forced = bool(item.env.get("stalled") or item.env.get("ignored_stop"))
+            if forced:
+                _interrupt(thread)
+            children.end()
+            item = _stopped(item, stop, grace)
             env = {**env, **item.env, "device": _device(), "wall_seconds": time.time() - started}
             yield [*out, Finished(item.outcome, env, item.error)]
-            if item.env.get("stalled"):
-                _stop_thread(thread)
+            if forced:
+                _end_process_if_stuck(thread, children)
             return
         if isinstance(item, CheckpointSaved):
             out.append(item)
         if out:
             yield out
+
+
+def _end_process_if_stuck(thread: threading.Thread, children: ChildProcesses) -> None:
+    """An interrupted thread still running (blocked in C) ends with its process, in a Ray worker: a
+    thread cannot be killed, a process can, and Ray starts another for the next run."""
+    if thread.is_alive() and _in_ray_worker():
+        time.sleep(1.0)  # the last message on its way to the scheduler
+        children.end()
+        os._exit(1)
+
+
+def _quiet_end(job: Job, thread: threading.Thread, stop: StopFlag, last_heard: float) -> Finished | None:
+    """The end of an attempt whose agent went quiet: hung past `stall_seconds` (failed, the stop asked for
+    first), or still running `stop_grace_seconds` after a stop was asked for; else None."""
+    stall = job.settings.stall_seconds
+    if stall is not None and time.monotonic() - last_heard > stall:
+        stop.request(STALL_REASON)
+        return Finished("failed", {"stalled": True}, _stall_error(job, thread))
+    if stop.past(job.settings.stop_grace_seconds):
+        return Finished("stopped", {"ignored_stop": True})
+    return None
+
+
+def _board_wait(board: Any, attempt_id: int) -> Callable[[], str | None]:
+    """Ask the scheduler's stop board once, now; the returned call blocks until it answers."""
+    import ray
+
+    reference = board.wait.remote(attempt_id)
+    return lambda: ray.get(reference)
+
+
+def _stopped(item: Finished, stop: StopFlag, grace: float) -> Finished:
+    """The attempt's end once a stop was asked for: `stopped`, with the reason, whether the agent heeded
+    it, and the records it sent after emit returned True. A stall stays failed, a lost attempt lost,
+    and an attempt that completed before the agent heard of the stop keeps its outcome."""
+    if stop.reason is None or stop.reason == STALL_REASON or item.outcome == "lost":
+        return item
+    if not stop.told and item.outcome in ("done", "diverged"):
+        return item
+    parts = [f"stopped: {stop.reason}"]
+    if item.env.get("ignored_stop"):
+        parts.append(f"the agent went on after emit returned True and was stopped after the {grace:g} s "
+                     "grace (run.stop_grace_seconds)")
+    elif stop.told:
+        parts.append("the agent stopped when emit returned True")
+    if stop.dropped:
+        parts.append(f"{stop.dropped} record{'s' if stop.dropped != 1 else ''} sent after emit returned True "
+                     f"{'were' if stop.dropped != 1 else 'was'} dropped")
+    error = "; ".join(parts)
+    if item.outcome == "failed" and item.error:  # it raised on its way out
+        error += f"\nthe agent then raised:\n{item.error}"
+    return Finished("stopped", item.env, error)
 
 
 def _stall_error(job: Job, thread: threading.Thread) -> str:
@@ -191,17 +269,14 @@ def _stall_error(job: Job, thread: threading.Thread) -> str:
             f"Traceback of the agent's thread when it was stopped (most recent call last):\n{where}")
 
 
-def _stop_thread(thread: threading.Thread) -> None:
-    """Interrupt a hung run's thread (a Python-level loop stops); one that does not stop (blocked in C)
-    ends with its process, inside a Ray worker, once the last message had time to reach the scheduler
-    (a thread cannot be killed, a process can; Ray starts a new worker process for the next run)."""
+def _interrupt(thread: threading.Thread) -> None:
+    """Interrupt a hung or heedless run's thread (a Python-level loop stops) and give it
+    STALL_GRACE_SECONDS; one that does not stop (blocked in C) ends with its process, in a Ray worker."""
     if thread.ident is not None and thread.is_alive():
         ctypes.pythonapi.PyThreadState_SetAsyncExc(
-            ctypes.c_ulong(thread.ident), ctypes.py_object(TimeoutError)
+            ctypes.c_ulong(thread.ident), ctypes.py_object(AttemptStopped)
         )
     thread.join(STALL_GRACE_SECONDS)
-    if thread.is_alive() and _in_ray_worker():
-        os._exit(1)
 
 
 def _in_ray_worker() -> bool:
@@ -234,19 +309,22 @@ def _next_item(outbox: queue.Queue, deadline: float) -> Any:
         return None
 
 
-def _run_in_thread(run: RunFunction, job: Job, outbox: queue.Queue) -> None:
+def _run_in_thread(run: RunFunction, job: Job, outbox: queue.Queue, stop: StopFlag) -> None:
     try:
         records = RunRecords(RunConfig.from_dict(job.config), job.resume_frame)  # agents/record_rules.py
     except Exception:  # noqa: BLE001 - a config the run could not read either
         outbox.put(Finished("failed", error=traceback.format_exc()))
         return
 
-    def on_record(record: Record) -> None:
+    def on_record(record: Record) -> bool:
+        if stop.refuses(record):  # sent after emit returned True: dropped, counted in the attempt's error
+            return True
         record = records.check(record)  # a refused record (and every one after it) goes no further
         if isinstance(record, CheckpointRecord):
             outbox.put(save_checkpoint(job, record))
         elif not isinstance(record, RunSummary):
             outbox.put(record)
+        return stop.answer()
 
     try:
         summary = records.summary_of(run(job, on_record))

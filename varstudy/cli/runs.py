@@ -187,18 +187,25 @@ def _selection(store, study: str, method: str | None, task: str | None, run_id: 
 
 
 @app.command()
-def cancel(study: Annotated[str, typer.Argument(help="The study whose queued runs to cancel.")],
+def cancel(study: Annotated[str, typer.Argument(help="The study whose queued and running runs to cancel.")],
            method: MethodFilter = None, task: TaskFilter = None, run_id: RunFilter = None,
            db: DbOption = None) -> None:
-    """Cancel a study's queued runs, or those of one method, task or run (running and finished runs
-    are untouched).
+    """Cancel a study's queued and running runs, or those of one method, task or run (finished runs
+    are untouched). A running run's scheduler stops it within one record of its agent plus the
+    study's run.stop_grace_seconds (30 s unless set); the run then stays cancelled.
 
     Example: varstudy cancel smoke; varstudy cancel pixels-cpu --task cartpole_balance
     """
     store = _store(db, read_only=False)
     _known_study(store, study)
     selection = _selection(store, study, method, task, run_id)
-    console.print(f"study {study}: {store.cancel(study, selection)} queued runs cancelled")
+    done = store.cancel(study, selection)
+    console.print(f"study {study}: {_runs(done.running, 'running')} asked to stop, "
+                  f"{_runs(done.queued, 'queued')} cancelled", markup=False, highlight=False)
+
+
+def _runs(count: int, status: str) -> str:
+    return f"{count} {status} run{'' if count == 1 else 's'}"
 
 
 @app.command()

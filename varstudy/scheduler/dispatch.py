@@ -19,6 +19,13 @@ that refuses for a while (StoreUnavailable: locked, unreachable) is waited for w
 (outage.py): workers keep training, their messages wait in memory in order, nothing is abandoned.
 Only a refusal of the write itself (the attempt is not ours any more) abandons an attempt. Ctrl-C
 and SIGTERM (a StopRequest, looked at between rounds) release the runs in flight back to the queue.
+
+Stopping: every `stop_check_seconds` while runs are in flight, the scheduler asks the store which of
+the runs it holds were cancelled (`varstudy cancel`, from any process) and tells their workers through
+its stop board (stops.py); each agent then sees True from `emit`, its attempt ends `stopped` and the
+run stays `cancelled`. Ctrl-C and SIGTERM tell every worker the same way after releasing the runs,
+wait up to the study's `run.stop_grace_seconds` (and the worker's own interruption) for them to end,
+and only then stop what is left by force: a second Ctrl-C does that at once.
 """
 
 from __future__ import annotations
@@ -36,6 +43,7 @@ from typing import Any
 
 from agents.records import EpisodeRecord, EvalRecord
 from agents.settings import RunSettings
+from varstudy.scheduler import stops
 from varstudy.scheduler.heartbeat import lease_heartbeat
 from varstudy.scheduler.interrupt import StopRequest
 from varstudy.scheduler.outage import Backoff
@@ -45,6 +53,7 @@ from varstudy.store.errors import AttemptEnded, StoreError, StoreUnavailable
 from varstudy.store.queue import Ending
 from varstudy.worker import (
     ARTIFACTS_ERROR,
+    STALL_GRACE_SECONDS,
     CheckpointSaved,
     Finished,
     Job,
@@ -78,6 +87,7 @@ class SchedulerOptions:
     hold_started_seconds: float = 1.0  # a run that ends this soon crosses Ray as one item (worker.Job)
     # training workers keep freed memory (varstudy.allocator): pixel updates -20%
     keep_freed_memory: bool = True
+    stop_check_seconds: float = 1.0  # while runs are in flight, ask the store this often which were cancelled
 
     def __post_init__(self) -> None:
         for name in ("lease_seconds", "cpus_per_run", "poll_seconds", "flush_seconds"):
@@ -100,6 +110,7 @@ class InFlight:
     resumables: list[str] = field(default_factory=list)  # resumable checkpoint files, oldest first
     backlog: list[Any] = field(default_factory=list)  # messages received, not yet written (store refused)
     ending: tuple[Finished, tuple[Any, ...]] | None = None  # the attempt ended: written after its backlog
+    cancelled: bool = False  # its run was cancelled and its worker told to stop
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,10 +149,15 @@ class Scheduler:
         self._backoff = Backoff()
         self._artifacts_error: str | None = None
         self._stop = stop or StopRequest()
+        self._board: Any = None  # the stop board (stops.py), while `run` runs
+        self._next_stop_check = 0.0
 
     def run(self, study: str | None = None) -> SchedulerResult:
+        import ray
+
         heartbeat = lease_heartbeat(self.store, self.owner, self.options.lease_seconds)
         heartbeat.start()
+        self._board = stops.start_board()
         try:
             blocked = self._loop(study)
         except KeyboardInterrupt:
@@ -150,12 +166,14 @@ class Scheduler:
             return SchedulerResult(dict(self._outcomes), interrupted=True)
         finally:
             heartbeat.stop()
+            ray.kill(self._board)
         return SchedulerResult(dict(self._outcomes), blocked=blocked, artifacts_error=self._artifacts_error)
 
     def _loop(self, study: str | None) -> int:
         while True:
             self._stop.check()  # Ctrl-C and SIGTERM land here, between rounds (interrupt.py)
             self._fill()
+            self._stop_cancelled()
             if self._inflight or self._unlaunched:
                 self._drain()
                 continue
@@ -239,7 +257,7 @@ class Scheduler:
             hold_started_seconds=self.options.hold_started_seconds,
             keep_freed_memory=self.options.keep_freed_memory,
         )
-        generator = self._task.remote(job, self._run)  # type: ignore[call-arg]  # ray's stubs miss .options()
+        generator = self._task.remote(job, self._run, self._board)  # type: ignore[call-arg]  # ray's stubs miss .options()
         self._inflight[generator] = InFlight(claim, frame=resume_frame or 0,
                                              resumables=[resume_path] if resume_path else [])
         self.progress.started(RunView.of(claim, resume_frame or 0))
@@ -273,6 +291,9 @@ class Scheduler:
                 ready += more
             for generator in ready:
                 self._receive(generator)
+            ended = [self._inflight[g].claim.attempt_id for g in ready
+                     if g in self._inflight and self._inflight[g].ending is not None]
+            stops.forget(self._board, ended)  # their workers' waits on the board return
         else:  # every attempt ended, and waits for the store
             time.sleep(min(self.options.poll_seconds, max(0.0, self._backoff.retry_at - time.monotonic())))
         self._store_call(self._write_waiting)
@@ -398,12 +419,26 @@ class Scheduler:
             if message.outcome == "lost" and error.startswith(ARTIFACTS_ERROR):
                 self._artifacts_error = error.splitlines()[0]  # claim no more: each would fail alike
             self._outcomes[message.outcome] += 1
-            self.progress.finished(flight.claim.run_id, message.outcome, message.error)
+            self.progress.finished(flight.claim.run_id, _shown(flight, message.outcome), message.error)
 
     # --- stopping ---
 
+    def _stop_cancelled(self) -> None:
+        """Every `stop_check_seconds` while runs are in flight: tell the workers of the runs `varstudy
+        cancel` cancelled (the store says which of ours) to stop."""
+        now = time.monotonic()
+        if not self._inflight or now < self._next_stop_check:
+            return
+        self._next_stop_check = now + self.options.stop_check_seconds
+        cancelled = set(self._store_call(self.store.held_cancelled, self.owner) or ())
+        flights = [f for f in self._inflight.values() if f.claim.run_id in cancelled and not f.cancelled]
+        for flight in flights:
+            flight.cancelled = True
+        stops.stop(self._board, [flight.claim.attempt_id for flight in flights], stops.CANCELLED)
+
     def _release_all(self) -> None:
-        """Ctrl-C: the runs in flight go back to the queue, and their workers are stopped."""
+        """Ctrl-C: the runs in flight go back to the queue; their workers are told to stop, given the
+        stop grace to end, and stopped by force after it (or at a second Ctrl-C)."""
         import ray
 
         try:
@@ -412,10 +447,16 @@ class Scheduler:
             self.progress.store_unavailable(
                 f"{error}; runs in flight are reclaimed when their leases expire", 0
             )
-        for generator, flight in list(self._inflight.items()):
-            ray.cancel(generator, force=True)
-            self.progress.finished(flight.claim.run_id, "stopped", None)
-        self._inflight.clear()
+        flights = list(self._inflight.items())
+        stops.stop(self._board, [flight.claim.attempt_id for _, flight in flights], stops.INTERRUPTED)
+        try:
+            grace = self.options.settings.stop_grace_seconds + STALL_GRACE_SECONDS + 2.0
+            _wait_until_ended([generator for generator, flight in flights if flight.ending is None], grace)
+        finally:
+            for generator, flight in flights:
+                ray.cancel(generator, force=True)
+                self.progress.finished(flight.claim.run_id, "stopped", None)
+            self._inflight.clear()
 
     def _cluster_slots(self) -> int:
         import ray
@@ -427,6 +468,28 @@ class Scheduler:
         if self.options.gpus_per_run > 0:
             slots.append(int(resources.get("GPU", 0) // self.options.gpus_per_run))
         return max(1, min(slots))
+
+
+def _shown(flight: InFlight, outcome: str) -> str:
+    """What the display says of an ended attempt: a cancelled run's stop is its cancellation."""
+    return "cancelled" if flight.cancelled and outcome == "stopped" else outcome
+
+
+def _wait_until_ended(generators: list[Any], seconds: float) -> None:
+    """Read (and drop) the attempts' messages until each has sent its end, or `seconds` have passed."""
+    import ray
+
+    deadline, pending = time.monotonic() + seconds, list(generators)
+    while pending and time.monotonic() < deadline:
+        ready: list[Any]
+        ready, pending = ray.wait(pending, num_returns=len(pending), timeout=0.25)
+        for generator in ready:
+            try:
+                messages = ray.get(next(generator))
+            except (StopIteration, ray.exceptions.RayError):
+                continue  # ended (or its process did)
+            if not any(isinstance(message, Finished) for message in messages):
+                pending.append(generator)
 
 
 def attempt_row(env: Mapping[str, Any]) -> dict[str, Any]:

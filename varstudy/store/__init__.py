@@ -24,7 +24,10 @@ The contract (the same on every backend; tests/test_store_contract.py checks eac
   worker's process or node died, the artifacts folder refused a write) counts in `losses`, capped
   by `max_losses` the same way; otherwise the run is queued again. Stopped puts it back in the queue
   without counting. `release(owner)` stops all of an owner's attempts that way (Ctrl-C).
-- `cancel(study)` cancels the study's queued runs; running and finished runs are untouched.
+- `cancel(study)` cancels the study's queued runs, and its running runs while their schedulers hold
+  them: such a run is `cancelled` with its lease kept, its scheduler reads `held_cancelled(owner)`,
+  stops the attempt, and the run stays cancelled (an attempt that ends done first makes it done).
+  Finished runs are untouched.
   `retry_failed(study)` requeues its failed runs with their failure count reset. Both take a
   `Selection` (loaders: the study's runs of given run ids, tasks, methods).
 - Records are written in batches, one transaction per batch, tagged with their attempt; only the
@@ -56,11 +59,12 @@ from varstudy.store.engine import describe, is_in_memory, make_engine, resolve_u
 from varstudy.store.errors import BadInput, NoDatabase, StoreError, StoreUnavailable
 from varstudy.store.imports import ImportResult
 from varstudy.store.loaders import ALL, Selection
-from varstudy.store.queue import Claim, Ending, SubmitResult
+from varstudy.store.queue import Cancelled, Claim, Ending, SubmitResult
 from varstudy.store.session import driver_error, session_scope
 
 __all__ = [
     "BadInput",
+    "Cancelled",
     "Claim",
     "Ending",
     "NoDatabase",
@@ -166,9 +170,14 @@ class Store:
                 return [error]
         return [self.finish_attempts([ending])[0] for ending in endings]
 
-    def cancel(self, study: str, selection: Selection = ALL) -> int:
+    def cancel(self, study: str, selection: Selection = ALL) -> Cancelled:
         with session_scope(self.engine, write=True) as session:
             return queue.cancel(session, study, selection)
+
+    def held_cancelled(self, owner: str) -> list[str]:
+        """Runs `owner` holds that were cancelled since: the attempts its scheduler must stop."""
+        with session_scope(self.engine) as session:
+            return queue.held_cancelled(session, owner)
 
     def retry_failed(self, study: str, *, include_cancelled: bool = False,
                      selection: Selection = ALL) -> int:

@@ -14,6 +14,12 @@ outcome `lost`; the run fails at `max_losses`, so a run that kills its machine e
 an attempt lost because its scheduler died (lease expired) or was stopped (Ctrl-C) counts in
 neither: the scheduler's death is not the run's fault. All functions here take a Session opened
 by the store's session scope.
+
+Cancelling a running run is a request to its scheduler, made through this table: the run becomes
+`cancelled` while its scheduler still holds the lease (`lease_owner` set: "cancelled, still
+stopping"). That scheduler reads `held_cancelled` each round, stops the attempt, and finishing it
+clears the lease; the run stays `cancelled` (a `done` that won the race stays done). Until then the
+lease is renewed and reaped as a running run's, and `retry` leaves the run alone.
 """
 
 from __future__ import annotations
@@ -55,6 +61,7 @@ from varstudy.store.loaders import ALL, Selection
 from varstudy.store.models import Attempt, Run, RunDependency, Study, StudyRun
 from varstudy.vocabulary import COMPLETED, FINISH_OUTCOMES
 
+HELD = ("running", "cancelled")  # statuses of a run a scheduler may hold (cancelled: still stopping)
 ENV_FIELDS = ("host", "device", "library_versions", "code_version", "frames_per_second", "wall_seconds",
               "resumed_from_frame", "frames_done", "precision", "torch_threads")
 _CHUNK = 500
@@ -166,7 +173,8 @@ def _run_row(run: RunSpec, max_attempts: int, max_losses: int) -> dict[str, obje
 
 
 def reap_expired(session: Session, owner: str = "") -> list[str]:
-    """Runs whose lease expired go back to the queue, their attempts `lost`, no retry spent.
+    """Runs whose lease expired go back to the queue, their attempts `lost`, no retry spent (a run
+    cancelled while its scheduler held it stays cancelled, its lease cleared).
 
     `owner`'s own runs are never reaped: an owner that claims is alive, and its leases may have run
     out only because the database refused its heartbeats for a while (locked, unreachable).
@@ -191,12 +199,18 @@ def _lost_attempt_update() -> Update:
 def _reap_statement() -> Update:
     """Built once: the reaper runs at every claim, and building a statement costs more than running it."""
     message = "lease expired: scheduler " + func.coalesce(Run.lease_owner, "?") + " stopped heartbeating"
+    # SET reads the old row: ended_at is when the lease ran out
     return (update(Run)
-            .where(Run.status == "running", Run.lease_expires_at < db_now(),
+            .where(Run.status.in_(HELD), Run.lease_expires_at < db_now(),
                    Run.lease_owner != bindparam("p_owner", type_=String))
-            .values(status="queued", lease_owner=None, lease_expires_at=None, error=message,
-                    ended_at=Run.lease_expires_at)  # SET reads the old row: when the lease ran out
+            .values(status=_unless_cancelled("queued"), lease_owner=None, lease_expires_at=None,
+                    error=message, ended_at=Run.lease_expires_at)
             .returning(Run.run_id, Run.ended_at))
+
+
+def _unless_cancelled(status: Any) -> ColumnElement[str]:
+    """`status`, except for a run cancelled while it was held: that one stays cancelled."""
+    return case((Run.status == "cancelled", "cancelled"), else_=status)
 
 
 def _failed_or_queued(count: Any, cap: Any) -> ColumnElement[str]:
@@ -317,8 +331,8 @@ def _start_attempts(
 
 
 def heartbeat(session: Session, owner: str, lease_seconds: float) -> int:
-    """Renew every lease `owner` holds; returns how many."""
-    statement = (update(Run).where(Run.lease_owner == owner, Run.status == "running")
+    """Renew every lease `owner` holds (cancelled runs still stopping included); returns how many."""
+    statement = (update(Run).where(Run.lease_owner == owner, Run.status.in_(HELD))
                  .values(lease_expires_at=db_now() + lease_seconds))
     result = cast(CursorResult[Any], session.execute(statement))
     return int(result.rowcount)
@@ -379,7 +393,7 @@ def _finish_statements(outcome: str, info_keys: tuple[str, ...], frames_done: bo
                .values(outcome=bindparam("p_outcome"), ended_at=db_now(), error=bindparam("p_error"),
                        **{key: bindparam(f"p_{key}") for key in info_keys}, **frames))
     guard = and_(
-        Run.run_id == bindparam("p_run"), Run.status == "running", Run.lease_owner == bindparam("p_owner")
+        Run.run_id == bindparam("p_run"), Run.status.in_(HELD), Run.lease_owner == bindparam("p_owner")
     )
     values = _run_transition(outcome, bindparam("p_id", type_=Integer), bindparam("p_error", type_=String))
     if frames_done:
@@ -397,20 +411,22 @@ def _param_names(statement: Update) -> frozenset[str]:
 
 
 def _run_transition(outcome: str, attempt_id: Any, error: Any) -> dict[str, object]:
+    """The run's new values; a run cancelled while held stays cancelled unless the attempt completed."""
     if outcome in COMPLETED:
         return {"status": outcome, "visible_attempt_id": attempt_id, "ended_at": db_now(),
                 "error": error if outcome == "diverged" else None}
-    if outcome == "stopped":
-        return {"status": "queued"}
+    if outcome == "stopped":  # back to the queue, or a cancelled run's stop: it ended now
+        return {"status": _unless_cancelled("queued"),
+                "ended_at": case((Run.status == "cancelled", db_now()), else_=Run.ended_at)}
     if outcome == "lost":  # the machine's fault (worker died, artifacts unwritable): the separate cap
         return {
-            "status": _failed_or_queued(Run.losses, Run.max_losses),
+            "status": _unless_cancelled(_failed_or_queued(Run.losses, Run.max_losses)),
             "losses": Run.losses + 1,
             "error": error,
             "ended_at": db_now(),
         }
-    return {"status": _failed_or_queued(Run.failures, Run.max_attempts), "failures": Run.failures + 1,
-            "error": error, "ended_at": db_now()}
+    return {"status": _unless_cancelled(_failed_or_queued(Run.failures, Run.max_attempts)),
+            "failures": Run.failures + 1, "error": error, "ended_at": db_now()}
 
 
 def _env_values(env_info: Mapping[str, object]) -> dict[str, object]:
@@ -432,12 +448,32 @@ def _selected(study: str, selection: Selection) -> Any:
     return Run.run_id.in_(selection.where(select(Run.run_id).where(Run.run_id.in_(study_run_ids(study)))))
 
 
-def cancel(session: Session, study: str, selection: Selection = ALL) -> int:
-    """Queued runs of the study become cancelled (never claimed); running and finished runs are untouched."""
-    statement = (update(Run).where(Run.status == "queued", _selected(study, selection))
-                 .values(status="cancelled", ended_at=db_now()))
-    result = cast(CursorResult[Any], session.execute(statement))
-    return int(result.rowcount)
+@dataclass(frozen=True, slots=True)
+class Cancelled:
+    """What `cancel` did: running runs asked to stop (their schedulers end the attempts), queued runs
+    cancelled."""
+
+    running: int
+    queued: int
+
+
+def cancel(session: Session, study: str, selection: Selection = ALL) -> Cancelled:
+    """The study's queued runs become cancelled (never claimed); its running runs become cancelled
+    while their schedulers hold them, which asks each scheduler to stop the attempt (module docstring).
+    A running run whose lease expired (its scheduler is gone) is reaped first, and cancelled as queued."""
+    reap_expired(session)
+    chosen = _selected(study, selection)
+    running = session.execute(update(Run).where(Run.status == "running", chosen).values(status="cancelled"))
+    queued = session.execute(
+        update(Run).where(Run.status == "queued", chosen).values(status="cancelled", ended_at=db_now())
+    )
+    return Cancelled(*(int(cast(CursorResult[Any], result).rowcount) for result in (running, queued)))
+
+
+def held_cancelled(session: Session, owner: str) -> list[str]:
+    """Runs `owner` holds that were cancelled since it claimed them: its attempts to stop."""
+    statement = select(Run.run_id).where(Run.lease_owner == owner, Run.status == "cancelled")
+    return list(session.scalars(statement))
 
 
 def retry_failed(session: Session, study: str, *, include_cancelled: bool = False,
@@ -445,19 +481,27 @@ def retry_failed(session: Session, study: str, *, include_cancelled: bool = Fals
     """Failed runs of the study (and cancelled ones, if asked) go back to the queue with fresh failures
     and losses."""
     statuses = ("failed", "cancelled") if include_cancelled else ("failed",)
-    statement = (update(Run).where(Run.status.in_(statuses), _selected(study, selection))
+    # a cancelled run still held is still stopping: queued now, it would run twice
+    statement = (update(Run)
+                 .where(Run.status.in_(statuses), Run.lease_owner.is_(None), _selected(study, selection))
                  .values(status="queued", failures=0, losses=0, ended_at=None))
     result = cast(CursorResult[Any], session.execute(statement))
     return int(result.rowcount)
 
 
 def release(session: Session, owner: str) -> int:
-    """Hand back every run `owner` holds (Ctrl-C): queued again, attempts stopped, no failure counted."""
-    run_ids = session.execute(
+    """Hand back every run `owner` holds (Ctrl-C): queued again, attempts stopped, no failure counted;
+    a run cancelled while held stays cancelled. Returns how many went back to the queue."""
+    queued = session.execute(
         update(Run).where(Run.lease_owner == owner, Run.status == "running")
         .values(status="queued", lease_owner=None, lease_expires_at=None).returning(Run.run_id)
     ).scalars().all()
+    settled = session.execute(
+        update(Run).where(Run.lease_owner == owner, Run.status == "cancelled")
+        .values(lease_owner=None, lease_expires_at=None, ended_at=db_now()).returning(Run.run_id)
+    ).scalars().all()
+    run_ids = [*queued, *settled]
     if run_ids:
         session.execute(update(Attempt).where(Attempt.run_id.in_(run_ids), Attempt.outcome == "running")
                         .values(outcome="stopped", ended_at=db_now()))
-    return len(run_ids)
+    return len(queued)
