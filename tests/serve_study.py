@@ -11,6 +11,7 @@ from tests.store_runs import tiny_run
 from varstudy.store import Store
 
 STUDY = "web"
+HALF = "web-half"  # the baseline's two done runs and a method none of whose runs has finished
 FRAMES = (0, 2000, 4000, 6000, 8000)
 
 
@@ -20,8 +21,8 @@ def trace(frame: int, update: int, level: float) -> TraceRecord:
 
 
 def populate(url: str) -> dict[str, str]:
-    """Write the study; returns {role: run_id} (done runs 'baseline-0'... and 'failed', 'diverged',
-    'running', 'queued')."""
+    """Write the study (and HALF); returns {role: run_id} (done runs 'baseline-0'... and 'failed',
+    'diverged', 'running', 'queued'; HALF's queued 'waiting')."""
     wider = {"combined": {"hidden_dim": 48}}  # another config: another run id
     runs = {f"{method}-{seed}": tiny_run(seed, method=method, **wider.get(method, {}))
             for method in ("baseline", "combined") for seed in (0, 1)}
@@ -57,6 +58,8 @@ def populate(url: str) -> dict[str, str]:
             error = "diverged: Q is nan" if outcome == "diverged" else None
             info = {"host": "testhost", "device": "cpu", "precision": "fp32", "torch_threads": 2}
             store.finish_attempt(claim.attempt_id, outcome, error=error, env_info=info)
-        return ids
+        waiting = tiny_run(7, method="penalty", hidden_dim=40)
+        store.submit(HALF, "methods: {}\n", [runs["baseline-0"], runs["baseline-1"], waiting])
+        return ids | {"waiting": waiting.run_id}
     finally:
         store.close()

@@ -1,5 +1,7 @@
 """Every figure returns a Figure with the expected axes and lines; unsupported ones say why."""
 
+import dataclasses
+
 import pytest
 from matplotlib.figure import Figure
 
@@ -23,13 +25,16 @@ def test_learning_curves_mean_band_and_individual_runs(study):
     assert len(bottom.lines) == 12  # 6 runs x 2 methods
 
 
-def test_grid_has_five_rows_and_a_column_per_run(study):
+def test_grid_has_the_papers_three_rows_and_a_column_per_run(study):
     figure = FIGURES["grid"](study, OPTIONS)
-    assert len(figure.axes) == 5 * 4  # four runs shown, as figure grid
-    assert len(FIGURES["grid-population"](study, OPTIONS).axes) == 5 * 6  # every run of the task
+    assert len(figure.axes) == 3 * 4  # four runs shown, as figure grid: reward, grad norm, |a|
+    population = FIGURES["grid-population"](study, OPTIONS)
+    assert len(population.axes) == 5 * 6  # every run of the task, the paper's five quantities
+    assert [ax.get_ylabel() for ax in population.axes[::6]] == [
+        "reward", "mean |a|", "actor weight norm", "actor grad norm", "log10 grad norm"]
     assert len(FIGURES["sparse-motivation"](study, OPTIONS).axes) == 3 * 6
     labels = [ax.get_ylabel() for ax in figure.axes[::4]]
-    assert labels == ["reward", "actor grad norm", "log10 grad norm", "mean |a|", "actor weight norm"]
+    assert labels == ["reward", "actor grad norm", "mean |a|"]
     titles = [ax.get_title() for ax in figure.axes[:4]]  # each column names its run's seed
     assert all(title.startswith("seed ") for title in titles) and len(set(titles)) == 4
 
@@ -177,3 +182,35 @@ def test_learning_curves_draw_a_line_per_sweep_variant():
     labels = [text.get_text() for text in figure.axes[0].get_legend().get_texts()]
     assert labels == ["baseline", "baseline lr=0.001", "both_pnorm"]  # pooled, there would be two
     assert len(figure.axes[0].lines) == 3
+
+
+@pytest.mark.parametrize(("rows", "labels"), [
+    ("paper-4", ["reward", "actor grad norm", "actor weight norm", "mean |a|"]),  # the combined agent's
+    ("abs-action", ["mean |a|"]),  # both pnorm / penalty, all seeds
+    ("reward,log_actor_grad_norm", ["reward", "log10 grad norm"]),
+])
+def test_grid_figures_draw_the_rows_asked_for(study, rows, labels):
+    options = dataclasses.replace(OPTIONS, rows=rows)
+    figure = FIGURES["grid"](study, options)
+    assert len(figure.axes) == len(labels) * 4
+    assert [ax.get_ylabel() for ax in figure.axes[::4]] == labels
+
+
+def test_unknown_grid_rows_are_refused_with_the_known_ones(study):
+    with pytest.raises(Unsupported, match=r"--rows 'reward,nope': expected one of paper-3, paper-4"):
+        FIGURES["grid"](study, dataclasses.replace(OPTIONS, rows="reward,nope"))
+
+
+def test_learning_curves_and_random_action_honour_task_and_method(study):
+    """Figure 1 draws the tasks given, in that order; Figure 2 right one task; --method picks lines."""
+    one = FIGURES["learning-curves"](study, dataclasses.replace(OPTIONS, tasks=("walker_walk",),
+                                                                   methods=("baseline",)))
+    assert len(one.axes) == 2 and one.axes[0].get_title() == "walker walk"
+    assert len(one.axes[0].lines) == 1 and len(one.axes[1].lines) == 6  # one method, its 6 runs
+    two = dataclasses.replace(OPTIONS, tasks=("walker_walk", "hopper_hop"))
+    both = FIGURES["learning-curves"](study, two)
+    assert [ax.get_title() for ax in both.axes[:2]] == ["walker walk", "hopper hop"]
+    walker = FIGURES["random-action"](study, dataclasses.replace(OPTIONS, task="walker_walk"))
+    assert [ax.get_title() for ax in walker.axes] == ["walker walk"]
+    with pytest.raises(Unsupported, match="--task 'cheetah_run': study 'synthetic' has no evaluated runs"):
+        FIGURES["learning-curves"](study, dataclasses.replace(OPTIONS, tasks=("cheetah_run",)))

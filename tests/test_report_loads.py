@@ -136,8 +136,8 @@ def test_every_figure_draws_the_same_from_its_own_rows(name, whole, lazy) -> Non
     assert_same_drawing(FIGURES[name](lazy, OPTIONS), FIGURES[name](whole, OPTIONS))
     assert lazy.source is not None
     traced = [load for load in lazy.source.loads if load.kind.startswith("traces")]
-    if name == "grid":  # four runs' traces, three metrics: 4 x 8 rows
-        assert [(t.kind, t.rows) for t in traced] == [("traces (4 runs, 3 metrics)", 32)]
+    if name == "grid":  # four runs' traces, the paper's two trace rows (grad norm, |a|): 4 x 8 rows
+        assert [(t.kind, t.rows) for t in traced] == [("traces (4 runs, 2 metrics)", 32)]
     if name in ("qstab", "qdiff"):  # one task (12 runs), one metric
         assert [(t.kind, t.rows) for t in traced] == [("traces (12 runs, 1 metrics)", 96)]
     if name not in ("grid", "grid-population", "sparse-motivation", "qstab", "qdiff"):

@@ -121,3 +121,19 @@ def test_cell_formatting():
     assert format_cell((20.0, 15.25, 24.75), 1) == "20.0 [15.2, 24.8]"
     assert format_cell(float("nan"), 1) == "" and format_cell(None, 1) == "" and format_cell(3, 1) == "3"
     assert format_cell(True, 1) == "yes"
+
+
+def test_eval_variance_is_the_papers_two_rows_in_its_column_order_and_extras_on_request():
+    from varstudy.report.study import TABLES
+    from varstudy.report.study import Options as StudyOptions
+
+    study = synthetic_study(seeds=3, tasks=("reacher_hard", "walker_walk", "acrobot_swingup", "cheetah_run"))
+    grid = TABLES["eval-variance"](study, StudyOptions())
+    # the appendix: walker, hopper hop, finger turn, acrobot, reacher (the ones present), then others
+    assert grid.header == ("method", "quantity", "walker walk", "acrobot swingup", "reacher hard",
+                           "cheetah run")
+    assert [row[1] for row in grid.cells] == ["sample", "alg"] * 2  # two methods, the paper's two rows
+    extra = TABLES["eval-variance"](study, StudyOptions(extra_rows=True))
+    assert [row[1] for row in extra.cells][:6] == ["sample", "alg", "alg_raw", "gain 10->100 episodes",
+                                                   "runs", "episodes"]
+    assert extra.cells[0] == grid.cells[0] and extra.cells[1] == grid.cells[1]  # same numbers

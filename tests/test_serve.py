@@ -20,7 +20,7 @@ import pytest
 from typer.testing import CliRunner
 
 from tests.scheduler_support import free_port, varstudy_process
-from tests.serve_study import STUDY, populate
+from tests.serve_study import HALF, STUDY, populate
 from varstudy.cli import app
 
 TOKEN = "t0ken-for-the-test-0123456789"
@@ -106,14 +106,23 @@ def test_curves_have_the_mean_a_band_and_every_run(served: Served) -> None:
     assert methods["baseline"]["runs"] == 4  # seeds 0, 1, the diverged and the running run (not failed)
 
 
+@pytest.mark.parametrize("study", [STUDY, HALF])
 @pytest.mark.parametrize("table", ["main", "rel-std", "eval-variance", "ideas"])
 @pytest.mark.parametrize("fmt", ["json", "csv", "markdown", "latex"])
-def test_a_table_as_text_is_what_varstudy_report_prints(served: Served, table: str, fmt: str) -> None:
-    status, text, _ = served.get(f"/study/{STUDY}/table/{table}.{fmt}")
-    result = CliRunner().invoke(app, ["report", "--study", STUDY, "--table", table, "--format", fmt,
+def test_a_table_as_text_is_what_varstudy_report_prints(served: Served, study: str, table: str,
+                                                        fmt: str) -> None:
+    status, text, _ = served.get(f"/study/{study}/table/{table}.{fmt}")
+    result = CliRunner().invoke(app, ["report", "--study", study, "--table", table, "--format", fmt,
                                       "--db", served.url])
     assert status == 200 and result.exit_code == 0, result.output
     assert text == result.stdout
+    if study == HALF and fmt == "json":  # the note on the method none of whose runs finished
+        assert "method 'penalty' is left out: none of its 1 runs finished (1 queued)" in text
+
+
+def test_the_pages_tables_carry_the_reports_notes(served: Served) -> None:
+    _, tables, _ = served.get(f"/study/{HALF}/fragment/tables")
+    assert "note: method &#x27;penalty&#x27; is left out: none of its 1 runs finished (1 queued)" in tables
 
 
 def test_a_run_page_shows_config_seeds_attempts_evaluations_traces_checkpoints(served: Served) -> None:

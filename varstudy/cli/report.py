@@ -21,6 +21,9 @@ Examples:
   varstudy report --study ideas --table ideas --frame 1000000 --format md
   varstudy report --study drqv2 --table rel-std --frame 980000
   varstudy report --study ideas --figure learning-curves --out figs/
+  varstudy report --study main --figure learning-curves --task walker_walk --task hopper_hop \
+      --task finger_turn_hard --method baseline --out figs/   (Figure 1 as printed)
+  varstudy report --study ideas --figure grid --method both_pnorm --rows abs-action --out figs/
   varstudy report --study main --compare combined baseline --seed 1
   varstudy report --study ideas --html site/
   varstudy report --study pixels-cpu --against drqv2 --task cartpole_balance
@@ -54,8 +57,24 @@ def report(
     ] = False,
     seed: Annotated[int, typer.Option(help="seed of every bootstrap (same DB + seed = same intervals)")] = 0,
     reps: Annotated[int, typer.Option(help="bootstrap replications")] = 1000,
-    task: Annotated[str | None, typer.Option(help="task of the per-task figures (grid, qstab, ...)")] = None,
-    method: Annotated[str | None, typer.Option(help="method of the grid figures")] = None,
+    task: Annotated[
+        list[str] | None,
+        typer.Option(help="task of the per-task figures (grid, qstab, ...); repeatable: the panels of "
+                     "learning-curves and random-action, in the order given"),
+    ] = None,
+    method: Annotated[
+        list[str] | None,
+        typer.Option(help="method of the grid figures; repeatable: the lines of learning-curves and "
+                     "random-action"),
+    ] = None,
+    rows: Annotated[
+        str | None,
+        typer.Option(help="rows of a grid figure: paper-3, paper-4, abs-action, population, sparse, rewards, "
+                     "or rows joined by commas (reward,actor_grad_norm,mean_abs_action,...)"),
+    ] = None,
+    extra_rows: Annotated[
+        bool, typer.Option("--extra-rows", help="eval-variance: alg_raw, gain, runs, episodes too")
+    ] = False,
     outliers: Annotated[
         bool, typer.Option("--outliers", help="runs that failed to learn, with evidence")
     ] = False,
@@ -96,5 +115,8 @@ def report(
         raise InputError(problem)
     from varstudy.report import run
 
-    options = run.Options(frame=frame, ddof=ddof, ci=ci, seed=seed, reps=reps, task=task, method=method)
+    tasks, methods = tuple(task or ()), tuple(method or ())
+    options = run.Options(frame=frame, ddof=ddof, ci=ci, seed=seed, reps=reps,
+                          task=tasks[0] if tasks else None, method=methods[0] if methods else None,
+                          tasks=tasks, methods=methods, rows=rows, extra_rows=extra_rows)
     raise typer.Exit(run.execute(request, options))

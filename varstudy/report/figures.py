@@ -69,6 +69,22 @@ GRID_ROWS = {
 }
 SPARSE_ROWS = {"reward": "reward", "nonzero_q_target_frac": "fnz(Q target)",
                "nonzero_reward_frac": "fnz(reward)"}
+ROW_LABELS = {**GRID_ROWS, **SPARSE_ROWS}  # every row a grid figure can draw
+# the paper's grids, by name (`--rows NAME`, or the rows themselves: `--rows reward,mean_abs_action`)
+GRID_ROW_SETS = {
+    "paper-3": ("reward", "actor_grad_norm", "mean_abs_action"),  # Figure grid (the baseline)
+    "paper-4": ("reward", "actor_grad_norm", "actor_weight_norm", "mean_abs_action"),  # the combined agent
+    "abs-action": ("mean_abs_action",),  # both pnorm and penalty, all seeds: |a| does not saturate
+    "population": ("reward", "mean_abs_action", "actor_weight_norm", "actor_grad_norm",
+                   "log_actor_grad_norm"),  # grid population: the five quantities, all 40 seeds
+    "sparse": tuple(SPARSE_ROWS),  # sparse motivation
+    "rewards": ("reward",),  # the rewards of Figure grid's runs
+}
+
+
+def row_labels(names: Sequence[str]) -> dict[str, str]:
+    """{row: label} of the named rows, in their order (names from ROW_LABELS)."""
+    return {name: ROW_LABELS[name] for name in names}
 
 
 def run_grid(traces: pd.DataFrame, episodes: pd.DataFrame | None, run_ids: Sequence[str],

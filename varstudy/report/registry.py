@@ -9,11 +9,12 @@ matplotlib `Figure`. `paper_tables` says which of the paper's tables apply to a 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 from matplotlib.figure import Figure
 
+from varstudy.report.notes import shown_notes
 from varstudy.report.study import (
     FIGURES,
     TABLES,
@@ -58,6 +59,15 @@ REPORTS: dict[str, Report] = {
     **{name: Report(name, "figure", _FIGURE_READS.get(name, TRACES), build)
        for name, build in FIGURES.items()},
 }
+
+
+def grid(name: str, data: StudyData, options: Options) -> Grid:
+    """Table or analysis `name` as every client shows it: its rows, caption and notes, and a note for
+    each method or cell none of whose runs finished (no method vanishes without a word)."""
+    built = REPORTS[name].build(data, options)
+    if not isinstance(built, Grid):
+        raise TypeError(f"{name!r} is a figure, not a table")
+    return replace(built, notes=(*built.notes, *shown_notes(data)))
 
 
 def paper_tables(data: StudyData) -> list[str]:

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+from matplotlib.figure import Figure
 from rich.console import Console
 
 from varstudy.analysis.frames import AnalysisError
-from varstudy.report import figures
+from varstudy.report import figures, registry
 from varstudy.report import html as html_page
 from varstudy.report.notes import shown_notes
 from varstudy.report.request import AGAINST, Request, flag_problem
@@ -23,8 +24,6 @@ from varstudy.report.study import (
     implied_study,
     open_store,
     open_study,
-    outliers_grid,
-    reliability_grid,
     seeds_grid,
 )
 from varstudy.report.tables import render, rich_table
@@ -40,7 +39,7 @@ def validate(request: Request, options: Options) -> str | None:
     )
     if problem:
         return problem
-    if request.table is not None and request.table not in TABLES:
+    if request.table is not None and request.table not in TABLES:  # the registry's tables
         return f"--table {request.table!r} is not a table; expected one of: {', '.join(TABLES)}"
     if (
         request.figure is not None
@@ -112,24 +111,27 @@ def _produce(request: Request, options: Options, data: StudyData, console: Conso
         console.print(f"wrote {path}")
         return 0
     if request.figure is not None and request.out is not None:
-        figure = FIGURES[request.figure](data, options)
+        figure = registry.REPORTS[request.figure].build(data, options)
+        assert isinstance(figure, Figure)
         for path in figures.save(figure, request.out, request.figure):
             console.print(f"wrote {path}")
         for note in shown_notes(data):
             console.print(f"note: {note}", markup=False, highlight=False, soft_wrap=True)
         return 0
     if request.table is not None:
-        grid = _with_progress(lambda: TABLES[request.table](data, options), options.ci)
+        name = request.table
+        grid = _with_progress(lambda: registry.grid(name, data, options), options.ci)
     elif request.outliers:
-        grid = outliers_grid(data, options)
-    elif request.seeds_needed:
-        grid = seeds_grid(data, options, request.width)
+        grid = registry.grid("outliers", data, options)
     elif request.reliability:
-        grid = reliability_grid(data, options)
+        grid = registry.grid("reliability", data, options)
     else:
-        assert request.compare is not None  # validate() admits exactly one action
-        grid = compare_grid(data, options, request.compare[0], request.compare[1])
-    grid = replace(grid, notes=(*grid.notes, *shown_notes(data)))  # no method vanishes without a word
+        if request.seeds_needed:
+            grid = seeds_grid(data, options, request.width)
+        else:
+            assert request.compare is not None  # validate() admits exactly one action
+            grid = compare_grid(data, options, request.compare[0], request.compare[1])
+        grid = replace(grid, notes=(*grid.notes, *shown_notes(data)))  # no method vanishes without a word
     _print(grid, request.fmt, console)
     return 0
 

@@ -132,8 +132,12 @@ class Options:
     ci: bool = False
     seed: int = 0
     reps: int = 1000
-    task: str | None = None
+    task: str | None = None  # the task of single-task figures (grid, qstab, qdiff): the first --task
     method: str | None = None
+    tasks: tuple[str, ...] = ()  # every --task: the panels of learning-curves and random-action
+    methods: tuple[str, ...] = ()  # every --method: the lines they draw
+    rows: str | None = None  # grid figures: a GRID_ROW_SETS name or rows joined by commas
+    extra_rows: bool = False  # eval-variance: alg_raw, gain, runs and episodes beside the paper's two
 
 
 def implied_study(flag: str, request_name: str | None, names: list[str]) -> tuple[str, str]:
@@ -264,7 +268,7 @@ def eval_variance(data: StudyData, options: Options) -> Grid:
         table = variance.eval_variance_table(_need_evals(data, options.frame), data.runs, frame=options.frame)
     except frames.AnalysisError as error:
         raise Unsupported(str(error)) from error
-    return eval_variance_grid(data.labelled(table))
+    return eval_variance_grid(data.labelled(table), extra_rows=options.extra_rows)
 
 
 TABLES: dict[str, Callable[[StudyData, Options], Grid]] = {
@@ -306,15 +310,49 @@ def grid_metrics(rows: dict[str, str]) -> list[str]:
     return list(dict.fromkeys(names))
 
 
-def _grid(
-    rows: dict[str, str], limit: int | None, per_row: int | None = None
-) -> Callable[[StudyData, Options], Figure]:
+def grid_rows(spec: str | None, default: str) -> dict[str, str]:
+    """The rows a grid figure draws: `spec` (a GRID_ROW_SETS name, or row names joined by commas), else
+    the figure's own set; an unknown name is Unsupported, naming what is known."""
+    spec = spec or default
+    names = figures.GRID_ROW_SETS.get(spec) or tuple(n.strip() for n in spec.split(",") if n.strip())
+    unknown = [n for n in names if n not in figures.ROW_LABELS]
+    if unknown or not names:
+        raise Unsupported(f"--rows {spec!r}: expected one of {', '.join(figures.GRID_ROW_SETS)} or rows of "
+                          f"{', '.join(figures.ROW_LABELS)} joined by commas")
+    return figures.row_labels(names)
+
+
+def _grid(default_rows: str, limit: int | None, per_row: int | None = None
+          ) -> Callable[[StudyData, Options], Figure]:
     def build(data: StudyData, options: Options) -> Figure:
+        rows = grid_rows(options.rows, default_rows)
         ids = _task_runs(data, options, limit)
         traces = data.trace_rows(ids, grid_metrics(rows))
         episodes = data.episode_rows(ids) if "reward" in rows else None
         return figures.run_grid(traces, episodes, ids, rows, per_row)
     return build
+
+
+def _chosen(frame: pd.DataFrame, options: Options, data: StudyData) -> pd.DataFrame:
+    """The rows of the --task and --method given (all of them without); none left is Unsupported."""
+    tasks, methods = options.tasks or ((options.task,) if options.task else ()), options.methods or (
+        (options.method,) if options.method else ())
+    for column, wanted in (("task", tasks), ("method", methods)):
+        if wanted:
+            missing = sorted(set(wanted) - set(frame[column]))
+            if missing:
+                held = ", ".join(sorted(set(frame[column])))
+                raise Unsupported(f"--{column} {missing[0]!r}: study {data.name!r} has no evaluated runs of "
+                                  f"it (it has: {held})")
+            frame = frame[frame[column].isin(wanted)]
+    return frame
+
+
+def _learning_curves(data: StudyData, options: Options) -> Figure:
+    """Figure 1 as printed: the --task panels in the order given (the paper's three), --method lines."""
+    curves = _chosen(_need_curves(data), options, data)
+    tasks = options.tasks or ((options.task,) if options.task else None)
+    return figures.learning_curves(data.labelled(curves), tasks)
 
 
 Q_METRICS = {"qstab": "mean_q", "qdiff": "q_change"}
@@ -365,7 +403,7 @@ def _random_action(data: StudyData, options: Options) -> Figure:
         evals = data.curves()
     if "random_action_prob" not in evals.columns or evals["random_action_prob"].fillna(0).nunique() < 2:
         raise Unsupported("no evaluations with random-action probability p > 0 (the random-action study)")
-    return figures.random_action(evals)
+    return figures.random_action(_chosen(evals, options, data))  # Figure 2 right: --task walker_walk
 
 
 def _trace_metric(metric: str) -> Callable[[StudyData, Options], Figure]:
@@ -479,10 +517,10 @@ def _intervals(data: StudyData, options: Options) -> Figure:
 
 
 FIGURES: dict[str, Callable[[StudyData, Options], Figure]] = {
-    "learning-curves": lambda data, options: figures.learning_curves(data.labelled(_need_curves(data))),
-    "grid": _grid(figures.GRID_ROWS, GRID_RUNS),
-    "grid-population": _grid(figures.GRID_ROWS, GRID_POPULATION_RUNS, GRID_POPULATION_COLUMNS),
-    "sparse-motivation": _grid(figures.SPARSE_ROWS, SPARSE_RUNS),
+    "learning-curves": _learning_curves,
+    "grid": _grid("paper-3", GRID_RUNS),
+    "grid-population": _grid("population", GRID_POPULATION_RUNS, GRID_POPULATION_COLUMNS),
+    "sparse-motivation": _grid("sparse", SPARSE_RUNS),
     "reseed": _reseed,
     "correlation-over-time": _corr_time,
     "random-action": _random_action,
@@ -576,7 +614,7 @@ def against_result(data: StudyData, reference: StudyData, options: Options):
     """Our training runs' curves against the reference study's, at their common frames (analysis.against)."""
     from varstudy.analysis.against import compare_against
 
-    tasks = [options.task] if options.task else None
+    tasks = list(options.tasks) or ([options.task] if options.task else None)
     try:
         return compare_against(
             _need_curves(data),

@@ -274,14 +274,22 @@ def rel_std_grid(table: pd.DataFrame) -> Grid:
                 {"records": json.loads(table.to_json(orient="records"))})
 
 
-def eval_variance_grid(table: pd.DataFrame) -> Grid:
-    """The appendix table: rows sample / alg (and alg_raw, gain, runs, episodes), a column per task."""
-    rows = ["sample", "alg", "alg_raw", "gain", "runs", "episodes"]
+EVAL_VARIANCE_TASKS = ("walker_walk", "hopper_hop", "finger_turn_hard", "acrobot_swingup", "reacher_hard")
+EVAL_VARIANCE_EXTRA = ("alg_raw", "gain", "runs", "episodes")
+
+
+def eval_variance_grid(table: pd.DataFrame, extra_rows: bool = False) -> Grid:
+    """The appendix table as printed: rows sample and alg per method, a column per task in the paper's
+    order (walker, hopper hop, finger turn, acrobot, reacher; other tasks after, by name); with
+    `extra_rows` also alg_raw, gain, runs and episodes."""
+    rows = ["sample", "alg", *(EVAL_VARIANCE_EXTRA if extra_rows else ())]
     labels = {"gain": "gain 10->100 episodes"}
-    header = ["method", "quantity", *(task_label(t) for t in sorted(table["task"].unique()))]
+    present = set(table["task"].unique())
+    tasks = [t for t in EVAL_VARIANCE_TASKS if t in present] + sorted(present - set(EVAL_VARIANCE_TASKS))
+    header = ["method", "quantity", *(task_label(t) for t in tasks)]
     cells = []
     for method, group in table.groupby("method"):
-        group = group.set_index("task").reindex(sorted(table["task"].unique()))
+        group = group.set_index("task").reindex(tasks)
         for row in rows:
             values = [_plain(v) for v in group[row]]
             cells.append((method, labels.get(row, row), *values))
@@ -289,7 +297,8 @@ def eval_variance_grid(table: pd.DataFrame) -> Grid:
                "means minus sample/|S| (alg_raw: without the correction); gain = sqrt((alg + sample/10) / "
                "(alg + sample/100)), eq. eval_var_possible_improvement; alg can be negative: the correction "
                "makes it unbiased, and when runs differ less than their episodes do, sampling noise can "
-               "take it below 0 (the gain then counts it as 0)")
+               "take it below 0 (the gain then counts it as 0)"
+               + ("" if extra_rows else "; rows alg_raw, gain, runs, episodes: --extra-rows"))
     negative = table[table["alg"] < 0]
     notes = tuple(
         f"{row.method} / {task_label(row.task)}: alg = {row.alg:.1f} < 0 (alg_raw {row.alg_raw:.1f} < "

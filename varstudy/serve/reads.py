@@ -83,7 +83,7 @@ def progress(store: Store, study: str) -> dict[str, Any]:
 def _eta(state: StudyStatus) -> str:
     if not state.frames_left:
         return "finished"
-    return format_duration(state.eta_seconds) if state.holders else "none: no scheduler holds it"
+    return format_duration(state.eta_seconds) if state.holders else "none (no scheduler)"
 
 
 def studies(store: Store) -> list[dict[str, Any]]:

@@ -14,8 +14,9 @@ from collections.abc import Callable
 from typing import Any
 
 from varstudy.analysis.frames import AnalysisError
+from varstudy.report import registry
 from varstudy.report.curves import curve_bands
-from varstudy.report.registry import REPORTS, paper_tables
+from varstudy.report.registry import paper_tables
 from varstudy.report.study import Options, StudyData, Unsupported, open_study
 from varstudy.report.tables import Grid, render
 from varstudy.serve.reads import fingerprint
@@ -70,20 +71,14 @@ def outliers(store: Store, study: str) -> Grid | str:
 
 def table_text(store: Store, study: str, table: str, fmt: str) -> str:
     """One table as `varstudy report --study S --table T --format F` prints it."""
-    def build(data: StudyData) -> str:
-        grid = REPORTS[table].build(data, DEFAULTS)
-        assert isinstance(grid, Grid)
-        return render(grid, fmt)
-    return _with_study(store, study, build)
+    return _with_study(store, study, lambda data: render(registry.grid(table, data, DEFAULTS), fmt))
 
 
 def _grid_or_reason(name: str, data: StudyData) -> Grid | str:
     try:
-        grid = REPORTS[name].build(data, DEFAULTS)
+        return registry.grid(name, data, DEFAULTS)
     except (Unsupported, AnalysisError) as error:
         return str(error)
-    assert isinstance(grid, Grid)
-    return grid
 
 
 def curves(store: Store, study: str) -> dict[str, Any]:
