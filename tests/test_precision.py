@@ -17,6 +17,7 @@ from agents.precision import (
     resolve_precision,
     training_precision,
 )
+from agents.settings import RunSettings
 from tests.agent_helpers import make_agent
 from tests.scheduler_support import rows, tiny_spec
 from varstudy.scheduler.dispatch import attempt_row
@@ -90,7 +91,9 @@ def test_explicit_bf16_without_native_support_warns_once_and_still_trains_bf16()
 def test_auto_keeps_the_run_id_and_the_attempt_records_what_trained(tmp_path) -> None:
     """Three tiny real runs (fp32, bf16, auto) through the worker's attempt stream and the store, as the
     scheduler drives them (without Ray, whose start a loaded 2-core machine can time out): the attempts
-    say what trained, the stored configs what was asked, and an auto run's id has no machine in it."""
+    say what trained, the stored configs what was asked, and an auto run's id has no machine in it.
+    Beside precision, attempts.kernels (migration 0009): the fp32 run is asked for `kernels: plain`,
+    the others take the default `auto`, which is `cpu` on a CPU; the setting changes no run id."""
     native = detect_capabilities("cpu").native_bf16
     specs = {name: tiny_spec(0, method=name, precision=name) for name in ("fp32", "bf16", "auto")}
     assert len({spec.run_id for spec in specs.values()}) == 3
@@ -98,9 +101,10 @@ def test_auto_keeps_the_run_id_and_the_attempt_records_what_trained(tmp_path) ->
     store = Store.open(f"sqlite:///{tmp_path / 'p.db'}")
     store.submit("p", "", list(specs.values()))
     for claim in store.claim("test", 600, limit=3):
-        job = Job(
-            claim.run_id, claim.attempt_id, claim.attempt_number, json.loads(claim.config_json), str(tmp_path)
-        )
+        config = json.loads(claim.config_json)
+        settings = RunSettings(kernels="plain" if config["agent"]["precision"] == "fp32" else "auto")
+        job = Job(claim.run_id, claim.attempt_id, claim.attempt_number, config, str(tmp_path),
+                  settings=settings)
         messages = [message for item in stream_attempt(job) for message in item]
         started, finished = messages[0], messages[-1]
         assert isinstance(started, Started) and isinstance(finished, Finished) and finished.outcome == "done"
@@ -108,16 +112,23 @@ def test_auto_keeps_the_run_id_and_the_attempt_records_what_trained(tmp_path) ->
         store.finish_attempt(claim.attempt_id, "done", env_info=attempt_row({**started.env, **finished.env}),
                              records=records)
     got = {
-        method: (json.loads(config)["agent"]["precision"], trained)
-        for method, config, trained in rows(
+        method: (json.loads(config)["agent"]["precision"], trained, kernels)
+        for method, config, trained, kernels in rows(
             store,
-            "SELECT r.method, r.config, a.precision FROM runs r "
+            "SELECT r.method, r.config, a.precision, a.kernels FROM runs r "
             "JOIN attempts a ON a.id = r.visible_attempt_id",
         )
     }
     assert got == {
-        "fp32": ("fp32", "fp32"),
-        "bf16": ("bf16", "bf16"),
-        "auto": ("auto", "bf16" if native else "fp32"),
+        "fp32": ("fp32", "fp32", "plain"),
+        "bf16": ("bf16", "bf16", "cpu"),
+        "auto": ("auto", "bf16" if native else "fp32", "cpu"),
     }
     store.close()
+
+
+def test_the_kernels_setting_is_checked_and_reaches_the_agent_and_its_summary() -> None:
+    with pytest.raises(ValueError, match="kernels: expected one of auto, plain, cpu, found 'fast'"):
+        RunSettings(kernels="fast")
+    assert RunSettings.from_json(RunSettings(kernels="plain").to_json()).kernels == "plain"
+    assert RunSettings().kernels == "auto" and make_agent("pixels").kernels == "cpu"  # on this CPU

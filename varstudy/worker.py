@@ -345,6 +345,7 @@ def _run_in_thread(run: RunFunction, job: Job, outbox: queue.Queue, stop: StopFl
                 "frames_per_second": summary.frames_per_second,
                 "run_seconds": summary.wall_seconds,
                 "precision": summary.precision,
+                "kernels": summary.kernels,
             },
         )
     )
@@ -426,7 +427,8 @@ def execute(job: Job, on_record: Callable[[Record], bool | None]) -> RunSummary:
             raise ValueError(
                 f"run {job.run_id}: an evaluate run needs the checkpoint of the run it evaluates"
             )
-        return loop.evaluate_policy(checkpoint.load(job.dependency_paths[0]), config, on_record)
+        return loop.evaluate_policy(checkpoint.load(job.dependency_paths[0]), config, on_record,
+                                    kernels=job.settings.kernels)
     encoder = None
     if config.agent.pretrained_encoder:
         if not job.dependency_paths:
@@ -441,6 +443,7 @@ def execute(job: Job, on_record: Callable[[Record], bool | None]) -> RunSummary:
         resumable_every_frames=job.settings.resumable_every_frames,
         resume_from=resume,
         pretrained_encoder=encoder,
+        kernels=job.settings.kernels,
     )
 
 

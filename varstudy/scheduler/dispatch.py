@@ -501,7 +501,8 @@ def attempt_row(env: Mapping[str, Any]) -> dict[str, Any]:
     row = {"host": host, "device": env.get("device"), "library_versions": env.get("versions"),
            "code_version": env.get("code_version"), "frames_per_second": env.get("frames_per_second"),
            "wall_seconds": env.get("wall_seconds"), "frames_done": env.get("frames"),
-           "precision": env.get("precision"), "torch_threads": env.get("torch_threads")}
+           "precision": env.get("precision"), "torch_threads": env.get("torch_threads"),
+           "kernels": env.get("kernels")}
     return {key: value for key, value in row.items() if value is not None}
 
 

@@ -213,7 +213,7 @@ class _Expander:
         chosen = tuple(c[1] for key, c in self.choices.items() if key[0] == name and isinstance(c, tuple))
         run_settings = RunSettings(settings["trace_every_updates"], tuple(f for f in wanted if f < longest),
                                    settings["resumable_every_frames"], settings["stall_seconds"],
-                                   settings["stop_grace_seconds"])
+                                   settings["stop_grace_seconds"], settings["kernels"])
         return StudyPlan(
             name, runs, self.spec.text, run_settings, self.overrides.arguments(), deferred, chosen
         )

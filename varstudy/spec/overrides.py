@@ -15,6 +15,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 from agents.config import RENAMED, renamed_message
+from agents.settings import KERNELS
 from varstudy.spec import fields as fieldtypes
 from varstudy.spec.errors import Loc, SpecError, closest, describe_value
 from varstudy.spec.model import Layer, Overlay, Setting
@@ -113,6 +114,13 @@ def unknown_key(key: str, loc: Loc, allowed: Sequence[str], hint: str = "") -> S
 def _run_value(name: str, value: object, loc: Loc) -> object:
     if name == "resumable_every_frames" and value is None:
         return None
+    if name == "kernels":
+        if value in KERNELS:
+            return value
+        found = describe_value(value)
+        raise SpecError(f"run.kernels: expected one of {', '.join(KERNELS)}, found {found}", loc=loc,
+                        key_path="run.kernels", expected=", ".join(KERNELS), found=found,
+                        suggestion=closest(str(value), KERNELS))
     if name == "checkpoint_frames":
         parts = [] if value in (None, "") else [resolve_plain(p) for p in str(value).split(",")]
         if all(isinstance(p, int) and not isinstance(p, bool) and p > 0 for p in parts):

@@ -8,7 +8,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from agents.config import RENAMED, SEED_MAX, renamed_message
-from agents.settings import RunSettings
+from agents.settings import KERNELS, RunSettings
 from varstudy.spec import fields as fieldtypes
 from varstudy.spec.errors import SpecError, closest, describe_value
 from varstudy.spec.model import Layer, Overlay, Setting
@@ -132,6 +132,11 @@ class BaseParser:
             if name == "checkpoint_frames":
                 items = self.typed(value, here, list, "a list of frame numbers")
                 value = tuple(self.positive(v, (*here, i)) for i, v in enumerate(items))
+            elif name == "kernels":
+                if value not in KERNELS:
+                    raise self.fail(here, f"{dotted(here)}: expected one of {', '.join(KERNELS)}, "
+                                    f"found {value!r}", expected=", ".join(KERNELS), found=str(value),
+                                    suggestion=closest(str(value), KERNELS), at_value=True)
             elif not (name == "resumable_every_frames" and value is None):
                 value = self.positive(value, here)
             layer[name] = Setting(value, self.doc.loc(here), dotted(here))

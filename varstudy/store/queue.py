@@ -63,7 +63,7 @@ from varstudy.vocabulary import COMPLETED, FINISH_OUTCOMES
 
 HELD = ("running", "cancelled")  # statuses of a run a scheduler may hold (cancelled: still stopping)
 ENV_FIELDS = ("host", "device", "library_versions", "code_version", "frames_per_second", "wall_seconds",
-              "resumed_from_frame", "frames_done", "precision", "torch_threads")
+              "resumed_from_frame", "frames_done", "precision", "torch_threads", "kernels")
 _CHUNK = 500
 
 
