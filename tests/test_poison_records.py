@@ -26,6 +26,7 @@ from typer.testing import CliRunner
 
 from agents.config import Budget, EnvConfig, ObsMode, RunConfig, SeedStreams
 from agents.plugin import resolve
+from agents.records import EpisodeRecord, EvalRecord, RecordError, RunSummary
 from tests.poison_agents import CURSED_REWARD
 from tests.scheduler_support import ROOT, backend_url, local_ray, rows  # noqa: F401 - fixtures
 from varstudy.cli import app
@@ -34,6 +35,7 @@ from varstudy.scheduler import Scheduler, SchedulerOptions
 from varstudy.scheduler.dispatch import STORE_REFUSED
 from varstudy.scheduler.status import study_status
 from varstudy.store import Store
+from varstudy.worker import Finished, Job, RecordBatch, stream_attempt
 
 BUDGET = Budget(frames=1000, eval_every_frames=1000, eval_episodes=1)
 FAR = ("RecordError: EpisodeRecord.frame: expected a value in 0 .. 1,000 (the run's budget.frames), "
@@ -147,3 +149,23 @@ def test_poison_records_fail_their_own_runs_and_the_study_goes_on(backend_url: s
     said = json.loads(shown.output)
     assert said["frames_trained"] == state.frames_trained and said["frames_per_second"] < 1e6
     store.close()
+
+
+def test_the_worker_sends_nothing_from_a_refused_record_on(tmp_path: Path) -> None:
+    """What an agent sends after a refused record (swallowing the error) never leaves the worker."""
+    def careless(job: Job, on_record):  # type: ignore[no-untyped-def]
+        on_record(EvalRecord(0, 0, (1.0,)))
+        for frame in (2**40, 250, 500):
+            try:
+                on_record(EpisodeRecord(frame, frame // 2, frame // 250, 1.0, 250))
+            except RecordError:
+                pass
+        return RunSummary(500, "done", 1.0, 500.0)
+
+    job = Job("r1-x", 1, 1, run("x", "honest").config.to_dict(), str(tmp_path), flush_records=1)
+    messages = [message for item in stream_attempt(job, careless) for message in item]
+    sent = [record for m in messages if isinstance(m, RecordBatch) for record in m.records]
+    assert sent == [EvalRecord(0, 0, (1.0,))]
+    finished = messages[-1]
+    assert isinstance(finished, Finished) and finished.outcome == "failed"
+    assert finished.error == FAR + "3 records sent after it were dropped)"  # two episodes and the summary

@@ -18,7 +18,7 @@ import time
 import pytest
 import ray.cloudpickle
 
-from agents.config import RunConfig
+from agents.config import Budget, RunConfig
 from agents.records import CheckpointRecord, EpisodeRecord, EvalRecord, RunSummary
 from tests.scheduler_support import count, local_ray, rows, tiny_spec  # noqa: F401 - fixture
 from varstudy.scheduler import Scheduler, SchedulerOptions
@@ -27,6 +27,7 @@ from varstudy.store import Store
 from varstudy.worker import CheckpointSaved, Finished, Job, RecordBatch, Started, stream_attempt
 
 ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # Ray workers do not import tests/
+ONE_EPISODE_EVALS = RunConfig(budget=Budget(eval_episodes=1)).to_dict()  # what the fake runs below evaluate
 
 
 @pytest.fixture
@@ -99,7 +100,8 @@ def test_worker_batches_records_and_puts_checkpoints_after_their_records(tmp_pat
         on_record(EvalRecord(frame=5, step=5, episode_returns=(2.0,)))
         return RunSummary(frame=5, outcome="done", wall_seconds=0.5, frames_per_second=10.0)
 
-    job = Job("r1-x", 7, 2, {}, str(tmp_path), flush_records=2, flush_seconds=30.0, torch_threads=3)
+    job = Job("r1-x", 7, 2, ONE_EPISODE_EVALS, str(tmp_path), flush_records=2, flush_seconds=30.0,
+              torch_threads=3)
     items = list(stream_attempt(job, run))
     kinds = [[type(m).__name__ for m in item] for item in items]
     assert kinds == [["Started"], ["RecordBatch"], ["RecordBatch"], ["RecordBatch", "CheckpointSaved"],
@@ -132,7 +134,7 @@ def test_worker_flushes_a_partial_batch_after_flush_seconds(tmp_path) -> None:  
         time.sleep(0.3)
         return RunSummary(frame=0, outcome="done", wall_seconds=0.3, frames_per_second=0.0)
 
-    job = Job("r1-x", 1, 1, {}, str(tmp_path), flush_records=100, flush_seconds=0.05)
+    job = Job("r1-x", 1, 1, ONE_EPISODE_EVALS, str(tmp_path), flush_records=100, flush_seconds=0.05)
     items = list(stream_attempt(job, slow))
     assert [type(m).__name__ for m in items[1]] == ["RecordBatch"]  # sent before the run ended
     assert [type(m).__name__ for m in items[2]] == ["Finished"]
@@ -142,7 +144,7 @@ def test_worker_flushes_a_partial_batch_after_flush_seconds(tmp_path) -> None:  
 
 @pytest.mark.usefixtures("local_ray")
 def test_a_raising_run_fails_with_its_traceback_and_the_others_finish(store, tmp_path) -> None:  # type: ignore[no-untyped-def]
-    specs = [tiny_spec(seed) for seed in range(3)]
+    specs = [tiny_spec(seed, frames=3000) for seed in range(3)]  # `episodes`: 3 of 1000 frames
     store.submit("s", "spec", specs, max_attempts=2)
     options = SchedulerOptions(artifacts=str(tmp_path), lease_seconds=5, cpus_per_run=0.5, flush_seconds=0.05)
     result = Scheduler(store, options, run=raise_for_seed_one).run("s")
@@ -172,7 +174,7 @@ def test_release_freed_memory_reaches_the_worker(store, tmp_path) -> None:  # ty
 
 @pytest.mark.usefixtures("local_ray")
 def test_a_dead_worker_is_retried_and_resumes_from_its_checkpoint(store, tmp_path) -> None:  # type: ignore[no-untyped-def]
-    spec = tiny_spec(0)
+    spec = tiny_spec(0, frames=4000)
     store.submit("s", "spec", [spec])
     options = SchedulerOptions(artifacts=str(tmp_path), lease_seconds=5, flush_seconds=0.05)
     result = Scheduler(store, options, run=die_once_after_checkpoint).run("s")
@@ -217,7 +219,7 @@ def _interrupt_main() -> None:
 def test_an_attempt_whose_run_was_taken_over_is_abandoned(store, tmp_path) -> None:  # type: ignore[no-untyped-def]
     """A scheduler that lost its lease (stalled past it) gets its late batches refused and stops that
     attempt; it does not crash, and the run's new holder finishes it."""
-    spec = tiny_spec(0)
+    spec = tiny_spec(0, frames=3000)
     store.submit("s", "spec", [spec])
     taken: list = []
 
