@@ -52,7 +52,7 @@ def noop_run(job, on_record):  # type: ignore[no-untyped-def]
 
 def specs(n: int, offset: int) -> list[RunSpec]:
     config = RunConfig(agent=AgentConfig(num_seed_frames=0), env=EnvConfig(obs=ObsMode.states),
-                       budget=Budget(frames=RECORDS * 1000))
+                       budget=Budget(frames=RECORDS * 1000, eval_episodes=1))  # as noop_records
     return [RunSpec(RunConfig(config.agent, config.env, config.budget, SeedStreams(offset + i)), "noop")
             for i in range(n)]
 
