@@ -372,9 +372,9 @@ studies:
     doc: >-
       the learning-rate table at CPU scale (docs/results/lr-cpu): walker walk from proprioceptive
       states, baseline vs combined at lr 1e-4 and 1e-3, 5 seeds, 30k frames (what fits in an hour
-      of a 2-core CPU). The networks are
-      narrowed (hidden 256) because a states update at hidden 1024 costs ~70 ms here, and the
-      exploration schedule is scaled to the budget as the paper's spans its whole run.
+      of a 2-core CPU). The networks are narrowed (hidden 256) because updates at hidden 1024 would
+      not fit that hour, and the exploration schedule is scaled to the budget as the paper's spans
+      its whole run.
     methods: [baseline, combined]
     tasks: [walker_walk]
     seeds: 5
@@ -435,7 +435,7 @@ studies:
       cartpole balance tasks are easy there), not the medium tasks' 500,000 of the appendix table.
       Compare with `varstudy report --study pixels-cpu --against drqv2` (drqv2: the imported curves).
       Precision auto: bf16 autocast where the CPU or GPU computes it natively (AVX512-BF16, AMX, compute
-      capability 8.0+; 2.3x our fp32 on the AVX512-BF16 CPU it ran on), fp32 elsewhere; each attempt
+      capability 8.0+; its speed there: docs/results/pixels-cpu), fp32 elsewhere; each attempt
       records the precision it trained in. The reference trains in fp32 (a CPU without native bf16 too).
     methods: [baseline]
     tasks: [cartpole_balance_sparse, cartpole_balance]

@@ -37,8 +37,8 @@ SECTIONS = ("replay", "env", "end_to_end", "updates", "allocator")
 def update_rows(quick: bool, device: str) -> list[dict[str, Any]]:
     """ms per update at batch 256 and 64, pixels and states (bench/update_speed.py's measure_updates).
 
-    A states update costs ~50 ms, so it gets 4x the repeats of a pixel one: its median is then
-    steady to ~1 ms on this machine, where 5 repeats wandered by 2-3 ms between runs.
+    A states update is far cheaper than a pixel one, so it gets 4x the repeats: with as few as a
+    pixel update's, its median wandered between runs by more than the differences it is for.
     """
     from bench.update_speed import measure_updates
 

@@ -1,8 +1,8 @@
 """One process, one malloc setting: pixel updates (batch 256, fp32) timed, with page faults and peak RSS.
 
 The setting (varstudy.allocator.keep_freed_memory) is process-wide, so each setting needs a fresh
-process: bench/agent.py (`--only allocator`) and tests/test_allocator.py run this file once per
-setting and read the JSON line it prints. The warm-up updates come first because the kept heap
+process: bench/agent.py (`--only allocator`) runs this file once per setting and reads the JSON
+line it prints (tests/test_allocator.py checks the setting itself, on glibc's accounting). The warm-up updates come first because the kept heap
 grows over the first few updates (after one, 20-32k faults a pixel update remained; after
 three, about ten).
 

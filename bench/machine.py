@@ -1,9 +1,9 @@
 """The machine a benchmark ran on, printed beside its figures and stored in its JSON (every bench/ script).
 
-A timing means little without the CPU behind it: bf16 is 4-5x faster than the reference on a CPU with
-AMX and no faster than fp32 on one without native bf16, so every figure carries the CPU's model, its
-AMX / AVX-512 / AVX512-BF16 support (agents.precision, the check `precision: auto` uses), torch's
-threads, the cores and the load average at the time.
+A timing means little without the CPU behind it: bf16 is much faster than fp32 on a CPU with AMX
+and no faster on one without native bf16 (README "Performance"), so every figure carries the CPU's
+model, its AMX / AVX-512 / AVX512-BF16 support (agents.precision, the check `precision: auto`
+uses), torch's threads, the cores and the load average at the time.
 """
 
 from __future__ import annotations

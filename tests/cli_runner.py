@@ -4,9 +4,9 @@
 ({"argv": [...], "cwd": DIR}), and for each forks a child that is exactly the console script
 (`varstudy.cli:main` with sys.argv set) with its stdout and stderr on files; anything that escapes
 main() is printed by Python's own handler, traceback and all, as a plain `varstudy` would. It
-answers with a JSON list of {"code", "stdout", "stderr"}. A fresh interpreter per case costs the
-imports (~2-10 s on a busy machine); a fork costs milliseconds, and the child is still a separate
-process with its own file descriptors, exit code and exceptions.
+answers with a JSON list of {"code", "stdout", "stderr"}. A fresh interpreter per case would pay
+the imports again, where a fork does not, and the child is still a separate process with its own
+file descriptors, exit code and exceptions.
 """
 
 from __future__ import annotations

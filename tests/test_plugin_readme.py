@@ -8,12 +8,19 @@ SQLite file and the module's local Ray, and the database must hold every record 
 # ruff: noqa: F811 - `local_ray` is a fixture imported from scheduler_support, requested by name
 from __future__ import annotations
 
+import ast
+import json
 import os
 import re
 import subprocess
 import sys
+from collections.abc import Iterator
 
+import pytest
+
+from agents import plugin
 from tests.scheduler_support import ROOT, local_ray, rows  # noqa: F401
+from varstudy.spec import StudyPlan, expand, load_spec
 from varstudy.store import Store
 
 README = (ROOT / "README.md").read_text()
@@ -27,17 +34,45 @@ def readme_blocks() -> tuple[str, str]:
     return python.group(1), yaml.group(1)
 
 
-def test_the_readme_agent_is_about_thirty_lines_and_its_study_five() -> None:
-    python, yaml = readme_blocks()
-    assert len(python.strip().splitlines()) <= 45
-    assert len(yaml.strip().splitlines()) == 5
-    assert "varstudy submit experiments.yaml --study mine" in README
-
-
-def test_the_readme_agent_runs_as_printed_through_submit(local_ray, tmp_path) -> None:  # type: ignore[no-untyped-def]
+@pytest.fixture
+def readme_study(tmp_path, monkeypatch) -> Iterator[StudyPlan]:  # type: ignore[no-untyped-def]
+    """The two blocks written to `tmp_path` as the README says, and the study they make, expanded."""
     python, yaml = readme_blocks()
     (tmp_path / "my_agent.py").write_text(python)
     (tmp_path / "experiments.yaml").write_text(yaml)
+    monkeypatch.setenv(plugin.PATH_VARIABLE, os.environ.get(plugin.PATH_VARIABLE, ""))  # load_spec adds to it
+    monkeypatch.delitem(sys.modules, "my_agent", raising=False)
+    try:
+        yield expand(load_spec(tmp_path / "experiments.yaml"), "mine")
+    finally:
+        plugin.resolve.cache_clear()  # the agent of this folder only
+
+
+def test_the_readme_yaml_is_a_study_of_five_seeds_of_the_readme_agent(readme_study: StudyPlan) -> None:
+    """What the README says of its two blocks, read from them: the YAML makes `mine` a study of five
+    seeds of one method whose agent is the Python block's `train`, its config (HillClimb) filled from
+    the YAML; the Python block needs nothing beyond the standard library, numpy and `agents`."""
+    runs = readme_study.runs
+    assert sorted(run.config.seeds.seed for run in runs) == [0, 1, 2, 3, 4]
+    assert {(run.method, run.config.plugin.name if run.config.plugin else None) for run in runs} == {
+        ("hill_climb", "my_agent:train")
+    }
+    spec = plugin.resolve("my_agent:train")
+    assert spec.train.__module__ == "my_agent"
+    given = {repr(spec.build(run.config.plugin.values())) for run in runs if run.config.plugin}
+    assert given == {"HillClimb(noise=0.1)"}  # the config each run's context carries
+    imported = {
+        (node.module if isinstance(node, ast.ImportFrom) else alias.name).split(".")[0]
+        for node in ast.walk(ast.parse(readme_blocks()[0])) if isinstance(node, ast.Import | ast.ImportFrom)
+        for alias in node.names
+    }
+    assert imported <= {"dataclasses", "numpy", "agents"}, imported
+    assert "varstudy submit experiments.yaml --study mine" in README
+
+
+def test_the_readme_agent_runs_as_printed_through_submit(  # type: ignore[no-untyped-def]
+    local_ray, tmp_path, readme_study: StudyPlan
+) -> None:
     url = f"sqlite:///{tmp_path / 'mine.db'}"
     argv = [
         "submit",
@@ -65,7 +100,9 @@ def test_the_readme_agent_runs_as_printed_through_submit(local_ray, tmp_path) ->
     store = Store.open(url, create=False)
     runs = rows(store, "SELECT run_id, status, attempts, config FROM runs ORDER BY seed")
     assert [r[1:3] for r in runs] == [("done", 1)] * 5
-    assert all('"agent_name": "my_agent:train"' in r[3] and '"noise": 0.1' in r[3] for r in runs)
+    # the runs stored are the study's: their ids hash the agent's name and its config
+    assert sorted(r[0] for r in runs) == sorted(readme_study.run_ids)
+    assert all(json.loads(r[3])["agent_name"] == "my_agent:train" for r in runs)
     # walker episodes are 1000 frames: 4 training episodes in 4000 frames, evaluations at frames 0, 2000 and
     # 4000 (the budget's end)
     episodes = rows(store, "SELECT r.seed, e.episode, e.frame, e.length FROM episodes e JOIN runs r "

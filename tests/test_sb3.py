@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import torch
 
 pytest.importorskip("stable_baselines3")
 
@@ -84,8 +85,17 @@ def test_a_tiny_sac_run_through_the_worker(tmp_path: Path) -> None:
         assert math.isfinite(t.mean_q) and math.isfinite(t.critic_loss) and math.isnan(t.encoder_grad_norm)
     saved = [m for m in messages if isinstance(m, CheckpointSaved)]
     assert [(s.frame, s.resumable) for s in saved] == [(400, True)]
-    assert Path(saved[0].path).exists()
-    assert isinstance(checkpoint.load(saved[0].path)["replay"]["observations"], object)
+    replay = checkpoint.load(saved[0].path)["replay"]  # as a resume reads it back from disk
+    steps = 400 // config().env.action_repeat  # the agent steps taken by frame 400
+    assert (replay["pos"], replay["full"]) == (steps, False)
+    observations, following = replay["observations"][:, 0], replay["next_observations"][:, 0]
+    assert observations.shape == (TINY["buffer_size"], 24)  # walker walk's state vector
+    assert bool((observations[:steps].abs().sum(dim=1) > 0).all()), "a stored step's observation is blank"
+    assert not observations[steps:].any()  # nothing stored past the steps taken
+    per_episode = EPISODE // config().env.action_repeat
+    for start in range(0, steps, per_episode):  # each transition's next observation is the next one's own
+        end = start + per_episode - 1
+        assert torch.equal(following[start:end], observations[start + 1:end + 1])
 
 
 def test_same_seed_same_numbers_other_seed_other_numbers(sac_run: list[Any]) -> None:

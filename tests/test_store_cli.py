@@ -47,9 +47,11 @@ def invoke(*args: str, input: str | None = None):  # type: ignore[no-untyped-def
     return runner.invoke(app, list(args), input=input)
 
 
-def test_every_command_that_prints_data_takes_the_same_format_and_db(filled: str, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+def test_every_command_that_prints_data_takes_the_same_format_and_db(  # type: ignore[no-untyped-def]
+    filled: str, readable: str, monkeypatch
+) -> None:
     """status, runs, expand, sql and report: one --format (table, csv, json, markdown, latex) and one --db
-    (also $VARSTUDY_DB)."""
+    (also $VARSTUDY_DB). `varstudy sql` connects as a role that only reads (`readable`)."""
     import io
 
     import pandas as pd
@@ -70,9 +72,36 @@ def test_every_command_that_prints_data_takes_the_same_format_and_db(filled: str
     expanded = invoke("expand", spec, "--study", "smoke", "--format", "csv", "--db", filled)
     rows = pd.read_csv(io.StringIO(expanded.stdout))
     assert expanded.exit_code == 0 and len(rows) == 4 and set(rows["new"]) == {True}, expanded.output
+    # sql (as the reader) and report: the done run's last evaluation, (5 + 9) / 2 at frame 2000
+    query = ("sql", "SELECT seed, frame, mean_return FROM final_evals")
+    selected = invoke(*query, "--format", "csv", "--db", readable)
+    assert selected.exit_code == 0, selected.output
+    assert selected.stdout.splitlines() == ["seed,frame,mean_return", "0,2000,7.0"]
+    as_rows = json.loads(invoke(*query, "--format", "json", "--db", readable).stdout)
+    assert as_rows == [{"seed": 0, "frame": 2000, "mean_return": 7.0}]
+    header = invoke(*query, "--format", "markdown", "--db", readable).stdout.splitlines()[0]
+    assert [cell.strip() for cell in header.strip("|").split("|")] == ["seed", "frame", "mean_return"]
+    assert "0 & 2000 & 7" in invoke(*query, "--format", "latex", "--db", readable).stdout
+    rel_std = ("report", "--study", "s", "--table", "rel-std")
+    report = invoke(*rel_std, "--format", "csv", "--db", filled)
+    assert report.exit_code == 0, report.output
+    table = pd.read_csv(io.StringIO(report.stdout))[["task", "mu", "sigma", "n", "frame"]]
+    assert table.values.tolist() == [["walker walk", 7.0, 0.0, 1, 2000]]
+    assert json.loads(invoke(*rel_std, "--format", "json", "--db", filled).stdout)["rows"] == [
+        {"task": "walker walk", "sigma/mu": 0.0, "mu": 7.0, "sigma": 0.0, "n": 1, "frame": 2000}
+    ]
+    report_markdown = invoke(*rel_std, "--format", "markdown", "--db", filled).stdout.splitlines()
+    assert "| walker walk | 0.00 | 7.00 | 0.00 | 1 | 2000 |" in report_markdown
+    assert "walker walk & 0.00 & 7.00" in invoke(*rel_std, "--format", "latex", "--db", filled).stdout
     monkeypatch.setenv("VARSTUDY_DB", filled)  # the same database through the environment
     assert pd.read_csv(io.StringIO(invoke("runs", "--study", "s", "--format", "csv").stdout)).equals(runs)
-    assert invoke("runs", "--format", "yaml", "--db", filled).exit_code == 2
+    assert invoke(*rel_std, "--format", "csv").stdout == report.stdout
+    monkeypatch.setenv("VARSTUDY_DB", readable)
+    assert invoke(*query, "--format", "csv").stdout == selected.stdout
+    for command, url in (("runs",), filled), (query, readable), (rel_std, filled):
+        refused = invoke(*command, "--format", "yaml", "--db", url)
+        assert refused.exit_code == 2 and "--format" in refused.output and "'yaml'" in refused.output, (
+            command, refused.output)
 
 
 def test_sql_prints_rows_in_each_format_with_named_parameters(readable: str) -> None:

@@ -2,14 +2,13 @@
 
 With glibc's defaults every block above a threshold (at most 32 MB, raised as big blocks are
 freed) is a fresh `mmap`, and memory freed at the top of the heap goes back to the OS past a
-trim threshold. A pixel update at batch 256 frees and reallocates feature maps of 40-65 MB
-every time, so each update pays for page faults and zeroing of memory it just gave back. With
-blocks under 256 MB kept on the heap and up to 1 GB of freed memory kept (`python bench/agent.py
---only allocator`, 2 cores): 647 -> 523 ms per update (-19%; -24% in another run), minor page
-faults per update 147,000 -> 9,500. The cost is memory: over 200 updates the process grew from
-~700 to 1,230 MB (flat from update ~125 on). The replay's big arrays (GBs) stay mmapped.
-The plain reference layout gains more from it (1,322 -> 693 ms), which is why the agent's
-speed targets are measured under glibc's defaults.
+trim threshold. A pixel update at batch 256 frees and reallocates feature maps of tens of MB
+every time, so each update pays for page faults and zeroing of memory it just gave back. Here
+blocks under 256 MB are kept on the heap and up to 1 GB of freed memory is kept: far fewer page
+faults per update, for a process that grows and then stays flat. The replay's big arrays (GBs)
+stay mmapped. The plain reference layout gains more from it, which is why the agent's speed
+targets are measured under glibc's defaults. `python bench/agent.py --only allocator` measures
+both (its figures: bench/README-agent-speed.md, "Allocator").
 
 A process-wide choice, so the training worker makes it (varstudy.worker.execute), never the
 agent's modules, which may be imported by any process.

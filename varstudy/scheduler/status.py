@@ -85,7 +85,7 @@ def study_status(store: Any, study: str | None) -> StudyStatus:
     if raw.empty:
         return StudyStatus(pd.DataFrame(columns=["method", "task", *COLUMNS]), 0, 0, 0, 0, None)
     counts = (raw.groupby(["method", "task", "status"])["runs"].sum().unstack("status", fill_value=0)
-              .reindex(columns=list(RUN_STATUSES), fill_value=0))  # pivot_table costs 10x more
+              .reindex(columns=list(RUN_STATUSES), fill_value=0))  # the same as pivot_table, cheaper
     frames = raw.groupby(["method", "task"])[["frames_done", "budget_frames"]].sum()
     leases = _leases(store.leases(study))
     table = counts.join(frames).reset_index()

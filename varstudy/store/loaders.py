@@ -63,7 +63,7 @@ CHUNK_ROWS = 200_000  # rows turned into arrays at a time: a 10M-row load never 
 
 
 def _frame(session: Session, query: Executable) -> pd.DataFrame:
-    """Rows of `query` as a frame, streamed in chunks (Core rows: the ORM's per-row loading is 5x slower)."""
+    """Rows of `query` as a frame, streamed in chunks (Core rows: the ORM loads each row as an object)."""
     result = session.connection().execute(query, execution_options={"stream_results": True,
                                                                     "max_row_buffer": CHUNK_ROWS})
     columns = list(result.keys())
@@ -233,7 +233,7 @@ def _first_after(visible: Select[Any], attempt: Any, table: Table, frame: int) -
     """(visible_attempt_id, bound): the ordinal (update_index, episode) of each attempt's first row
     after `frame`. Rows are keyed by (attempt_id, ordinal) and frames grow with the ordinal, so the
     probe stops at that row and the read below is a key range: without it, `frame <= F` alone
-    visits every row of every run (the outliers' early traces: 10x the rows they keep)."""
+    visits every row of every run (the outliers' early traces keep a small share of them)."""
     after = table.alias("after")
     ordinal = after.c[ORDINAL[table.name]]
     first = (select(ordinal).where(after.c.attempt_id == attempt, after.c.frame > frame)
