@@ -2,9 +2,9 @@
 
 The setting (varstudy.allocator.keep_freed_memory) is process-wide, so each setting needs a fresh
 process: bench/agent.py (`--only allocator`) runs this file once per setting and reads the JSON
-line it prints (tests/test_allocator.py checks the setting itself, on glibc's accounting). The warm-up updates come first because the kept heap
-grows over the first few updates (after one, 20-32k faults a pixel update remained; after
-three, about ten).
+line it prints (tests/test_allocator.py checks the setting itself, on glibc's accounting). The
+warm-up updates come first because the kept heap grows over the first few updates
+(bench/README-agent-speed.md, "Allocator", has the faults after one and after three).
 
     python bench/allocator_probe.py keep --updates 5 --warmup 3 --impls reference ours
 """
