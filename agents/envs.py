@@ -66,6 +66,15 @@ def check_task(task: str) -> None:
         raise ValueError(f"env.task: unknown task {task!r}; expected one of {', '.join(TASKS)}")
 
 
+class NonFiniteAction(ValueError):
+    """An action with a NaN or infinite component: the agent diverged (MuJoCo would refuse it with a
+    PhysicsError). DrQ-v2's loop and agents/plugin.py end the run `diverged` on it, not retried."""
+
+    def __init__(self, value: float) -> None:
+        super().__init__(f"the agent's action is not finite ({value}): the agent diverged")
+        self.value = value
+
+
 @dataclass(frozen=True, slots=True)
 class Step:
     """One agent step: `obs` is what the agent sees, `frame` the newest single frame (or state)."""
@@ -109,8 +118,12 @@ class Env:
         return Step(self._stacked(), frame, 0.0, 1.0, True, False)
 
     def step(self, action: np.ndarray) -> Step:
-        """Repeat `action` config.action_repeat times; the reward is summed, as drqv2's wrapper does."""
+        """Repeat `action` config.action_repeat times; the reward is summed, as drqv2's wrapper does.
+
+        A non-finite action raises NonFiniteAction before it reaches the physics (and changes nothing)."""
         scaled = self._scale * np.asarray(action, dtype=np.float64) + self._offset
+        if not np.isfinite(scaled).all():
+            raise NonFiniteAction(float(scaled[~np.isfinite(scaled)].flat[0]))
         reward, discount = 0.0, 1.0
         for _ in range(self.config.action_repeat):
             time_step = self._env.step(scaled)

@@ -16,7 +16,9 @@ the resolved values (defaults filled in) are part of the run's content hash with
 budget, env config, worker settings and an earlier attempt's resumable checkpoint, and checks every
 record the agent emits against agents/records.py (a malformed one fails the attempt, and since an
 attempt's records are visible only once it is done, nothing of it is kept). The agent never sees
-varstudy: records out, a stop flag back (True from `emit` means stop: the run was cancelled).
+varstudy: records out, a stop flag back (True from `emit` means stop: the run was cancelled, or the agent
+sent `Diverged`). An action with a NaN reaching the project's env (agents/envs.py NonFiniteAction) ends the
+run `diverged` as a `Diverged` record does, not `failed`.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from typing import Any, Literal
 import numpy as np
 
 from agents.config import ConfigError, EnvConfig, PluginAgent, RunConfig, SeedStreams, build, limit_problem
+from agents.envs import NonFiniteAction
 from agents.identity import identity_names
 from agents.records import (
     RECORDS_VERSION,
@@ -291,7 +294,13 @@ def run(config: RunConfig, on_record: Emit, *, run_id: str = "", resume: Mapping
                            tuple(checkpoint_frames), resumable_every_frames, torch_threads)
     checker = _Checker(on_record)
     start = time.perf_counter()
-    returned = spec.train(context, checker.emit)
+    try:
+        returned = spec.train(context, checker.emit)
+    except NonFiniteAction as error:  # its action reached the project's env (context.make_env): diverged
+        returned = None
+        if checker.error is None and not checker.diverged:
+            repeat = config.env.action_repeat
+            checker.emit(Diverged(checker.frame, checker.frame // repeat, "action", error.value))
     if checker.error is not None:  # raised inside the agent, which may have swallowed it
         raise checker.error
     wall = time.perf_counter() - start
@@ -300,6 +309,8 @@ def run(config: RunConfig, on_record: Emit, *, run_id: str = "", resume: Mapping
         raise RecordError(
             f"agent {spec.name}: train() returned a {type(summary).__name__}; expected a RunSummary or None"
         )
+    if summary is not None and checker.diverged and summary.outcome != "diverged":
+        summary = dataclasses.replace(summary, outcome="diverged")  # it sent Diverged: that is how it ended
     if summary is None:
         outcome = "diverged" if checker.diverged else "stopped" if checker.stopped else "done"
         first = int(resume["frame"]) if resume and "frame" in resume else 0
@@ -330,12 +341,14 @@ class _Checker:
         if isinstance(checked, RunSummary):
             self.summary = checked
             return self.stopped
+        if self.diverged:  # the run ended at its Diverged record: what the agent sends after it is dropped
+            return True
         if isinstance(checked, Diverged):
             self.diverged = True
         if not isinstance(checked, CheckpointRecord):
             self.frame = max(self.frame, checked.frame)
         self.stopped = self.on_record(checked) is True or self.stopped
-        return self.stopped
+        return self.stopped or self.diverged  # a run that diverged stops there
 
 
 def _plain(value: Any) -> Any:

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from varstudy.analysis.frames import USABLE_STATUS, AnalysisError, eval_curves, usable_runs
+from varstudy.analysis.frames import AnalysisError, eval_curves, usable_runs
 from varstudy.vocabulary import IN_PROGRESS
 
 WITHIN, BELOW, ABOVE = "within", "below min", "above max"
@@ -55,8 +55,13 @@ def verdict(value: float, low: float, high: float) -> str:
     return BELOW if value < low else ABOVE if value > high else WITHIN
 
 
+# curves compared frame by frame with runs that trained to the end: a diverged run's curve stops where it
+# diverged (the tables count it, at its last evaluation; here it is not compared)
+COMPARED_STATUS = ("done",)
+
+
 def _curves(evals: pd.DataFrame, runs: pd.DataFrame | None, tasks: Sequence[str] | None,
-            statuses: Sequence[str] = USABLE_STATUS) -> pd.DataFrame:
+            statuses: Sequence[str] = COMPARED_STATUS) -> pd.DataFrame:
     curves = eval_curves(evals)
     usable = usable_runs(runs, statuses)
     if usable is not None:
@@ -78,7 +83,7 @@ def compare_against(evals: pd.DataFrame, reference_evals: pd.DataFrame, runs: pd
     count too (`evals` then holds their latest attempts' evaluations), each named in a note. Raises
     AnalysisError when the two have no task, or no frame of a shared task, in common.
     """
-    statuses = (*USABLE_STATUS, *IN_PROGRESS) if in_progress else USABLE_STATUS
+    statuses = (*COMPARED_STATUS, *IN_PROGRESS) if in_progress else COMPARED_STATUS
     ours, reference = _curves(evals, runs, tasks, statuses), _curves(reference_evals, reference_runs, tasks)
     common_tasks = sorted(set(ours["task"]) & set(reference["task"]))
     if not common_tasks:

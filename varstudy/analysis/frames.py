@@ -6,7 +6,8 @@ pandas frames with the columns of varstudy/columns.py (the README's "Querying ru
 
 Final-return convention (the paper's tables): a run's score at frame F is the mean over the episodes
 of its last evaluation at or before F (F = None: its last evaluation). The frame actually used is
-kept per run, so a report can say when a run stopped before F.
+kept per run, so a report can say when a run stopped before F. Runs that finished count: `done` and
+`diverged` (a diverged run's last evaluation is its score, and the tables say how many diverged).
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 import pandas as pd
 
+from varstudy.vocabulary import COMPLETED
+
 # Columns the analysis actually needs from each frame (the rest may be absent in hand-made frames).
 REQUIRED = {
     "evals": ("run_id", "method", "task", "seed", "frame", "episode", "episode_return"),
@@ -23,7 +26,9 @@ REQUIRED = {
     "traces": ("run_id", "method", "task", "seed", "frame"),
     "episodes": ("run_id", "method", "task", "seed", "frame", "reward"),
 }
-USABLE_STATUS = ("done",)  # a run counts in a table only when it finished
+# a run counts in a table once it finished: done, or diverged (the paper's tables are over every seed, and a
+# run that diverged is one of them, scored at its last evaluation, as any run that stopped before a frame F)
+USABLE_STATUS = COMPLETED
 
 
 class AnalysisError(ValueError):

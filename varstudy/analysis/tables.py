@@ -202,6 +202,13 @@ def _notes(
                 )
                 why = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
                 notes.append(f"{row} / {column}: {used} of {total} runs ({why or 'no evaluation'})")
+    if runs is not None and "status" in runs.columns:
+        status = runs.drop_duplicates("run_id").set_index("run_id")["status"]
+        diverged = scores[scores["run_id"].map(status).eq("diverged").to_numpy()]
+        for (row, column), cell in diverged.groupby(["row", "column"]):
+            first, last = int(cell["frame"].min()), int(cell["frame"].max())
+            notes.append(f"{row} / {column}: {len(cell)} of {int(n.loc[row, column])} runs diverged, scored "
+                         f"at their last evaluation (frame {first}..{last})")
     counts = {int(v) for v in n.to_numpy().ravel() if v > 0}
     if len(counts) > 1:
         notes.append(f"run counts differ between cells ({', '.join(map(str, sorted(counts)))}): see n")
