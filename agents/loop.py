@@ -30,7 +30,7 @@ import torch
 from agents import checkpoint
 from agents.config import ConfigError, ObsMode, RunConfig, hashed_form
 from agents.drqv2 import resolve_device
-from agents.envs import Env, make_env
+from agents.envs import Env, NonFiniteAction, make_env
 from agents.records import (
     CheckpointRecord,
     Diverged,
@@ -158,17 +158,30 @@ class _Run:
         action = self.agent.act(current.obs, c.step, False, generator)
         if self.update_due():
             self.update()
-        result = self.train_env.step(action)
+        try:
+            result = self.train_env.step(action)  # a non-finite action is refused before the physics
+        except NonFiniteAction as error:
+            self.diverged("action", error.value)
         self.replay.add(action, result.reward, result.discount, result.frame, result.last)
         if result.reward != 0.0:
             c.nonzero_reward_seen = True
         c.step += 1
         return result
 
+    def diverged(self, metric: str, value: float) -> None:
+        """A non-finite loss or action ends the run `diverged`, once (the store never retries it; a NaN
+        action reaching MuJoCo would have been a PhysicsError, a failure retried the same way)."""
+        self.on_record(Diverged(self.frame, self.counters.step, metric, value))
+        raise _Stop("diverged")
+
     def evaluate_if_due(self) -> None:
         c = self.counters
         if c.step % self.eval_every_steps == 0:
-            returns = evaluate(self.agent, self.eval_env, self.config.budget.eval_episodes, c.step, self.gens)
+            try:
+                returns = evaluate(self.agent, self.eval_env, self.config.budget.eval_episodes, c.step,
+                                   self.gens)
+            except NonFiniteAction as error:
+                self.diverged("eval_action", error.value)
             self.emit(EvalRecord(self.frame, c.step, returns))
 
     def update_due(self) -> bool:
@@ -187,8 +200,7 @@ class _Run:
         for name in ("critic_loss", "actor_loss"):
             value = float(metrics[name])
             if not math.isfinite(value):
-                self.emit(Diverged(self.frame, c.step, name, value))
-                raise _Stop("diverged")
+                self.diverged(name, value)
         if trace:
             values = {name: float(metrics.get(name, math.nan)) for name in _TRACE_FIELDS}
             self.emit(TraceRecord(self.frame, c.step, c.updates, **values))
