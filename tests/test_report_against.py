@@ -204,7 +204,7 @@ def _half(db: str) -> str:
                              records=_records("cartpole_balance_sparse", 7))
         store.finish_attempt(claims[stopped.run_id].attempt_id, "stopped",
                              records=_records("cartpole_balance", 7)[:2])
-        assert store.cancel("half") == 1
+        assert store.cancel("half").queued == 1
     store.close()
     return "half"
 

@@ -88,9 +88,10 @@ def test_status_runs_cancel_retry_read_the_store(tmp_path: Path) -> None:
     assert [r["run_id"] for r in listed] == [claimed[0].run_id]
     bad = runner.invoke(app, ["runs", "--status", "finished", "--db", url])
     assert bad.exit_code == 2 and "expected one of" in bad.output
-    assert "2 queued runs cancelled" in runner.invoke(app, ["cancel", "smoke", "--db", url]).output
     store.finish_attempt(claimed[1].attempt_id, "failed", error="boom")
-    assert "1 failed runs queued again" in runner.invoke(app, ["retry", "smoke", "--db", url]).output
+    cancelled = runner.invoke(app, ["cancel", "smoke", "--db", url]).output
+    assert "study smoke: 0 running runs asked to stop, 2 queued runs cancelled" in cancelled, cancelled
+    assert "1 failed run queued again" in runner.invoke(app, ["retry", "smoke", "--db", url]).output
     assert dict(rows(store, "SELECT status, count(*) FROM runs GROUP BY status")) == {
         "done": 1, "queued": 1, "cancelled": 2}
     assert runner.invoke(app, ["cancel", "nope", "--db", url]).exit_code == 2
@@ -106,7 +107,7 @@ def test_cancel_and_retry_take_one_method_task_or_run(tmp_path: Path) -> None:
     statuses = "SELECT method, seed, status FROM runs ORDER BY method, seed"
 
     result = runner.invoke(app, ["cancel", "smoke", "--method", "combined", "--db", url])
-    assert result.exit_code == 0 and "2 queued runs cancelled" in result.output, result.output
+    assert result.exit_code == 0 and "0 running runs asked to stop, 2 queued runs cancelled" in result.output
     assert rows(store, statuses) == [("baseline", 0, "queued"), ("baseline", 1, "queued"),
                                      ("combined", 0, "cancelled"), ("combined", 1, "cancelled")]
     for flag, value, held in (("--task", "walker_run", "walker_walk"),
@@ -124,7 +125,7 @@ def test_cancel_and_retry_take_one_method_task_or_run(tmp_path: Path) -> None:
     assert "0 failed runs queued again" in runner.invoke(app, ["retry", "smoke", "--run", combined_seed_1,
                                                                 "--db", url]).output
     result = runner.invoke(app, ["retry", "smoke", "--run", combined_seed_1, "--cancelled", "--db", url])
-    assert "1 failed or cancelled runs queued again" in result.output, result.output
+    assert "1 failed or cancelled run queued again" in result.output, result.output
     result = runner.invoke(app, ["cancel", "smoke", "--task", "walker_walk", "--method", "baseline",
                                  "--db", url])
     assert "2 queued runs cancelled" in result.output

@@ -20,6 +20,7 @@ import ray.cloudpickle
 
 from agents.config import Budget, RunConfig
 from agents.records import CheckpointRecord, EpisodeRecord, EvalRecord, RunSummary
+from agents.settings import RunSettings
 from tests.scheduler_support import count, local_ray, rows, tiny_spec  # noqa: F401 - fixture
 from varstudy.scheduler import Scheduler, SchedulerOptions
 from varstudy.scheduler.heartbeat import LeaseHeartbeat
@@ -193,10 +194,13 @@ def test_ctrl_c_returns_runs_in_flight_to_the_queue(store, tmp_path, request) ->
     store.submit("s", "spec", specs)
 
     def slow(job: Job, on_record):  # type: ignore[no-untyped-def]
-        time.sleep(30)
+        for _ in range(300):  # silent, deaf to the stop: ended by the worker after the stop grace
+            time.sleep(0.1)
         return episodes(job, on_record)
 
-    scheduler = Scheduler(store, SchedulerOptions(artifacts=str(tmp_path), cpus_per_run=0.5), run=slow)
+    options = SchedulerOptions(artifacts=str(tmp_path), cpus_per_run=0.5,
+                               settings=RunSettings(stop_grace_seconds=1))
+    scheduler = Scheduler(store, options, run=slow)
     # a suite started as a background job inherits SIGINT ignored, and interrupt_main then does nothing
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     request.addfinalizer(lambda: signal.signal(signal.SIGINT, previous))

@@ -388,3 +388,73 @@ def test_ctrl_c_tells_the_agents_to_stop_and_their_processes_end(store, tmp_path
     [pid] = child_pids(tmp_path)
     assert not psutil.pid_exists(pid), "the agent's `sleep 600` outlived the Ctrl-C"
     assert time.monotonic() - started < 120
+
+
+# --- `varstudy cancel` typed while a real `varstudy submit` trains a study ---
+
+STOP_SPEC = """
+methods:
+  heedless: {{agent: "tests.stop_agents:heedless"}}
+  spawner: {{agent: "tests.stop_agents:spawner", pid_dir: "{pid_dir}"}}
+  steady: {{agent: "tests.stop_agents:steady"}}
+studies:
+  stopping:
+    methods: [heedless, spawner, steady]
+    tasks: [walker_walk]
+    seeds: [{seed}]
+    env: {{obs: states}}
+    budget: {{frames: 1000000, eval_every_frames: 1000000, eval_episodes: 1}}
+    run: {{stop_grace_seconds: 2}}
+"""
+
+
+def stop_study(tmp_path: Path) -> tuple[Path, dict[str, str]]:
+    """The study file, with a seed at which `steady` is claimed last (its run id sorts last): it stays
+    queued behind the two others (two at a time), which run until they are stopped."""
+    from varstudy.spec import Overrides, expand, load_spec
+
+    (tmp_path / "pids").mkdir()
+    path = tmp_path / "experiments.yaml"
+    for seed in range(50):
+        path.write_text(STOP_SPEC.format(pid_dir=tmp_path / "pids", seed=seed))
+        ids = {run.method: run.run_id for run in expand(load_spec(path), "stopping", Overrides()).runs}
+        if ids["steady"] == max(ids.values()):
+            return path, ids
+    raise AssertionError("no seed puts steady last")
+
+
+def test_varstudy_cancel_stops_a_running_study_within_a_record_and_the_grace(local_ray, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from tests.scheduler_support import table_ready, varstudy_process
+
+    spec, ids = stop_study(tmp_path)
+    url = f"sqlite:///{tmp_path / 'v.db'}"
+    submit = varstudy_process("submit", str(spec), "--study", "stopping", "--db", url, "--artifacts",
+                              str(tmp_path / "art"), "--address", local_ray, "--cpus-per-run", "1",
+                              "--max-parallel", "2", "--quiet")
+    store = Store.open(url)
+    try:
+        wait_for(lambda: table_ready(store) and both_reporting(store), 240, "two runs sending records")
+        at = time.time()
+        cancel = varstudy_process("cancel", "stopping", "--db", url)
+        said = cancel.communicate(timeout=120)[0].decode()
+        output = submit.communicate(timeout=120)[0].decode()
+    finally:
+        submit.kill()
+    assert cancel.returncode == 0, said
+    assert said.strip() == "study stopping: 2 running runs asked to stop, 1 queued run cancelled"
+    assert submit.returncode == 0, output  # the scheduler exits: nothing is left to run
+    assert "Traceback" not in output, output
+    assert statuses(store) == {run_id: ("cancelled", 0, 1) for run_id in ids.values()}
+    attempts = {run_id: (outcome, error, ended - at) for run_id, outcome, error, ended in rows(
+        store, "SELECT run_id, outcome, error, ended_at FROM attempts")}
+    assert set(attempts) == {ids["heedless"], ids["spawner"]}  # steady never started
+    outcome, error, took = attempts[ids["spawner"]]
+    assert (outcome, error) == ("stopped", "stopped: the run was cancelled (varstudy cancel); the agent "
+                                           "stopped when emit returned True")
+    assert took < 1 + 0.1 + 10, took  # the scheduler's check, one record (0.1 s), room for a busy machine
+    outcome, error, took = attempts[ids["heedless"]]
+    assert outcome == "stopped" and re.search(r"after the 2 s grace \(run.stop_grace_seconds\); \d+ records "
+                                              r"sent after emit returned True were dropped$", error), error
+    assert 2 < took < 1 + 2 + 10, took
+    [pid_file] = (tmp_path / "pids").iterdir()
+    assert not psutil.pid_exists(int(pid_file.read_text())), "the spawner's `sleep 600` outlived its attempt"

@@ -270,7 +270,7 @@ def test_in_progress_reads_each_unfinished_run_through_its_latest_attempt(store:
                          records=[EvalRecord(0, 0, (10.0,)), EvalRecord(2000, 1000, (20.0,))])
     store.finish_attempt(stopped.attempt_id, "stopped",
                          records=[EvalRecord(0, 0, (100.0,)), EvalRecord(2000, 1000, (200.0,))])
-    assert store.cancel("s") == 2
+    assert store.cancel("s").queued == 2
     store.retry_failed("s", include_cancelled=True, selection=Selection(run_ids=[resumed.run_id]))
     [again] = store.claim("a", 60, limit=2)  # the cancelled run stays cancelled
     assert again.run_id == resumed.run_id and again.attempt_id > resumed.attempt_id
@@ -349,16 +349,20 @@ def test_a_run_waits_for_its_dependencies(store: Store) -> None:
 
 
 def test_cancel_leaves_done_runs_and_stops_queued_ones(store: Store) -> None:
+    """A queued run is cancelled; a running one is cancelled with its lease kept, which asks its
+    scheduler to stop it (tests/test_stop.py follows it to the end)."""
     store.submit("s", "", [tiny_run(seed) for seed in range(3)])
     [done] = store.claim("a", 60)
     store.finish_attempt(done.attempt_id, "done")
     [running] = store.claim("a", 60)
-    assert store.cancel("s") == 1
+    cancelled = store.cancel("s")
+    assert (cancelled.running, cancelled.queued) == (1, 1)
     assert store.claim("a", 60) == []
     statuses = dict(sql(store, "SELECT run_id, status FROM runs"))
-    assert statuses[done.run_id] == "done" and statuses[running.run_id] == "running"
-    assert sorted(statuses.values()) == ["cancelled", "done", "running"]
-    assert store.retry_failed("s", include_cancelled=True) == 1
+    assert statuses[done.run_id] == "done" and statuses[running.run_id] == "cancelled"
+    assert sorted(statuses.values()) == ["cancelled", "cancelled", "done"]
+    assert store.held_cancelled("a") == [running.run_id]
+    assert store.retry_failed("s", include_cancelled=True) == 1  # the one still stopping stays cancelled
 
 
 def test_release_requeues_without_counting_a_failure(store: Store) -> None:

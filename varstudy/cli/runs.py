@@ -224,4 +224,5 @@ def retry(study: Annotated[str, typer.Argument(help="The study whose failed runs
     selection = _selection(store, study, method, task, run_id)
     queued = store.retry_failed(study, include_cancelled=cancelled, selection=selection)
     what = "failed or cancelled" if cancelled else "failed"
-    console.print(f"study {study}: {queued} {what} runs queued again; run them with: varstudy resume {study}")
+    console.print(f"study {study}: {_runs(queued, what)} queued again; run them with: "
+                  f"varstudy resume {study}", markup=False, highlight=False)
