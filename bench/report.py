@@ -76,13 +76,16 @@ def build_database(runs: int) -> str:
 
     directory = Path(tempfile.mkdtemp(prefix="bench-report-"))
     evals, _ = synthetic_evals(runs)
-    csv = directory / "curves.csv"
-    evals[["method", "task", "seed", "frame", "episode", "episode_return"]].to_csv(csv, index=False)
+    columns = ["method", "task", "seed", "frame", "episode", "episode_return"]
+    paths = []  # a file per method: the import caps one CSV's size
+    for method, rows in evals[columns].groupby("method", sort=False):
+        paths.append(directory / f"curves-{method}.csv")
+        rows.to_csv(paths[-1], index=False)
     url = f"sqlite:///{directory / 'bench.db'}"
     start = time.perf_counter()
     store = Store.open(url)
     with session_scope(store.engine, write=True) as session:
-        import_curves(session, [csv], "bench", None)
+        import_curves(session, paths, "bench", None)
     store.close()
     BUILD_SECONDS.append(round(time.perf_counter() - start, 3))
     return url

@@ -7,14 +7,22 @@ all failed, were cancelled or have not finished would otherwise vanish from it w
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import pandas as pd
 
 from varstudy.vocabulary import COMPLETED, IN_PROGRESS
 
-if TYPE_CHECKING:
-    from varstudy.report.study import StudyData
+
+class ReadStudy(Protocol):
+    """What the notes need of a study as a report read it (report.data.StudyData is one): this module
+    imports nothing of the report, so the report's modules import it without a circle."""
+
+    @property
+    def runs(self) -> pd.DataFrame | None: ...
+
+    @property
+    def in_progress(self) -> bool: ...
 
 
 def _counts(runs: pd.DataFrame) -> str:
@@ -45,7 +53,7 @@ def left_out_notes(runs: pd.DataFrame | None, shown: Sequence[str] = COMPLETED) 
     return tuple(notes)
 
 
-def shown_notes(data: StudyData) -> tuple[str, ...]:
+def shown_notes(data: ReadStudy) -> tuple[str, ...]:
     """`left_out_notes` of a study as the report read it (with --in-progress, unfinished runs are shown)."""
     return left_out_notes(data.runs, (*COMPLETED, *IN_PROGRESS) if data.in_progress else COMPLETED)
 
