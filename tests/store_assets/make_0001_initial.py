@@ -28,7 +28,7 @@ def main(path: Path) -> None:
     migrate.upgrade(engine, "0001_initial")
     with session_scope(engine, write=True) as session:
         queue.submit(session, "old", "methods: {baseline: {}}\n", [tiny_run(0), tiny_run(1)], 3)
-        [claim] = queue.claim(session, "old-scheduler", 60, 1)
+        [claim] = [won.claim() for won in queue.claim_runs(session, "old-scheduler", 60, 1)]
         trace = TraceRecord(4000, 2000, 0, **{m: 0.5 for m in TRACE_METRICS} | {"ssl_loss": math.nan})
         attempts.write_records(session, claim.attempt_id, [
             EvalRecord(0, 0, (10.0, 20.0)), EvalRecord(8000, 4000, (30.0, 50.0)),

@@ -273,10 +273,6 @@ class Won:
                      depends_on=self.depends_on, variant=self.variant, config_json=self.config)
 
 
-def claim(session: Session, owner: str, lease_seconds: float, limit: int) -> list[Claim]:
-    return [won.claim() for won in claim_runs(session, owner, lease_seconds, limit)]
-
-
 def claim_runs(session: Session, owner: str, lease_seconds: float, limit: int) -> list[Won]:
     """Claim up to `limit` runs for `owner`, oldest first, with one guarded UPDATE per round.
 
