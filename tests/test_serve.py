@@ -282,3 +282,14 @@ def test_the_pages_on_postgresql() -> None:
     finally:
         stop(process)
         drop_pg_database(url, admin)
+
+
+def test_the_cli_loads_no_web_library_until_serve_runs() -> None:
+    """`varstudy --help` and the read commands stay quick: the web libraries load in serve only."""
+    import sys
+
+    probe = ("import sys, varstudy.cli; from varstudy.cli import serve; "
+             "print(sorted(m for m in ('starlette', 'uvicorn', 'plotly', 'jinja2') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True,
+                         cwd=Path(__file__).resolve().parent.parent)
+    assert out.stdout.strip() == "[]"

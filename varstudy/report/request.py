@@ -8,8 +8,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from agents.config import FRAMES_MAX
+from varstudy.output import Format
 
-FORMATS = ("table", "md", "markdown", "latex", "csv", "json")
+FORMATS = (*(fmt.value for fmt in Format), "md")  # the CLI's one --format vocabulary, and md for markdown
 MAX_REPS = 100_000  # rliable's bootstrap: 100k replications take minutes already
 MAX_SEED = 2**32 - 1  # numpy's seeds
 
