@@ -19,7 +19,7 @@ import torch
 
 
 class Batch(NamedTuple):
-    """A minibatch on the agent's device (see COMMON.md, interface 1)."""
+    """A minibatch on the agent's device: what `ReplayBuffer.sample` gives and `DrQV2Agent.update` takes."""
 
     obs: torch.Tensor  # uint8 (B, C*stack, H, W) or float32 (B, D)
     action: torch.Tensor  # float32 (B, A)
