@@ -47,8 +47,9 @@ def insert_ignoring_duplicates(session: Session, table: str, rows: Sequence[Row]
 
     A re-sent batch is a no-op. This is the hot path (millions of rows per study), so the driver
     gets plain tuples, never an ORM dict per row. On SQLite the rows go as multi-row INSERTs of
-    SQLITE_ROWS_PER_INSERT rows (one statement step per 250 rows instead of one per row: 10-30% faster
-    than executemany, bench/store.py); psycopg's executemany pipelines its statements already.
+    SQLITE_ROWS_PER_INSERT rows (one statement step per 250 rows instead of one per row: faster than
+    executemany, as bench/README.md's store figures show); psycopg's executemany pipelines its
+    statements already.
     """
     connection = session.connection()
     dialect = connection.dialect
@@ -81,7 +82,7 @@ def _driver_sql(session: Session, statement: str, parameters: tuple[Any, ...]) -
     """A fixed statement written with `?` marks, run as the driver's SQL (psycopg takes `%s`).
 
     The per-batch statements of the hot path go this way: SQLAlchemy's Core execution of even a
-    cached statement costs ~0.3 ms each, which is most of a small batch's time.
+    cached statement costs more than the driver's work on a small batch.
     """
     connection = session.connection()
     if connection.dialect.name != "sqlite":
