@@ -149,7 +149,7 @@ class RunRecords:
         wanted = self.run.budget.eval_episodes
         if len(record.episode_returns) != wanted:
             raise refusal(record, "episode_returns", f"exactly {wanted:,} returns (the run's "
-                          "budget.eval_episodes)", f"{len(record.episode_returns):,} returns")
+                          "budget.eval_episodes)", len(record.episode_returns))
         if record.random_action_prob != self.run.random_action_prob:
             raise refusal(record, "random_action_prob", f"{self.run.random_action_prob!r} (the run's "
                           "random_action_prob)", record.random_action_prob)

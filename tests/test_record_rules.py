@@ -97,7 +97,7 @@ BROKEN = [
          "evaluations come in strictly increasing frames, found 0"),
     case("eval episodes", [evaluation(0, episodes=3)],
          "EvalRecord.episode_returns: expected exactly 2 returns (the run's budget.eval_episodes), ",
-         "found '3 returns'"),
+         "found 3"),
     case("eval random actions", [evaluation(0, p=0.5)],
          "EvalRecord.random_action_prob: expected 0.0 (the run's random_action_prob), found 0.5"),
     # episodes: strictly increasing index, each starting where the one before ended or later
