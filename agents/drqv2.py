@@ -1,22 +1,15 @@
 """DrQ-v2 (Yarats et al. 2021) with every modification of the paper, in the reference's shape.
 
-facebookresearch/drqv2's drqv2.py, top to bottom: Encoder, Actor, Critic, then the agent, whose update
-augments obs and next obs (random shift), encodes obs with gradient and next obs without, steps the
-critic (and encoder) on the clipped double-Q target, steps the actor on detached features, then
-soft-updates the target critic. Each switch of `AgentConfig` is read where it acts (grep the field).
-The action penalty is lambda * the mean over batch and action dimensions of a_pre^2 (the authors' code
-averages; the paper writes lambda * ||a_pre||^2).
-
-Layout, not function, differs from the reference: layers have names (`trunk.linear`, `Q1.fc2`,
-`policy.out`); the encoder flattens its last map in (H, W, C) order and the trunks' first Linear
-stores its columns in that order (`hwc_columns`, applied once to the reference's initial weights; a
-channels-last map flattens for free); the random shift is an exact integer crop (agents/augment.py).
-
-`kernels` (a worker setting; agents/kernels.py) says how the update runs: `plain` calls these modules;
-`cpu` calls them too, with the critic held constant in the actor's objective, and computes the pixel
-encoder with fused CPU kernels checked against `Encoder.forward` when the agent is built. Diagnostics
-(agents.records.TraceRecord) come from `diagnostics`, on traced updates only. Randomness comes only
-from the generators passed in: `init_generator` at construction, `generator` in `act` and `update`.
+As facebookresearch/drqv2's drqv2.py: Encoder, Actor, Critic, then the agent, whose update augments
+obs and next obs, encodes obs with gradient and next obs without, steps the critic (and encoder) on
+the clipped double-Q target and the actor on detached features, then soft-updates the target critic.
+Each switch of `AgentConfig` is read where it acts (grep the field). Only the layout differs: named
+layers (`trunk.linear`, `Q1.fc2`); the last map flattened in (H, W, C) order, the trunks' first Linear
+storing its columns so (`hwc_columns`); the random shift an exact integer crop (agents/augment.py).
+`kernels` (a worker setting, agents/kernels.py): `plain` calls these modules, `cpu` calls them with
+the critic constant in the actor's objective and a fused pixel encoder checked against
+`Encoder.forward`. TraceRecord's metrics come from `diagnostics`, on traced updates only. Randomness
+comes only from the generators passed in (`init_generator`; `generator` of `act` and `update`).
 """
 
 from __future__ import annotations
@@ -26,7 +19,7 @@ import copy
 import math
 from collections import OrderedDict
 from collections.abc import Mapping
-from typing import Any, Literal, NamedTuple
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -38,6 +31,7 @@ from agents.augment import RandomShift
 from agents.config import AgentConfig, Normalization, ObsMode, QReduce
 from agents.kernels import CpuEncoder, choose_kernels, constant
 from agents.precision import training_precision
+from agents.replay import Batch as BatchLike  # what `update` reads: obs, action, reward, discount, next_obs
 
 Penultimate = Literal["none", "pnorm", "layer_norm", "spectral"]
 # what each normalization puts at the penultimate place of the (actor, critic) heads
@@ -66,9 +60,6 @@ class Encoder(nn.Module):
     def __init__(self, obs_shape: tuple[int, ...], channels: int, pixels: bool) -> None:
         super().__init__()
         self.pixels = pixels
-        if len(obs_shape) != (3 if pixels else 1):
-            raise ValueError(f"{'pixel' if pixels else 'state'} obs_shape must be "
-                             f"{'(C, H, W)' if pixels else '(D,)'}, found {obs_shape}")
         if pixels:
             self.net = nn.Sequential(
                 nn.Conv2d(obs_shape[0], channels, 3, stride=2), nn.ReLU(inplace=True),
@@ -92,10 +83,8 @@ class Encoder(nn.Module):
 
 def hwc_columns(linear: nn.Linear, chw: tuple[int, ...]) -> None:
     """Reorder a Linear's input columns from (C, H, W) to (H, W, C) flattening, in place."""
-    c, h, w = chw
-    out = linear.weight.shape[0]
-    weight = linear.weight.data.view(out, c, h, w)
-    linear.weight.data = weight.permute(0, 2, 3, 1).reshape(out, -1).contiguous()
+    weight = linear.weight.data.view(linear.weight.shape[0], *chw)
+    linear.weight.data = weight.permute(0, 2, 3, 1).reshape(weight.shape[0], -1).contiguous()
 
 
 class Trunk(nn.Sequential):
@@ -199,21 +188,10 @@ def truncated_normal_sample(mu: Tensor, std: float, clip: float | None, noise: T
     return x - x.detach() + x.clamp(-1.0 + 1e-6, 1.0 - 1e-6).detach()
 
 
-class BatchLike(NamedTuple):
-    """The fields of `agents.replay.Batch` the agent reads (any NamedTuple with them works)."""
-
-    obs: Tensor
-    action: Tensor
-    reward: Tensor
-    discount: Tensor
-    next_obs: Tensor
-
-
 def resolve_device(config: AgentConfig) -> torch.device:
     """`device: auto` means CUDA when present."""
-    if config.device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(config.device)
+    auto = "cuda" if torch.cuda.is_available() else "cpu"
+    return torch.device(auto if config.device == "auto" else config.device)
 
 
 def _grad_norm(params: list[nn.Parameter], device: torch.device) -> Tensor:
@@ -253,10 +231,10 @@ class DrQV2Agent:
                 with torch.random.fork_rng(devices=[]):
                     torch.manual_seed(seed)
                     spectral_norm(head.last_hidden)
-        self.encoder_target: Encoder | None = None
         if self.ssl_head is not None:
             self.ssl_head.apply(lambda m: weight_init(m, g))
-            self.encoder_target = copy.deepcopy(self.encoder).requires_grad_(False)
+        self.encoder_target = (copy.deepcopy(self.encoder).requires_grad_(False) if self.ssl_head is not None
+                               else None)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.names = [name for name in NETWORK_NAMES if getattr(self, name) is not None]
         for name in self.names:
@@ -268,25 +246,20 @@ class DrQV2Agent:
                               else self.encoder_target)
         self.aug = RandomShift(pad=4) if self.pixels else None
         self.params = {name: list(getattr(self, name).parameters()) for name in self.names}  # made once
-        self.opts = {name: self._adam(name) for name in ("encoder", "actor", "critic", "ssl_head")
-                     if name in self.names}
+        self.opts = {name: torch.optim.Adam(self.params[name], lr=config.lr, fused=True)  # fused: same math
+                     for name in ("encoder", "actor", "critic", "ssl_head") if name in self.names}
+        for opt in self.opts.values():
+            opt.param_groups[0]["base_lr"] = config.lr  # before warm-up; a pretrained encoder scales it
         self.norm_before_clip: dict[str, Tensor] = {}
         self.num_updates = 0
-
-    def _adam(self, name: str) -> torch.optim.Adam:
-        opt = torch.optim.Adam(self.params[name], lr=self.config.lr, fused=True)  # one pass, same math
-        for group in opt.param_groups:
-            group["base_lr"] = self.config.lr  # lr before warm-up; a pretrained encoder scales it
-        return opt
 
     def ssl_on(self, step: int) -> bool:
         """The self-supervised loss is on for the first `ssl_steps` agent steps ("all": always)."""
         return self.config.ssl_steps == "all" or step < self.config.ssl_steps
 
     def autocast(self) -> contextlib.AbstractContextManager[Any]:
-        if self.precision == "bf16":
-            return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
-        return contextlib.nullcontext()
+        bf16 = self.precision == "bf16"
+        return torch.autocast(self.device.type, torch.bfloat16) if bf16 else contextlib.nullcontext()
 
     def train(self, training: bool = True) -> None:
         for name in self.names:
@@ -310,7 +283,8 @@ class DrQV2Agent:
         self.train(True)
         return mu[0].cpu().numpy().astype(np.float32)
 
-    def update(self, batch: Any, step: int, generator: torch.Generator, trace: bool) -> dict[str, float]:
+    def update(self, batch: BatchLike, step: int, generator: torch.Generator,
+               trace: bool) -> dict[str, float]:
         """One DrQ-v2 update; every TraceRecord metric when `trace` (the losses always)."""
         obs, action, reward, next_obs = batch.obs, batch.action, batch.reward, batch.next_obs
         if self.aug is not None:
@@ -367,14 +341,15 @@ class DrQV2Agent:
             self.opts[name].zero_grad(set_to_none=True)
         loss.backward()
         for name in learners:
-            self._clip(name)
+            self._clip(name)  # every group clipped before any steps
         for name in learners:
             self.opts[name].step()
         return {"critic_loss": critic_loss.detach(), "ssl_loss": ssl_loss.detach(), "q1": q1.detach(),
                 "q2": q2.detach(), "target_q": target_q}
 
     def update_actor(self, feature: Tensor, step: int, generator: torch.Generator) -> dict[str, Tensor]:
-        """Actor step on -Q(features, sampled action) (+ the pre-tanh penalty); trains the actor only."""
+        """Actor step on -Q(features, sampled action) (+ the penalty: lambda times the mean over batch and
+        action dimensions of a_pre^2, the authors' code; the paper writes lambda ||a_pre||^2)."""
         std = self.config.stddev_schedule(step)
         with self.autocast():
             pre = self.actor(feature).float()
@@ -411,11 +386,9 @@ class DrQV2Agent:
     def diagnostics(self, seen: Mapping[str, Tensor], obs: Tensor, action: Tensor,
                     reward: Tensor) -> dict[str, Tensor]:
         """TraceRecord's metrics of the update just made (`seen`: what its steps kept), as tensors.
-
-        Gradient norms are before clipping (but actor_grad_norm_clipped); q_change is the mean over the
-        batch and both heads of |Q_after - Q_before| on the same augmented obs and replayed action,
-        Q_after from the stepped encoder and critic in eval mode (no spectral-norm iteration, so that
-        tracing changes nothing); mean_q is the mean of the actor loss's Q (reduced by actor_q)."""
+        Gradient norms before clipping (but actor_grad_norm_clipped); q_change: mean |Q_after - Q_before|
+        over batch and heads, Q_after from the stepped encoder and critic in eval mode (no spectral-norm
+        iteration: tracing changes nothing); mean_q: the actor loss's Q (reduced by actor_q)."""
         def norm(name: str) -> Tensor:
             before = self.norm_before_clip.get(name)
             return before if before is not None else _grad_norm(self.params[name], self.device)
@@ -438,8 +411,6 @@ class DrQV2Agent:
                 torch.stack([torch.linalg.vector_norm(p.detach()) for p in self.params["actor"]])),
         }
 
-    # --- checkpoints and pretrain (the payload around these: agents/checkpoint.py) ---------------
-
     def state_dict(self) -> dict[str, Any]:
         """Networks, optimisers and the update count, as copies (later updates do not change it)."""
         nets = {name: getattr(self, name).state_dict() for name in self.names}
@@ -454,7 +425,7 @@ class DrQV2Agent:
         self.num_updates = int(state["num_updates"])
 
     def encoder_state(self) -> dict[str, Tensor]:
-        return {k: v.detach().clone() for k, v in self.encoder.state_dict().items()}
+        return copy.deepcopy(self.encoder.state_dict())
 
     def load_pretrained_encoder(self, encoder_state: Mapping[str, Tensor]) -> None:
         """Pretrain: copy another run's encoder weights exactly; scale the encoder's lr."""

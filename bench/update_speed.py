@@ -1,11 +1,11 @@
 """Milliseconds per DrQ-v2 update: agents/drqv2.py against the plain reference layout, side by side.
 
 `measure_updates` times one update (augmentation included) of our agent as the training loop runs
-it (agents/fast.py's CPU kernels; fp32 and opt-in bf16)
-and of `tests/reference_drqv2.py` (NCHW, grid_sample shift, drqv2's structure) on the same
-synthetic batch, interleaved repeat by repeat so that load from other processes hits both alike,
-and reports medians. `bench/agent.py` imports it; run this file to print a table and write
-bench/results/update_speed.json.
+it (`kernels: auto`, agents/kernels.py: the cpu kernels on a CPU; `--kernels auto plain` adds the
+plain modules; fp32 and opt-in bf16) and of `tests/reference_drqv2.py` (NCHW, grid_sample shift,
+drqv2's structure) on the same synthetic batch, interleaved repeat by repeat so that load from other
+processes hits all alike, and reports medians. `bench/agent.py` imports it; run this file to print
+a table and write bench/results/update_speed.json.
 """
 
 from __future__ import annotations
@@ -48,12 +48,9 @@ def make_batch(mode: str, batch_size: int, device: torch.device, seed: int = 0) 
 
 
 def _ours(
-    mode: str, precision: str, device: torch.device, fast: bool = True
+    mode: str, precision: str, device: torch.device, kernels: str = "auto"
 ) -> Callable[[BatchLike, torch.Generator], Any]:
-    """Our update as the training loop runs it (`fast`), or the plain modules.
-
-    `fast`: agents/fast.py's CPU kernels.
-    """
+    """Our update on `kernels` (agents/kernels.py; auto: as the training loop runs it by default)."""
     config = AgentConfig(precision=precision)  # type: ignore[arg-type]
     shape = PIXEL_SHAPE if mode == "pixels" else STATE_SHAPE
     agent = DrQV2Agent(
@@ -63,7 +60,7 @@ def _ours(
         obs_mode=ObsMode(mode),
         init_generator=torch.Generator().manual_seed(0),
         device=device,
-        fast=fast,
+        kernels=kernels,
     )
     return lambda batch, g: agent.update(batch, 10_000, g, trace=False)
 
@@ -90,10 +87,12 @@ def _time_once(fn: Callable[[BatchLike, torch.Generator], Any], batch: BatchLike
 
 def measure_updates(modes: Sequence[str] = ("pixels", "states"), batch_sizes: Sequence[int] = (256, 64),
                     precisions: Sequence[str] = ("fp32", "bf16"), repeats: int = 5, warmup: int = 2,
-                    device: str | torch.device = "cpu") -> list[dict[str, Any]]:
+                    device: str | torch.device = "cpu",
+                    kernels: Sequence[str] = ("auto",)) -> list[dict[str, Any]]:
     """Median ms per update for each (mode, batch, implementation); the reference runs in fp32.
 
-    Returns rows: mode, batch_size, impl ("reference" | "ours"), precision, device, ms (median wall),
+    Returns rows: mode, batch_size, impl ("reference" | "ours" | "ours (plain)": `kernels` other than
+    auto are named), kernels (what ran: plain or cpu), precision, device, ms (median wall),
     cpu_ms (median process CPU time, both threads), ms_all, speedup and cpu_speedup (reference
     median / this median; 1.0 for the reference).
     """
@@ -104,7 +103,9 @@ def measure_updates(modes: Sequence[str] = ("pixels", "states"), batch_sizes: Se
             batch = make_batch(mode, batch_size, device)
             impls = {("reference", "fp32"): _reference(mode, device)}
             for precision in precisions:
-                impls[("ours", precision)] = _ours(mode, precision, device)
+                for k in kernels:
+                    name = "ours" if k == "auto" else f"ours ({k})"
+                    impls[(name, precision)] = _ours(mode, precision, device, k)
             rows.extend(_interleaved(impls, batch, mode, device, warmup, repeats))
     return rows
 
@@ -131,10 +132,10 @@ def _interleaved(impls: dict[tuple[str, str], Callable[[BatchLike, torch.Generat
 
 
 def _table(rows: list[dict[str, Any]]) -> str:
-    lines = [f"{'mode':7} {'batch':>5} {'impl':10} {'prec':5} {'wall ms':>9} {'speedup':>8} {'cpu ms':>9} "
+    lines = [f"{'mode':7} {'batch':>5} {'impl':12} {'prec':5} {'wall ms':>9} {'speedup':>8} {'cpu ms':>9} "
              f"{'speedup':>8}"]
     for r in rows:
-        lines.append(f"{r['mode']:7} {r['batch_size']:>5} {r['impl']:10} {r['precision']:5} "
+        lines.append(f"{r['mode']:7} {r['batch_size']:>5} {r['impl']:12} {r['precision']:5} "
                      f"{r['ms']:>9.1f} {r['speedup']:>7.2f}x {r['cpu_ms']:>9.1f} {r['cpu_speedup']:>7.2f}x")
     return "\n".join(lines)
 
@@ -148,12 +149,15 @@ def main() -> None:
     parser.add_argument("--modes", nargs="+", default=["pixels", "states"])
     parser.add_argument("--batch-sizes", nargs="+", type=int, default=[256, 64])
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    parser.add_argument("--kernels", nargs="+", default=["auto"], choices=["auto", "plain", "cpu"],
+                        help="our update's kernels, each timed beside the reference (default: auto)")
+    parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"], choices=["fp32", "bf16"])
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "update_speed.json"))
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     rows = measure_updates(modes=args.modes, batch_sizes=args.batch_sizes, repeats=args.repeats,
-                           device=args.device)
+                           device=args.device, kernels=args.kernels, precisions=args.precisions)
     print(machine.header())
     print(_table(rows))
     out = Path(args.out)

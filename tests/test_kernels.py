@@ -7,6 +7,7 @@ from __future__ import annotations
 import copy
 import math
 import warnings
+from collections.abc import Iterator
 
 import pytest
 import torch
@@ -28,6 +29,15 @@ from tests.agent_helpers import PIXEL_SHAPE, gen, make_agent, make_batch
 
 CL = torch.channels_last
 KERNELS = ["plain", "cpu"]
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> Iterator[None]:
+    """Tiny networks run fastest on one thread (and the machine's cores are shared); restored after."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 def _encoders(seed: int = 1) -> tuple[Encoder, CpuEncoder]:
@@ -268,12 +278,13 @@ SWITCH_CASES: dict[str, dict[str, object]] = {
 
 
 @pytest.mark.filterwarnings("ignore:precision bf16 on a:RuntimeWarning")
-@pytest.mark.parametrize("mode", ["states", "pixels"])
 @pytest.mark.parametrize("case", list(SWITCH_CASES))
-def test_every_switch_trains_equal_to_rounding_on_both_kernels(mode: str, case: str) -> None:
+def test_every_switch_trains_equal_to_rounding_on_both_kernels(case: str) -> None:
     """Two traced updates (every TraceRecord metric, then the networks) of each switch on `plain`
     and `cpu`: equal to float32 rounding (bf16: the losses and actions to bf16 rounding).
-    tests/test_modifications.py checks each switch's numbers by hand on each kernel."""
+    Pixels: both kernels' pieces act (the fused encoder, the constant critic); tests/test_modifications.py
+    checks each switch's numbers by hand on each kernel, states and pixels."""
+    mode = "pixels"
     overrides = SWITCH_CASES[case]
     agents = {k: make_agent(mode, kernels=k, **overrides) for k in KERNELS}
     assert [a.kernels for a in agents.values()] == KERNELS
