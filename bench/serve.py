@@ -4,8 +4,10 @@ The study is bench/report.py's (2,000 runs x 101 evaluations x 10 episodes: 2.02
 written through the store's import), or an existing one (--db URL --study NAME). A real `varstudy
 serve` process answers; each page is fetched over HTTP once cold (nothing cached: the server has
 just started) and then --repeat times warm (the views the pages poll are cached until a run
-changes), and the cold time and the warm median are reported. Prints a rich table and writes
-bench/results/serve.json with the machine (CPU, cores, load average).
+changes), and the cold time and the warm median are reported. The study's slow parts (its tables,
+outliers and curves) answer at once with what was built last and build on a thread of their own;
+"built" is how long the first one took to be ready (asked again every 0.2 s, as a page would).
+Prints a rich table and writes bench/results/serve.json with the machine (CPU, cores, load average).
 
     python bench/serve.py                                   # builds the 2,000-run database first
     python bench/serve.py --db sqlite:////tmp/x.db --study bench
@@ -42,13 +44,22 @@ def pages(study: str, run_id: str) -> list[str]:
             f"{base}/run/{run_id}/fragment", f"{base}/run/{run_id}/run.json"]
 
 
-def fetch(address: str, path: str) -> tuple[float, int, int]:
-    """(seconds, status, bytes) of one GET."""
+def fetch(address: str, path: str) -> tuple[float, int, int, bool]:
+    """(seconds, status, bytes, still being built) of one GET."""
     start = time.perf_counter()
     with urllib.request.urlopen(f"{address}{path}", timeout=120) as response:
         body = response.read()
         status = response.status
-    return time.perf_counter() - start, status, len(body)
+    pending = b'data-pending="1"' in body or b'"pending":true' in body
+    return time.perf_counter() - start, status, len(body), pending
+
+
+def built(address: str, path: str) -> float:
+    """Seconds until the slow part at `path` is ready."""
+    start = time.perf_counter()
+    while fetch(address, path)[3]:
+        time.sleep(0.2)
+    return time.perf_counter() - start
 
 
 def first_run(url: str, study: str) -> str:
@@ -88,20 +99,25 @@ def main() -> None:
     results = []
     try:
         for path in pages(args.study, first_run(args.db, args.study)):
-            cold, status, size = fetch(address, path)
+            cold, status, size, pending = fetch(address, path)
+            ready = round(cold + built(address, path), 3) if pending else None
+            size = fetch(address, path)[2] if pending else size
             warm = statistics.median(fetch(address, path)[0] for _ in range(args.repeat))
             results.append({"page": path, "status": status, "bytes": size, "cold_seconds": round(cold, 3),
-                            "warm_seconds": round(warm, 3), "ok": status == 200 and cold <= TARGET_SECONDS})
+                            "warm_seconds": round(warm, 3), "built_seconds": ready,
+                            "ok": status == 200 and cold <= TARGET_SECONDS and warm <= TARGET_SECONDS})
     finally:
         process.terminate()
         process.wait(timeout=60)
     table = Table(title=f"varstudy serve over {args.db} (study {args.study}); target <= {TARGET_SECONDS:g} s")
-    for column in ("page", "status", "KB", "cold s", "warm s", f"<= {TARGET_SECONDS:g} s"):
+    for column in ("page", "status", "KB", "cold s", "warm s", "built s", f"<= {TARGET_SECONDS:g} s"):
         table.add_column(column, justify="left" if column == "page" else "right")
     for row in results:
         table.add_row(row["page"], str(row["status"]), f"{row['bytes'] / 1024:,.0f}",
                       f"{row['cold_seconds']:.3f}",
-                      f"{row['warm_seconds']:.3f}", "yes" if row["ok"] else "NO")
+                      f"{row['warm_seconds']:.3f}",
+                      "" if row["built_seconds"] is None else f"{row['built_seconds']:.3f}",
+                      "yes" if row["ok"] else "NO")
     Console().print(machine.header())
     Console().print(table)
     out = Path(__file__).parent / "results" / "serve.json"

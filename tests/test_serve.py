@@ -9,6 +9,7 @@ import json
 import os
 import signal
 import subprocess
+import time
 import urllib.error
 import urllib.request
 from collections.abc import Iterator
@@ -37,6 +38,17 @@ class Served:
                 return response.status, response.read().decode(), dict(response.headers)
         except urllib.error.HTTPError as error:
             return error.code, error.read().decode(), dict(error.headers)
+
+    def built(self, path: str) -> str:
+        """A slow part once the server has built it (the first asks start the build)."""
+        deadline = time.monotonic() + 120
+        while True:
+            status, text, _ = self.get(path)
+            assert status == 200, text
+            if 'data-pending="1"' not in text and '"pending":true' not in text:
+                return text
+            assert time.monotonic() < deadline, f"{path} still pending"
+            time.sleep(0.2)
 
 
 def start(url: str, *extra: str) -> tuple[subprocess.Popen, int]:
@@ -78,10 +90,10 @@ def test_a_study_page_shows_progress_tables_outliers_and_troubles(served: Served
     status, page, _ = served.get(f"/study/{STUDY}")
     assert status == 200 and '<span data-count="done">4</span>' in page and "held by tester" in page
     assert 'data-curves="/study/web/curves.json"' in page and "/static/plotly.min.js" in page
-    _, tables, _ = served.get(f"/study/{STUDY}/fragment/tables")
+    tables = served.built(f"/study/{STUDY}/fragment/tables")
     assert "<h2>table main</h2>" in tables and "<h2>table rel-std</h2>" in tables
     assert "<b>206.0</b>" in tables  # combined's mean (bold: the column's best), as report prints it
-    _, outliers, _ = served.get(f"/study/{STUDY}/fragment/outliers")
+    outliers = served.built(f"/study/{STUDY}/fragment/outliers")
     assert "<h2>outliers</h2>" in outliers
     _, troubles, _ = served.get(f"/study/{STUDY}/fragment/troubles")
     for role, words in (("failed", "ValueError: boom"), ("diverged", "diverged: Q is nan")):
@@ -91,8 +103,7 @@ def test_a_study_page_shows_progress_tables_outliers_and_troubles(served: Served
 
 
 def test_curves_have_the_mean_a_band_and_every_run(served: Served) -> None:
-    _, text, _ = served.get(f"/study/{STUDY}/curves.json")
-    [task] = json.loads(text)["tasks"]
+    [task] = json.loads(served.built(f"/study/{STUDY}/curves.json"))["tasks"]
     methods = {m["method"]: m for m in task["methods"]}
     assert task["task"] == "walker_walk" and set(methods) == {"baseline", "combined"}
     combined = methods["combined"]
@@ -101,7 +112,8 @@ def test_curves_have_the_mean_a_band_and_every_run(served: Served) -> None:
     assert combined["mean"][-1] == pytest.approx(206.0)
     assert combined["low"][-1] <= 206.0 <= combined["high"][-1]
     assert combined["low"][-1] >= 201.0 and combined["high"][-1] <= 211.0
-    assert combined["seeds_y"].count(None) == 2  # two runs' lines, each ended by a gap
+    assert combined["seeds"] == [0, 1] and len(combined["seed_returns"]) == 2  # each run's own line
+    assert combined["seed_returns"][1] == pytest.approx([1.0, 53.5, 106.0, 158.5, 211.0])
     # the running run is drawn to its latest evaluation (in progress), beside the finished ones
     assert methods["baseline"]["runs"] == 4  # seeds 0, 1, the diverged and the running run (not failed)
 
@@ -121,7 +133,7 @@ def test_a_table_as_text_is_what_varstudy_report_prints(served: Served, study: s
 
 
 def test_the_pages_tables_carry_the_reports_notes(served: Served) -> None:
-    _, tables, _ = served.get(f"/study/{HALF}/fragment/tables")
+    tables = served.built(f"/study/{HALF}/fragment/tables")
     assert "note: method &#x27;penalty&#x27; is left out: none of its 1 runs finished (1 queued)" in tables
 
 

@@ -63,13 +63,15 @@ def serve(url: str | None, host: str, port: int, token: str | None) -> None:
     from varstudy.serve.app import create_app
     from varstudy.store import Store
 
-    store = Store.open(url, create=False, read_only=True)
+    Store.open(url, create=False, read_only=True).close()  # a missing or old database: one line, now
+    sock = bind(host, port)
     try:
-        sock = bind(host, port)
+        app = create_app(lambda: Store.open(url, create=False, read_only=True), token=token,
+                         loopback=is_loopback(host))
     except BaseException:
-        store.close()
+        sock.close()
         raise
-    app = create_app(store, token=token, loopback=is_loopback(host))  # the store is the app's from here
+    store = app.state.site.store
     try:
         shown = f"[{host.strip('[]')}]" if ":" in host else host
         address = f"http://{shown}:{sock.getsockname()[1]}/" + (f"?token={token}" if token else "")

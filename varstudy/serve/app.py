@@ -57,18 +57,26 @@ def plotly_js() -> Path:
 class Site:
     """What every handler shares: the read-only store, the cached views, the templates."""
 
-    def __init__(self, store: Store) -> None:
-        self.store = store
-        store.engine.dispose()  # connections opened on this thread: the reader thread opens its own
+    def __init__(self, open_store: Callable[[], Store]) -> None:
+        # two threads, each with a store of its own (an SQLite connection belongs to its thread):
+        # pages read on `reader`; the slow views (views.Cache.latest) build on `builder`
         self.reader = ThreadPoolExecutor(max_workers=1, thread_name_prefix="varstudy-serve-db")
+        self.builder = ThreadPoolExecutor(max_workers=1, thread_name_prefix="varstudy-serve-build")
+        self.store = self.reader.submit(open_store).result()
+        self.builder_store = self.builder.submit(open_store).result()
         self.cache = views.Cache()
         self.templates = Environment(loader=PackageLoader("varstudy.serve", "templates"),
                                      autoescape=select_autoescape(["html"]))
 
     def close(self) -> None:
-        """Close the store on the thread whose connections it holds (SQLite's rule), then that thread."""
+        """Close each store on the thread whose connections it holds (SQLite's rule), then the threads."""
+        self.builder.submit(self.builder_store.close).result()
+        self.builder.shutdown()
         self.reader.submit(self.store.close).result()
         self.reader.shutdown()
+
+    def latest(self, view: str, study: str, build: Callable[[Store], Any]) -> tuple[Any, bool]:
+        return self.cache.latest(self.store, view, study, build, self.builder, self.builder_store)
 
     def page(self, request: Request, template: str, status: int = 200, **values: Any) -> HTMLResponse:
         root = str(request.scope.get("root_path", "")) + "/"
@@ -171,14 +179,22 @@ def progress_fragment(site: Site, request: Request) -> Response:
 
 def tables_fragment(site: Site, request: Request) -> Response:
     study = _study(request)
-    items = site.cache.get(site.store, "tables", study, lambda: views.table_grids(site.store, study))
-    return HTMLResponse(fragments.grids(items, study, str(request.scope.get("root_path", "")) + "/"))
+    items, current = site.latest("tables", study, lambda store: views.table_grids(store, study))
+    root = str(request.scope.get("root_path", "")) + "/"
+    if items is None:
+        shown = ""
+    elif isinstance(items, str):  # the build failed: its one line
+        shown = fragments.one_grid("tables", items)
+    else:
+        shown = fragments.grids(items, study, root)
+    return HTMLResponse(fragments.pending("the paper's tables", shown, current))
 
 
 def outliers_fragment(site: Site, request: Request) -> Response:
     study = _study(request)
-    grid = site.cache.get(site.store, "outliers", study, lambda: views.outliers(site.store, study))
-    return HTMLResponse(fragments.one_grid("outliers", grid))
+    grid, current = site.latest("outliers", study, lambda store: views.outliers(store, study))
+    shown = "" if grid is None else fragments.one_grid("outliers", grid)
+    return HTMLResponse(fragments.pending("outliers", shown, current))
 
 
 def troubles_fragment(site: Site, request: Request) -> Response:
@@ -195,7 +211,10 @@ def runs_fragment(site: Site, request: Request) -> Response:
 
 def curves_json(site: Site, request: Request) -> Response:
     study = _study(request)
-    return JSONResponse(site.cache.get(site.store, "curves", study, lambda: views.curves(site.store, study)))
+    curves, current = site.latest("curves", study, lambda store: views.curves(store, study))
+    if isinstance(curves, views.Failed):
+        raise RuntimeError(str(curves))
+    return JSONResponse({**(curves or {"tasks": []}), "pending": not current})
 
 
 def table_text(site: Site, request: Request) -> Response:
@@ -297,8 +316,9 @@ async def _http_error(request: Request, error: Exception) -> Response:
     return error_response(request.app.state.site, request, "page", error.status_code, message)
 
 
-def create_app(store: Store, *, token: str | None = None, loopback: bool = True) -> Starlette:
-    """The application over an open read-only store (closed by `app.state.site.close()`)."""
+def create_app(open_store: Callable[[], Store], *, token: str | None = None, loopback: bool = True
+               ) -> Starlette:
+    """The application over the read-only stores `open_store` opens (closed by `app.state.site.close()`)."""
     middleware = []
     if loopback:
         middleware.append(Middleware(TrustedHostMiddleware, allowed_hosts=LOOPBACK_HOSTS))
@@ -307,6 +327,6 @@ def create_app(store: Store, *, token: str | None = None, loopback: bool = True)
     routes = [Route(path, answers(kind, handler), methods=["GET", "HEAD"]) for path, handler, kind in ROUTES]
     app = Starlette(routes=routes, middleware=middleware,
                     exception_handlers={HTTPException: _http_error})
-    app.state.site = Site(store)
+    app.state.site = Site(open_store)
     return app
 

@@ -136,6 +136,14 @@ def grids(items: list[tuple[str, Grid | str]], study: str, root: str) -> Markup:
     return Markup("".join(parts))
 
 
+def pending(what: str, shown: str, current: bool) -> Markup:
+    """`shown` (the last build), and while a newer one is under way a line the page re-fetches."""
+    if current:
+        return Markup(shown)
+    note = f'<p class="c" data-pending="1">computing {html.escape(what)} ...</p>'
+    return Markup(f"{note}{shown}")
+
+
 def one_grid(title: str, grid: Grid | str) -> Markup:
     if isinstance(grid, str):
         return Markup(f'<h2>{html.escape(title)}</h2><p class="c">{html.escape(grid)}</p>')

@@ -4,13 +4,17 @@ Tables through `report.registry.REPORTS` (the numbers `varstudy report --table` 
 runs only, the report's default options), outliers likewise; learning curves through
 `report.curves` over every run's latest evaluations (unfinished runs too: a study is watched while
 it trains). Each view is cached under the study's `reads.fingerprint`, so a page polled every few
-seconds is rebuilt only when a run changed.
+seconds is rebuilt only when a run changed. The slow ones (the tables, outliers and curves of a
+study of thousands of runs take seconds) are built on a thread of their own with a store of their
+own (`Cache.latest`): a page asks, gets what was built last (or nothing yet) at once, and asks
+again on its next poll; no page waits for them.
 """
 
 from __future__ import annotations
 
 import threading
 from collections.abc import Callable
+from concurrent.futures import Executor
 from typing import Any
 
 from varstudy.analysis.frames import AnalysisError
@@ -32,6 +36,7 @@ class Cache:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._kept: dict[tuple[str, str], tuple[tuple[Any, ...], Any]] = {}
+        self._building: set[tuple[str, str]] = set()
 
     def get(self, store: Store, view: str, study: str, build: Callable[[], Any]) -> Any:
         key, mark = (view, study), fingerprint(store, study)
@@ -43,6 +48,35 @@ class Cache:
         with self._lock:
             self._kept[key] = (mark, value)
         return value
+
+    def latest(self, store: Store, view: str, study: str, build: Callable[[Store], Any],
+               builder: Executor, builder_store: Store) -> tuple[Any, bool]:
+        """(the last value built, whether it is current). When it is not, a build starts on `builder`
+        (with `builder_store`, the store of that thread), unless one is under way."""
+        key, mark = (view, study), fingerprint(store, study)
+        with self._lock:
+            kept = self._kept.get(key)
+            if kept is not None and kept[0] == mark:
+                return kept[1], True
+            start = key not in self._building
+            self._building.add(key)
+        if start:
+            builder.submit(self._build, key, mark, build, builder_store)
+        return (kept[1] if kept is not None else None), False
+
+    def _build(self, key: tuple[str, str], mark: tuple[Any, ...], build: Callable[[Store], Any],
+               store: Store) -> None:
+        try:
+            value = build(store)
+        except Exception as error:  # noqa: BLE001 - kept as the view's one line (reported by the page)
+            value = Failed(f"{type(error).__name__}: {error}".splitlines()[0])
+        with self._lock:
+            self._kept[key] = (mark, value)
+            self._building.discard(key)
+
+
+class Failed(str):
+    """A slow view whose build raised: the page shows this line."""
 
 
 def _with_study(store: Store, study: str, build: Callable[[StudyData], Any], *,
@@ -95,14 +129,19 @@ def curves(store: Store, study: str) -> dict[str, Any]:
                 "frames": curve.frames.tolist(),
                 "mean": _rounded(curve.mean), "low": _rounded(curve.low), "high": _rounded(curve.high),
                 "runs": len(curve.runs),
-                # every run's line in one trace, separated by nulls: one legend entry per method
-                "seeds_x": [x for _, _, frames, _ in runs for x in [*frames.tolist(), None]],
-                "seeds_y": [y for _, _, _, values in runs for y in [*_rounded(values), None]],
-                "seeds_text": [text for run, seed, frames, _ in runs
-                               for text in [f"seed {seed} ({run})"] * len(frames) + [None]],
+                # each run's returns at `frames` (null where it has none): the page draws them as one
+                # trace, a line per run, so a method is one legend entry however many seeds it has
+                "seeds": [seed for _, seed, _, _ in runs],
+                "seed_returns": [_aligned(curve.frames, frames, values) for _, _, frames, values in runs],
             })
         return {"tasks": [{"task": task, "methods": methods} for task, methods in sorted(tasks.items())]}
     return _with_study(store, study, build, in_progress=True)
+
+
+def _aligned(at: Any, frames: Any, values: Any) -> list[float | None]:
+    """A run's values at the curve's frames `at` (None where the run has no evaluation there)."""
+    by_frame = dict(zip(frames.tolist(), _rounded(values), strict=True))
+    return [by_frame.get(frame) for frame in at.tolist()]
 
 
 def _rounded(values: Any) -> list[float | None]:

@@ -39,10 +39,25 @@
     return `rgba(${(n >> 16) & 255},${(n >> 8) & 255},${n & 255},${alpha})`;
   }
 
+  function seedLines(m) {  // every run of a method as one trace: its returns at m.frames, a gap between runs
+    const x = [], y = [], text = [];
+    m.seed_returns.forEach((returns, i) => {
+      returns.forEach((value, j) => { x.push(m.frames[j]); y.push(value); text.push("seed " + m.seeds[i]); });
+      x.push(null); y.push(null); text.push(null);
+    });
+    return {x, y, text};
+  }
+
+  let curvesPending = false;
+
   async function drawCurves(element) {
     const data = JSON.parse(await text(element.dataset.curves));
     if (data.error) { element.innerHTML = ""; element.textContent = data.error; return; }
-    if (!data.tasks.length) { element.innerHTML = '<p class="c">no evaluation yet</p>'; return; }
+    curvesPending = Boolean(data.pending);
+    if (!data.tasks.length) {
+      element.innerHTML = `<p class="c">${data.pending ? "computing the curves ..." : "no evaluation yet"}</p>`;
+      return;
+    }
     const methods = [...new Set(data.tasks.flatMap(t => t.methods.map(m => m.method)))].sort();
     for (const task of data.tasks) {
       const id = "curve-" + task.task.replace(/[^A-Za-z0-9_-]/g, "_");
@@ -58,7 +73,8 @@
       const traces = [];
       for (const m of task.methods) {
         const color = PALETTE[methods.indexOf(m.method) % PALETTE.length];
-        traces.push({x: m.seeds_x, y: m.seeds_y, text: m.seeds_text, mode: "lines", name: m.method + " runs",
+        const seeds = seedLines(m);
+        traces.push({x: seeds.x, y: seeds.y, text: seeds.text, mode: "lines", name: m.method + " runs",
           legendgroup: m.method, showlegend: false, line: {color: fade(color, 0.35), width: 1},
           hoverinfo: "text+y", connectgaps: false});
         traces.push({x: m.frames, y: m.low, mode: "lines", line: {width: 0}, legendgroup: m.method,
@@ -102,12 +118,15 @@
       const now = mark();
       const changed = now !== lastMark;
       lastMark = now;
-      if (first || changed) {
-        for (const element of document.querySelectorAll("[data-fragment]:not([data-live])")) {
-          if (element.id !== "studies") await refresh(element);
+      for (const element of document.querySelectorAll("[data-fragment]:not([data-live])")) {
+        // a slow part still being built on the server is asked for again at every poll
+        if (element.id !== "studies" && (first || changed || element.querySelector("[data-pending]"))) {
+          await refresh(element);
         }
-        const curves = document.getElementById("curves");
-        if (curves && window.Plotly) await drawCurves(curves);
+      }
+      const curves = document.getElementById("curves");
+      if (curves && window.Plotly && (first || changed || curvesPending)) await drawCurves(curves);
+      if (first || changed) {
         const run = document.getElementById("curve");
         if (run && window.Plotly) await drawRun(run);
       }
