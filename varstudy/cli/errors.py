@@ -1,18 +1,24 @@
 """The one place where a failed command becomes a message and an exit code.
 
 Every command lets its errors rise: a SpecError (the experiments file or an override), a SourceError
-(a pretrain rule's source runs cannot give what it needs: 1), a StoreError
+(a pretrain rule's source runs cannot give what it needs: 1), a RayStartError (Ray did not start
+or its cluster did not answer: 1), a StoreError
 (the database; `exit_code` 2 when the --db given points nowhere or an input file is malformed, 1 for
 the environment: a server down, a lock held), a click usage error (a flag unknown or out of range),
 or `InputError` below. `Cli.main` prints each as ONE line on stderr, `error: ...`, and exits with
-2 (usage or input) or 1 (environment); Ctrl-C exits 130. typer's boxed usage panel is not used, so
-scripts and people see the same line. Anything else is a bug and keeps its traceback.
+2 (usage or input) or 1 (environment); Ctrl-C exits 130, and so does SIGTERM (`kill PID`), which
+is Ctrl-C here (the scheduler turns both into a stop at a safe point: scheduler/interrupt.py).
+typer's boxed usage panel is not used, so scripts and people see the same line. Anything else is a
+bug and keeps its traceback.
 """
 
 from __future__ import annotations
 
+import signal
 import sys
-from collections.abc import Sequence
+import threading
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from typing import Any
 
 import typer
@@ -54,6 +60,9 @@ def known_error(error: BaseException) -> int | None:
     spec_errors = sys.modules.get("varstudy.spec.errors")
     if spec_errors is not None and isinstance(error, spec_errors.SpecError):
         return USAGE
+    ray_setup = sys.modules.get("varstudy.scheduler.ray_setup")
+    if ray_setup is not None and isinstance(error, ray_setup.RayStartError):
+        return ENVIRONMENT
     store_errors = sys.modules.get("varstudy.store.errors")
     if store_errors is not None and isinstance(error, store_errors.StoreError):
         return int(getattr(error, "exit_code", ENVIRONMENT))
@@ -72,6 +81,11 @@ class Cli(TyperGroup):
 
     def _run(self, args: Sequence[str] | None, prog_name: str | None, complete_var: str | None,
              **extra: Any) -> int:
+        with _sigterm_as_ctrl_c():
+            return self._run_command(args, prog_name, complete_var, **extra)
+
+    def _run_command(self, args: Sequence[str] | None, prog_name: str | None, complete_var: str | None,
+                     **extra: Any) -> int:
         try:
             result = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
         except NoArgsIsHelp as error:  # `varstudy db` alone: its help, as click prints it
@@ -94,3 +108,22 @@ class Cli(TyperGroup):
             print_error(error)
             return code
         return result if isinstance(result, int) else 0
+
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+@contextmanager
+def _sigterm_as_ctrl_c() -> Iterator[None]:
+    """SIGTERM raises KeyboardInterrupt as Ctrl-C does (main thread only; by default it would end the
+    process silently, status 143)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -17,7 +17,7 @@ from rich.console import Console
 from varstudy.cli.errors import InputError
 from varstudy.cli.options import DbOption, MaxRuns, OnlyMethods, OnlyTasks
 from varstudy.scheduler.dispatch import SchedulerOptions
-from varstudy.scheduler.ray_setup import RayTarget
+from varstudy.scheduler.ray_setup import DEFAULT_START_TIMEOUT_S, START_TIMEOUT_VARIABLE, RayTarget
 from varstudy.spec.limits import DEFAULT_MAX_RUNS
 
 app = typer.Typer()
@@ -48,6 +48,16 @@ BusyTimeout = Annotated[
         "--busy-timeout",
         help="Seconds one database call waits for a lock "
         "before the scheduler backs off and tries again (it never gives up).",
+    ),
+]
+RayStartTimeout = Annotated[
+    float,
+    typer.Option(
+        "--ray-start-timeout",
+        envvar=START_TIMEOUT_VARIABLE,
+        metavar="SECONDS",
+        help="How long Ray may take to start (or a cluster to answer) before the command gives up; "
+        "a loaded machine may need longer than Ray's 30 s.",
     ),
 ]
 KeepMemory = Annotated[
@@ -88,10 +98,12 @@ def _execution_args(
     db: str | None,
     keep_freed_memory: bool = True,
     busy_timeout: float = 30.0,
+    ray_start_timeout: float = DEFAULT_START_TIMEOUT_S,
 ) -> list[str]:
     """The flags a detached `varstudy resume` needs to run as this command would have."""
     args = ["--cpus-per-run", str(cpus), "--gpus-per-run", str(gpus), "--artifacts", str(artifacts.resolve()),
-            "--lease", str(lease), "--busy-timeout", str(busy_timeout), "--json"]
+            "--lease", str(lease), "--busy-timeout", str(busy_timeout), "--json",
+            "--ray-start-timeout", str(ray_start_timeout)]
     args += ["--address", address] if address else []
     args += ["--max-parallel", str(max_parallel)] if max_parallel else []
     args += ["--db", db] if db else []
@@ -130,13 +142,19 @@ def _progress_mode(quiet: bool, json_lines: bool) -> str:
     return "json" if json_lines else "quiet" if quiet else "rich"
 
 
-def _run_attached(store, study: str, options: SchedulerOptions, address: str | None, mode: str) -> None:  # noqa: ANN001
+def _ray_target(address: str | None, ray_start_timeout: float) -> RayTarget:
+    if not (math.isfinite(ray_start_timeout) and ray_start_timeout > 0):
+        raise InputError(f"--ray-start-timeout {ray_start_timeout:g}: expected a positive number of seconds")
+    return RayTarget(address=address, start_timeout_s=ray_start_timeout)
+
+
+def _run_attached(store, study: str, options: SchedulerOptions, target: RayTarget, mode: str) -> None:  # noqa: ANN001
     from varstudy.scheduler.execute import execute_study
     from varstudy.scheduler.progress import make_progress
     from varstudy.store import StoreError
 
     try:
-        outcome = execute_study(store, study, options, RayTarget(address=address), make_progress(mode))
+        outcome = execute_study(store, study, options, target, make_progress(mode))
     except StoreError as error:  # before the loop (the study's runs could not be read) or after it
         console.print(f"[red]error:[/] {error}")
         raise typer.Exit(1) from None
@@ -182,6 +200,7 @@ def submit(
     keep_freed_memory: KeepMemory = True,
     busy_timeout: BusyTimeout = 30.0,
     max_runs: MaxRuns = DEFAULT_MAX_RUNS,
+    ray_start_timeout: RayStartTimeout = DEFAULT_START_TIMEOUT_S,
 ) -> None:
     """Queue a study and train its runs on Ray, with live progress.
 
@@ -194,6 +213,7 @@ def submit(
     from varstudy.store import StoreError
 
     options = _options(artifacts, lease, cpus_per_run, gpus_per_run, max_parallel, keep_freed_memory)
+    target = _ray_target(address, ray_start_timeout)
     overrides = Overrides(tuple(sets or ()), seeds, obs, tuple(tasks or ()), tuple(methods or ()))
     spec = load_spec(file)
     plan = expand(spec, study, overrides, max_runs=max_runs)  # checked before any database is opened
@@ -218,12 +238,12 @@ def submit(
     console.print(f"study {study}: {queued.new} runs queued, {queued.existing} already in the database")
     if detach:
         args = _execution_args(address, cpus_per_run, gpus_per_run, max_parallel, artifacts, lease, db,
-                               keep_freed_memory, busy_timeout)
+                               keep_freed_memory, busy_timeout, ray_start_timeout)
         pid, log = start_detached(args, artifacts, study)
         console.print(f"scheduler running in the background (pid {pid}, log {log}); "
                       f"follow it with: varstudy status {study}")
         return
-    _run_attached(store, study, replace(options, settings=plan.settings), address,
+    _run_attached(store, study, replace(options, settings=plan.settings), target,
                   _progress_mode(quiet, json_lines))
 
 
@@ -240,7 +260,7 @@ def resume(
     address: Address = None, cpus_per_run: CpusPerRun = 1.0, gpus_per_run: GpusPerRun = 0.0,
     max_parallel: MaxParallel = None, artifacts: Artifacts = Path("artifacts"), lease: Lease = 45.0,
     quiet: Quiet = False, json_lines: Json = False, db: DbOption = None, keep_freed_memory: KeepMemory = True,
-    busy_timeout: BusyTimeout = 30.0,
+    busy_timeout: BusyTimeout = 30.0, ray_start_timeout: RayStartTimeout = DEFAULT_START_TIMEOUT_S,
 ) -> None:
     """Finish a study whose scheduler stopped (killed, Ctrl-C, machine lost): expired leases are reclaimed.
 
@@ -249,6 +269,7 @@ def resume(
     from varstudy.scheduler.execute import study_settings
 
     options = _options(artifacts, lease, cpus_per_run, gpus_per_run, max_parallel, keep_freed_memory)
+    target = _ray_target(address, ray_start_timeout)
     store = _open_store(db, create=False, busy_timeout=busy_timeout)  # resume never creates a database
     from varstudy.scheduler.status import status_counts
 
@@ -260,5 +281,5 @@ def resume(
     if fallback:
         console.print(f"[yellow]{fallback}[/]")
     _run_attached(
-        store, study, replace(options, settings=settings), address, _progress_mode(quiet, json_lines)
+        store, study, replace(options, settings=settings), target, _progress_mode(quiet, json_lines)
     )

@@ -9,6 +9,7 @@ root, so closing the terminal does not stop it and `varstudy status` follows it 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -20,7 +21,7 @@ from agents.settings import RunSettings
 from varstudy.scheduler.dispatch import Scheduler, SchedulerOptions, SchedulerResult
 from varstudy.scheduler.interrupt import stop_at_safe_points
 from varstudy.scheduler.progress import PlannedRun, ProgressSink, run_frames
-from varstudy.scheduler.ray_setup import RayTarget, connect, disconnect
+from varstudy.scheduler.ray_setup import RayStartError, RayTarget, connect, disconnect
 from varstudy.scheduler.status import status_counts
 from varstudy.vocabulary import UNFINISHED
 
@@ -77,15 +78,32 @@ def planned_runs(store: Any, study: str) -> list[PlannedRun]:
     ]
 
 
+def ray_log_path(artifacts: str | Path, study: str) -> Path:
+    """Where Ray's own lines of one scheduler go (ray_setup.py keeps them off the terminal)."""
+    return Path(artifacts) / "logs" / f"{study}-ray-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}.log"
+
+
 def execute_study(store: Any, study: str, options: SchedulerOptions, target: RayTarget,
                   progress: ProgressSink) -> StudyOutcome:
     """Run the study's queued runs on Ray until none is queued or running; Ctrl-C or `kill PID`
-    requeues runs in flight (at the loop's next safe point: interrupt.py)."""
+    requeues runs in flight (at the loop's next safe point: interrupt.py), and during Ray's start
+    ends it at once. A study with nothing queued or running starts no Ray."""
+    counts = status_counts(store, study)
+    if not any(counts.get(status, 0) for status in UNFINISHED):
+        progress.begin(planned_runs(store, study))
+        progress.end()
+        return StudyOutcome(SchedulerResult({}), counts)
     connected = False
     try:
         with stop_at_safe_points() as stop:
-            connected = connect(target)
-            stop.install()  # after ray.init, which installs a SIGTERM handler of its own
+            try:
+                with stop.at_once():  # ray.init holds no runs: a signal ends it where it lands
+                    connected = connect(target, ray_log_path(options.artifacts, study))
+            except RayStartError:
+                if stop.requested:  # the signal reached Ray's code, which made it another error
+                    raise KeyboardInterrupt from None
+                raise
+            stop.install()  # again: what Ray's start-up or its threads may have changed
             stop.check()
             scheduler = Scheduler(store, options, progress=progress, stop=stop)
             progress.begin(planned_runs(store, study))

@@ -5,6 +5,9 @@ caught one inside Ray's first task submission, while it lazily imported pydantic
 turned it into a TypeError with a traceback. So the first SIGINT or SIGTERM only sets a flag; the
 scheduler loop looks at it between rounds (each round waits at most `poll_seconds`) and releases its
 runs back to the queue. A second Ctrl-C, for someone who cannot wait, interrupts at once.
+
+Ray's start-up (ray.init, which can take half a minute on a loaded machine) is not ours to finish
+and holds no runs: inside `at_once()` the first signal interrupts where it lands.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ class StopRequest:
 
     def __init__(self) -> None:
         self._event = threading.Event()
+        self._at_once = False
 
     def request(self) -> None:
         self._event.set()
@@ -37,6 +41,19 @@ class StopRequest:
         if signum == signal.SIGINT and self.requested:
             raise KeyboardInterrupt  # the second Ctrl-C: now
         self.request()
+        if self._at_once:
+            raise KeyboardInterrupt
+
+    @contextmanager
+    def at_once(self) -> Iterator[None]:
+        """Inside the block a signal raises KeyboardInterrupt where it lands (and one already
+        received, at its start)."""
+        self.check()
+        self._at_once = True
+        try:
+            yield
+        finally:
+            self._at_once = False
 
     def install(self) -> dict[int, Any]:
         """Take SIGINT and SIGTERM (again: `ray.init` installs a SIGTERM handler of its own); returns
