@@ -75,8 +75,11 @@ def test_diverging_runs_end_diverged_once_and_are_counted_as_such(local_ray, tmp
                                           "FROM runs")}
     assert {m: tuple(r[:4]) for m, r in runs.items()} == {
         m: ("diverged", 1, 0, 0) for m in ("combined", "sends_diverged", "nan_action")}
-    attempts = rows(store, "SELECT outcome, error FROM attempts")
-    assert attempts == [("diverged", None)] * 3
+    errors = dict(rows(store, "SELECT r.method, a.error FROM attempts a JOIN runs r USING (run_id) "
+                              "WHERE a.outcome = 'diverged' AND r.error = a.error"))
+    assert errors == {"combined": "diverged at frame 1002 (step 501): action = nan",
+                      "sends_diverged": "diverged at frame 1000 (step 500): critic_loss = inf",
+                      "nan_action": "diverged at frame 0 (step 0): action = nan"}
     # DrQ-v2's action was NaN after its first update (frame 1,000): the run's records end there
     frames = {m: [f for (f,) in rows(store, "SELECT DISTINCT frame FROM eval_episodes WHERE run_id = :r "
                                             "ORDER BY frame", r=runs[m][4])] for m in runs}

@@ -55,7 +55,7 @@ from typing import Any
 
 from agents.config import RunConfig
 from agents.record_rules import RunRecords
-from agents.records import CheckpointRecord, Record, RecordError, RunSummary
+from agents.records import CheckpointRecord, Diverged, Record, RecordError, RunSummary
 from agents.settings import RunSettings
 from varstudy.allocator import keep_freed_memory
 from varstudy.stopping import ChildProcesses, StopFlag, watch
@@ -316,10 +316,14 @@ def _run_in_thread(run: RunFunction, job: Job, outbox: queue.Queue, stop: StopFl
         outbox.put(Finished("failed", error=traceback.format_exc()))
         return
 
+    diverged: list[Diverged] = []
+
     def on_record(record: Record) -> bool:
         if stop.refuses(record):  # sent after emit returned True: dropped, counted in the attempt's error
             return True
         record = records.check(record)  # a refused record (and every one after it) goes no further
+        if isinstance(record, Diverged):
+            diverged.append(record)
         if isinstance(record, CheckpointRecord):
             outbox.put(save_checkpoint(job, record))
         elif not isinstance(record, RunSummary):
@@ -347,8 +351,14 @@ def _run_in_thread(run: RunFunction, job: Job, outbox: queue.Queue, stop: StopFl
                 "precision": summary.precision,
                 "kernels": summary.kernels,
             },
+            _diverged_error(diverged[0]) if summary.outcome == "diverged" and diverged else None,
         )
     )
+
+
+def _diverged_error(record: Diverged) -> str:
+    """A diverged run's error (runs.error, `varstudy runs`): where it diverged and on what."""
+    return f"diverged at frame {record.frame} (step {record.step}): {record.metric} = {record.value}"
 
 
 def _failure(error: BaseException) -> str:
