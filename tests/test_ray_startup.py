@@ -279,3 +279,25 @@ def assert_no_ray_starts(process: subprocess.Popen[str], new_session: Callable[[
         assert not new_session()
         time.sleep(0.02)
     assert not new_session()
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "nan", "inf"])
+def test_a_start_timeout_that_is_no_positive_number_is_refused_before_anything_is_queued(
+        world: World, value: str) -> None:
+    from typer.testing import CliRunner
+
+    from varstudy.cli import app
+
+    result = CliRunner().invoke(app, ["submit", str(world.folder / "spec.yaml"), "--study", "quick", "--db",
+                                      world.db, "--ray-start-timeout", value])
+    assert result.exit_code == 2, result.output
+    expected = f"error: --ray-start-timeout {float(value):g}: expected a positive number of seconds"
+    assert result.stderr.strip() == expected, result.stderr
+    assert not (world.folder / "v.db").exists()
+
+
+def test_a_detached_scheduler_keeps_the_start_timeout(tmp_path: Path) -> None:
+    from varstudy.cli.submit import _execution_args
+
+    args = _execution_args(None, 1.0, 0.0, None, tmp_path, 45.0, None, ray_start_timeout=90.0)
+    assert args[args.index("--ray-start-timeout") + 1] == "90.0"

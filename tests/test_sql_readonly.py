@@ -22,6 +22,7 @@ from typing import Any
 
 import psycopg
 import pytest
+from sqlalchemy import text
 from sqlalchemy.engine import make_url
 from typer.testing import CliRunner
 
@@ -657,3 +658,40 @@ def test_until_the_one_time_setup_every_reader_is_refused_and_db_upgrade_does_it
                 raw.execute(f"DROP ROLE {role}")
     finally:
         server.drop_pg_database(url, admin)
+
+
+@pytest.mark.postgres
+def test_db_upgrade_by_a_role_that_may_not_revoke_says_which_statement_the_superuser_runs() -> None:
+    """The database's owner, not a superuser: it migrates the schema but cannot take
+    pg_logical_emit_message from PUBLIC (only its owner, the superuser, may): a note says how."""
+    from tests import pg as server
+
+    made = server.pg_database()
+    if made is None:
+        pytest.skip(server.UNREACHABLE)
+    url, admin = made
+    role = f"vs_owner_{uuid.uuid4().hex[:10]}"
+    database = url.rsplit("/", 1)[1]
+    try:
+        with admin.connect() as connection:
+            connection.execute(text(f"CREATE ROLE {role} LOGIN"))
+            connection.execute(text(f"ALTER DATABASE {database} OWNER TO {role}"))
+        owner = make_url(url).set(username=role).render_as_string(hide_password=False)
+        upgraded = invoke("db", "upgrade", "--db", owner)
+        assert upgraded.exit_code == 0, upgraded.output
+        assert "blank ->" in upgraded.stdout
+        [note] = upgraded.stderr.strip().splitlines()
+        statement = ("REVOKE EXECUTE ON FUNCTION pg_logical_emit_message(boolean,text,bytea), "
+                     "pg_logical_emit_message(boolean,text,text) FROM PUBLIC")
+        assert note.startswith("note: PUBLIC may still run pg_logical_emit_message(") and note.endswith(
+            f"as the superuser, run: {statement}"), note
+        with psycopg.connect(make_url(url).set(drivername="postgresql").render_as_string(False),
+                             autocommit=True) as raw:
+            raw.execute(statement)  # what the note says fixes it
+        again = invoke("db", "upgrade", "--db", owner)
+        assert again.exit_code == 0 and "already at" in again.stdout and again.stderr == "", again.output
+    finally:
+        server.drop_pg_database(url, server.admin_engine())
+        with admin.connect() as connection:
+            connection.execute(text(f"DROP ROLE IF EXISTS {role}"))
+        admin.dispose()
