@@ -26,7 +26,6 @@ bench/results/reference.json, with the CPU's capabilities and the load before an
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import statistics
@@ -39,6 +38,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from agents.digest import file_sha256  # noqa: E402
 from bench import machine  # noqa: E402
 
 COMMIT = "c0c650b"
@@ -72,7 +72,7 @@ def check_reference(path: Path, python: Path) -> list[str]:
         return [GET_IT.format(path=path, venv=path.parent / "drqv2-venv")]
     problems = [f"{name} differs from the reference's at {COMMIT} (sha256 {digest[:12]}...)"
                 for name, digest in REFERENCE_FILES.items()
-                if hashlib.sha256((path / name).read_bytes()).hexdigest() != digest]
+                if file_sha256(path / name) != digest]
     if not python.exists():
         problems.append(GET_IT.format(path=path, venv=python.parent.parent).split("\n", 2)[2])
     return problems
