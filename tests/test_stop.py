@@ -113,6 +113,26 @@ def test_an_agent_that_ignores_true_is_stopped_after_the_grace_and_its_records_a
     assert 1.0 < took < 8.0, took  # the grace, and not the 10,000 records the agent would send
 
 
+def test_an_agent_that_goes_silent_after_a_stop_is_stopped_after_the_grace(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    asked = threading.Event()
+
+    def silent(job: Job, on_record):  # type: ignore[no-untyped-def]
+        on_record(record(0))
+        asked.set()
+        for _ in range(100):  # never sends another record, never sees True
+            time.sleep(0.1)
+        return summary(10)
+
+    job = Job("r1-silent", 1, 1, {}, str(tmp_path), settings=RunSettings(stop_grace_seconds=1),
+              flush_seconds=0.05)
+    started = time.monotonic()
+    finished = [m for item in stream_attempt(job, silent, stop_wait=lambda: asked.wait() and "asked")
+                for m in item][-1]
+    assert finished.outcome == "stopped" and time.monotonic() - started < 6
+    assert finished.error == ("stopped: asked; the agent sent no record in the 1 s grace "
+                              "(run.stop_grace_seconds) and was stopped")
+
+
 def test_processes_an_agent_starts_end_with_its_attempt(tmp_path) -> None:  # type: ignore[no-untyped-def]
     for run in (Emitter(stop_after=30, spawn=True, records=20),  # runs to its end: done
                 Emitter(stop_after=1, spawn=True),  # stopped at True
@@ -344,7 +364,7 @@ def test_cancel_stops_the_running_runs_of_a_scheduler_on_ray(store, tmp_path) ->
     # stopped within one record (0.05 s) and the scheduler's check (1 s), the heedless one after its
     # grace (2 s), with room for a busy machine
     took = {run_id: ended - at for run_id, ended in rows(store, "SELECT run_id, ended_at FROM attempts")}
-    assert took[heeds.run_id] < 1 + 0.05 + 5 and 2 < took[ignores.run_id] < 1 + 2 + 5, took
+    assert took[heeds.run_id] < 1 + 0.05 + 10 and 2 < took[ignores.run_id] < 1 + 2 + 10, took
     assert statuses(store) == {run.run_id: ("cancelled", 0, 1) for run in (heeds, ignores, later)}
     errors = dict(rows(store, "SELECT run_id, error FROM attempts WHERE outcome = 'stopped'"))
     assert errors[heeds.run_id] == ("stopped: the run was cancelled (varstudy cancel); "

@@ -247,9 +247,12 @@ def _stopped(item: Finished, stop: StopFlag, grace: float) -> Finished:
     if not stop.told and item.outcome in ("done", "diverged"):
         return item
     parts = [f"stopped: {stop.reason}"]
-    if item.env.get("ignored_stop"):
+    if item.env.get("ignored_stop") and stop.told:
         parts.append(f"the agent went on after emit returned True and was stopped after the {grace:g} s "
                      "grace (run.stop_grace_seconds)")
+    elif item.env.get("ignored_stop"):
+        parts.append(f"the agent sent no record in the {grace:g} s grace (run.stop_grace_seconds) and was "
+                     "stopped")
     elif stop.told:
         parts.append("the agent stopped when emit returned True")
     if stop.dropped:

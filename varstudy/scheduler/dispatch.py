@@ -90,7 +90,7 @@ class SchedulerOptions:
     stop_check_seconds: float = 1.0  # while runs are in flight, ask the store this often which were cancelled
 
     def __post_init__(self) -> None:
-        for name in ("lease_seconds", "cpus_per_run", "poll_seconds", "flush_seconds"):
+        for name in ("lease_seconds", "cpus_per_run", "poll_seconds", "flush_seconds", "stop_check_seconds"):
             if not getattr(self, name) > 0 and not (name == "cpus_per_run" and self.gpus_per_run > 0):
                 raise ValueError(f"{name}: expected a positive number, found {getattr(self, name)!r}")
         if self.gpus_per_run < 0:
@@ -159,6 +159,7 @@ class Scheduler:
         heartbeat.start()
         self._board = stops.start_board()
         try:
+            self._wait_for(self._board)  # up before the first attempt, so any stop reaches it at once
             blocked = self._loop(study)
         except KeyboardInterrupt:
             heartbeat.stop()
@@ -422,6 +423,14 @@ class Scheduler:
             self.progress.finished(flight.claim.run_id, _shown(flight, message.outcome), message.error)
 
     # --- stopping ---
+
+    def _wait_for(self, board: Any) -> None:
+        """Wait until the stop board answers (its process starts like a worker's), Ctrl-C looked at."""
+        import ray
+
+        ready = board.__ray_ready__.remote()
+        while not ray.wait([ready], timeout=self.options.poll_seconds)[0]:
+            self._stop.check()
 
     def _stop_cancelled(self) -> None:
         """Every `stop_check_seconds` while runs are in flight: tell the workers of the runs `varstudy

@@ -50,7 +50,8 @@ class StopBoard:
 
 
 def start_board() -> Any:
-    """The scheduler's board; created asynchronously (the first call waits for it, the scheduler does not)."""
+    """The scheduler's board; created asynchronously (its process starts as a Ray worker's does: up to
+    seconds on a loaded machine), so the scheduler waits for it before its first attempt."""
     import ray
 
     board: Any = ray.remote(StopBoard)
