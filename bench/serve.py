@@ -54,7 +54,7 @@ def fetch(address: str, path: str) -> tuple[float, int, int, bool]:
     return time.perf_counter() - start, status, len(body), pending
 
 
-def built(address: str, path: str) -> float:
+def ready_after(address: str, path: str) -> float:
     """Seconds until the slow part at `path` is ready."""
     start = time.perf_counter()
     while fetch(address, path)[3]:
@@ -100,7 +100,7 @@ def main() -> None:
     try:
         for path in pages(args.study, first_run(args.db, args.study)):
             cold, status, size, pending = fetch(address, path)
-            ready = round(cold + built(address, path), 3) if pending else None
+            ready = round(cold + ready_after(address, path), 3) if pending else None
             size = fetch(address, path)[2] if pending else size
             warm = statistics.median(fetch(address, path)[0] for _ in range(args.repeat))
             results.append({"page": path, "status": status, "bytes": size, "cold_seconds": round(cold, 3),
@@ -118,8 +118,9 @@ def main() -> None:
                       f"{row['warm_seconds']:.3f}",
                       "" if row["built_seconds"] is None else f"{row['built_seconds']:.3f}",
                       "yes" if row["ok"] else "NO")
-    Console().print(machine.header())
-    Console().print(table)
+    console = Console(width=140)
+    console.print(machine.header())
+    console.print(table)
     out = Path(__file__).parent / "results" / "serve.json"
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps({"db": args.db, "study": args.study, "build_seconds": built,

@@ -37,6 +37,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 from varstudy.analysis.frames import AnalysisError
 from varstudy.report.registry import REPORTS
 from varstudy.report.study import Unsupported
+from varstudy.report.tables import Grid, render
 from varstudy.serve import fragments, reads, views
 from varstudy.store import Store, StoreError
 
@@ -225,8 +226,13 @@ def table_text(site: Site, request: Request) -> Response:
                              f"{', '.join(n for n, r in REPORTS.items() if r.kind == 'table')}")
     if fmt not in TEXT_FORMATS:
         raise reads.NotFound(f"no format {fmt!r}; expected one of: {', '.join(TEXT_FORMATS)}")
-    text = site.cache.get(site.store, f"table {table} {fmt}", study,
-                          lambda: views.table_text(site.store, study, table, fmt))
+    items, current = site.latest("tables", study, lambda store: views.table_grids(store, study))
+    built = dict(items) if current and isinstance(items, list) else {}
+    if isinstance(built.get(table), Grid):  # the page's own table, built already: the same grid
+        text = render(built[table], fmt)
+    else:
+        text = site.cache.get(site.store, f"table {table} {fmt}", study,
+                              lambda: views.table_text(site.store, study, table, fmt))
     return PlainTextResponse(text, media_type=TEXT_FORMATS[fmt])
 
 
