@@ -48,7 +48,7 @@ def driver_error(engine: Engine, error: SQLAlchemyError) -> StoreError:
         return StoreUnavailable(
             f"database {where} is locked by another process (waited for the lock; try again)"
         )
-    if isinstance(error, OperationalError) and engine.dialect.name == "postgresql" and "role" in text \
+    if isinstance(error, OperationalError) and engine.dialect.name == "postgresql" and 'role "' in text \
             and "does not exist" in text:  # a user name the server does not know: not a missing database
         return NoDatabase(f"cannot connect to PostgreSQL at {where}: {text.split('FATAL:')[-1].strip()}; "
                           "connect as a role that exists, or create it as the superuser (CREATE ROLE "
