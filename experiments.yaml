@@ -392,7 +392,9 @@ studies:
     doc: >-
       which algorithm varies more across seeds: Stable-Baselines3's SAC against our DrQ-v2 from states
       on walker walk, 5 seeds, lr-cpu's budget (30k frames, 5 evaluation episodes every 10k). The
-      DrQ-v2 block is lr-cpu's baseline at lr 1e-4, so those runs are shared (trained once).
+      DrQ-v2 block is lr-cpu's baseline at lr 1e-4, so those runs are shared (trained once in a
+      database; docs/results' two folders come from two databases trained on two CPUs, so their
+      numbers for these ids differ: docs/results/sac-vs-drqv2-cpu/README.md).
     tasks: [walker_walk]
     seeds: 5
     env: {obs: states}
