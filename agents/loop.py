@@ -42,6 +42,7 @@ from agents.records import (
 )
 from agents.replay import ReplayBuffer
 from agents.seeding import Generators, env_seeds, make_generators, set_deterministic
+from agents.settings import RunSettings
 
 _TRACE_FIELDS = tuple(f.name for f in fields(TraceRecord) if f.name not in ("frame", "step", "update"))
 
@@ -72,19 +73,20 @@ def config_hash(config: RunConfig) -> str:
 
 
 def build_agent(config: RunConfig, obs_shape: tuple[int, ...], action_dim: int,
-                init_generator: torch.Generator, device: torch.device) -> Any:
-    """The agent of a run, on agents/fast.py's CPU kernels (the same function as the plain modules)."""
+                init_generator: torch.Generator, device: torch.device, kernels: str = "auto") -> Any:
+    """The agent of a run, on `kernels` (agents/kernels.py: the same modules, plain or with CPU kernels)."""
     from agents.drqv2 import DrQV2Agent
 
     return DrQV2Agent(config.agent, tuple(obs_shape), action_dim, obs_mode=config.env.obs,
-                      init_generator=init_generator, device=device, fast=True)
+                      init_generator=init_generator, device=device, kernels=kernels)
 
 
 class _Run:
     """One training run's objects; methods are the loop's phases."""
 
     def __init__(self, config: RunConfig, on_record: RecordCallback, trace_every_updates: int,
-                 checkpoint_frames: Sequence[int], resumable_every_frames: int | None) -> None:
+                 checkpoint_frames: Sequence[int], resumable_every_frames: int | None,
+                 kernels: str = "auto") -> None:
         set_deterministic(True)
         self.config, self.on_record = config, on_record
         self.trace_every = trace_every_updates
@@ -97,7 +99,7 @@ class _Run:
         stack = config.env.frame_stack if config.env.obs == ObsMode.pixels else 1
         self.replay = ReplayBuffer(agent_cfg.replay_capacity, agent_cfg.nstep, agent_cfg.discount, stack)
         self.agent = build_agent(config, self.train_env.obs_shape, self.train_env.action_dim,
-                                 self.gens.init, self.device)
+                                 self.gens.init, self.device, kernels)
         repeat = config.env.action_repeat
         self.total_steps = config.budget.frames // repeat
         self.eval_every_steps = max(config.budget.eval_every_frames // repeat, 1)
@@ -254,11 +256,12 @@ def evaluate(agent: Any, env: Env, episodes: int, step: int, gens: Generators,
 
 def train(config: RunConfig, on_record: RecordCallback, *, trace_every_updates: int = 100,
           checkpoint_frames: Sequence[int] = (), resumable_every_frames: int | None = None,
-          resume_from: Mapping | None = None, pretrained_encoder: Mapping | None = None) -> RunSummary:
+          resume_from: Mapping | None = None, pretrained_encoder: Mapping | None = None,
+          kernels: str = RunSettings().kernels) -> RunSummary:
     """Train one run to budget.frames, reporting records; see the module docstring for the order."""
     _check_train_args(config, trace_every_updates, resumable_every_frames, pretrained_encoder)
     start = time.perf_counter()
-    run = _Run(config, on_record, trace_every_updates, checkpoint_frames, resumable_every_frames)
+    run = _Run(config, on_record, trace_every_updates, checkpoint_frames, resumable_every_frames, kernels)
     if pretrained_encoder is not None:
         run.agent.load_pretrained_encoder(pretrained_encoder)
     if resume_from is not None:
@@ -272,7 +275,8 @@ def train(config: RunConfig, on_record: RecordCallback, *, trace_every_updates: 
         outcome = stop.outcome
     wall = time.perf_counter() - start
     summary = RunSummary(
-        run.frame, outcome, wall, (run.frame - first_frame) / max(wall, 1e-9), run.agent.precision
+        run.frame, outcome, wall, (run.frame - first_frame) / max(wall, 1e-9), run.agent.precision,
+        run.agent.kernels,
     )
     on_record(summary)
     run.train_env.close()
@@ -280,7 +284,8 @@ def train(config: RunConfig, on_record: RecordCallback, *, trace_every_updates: 
     return summary
 
 
-def evaluate_policy(payload: Mapping, config: RunConfig, on_record: RecordCallback) -> RunSummary:
+def evaluate_policy(payload: Mapping, config: RunConfig, on_record: RecordCallback, *,
+                    kernels: str = RunSettings().kernels) -> RunSummary:
     """Evaluate a saved policy with each action replaced by a uniform one w.p. config.random_action_prob."""
     start = time.perf_counter()
     set_deterministic(True)
@@ -288,14 +293,15 @@ def evaluate_policy(payload: Mapping, config: RunConfig, on_record: RecordCallba
     trained = RunConfig.from_dict(payload["config"])
     gens = make_generators(config.seeds, device)
     env = make_env(config.env, env_seeds(config.seeds).eval)
-    agent = build_agent(trained, env.obs_shape, env.action_dim, gens.init, device)
+    agent = build_agent(trained, env.obs_shape, env.action_dim, gens.init, device, kernels)
     agent.load_state_dict(checkpoint.agent_state(payload))
     frame, step = int(payload["frame"]), int(payload["step"])
     returns = evaluate(agent, env, config.budget.eval_episodes, step, gens, config.random_action_prob)
     on_record(EvalRecord(frame, step, returns, random_action_prob=config.random_action_prob))
     env.close()
     wall = time.perf_counter() - start
-    summary = RunSummary(frame, "done", wall, env.total_frames / max(wall, 1e-9), agent.precision)
+    summary = RunSummary(frame, "done", wall, env.total_frames / max(wall, 1e-9), agent.precision,
+                         agent.kernels)
     on_record(summary)
     return summary
 

@@ -99,6 +99,7 @@ class RunSummary:
     wall_seconds: float
     frames_per_second: float
     precision: str = "fp32"  # what trained (agents.precision): config `auto` resolved on this machine
+    kernels: str = "plain"  # the update's kernels (agents.kernels): run setting `auto` resolved
 
 
 Record = EpisodeRecord | EvalRecord | TraceRecord | CheckpointRecord | Diverged | RunSummary
@@ -149,7 +150,7 @@ def _checked(where: str, name: str, value: Any) -> Any:
                 f"{where}: expected a mapping (state dicts, tensors, numbers), found {type(value).__name__}"
             )
         return value
-    if name in ("outcome", "metric", "precision"):
+    if name in ("outcome", "metric", "precision", "kernels"):
         allowed = OUTCOMES if name == "outcome" else None
         if not isinstance(value, str) or (allowed and value not in allowed):
             raise RecordError(
