@@ -68,6 +68,8 @@ class Site:
         self.cache = views.Cache()
         self.templates = Environment(loader=PackageLoader("varstudy.serve", "templates"),
                                      autoescape=select_autoescape(["html"]))
+        for name in self.templates.list_templates():  # compiled now, not on the first page asked for
+            self.templates.get_template(name)
 
     def close(self) -> None:
         """Close each store on the thread whose connections it holds (SQLite's rule), then the threads."""
