@@ -310,7 +310,8 @@ class PluginAgent:
     """An agent other than DrQ-v2 (agents/plugin.py): its entry point and its resolved config.
 
     `params` are the agent's own config (its declared dataclass, defaults filled in) as sorted
-    (field, plain value) pairs, so the run hashes the agent's name and every value it trains with."""
+    (field, plain value) pairs: the run stores every value it trains with, and hashes the agent's name
+    and those of its values that are identity (agents.plugin.AgentSpec.hashed_params)."""
 
     name: str  # "pkg.module:train" or an entry point of the group varstudy.agents
     params: tuple[tuple[str, Any], ...] = ()
@@ -441,8 +442,12 @@ def hashed_form(config: RunConfig) -> dict[str, Any]:
     resumable checkpoints; a run with warmup hashes the new name, a new id, as its lrs changed."""
     plain = config.to_dict()
     sections: dict[str, Any] = {"env": config.env, "budget": config.budget, "seeds": config.seeds}
-    if config.plugin is None:  # a plugin's params already are its identity (agents.plugin.AgentSpec)
+    if config.plugin is None:
         sections["agent"] = config.agent
+    else:  # the plugin's declared config says which of its values are identity (imported: it ran or will)
+        from agents.plugin import resolve
+
+        plain["agent"] = resolve(config.plugin.name).hashed_params(config.plugin.values())
     for key, value in sections.items():
         kept = identity_names(value, _to_plain)
         plain[key] = {k: v for k, v in plain[key].items() if k in kept}

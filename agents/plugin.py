@@ -10,7 +10,8 @@ experiments.yaml names it with `agent:` (README "Bring your own agent"):
 
 The agent declares its config schema with `@agent(config=SomeFrozenDataclass)`: a method's fields
 are checked against it where they are written (varstudy/spec), exactly as DrQ-v2's fields are, and
-the resolved values (defaults filled in) are part of the run's content hash with the agent's name.
+the resolved values (defaults filled in) are stored with the run; its content hash takes the agent's
+name and those values agents/identity.py says are identity (AgentSpec.hashed_params).
 
 `run` is what the worker calls: it builds the agent's config, hands the agent its seed streams,
 budget, env config, worker settings and an earlier attempt's resumable checkpoint, and checks every
@@ -133,15 +134,22 @@ class AgentSpec:
             raise ConfigError(f"agent: {self.config.__name__} refused the values: {error}") from None
 
     def plugin_agent(self, values: Mapping[str, Any]) -> PluginAgent:
-        """What a run hashes and stores: the name and its identity's values (agents/identity.py: the
-        fields listed there, defaults filled in, and every other field whose value is not its default)."""
+        """What a run stores: the name and every field's value (defaults filled in)."""
         built = self.build(values)
         params = (
             {}
             if built is None
-            else {name: _plain(getattr(built, name)) for name in identity_names(built, _plain)}
+            else {f.name: _plain(getattr(built, f.name)) for f in dataclasses.fields(built)}
         )
         return PluginAgent(self.name, tuple(params.items()))
+
+    def hashed_params(self, values: Mapping[str, Any]) -> dict[str, Any]:
+        """What a run hashes of them (agents/identity.py): the fields listed there and every other field
+        whose value is not its default, so a field the agent's config gains later changes no id."""
+        built = self.build(values)
+        if built is None:
+            return {}
+        return {name: _plain(getattr(built, name)) for name in identity_names(built, _plain)}
 
 
 @functools.cache

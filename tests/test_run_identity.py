@@ -94,14 +94,16 @@ class ExtendedSac(SacConfig):
     new_knob: int = 3
 
 
-def _sac_id(config_type: type, values: dict) -> str:
-    agent = AgentSpec("sb3-sac", lambda context, emit: None, config_type, 1).plugin_agent(values)
-    return RunSpec(RunConfig(env=EnvConfig(obs="states"), plugin=agent), "sac").run_id
+def _sac_hashed(config_type: type, values: dict) -> dict:
+    return AgentSpec("sb3-sac", lambda context, emit: None, config_type, 1).hashed_params(values)
 
 
 def test_a_plugin_config_gains_a_field_without_changing_its_runs():
-    assert _sac_id(ExtendedSac, {"learning_rate": 1e-3}) == _sac_id(SacConfig, {"learning_rate": 1e-3})
-    assert _sac_id(ExtendedSac, {"new_knob": 4}) != _sac_id(SacConfig, {})
+    lr = {"learning_rate": 1e-3}
+    assert _sac_hashed(ExtendedSac, lr) == _sac_hashed(SacConfig, lr)
+    assert _sac_hashed(ExtendedSac, {"new_knob": 4}) == {**_sac_hashed(SacConfig, {}), "new_knob": 4}
+    stored = AgentSpec("sb3-sac", lambda context, emit: None, ExtendedSac, 1).plugin_agent({})
+    assert stored.values()["new_knob"] == 3  # stored with the run all the same, defaults filled in
 
 
 def _varstudy(*argv: str, cwd: Path) -> subprocess.CompletedProcess[str]:
