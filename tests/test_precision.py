@@ -132,3 +132,24 @@ def test_the_kernels_setting_is_checked_and_reaches_the_agent_and_its_summary() 
         RunSettings(kernels="fast")
     assert RunSettings.from_json(RunSettings(kernels="plain").to_json()).kernels == "plain"
     assert RunSettings().kernels == "auto" and make_agent("pixels").kernels == "cpu"  # on this CPU
+
+
+def test_run_kernels_is_a_worker_setting_of_the_spec_that_changes_no_run_id() -> None:
+    """`--set run.kernels=plain` and a file's `run: {kernels: cpu}` reach the study's settings; the runs'
+    ids are the default's; a value other than auto, plain or cpu is refused with the three and a hint."""
+    from varstudy.spec import Overrides, SpecError, expand, load_spec, parse_spec
+
+    spec = load_spec("experiments.yaml")
+    default = expand(spec, "smoke", Overrides())
+    plain = expand(spec, "smoke", Overrides(sets=("run.kernels=plain",)))
+    assert (default.settings.kernels, plain.settings.kernels) == ("auto", "plain")
+    assert [r.run_id for r in plain.runs] == [r.run_id for r in default.runs]
+    expected = "expected one of auto, plain, cpu, found"
+    with pytest.raises(SpecError, match=rf"run.kernels: {expected} 'plian'") as error:
+        expand(spec, "smoke", Overrides(sets=("run.kernels=plian",)))
+    assert error.value.suggestion == "plain"
+    run = "  run:  # how the worker runs a job; not part of a run's identity\n"
+    text = spec.text.replace(run, run + "    kernels: cpu\n")
+    assert expand(parse_spec(text), "smoke", Overrides()).settings.kernels == "cpu"
+    with pytest.raises(SpecError, match=rf"defaults.run.kernels: {expected} 'gpu'"):
+        parse_spec(text.replace("    kernels: cpu\n", "    kernels: gpu\n"))
