@@ -231,7 +231,7 @@ def submit(
         raise typer.Exit(1)
     _check_artifacts(artifacts, study)
     try:
-        queued = store.submit(study, plan.spec_text, plan.runs, settings=plan.settings)
+        queued = store.submit(study, plan.spec_text, plan.runs, settings=plan.settings, labels=plan.labels)
     except StoreError as error:
         console.print(f"[red]error:[/] {error}")
         raise typer.Exit(1) from None

@@ -170,16 +170,23 @@ def open_study(study: str, url: str | None = None, store: Store | None = None, *
         runs = source.runs()
         if runs.empty:
             raise Unsupported(f"study {study!r} has no runs in {source.store.url}")
-        labels = method_labels(source.store.study_spec_text(study))
+        labels = stored_labels(source.store, study)
     except BaseException:
         source.close()
         raise
     return StudyData(study, runs, source=source, labels=labels, in_progress=in_progress)
 
 
+def stored_labels(store: Store, study: str) -> dict[str, str]:
+    """{method: label} as the study's submit stored them; a study stored before migration 0010 has none,
+    so its labels come from the experiments file text its row keeps, parsed now."""
+    labels = store.study_labels(study)
+    return method_labels(store.study_spec_text(study)) if labels is None else labels
+
+
 def method_labels(spec_text: str | None) -> dict[str, str]:
-    """{method: label} of the methods that set `label:` in the experiments file a study came from (the
-    studies row keeps it); {} for imported curves or a file that does not parse."""
+    """{method: label} of the methods that set `label:` in an experiments file text (a study's kept
+    text, for studies stored before labels were); {} for imported curves or a file that does not parse."""
     import yaml
 
     try:
@@ -210,7 +217,7 @@ def load_study(study: str, url: str | None = None, *, episodes: bool = True, tra
         return StudyData(study, runs, evals,
                          store.load_episodes(study) if episodes else None,
                          store.load_traces(study) if traces else None,
-                         labels=method_labels(store.study_spec_text(study)))
+                         labels=stored_labels(store, study))
     finally:
         store.close()
 

@@ -50,6 +50,9 @@ class StudyPlan:
     overrides: tuple[str, ...] = ()
     deferred: tuple[tuple[str, str, str], ...] = ()  # (method, task, why) of runs not queued yet
     choices: tuple[str, ...] = ()  # how each rule-chosen encoder source was chosen
+    # {method: label} of every method the plan queues or defers (its `label:`, else its name); stored
+    # with the study, so a report shows the labels it was submitted under
+    labels: Mapping[str, str] = dataclasses.field(default_factory=dict)
 
     @property
     def run_ids(self) -> tuple[str, ...]:
@@ -214,8 +217,10 @@ class _Expander:
         run_settings = RunSettings(settings["trace_every_updates"], tuple(f for f in wanted if f < longest),
                                    settings["resumable_every_frames"], settings["stall_seconds"],
                                    settings["stop_grace_seconds"], settings["kernels"])
+        methods = dict.fromkeys([*(r.method for r in runs), *(d[0] for d in deferred)])
+        labels = {m: self.spec.methods[m].label if m in self.spec.methods else m for m in methods}
         return StudyPlan(
-            name, runs, self.spec.text, run_settings, self.overrides.arguments(), deferred, chosen
+            name, runs, self.spec.text, run_settings, self.overrides.arguments(), deferred, chosen, labels
         )
 
     def check_cli_agent(self, name: str) -> None:

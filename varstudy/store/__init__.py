@@ -127,9 +127,16 @@ class Store:
 
     # --- the queue ---
     def submit(self, study: str, spec_text: str, runs: Sequence[RunSpec], *, max_attempts: int = 3,
-               max_losses: int = 3, settings: RunSettings | None = None) -> SubmitResult:
+               max_losses: int = 3, settings: RunSettings | None = None,
+               labels: Mapping[str, str] | None = None) -> SubmitResult:
         with session_scope(self.engine, write=True) as session:
-            return queue.submit(session, study, spec_text, runs, max_attempts, max_losses, settings)
+            return queue.submit(session, study, spec_text, runs, max_attempts, max_losses, settings, labels)
+
+    def study_labels(self, study: str) -> dict[str, str] | None:
+        """{method: label} as the study's latest submit stored them (None: no such study, or stored
+        before migration 0010)."""
+        with session_scope(self.engine) as session:
+            return queue.study_labels(session, study)
 
     def study_settings(self, study: str) -> RunSettings | None:
         """How the study's runs are recorded, as its latest submit stored it (None: not stored)."""

@@ -44,6 +44,7 @@ class Study(Base):
     name: Mapped[str] = mapped_column(String(200), primary_key=True)
     spec_text: Mapped[str] = mapped_column(Text)  # the experiments file the study came from
     settings: Mapped[str | None] = mapped_column(Text, nullable=True)  # agents.settings.RunSettings, JSON
+    method_labels: Mapped[str | None] = mapped_column(Text, nullable=True)  # {method: label}, JSON (0010)
     created_at: Mapped[float] = mapped_column(Float)
 
 

@@ -96,13 +96,16 @@ def existing_run_ids(session: Session, ids: Iterable[str]) -> set[str]:
 
 
 def submit(session: Session, study: str, spec_text: str, runs: Sequence[RunSpec],
-           max_attempts: int, max_losses: int = 3, settings: RunSettings | None = None) -> SubmitResult:
+           max_attempts: int, max_losses: int = 3, settings: RunSettings | None = None,
+           labels: Mapping[str, str] | None = None) -> SubmitResult:
     """Insert the study, the runs it lacks and its memberships; an existing run is only joined to it.
-    `settings`: how workers record the study's runs (the latest submit's; None keeps what is stored)."""
+    `settings`: how workers record the study's runs, `labels`: {method: label} of its methods (each the
+    latest submit's; None keeps what is stored)."""
     unique = list({run.run_id: run for run in runs}.values())
     existing = existing_run_ids(session, (run.run_id for run in unique))
     _check_dependencies(session, unique, existing)
-    _upsert_study(session, study, spec_text, None if settings is None else settings.to_json())
+    _upsert_study(session, study, spec_text, None if settings is None else settings.to_json(),
+                  None if labels is None else json.dumps(dict(sorted(labels.items()))))
     new = [run for run in unique if run.run_id not in existing]
     if new:
         session.execute(
@@ -119,19 +122,27 @@ def submit(session: Session, study: str, spec_text: str, runs: Sequence[RunSpec]
     return SubmitResult(new=len(new), existing=len(existing))
 
 
-def _upsert_study(session: Session, study: str, spec_text: str, settings: str | None) -> None:
+def _upsert_study(session: Session, study: str, spec_text: str, settings: str | None,
+                  labels: str | None) -> None:
     if not study:
         raise StoreError("study name: expected a non-empty name")
     row = session.get(Study, study)
     if row is None:
-        session.execute(
-            insert(Study).values(name=study, spec_text=spec_text, settings=settings, created_at=db_now())
-        )
+        session.execute(insert(Study).values(name=study, spec_text=spec_text, settings=settings,
+                                             method_labels=labels, created_at=db_now()))
         return
     if row.spec_text != spec_text:
         row.spec_text = spec_text  # the latest spec that asked for this study
     if settings is not None and row.settings != settings:
         row.settings = settings
+    if labels is not None and row.method_labels != labels:
+        row.method_labels = labels
+
+
+def study_labels(session: Session, study: str) -> dict[str, str] | None:
+    """{method: label} stored with the study; None for no such study or one submitted before 0010."""
+    text = session.scalar(select(Study.method_labels).where(Study.name == study))
+    return None if text is None else {str(k): str(v) for k, v in json.loads(text).items()}
 
 
 def study_settings(session: Session, study: str) -> RunSettings | None:
