@@ -21,7 +21,7 @@ from agents.settings import RunSettings
 from varstudy.scheduler.dispatch import Scheduler, SchedulerOptions, SchedulerResult
 from varstudy.scheduler.interrupt import stop_at_safe_points
 from varstudy.scheduler.progress import PlannedRun, ProgressSink, run_frames
-from varstudy.scheduler.ray_setup import RayStartError, RayTarget, connect, disconnect
+from varstudy.scheduler.ray_setup import RayStartError, RayTarget, connect, disconnect, load_ray
 from varstudy.scheduler.status import status_counts
 from varstudy.vocabulary import UNFINISHED
 
@@ -96,6 +96,7 @@ def execute_study(store: Any, study: str, options: SchedulerOptions, target: Ray
     connected = False
     try:
         with stop_at_safe_points() as stop:
+            load_ray(target)  # an import is ours to finish: a signal waits for it
             try:
                 with stop.at_once():  # ray.init holds no runs: a signal ends it where it lands
                     connected = connect(target, ray_log_path(options.artifacts, study))

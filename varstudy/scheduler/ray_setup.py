@@ -73,8 +73,8 @@ def connect(target: RayTarget, log_file: Path | None = None) -> bool:
 
     Ray's own output goes to `log_file` (nowhere when None) from here until `disconnect`; a start that
     fails or takes longer than `target.start_timeout_s` raises RayStartError."""
-    with _ray_waits(target.start_timeout_s):  # before ray's first import, which reads one of them
-        import ray
+    load_ray(target)
+    import ray
 
     set_worker_environment()
     if ray.is_initialized():
@@ -118,13 +118,25 @@ def _answers(address: str, timeout_s: float) -> None:
 def _abandon_start() -> None:
     """Undo a start that failed or was interrupted: what Ray did start stops (its processes share
     this one's fate anyway), and its output goes back where it went."""
-    import ray
-
     try:
+        import ray
+
         if ray.is_initialized():
             ray.shutdown()
+    except Exception:  # noqa: BLE001 - best effort: the start failed, the caller says so and ends
+        pass
     finally:
         _restore_ray_output()
+
+
+def load_ray(target: RayTarget) -> None:
+    """Import Ray (with its start-up waits set first: its C++ core reads one at import) and the parts
+    of it `connect` adjusts; before a signal may interrupt `connect` where it lands, since an import
+    cut short leaves a half module behind."""
+    with _ray_waits(target.start_timeout_s):
+        import ray._private.services
+        import ray._private.utils
+        import ray._private.worker  # noqa: F401
 
 
 def start_error(target: RayTarget, error: BaseException, waited_s: float,
