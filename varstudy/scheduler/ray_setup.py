@@ -180,7 +180,10 @@ def _start_deadline(seconds: float) -> Iterator[None]:
     from ray._private import services
 
     deadline = time.monotonic() + seconds
-    lookup = services.get_node
+    lookup = getattr(services, "get_node", None)
+    if lookup is None:  # a Ray whose internals moved: its own waits (set by _ray_waits) only
+        yield
+        return
 
     def get_node(*args: Any, **kwargs: Any) -> Any:
         while True:
@@ -204,7 +207,10 @@ def _signal_handlers_kept() -> Iterator[None]:
     while it runs the caller's handler stays (interrupt.py turns SIGTERM into a stop, exit 130)."""
     from ray._private import utils
 
-    install = utils.set_sigterm_handler
+    install = getattr(utils, "set_sigterm_handler", None)
+    if install is None:  # a Ray whose internals moved: stop.install() after the start still applies
+        yield
+        return
     utils.set_sigterm_handler = lambda handler: None
     try:
         yield
@@ -252,7 +258,7 @@ def _route_ray_output(log_file: Path | None) -> None:
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
     logger = logging.getLogger("ray")
     _saved_output.update(handlers=list(logger.handlers), propagate=logger.propagate,
-                         print_to_stdstream=ray_worker.print_to_stdstream, handler=handler)
+                         print_to_stdstream=getattr(ray_worker, "print_to_stdstream", None), handler=handler)
     logger.handlers = [handler]
     logger.propagate = False
 
@@ -262,7 +268,8 @@ def _route_ray_output(log_file: Path | None) -> None:
                 {"name": f"ray.{data.get('pid', 'worker')}", "levelno": logging.WARNING,
                  "levelname": "WARNING", "msg": line}))
 
-    ray_worker.print_to_stdstream = print_to_log
+    if _saved_output["print_to_stdstream"] is not None:  # Ray 2.x's printer of its raylet's errors
+        ray_worker.print_to_stdstream = print_to_log
 
 
 def _restore_ray_output() -> None:
@@ -273,7 +280,8 @@ def _restore_ray_output() -> None:
     logger = logging.getLogger("ray")
     logger.handlers = _saved_output["handlers"]
     logger.propagate = _saved_output["propagate"]
-    ray_worker.print_to_stdstream = _saved_output["print_to_stdstream"]
+    if _saved_output["print_to_stdstream"] is not None:
+        ray_worker.print_to_stdstream = _saved_output["print_to_stdstream"]
     _saved_output.pop("handler").close()
     _saved_output.clear()
 
