@@ -105,6 +105,7 @@ class Job:
     torch_threads: int = 1  # the run's whole CPUs: runs sharing a machine do not oversubscribe it
     hold_started_seconds: float = 0.0  # send `Started` with the first output if that comes this soon
     keep_freed_memory: bool = True  # glibc keeps freed blocks for the next update (varstudy.allocator)
+    owner: str = ""  # the scheduler that claimed it: with attempt_id, its key on the stop board
 
     @property
     def attempt_dir(self) -> Path:
@@ -169,7 +170,8 @@ def stream_attempt(job: Job, run: RunFunction | None = None, board: Any = None, 
     outbox: queue.Queue = queue.Queue()
     stop, children = StopFlag(), ChildProcesses()
     if board is not None or stop_wait is not None:
-        watch(stop_wait or _board_wait(board, job.attempt_id), stop, wake=lambda: outbox.put(_WAKE))
+        watch(stop_wait or _board_wait(board, stop_key(job.owner, job.attempt_id)), stop,
+              wake=lambda: outbox.put(_WAKE))
     grace = job.settings.stop_grace_seconds
     thread = threading.Thread(target=_run_in_thread, args=(run or execute, job, outbox, stop), daemon=True)
     thread.start()
@@ -230,11 +232,16 @@ def _quiet_end(job: Job, thread: threading.Thread, stop: StopFlag, last_heard: f
     return None
 
 
-def _board_wait(board: Any, attempt_id: int) -> Callable[[], str | None]:
+def stop_key(owner: str, attempt_id: int) -> str:
+    """An attempt's key on the stop board (varstudy/scheduler/stops.py), which every scheduler shares."""
+    return f"{owner}/{attempt_id}"
+
+
+def _board_wait(board: Any, key: str) -> Callable[[], str | None]:
     """Ask the scheduler's stop board once, now; the returned call blocks until it answers."""
     import ray
 
-    reference = board.wait.remote(attempt_id)
+    reference = board.wait.remote(key)
     return lambda: ray.get(reference)
 
 

@@ -60,6 +60,7 @@ from varstudy.worker import (
     RecordBatch,
     RunFunction,
     Started,
+    stop_key,
     stream_attempt,
 )
 
@@ -153,11 +154,9 @@ class Scheduler:
         self._next_stop_check = 0.0
 
     def run(self, study: str | None = None) -> SchedulerResult:
-        import ray
-
         heartbeat = lease_heartbeat(self.store, self.owner, self.options.lease_seconds)
         heartbeat.start()
-        self._board = stops.start_board()
+        self._board = stops.board()
         try:
             self._wait_for(self._board)  # up before the first attempt, so any stop reaches it at once
             blocked = self._loop(study)
@@ -167,7 +166,6 @@ class Scheduler:
             return SchedulerResult(dict(self._outcomes), interrupted=True)
         finally:
             heartbeat.stop()
-            ray.kill(self._board)
         return SchedulerResult(dict(self._outcomes), blocked=blocked, artifacts_error=self._artifacts_error)
 
     def _loop(self, study: str | None) -> int:
@@ -256,7 +254,7 @@ class Scheduler:
             flush_records=self.options.flush_records, flush_seconds=self.options.flush_seconds,
             torch_threads=max(1, int(self.options.cpus_per_run)),
             hold_started_seconds=self.options.hold_started_seconds,
-            keep_freed_memory=self.options.keep_freed_memory,
+            keep_freed_memory=self.options.keep_freed_memory, owner=self.owner,
         )
         generator = self._task.remote(job, self._run, self._board)  # type: ignore[call-arg]  # ray's stubs miss .options()
         self._inflight[generator] = InFlight(claim, frame=resume_frame or 0,
@@ -292,8 +290,8 @@ class Scheduler:
                 ready += more
             for generator in ready:
                 self._receive(generator)
-            ended = [self._inflight[g].claim.attempt_id for g in ready
-                     if g in self._inflight and self._inflight[g].ending is not None]
+            ended = [self._key(self._inflight[g]) for g in ready
+                      if g in self._inflight and self._inflight[g].ending is not None]
             stops.forget(self._board, ended)  # their workers' waits on the board return
         else:  # every attempt ended, and waits for the store
             time.sleep(min(self.options.poll_seconds, max(0.0, self._backoff.retry_at - time.monotonic())))
@@ -424,6 +422,9 @@ class Scheduler:
 
     # --- stopping ---
 
+    def _key(self, flight: InFlight) -> str:
+        return stop_key(self.owner, flight.claim.attempt_id)
+
     def _wait_for(self, board: Any) -> None:
         """Wait until the stop board answers (its process starts like a worker's), Ctrl-C looked at."""
         import ray
@@ -443,7 +444,7 @@ class Scheduler:
         flights = [f for f in self._inflight.values() if f.claim.run_id in cancelled and not f.cancelled]
         for flight in flights:
             flight.cancelled = True
-        stops.stop(self._board, [flight.claim.attempt_id for flight in flights], stops.CANCELLED)
+        stops.stop(self._board, [self._key(flight) for flight in flights], stops.CANCELLED)
 
     def _release_all(self) -> None:
         """Ctrl-C: the runs in flight go back to the queue; their workers are told to stop, given the
@@ -457,7 +458,7 @@ class Scheduler:
                 f"{error}; runs in flight are reclaimed when their leases expire", 0
             )
         flights = list(self._inflight.items())
-        stops.stop(self._board, [flight.claim.attempt_id for _, flight in flights], stops.INTERRUPTED)
+        stops.stop(self._board, [self._key(flight) for _, flight in flights], stops.INTERRUPTED)
         try:
             grace = self.options.settings.stop_grace_seconds + STALL_GRACE_SECONDS + 2.0
             _wait_until_ended([generator for generator, flight in flights if flight.ending is None], grace)
