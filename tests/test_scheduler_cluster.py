@@ -150,3 +150,50 @@ def test_runs_are_placed_on_both_nodes(cluster: str, tmp_path: Path) -> None:
     # two runs of 2,000 frames: 2 episodes each, and an evaluation episode at frames 0, 1,000 and 2,000
     assert count(store, "episodes") == 4 and count(store, "eval_episodes") == 6
     store.close()
+
+
+CANCEL_SPEC = """
+methods:
+  spawner: {{agent: "tests.stop_agents:spawner", pid_dir: "{pid_dir}"}}
+studies:
+  stopping:
+    methods: [spawner]
+    tasks: [walker_walk]
+    seeds: [0, 1]
+    env: {{obs: states}}
+    budget: {{frames: 1000000, eval_every_frames: 1000000, eval_episodes: 1}}
+"""
+
+
+def test_cancel_stops_runs_on_both_nodes(cluster: str, tmp_path: Path) -> None:
+    """`varstudy cancel` from another process reaches each node's worker through the cluster's stop
+    board: both agents see True, both attempts end stopped, the children they started are gone."""
+    (tmp_path / "pids").mkdir()
+    spec = tmp_path / "experiments.yaml"
+    spec.write_text(CANCEL_SPEC.format(pid_dir=tmp_path / "pids"))
+    url, env = f"sqlite:///{tmp_path / 'v.db'}", {**os.environ, "PYTHONPATH": str(ROOT)}
+    submit = subprocess.Popen(
+        [sys.executable, "-m", "varstudy", "submit", str(spec), "--study", "stopping", "--address", cluster,
+         "--cpus-per-run", "1", "--db", url, "--artifacts", str(tmp_path / "artifacts"), "--quiet"],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 300
+        while len(list((tmp_path / "pids").iterdir())) < 2:  # both agents started (and their children)
+            assert time.monotonic() < deadline and submit.poll() is None, "two runs never started"
+            time.sleep(0.5)
+        cancel = subprocess.run([sys.executable, "-m", "varstudy", "cancel", "stopping", "--db", url],
+                                cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+        output = submit.communicate(timeout=180)[0].decode()
+    finally:
+        submit.kill()
+    assert cancel.stdout.strip() == "study stopping: 2 running runs asked to stop, 0 queued runs cancelled"
+    assert submit.returncode == 0, output
+    store = Store.open(url)
+    assert rows(store, "SELECT DISTINCT status, lease_owner FROM runs") == [("cancelled", None)]
+    ended = rows(store, "SELECT outcome, error, host FROM attempts")
+    assert {(outcome, error) for outcome, error, _ in ended} == {("stopped", (
+        "stopped: the run was cancelled (varstudy cancel); the agent stopped when emit returned True"))}
+    assert {host.rsplit("@", 1)[1] for *_, host in ended} == {"127.0.0.2", "127.0.0.3"}
+    for pid_file in (tmp_path / "pids").iterdir():
+        assert not Path(f"/proc/{pid_file.read_text()}").exists(), "a spawned child outlived its attempt"
+    store.close()
