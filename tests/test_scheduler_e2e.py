@@ -291,7 +291,8 @@ def test_detach_leaves_a_scheduler_that_sigterm_stops_cleanly(local_ray, tmp_pat
     assert os.waitstatus_to_exitcode(code) == 130
     assert rows(store, "SELECT DISTINCT status FROM runs") == [("queued",)]
     assert rows(store, "SELECT DISTINCT outcome FROM attempts") == [("stopped",)]
-    (log,) = [path for path in (artifacts / "logs").iterdir() if "-ray-" not in path.name]  # Ray's own: beside
+    # Ray's own log lies beside it (STUDY-ray-*.log)
+    (log,) = [path for path in (artifacts / "logs").iterdir() if "-ray-" not in path.name]
     events = [json.loads(line) for line in log.read_text().splitlines() if line.startswith("{")]
     assert events[0]["event"] == "begin" and events[0]["runs"] == 4
     store.close()
