@@ -67,6 +67,12 @@ class TraceRecord:
     lr: float  # the current learning rate (lr warmup)
 
 
+# the metrics of a trace (its fields after the frame, step and update that place it), defined here once:
+# every agent, the store's trace columns and the report read this tuple
+TRACE_METRICS: tuple[str, ...] = tuple(
+    f.name for f in fields(TraceRecord) if f.name not in ("frame", "step", "update"))
+
+
 @dataclass(frozen=True, slots=True)
 class CheckpointRecord:
     """A checkpoint the loop made at a requested frame; the worker decides where it is written.

@@ -49,7 +49,7 @@ from stable_baselines3.common.utils import set_random_seed
 from agents import checkpoint
 from agents.config import ObsMode
 from agents.plugin import AgentContext, Emit, agent
-from agents.records import CheckpointRecord, EpisodeRecord, EvalRecord, RunSummary, TraceRecord
+from agents.records import TRACE_METRICS, CheckpointRecord, EpisodeRecord, EvalRecord, RunSummary, TraceRecord
 from agents.seeding import numpy_generator_state, set_deterministic, set_numpy_generator_state
 
 VERSION = 1  # of the checkpoint payload below
@@ -424,26 +424,7 @@ def _legacy_tuple(state: Mapping[str, Any]) -> tuple:
 def _diagnostics(model: Any, gym: DmControlGym) -> dict[str, float]:
     """TraceRecord's values where SB3 has them (the rest NaN), on the latest training observations."""
     nan = math.nan
-    values = dict.fromkeys(
-        (
-            "actor_grad_norm",
-            "actor_grad_norm_clipped",
-            "critic_grad_norm",
-            "encoder_grad_norm",
-            "mean_abs_action",
-            "pre_tanh_norm",
-            "actor_weight_norm",
-            "mean_q",
-            "q_change",
-            "nonzero_q_target_frac",
-            "nonzero_reward_frac",
-            "critic_loss",
-            "actor_loss",
-            "ssl_loss",
-            "lr",
-        ),
-        nan,
-    )
+    values = dict.fromkeys(TRACE_METRICS, nan)
     obs = torch.as_tensor(np.stack(list(gym.recent)), dtype=torch.float32)
     actor = getattr(model, "actor", None)
     with torch.no_grad():

@@ -8,12 +8,7 @@ so a metric added to the record is a column everywhere at once (and a migration 
 
 from __future__ import annotations
 
-import dataclasses
-
-from agents.records import TraceRecord
-
-TRACE_METRICS: tuple[str, ...] = tuple(
-    f.name for f in dataclasses.fields(TraceRecord) if f.name not in ("frame", "step", "update"))
+from agents.records import TRACE_METRICS
 
 RUN_KEY = ("run_id", "method", "variant", "task", "seed")  # what every record frame names its run by
 META_COLUMNS = (*RUN_KEY, "init_seed", "data_seed")  # a run's identity, seed streams included
