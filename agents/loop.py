@@ -296,11 +296,16 @@ def evaluate_policy(payload: Mapping, config: RunConfig, on_record: RecordCallba
     agent = build_agent(trained, env.obs_shape, env.action_dim, gens.init, device, kernels)
     agent.load_state_dict(checkpoint.agent_state(payload))
     frame, step = int(payload["frame"]), int(payload["step"])
-    returns = evaluate(agent, env, config.budget.eval_episodes, step, gens, config.random_action_prob)
-    on_record(EvalRecord(frame, step, returns, random_action_prob=config.random_action_prob))
+    outcome = "done"
+    try:
+        returns = evaluate(agent, env, config.budget.eval_episodes, step, gens, config.random_action_prob)
+        on_record(EvalRecord(frame, step, returns, random_action_prob=config.random_action_prob))
+    except NonFiniteAction as error:  # the saved policy acts NaN: diverged, as a training run would be
+        on_record(Diverged(frame, step, "eval_action", error.value))
+        outcome = "diverged"
     env.close()
     wall = time.perf_counter() - start
-    summary = RunSummary(frame, "done", wall, env.total_frames / max(wall, 1e-9), agent.precision,
+    summary = RunSummary(frame, outcome, wall, env.total_frames / max(wall, 1e-9), agent.precision,
                          agent.kernels)
     on_record(summary)
     return summary

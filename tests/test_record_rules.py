@@ -7,11 +7,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 from typing import Any
 
 import pytest
 import torch
 
+from agents import checkpoint
 from agents.config import Budget, EnvConfig, RunConfig, SeedStreams
 from agents.loop import evaluate_policy, train
 from agents.record_rules import DB_INT_MAX, RunRecords
@@ -242,3 +244,24 @@ def test_drqv2_records_of_a_diverging_run_pass() -> None:
     rules = RunRecords(config)
     ended = train(config, rules.check, trace_every_updates=5)
     assert rules.refused is None and ended.outcome == "diverged" and rules.diverged
+
+
+def test_an_evaluate_run_of_a_policy_that_acts_nan_ends_diverged() -> None:
+    """A saved policy whose actor is NaN: the evaluate run is diverged (once, never retried), not failed."""
+    asset = Path(__file__).with_name("agent_assets") / "v1-states-resume.pt"
+    payload = checkpoint.upgrade(checkpoint.load(asset))
+    actor = payload["agent"]["nets"]["actor"]
+    for name in actor:
+        actor[name] = torch.full_like(actor[name], math.nan)
+    config = dataclasses.replace(RunConfig.from_dict(payload["config"]), kind="evaluate")
+    records: list[Any] = []
+    rules = RunRecords(config)
+
+    def keep(record: Any) -> None:
+        rules.check(record)
+        records.append(record)
+
+    summary = evaluate_policy(payload, config, keep)
+    assert [type(r).__name__ for r in records] == ["Diverged", "RunSummary"]
+    assert records[0].metric == "eval_action" and math.isnan(records[0].value)
+    assert summary.outcome == "diverged" and rules.refused is None
