@@ -148,6 +148,12 @@ methods:
     doc: combined + self-supervised learning for the whole run
     extends: combined
     ssl_steps: all
+  ssl_as_written:
+    label: ssl as written
+    doc: ssl with the paper's text instead of the authors' code (adjacent frames, BYOL's square loss)
+    extends: ssl
+    ssl_pair: adjacent
+    ssl_objective: square
   ssl_ac:
     label: ssl+ac
     extends: avg_critic

@@ -131,6 +131,10 @@ class AgentConfig:
     # self-supervised (BYOL) loss for the first N agent steps; "all" = whole run
     ssl_steps: int | Literal["all"] = 0
     ssl_head_dim: int = 512  # hidden width of the SSL online head
+    # SSL target: nstep = the n-step next obs (the authors' code); adjacent = the next step's (paper's text)
+    ssl_pair: Literal["nstep", "adjacent"] = "nstep"
+    # SSL loss: cosine = -cos (the authors' code); square = BYOL's 2 - 2 cos (the paper's text)
+    ssl_objective: Literal["cosine", "square"] = "cosine"
     # pretrain: encoder from another run's checkpoint
     encoder_init: Literal["random", "pretrained"] = "random"
     pretrained_encoder_lr_scale: float = 1.0  # pretrain + small lr: 0.1
@@ -163,6 +167,11 @@ class AgentConfig:
         if self.pretrained_encoder_lr_scale != 1.0 and not self.pretrained_encoder:
             raise ConfigError("pretrained_encoder_lr_scale: only meaningful with encoder_init: pretrained")
         _check_choice(self, "encoder_init", ("random", "pretrained"))
+        _check_choice(self, "ssl_pair", ("nstep", "adjacent"))
+        _check_choice(self, "ssl_objective", ("cosine", "square"))
+        for name, default in (("ssl_pair", "nstep"), ("ssl_objective", "cosine")):
+            if getattr(self, name) != default and self.ssl_steps == 0:
+                raise ConfigError(f"{name}: only meaningful with the self-supervised loss on (ssl_steps > 0)")
         _check_choice(self, "device", ("auto", "cpu", "cuda"))
         _check_choice(self, "precision", ("fp32", "bf16", "auto"))
         check_limits(self)
@@ -172,6 +181,12 @@ class AgentConfig:
         """The one reader of `encoder_init`: the run starts from another run's encoder (the spec makes
         that run a dependency, the worker loads its checkpoint, the agent copies the weights)."""
         return self.encoder_init == "pretrained"
+
+    @property
+    def ssl_adjacent(self) -> bool:
+        """The one reader of `ssl_pair`: the SSL target is the next step's observation (the replay
+        samples it beside obs and the n-step next obs), not the n-step next one."""
+        return self.ssl_pair == "adjacent"
 
 
 # Sane ranges [low, high] of the numeric fields, checked by each __post_init__ (check_limits) and by the

@@ -174,8 +174,17 @@ class SSLHead(nn.Sequential):
 
 
 def byol_loss(online: Tensor, target: Tensor) -> Tensor:
-    """Negative cosine similarity of L2-normalised vectors, averaged over the batch."""
+    """Negative cosine similarity of L2-normalised vectors, averaged over the batch (the authors' code)."""
     return -(F.normalize(online, dim=-1) * F.normalize(target, dim=-1)).sum(-1).mean()
+
+
+def byol_square_loss(online: Tensor, target: Tensor) -> Tensor:
+    """BYOL's loss (Grill et al. 2020, the paper's text): the squared distance of the L2-normalised
+    vectors, ||p/|p| - z/|z|||^2 = 2 - 2 cos, averaged over the batch. Its gradient is twice -cos's."""
+    return (F.normalize(online, dim=-1) - F.normalize(target, dim=-1)).pow(2).sum(-1).mean()
+
+
+SSL_LOSSES = {"cosine": byol_loss, "square": byol_square_loss}  # by AgentConfig.ssl_objective
 
 
 def truncated_normal_sample(mu: Tensor, std: float, clip: float | None, noise: Tensor) -> Tensor:
@@ -298,8 +307,15 @@ class DrQV2Agent:
             with torch.no_grad():
                 next_feature = self.encode(next_obs)
         ssl_on = self.ssl_on(step)
+        ssl_target = next_obs  # ssl_pair nstep (the authors' code): the n-step next obs, augmented once
+        if ssl_on and self.config.ssl_adjacent:  # the paper's "two adjacent frames": obs at t and t+1
+            if batch.adjacent_obs is None:
+                raise ValueError("ssl_pair adjacent: the batch has no adjacent_obs (the replay samples it "
+                                 "with adjacent=True)")
+            adjacent = batch.adjacent_obs
+            ssl_target = self.aug(adjacent, generator) if self.aug is not None else adjacent
         seen = self.update_critic(feature, action, reward, batch.discount, next_feature, step, generator,
-                                  next_obs if ssl_on else None)
+                                  ssl_target if ssl_on else None)
         seen.update(self.update_actor(feature.detach(), step, generator))
         self.soft_update(ssl_on)
         self.num_updates += 1
@@ -313,8 +329,9 @@ class DrQV2Agent:
 
     def update_critic(self, feature: Tensor, action: Tensor, reward: Tensor, discount: Tensor,
                       next_feature: Tensor, step: int, generator: torch.Generator,
-                      next_obs: Tensor | None = None) -> dict[str, Tensor]:
-        """Critic + encoder step on the TD target; with `next_obs` (augmented) the BYOL loss too."""
+                      ssl_target: Tensor | None = None) -> dict[str, Tensor]:
+        """Critic + encoder step on the TD target; with `ssl_target` (an augmented observation: the
+        n-step next or the adjacent one, by ssl_pair) the BYOL loss too, -cos or square by ssl_objective."""
         std = self.config.stddev_schedule(step)
         with torch.no_grad(), self.autocast():
             mu = torch.tanh(self.actor(next_feature).float())
@@ -328,13 +345,13 @@ class DrQV2Agent:
             q1, q2 = self.critic(feature, action)
         critic_loss = F.mse_loss(q1.float(), target_q) + F.mse_loss(q2.float(), target_q)
         loss, ssl_loss = critic_loss, torch.tensor(math.nan, device=self.device)
-        if next_obs is not None:  # BYOL: head(critic trunk's linear(enc(obs))) vs the targets' on next obs
+        if ssl_target is not None:  # BYOL: head(critic trunk's linear(enc(obs))) vs the targets' on the pair
             assert self.ssl_head is not None and self.encode_target is not None
             with self.autocast():
                 online = self.ssl_head(self.critic.trunk.linear(feature))
                 with torch.no_grad():
-                    target = self.critic_target.trunk.linear(self.encode_target(next_obs))
-            ssl_loss = byol_loss(online.float(), target.float())
+                    target = self.critic_target.trunk.linear(self.encode_target(ssl_target))
+            ssl_loss = SSL_LOSSES[self.config.ssl_objective](online.float(), target.float())
             loss = critic_loss + ssl_loss
         learners = [name for name in self.opts if name != "actor"]  # encoder, critic (, ssl_head)
         for name in learners:

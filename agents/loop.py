@@ -97,7 +97,8 @@ class _Run:
         self.eval_env = make_env(config.env, self.env_seeds.eval)
         agent_cfg = config.agent
         stack = config.env.frame_stack if config.env.obs == ObsMode.pixels else 1
-        self.replay = ReplayBuffer(agent_cfg.replay_capacity, agent_cfg.nstep, agent_cfg.discount, stack)
+        self.replay = ReplayBuffer(agent_cfg.replay_capacity, agent_cfg.nstep, agent_cfg.discount, stack,
+                                   adjacent=agent_cfg.ssl_adjacent)
         self.agent = build_agent(config, self.train_env.obs_shape, self.train_env.action_dim,
                                  self.gens.init, self.device, kernels)
         repeat = config.env.action_repeat

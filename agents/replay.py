@@ -6,8 +6,9 @@ rewards and discounts; a sample rebuilds the stack of frames t-2..t (clamped at 
 first frame, as drqv2's frame stack repeats the reset frame). Sampling follows drqv2's
 `replay_buffer.py`: only completed episodes, an episode uniformly, then a start index uniformly;
 n-step reward = sum_i gamma^i r_{t+i} and discount = prod_i gamma * d_{t+i}, in float32 and in the
-reference's order of operations. Oldest episodes are dropped when the stored transitions exceed
-the capacity, as the reference's buffer does.
+reference's order of operations; with `adjacent` (ssl_pair: adjacent) a sample also carries the stack
+at t+1, the paper's "adjacent frame" for the SSL loss, from the same draws. Oldest episodes are dropped
+when the stored transitions exceed the capacity, as the reference's buffer does.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ class Batch(NamedTuple):
     reward: torch.Tensor  # float32 (B, 1): sum_{i<n} gamma^i r_{t+i}
     discount: torch.Tensor  # float32 (B, 1): gamma^n (times env discounts)
     next_obs: torch.Tensor
+    adjacent_obs: torch.Tensor | None = None  # the next step's obs (t+1), sampled only for ssl_pair: adjacent
 
 
 class _Episode(NamedTuple):
@@ -38,8 +40,11 @@ class _Episode(NamedTuple):
 class ReplayBuffer:
     """Episodes of single frames; `sample` returns a `Batch` of n-step transitions."""
 
-    def __init__(self, capacity: int, nstep: int, discount: float, frame_stack: int) -> None:
+    def __init__(self, capacity: int, nstep: int, discount: float, frame_stack: int, *,
+                 adjacent: bool = False) -> None:
+        """`adjacent`: each sample also carries the next step's stacked observation (`adjacent_obs`)."""
         self.capacity, self.nstep, self.gamma, self.frame_stack = capacity, nstep, discount, frame_stack
+        self.adjacent = adjacent
         self._episodes: list[_Episode] = []
         self._size = 0  # transitions in completed episodes
         self._current: dict[str, list[np.ndarray]] = _empty_current()
@@ -84,18 +89,24 @@ class ReplayBuffer:
             raise RuntimeError("replay: no completed episode to sample from yet")
         episodes = [e for e in self._episodes if len(e.reward) >= self.nstep]
         which = rng.integers(0, len(episodes), size=batch_size)
-        obs, next_obs, action, rewards, discounts = [], [], [], [], []
+        obs, next_obs, adjacent, action, rewards, discounts = [], [], [], [], [], []
         for e_index in which:
             ep = episodes[e_index]
             idx = int(rng.integers(0, len(ep.reward) - self.nstep + 1)) + 1  # +1: the reset time step
             obs.append(self._stack(ep.frames, idx - 1))
             next_obs.append(self._stack(ep.frames, idx + self.nstep - 1))
+            if self.adjacent:  # no draw: the same indices as without it
+                adjacent.append(self._stack(ep.frames, idx))
             action.append(ep.action[idx - 1])
             rewards.append(ep.reward[idx - 1:idx - 1 + self.nstep])
             discounts.append(ep.discount[idx - 1:idx - 1 + self.nstep])
         reward, discount = self._nstep(np.stack(rewards), np.stack(discounts))
-        return Batch(*(torch.from_numpy(np.ascontiguousarray(x)).to(device)
-                       for x in (np.stack(obs), np.stack(action), reward, discount, np.stack(next_obs))))
+
+        def put(x: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(np.ascontiguousarray(x)).to(device)
+
+        return Batch(put(np.stack(obs)), put(np.stack(action)), put(reward), put(discount),
+                     put(np.stack(next_obs)), put(np.stack(adjacent)) if self.adjacent else None)
 
     def _nstep(self, rewards: np.ndarray, discounts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """drqv2's loop over i < n, on (B, n) float32 arrays: the same elementwise float32 operations."""

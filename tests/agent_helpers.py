@@ -37,8 +37,11 @@ def make_agent(
 
 
 def make_batch(
-    mode: str = "states", n: int = 16, seed: int = 0, reward: torch.Tensor | None = None
+    mode: str = "states", n: int = 16, seed: int = 0, reward: torch.Tensor | None = None,
+    adjacent: bool = False,
 ) -> BatchLike:
+    """`adjacent`: with the next step's obs (`adjacent_obs`, for ssl_pair: adjacent), drawn last, so
+    every other tensor is the same with or without it."""
     g = torch.Generator().manual_seed(seed)
     if mode == "pixels":
         obs, next_obs = (
@@ -49,7 +52,10 @@ def make_batch(
     action = torch.rand(n, ACTION_DIM, generator=g) * 2 - 1
     if reward is None:
         reward = torch.rand(n, 1, generator=g)
-    return BatchLike(obs, action, reward, torch.full((n, 1), 0.99**3), next_obs)
+    adjacent_obs = None if not adjacent else (
+        torch.randint(0, 256, (n, *PIXEL_SHAPE), generator=g, dtype=torch.uint8) if mode == "pixels"
+        else torch.randn(n, *STATE_SHAPE, generator=g))
+    return BatchLike(obs, action, reward, torch.full((n, 1), 0.99**3), next_obs, adjacent_obs)
 
 
 def gen(seed: int = 1) -> torch.Generator:

@@ -161,7 +161,7 @@ def test_update_matches_the_plain_reference_layout(mode: str, kernels: str) -> N
     for i in range(3):
         batch = make_batch(mode, seed=i)
         m = agent.update(batch, step, gen(10 + i), trace=False)
-        r = plain.update(*batch, gen(10 + i), std=config.stddev_schedule(step))
+        r = plain.update(*batch[:5], gen(10 + i), std=config.stddev_schedule(step))  # no adjacent_obs
         assert m["critic_loss"] == pytest.approx(r["critic_loss"], rel=1e-4)
         assert m["actor_loss"] == pytest.approx(r["actor_loss"], rel=1e-4, abs=1e-6)
     for ours, ref in [(agent.actor, plain.actor), (agent.critic_target, plain.critic_target),

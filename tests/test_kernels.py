@@ -270,10 +270,13 @@ SWITCH_CASES: dict[str, dict[str, object]] = {
     "action_penalty": {"action_penalty": 0.1}, "lr_warmup": {"lr_warmup_steps": 3000},
     "scale_down": {"final_layer_scale": 0.01}, "grad_clip": {"grad_clip_norm": 1e-3},
     "ssl": {"ssl_steps": "all", "ssl_head_dim": 16}, "avg_critic": {"critic_target_q": "avg"},
+    "ssl_square": {"ssl_steps": "all", "ssl_head_dim": 16, "ssl_objective": "square"},
+    "ssl_adjacent": {"ssl_steps": "all", "ssl_head_dim": 16, "ssl_pair": "adjacent"},
     "avg_actor": {"actor_q": "avg"}, "asymmetric": {"critic_target_q": "avg", "actor_q": "min"},
     "bf16": {"precision": "bf16"},
     "all": {"normalization": "both_pnorm", "action_penalty": 1e-2, "lr_warmup_steps": 3000,
-            "final_layer_scale": 0.01, "grad_clip_norm": 1.0, "ssl_steps": "all", "critic_target_q": "avg"},
+            "final_layer_scale": 0.01, "grad_clip_norm": 1.0, "ssl_steps": "all", "critic_target_q": "avg",
+            "ssl_pair": "adjacent", "ssl_objective": "square"},
 }
 
 
@@ -293,8 +296,8 @@ def test_every_switch_trains_equal_to_rounding_on_both_kernels(monkeypatch: pyte
     bf16 = overrides.get("precision") == "bf16"
     rel, abs_ = (5e-2, 2e-3) if bf16 else (1e-4, 1e-6)
     for i in range(2):
-        plain, cpu = (a.update(make_batch(mode, seed=i), 1000 + i, gen(i), trace=True)
-                      for a in agents.values())
+        batch = make_batch(mode, seed=i, adjacent=overrides.get("ssl_pair") == "adjacent")
+        plain, cpu = (a.update(batch, 1000 + i, gen(i), trace=True) for a in agents.values())
         assert plain.keys() == cpu.keys()
         # bf16: the values the bf16-vs-fp32 test compares (a gradient of tiny Q values is not bf16-stable)
         for key in ("critic_loss", "mean_q", "mean_abs_action", "pre_tanh_norm") if bf16 else plain:

@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 import torch
 
-from agents.drqv2 import Actor, DrQV2Agent, Head, L2Normalize, byol_loss
+from agents.drqv2 import Actor, DrQV2Agent, Head, L2Normalize, byol_loss, byol_square_loss
 from tests import agent_helpers
 from tests.agent_helpers import ACTION_DIM, clone_gen, gen, make_agent, make_batch
 
@@ -257,6 +257,52 @@ def test_ssl_loss_and_moving_average_encoder() -> None:
     )
 
 
+def test_byol_square_loss_is_two_minus_two_cos_on_hand_computed_vectors() -> None:
+    """cos((3,4),(4,3)) = 24/25 and |(.6,.8) - (.8,.6)|^2 = .08 = 2 - 2 * .96; cos((1,0),(0,-2)) = 0 and
+    |(1,0) - (0,-1)|^2 = 2. The square loss's gradient is twice the cosine loss's."""
+    online = torch.tensor([[3.0, 4.0], [1.0, 0.0]], requires_grad=True)
+    target = torch.tensor([[4.0, 3.0], [0.0, -2.0]])
+    cosine, square = byol_loss(online, target), byol_square_loss(online, target)
+    assert float(cosine) == pytest.approx(-(0.96 + 0.0) / 2)
+    assert float(square) == pytest.approx((0.08 + 2.0) / 2)
+    assert float(square) == pytest.approx(2 + 2 * float(cosine))
+    (g_cos,) = torch.autograd.grad(cosine, online)
+    (g_square,) = torch.autograd.grad(square, online)
+    torch.testing.assert_close(g_square, 2 * g_cos)
+
+
+@pytest.mark.parametrize("mode", ["states", "pixels"])
+@pytest.mark.parametrize(("pair", "objective"), [("nstep", "square"), ("adjacent", "cosine"),
+                                                 ("adjacent", "square")])
+def test_ssl_pair_and_objective_as_the_papers_text_has_them(mode: str, pair: str, objective: str) -> None:
+    """ssl_pair adjacent: the target encodes the batch's adjacent_obs (augmented after obs and next
+    obs), not next_obs; ssl_objective square: 2 - 2 cos, where the default is -cos."""
+    agent = make_agent(mode, ssl_steps=3, ssl_pair=pair, ssl_objective=objective)
+    batch, g = make_batch(mode, adjacent=True), gen(2)
+    aug_g = clone_gen(g)
+    def aug(x: torch.Tensor) -> torch.Tensor:
+        return agent.aug(x, aug_g) if agent.aug is not None else x
+    obs, next_obs = aug(batch.obs), aug(batch.next_obs)
+    assert batch.adjacent_obs is not None
+    paired = aug(batch.adjacent_obs) if pair == "adjacent" else next_obs
+    with torch.no_grad():
+        online = agent.ssl_head(agent.critic.trunk.linear(agent.encoder(obs)))
+        def cos(other: torch.Tensor) -> float:
+            target = agent.critic_target.trunk.linear(agent.encoder_target(other))
+            return float(torch.nn.functional.cosine_similarity(online, target, dim=-1).mean())
+        expected = -cos(paired) if objective == "cosine" else 2 - 2 * cos(paired)
+    if pair == "adjacent":  # the adjacent pair is another loss than the n-step one
+        assert abs(cos(paired) - cos(next_obs)) > 1e-4
+    assert agent.update(batch, 2, g, trace=True)["ssl_loss"] == pytest.approx(expected, rel=1e-5, abs=1e-6)
+    assert math.isnan(agent.update(batch, 3, gen(3), trace=True)["ssl_loss"])  # off after ssl_steps
+
+
+def test_ssl_pair_adjacent_without_the_adjacent_obs_is_refused() -> None:
+    batch = make_batch("pixels")
+    with pytest.raises(ValueError, match="ssl_pair adjacent: the batch has no adjacent_obs"):
+        make_agent("pixels", ssl_steps=3, ssl_pair="adjacent").update(batch, 2, gen(), trace=False)
+
+
 def test_pretrained_encoder_is_copied_exactly_and_its_lr_scaled() -> None:
     source = make_agent("pixels", init_seed=7)
     source.update(make_batch("pixels"), STEP, gen(), trace=False)
@@ -293,8 +339,8 @@ def test_every_switch_at_once_completes(mode: str, normalization: str) -> None:
 
 
 SWITCHES = ["normalization", "output_norm_beta", "action_penalty", "lr_warmup_steps", "final_layer_scale",
-            "grad_clip_norm", "ssl_steps", "ssl_head_dim", "encoder_init", "pretrained_encoder_lr_scale",
-            "critic_target_q", "actor_q", "precision", "device"]
+            "grad_clip_norm", "ssl_steps", "ssl_head_dim", "ssl_pair", "ssl_objective", "encoder_init",
+            "pretrained_encoder_lr_scale", "critic_target_q", "actor_q", "precision", "device"]
 
 
 def test_each_switch_is_read_in_exactly_one_function() -> None:

@@ -66,6 +66,31 @@ def test_nstep_transitions_equal_drqv2s_sample_exactly() -> None:
     assert seen == set(range(1, 12 - 3 + 2))  # drqv2's idx range: 1 .. T - n + 1
 
 
+def test_adjacent_obs_is_the_next_steps_stack_from_the_same_draws() -> None:
+    """ssl_pair adjacent: each sample carries the stacked obs of step t+1 beside obs (t) and the n-step
+    next obs (t+n); every other tensor is what the same rng gives without it. Off: no adjacent_obs."""
+    plain = ReplayBuffer(capacity=1000, nstep=3, discount=GAMMA, frame_stack=3)
+    adjacent = ReplayBuffer(capacity=1000, nstep=3, discount=GAMMA, frame_stack=3, adjacent=True)
+    for buffer in (plain, adjacent):
+        _fill(buffer, 12, (3, 4, 4))
+    reference = _reference_episode(12, (3, 4, 4), 3)
+    a = plain.sample(200, np.random.default_rng(4), torch.device("cpu"))
+    b = adjacent.sample(200, np.random.default_rng(4), torch.device("cpu"))
+    assert a.adjacent_obs is None and b.adjacent_obs is not None
+    for name in ("obs", "action", "reward", "discount", "next_obs"):
+        assert torch.equal(getattr(a, name), getattr(b, name)), name
+    seen = set()
+    for i in range(200):
+        idx = int(b.action[i, 0].item() * 1000 + 0.5) + 1
+        seen.add(idx)
+        assert np.array_equal(b.adjacent_obs[i].numpy(), reference["observation"][idx])  # t + 1
+        assert np.array_equal(b.obs[i].numpy(), reference["observation"][idx - 1])  # t
+        # frame stack: the adjacent stack is obs's shifted by one frame (t-1, t, t+1 against t-2, t-1, t)
+        assert np.array_equal(b.adjacent_obs[i, :6].numpy(), b.obs[i, 3:].numpy())
+    assert seen == set(range(1, 11))
+    assert b.adjacent_obs.dtype == torch.uint8 and b.adjacent_obs.shape == b.obs.shape
+
+
 def test_nstep_reward_against_a_hand_computed_value() -> None:
     buffer = ReplayBuffer(capacity=100, nstep=3, discount=0.5, frame_stack=1)
     buffer.add_first(np.zeros(1, np.float32))
@@ -108,21 +133,22 @@ def test_sampling_draws_only_from_the_passed_generator() -> None:
     np.random.seed(1)
     b = buffer.sample(32, np.random.default_rng(5), torch.device("cpu"))
     c = buffer.sample(32, np.random.default_rng(6), torch.device("cpu"))
-    assert all(torch.equal(x, y) for x, y in zip(a, b, strict=False))
+    assert a.adjacent_obs is None and b.adjacent_obs is None  # only ssl_pair adjacent samples it
+    assert all(torch.equal(x, y) for x, y in zip(a[:5], b[:5], strict=True))
     assert not torch.equal(a.action, c.action)
 
 
 def test_export_and_load_round_trip_through_a_checkpoint_file(tmp_path) -> None:
-    buffer = ReplayBuffer(capacity=1000, nstep=3, discount=GAMMA, frame_stack=3)
+    buffer = ReplayBuffer(capacity=1000, nstep=3, discount=GAMMA, frame_stack=3, adjacent=True)
     for start in (0, 30, 60):
         _fill(buffer, 20, (3, 4, 4), start=start)
     checkpoint.save(tmp_path / "replay.pt", {"replay": buffer.export()})
-    restored = ReplayBuffer(capacity=1000, nstep=3, discount=GAMMA, frame_stack=3)
+    restored = ReplayBuffer(capacity=1000, nstep=3, discount=GAMMA, frame_stack=3, adjacent=True)
     restored.load(checkpoint.load(tmp_path / "replay.pt")["replay"])
     assert len(restored) == len(buffer) == 60 and restored.nbytes() == buffer.nbytes()
     a = buffer.sample(64, np.random.default_rng(3), torch.device("cpu"))
     b = restored.sample(64, np.random.default_rng(3), torch.device("cpu"))
-    assert all(torch.equal(x, y) for x, y in zip(a, b, strict=False))
+    assert all(torch.equal(x, y) for x, y in zip(a, b, strict=True))  # adjacent_obs too
 
 
 def test_a_pixel_time_step_costs_a_third_of_the_references() -> None:

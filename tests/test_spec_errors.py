@@ -118,6 +118,23 @@ def test_unknown_keys_at_every_level(old: str, new: str, message: str, line: int
             "tasks: {a: 1}\n    seeds: 2\n  ideas",
             "studies.verify.tasks: expected a task name or a non-empty list of them, found a mapping",
         ),
+        (
+            "{normalization: both_pnorm}",
+            "{normalization: both_pnorm, ssl_steps: 5, ssl_pair: adjacnt}",
+            "methods.both_pnorm.ssl_pair: expected one of 'nstep', 'adjacent', found 'adjacnt' (string) "
+            "(experiments.yaml:8:67); did you mean 'adjacent'?",
+        ),
+        (
+            "{normalization: both_pnorm}",
+            "{normalization: both_pnorm, ssl_steps: 5, ssl_objective: sqare}",
+            "methods.both_pnorm.ssl_objective: expected one of 'cosine', 'square', found 'sqare' (string)",
+        ),
+        (
+            "{normalization: both_pnorm}",
+            "{normalization: both_pnorm, ssl_objective: square}",
+            "methods.both_pnorm.ssl_objective: only meaningful with the self-supervised loss on "
+            "(ssl_steps > 0) (in study 'ideas') (experiments.yaml:8:43)",
+        ),
         ("methods:\n  baseline", "methods: [baseline]\nx:\n  baseline", "unknown key 'x' at the top level"),
         ("version: 1", "version: 2", "version: this varstudy reads version 1, found 2"),
     ],
