@@ -1,11 +1,17 @@
 """Replay: n-step returns as drqv2 computes them, stacks rebuilt from single frames, memory, export."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 
 from agents import checkpoint
+from agents.config import Budget, EnvConfig, RunConfig, SeedStreams
+from agents.loop import train
+from agents.records import TraceRecord
 from agents.replay import ReplayBuffer
+from tests.tiny import LOOP
 
 GAMMA = 0.99
 
@@ -161,3 +167,19 @@ def test_a_pixel_time_step_costs_a_third_of_the_references() -> None:
     per_transition = buffer.nbytes() / 500
     assert per_time_step <= 21_200  # the issue target (a third of 63.5 KB); the frame alone is 21_168
     assert per_transition < 21_250
+
+
+def test_the_loop_asks_for_adjacent_obs_only_when_ssl_pair_says_so() -> None:
+    """A real tiny training run per pairing (states, 600 frames): with ssl_pair adjacent the loop's replay
+    samples adjacent_obs (the agent refuses a batch without it) and the SSL loss is another number."""
+    losses = {}
+    for pair in ("nstep", "adjacent"):
+        config = RunConfig(agent=dataclasses.replace(LOOP, ssl_steps="all", ssl_pair=pair),
+                           env=EnvConfig(task="cartpole_balance", obs="states", episode_frames=200),
+                           budget=Budget(frames=600, eval_every_frames=600, eval_episodes=1),
+                           seeds=SeedStreams(seed=0))
+        records: list = []
+        assert train(config, records.append, trace_every_updates=5).outcome == "done"
+        losses[pair] = [r.ssl_loss for r in records if isinstance(r, TraceRecord)]
+        assert losses[pair] and all(np.isfinite(losses[pair]))
+    assert losses["adjacent"] != losses["nstep"]
