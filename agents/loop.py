@@ -16,12 +16,11 @@ state is nothing but its RandomState, so a resumed run continues bit for bit.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -29,9 +28,11 @@ import torch
 
 from agents import checkpoint
 from agents.config import ConfigError, ObsMode, RunConfig, hashed_form
+from agents.digest import sha256_hex
 from agents.drqv2 import resolve_device
 from agents.envs import Env, NonFiniteAction, make_env
 from agents.records import (
+    TRACE_METRICS,
     CheckpointRecord,
     Diverged,
     EpisodeRecord,
@@ -43,8 +44,6 @@ from agents.records import (
 from agents.replay import ReplayBuffer
 from agents.seeding import Generators, env_seeds, make_generators, set_deterministic
 from agents.settings import RunSettings
-
-_TRACE_FIELDS = tuple(f.name for f in fields(TraceRecord) if f.name not in ("frame", "step", "update"))
 
 
 class _Stop(Exception):
@@ -69,7 +68,7 @@ class _Counters:
 
 def config_hash(config: RunConfig) -> str:
     """What a resumable checkpoint must match: the hashed form run ids are made from."""
-    return hashlib.sha256(json.dumps(hashed_form(config), sort_keys=True).encode()).hexdigest()
+    return sha256_hex(json.dumps(hashed_form(config), sort_keys=True))
 
 
 def build_agent(config: RunConfig, obs_shape: tuple[int, ...], action_dim: int,
@@ -205,7 +204,7 @@ class _Run:
             if not math.isfinite(value):
                 self.diverged(name, value)
         if trace:
-            values = {name: float(metrics.get(name, math.nan)) for name in _TRACE_FIELDS}
+            values = {name: float(metrics.get(name, math.nan)) for name in TRACE_METRICS}
             self.emit(TraceRecord(self.frame, c.step, c.updates, **values))
         c.updates += 1
 
@@ -255,7 +254,8 @@ def evaluate(agent: Any, env: Env, episodes: int, step: int, gens: Generators,
     return tuple(returns)
 
 
-def train(config: RunConfig, on_record: RecordCallback, *, trace_every_updates: int = 100,
+def train(config: RunConfig, on_record: RecordCallback, *,
+          trace_every_updates: int = RunSettings().trace_every_updates,
           checkpoint_frames: Sequence[int] = (), resumable_every_frames: int | None = None,
           resume_from: Mapping | None = None, pretrained_encoder: Mapping | None = None,
           kernels: str = RunSettings().kernels) -> RunSummary:
