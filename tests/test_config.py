@@ -39,9 +39,11 @@ def _hash_before_the_rename(config: RunConfig) -> str:
     import hashlib
     import json
 
+    from agents.identity import first_fields
     from varstudy.runspec import _normalise
 
     body = _normalise(RunSpec(config, "any").config.to_dict())  # seed streams resolved, as hashed
+    body["agent"] = {k: v for k, v in body["agent"].items() if k in first_fields(AgentConfig)}  # r1's fields
     body["agent"]["lr_warmup_updates"] = body["agent"].pop("lr_warmup_steps")
     text = json.dumps(
         {"config": body, "depends_on": []}, sort_keys=True, separators=(",", ":"), allow_nan=False

@@ -204,8 +204,13 @@ def test_ctrl_c_returns_runs_in_flight_to_the_queue(store, tmp_path, request) ->
     # a suite started as a background job inherits SIGINT ignored, and interrupt_main then does nothing
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     request.addfinalizer(lambda: signal.signal(signal.SIGINT, previous))
-    timer = threading.Timer(1.5, lambda: _interrupt_main())
-    timer.start()
+    def interrupt_once_in_flight() -> None:  # not at a fixed time: the start (the stop board) may be slow
+        deadline = time.monotonic() + 120
+        while not count(store, "attempts", "outcome = 'running'") and time.monotonic() < deadline:
+            time.sleep(0.1)
+        _interrupt_main()
+
+    threading.Thread(target=interrupt_once_in_flight, daemon=True).start()
     result = scheduler.run("s")
     assert result.interrupted
     assert rows(store, "SELECT DISTINCT status FROM runs") == [("queued",)]
