@@ -247,6 +247,22 @@ def _descriptors_to(log_file: Path | None) -> Iterator[None]:
 _saved_output: dict[str, Any] = {}
 
 
+class _ClosingFileHandler(logging.FileHandler):
+    """Appends each line and closes the file again: Ray's lines are few, and a file held open on the
+    artifacts root would keep it from being remounted or unmounted under a running scheduler. A log
+    that cannot be written (the root full or read-only) is skipped: the runs' own errors say so."""
+
+    def __init__(self, path: Path) -> None:
+        super().__init__(path, delay=True)
+
+    def emit(self, record: logging.LogRecord) -> None:
+        super().emit(record)
+        self.close()
+
+    def handleError(self, record: logging.LogRecord) -> None:  # noqa: N802 - logging's name
+        pass
+
+
 def _route_ray_output(log_file: Path | None) -> None:
     """The "ray" logger writes to `log_file` instead of stderr, and so do the raylet's published
     errors, which Ray prints on the driver's stdout (ray._private.worker.print_to_stdstream)."""
@@ -254,7 +270,7 @@ def _route_ray_output(log_file: Path | None) -> None:
 
     if log_file is not None:
         log_file.parent.mkdir(parents=True, exist_ok=True)
-    handler: logging.Handler = logging.FileHandler(log_file) if log_file else logging.NullHandler()
+    handler: logging.Handler = _ClosingFileHandler(log_file) if log_file else logging.NullHandler()
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
     logger = logging.getLogger("ray")
     _saved_output.update(handlers=list(logger.handlers), propagate=logger.propagate,
