@@ -36,7 +36,6 @@ from torch.overrides import TorchFunctionMode
 from agents.settings import KERNELS
 
 NO_GRAD_CHUNK = 64  # rows per chunk of a gradient-free pixel encoding on CPU
-SKIP_ROWS_FROM = 2**16  # weights of at least this many elements skip a gradient's zero rows (1024 x 1024)
 CL = torch.channels_last
 _warned: set[str] = set()
 
@@ -130,8 +129,7 @@ class _ConstantLinears(TorchFunctionMode):
 class ConstantLinear(torch.autograd.Function):
     """F.linear(x, weight, bias) for a constant weight and bias: the gradient for x alone, as x's
     gradient in autograd (grad @ weight), computed over the rows of grad that are not all zeros (the
-    others give zeros): the same numbers for those rows, at the cost of those rows (for weights of at
-    least SKIP_ROWS_FROM elements; a smaller product is made whole)."""
+    others give zeros): the same numbers for those rows, at the cost of those rows."""
 
     @staticmethod
     def forward(ctx: Any, x: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
@@ -141,8 +139,6 @@ class ConstantLinear(torch.autograd.Function):
     @staticmethod
     def backward(ctx: Any, grad: Tensor) -> tuple[Tensor, None, None]:
         (weight,) = ctx.saved_tensors
-        if weight.numel() < SKIP_ROWS_FROM:  # a small product: finding the rows would cost more
-            return grad.mm(weight), None, None
         rows = grad.ne(0).any(dim=1).nonzero()[:, 0]
         if rows.numel() == grad.shape[0]:
             return grad.mm(weight), None, None

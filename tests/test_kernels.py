@@ -120,7 +120,7 @@ def test_fused_chain_with_an_owned_gradient_equals_the_plain_chain() -> None:
 
 def _critic(seed: int = 0) -> Critic:
     """A critic with non-zero biases, so that some ReLUs are off on either side."""
-    critic, g = Critic(12, 3, 12, 256, "none"), torch.Generator().manual_seed(seed)  # fc2: rows skipped
+    critic, g = Critic(12, 3, 12, 64, "none"), torch.Generator().manual_seed(seed)
     critic.apply(lambda m: weight_init(m, g))
     with torch.no_grad():
         for name, p in critic.named_parameters():
@@ -282,15 +282,13 @@ SWITCH_CASES: dict[str, dict[str, object]] = {
 
 @pytest.mark.filterwarnings("ignore:precision bf16 on a:RuntimeWarning")
 @pytest.mark.parametrize("case", list(SWITCH_CASES))
-def test_every_switch_trains_equal_to_rounding_on_both_kernels(monkeypatch: pytest.MonkeyPatch,
-                                                               case: str) -> None:
+def test_every_switch_trains_equal_to_rounding_on_both_kernels(case: str) -> None:
     """Two traced updates (every TraceRecord metric, then the networks) of each switch on `plain`
     and `cpu`: equal to float32 rounding (bf16: the losses and actions to bf16 rounding).
     Pixels: both kernels' pieces act (the fused encoder, the constant critic); tests/test_modifications.py
     checks each switch's numbers by hand on each kernel, states and pixels."""
     mode = "pixels"
     overrides = SWITCH_CASES[case]
-    monkeypatch.setattr(kernels, "SKIP_ROWS_FROM", 0)  # the tiny heads skip zero rows too
     agents = {k: make_agent(mode, kernels=k, **overrides) for k in KERNELS}
     assert [a.kernels for a in agents.values()] == KERNELS
     bf16 = overrides.get("precision") == "bf16"
