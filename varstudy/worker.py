@@ -69,12 +69,12 @@ STARTUP_GRACE_SECONDS = 120.0
 STALL_GRACE_SECONDS = 5.0  # an interrupted hung thread gets this long to stop before its process is ended
 STALL_REASON = "the agent stalled (run.stall_seconds)"
 _WAKE = object()  # put in the outbox when a stop is asked for, so the loop starts the grace at once
+FULL_BELOW_BYTES = 16 << 20  # a failed checkpoint write with less free space than this: the disk is full
 
 
 class AttemptStopped(BaseException):
     """Raised in an agent's thread that did not stop in time (BaseException: `except Exception` in
     the agent does not swallow it)."""
-FULL_BELOW_BYTES = 16 << 20  # a failed checkpoint write with less free space than this: the disk is full
 
 
 class ArtifactsUnwritable(OSError):
