@@ -21,9 +21,8 @@ from typer.core import TyperCommand
 
 from varstudy.cli.errors import print_error
 from varstudy.cli.options import DbOption
-from varstudy.output import Format, FormatOption, print_frame
+from varstudy.output import Format, FormatOption, print_rows
 from varstudy.store import BadInput, Store, StoreError, migrate
-from varstudy.store.imports import read_all
 from varstudy.store.readonly import DEFAULT_TIMEOUT_S, run_query
 
 app = typer.Typer()
@@ -84,13 +83,13 @@ def sql(
         raise fail(StoreError(f"--timeout: expected a positive number of seconds, found {timeout:g}"), 2)
     try:
         text = sys.stdin.read() if query == "-" else query
-        frame = run_query(db, text, {name: _typed(value) for name, value in param or []}, timeout_s=timeout)
+        result = run_query(db, text, {name: _typed(value) for name, value in param or []}, timeout_s=timeout)
     except StoreError as error:
         raise fail(error) from None
     except KeyboardInterrupt:
         raise fail(StoreError("interrupted: the query was stopped (on PostgreSQL, cancelled on the server)"),
                    130) from None
-    print_frame(frame, fmt)
+    print_rows(result.columns, result.rows, fmt)
 
 
 def _typed(value: str) -> int | float | str:
@@ -120,6 +119,8 @@ def import_curves_command(
 
     Example: varstudy import-curves data/drqv2-curves/*.csv --study drqv2 --method drqv2_published
     """
+    from varstudy.store.imports import read_all
+
     if not study.strip():
         raise BadInput("--study: expected a study name, found an empty string")
     curves = read_all(files, method)  # BadInput rises to errors.Cli before the database is opened

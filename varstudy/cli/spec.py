@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.console import Console
@@ -17,9 +17,11 @@ from rich.table import Table
 
 from varstudy.cli.options import DbOption, MaxRuns, OnlyMethods, OnlyTasks
 from varstudy.output import Format, FormatOption, print_frame
-from varstudy.spec import Overrides, Spec, describe_plan, expand, load_spec
-from varstudy.spec.expand import StudyPlan, validate_all
 from varstudy.spec.limits import DEFAULT_MAX_RUNS
+
+if TYPE_CHECKING:
+    from varstudy.spec import Overrides, Spec
+    from varstudy.spec.expand import StudyPlan
 
 app = typer.Typer()
 
@@ -34,6 +36,9 @@ def validate(file: FileArg, max_runs: MaxRuns = DEFAULT_MAX_RUNS) -> None:
 
     Example: varstudy validate experiments.yaml
     """
+    from varstudy.spec import load_spec
+    from varstudy.spec.expand import validate_all
+
     spec = load_spec(file)
     plans = validate_all(spec, max_runs=max_runs)
     table = Table(title=f"{file}: {len(spec.methods)} methods, {len(spec.tasks)} task groups, "
@@ -74,6 +79,8 @@ def expand_command(
 
     Example: varstudy expand experiments.yaml --study main --seeds 3 --obs states --set budget.frames=20000
     """
+    from varstudy.spec import Overrides, describe_plan, expand, load_spec
+
     spec = load_spec(file)
     overrides = Overrides(sets=tuple(sets or ()), seeds=seeds, obs=obs, tasks=tuple(tasks or ()),
                           methods=tuple(methods or ()))

@@ -9,16 +9,18 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
 
 from varstudy.cli.errors import InputError
 from varstudy.cli.options import DbOption, MaxRuns, OnlyMethods, OnlyTasks
-from varstudy.scheduler.dispatch import SchedulerOptions
 from varstudy.scheduler.ray_setup import DEFAULT_START_TIMEOUT_S, START_TIMEOUT_VARIABLE, RayTarget
 from varstudy.spec.limits import DEFAULT_MAX_RUNS
+
+if TYPE_CHECKING:
+    from varstudy.scheduler.dispatch import SchedulerOptions
 
 app = typer.Typer()
 console = Console(stderr=True, soft_wrap=True)  # a message is one line, whatever the width
@@ -72,6 +74,8 @@ KeepMemory = Annotated[
 
 def _options(artifacts: Path, lease: float, cpus: float, gpus: float, max_parallel: int | None,
              keep_freed_memory: bool) -> SchedulerOptions:
+    from varstudy.scheduler.dispatch import SchedulerOptions
+
     for flag, value in (("--lease", lease), ("--cpus-per-run", cpus), ("--gpus-per-run", gpus)):
         if not math.isfinite(value):
             raise InputError(f"{flag} {value}: expected a finite number")

@@ -43,24 +43,43 @@ The contract (the same on every backend; tests/test_store_contract.py checks eac
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-import pandas as pd
 from sqlalchemy import Engine
 from sqlalchemy.exc import SQLAlchemyError
-from sqlalchemy.orm import Session
 
-from agents.records import Record
-from agents.settings import RunSettings
-from varstudy.runspec import RunSpec
-from varstudy.store import attempts, imports, loaders, migrate, queue
 from varstudy.store.engine import describe, is_in_memory, make_engine, resolve_url
 from varstudy.store.errors import BadInput, NoDatabase, StoreError, StoreUnavailable
-from varstudy.store.imports import ImportResult
-from varstudy.store.loaders import ALL, Selection
-from varstudy.store.queue import Cancelled, Claim, Ending, SubmitResult
 from varstudy.store.session import driver_error, session_scope
+
+if TYPE_CHECKING:
+    import pandas as pd
+    from sqlalchemy.orm import Session
+
+    from agents.records import Record
+    from agents.settings import RunSettings
+    from varstudy.runspec import RunSpec
+    from varstudy.store.imports import ImportResult
+    from varstudy.store.loaders import Selection
+    from varstudy.store.queue import Cancelled, Claim, Ending, SubmitResult
+
+# A command imports what it uses: opening a store costs neither pandas nor alembic (a read command
+# answers in a fraction of a second, tests/test_cli_imports.py), so each method imports the submodule
+# it calls, and the value types below are imported on first access (PEP 562).
+_LAZY = {
+    "Cancelled": "queue", "Claim": "queue", "Ending": "queue", "SubmitResult": "queue",
+    "Selection": "loaders", "ALL": "loaders", "ImportResult": "imports",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(f"varstudy.store.{_LAZY[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "BadInput",
@@ -78,6 +97,8 @@ __all__ = [
 
 def _refusal(session: Session, ending: Ending) -> StoreError | None:
     """Finish one attempt of a group; a refusal (raised before anything of it was written) is returned."""
+    from varstudy.store import queue
+
     try:
         queue.finish_attempt(session, ending.attempt_id, ending.outcome, ending.error, ending.env_info,
                              ending.records)
@@ -102,6 +123,8 @@ class Store:
         resume) the database must exist and hold varstudy's schema, or NoDatabase says how to make
         one; nothing is created or written. `read_only` also makes the connection unable to write.
         """
+        from varstudy.store import migrate
+
         engine = make_engine(resolve_url(url), busy_timeout_s=busy_timeout_s, read_only=read_only,
                              create=create and not read_only)
         if not (create and not read_only) and is_in_memory(engine.url):
@@ -129,36 +152,50 @@ class Store:
     def submit(self, study: str, spec_text: str, runs: Sequence[RunSpec], *, max_attempts: int = 3,
                max_losses: int = 3, settings: RunSettings | None = None,
                labels: Mapping[str, str] | None = None) -> SubmitResult:
+        from varstudy.store import queue
+
         with session_scope(self.engine, write=True) as session:
             return queue.submit(session, study, spec_text, runs, max_attempts, max_losses, settings, labels)
 
     def study_labels(self, study: str) -> dict[str, str] | None:
         """{method: label} as the study's latest submit stored them (None: no such study, or stored
         before migration 0010)."""
+        from varstudy.store import queue
+
         with session_scope(self.engine) as session:
             return queue.study_labels(session, study)
 
     def study_settings(self, study: str) -> RunSettings | None:
         """How the study's runs are recorded, as its latest submit stored it (None: not stored)."""
+        from varstudy.store import queue
+
         with session_scope(self.engine) as session:
             return queue.study_settings(session, study)
 
     def existing_run_ids(self, ids: Iterable[str]) -> set[str]:
+        from varstudy.store import queue
+
         with session_scope(self.engine) as session:
             return queue.existing_run_ids(session, ids)
 
     def claim(self, owner: str, lease_seconds: float, limit: int = 1) -> list[Claim]:
+        from varstudy.store import queue
+
         with session_scope(self.engine, write=True) as session:
             won = queue.claim_runs(session, owner, lease_seconds, limit)
         return [run.claim() for run in won]  # configs parsed after the commit
 
     def heartbeat(self, owner: str, lease_seconds: float) -> None:
+        from varstudy.store import queue
+
         with session_scope(self.engine, write=True) as session:
             queue.heartbeat(session, owner, lease_seconds)
 
     def finish_attempt(self, attempt_id: int, outcome: str, *, error: str | None = None,
                        env_info: Mapping[str, object] | None = None, records: Sequence[Record] = ()) -> None:
         """`records`: the attempt's last batch, written in the same transaction (one instead of two)."""
+        from varstudy.store import queue
+
         with session_scope(self.engine, write=True) as session:
             queue.finish_attempt(session, attempt_id, outcome, error, env_info, records)
 
@@ -177,57 +214,82 @@ class Store:
                 return [error]
         return [self.finish_attempts([ending])[0] for ending in endings]
 
-    def cancel(self, study: str, selection: Selection = ALL) -> Cancelled:
+    def cancel(self, study: str, selection: Selection | None = None) -> Cancelled:
+        """`selection`: None for every run of the study."""
+        from varstudy.store import loaders, queue
+
         with session_scope(self.engine, write=True) as session:
-            return queue.cancel(session, study, selection)
+            return queue.cancel(session, study, selection or loaders.ALL)
 
     def held_cancelled(self, owner: str) -> list[str]:
         """Runs `owner` holds that were cancelled since: the attempts its scheduler must stop."""
+        from varstudy.store import queue
+
         with session_scope(self.engine) as session:
             return queue.held_cancelled(session, owner)
 
     def retry_failed(self, study: str, *, include_cancelled: bool = False,
-                     selection: Selection = ALL) -> int:
+                     selection: Selection | None = None) -> int:
+        from varstudy.store import loaders, queue
+
         with session_scope(self.engine, write=True) as session:
             return queue.retry_failed(session, study, include_cancelled=include_cancelled,
-                                      selection=selection)
+                                      selection=selection or loaders.ALL)
 
     def release(self, owner: str) -> int:
+        from varstudy.store import queue
+
         with session_scope(self.engine, write=True) as session:
             return queue.release(session, owner)
 
     def status(self, study: str | None = None) -> pd.DataFrame:
+        from varstudy.store import loaders
+
         with session_scope(self.engine) as session:
             return loaders.status(session, study)
 
     def leases(self, study: str | None = None) -> pd.DataFrame:
         """Running runs with their lease owner and expiry, and the database's clock (loaders.leases)."""
+        from varstudy.store import loaders
+
         with session_scope(self.engine) as session:
             return loaders.leases(session, study)
 
     def attempt_spans(self, study: str | None = None) -> pd.DataFrame:
         """When each attempt of a train run ran, and the frames it trained (loaders.attempt_spans)."""
+        from varstudy.store import loaders
+
         with session_scope(self.engine) as session:
             return loaders.attempt_spans(session, study)
 
     # --- records and checkpoints ---
     def write_records(self, attempt_id: int, records: Sequence[Record]) -> None:
+        from varstudy.store import attempts
+
         with session_scope(self.engine, write=True) as session:
             attempts.write_records(session, attempt_id, records)
 
     def add_checkpoint(self, attempt_id: int, frame: int, path: str, resumable: bool) -> None:
+        from varstudy.store import attempts
+
         with session_scope(self.engine, write=True) as session:
             attempts.add_checkpoint(session, attempt_id, frame, path, resumable)
 
     def latest_resumable_checkpoint(self, run_id: str) -> tuple[int, int, str] | None:
+        from varstudy.store import attempts
+
         with session_scope(self.engine) as session:
             return attempts.latest_resumable_checkpoint(session, run_id)
 
     def carry_over(self, from_attempt: int, to_attempt: int, up_to_frame: int) -> dict[str, int]:
+        from varstudy.store import attempts
+
         with session_scope(self.engine, write=True) as session:
             return attempts.carry_over(session, from_attempt, to_attempt, up_to_frame)
 
     def checkpoint_path(self, run_id: str, checkpoint: str) -> str | None:
+        from varstudy.store import attempts
+
         with session_scope(self.engine) as session:
             return attempts.checkpoint_path(session, run_id, checkpoint)
 
@@ -236,30 +298,42 @@ class Store:
                       curves: pd.DataFrame | None = None) -> ImportResult:
         """Published learning curves (`curves`: as imports.read_all read `paths`) as done runs of `study`,
         in one transaction."""
+        from varstudy.store import imports
+
         with session_scope(self.engine, write=True) as session:
             return imports.import_curves(session, paths, study, method, curves=curves)
 
     def study_names(self) -> list[str]:
         """Every study of the database (submitted or imported), by name."""
+        from varstudy.store import loaders
+
         with session_scope(self.engine) as session:
             return loaders.study_names(session)
 
     def study_spec_text(self, study: str) -> str | None:
         """The experiments file the study was last submitted from (None: no such study)."""
+        from varstudy.store import loaders
+
         with session_scope(self.engine) as session:
             return loaders.study_spec_text(session, study)
 
     def final_results(self, run_ids: Sequence[str]) -> pd.DataFrame:
         """Status and last evaluation (frame, mean_return) of each listed run, whichever study holds it."""
+        from varstudy.store import loaders
+
         with session_scope(self.engine) as session:
             return loaders.final_results(session, run_ids)
 
     def load_runs(self, study: str | None = None) -> pd.DataFrame:
+        from varstudy.store import loaders
+
         with session_scope(self.engine) as session:
             return loaders.load_runs(session, study)
 
     def load_failures(self, study: str | None = None) -> pd.DataFrame:
         """Failed runs and the error (traceback) of each one's last failed attempt."""
+        from varstudy.store import loaders
+
         with session_scope(self.engine) as session:
             return loaders.load_failures(session, study)
 
@@ -268,6 +342,8 @@ class Store:
                    methods: Sequence[str] | None = None, in_progress: bool = False) -> pd.DataFrame:
         """Evaluation episodes; `run_ids` / `tasks` / `methods` select runs in SQL; `in_progress` reads
         unfinished runs too, through their latest attempt (loaders.py)."""
+        from varstudy.store import loaders
+
         with session_scope(self.engine) as session:
             return loaders.load_evals(session, study, last_only, up_to_frame, run_ids=run_ids, tasks=tasks,
                                       methods=methods, in_progress=in_progress)
@@ -275,6 +351,8 @@ class Store:
     def load_eval_means(self, study: str, *, last_only: bool = False, up_to_frame: int | None = None,
                         run_ids: Sequence[str] | None = None, tasks: Sequence[str] | None = None,
                         methods: Sequence[str] | None = None, in_progress: bool = False) -> pd.DataFrame:
+        from varstudy.store import loaders
+
         with session_scope(self.engine) as session:
             return loaders.load_eval_means(session, study, last_only, up_to_frame, run_ids=run_ids,
                                            tasks=tasks, methods=methods, in_progress=in_progress)
@@ -288,6 +366,8 @@ class Store:
         methods: Sequence[str] | None = None,
         up_to_frame: int | None = None,
     ) -> pd.DataFrame:
+        from varstudy.store import loaders
+
         with session_scope(self.engine) as session:
             return loaders.load_episodes(session, study, run_ids=run_ids, tasks=tasks, methods=methods,
                                          up_to_frame=up_to_frame)
@@ -303,11 +383,15 @@ class Store:
         up_to_frame: int | None = None,
         steps: bool = True,
     ) -> pd.DataFrame:
+        from varstudy.store import loaders
+
         with session_scope(self.engine) as session:
             return loaders.load_traces(session, study, metrics, run_ids=run_ids, tasks=tasks, methods=methods,
                                        up_to_frame=up_to_frame, steps=steps)
 
     def runs_with_records(self, study: str, table: str = "traces") -> list[str]:
         """The study's completed runs whose visible attempt has rows in `table` (without reading them)."""
+        from varstudy.store import loaders
+
         with session_scope(self.engine) as session:
             return loaders.runs_with_records(session, study, table)

@@ -11,26 +11,46 @@ the server) and reaches the caller as KeyboardInterrupt.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
-
-import pandas as pd
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 from varstudy.store.engine import make_engine, resolve_url
-from varstudy.store.readonly.postgres import postgres_rows
-from varstudy.store.readonly.sqlite import sqlite_rows
 from varstudy.store.readonly.statement import DEFAULT_TIMEOUT_S, REFUSAL, check_statement
 
-__all__ = ["DEFAULT_TIMEOUT_S", "REFUSAL", "check_statement", "run_query"]
+if TYPE_CHECKING:
+    import pandas as pd
+
+__all__ = ["DEFAULT_TIMEOUT_S", "REFUSAL", "QueryRows", "check_statement", "run_query"]
+
+
+@dataclass(frozen=True, slots=True)
+class QueryRows:
+    """A statement's column names and rows, as the driver returns them (NULL is None)."""
+
+    columns: tuple[str, ...]
+    rows: tuple[tuple[Any, ...], ...]
+
+    def frame(self) -> pd.DataFrame:
+        """The rows as a frame of dtype object (the values unchanged)."""
+        import pandas as pd
+
+        return pd.DataFrame(list(self.rows), columns=list(self.columns), dtype=object)
 
 
 def run_query(url: str | None, sql: str, params: Mapping[str, Any] | None = None, *,
-              timeout_s: float = DEFAULT_TIMEOUT_S) -> pd.DataFrame:
-    """Run one read-only statement, stopped after `timeout_s`, and return its rows (NULL stays None)."""
+              timeout_s: float = DEFAULT_TIMEOUT_S) -> QueryRows:
+    """Run one read-only statement, stopped after `timeout_s`, and return its rows (NULL stays None).
+
+    Each backend's module (and driver) is imported only when a statement goes to that backend."""
     statement = check_statement(sql)
     engine = make_engine(resolve_url(url), read_only=True, busy_timeout_s=min(5.0, timeout_s))
-    rows_of = sqlite_rows if engine.dialect.name == "sqlite" else postgres_rows
+    if engine.dialect.name == "sqlite":
+        from varstudy.store.readonly.sqlite import sqlite_rows as rows_of
+    else:
+        from varstudy.store.readonly.postgres import postgres_rows as rows_of
     try:
         columns, rows = rows_of(engine, statement, dict(params or {}), timeout_s)
     finally:
         engine.dispose()
-    return pd.DataFrame(rows, columns=columns, dtype=object)
+    return QueryRows(tuple(columns), tuple(tuple(row) for row in rows))
+
