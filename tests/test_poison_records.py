@@ -105,7 +105,10 @@ def test_poison_records_fail_their_own_runs_and_the_study_goes_on(backend_url: s
     }
     store.submit("poison", "spec", list(specs.values()), max_attempts=2)
     outcomes = scheduled(store, tmp_path / "artifacts")
-    assert outcomes == {"done": 3, "failed": 8}  # nothing abandoned, nothing lost: each failure its own
+    attempts = rows(store, "SELECT runs.method, attempts.number, attempts.outcome, attempts.error "
+                           "FROM attempts JOIN runs USING (run_id) ORDER BY runs.method, attempts.number")
+    # nothing abandoned, nothing lost: each failure its own
+    assert outcomes == {"done": 3, "failed": 8}, [a for a in attempts if a[2] not in ("done", "failed")]
     status = {name: rows(store, "SELECT status, failures, losses, lease_owner, visible_attempt_id FROM runs "
                                 "WHERE run_id = :r", r=spec.run_id)[0] for name, spec in specs.items()}
     assert {name: s for name, s in status.items() if name.startswith("honest")} == {

@@ -86,7 +86,7 @@ class SchedulerOptions:
     poll_seconds: float = 0.25  # longest wait for a worker message before the loop looks at the queue again
     claim_wait_seconds: float = 0.5  # after the queue ran short, wait this long before claiming again
     hold_started_seconds: float = 1.0  # a run that ends this soon crosses Ray as one item (worker.Job)
-    # training workers keep freed memory (varstudy.allocator): pixel updates -20%
+    # training workers keep freed memory (varstudy.allocator; `bench/agent.py --only allocator` measures it)
     keep_freed_memory: bool = True
     stop_check_seconds: float = 1.0  # while runs are in flight, ask the store this often which were cancelled
 
@@ -112,6 +112,9 @@ class InFlight:
     backlog: list[Any] = field(default_factory=list)  # messages received, not yet written (store refused)
     ending: tuple[Finished, tuple[Any, ...]] | None = None  # the attempt ended: written after its backlog
     cancelled: bool = False  # its run was cancelled and its worker told to stop
+    # the store refused what the attempt sent (its failure's error): its worker was told to stop, and what
+    # it sends until its end is dropped
+    refused: str | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -307,6 +310,8 @@ class Scheduler:
             messages = list(ray.get(next(generator)))
         except StopIteration:
             flight.ending = Finished("lost", error="the worker ended without an outcome"), ()
+            if flight.refused is not None:
+                flight.ending = Finished("failed", error=flight.refused), ()
             return
         except ray.exceptions.TaskCancelledError:
             flight.ending = Finished("stopped", error="cancelled"), ()
@@ -316,8 +321,16 @@ class Scheduler:
             return
         except ray.exceptions.RayError as error:  # worker process, node or object lost
             flight.ending = Finished("lost", error=f"{type(error).__name__}: {error}"), ()
+            if flight.refused is not None:
+                flight.ending = Finished("failed", error=flight.refused), ()
             return
         finished = messages.pop() if messages and isinstance(messages[-1], Finished) else None
+        if flight.refused is not None:  # failing already: nothing more of it is written
+            _remove_files([m.path for m in messages if isinstance(m, CheckpointSaved)])
+            if finished is not None:  # a stop it heeded says nothing more than the refusal
+                ending = finished if finished.outcome != "stopped" else Finished("stopped")
+                flight.ending = _refused_ending(flight.refused, ending), ()
+            return
         last: list[Any] = []
         while finished is not None and messages and isinstance(messages[-1], RecordBatch):
             last[:0] = messages.pop().records  # the last batch is written with the finish
@@ -353,25 +366,30 @@ class Scheduler:
         return True
 
     def _abandon(self, generator: Any, flight: InFlight, error: StoreError) -> None:
-        """Stop an attempt the store refuses: whoever holds the run now finishes it."""
-        import ray
-
-        ray.cancel(generator, force=True)
+        """Stop an attempt the store refuses: whoever holds the run now finishes it. Its worker is told to
+        stop (it ends by itself, within the stop grace) and what it sends is no longer read."""
+        if flight.ending is None:
+            stops.stop(self._board, [self._key(flight)], stops.ABANDONED)
         self._inflight.pop(generator, None)
         self._outcomes["abandoned"] += 1
         self.progress.finished(flight.claim.run_id, "stopped", f"abandoned: {error}")
 
     def _fail_refused(self, generator: Any, flight: InFlight, error: StoreError) -> None:
         """The database refused a write of this attempt (a value out of a column's range, a constraint, a
-        value the driver will not take): its worker is stopped and the attempt ends `failed` with the
-        reason, retried as failures are; what it wrote stays invisible, and the other runs go on."""
-        import ray
+        value the driver will not take): the attempt ends `failed` with the reason, retried as failures
+        are; what it wrote stays invisible, and the other runs go on.
 
-        ray.cancel(generator, force=True)
+        A worker still running is told to stop through the board and its attempt ends with the worker's
+        last message (dropped, as all it sends now). Never `ray.cancel(force=True)`: Ray reuses a worker
+        process once its task returned, and a force-cancel that arrives after that kills the process,
+        with the next run's attempt in it (seen: that attempt ended `lost`, WorkerCrashedError)."""
         flight.backlog.clear()
-        ended = flight.ending[0].error if flight.ending is not None else None
-        own = f"; the attempt's own error was:\n{ended.replace(chr(0), '?')}" if ended else ""
-        flight.ending = Finished("failed", error=f"{STORE_REFUSED} ({error}){own}"), ()
+        refused = f"{STORE_REFUSED} ({error})"
+        if flight.ending is not None:  # the worker had ended: the attempt ends now, with its own error kept
+            flight.ending = _refused_ending(refused, flight.ending[0]), ()
+        elif flight.refused is None:
+            flight.refused = refused
+            stops.stop(self._board, [self._key(flight)], stops.REFUSED)
 
     def _handle(self, flight: InFlight, message: Any) -> None:
         claim = flight.claim
@@ -459,12 +477,14 @@ class Scheduler:
             )
         flights = list(self._inflight.items())
         stops.stop(self._board, [self._key(flight) for _, flight in flights], stops.INTERRUPTED)
+        running = [generator for generator, flight in flights if flight.ending is None]
         try:
             grace = self.options.settings.stop_grace_seconds + STALL_GRACE_SECONDS + 2.0
-            _wait_until_ended([generator for generator, flight in flights if flight.ending is None], grace)
+            running = _wait_until_ended(running, grace)
         finally:
-            for generator, flight in flights:
+            for generator in running:  # only those still running: a returned task's process runs another
                 ray.cancel(generator, force=True)
+            for _, flight in flights:
                 self.progress.finished(flight.claim.run_id, "stopped", None)
             self._inflight.clear()
 
@@ -480,13 +500,20 @@ class Scheduler:
         return max(1, min(slots))
 
 
+def _refused_ending(refused: str, finished: Finished) -> Finished:
+    """A refused attempt's end: failed with the refusal, and the error the attempt itself ended with."""
+    own = f"; the attempt's own error was:\n{finished.error.replace(chr(0), '?')}" if finished.error else ""
+    return Finished("failed", error=f"{refused}{own}")
+
+
 def _shown(flight: InFlight, outcome: str) -> str:
     """What the display says of an ended attempt: a cancelled run's stop is its cancellation."""
     return "cancelled" if flight.cancelled and outcome == "stopped" else outcome
 
 
-def _wait_until_ended(generators: list[Any], seconds: float) -> None:
-    """Read (and drop) the attempts' messages until each has sent its end, or `seconds` have passed."""
+def _wait_until_ended(generators: list[Any], seconds: float) -> list[Any]:
+    """Read (and drop) the attempts' messages until each has sent its end, or `seconds` have passed;
+    the generators that have not ended."""
     import ray
 
     deadline, pending = time.monotonic() + seconds, list(generators)
@@ -500,6 +527,7 @@ def _wait_until_ended(generators: list[Any], seconds: float) -> None:
                 continue  # ended (or its process did)
             if not any(isinstance(message, Finished) for message in messages):
                 pending.append(generator)
+    return pending
 
 
 def attempt_row(env: Mapping[str, Any]) -> dict[str, Any]:
@@ -517,10 +545,8 @@ def attempt_row(env: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _job_config(claim: Any) -> dict[str, Any]:
-    """The run's config as the worker takes it (to_dict() form).
-
-    The stored JSON is that, and parses 5x faster.
-    """
+    """The run's config as the worker takes it (to_dict() form): the stored JSON is that form already,
+    and parsing it costs less than building the config and dumping it again."""
     text = getattr(claim, "config_json", "")
     return json.loads(text) if text else claim.config.to_dict()
 

@@ -23,6 +23,8 @@ from typing import Any
 
 CANCELLED = "the run was cancelled (varstudy cancel)"
 INTERRUPTED = "the scheduler was stopped (Ctrl-C or SIGTERM); the run goes back to the queue"
+REFUSED = "the database refused a write of this attempt; it fails"
+ABANDONED = "another scheduler holds the run now (this one's lease had run out)"
 
 
 BOARD_NAME, NAMESPACE = "varstudy-stop-board", "varstudy"
