@@ -1,8 +1,8 @@
 """Which precision a run trains in: the config's `precision` resolved against the machine.
 
 `fp32` (the default, the reference's precision) means the same on every machine. `bf16` autocasts
-the networks to bfloat16: 4-5x faster than the reference on a CPU with AMX, and no faster than fp32
-on a CPU without native bf16 (bench/README.md), so an explicit bf16 there warns once per process.
+the networks to bfloat16: faster where the CPU computes it natively (AMX), no faster than fp32 where
+it is emulated (bench/README.md holds the figures), so an explicit bf16 there warns once per process.
 `auto` picks bf16 only where the device computes it natively (a CPU with AMX-BF16 or AVX512-BF16; a
 CUDA GPU of compute capability >= 8.0) and fp32 elsewhere. The config keeps what it says (`auto`),
 so the run's content hash does not depend on the machine; the attempt records the resolved value.

@@ -345,8 +345,9 @@ def test_a_long_statement_is_ended_on_the_server_at_the_timeout(pg: Pg, statemen
 
 
 @pytest.mark.postgres
-def test_without_timeout_the_server_ends_a_statement_at_60_s(pg: Pg) -> None:
-    """The default limit is set on the server (the statement reads it back), and is SQLite's default too."""
+def test_without_timeout_the_servers_statement_limit_is_the_60_s_default(pg: Pg) -> None:
+    """The default limit is set on the server's session (the statement reads it back: the server ends a
+    statement at that limit, as the --timeout 1 test above shows for 1 s), and is SQLite's default too."""
     from varstudy.store.readonly import DEFAULT_TIMEOUT_S
 
     result = invoke(

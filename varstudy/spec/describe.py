@@ -4,9 +4,8 @@ Compute is an estimate, with its assumptions stated in the output:
 - pixels (the paper's setup): GPU-hours at the paper's scale, PIXEL_GPU_HOURS_PER_MILLION_FRAMES per
   million training frames (DrQ-v2 on one V100-class GPU, evaluation included), and
   PIXEL_EVAL_GPU_SECONDS_PER_FRAME for the frames of evaluate-only runs;
-- states: CPU-hours from the update cost measured on this project's (busy, 2-core) machine with one
-  torch thread: about 23 ms + 2.6e-6 ms x batch x hidden^2 per update (hidden 1024 / batch 256:
-  ~710 ms; hidden 256 / batch 128: ~45 ms; hidden 32 / batch 32: ~23 ms), plus a per-frame acting cost.
+- states: CPU-hours from a model of the update's cost with one torch thread (a fixed part and one
+  proportional to batch x hidden^2, the STATES_* constants below), plus a per-frame acting cost.
 Only new runs count: runs already in the database are not trained again.
 """
 

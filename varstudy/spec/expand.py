@@ -109,8 +109,8 @@ def validate_all(
 ) -> dict[str, StudyPlan]:
     """Expand every study without overrides: catches what only shows once values are combined.
 
-    Validation needs every config built but not every content hash (the costly part, ~1 ms a
-    run): unless `hashed`, runs are `_Draft`s, identified by Python's hash of their frozen config.
+    Validation needs every config built but not every content hash (the costly part of a run's
+    expansion): unless `hashed`, runs are `_Draft`s, identified by Python's hash of their frozen config.
     """
     expander = _Expander(spec, Overrides(), RunSpec if hashed else _Draft, max_runs=max_runs)
     plans = {name: expander.plan(name) for name in spec.studies}

@@ -8,7 +8,7 @@ ranges of single fields (hidden_dim, frames, ...) sit beside the fields, in agen
 
 from __future__ import annotations
 
-MAX_FILE_BYTES = 1 << 20  # 1 MiB: experiments.yaml with every study of the paper is ~17 KB
+MAX_FILE_BYTES = 1 << 20  # 1 MiB: far above experiments.yaml with every study of the paper
 MAX_DEPTH = 32  # nested mappings and lists; experiments.yaml needs 6
 MAX_NUMBER_DIGITS = 30  # a longer number is a typo (seeds and frames fit in 20 digits)
 DEFAULT_MAX_RUNS = 50_000  # runs one study may expand to without --max-runs (the paper's largest: ~2,000)

@@ -1,7 +1,7 @@
 """Valid task names: the tasks agents/envs.py can build (`agents.envs.TASKS`, the paper's 21).
 
 The 21 names are also kept here, in the order of the paper's appendix table, so that checking a
-well-spelt file does not import the environment module (numpy, ctypes: ~1.5 s on a busy machine).
+well-spelt file does not import the environment module (numpy, ctypes and dm-control's imports).
 A name not in this list is looked up in agents.envs.TASKS before it is rejected, so a task the
 agent side adds is accepted at once; tests/test_spec_studies.py checks the two lists agree.
 """

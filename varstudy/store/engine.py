@@ -7,8 +7,8 @@ write rate): a crashed process loses no committed batch and the file is never co
 power loss or OS crash may roll back the last transactions committed before it. Write
 transactions start with BEGIN IMMEDIATE so two writers queue on the lock instead of failing on a
 stale snapshot. The WAL is copied back into the file every WAL_CHECKPOINT_PAGES pages (40 MB)
-rather than SQLite's 1,000: ten times fewer checkpoint syncs, ~10% faster record writes
-(bench/store.py). Read-only engines (`varstudy sql`) open the file with mode=ro, also from a
+rather than SQLite's 1,000: ten times fewer checkpoint syncs (bench/store.py measures the record
+writes). Read-only engines (`varstudy sql`) open the file with mode=ro, also from a
 folder they cannot write. PostgreSQL goes through psycopg 3 on the same code path. Every way of
 getting the URL wrong is a one-line StoreError.
 
