@@ -43,7 +43,9 @@ import torch
 from stable_baselines3 import PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from stable_baselines3.common.utils import set_random_seed
 
 from agents import checkpoint
@@ -218,6 +220,7 @@ def _train(context: AgentContext, emit: Emit, build: Builder) -> None:
     set_deterministic(True)
     env, eval_env = DmControlGym(context.make_env("train")), context.make_env("eval")
     model = build(context, env)  # networks from init_seed (SB3 seeds its global generators with it)
+    model.set_logger(Logger(folder=None, output_formats=[]))  # SB3's own makes a /tmp/SB3-* folder per run
     set_random_seed(context.seed_of("run"))  # everything after: seed
     model.action_space.seed(context.seed_of("data"))  # the learning_starts actions: data_seed
     recorder = _Recorder(context, emit, env, eval_env)
@@ -282,7 +285,9 @@ class _Recorder(BaseCallback):
                 self.next_resumable = (self.frame // every + 1) * every
                 self.resumable_due = True
         self.evaluate_if_due()
-        return not self.stopped
+        # an on-policy rollout runs n_steps whatever the budget: it ends at the budget, not past it
+        at_budget = isinstance(self.model, OnPolicyAlgorithm) and self.frame >= self.context.run.budget.frames
+        return not self.stopped and not at_budget
 
     # --- evaluation: DrQ-v2's protocol ---
     def evaluate_if_due(self) -> None:

@@ -139,3 +139,21 @@ def test_the_sb3_agents_are_entry_points_in_pyproject() -> None:
     installed = {ep.name for ep in importlib.metadata.entry_points(group=plugin.GROUP)}
     if "sb3-sac" in installed:  # an install made after the entry points were declared
         assert plugin.resolve("sb3-sac").train is plugin.resolve("agents.sb3:sac").train
+
+
+def test_ppo_ends_at_the_budget_when_its_rollouts_do_not_divide_it(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """n_steps 300 against a budget of 400 agent steps: SB3 would roll out 600 (frame 1,200, past the
+    budget, a run the record rules fail); the rollout ends at frame 800. SB3 makes no /tmp/SB3-* folder."""
+    import tempfile
+
+    from agents.record_rules import RunRecords
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    run_config = config(name="agents.sb3:ppo", n_steps=300, batch_size=50, n_epochs=1, hidden_dim=32)
+    records = train(run_config, trace_every=2)
+    assert max(r.frame for r in records if isinstance(r, (EpisodeRecord, EvalRecord))) == FRAMES
+    assert [r.frame for r in records if isinstance(r, EvalRecord)] == [0, 400, 800]
+    rules = RunRecords(run_config, None)
+    for record in records:
+        rules.check(record)  # every record within the run's budget and in order: none raises
+    assert list(tmp_path.glob("SB3-*")) == []
