@@ -198,11 +198,18 @@ def _numbers(text: str) -> tuple[list[str], list[float]]:
 
 
 def test_outliers_read_only_their_cells_early_traces(lazy) -> None:
+    """The rows read, counted by hand: the outliers are in two cells (baseline on each task, SEEDS runs
+    each); their curves and their traces are read, no other run's, and no episode."""
     _output(Request("s", outliers=True, fmt="csv"), Options(), lazy)
     assert lazy.source is not None
-    kinds = [load.kind for load in lazy.source.loads]
-    assert kinds == ["runs", "last evaluations (frame None)", "runs with traces", "eval means (12 runs)",
-                     "traces (12 runs, 2 metrics, frames <= 100000)"]
+    loads = {load.kind.split(" (")[0]: load for load in lazy.source.loads}
+    assert len(loads) == len(lazy.source.loads)  # each read once
+    assert set(loads) == {"runs", "last evaluations", "runs with traces", "eval means", "traces"}
+    cell_runs, traces_per_run = len(TASKS) * SEEDS, 8
+    trained = len(METHODS) * len(TASKS) * SEEDS
+    assert loads["runs"].rows == trained + 6  # and the six evaluate runs
+    assert loads["eval means"].rows == cell_runs * len(EVAL_FRAMES)
+    assert loads["traces"].rows == cell_runs * traces_per_run < trained * traces_per_run
 
 
 def test_the_page_is_the_same_and_reads_each_selection_once(whole, lazy, tmp_path) -> None:
