@@ -10,19 +10,24 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
+from typing import TYPE_CHECKING
 
 from sqlalchemy import Engine
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import DBAPIError, IntegrityError, OperationalError, SQLAlchemyError
-from sqlalchemy.orm import Session
 
 from varstudy.store.engine import WRITE, describe
 from varstudy.store.errors import NoDatabase, StoreError, StoreUnavailable
+
+if TYPE_CHECKING:
+    from sqlalchemy.orm import Session
 
 
 @contextmanager
 def session_scope(engine: Engine, *, write: bool = False) -> Iterator[Session]:
     """A session whose transaction commits on exit and rolls back on any error."""
+    from sqlalchemy.orm import Session  # here: `varstudy sql` maps driver errors and needs no ORM
+
     bind = engine.execution_options(**{WRITE: True}) if write else engine
     session = Session(bind=bind, expire_on_commit=False, autoflush=False)
     try:
