@@ -358,3 +358,43 @@ def test_each_switch_is_read_in_exactly_one_function() -> None:
                    or (where.startswith("agents/config.py") and not where.endswith("__post_init__")
                        and re.search(rf"\bself\.{field}\b", body))]
         assert len(readers) == 1, (field, readers)
+
+
+def test_each_switch_is_read_in_one_function_as_the_agent_runs(monkeypatch: pytest.MonkeyPatch) -> None:
+    """What the scan above cannot see (a config under another name, getattr, a property): every read of a
+    switch on a live AgentConfig is recorded with the function that made it, while agents with every
+    switch on are built, load an encoder, update and act, from states and pixels, on this kernel. Reads
+    by AgentConfig's own checks (in its __post_init__) and by dataclasses (replace, eq, repr) are its own."""
+    from agents.config import AgentConfig
+
+    readers: dict[str, set[str]] = {field: set() for field in SWITCHES}
+    read = object.__getattribute__
+
+    def recorded(config: object, name: str) -> object:
+        if name in readers:
+            frame = sys._getframe(1)
+            code = frame.f_code
+            where = f"{Path(code.co_filename).name}:{code.co_qualname}"
+            checking = False  # a read by AgentConfig's own checks (in __post_init__ or below it)
+            while frame is not None and not checking:
+                checking = frame.f_code.co_qualname == "AgentConfig.__post_init__"
+                frame = frame.f_back
+            if not checking and not where.startswith(("dataclasses.py:", "<string>:")):
+                readers[name].add(where)
+        return read(config, name)
+
+    monkeypatch.setattr(AgentConfig, "__getattribute__", recorded)
+    for mode in ("states", "pixels"):
+        for normalization in ("both_pnorm", "spectral", "output_norm"):
+            agent = make_agent(mode, normalization=normalization, action_penalty=1e-6, lr_warmup_steps=3,
+                               final_layer_scale=0.01, grad_clip_norm=1.0, ssl_steps=2,
+                               critic_target_q="avg", actor_q="min", encoder_init="pretrained",
+                               pretrained_encoder_lr_scale=0.1, ssl_pair="nstep", ssl_objective="square")
+            agent.load_pretrained_encoder(make_agent(mode, init_seed=3).encoder_state())
+            g = gen(0)
+            for step in range(3):
+                agent.update(make_batch(mode, seed=step), step, g, trace=step == 1)
+            agent.act(make_batch(mode).obs[0].numpy(), 100, False, g)
+    unread = [field for field, where in readers.items() if not where]
+    assert unread == ["device"]  # the agent is handed its device here; agents/loop.py reads the switch
+    assert {field: sorted(where) for field, where in readers.items() if len(where) > 1} == {}
