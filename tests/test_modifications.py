@@ -331,10 +331,18 @@ def test_every_switch_at_once_completes(mode: str, normalization: str) -> None:
                        actor_q="min", encoder_init="pretrained", pretrained_encoder_lr_scale=0.1,
                        precision="bf16" if normalization == "both_pnorm" else "fp32")
     agent.load_pretrained_encoder(make_agent(mode, init_seed=3).encoder_state())
-    g = gen(0)
+    g, base_lr = gen(0), agent.config.lr
     for step in range(4):
         m = agent.update(make_batch(mode, seed=step), step, g, trace=True)
         assert all(math.isfinite(v) for k, v in m.items() if not (k == "ssl_loss" and step >= 2))
+        # together, each switch still does what it does alone: the warmup's lr, SSL on for ssl_steps,
+        # every network's gradient clipped, the pretrained encoder's lr scaled
+        assert m["lr"] == pytest.approx(base_lr * min(1.0, step / 3))
+        assert math.isfinite(m["ssl_loss"]) == (step < 2)
+        for module in (agent.actor, agent.critic, agent.encoder):
+            assert _norm(module) <= 1.0 * (1 + 1e-4)
+        encoder_lr, critic_lr = (agent.opts[n].param_groups[0]["lr"] for n in ("encoder", "critic"))
+        assert encoder_lr == pytest.approx(0.1 * critic_lr)
     assert agent.act(make_batch(mode).obs[0].numpy(), 100, False, g).shape == (ACTION_DIM,)
 
 
