@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
 # The test suite, as CI runs it: set up (idempotent), start PostgreSQL if it is down, run pytest.
+# Arguments go to pytest; the edit-test loop leaves out what starts Ray, a study in a subprocess, a
+# browser or a long run (tests/conftest.py marks them): bash scripts/test.sh -m "not integration"
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
