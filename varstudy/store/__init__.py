@@ -324,11 +324,12 @@ class Store:
         with session_scope(self.engine) as session:
             return loaders.final_results(session, run_ids)
 
-    def load_runs(self, study: str | None = None) -> pd.DataFrame:
+    def load_runs(self, study: str | None = None, run_ids: Sequence[str] | None = None) -> pd.DataFrame:
+        """The runs of `study` (None: of every study), or of those of them in `run_ids`."""
         from varstudy.store import loaders
 
         with session_scope(self.engine) as session:
-            return loaders.load_runs(session, study)
+            return loaders.load_runs(session, study, run_ids)
 
     def load_failures(self, study: str | None = None) -> pd.DataFrame:
         """Failed runs and the error (traceback) of each one's last failed attempt."""

@@ -117,11 +117,13 @@ def _chunks(session: Session, query: Executable, names: list[str]) -> Iterator[S
         yield from result.partitions(CHUNK_ROWS)
 
 
-def load_runs(session: Session, study: str | None) -> pd.DataFrame:
+def load_runs(session: Session, study: str | None, run_ids: Sequence[str] | None = None) -> pd.DataFrame:
     columns = [Run.__table__.c[name] if name != "study" else StudyRun.study for name in RUN_COLUMNS]
     query = select(*columns).join(Run, Run.run_id == StudyRun.run_id)
     if study is not None:
         query = query.where(StudyRun.study == study)
+    if run_ids is not None:
+        query = query.where(Run.run_id.in_(list(run_ids)))
     frame = _frame(session, query.order_by(StudyRun.study, Run.run_id))
     return frame.reindex(columns=list(RUN_COLUMNS))
 
