@@ -320,19 +320,36 @@ class SeedStreams:
         )
 
 
+DRQV2 = "drqv2"  # the agent a run trains when it names none: that entry point (agents/drqv2_agent.py)
+
+
 @dataclass(frozen=True, slots=True)
-class PluginAgent:
-    """An agent other than DrQ-v2 (agents/plugin.py): its entry point and its resolved config.
+class AgentValues:
+    """The config of an agent other than DrQ-v2, as plain values: what its runs row stores.
 
-    `params` are the agent's own config (its declared dataclass, defaults filled in) as sorted
-    (field, plain value) pairs: the run stores every value it trains with, and hashes the agent's name
-    and those of its values that are identity (agents.plugin.AgentSpec.hashed_params)."""
+    `params` are sorted (field, plain value) pairs of the agent's declared dataclass, defaults filled in
+    (agents.plugin.AgentSpec.values); the worker builds that dataclass from them for the agent's
+    context, and the hash takes those of them agents/identity.py says are identity. Plain values, not
+    the dataclass: reading a stored run (a scheduler claiming it) needs no import of its agent."""
 
-    name: str  # "pkg.module:train" or an entry point of the group varstudy.agents
     params: tuple[tuple[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "params", tuple(sorted((str(k), _frozen(v)) for k, v in self.params)))
+
+    @classmethod
+    def of(cls, config: Any) -> AgentValues:
+        """The values of a config dataclass instance, a mapping of plain values, or None (no config)."""
+        if isinstance(config, AgentValues):
+            return config
+        if config is None:
+            return cls()
+        if dataclasses.is_dataclass(config) and not isinstance(config, type):
+            return cls(tuple((f.name, _to_plain(getattr(config, f.name))) for f in fields(config)))
+        if isinstance(config, Mapping):
+            return cls(tuple(config.items()))
+        raise ConfigError(f"agent: expected the agent's config (a dataclass instance or its values), found "
+                          f"a {type(config).__name__}")
 
     def values(self) -> dict[str, Any]:
         return dict(self.params)
@@ -351,55 +368,78 @@ def _frozen(value: Any) -> Any:
 class RunConfig:
     """Everything that determines what one run computes; its canonical dict is what run ids hash.
 
+    `agent_name` names the agent (agents/plugin.py: an entry point of the group varstudy.agents, or
+    `module:function`) and `agent` is that agent's config: an AgentConfig for DrQ-v2, another agent's
+    values (AgentValues; its config dataclass instance or a mapping is taken as its values).
+
     `kind` is "train" (the usual run) or "evaluate" (evaluate a dependency's saved policy with each
     action replaced by a uniform random one with probability `random_action_prob`; the paper's
     sensitivity figure).
     """
 
-    agent: AgentConfig = field(default_factory=AgentConfig)
+    agent: Any = field(default_factory=AgentConfig)  # AgentConfig (drqv2) or AgentValues (any other agent)
     env: EnvConfig = field(default_factory=EnvConfig)
     budget: Budget = field(default_factory=Budget)
     seeds: SeedStreams = field(default_factory=lambda: SeedStreams(seed=0))
     kind: Literal["train", "evaluate"] = "train"
     random_action_prob: float = 0.0  # evaluate runs only
-    plugin: PluginAgent | None = None  # None: DrQ-v2 (`agent` above); else that agent, and `agent` unused
+    agent_name: str = DRQV2  # the agent that trains (agents/plugin.py resolve)
 
     def __post_init__(self) -> None:
         _check_range(self, "random_action_prob", 0.0, 1.0)
         _check_choice(self, "kind", ("train", "evaluate"))
-        if self.plugin is not None and self.kind != "train":
-            raise ConfigError(f"kind: an agent other than drqv2 ({self.plugin.name}) only trains; evaluate "
+        if not isinstance(self.agent_name, str) or not self.agent_name:
+            raise ConfigError(f"agent_name: expected an agent's name, found {self.agent_name!r}")
+        if self.agent_name == DRQV2:
+            if isinstance(self.agent, Mapping):  # plain values, as another agent's may be given
+                object.__setattr__(self, "agent", build(AgentConfig, self.agent, "agent"))
+            if not isinstance(self.agent, AgentConfig):
+                raise ConfigError(
+                    f"agent: drqv2's config is an AgentConfig, found a {type(self.agent).__name__}"
+                )
+        elif isinstance(self.agent, AgentConfig):
+            raise ConfigError(f"agent: an AgentConfig is drqv2's config; agent {self.agent_name} takes "
+                              "its own (its config dataclass or its values)")
+        else:
+            object.__setattr__(self, "agent", AgentValues.of(self.agent))
+        if self.agent_name != DRQV2 and self.kind != "train":
+            raise ConfigError(f"kind: an agent other than drqv2 ({self.agent_name}) only trains; evaluate "
                               "studies evaluate DrQ-v2 policies")
-        if self.plugin is None and self.kind == "train" and self.budget.frames < self.agent.num_seed_frames:
+        if isinstance(self.agent, AgentConfig) and self.kind == "train" and (
+                self.budget.frames < self.agent.num_seed_frames):
             raise ConfigError(
                 f"budget.frames: {self.budget.frames} is below agent.num_seed_frames "
                 f"({self.agent.num_seed_frames}); the run would never update"
             )
 
+    @property
+    def pretrained_encoder(self) -> bool:
+        """The run starts from another run's encoder (DrQ-v2's `encoder_init: pretrained`)."""
+        return isinstance(self.agent, AgentConfig) and self.agent.pretrained_encoder
+
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able form (enums as strings, the schedule as drqv2's text). A DrQ-v2 run's form is
-        what it always was (its id unchanged); another agent's has `agent_name` and its own `agent`."""
+        what it always was (its id unchanged: no `agent_name`); another agent's has `agent_name` and its
+        own values as `agent`."""
         plain = _to_plain(self)
-        del plain["plugin"]
-        if self.plugin is not None:
-            plain["agent"] = self.plugin.values()
-            plain["agent_name"] = self.plugin.name
+        if self.agent_name == DRQV2:
+            del plain["agent_name"]
         return plain
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> RunConfig:
-        name = data.get("agent_name", "drqv2")
-        plugin = None if name == "drqv2" else PluginAgent(str(name), tuple(data.get("agent", {}).items()))
+        name = str(data.get("agent_name", DRQV2))
+        values = data.get("agent", {})
         return cls(
-            agent=AgentConfig()
-            if plugin
-            else build(AgentConfig, _stored_agent(data.get("agent", {})), "agent"),
+            agent_name=name,
+            agent=build(AgentConfig, _stored_agent(values), "agent")
+            if name == DRQV2
+            else AgentValues.of(values),
             env=build(EnvConfig, data.get("env", {}), "env"),
             budget=build(Budget, data.get("budget", {}), "budget"),
             seeds=build(SeedStreams, data.get("seeds", {"seed": 0}), "seeds"),
             kind=data.get("kind", "train"),
             random_action_prob=float(data.get("random_action_prob", 0.0)),
-            plugin=plugin,
         )
 
 
@@ -457,25 +497,26 @@ def hashed_form(config: RunConfig) -> dict[str, Any]:
     resumable checkpoints; a run with warmup hashes the new name, a new id, as its lrs changed."""
     plain = config.to_dict()
     sections: dict[str, Any] = {"env": config.env, "budget": config.budget, "seeds": config.seeds}
-    if config.plugin is None:
+    if isinstance(config.agent, AgentConfig):
         sections["agent"] = config.agent
-    else:  # the plugin's declared config says which of its values are identity (imported: it ran or will)
+    else:  # the agent's declared config says which of its values are identity (imported: it ran or will)
         from agents.plugin import resolve
 
-        plain["agent"] = resolve(config.plugin.name).hashed_params(config.plugin.values())
+        plain["agent"] = resolve(config.agent_name).hashed_params(config.agent.values())
     for key, value in sections.items():
         kept = identity_names(value, _to_plain)
         plain[key] = {k: v for k, v in plain[key].items() if k in kept}
-    own = {f.name for f in fields(config)}
     kept_top = identity_names(config, _to_plain)
-    plain = {k: v for k, v in plain.items() if k in kept_top or k not in own}
+    plain = {k: v for k, v in plain.items() if k in kept_top}
     agent = plain.get("agent", {})
-    if config.plugin is None and agent.get("lr_warmup_steps") == 0:
+    if isinstance(config.agent, AgentConfig) and agent.get("lr_warmup_steps") == 0:
         plain["agent"] = {("lr_warmup_updates" if k == "lr_warmup_steps" else k): v for k, v in agent.items()}
     return plain
 
 
 def _to_plain(value: Any) -> Any:
+    if isinstance(value, AgentValues):
+        return value.values()
     if isinstance(value, LinearSchedule):
         return str(value)
     if dataclasses.is_dataclass(value):

@@ -16,7 +16,9 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-# Every field each config had at r1: never edit these lists (add no name, remove none).
+# Every field each config had at r1: never edit these lists (add no name, remove none). RunConfig's
+# `plugin` is gone: its agent's name is `agent_name` now, hashed off its default ("drqv2") only, which
+# is where and when the name was hashed before.
 FIRST_FIELDS: dict[str, frozenset[str]] = {
     "agents.config.RunConfig": frozenset(
         ("agent", "env", "budget", "seeds", "kind", "random_action_prob", "plugin")),

@@ -1,22 +1,23 @@
-"""Agents other than DrQ-v2: how one is named, declared, checked and run (the one seam for them).
+"""Agents: how one is named, declared, checked and run; every agent, DrQ-v2 included, enters here.
 
 An agent is a callable `train(context: AgentContext, emit: Emit) -> RunSummary | None`. A method of
 experiments.yaml names it with `agent:` (README "Bring your own agent"):
 
-- `drqv2`, the default: agents/loop.py, untouched by this module;
+- a name of the entry point group `varstudy.agents`: `drqv2`, the default (agents/drqv2_agent.py), or
+  an installed plugin (e.g. `sb3-sac`);
 - `pkg.module:attr`: imported (a module in $VARSTUDY_AGENT_PATH or the working directory is found
-  too, so a file beside experiments.yaml needs no packaging);
-- a name of the entry point group `varstudy.agents` (an installed plugin, e.g. `sb3-sac`).
+  too, so a file beside experiments.yaml needs no packaging).
 
 The agent declares its config schema with `@agent(config=SomeFrozenDataclass)`: a method's fields
 are checked against it where they are written (varstudy/spec), exactly as DrQ-v2's fields are, and
 the resolved values (defaults filled in) are stored with the run; its content hash takes the agent's
 name and those values agents/identity.py says are identity (AgentSpec.hashed_params).
 
-`run` is what the worker calls: it builds the agent's config, hands the agent its seed streams,
-budget, env config, worker settings and an earlier attempt's resumable checkpoint, and checks every
-record the agent emits against agents/records.py (a malformed one fails the attempt, and since an
-attempt's records are visible only once it is done, nothing of it is kept). The agent never sees
+`run` is what the worker calls for every run: it builds the agent's config, hands the agent its seed
+streams, budget, env config, the study's RunSettings, its dependencies' checkpoints and an earlier
+attempt's resumable checkpoint, and checks every record the agent emits against agents/records.py (a
+malformed one fails the attempt, and since an attempt's records are visible only once it is done,
+nothing of it is kept). The agent never sees
 varstudy: records out, a stop flag back (True from `emit` means stop: the run was cancelled, or the agent
 sent `Diverged`). An action with a NaN reaching the project's env (agents/envs.py NonFiniteAction) ends the
 run `diverged` as a `Diverged` record does, not `failed`.
@@ -40,7 +41,16 @@ from typing import Any, Literal
 
 import numpy as np
 
-from agents.config import ConfigError, EnvConfig, PluginAgent, RunConfig, SeedStreams, build, limit_problem
+from agents.config import (
+    DRQV2,
+    AgentValues,
+    ConfigError,
+    EnvConfig,
+    RunConfig,
+    SeedStreams,
+    build,
+    limit_problem,
+)
 from agents.envs import NonFiniteAction
 from agents.identity import identity_names
 from agents.records import (
@@ -54,8 +64,9 @@ from agents.records import (
 )
 from agents.settings import RunSettings
 
-BUILTIN = "drqv2"
+BUILTIN = DRQV2  # the agent a method names when it names none (an entry point like any other)
 GROUP = "varstudy.agents"
+DEFAULTS = RunSettings()  # a context's settings when none are given
 PATH_VARIABLE = "VARSTUDY_AGENT_PATH"  # extra folders (os.pathsep) where `module:attr` modules are looked for
 Emit = Callable[[Record], "bool | None"]
 Stream = Literal["init", "data", "run", "sample"]
@@ -133,15 +144,22 @@ class AgentSpec:
                 raise
             raise ConfigError(f"agent: {self.config.__name__} refused the values: {error}") from None
 
-    def plugin_agent(self, values: Mapping[str, Any]) -> PluginAgent:
-        """What a run stores: the name and every field's value (defaults filled in)."""
+    def values(self, values: Mapping[str, Any]) -> AgentValues:
+        """What a run of another agent than DrQ-v2 stores: every field's value (defaults filled in)."""
         built = self.build(values)
         params = (
             {}
             if built is None
             else {f.name: _plain(getattr(built, f.name)) for f in dataclasses.fields(built)}
         )
-        return PluginAgent(self.name, tuple(params.items()))
+        return AgentValues(tuple(params.items()))
+
+    def config_of(self, run: RunConfig) -> Any:
+        """The run's agent config as the agent declared it: the run's own if it is one (DrQ-v2's
+        AgentConfig), else built from its stored values."""
+        if self.config is not None and isinstance(run.agent, self.config):
+            return run.agent
+        return self.build(run.agent.values() if isinstance(run.agent, AgentValues) else {})
 
     def hashed_params(self, values: Mapping[str, Any]) -> dict[str, Any]:
         """What a run hashes of them (agents/identity.py): the fields listed there and every other field
@@ -154,12 +172,11 @@ class AgentSpec:
 
 @functools.cache
 def resolve(name: str) -> AgentSpec:
-    """The agent `name` names (AgentNotFound if none; `drqv2` is not resolved here: agents/loop.py).
+    """The agent `name` names (AgentNotFound if none): an entry point of GROUP (`drqv2` among them) or
+    `module:attr`.
 
     Only a function marked with `@agent` is an agent (`os:system` is importable and callable, not one);
     a module that fails to import is an AgentNotFound naming its file, line and error, not a traceback."""
-    if name == BUILTIN:
-        raise AgentNotFound("drqv2 is the built-in agent (agents/loop.py), not a plugin")
     train = _load(name)
     declared = getattr(train, MARK, None) if callable(train) else None
     if not isinstance(declared, _Declaration):
@@ -179,7 +196,7 @@ def _load(name: str) -> Any:
             installed = sorted(ep.name for ep in importlib.metadata.entry_points(group=GROUP))
             raise AgentNotFound(
                 f"agent {name}: no entry point of that name in group {GROUP} (installed: "
-                f"{', '.join([BUILTIN, *installed])}); a module's agent is written 'module:function'"
+                f"{', '.join(installed)}); a module's agent is written 'module:function'"
             )
         module_name, _, attr = found[0].value.partition(":")
         where = f"entry point {name} of group {GROUP} ({found[0].value})"
@@ -243,11 +260,33 @@ class AgentContext:
     run_id: str
     config: Any  # the agent's own config: an instance of its declared dataclass (None without one)
     run: RunConfig  # env (task, obs, action repeat), budget (frames, eval_every_frames, eval_episodes), seeds
+    settings: RunSettings = RunSettings()  # how the study records its runs (traces, checkpoints, kernels)
     resume: Mapping[str, Any] | None = None  # the payload of its latest resumable CheckpointRecord, if any
-    trace_every_updates: int = RunSettings().trace_every_updates
-    checkpoint_frames: tuple[int, ...] = ()  # frames at which to emit a (non-resumable) CheckpointRecord
-    resumable_every_frames: int | None = None  # emit a resumable CheckpointRecord every N frames
+    dependencies: tuple[str, ...] = ()  # checkpoint files of the runs it depends on, in order
     torch_threads: int = 1
+
+    @property
+    def trace_every_updates(self) -> int:
+        return self.settings.trace_every_updates
+
+    @property
+    def checkpoint_frames(self) -> tuple[int, ...]:
+        """Frames at which to emit a (non-resumable) CheckpointRecord."""
+        return self.settings.checkpoint_frames
+
+    @property
+    def resumable_every_frames(self) -> int | None:
+        """Emit a resumable CheckpointRecord every N frames (None: never)."""
+        return self.settings.resumable_every_frames
+
+    def load_dependency(self, index: int = 0) -> dict[str, Any]:
+        """The payload of dependency `index`'s checkpoint (a pretrain source's, an evaluated policy's)."""
+        from agents import checkpoint
+
+        if not 0 <= index < len(self.dependencies):
+            raise ValueError(f"run {self.run_id}: needs the checkpoint of its dependency {index}, and "
+                             f"the job lists {len(self.dependencies)} dependency checkpoint(s)")
+        return checkpoint.load(self.dependencies[index])
 
     @property
     def seeds(self) -> SeedStreams:
@@ -291,15 +330,13 @@ class AgentContext:
         )
 
 
-def run(config: RunConfig, on_record: Emit, *, run_id: str = "", resume: Mapping[str, Any] | None = None,
-        trace_every_updates: int = RunSettings().trace_every_updates, checkpoint_frames: Sequence[int] = (),
-        resumable_every_frames: int | None = None, torch_threads: int = 1) -> RunSummary:
-    """Run a plugin agent's attempt; every record it emits is checked before it goes on."""
-    if config.plugin is None:
-        raise ValueError("agents.plugin.run: the run's agent is drqv2 (agents/loop.py)")
-    spec = resolve(config.plugin.name)
-    context = AgentContext(run_id, spec.build(config.plugin.values()), config, resume, trace_every_updates,
-                           tuple(checkpoint_frames), resumable_every_frames, torch_threads)
+def run(config: RunConfig, on_record: Emit, *, run_id: str = "", settings: RunSettings = DEFAULTS,
+        resume: Mapping[str, Any] | None = None, dependencies: Sequence[str] = (),
+        torch_threads: int = 1) -> RunSummary:
+    """Run one attempt of the run's agent; every record it emits is checked before it goes on."""
+    spec = resolve(config.agent_name)
+    context = AgentContext(run_id, spec.config_of(config), config, settings, resume, tuple(dependencies),
+                           torch_threads)
     checker = _Checker(on_record)
     start = time.perf_counter()
     try:

@@ -54,12 +54,10 @@ def test_the_readme_yaml_is_a_study_of_five_seeds_of_the_readme_agent(readme_stu
     the YAML; the Python block needs nothing beyond the standard library, numpy and `agents`."""
     runs = readme_study.runs
     assert sorted(run.config.seeds.seed for run in runs) == [0, 1, 2, 3, 4]
-    assert {(run.method, run.config.plugin.name if run.config.plugin else None) for run in runs} == {
-        ("hill_climb", "my_agent:train")
-    }
+    assert {(run.method, run.config.agent_name) for run in runs} == {("hill_climb", "my_agent:train")}
     spec = plugin.resolve("my_agent:train")
     assert spec.train.__module__ == "my_agent"
-    given = {repr(spec.build(run.config.plugin.values())) for run in runs if run.config.plugin}
+    given = {repr(spec.config_of(run.config)) for run in runs}
     assert given == {"HillClimb(noise=0.1)"}  # the config each run's context carries
     imported = {
         (node.module if isinstance(node, ast.ImportFrom) else alias.name).split(".")[0]

@@ -127,9 +127,9 @@ def by_method(text: str, overrides: Overrides | None = None) -> dict[str, RunSpe
 def test_study_level_agent_values_reach_each_method_whose_agent_has_the_field() -> None:
     plain = by_method(MIXED)
     study = by_method(MIXED + "    agent: {frame: 300, lr: 0.001, batch_size: 128, learning_starts: 500}\n")
-    assert study["crash"].config.plugin.values() == {"frame": 300}  # type: ignore[union-attr]
+    assert study["crash"].config.agent.values() == {"frame": 300}
     assert study["base"].config.agent.lr == 0.001 and study["base"].config.agent.batch_size == 128
-    sac = study["sac"].config.plugin.values()  # type: ignore[union-attr]
+    sac = study["sac"].config.agent.values()
     assert sac["learning_starts"] == 500 and sac["batch_size"] == 128  # the study's value wins
     assert all(study[m].run_id != plain[m].run_id for m in plain)
     # a value that reaches only SAC leaves the other methods' runs (and ids) as they were
@@ -142,7 +142,7 @@ def test_study_level_agent_values_reach_each_method_whose_agent_has_the_field() 
 def test_set_agent_reaches_each_agent_with_the_field_and_is_read_with_its_type() -> None:
     plain = by_method(MIXED)
     runs = by_method(MIXED, Overrides(sets=("agent.learning_starts=500", "agent.batch_size=1e2")))
-    sac = runs["sac"].config.plugin.values()  # type: ignore[union-attr]
+    sac = runs["sac"].config.agent.values()
     assert sac["learning_starts"] == 500 and sac["batch_size"] == 100 and type(sac["batch_size"]) is int
     assert runs["base"].config.agent.batch_size == 100 and runs["crash"].run_id == plain["crash"].run_id
     assert runs["sac"].run_id == by_method(MIXED + "    agent: {learning_starts: 500, batch_size: 100}\n")[

@@ -60,9 +60,9 @@ def ray_node(agents_importable, local_ray) -> str:  # type: ignore[no-untyped-de
 
 
 def run(method: str, agent: str, seed: int = 0, **values: object) -> RunSpec:
-    plugin = resolve(f"tests.poison_agents:{agent}").plugin_agent(values)
-    config = RunConfig(env=EnvConfig(obs=ObsMode.states), budget=BUDGET, seeds=SeedStreams(seed),
-                       plugin=plugin)
+    name = f"tests.poison_agents:{agent}"
+    config = RunConfig(agent_name=name, agent=resolve(name).values(values), env=EnvConfig(obs=ObsMode.states),
+                       budget=BUDGET, seeds=SeedStreams(seed))
     return RunSpec(config, method)
 
 

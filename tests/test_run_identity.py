@@ -102,7 +102,7 @@ def test_a_plugin_config_gains_a_field_without_changing_its_runs():
     lr = {"learning_rate": 1e-3}
     assert _sac_hashed(ExtendedSac, lr) == _sac_hashed(SacConfig, lr)
     assert _sac_hashed(ExtendedSac, {"new_knob": 4}) == {**_sac_hashed(SacConfig, {}), "new_knob": 4}
-    stored = AgentSpec("sb3-sac", lambda context, emit: None, ExtendedSac, 1).plugin_agent({})
+    stored = AgentSpec("sb3-sac", lambda context, emit: None, ExtendedSac, 1).values({})
     assert stored.values()["new_knob"] == 3  # stored with the run all the same, defaults filled in
 
 

@@ -29,16 +29,16 @@ FRAMES, EPISODE, EVERY = 800, 200, 400
 
 
 def config(seed: int = 3, name: str = "agents.sb3:sac", **params: Any) -> RunConfig:
-    agent = plugin.resolve(name).plugin_agent({**TINY, **params} if name.endswith(("sac", "td3")) else params)
-    return RunConfig(env=EnvConfig(obs=ObsMode.states, episode_frames=EPISODE),
+    agent = plugin.resolve(name).values({**TINY, **params} if name.endswith(("sac", "td3")) else params)
+    return RunConfig(agent_name=name, agent=agent, env=EnvConfig(obs=ObsMode.states, episode_frames=EPISODE),
                      budget=Budget(frames=FRAMES, eval_every_frames=EVERY, eval_episodes=1),
-                     seeds=SeedStreams(seed), plugin=agent)
+                     seeds=SeedStreams(seed))
 
 
 def train(run_config: RunConfig, resume: dict | None = None, trace_every: int = 50) -> list[Any]:
     records: list[Any] = []
-    plugin.run(run_config, records.append, resume=resume, trace_every_updates=trace_every,
-               resumable_every_frames=EVERY)
+    plugin.run(run_config, records.append, resume=resume,
+               settings=RunSettings(trace_every_updates=trace_every, resumable_every_frames=EVERY))
     return records
 
 

@@ -185,13 +185,13 @@ def test_an_sb3_agent_stops_at_the_first_true() -> None:
     pytest.importorskip("stable_baselines3")
     from agents import plugin
 
-    spec = plugin.resolve("agents.sb3:sac")
-    agent = spec.plugin_agent(
+    agent = plugin.resolve("agents.sb3:sac").values(
         {"learning_starts": 100, "batch_size": 32, "hidden_dim": 32, "buffer_size": 2000}
     )
-    config = RunConfig(env=EnvConfig(obs=ObsMode.states, episode_frames=200),
+    config = RunConfig(agent_name="agents.sb3:sac", agent=agent,
+                       env=EnvConfig(obs=ObsMode.states, episode_frames=200),
                        budget=Budget(frames=4000, eval_every_frames=2000, eval_episodes=1),
-                       seeds=SeedStreams(1), plugin=agent)
+                       seeds=SeedStreams(1))
     seen: list[Any] = []
 
     def on_record(item: Any) -> bool:
@@ -199,7 +199,7 @@ def test_an_sb3_agent_stops_at_the_first_true() -> None:
         # True at the episode that ends where an evaluation is due: SB3's step would evaluate next
         return any(isinstance(r, EpisodeRecord) and r.frame == 2000 for r in seen)
 
-    ran = plugin.run(config, on_record, trace_every_updates=5)
+    ran = plugin.run(config, on_record, settings=RunSettings(trace_every_updates=5))
     assert ran.outcome == "stopped"
     first_true = next(i for i, r in enumerate(seen) if isinstance(r, EpisodeRecord) and r.frame == 2000)
     assert [type(r).__name__ for r in seen[first_true + 1:]] == ["RunSummary"]  # nothing sent after True

@@ -7,6 +7,7 @@ same run twice, or from two studies, yields the same id, so it is trained once.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from dataclasses import dataclass, field
@@ -37,11 +38,7 @@ class RunSpec:
     run_id: str = field(init=False)
 
     def __post_init__(self) -> None:
-        resolved = RunConfig(
-            agent=self.config.agent, env=self.config.env, budget=self.config.budget,
-            seeds=self.config.seeds.resolved(), kind=self.config.kind,
-            random_action_prob=self.config.random_action_prob, plugin=self.config.plugin,
-        )
+        resolved = dataclasses.replace(self.config, seeds=self.config.seeds.resolved())
         object.__setattr__(self, "config", resolved)
         object.__setattr__(self, "run_id", run_id_of(resolved, self.depends_on))
 

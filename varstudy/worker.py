@@ -1,7 +1,7 @@
 """Runs one attempt of one run inside a Ray task and streams what it produces back to the scheduler.
 
 Data flow: the scheduler sends a `Job` (the run's resolved config plus where its inputs lie); the
-worker trains (agents.loop.train) or evaluates (agents.loop.evaluate_policy) in a thread, batches
+worker runs the run's agent (agents.plugin.run, DrQ-v2's included) in a thread, batches
 the loop's records (every `flush_records` records or `flush_seconds` seconds), writes checkpoints
 under the artifacts root, and yields `Started`, `RecordBatch`, `CheckpointSaved` and one final
 `Finished` message. The worker never touches the database: the scheduler is its only writer.
@@ -417,53 +417,23 @@ def _remove_quietly(path: Path) -> None:
 
 
 def execute(job: Job, on_record: Callable[[Record], bool | None]) -> RunSummary:
-    """The real run: train (possibly resumed, possibly from a pretrained encoder) or evaluate a policy;
-    a run of another agent than DrQ-v2 goes to agents.plugin.run."""
+    """The real run: the run's agent (DrQ-v2 or another, agents/plugin.py) through the one seam, given
+    the study's settings, its dependencies' checkpoints and an earlier attempt's resumable checkpoint."""
     import torch
 
-    from agents import checkpoint, loop
-    from agents.config import RunConfig
+    from agents import checkpoint, plugin
 
     torch.set_num_threads(job.torch_threads)
     if job.keep_freed_memory:
         keep_freed_memory()
-    config = RunConfig.from_dict(job.config)
-    if config.plugin is not None:  # another agent (agents/plugin.py): its records are checked as they come
-        from agents import plugin
-
-        resume_payload = checkpoint.load(job.resume_path) if job.resume_path else None
-        return plugin.run(
-            config,
-            on_record,
-            run_id=job.run_id,
-            resume=resume_payload,
-            trace_every_updates=job.settings.trace_every_updates,
-            checkpoint_frames=job.settings.checkpoint_frames,
-            resumable_every_frames=job.settings.resumable_every_frames,
-            torch_threads=job.torch_threads,
-        )
-    if config.kind == "evaluate":
-        if not job.dependency_paths:
-            raise ValueError(
-                f"run {job.run_id}: an evaluate run needs the checkpoint of the run it evaluates"
-            )
-        return loop.evaluate_policy(checkpoint.load(job.dependency_paths[0]), config, on_record,
-                                    kernels=job.settings.kernels)
-    encoder = None
-    if config.agent.pretrained_encoder:
-        if not job.dependency_paths:
-            raise ValueError(f"run {job.run_id}: encoder_init: pretrained needs a dependency checkpoint")
-        encoder = checkpoint.encoder_state(checkpoint.load(job.dependency_paths[0]))
-    resume = checkpoint.load(job.resume_path) if job.resume_path else None
-    return loop.train(
-        config,
+    return plugin.run(
+        RunConfig.from_dict(job.config),
         on_record,
-        trace_every_updates=job.settings.trace_every_updates,
-        checkpoint_frames=job.settings.checkpoint_frames,
-        resumable_every_frames=job.settings.resumable_every_frames,
-        resume_from=resume,
-        pretrained_encoder=encoder,
-        kernels=job.settings.kernels,
+        run_id=job.run_id,
+        settings=job.settings,
+        resume=checkpoint.load(job.resume_path) if job.resume_path else None,
+        dependencies=job.dependency_paths,
+        torch_threads=job.torch_threads,
     )
 
 

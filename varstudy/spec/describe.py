@@ -20,7 +20,7 @@ from rich.console import Group
 from rich.table import Table
 from rich.text import Text
 
-from agents.config import ObsMode, RunConfig
+from agents.config import AgentConfig, ObsMode, RunConfig
 from varstudy.runspec import RunSpec
 from varstudy.spec.expand import StudyPlan
 
@@ -152,7 +152,7 @@ def compute_hours(run: RunSpec) -> tuple[float, float]:
     if config.kind == "evaluate":
         return 0.0, acting / 3600
     evals = (budget.frames // budget.eval_every_frames + 1) * budget.eval_episodes * EPISODE_FRAMES
-    if config.plugin is not None:  # not DrQ-v2: its update cost is unknown here (see ASSUMPTIONS)
+    if not isinstance(agent, AgentConfig):  # not DrQ-v2: its update cost is unknown here (see ASSUMPTIONS)
         return 0.0, (acting + evals * STATES_SECONDS_PER_FRAME) / 3600
     frames_per_update = config.env.action_repeat * agent.update_every_steps
     updates = max(budget.frames - agent.num_seed_frames, 0) / frames_per_update

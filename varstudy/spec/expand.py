@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from agents import plugin
-from agents.config import Budget, ConfigError, PluginAgent, RunConfig, SeedStreams, build
+from agents.config import AgentValues, Budget, ConfigError, RunConfig, SeedStreams, build
 from agents.settings import RunSettings
 from varstudy.runspec import Dependency, RunSpec
 from varstudy.spec import agent_fields
@@ -347,7 +347,7 @@ class _Expander:
                 variant = self.variant(point, {"agent": agent, "env": env, "budget": budget},
                                        functools.partial(self.sections, study, block, method, unswept, task))
                 for seeds in streams:
-                    config = self.run_config(agent, env, budget, seeds, study, blame)
+                    config = self.run_config(method.agent_name, agent, env, budget, seeds, study, blame)
                     deps = self.pretrain_dependency(study, named, config, extra, frames)
                     if isinstance(deps, SourcePending):
                         self.deferred.setdefault(study.name, []).append((method.name, task, str(deps)))
@@ -371,13 +371,13 @@ class _Expander:
         return [*first, method.agent, block.overlay.agent, point.overlay.agent, self.cli.agent]
 
     def agent(self, method: Method, layers: Sequence[Layer], study: Study, at: Loc) -> Any:
-        """DrQ-v2's AgentConfig, or another agent's PluginAgent built from the schema it declares; a study,
+        """DrQ-v2's AgentConfig, or another agent's AgentValues built from the schema it declares; a study,
         sweep or --set value reaches the method when its agent's config has the field."""
         merged = self.own_fields(method.agent_name, layers, study)
         if method.agent_name == plugin.BUILTIN:
             return self.section("agent", [merged], study, at)
         try:
-            return plugin.resolve(method.agent_name).plugin_agent({k: s.value for k, s in merged.items()})
+            return plugin.resolve(method.agent_name).values({k: s.value for k, s in merged.items()})
         except ConfigError as error:
             raise _attributed(error, {f"agent.{k}": s for k, s in merged.items()}, study, at) from None
 
@@ -419,7 +419,7 @@ class _Expander:
 
     def pretrain_dependency(self, study: Study, named: Any, config: RunConfig, extra: list[RunSpec],
                             frames: set[int]) -> tuple[Dependency, ...] | SourcePending:
-        if not config.agent.pretrained_encoder:
+        if not config.pretrained_encoder:
             return ()
         source = study.pretrained_encoder
         if source is None:
@@ -638,12 +638,10 @@ class _Expander:
         except ConfigError as error:
             raise _attributed(error, {f"{name}.{k}": s for k, s in merged.items()}, study, at) from None
 
-    def run_config(self, agent: Any, env: Any, budget: Budget, seeds: SeedStreams, study: Study,
-                   blame: Mapping[str, Setting]) -> RunConfig:
+    def run_config(self, agent_name: str, agent: Any, env: Any, budget: Budget, seeds: SeedStreams,
+                   study: Study, blame: Mapping[str, Setting]) -> RunConfig:
         try:
-            if isinstance(agent, PluginAgent):
-                return RunConfig(env=env, budget=budget, seeds=seeds, plugin=agent)
-            return RunConfig(agent=agent, env=env, budget=budget, seeds=seeds)
+            return RunConfig(agent_name=agent_name, agent=agent, env=env, budget=budget, seeds=seeds)
         except ConfigError as error:
             raise _attributed(error, blame, study, study.loc) from None
 
@@ -662,7 +660,7 @@ def _attributed(error: ConfigError, settings: Mapping[str, Setting], study: Stud
 
 def _field(section: Any, name: str) -> Any:
     """A field's value; None where the run's agent has no such field (a sweep of another agent's)."""
-    return section.values().get(name) if isinstance(section, PluginAgent) else getattr(section, name, None)
+    return section.values().get(name) if isinstance(section, AgentValues) else getattr(section, name, None)
 
 
 def _prefixed(section: str, layers: Sequence[Layer]) -> dict[str, Setting]:

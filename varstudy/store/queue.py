@@ -51,7 +51,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import Session
 
-from agents.config import RunConfig
+from agents.config import AgentConfig, RunConfig
 from agents.settings import RunSettings
 from varstudy.runspec import Dependency, RunSpec
 from varstudy.store import attempts
@@ -163,9 +163,9 @@ def _check_dependencies(session: Session, runs: Sequence[RunSpec], existing: set
 
 def _lr(config: RunConfig) -> float:
     """The runs row's lr: DrQ-v2's, or another agent's `lr` / `learning_rate` field (0 if it has none)."""
-    if config.plugin is None:
+    if isinstance(config.agent, AgentConfig):
         return config.agent.lr
-    values = config.plugin.values()
+    values = config.agent.values()
     value = values.get("lr", values.get("learning_rate"))
     return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else 0.0
 
