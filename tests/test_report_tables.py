@@ -11,9 +11,10 @@ from tests.frames_helpers import drqv2_evals, synthetic_study
 from tests.test_analysis_tables import small_study
 from varstudy.analysis.tables import mean_std_table, table_intervals
 from varstudy.cli import app
+from varstudy.output import format_cell, render
 from varstudy.report.run import Options, Request, execute
 from varstudy.report.study import StudyData
-from varstudy.report.tables import best_mask, mean_std_grid, render
+from varstudy.report.tables import best_mask, mean_std_grid
 
 
 def test_best_mask_max_for_means_min_for_stds_ties_and_nan():
@@ -114,8 +115,6 @@ def test_cli_rejects_bad_flags_before_touching_the_database(tmp_path):
 
 
 def test_cell_formatting():
-    from varstudy.report.tables import format_cell
-
     assert format_cell(1.05e-5, 2, small_as_scientific=True) == "1.0e-05"  # diagnostics keep tiny values
     assert format_cell(0.04, 1) == "0.0"  # paper tables round as the paper does
     assert format_cell((20.0, 15.25, 24.75), 1) == "20.0 [15.2, 24.8]"

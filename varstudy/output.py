@@ -1,22 +1,33 @@
-"""Shared output formats for every command that prints rows: table, csv, json, markdown, latex.
+"""Every text varstudy prints: one `Grid`, one renderer per format (table, csv, json, markdown, latex).
 
-One option set for the whole CLI, as sqlite-utils' `output_options`: commands build a pandas frame
-and call `print_frame(frame, fmt)`, or hand plain rows to `print_rows(columns, rows, fmt)` (`varstudy
-sql`: its table and JSON are printed without importing pandas). Non-finite floats print as nan / inf /
--inf (JSON: the strings "nan", "inf", "-inf", since JSON has no such numbers); missing values print
-as empty (JSON: null).
+One option set for the whole CLI, as sqlite-utils' `output_options`. The report's tables (titled,
+with a caption, notes, a bold mask and fixed decimals, built by varstudy.report.tables) are `Grid`s
+rendered here; the report, its HTML page and `varstudy serve` print the same text because they call
+the same renderer. Frames (`status`, `runs`, `expand`: `print_frame`) and the rows of `varstudy sql`
+(`print_rows`) still print through their own functions below.
+
+Two cell styles. A grid with `digits` (the report's) rounds floats to that many decimals and reads
+NaN as a missing cell (empty; JSON null). A grid with `digits=None` shows values as stored: floats to
+6 significant digits, NaN as nan, inf as inf (JSON: the strings "nan", "inf", "-inf", since JSON has
+no such numbers); None prints as empty (JSON: null). CSV keeps full precision in both. Numeric
+columns are right-justified. Nothing here imports pandas at import time.
 """
 
 from __future__ import annotations
 
+import csv
 import enum
+import io
 import json
 import math
-from collections.abc import Sequence
+import re
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 if TYPE_CHECKING:
@@ -34,6 +45,248 @@ class Format(enum.StrEnum):
 FormatOption = Annotated[Format, typer.Option("--format", "-f", help="Output format.", case_sensitive=False)]
 
 
+def as_format(fmt: Format | str) -> Format:
+    """A Format from itself or its name ('md' is markdown); ValueError names the formats."""
+    if fmt == "md":
+        return Format.markdown
+    try:
+        return Format(fmt)
+    except ValueError:
+        raise ValueError(f"unknown format {fmt!r}; expected one of {', '.join(Format)}") from None
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A table to render: `cells[i][j]` is a number, a string, a bool, None (empty) or an interval
+    (point, low, high); `bold[i][j]` marks the cells shown bold. Untitled grids are plain rows."""
+
+    title: str
+    header: tuple[str, ...]
+    cells: tuple[tuple[object, ...], ...]
+    bold: tuple[tuple[bool, ...], ...]
+    caption: str = ""
+    notes: tuple[str, ...] = ()
+    digits: int | None = 1  # decimals of floats; None: as stored (6 significant digits, nan shown)
+    extra: Mapping[str, object] = field(default_factory=dict)  # JSON-only structured content
+    small_as_scientific: bool = False  # 1.2e-05 instead of 0.00 (diagnostics; never in paper tables)
+
+
+def rows_grid(columns: Sequence[Any], rows: Iterable[Sequence[Any]], title: str = "", caption: str = "",
+              notes: Sequence[str] = (), digits: int | None = None,
+              small_as_scientific: bool = False) -> Grid:
+    """Plain rows (Python or NumPy values, as a driver or a frame holds them) as a grid, nothing bold."""
+    cells = tuple(tuple(_plain(value) for value in row) for row in rows)
+    bold = tuple((False,) * len(row) for row in cells)
+    return Grid(title, tuple(str(c) for c in columns), cells, bold, caption, tuple(notes), digits,
+                small_as_scientific=small_as_scientific)
+
+
+def frame_to_grid(frame: pd.DataFrame, title: str = "", caption: str = "", notes: Sequence[str] = (),
+                  digits: int | None = None, small_as_scientific: bool = False) -> Grid:
+    """A frame's rows as a grid (its index left out)."""
+    return rows_grid(frame.columns, frame.itertuples(index=False, name=None), title, caption, notes,
+                     digits, small_as_scientific)
+
+
+def _plain(value: object) -> object:
+    """NumPy scalars as Python values; pandas' missing markers (NaT, NA) as None."""
+    if type(value).__name__ in ("NaTType", "NAType"):
+        return None
+    if hasattr(value, "item") and type(value).__module__ == "numpy":
+        return value.item()  # type: ignore[attr-defined]
+    return value
+
+
+def format_cell(value: object, digits: int | None, small_as_scientific: bool = False) -> str:
+    """A number with `digits` decimals; (point, low, high) as 'point [low, high]'; None as ''.
+
+    With `digits`, NaN is '' and a bool is yes/no; with `small_as_scientific`, a non-zero value that
+    would print as 0 gets two significant digits. With `digits=None`: 6 significant digits, NaN as nan.
+    """
+    if value is None:
+        return ""
+    if isinstance(value, tuple):
+        point, low, high = value
+        return f"{format_cell(point, digits)} [{format_cell(low, digits)}, {format_cell(high, digits)}]"
+    if isinstance(value, bool):
+        return str(value) if digits is None else ("yes" if value else "no")
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if digits is None:
+            return "nan" if math.isnan(value) else f"{value:.6g}"
+        if small_as_scientific and value != 0 and abs(value) < 0.5 * 10**-digits:
+            return f"{value:.1e}"
+        return "" if math.isnan(value) else f"{value:.{digits}f}"
+    return str(value)
+
+
+def numeric_columns(grid: Grid) -> tuple[bool, ...]:
+    """Per column: some value is present and every present one is a number or an interval."""
+    def numeric(values: Iterable[object]) -> bool:
+        present = [v for v in values if v is not None and not (isinstance(v, float) and math.isnan(v))]
+        return bool(present) and all(
+            isinstance(v, tuple) or (isinstance(v, (int, float)) and not isinstance(v, bool)) for v in present
+        )
+
+    return tuple(numeric(row[j] for row in grid.cells) for j in range(len(grid.header)))
+
+
+def _text(grid: Grid, value: object) -> str:
+    return format_cell(value, grid.digits, grid.small_as_scientific)
+
+
+def _cells(grid: Grid, bold_open: str, bold_close: str,
+           escape_text: Callable[[str], str] = lambda s: s) -> list[list[str]]:
+    return [
+        [
+            f"{bold_open}{escape_text(_text(grid, v))}{bold_close}" if b else escape_text(_text(grid, v))
+            for v, b in zip(row, mask, strict=True)
+        ]
+        for row, mask in zip(grid.cells, grid.bold, strict=True)
+    ]
+
+
+def _caption(grid: Grid) -> str:
+    return "\n".join([grid.caption, *(f"note: {n}" for n in grid.notes)]).strip()
+
+
+# -- the renderers, one per format ------------------------------------------------------------------
+
+
+def rich_table(grid: Grid) -> Table:
+    """A rich Table for a terminal: bold cells bold, rows striped past six, 'no rows' when empty."""
+    caption = "\n".join(filter(None, ["" if grid.cells else "no rows", _caption(grid)]))
+    table = Table(title=escape(grid.title) or None, title_justify="left", caption=escape(caption) or None,
+                  caption_justify="left", header_style="bold",
+                  row_styles=["", "dim"] if len(grid.cells) > 6 else None)
+    for name, right in zip(grid.header, numeric_columns(grid), strict=True):
+        table.add_column(escape(name), justify="right" if right else "left")
+    for row in _cells(grid, "[bold]", "[/bold]", escape):
+        table.add_row(*row)
+    return table
+
+
+def render_table(grid: Grid) -> str:
+    """The rich table as plain text (no colour), wide enough not to cut a cell of the paper's tables."""
+    buffer = io.StringIO()
+    console = Console(file=buffer, width=max(100, 14 * len(grid.header)), color_system=None)
+    console.print(rich_table(grid))
+    return buffer.getvalue()
+
+
+def render_csv(grid: Grid) -> str:
+    """Full-precision numbers (machine-readable); intervals as 'point [low, high]'; NaN empty."""
+    raw = grid.digits is None
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(grid.header)
+    for row in grid.cells:
+        writer.writerow([_csv_value(value, raw) for value in row])
+    return buffer.getvalue()
+
+
+def _csv_value(value: object, raw: bool) -> object:
+    if isinstance(value, tuple):
+        return format_cell(value, 6)
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value) if raw and not math.isnan(value) else ""
+    return "" if value is None else value
+
+
+def render_json(grid: Grid) -> str:
+    """An untitled grid: a list of row objects. A titled one: title, convention, notes, columns, rows,
+    the bold cells' columns per row, and its extra content."""
+    raw = grid.digits is None
+    rows = [{h: _json_value(v, raw) for h, v in zip(grid.header, row, strict=True)} for row in grid.cells]
+    if not grid.title:
+        return json.dumps(rows, indent=2, allow_nan=False, default=str) + "\n"
+    best = [[h for h, b in zip(grid.header, mask, strict=True) if b] for mask in grid.bold]
+    payload = {"title": grid.title, "convention": grid.caption, "notes": list(grid.notes),
+               "columns": list(grid.header), "rows": rows, "bold": best, **grid.extra}
+    return json.dumps(payload, indent=2, default=str) + "\n"
+
+
+def _json_value(value: object, raw: bool) -> object:
+    if isinstance(value, tuple):
+        return {name: _json_value(v, False) for name, v in zip(("point", "low", "high"), value, strict=True)}
+    value = _plain(value)
+    if isinstance(value, float) and not math.isfinite(value):
+        if not raw:
+            return None
+        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
+    return value
+
+
+def render_markdown(grid: Grid) -> str:
+    """A pipe table (numeric columns right-aligned), the title bold above it, the caption in italics."""
+    def cell(text: str) -> str:
+        return text.replace("|", "\\|")
+
+    lines = [f"**{grid.title}**", ""] if grid.title else []
+    lines += ["| " + " | ".join(cell(h) for h in grid.header) + " |",
+              "|" + "|".join(" ---: " if right else " --- " for right in numeric_columns(grid)) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in _cells(grid, "**", "**", cell)]
+    caption = _caption(grid)
+    if caption:
+        lines += ["", *(f"_{line}_" for line in caption.splitlines())]
+    return "\n".join(lines) + "\n"
+
+
+LATEX_SPECIALS = {"\\": r"\textbackslash{}", "_": r"\_", "%": r"\%", "&": r"\&", "#": r"\#", "$": r"\$",
+                  "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}"}
+
+
+def _latex_escape(text: str) -> str:
+    return re.sub(r"[\\_%&#${}~^]", lambda match: LATEX_SPECIALS[match.group()], text)
+
+
+def render_latex(grid: Grid) -> str:
+    """A booktabs tabular; the paper's tables with $\\mu$/$\\sigma$ metric names, \\textbf for the best,
+    a rule between metrics; the caption and notes as comments under it."""
+    symbols = {"mean": r"$\mu$", "std": r"$\sigma$", "n": r"$n$", "iqm": "IQM"}
+    paper = grid.header[:1] == ("metric",)
+    cells = _cells(grid, r"\textbf{", "}", _latex_escape)
+    if paper:
+        cells = [[symbols.get(row[0], row[0]), *row[1:]] for row in cells]
+    spec = "".join("r" if right else "l" for right in numeric_columns(grid))
+    lines = [r"\begin{tabular}{" + spec + "}", r"\toprule",
+             " & ".join(_latex_escape(h) for h in grid.header) + r" \\", r"\midrule"]
+    previous = None
+    for row in cells:
+        if paper and previous is not None and row[0] != previous:
+            lines.append(r"\midrule")
+        previous = row[0]
+        lines.append(" & ".join(row) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}"]
+    lines += [f"% {line}" for line in _caption(grid).splitlines()]
+    return "\n".join(lines) + "\n"
+
+
+RENDERERS: dict[Format, Callable[[Grid], str]] = {
+    Format.table: render_table, Format.csv: render_csv, Format.json: render_json,
+    Format.markdown: render_markdown, Format.latex: render_latex,
+}
+
+
+def render(grid: Grid, fmt: Format | str) -> str:
+    """The grid as text in format `fmt` (a Format or its name, or 'md'; 'table' without colour)."""
+    return RENDERERS[as_format(fmt)](grid)
+
+
+def print_grid(grid: Grid, fmt: Format | str = Format.table, console: Console | None = None) -> None:
+    """Print the grid to `console` (stdout by default): a rich table, or the format's text as it is."""
+    fmt = as_format(fmt)
+    console = console or Console(soft_wrap=True)
+    if fmt is Format.table:
+        console.print(rich_table(grid))
+    else:
+        console.file.write(render(grid, fmt))
+
+
+# -- frames and plain rows (csv, markdown, latex through pandas) ----------------------------------
+
+
 def print_frame(
     frame: pd.DataFrame, fmt: Format | str = Format.table, console: Console | None = None
 ) -> None:
@@ -41,7 +294,7 @@ def print_frame(
     console = console or Console(soft_wrap=True)
     fmt = Format(fmt)
     if fmt is Format.table:
-        console.print(rich_table(frame))
+        console.print(rich_frame_table(frame))
         return
     console.print(format_frame(frame, fmt), markup=False, highlight=False, soft_wrap=True, end="")
 
@@ -54,7 +307,7 @@ def print_rows(columns: Sequence[str], rows: Sequence[Sequence[Any]], fmt: Forma
     console = console or Console(soft_wrap=True)
     if fmt is Format.table:
         numeric = {i for i in range(len(columns)) if _all_numbers(row[i] for row in rows)}
-        console.print(_table(columns, rows, numeric))
+        console.print(_frame_table(columns, rows, numeric))
     elif fmt is Format.json:
         console.print(_json_rows(columns, rows), markup=False, highlight=False, soft_wrap=True, end="")
     else:
@@ -77,18 +330,18 @@ def format_frame(frame: pd.DataFrame, fmt: Format | str) -> str:
     return frame.to_string(index=False) + "\n"
 
 
-def rich_table(frame: pd.DataFrame) -> Table:
+def rich_frame_table(frame: pd.DataFrame) -> Table:
     numeric = {i for i, c in enumerate(frame.columns) if _is_numeric(frame.iloc[:, i])}
-    return _table(frame.columns, list(frame.itertuples(index=False, name=None)), numeric)
+    return _frame_table(frame.columns, list(frame.itertuples(index=False, name=None)), numeric)
 
 
-def _table(columns: Sequence[Any], rows: Sequence[Sequence[Any]], numeric: set[int]) -> Table:
+def _frame_table(columns: Sequence[Any], rows: Sequence[Sequence[Any]], numeric: set[int]) -> Table:
     """Columns right-aligned where `numeric` holds their position; every other row dim past six rows."""
     table = Table(show_header=True, header_style="bold", row_styles=["", "dim"] if len(rows) > 6 else None)
     for i, column in enumerate(columns):
         table.add_column(str(column), justify="right" if i in numeric else "left")
     for row in rows:
-        table.add_row(*(_cell(value) for value in row))
+        table.add_row(*(_frame_cell(value) for value in row))
     if not rows:
         table.caption = "no rows"
     return table
@@ -109,7 +362,7 @@ def _all_numbers(values: Any) -> bool:
 
 
 def _json_rows(columns: Sequence[Any], rows: Any) -> str:
-    records = [{str(k): _json_value(v) for k, v in zip(columns, row, strict=True)} for row in rows]
+    records = [{str(k): _frame_json_value(v) for k, v in zip(columns, row, strict=True)} for row in rows]
     return json.dumps(records, indent=2, allow_nan=False) + "\n"
 
 
@@ -117,7 +370,7 @@ def _number(value: float) -> str:
     return f"{value:.6g}"
 
 
-def _cell(value: Any) -> str:
+def _frame_cell(value: Any) -> str:
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "nan" if isinstance(value, float) else ""
     if isinstance(value, float):
@@ -125,11 +378,11 @@ def _cell(value: Any) -> str:
     return str(value)
 
 
-def _json_value(value: Any) -> Any:
+def _frame_json_value(value: Any) -> Any:
     if isinstance(value, float) and not math.isfinite(value):
         return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
     if hasattr(value, "item"):  # numpy scalars
-        return _json_value(value.item())
+        return _frame_json_value(value.item())
     if type(value).__name__ == "NaTType":  # pandas' missing timestamp (pandas is loaded if it occurs)
         return None
     return value

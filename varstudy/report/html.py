@@ -16,9 +16,9 @@ from pathlib import Path
 from matplotlib.figure import Figure
 
 from varstudy.analysis.frames import AnalysisError
+from varstudy.output import Grid, format_cell
 from varstudy.report.registry import REPORTS, paper_tables
 from varstudy.report.study import FIGURES, Options, StudyData, Unsupported, compare_grid, prefetch_figures
-from varstudy.report.tables import Grid, format_cell
 
 STYLE = (
     "body{font-family:sans-serif;margin:2em;max-width:1400px}table{border-collapse:collapse;margin:1em 0}\n"

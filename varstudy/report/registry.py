@@ -14,6 +14,7 @@ from typing import Literal
 
 from matplotlib.figure import Figure
 
+from varstudy.output import Grid
 from varstudy.report.notes import shown_notes
 from varstudy.report.study import (
     FIGURES,
@@ -25,7 +26,6 @@ from varstudy.report.study import (
     reliability_grid,
     seeds_grid,
 )
-from varstudy.report.tables import Grid
 
 Kind = Literal["table", "figure", "analysis"]
 FINAL = "each run's last evaluation at or before --frame"

@@ -8,6 +8,7 @@ from matplotlib.figure import Figure
 from rich.console import Console
 
 from varstudy.analysis.frames import AnalysisError
+from varstudy.output import print_grid, render
 from varstudy.report import figures, registry
 from varstudy.report import html as html_page
 from varstudy.report.notes import shown_notes
@@ -26,7 +27,6 @@ from varstudy.report.study import (
     open_study,
     seeds_grid,
 )
-from varstudy.report.tables import render, rich_table
 
 __all__ = ["Options", "Request", "execute"]
 BAD_INPUT, UNSUPPORTED = 2, 1
@@ -101,7 +101,7 @@ def _produce_against(request: Request, options: Options, data: StudyData, refere
     if request.fmt == "table" and not console.is_terminal:  # piped: rich's 80 columns would cut every cell
         console.file.write(render(grid, "table"))
     else:
-        _print(grid, request.fmt, console)
+        print_grid(grid, request.fmt, console)
     return 0
 
 
@@ -132,15 +132,8 @@ def _produce(request: Request, options: Options, data: StudyData, console: Conso
             assert request.compare is not None  # validate() admits exactly one action
             grid = compare_grid(data, options, request.compare[0], request.compare[1])
         grid = replace(grid, notes=(*grid.notes, *shown_notes(data)))  # no method vanishes without a word
-    _print(grid, request.fmt, console)
+    print_grid(grid, request.fmt, console)
     return 0
-
-
-def _print(grid, fmt: str, console: Console) -> None:
-    if fmt == "table":
-        console.print(rich_table(grid))
-    else:
-        console.file.write(render(grid, fmt))
 
 
 def _with_progress(build, slow: bool):

@@ -2,7 +2,7 @@
 
 `TABLES` holds the paper's tables (report.registry lists them with the figures); the analyses
 beyond the paper (outliers, seeds needed, reliability, compare, against) are functions here too.
-They compute through varstudy.analysis and lay out through report.tables' Grid.
+They compute through varstudy.analysis and lay out through report.tables into varstudy.output's Grid.
 """
 
 from __future__ import annotations
@@ -14,8 +14,9 @@ import pandas as pd
 
 from varstudy.analysis import frames, tables, variance
 from varstudy.analysis.layouts import LAYOUTS, canonical, task_label
+from varstudy.output import Grid
 from varstudy.report.data import Options, StudyData, Unsupported, need_curves, need_evals
-from varstudy.report.tables import Grid, eval_variance_grid, mean_std_grid, rel_std_grid
+from varstudy.report.tables import eval_variance_grid, mean_std_grid, rel_std_grid
 
 
 def best_layout(data: StudyData) -> str:

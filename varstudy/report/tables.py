@@ -1,40 +1,23 @@
-"""Render analysis tables: terminal (rich), markdown, latex, csv, json.
+"""Lay the analysis' tables out as the paper prints them: each builder returns a `Grid`.
 
-Everything goes through one `Grid` (header, rows of cells, a bold mask, a caption, notes), so every
-format shows the same numbers. In mean/std tables the best value of each column is bold: the max
-of the mean rows, the min of the std rows (as the paper bolds). Every rendering states the
-conventions (frame, ddof, n) under the table.
+The grid (header, rows of cells, a bold mask, a caption, notes) is rendered in every format by
+varstudy.output, so every format, the HTML page and `varstudy serve` show the same numbers. In
+mean/std tables the best value of each column is bold: the max of the mean rows, the min of the std
+rows (as the paper bolds). Every grid states its conventions (frame, ddof, n) in its caption.
 """
 
 from __future__ import annotations
 
-import io
 import json
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
 
 from varstudy.analysis.layouts import task_label
 from varstudy.analysis.tables import MeanStdTable
-from varstudy.report.request import FORMATS  # one list, where the CLI checks it before importing this
-
-
-@dataclass(frozen=True)
-class Grid:
-    """A rendered-to-be table: `cells[i][j]` is a number, a string or None (empty)."""
-
-    title: str
-    header: tuple[str, ...]
-    cells: tuple[tuple[object, ...], ...]
-    bold: tuple[tuple[bool, ...], ...]
-    caption: str = ""
-    notes: tuple[str, ...] = ()
-    digits: int = 1
-    extra: Mapping[str, object] = field(default_factory=dict)  # JSON-only structured content
-    small_as_scientific: bool = False  # 1.2e-05 instead of 0.00 (diagnostics; never in paper tables)
+from varstudy.output import Grid, frame_to_grid
 
 
 def best_mask(values: np.ndarray, maximize: bool) -> np.ndarray:
@@ -98,11 +81,9 @@ def _iqm_rows(table, intervals, columns, rows, bold):
 
 def frame_grid(frame: pd.DataFrame, title: str, caption: str = "", notes: Sequence[str] = (),
                digits: int = 2) -> Grid:
-    """Any result frame as a grid (eval-variance, rel-std, reliability, outliers, seeds, compare)."""
-    cells = tuple(tuple(_plain(v) for v in row) for row in frame.itertuples(index=False))
-    bold = tuple((False,) * len(frame.columns) for _ in cells)
-    return Grid(title, tuple(map(str, frame.columns)), cells, bold, caption, tuple(notes), digits,
-                small_as_scientific=True)
+    """Any result frame as a grid (rel-std, reliability, outliers, seeds, compare): `digits` decimals,
+    tiny diagnostics in scientific notation."""
+    return frame_to_grid(frame, title, caption, notes, digits, small_as_scientific=True)
 
 
 def _plain(value: object) -> object:
@@ -124,138 +105,6 @@ def _json_number(value: object) -> object:
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
-
-
-def format_cell(value: object, digits: int, small_as_scientific: bool = False) -> str:
-    """A number with `digits` decimals; (point, low, high) as 'point [low, high]'; None/NaN as ''.
-
-    With `small_as_scientific`, a non-zero value that would print as 0 gets two significant digits.
-    """
-    if value is None:
-        return ""
-    if isinstance(value, tuple):
-        point, low, high = value
-        return f"{format_cell(point, digits)} [{format_cell(low, digits)}, {format_cell(high, digits)}]"
-    if isinstance(value, bool):
-        return "yes" if value else "no"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if small_as_scientific and value != 0 and abs(value) < 0.5 * 10 ** -digits:
-            return f"{value:.1e}"
-        return "" if math.isnan(value) else f"{value:.{digits}f}"
-    return str(value)
-
-
-def render(grid: Grid, fmt: str) -> str:
-    """The grid as text in one of FORMATS ('table' = rich, rendered without colour to a string)."""
-    renderers = {"table": render_rich, "md": render_markdown, "markdown": render_markdown,
-                 "latex": render_latex, "csv": render_csv, "json": render_json}
-    if fmt not in renderers:
-        raise ValueError(f"unknown format {fmt!r}; expected one of {', '.join(FORMATS)}")
-    return renderers[fmt](grid)
-
-
-def rich_table(grid: Grid):
-    """A rich Table (bold cells styled bold) for printing to a terminal."""
-    from rich.table import Table
-
-    table = Table(title=grid.title, caption=_caption(grid), caption_justify="left")
-    for name in grid.header:
-        table.add_column(name, justify="left" if name in ("metric", "method", "task") else "right")
-    for row, mask in zip(grid.cells, grid.bold, strict=True):
-        table.add_row(*(f"[bold]{_text(grid, v)}[/bold]" if b else _text(grid, v)
-                        for v, b in zip(row, mask, strict=True)))
-    return table
-
-
-def render_rich(grid: Grid) -> str:
-    from rich.console import Console
-
-    buffer = io.StringIO()
-    console = Console(file=buffer, width=max(100, 14 * len(grid.header)), color_system=None)
-    console.print(rich_table(grid))
-    return buffer.getvalue()
-
-
-def _caption(grid: Grid) -> str:
-    return "\n".join([grid.caption, *(f"note: {n}" for n in grid.notes)]).strip()
-
-
-def _text(grid: Grid, value: object) -> str:
-    return format_cell(value, grid.digits, grid.small_as_scientific)
-
-
-def _cells(grid: Grid, bold_open: str, bold_close: str, escape=lambda s: s) -> list[list[str]]:
-    return [
-        [
-            f"{bold_open}{escape(_text(grid, v))}{bold_close}" if b else escape(_text(grid, v))
-            for v, b in zip(row, mask, strict=True)
-        ]
-        for row, mask in zip(grid.cells, grid.bold, strict=True)
-    ]
-
-
-def render_markdown(grid: Grid) -> str:
-    lines = [f"**{grid.title}**", "", "| " + " | ".join(grid.header) + " |",
-             "|" + "|".join(" --- " for _ in grid.header) + "|"]
-    lines += ["| " + " | ".join(row) + " |" for row in _cells(grid, "**", "**")]
-    lines += ["", *(f"_{line}_" for line in _caption(grid).splitlines())]
-    return "\n".join(lines) + "\n"
-
-
-def _latex_escape(text: str) -> str:
-    for a, b in (("\\", r"\textbackslash{}"), ("_", r"\_"), ("%", r"\%"), ("&", r"\&"), ("#", r"\#")):
-        text = text.replace(a, b)
-    return text
-
-
-def render_latex(grid: Grid) -> str:
-    """booktabs tabular as the paper's tables: $\\mu$/$\\sigma$ metric names, \\textbf for the best."""
-    symbols = {"mean": r"$\mu$", "std": r"$\sigma$", "n": r"$n$", "iqm": "IQM"}
-    cells = _cells(grid, r"\textbf{", "}", _latex_escape)
-    if grid.header[:1] == ("metric",):
-        cells = [[symbols.get(row[0], row[0]), *row[1:]] for row in cells]
-    lines = [r"\begin{tabular}{" + "l" * len(grid.header) + "}", r"\toprule",
-             " & ".join(_latex_escape(h) for h in grid.header) + r" \\", r"\midrule"]
-    previous = None
-    for row in cells:
-        if previous is not None and grid.header[:1] == ("metric",) and row[0] != previous:
-            lines.append(r"\midrule")
-        previous = row[0]
-        lines.append(" & ".join(row) + r" \\")
-    lines += [r"\bottomrule", r"\end{tabular}"]
-    lines += [f"% {line}" for line in _caption(grid).splitlines()]
-    return "\n".join(lines) + "\n"
-
-
-def render_csv(grid: Grid) -> str:
-    """Full-precision numbers (machine-readable); intervals as 'point [low, high]'."""
-    def plain(value: object) -> object:
-        return format_cell(value, 6) if isinstance(value, tuple) else _json_number(value)
-
-    frame = pd.DataFrame(
-        [[plain(v) for v in row] for row in grid.cells], columns=list(grid.header), dtype=object
-    )
-    return frame.to_csv(index=False)
-
-
-def render_json(grid: Grid) -> str:
-    rows = [{h: _json_value(v) for h, v in zip(grid.header, row, strict=True)} for row in grid.cells]
-    best = [[h for h, b in zip(grid.header, mask, strict=True) if b] for mask in grid.bold]
-    payload = {"title": grid.title, "convention": grid.caption, "notes": list(grid.notes),
-               "columns": list(grid.header), "rows": rows, "bold": best, **grid.extra}
-    return json.dumps(payload, indent=2, default=str) + "\n"
-
-
-def _json_value(value: object) -> object:
-    if isinstance(value, tuple):
-        return {
-            "point": _json_number(value[0]),
-            "low": _json_number(value[1]),
-            "high": _json_number(value[2]),
-        }
-    return _json_number(value)
 
 
 def rel_std_grid(table: pd.DataFrame) -> Grid:

@@ -35,9 +35,9 @@ from starlette.routing import Route
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from varstudy.analysis.frames import AnalysisError
+from varstudy.output import Grid, render
 from varstudy.report.registry import REPORTS
 from varstudy.report.study import Unsupported
-from varstudy.report.tables import Grid, render
 from varstudy.serve import fragments, reads, views
 from varstudy.store import Store, StoreError
 

@@ -17,8 +17,8 @@ import numpy as np
 import pandas as pd
 from markupsafe import Markup
 
+from varstudy.output import Grid
 from varstudy.report.html import grid_html
-from varstudy.report.tables import Grid
 from varstudy.scheduler.status import COLUMNS
 
 TIME_COLUMNS = {"started_at", "ended_at"}

@@ -18,11 +18,11 @@ from concurrent.futures import Executor
 from typing import Any
 
 from varstudy.analysis.frames import AnalysisError
+from varstudy.output import Grid, render
 from varstudy.report import registry
 from varstudy.report.curves import curve_bands
 from varstudy.report.registry import paper_tables
 from varstudy.report.study import Options, StudyData, Unsupported, open_study
-from varstudy.report.tables import Grid, render
 from varstudy.serve.reads import fingerprint
 from varstudy.store import Store
 
