@@ -48,14 +48,14 @@ def test_varstudy_sql_answers_without_pandas_or_alembic(tmp_path) -> None:  # ty
     assert loaded_after(code) == []
 
 
-@pytest.mark.parametrize("command", [["status"], ["runs"], ["runs", "--failed"]])
-def test_status_and_runs_answer_without_torch_ray_or_alembic(tmp_path, command) -> None:  # type: ignore[no-untyped-def]
+def test_status_and_runs_answer_without_torch_ray_or_alembic(tmp_path) -> None:  # type: ignore[no-untyped-def]
     """They read frames (pandas), and nothing of training, Ray or migrations."""
     url = f"sqlite:///{tmp_path / 'v.db'}"
     Store.open(url).close()
     code = ("import contextlib, io\nfrom varstudy.cli import app\n"
-            "with contextlib.redirect_stdout(io.StringIO()):\n"
-            f"    app({[*command, '--db', url]!r}, standalone_mode=False)")
+            "with contextlib.redirect_stdout(io.StringIO()):\n")
+    for command in (["status"], ["runs"], ["runs", "--failed"]):
+        code += f"    app({[*command, '--db', url]!r}, standalone_mode=False)\n"
     assert loaded_after(code) == ["pandas"]
 
 
