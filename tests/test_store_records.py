@@ -12,7 +12,7 @@ from rich.console import Console
 
 from agents.records import EvalRecord, TraceRecord
 from tests.store_runs import tiny_run
-from varstudy.output import format_frame, print_frame
+from varstudy.output import format_frame, print_frame, render, rows_grid
 from varstudy.store import Store, StoreError
 from varstudy.store.models import TRACE_METRICS
 from varstudy.store.records import columns_to_stored, restore_nonfinite, stored_to_value, value_to_stored
@@ -108,12 +108,31 @@ def test_output_formats() -> None:
         {"method": "base_line", "mean": 1.25, "n": 3, "best": "inf"},
         {"method": "pnorm", "mean": "nan", "n": 4, "best": "nan"},
     ]
-    assert format_frame(FRAME, "markdown").splitlines()[0].startswith("| method")
+    assert format_frame(FRAME, "markdown").splitlines() == [  # numbers right-aligned, NaN shown as stored
+        "| method | mean | n | best |",
+        "| --- | ---: | ---: | ---: |",
+        "| base_line | 1.25 | 3 | inf |",
+        "| pnorm | nan | 4 | nan |",
+    ]
     latex = format_frame(FRAME, "latex")
     assert "base\\_line & 1.25 & 3 & inf" in latex and "\\toprule" in latex
+    assert "\\begin{tabular}{lrrr}" in latex and "pnorm & nan & 4 & nan \\\\" in latex
     console = Console(record=True, width=80)
     print_frame(FRAME, "table", console=console)
     text = console.export_text()
     assert "base_line" in text and "1.25" in text and "nan" in text
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="unknown format 'xml'"):
         format_frame(FRAME, "xml")
+
+
+def test_a_frame_prints_through_the_report_grids_renderers() -> None:
+    """A frame is an untitled Grid: the same text as the grid of its rows; cells are never rich markup."""
+    grid = rows_grid(FRAME.columns, FRAME.itertuples(index=False, name=None))
+    assert grid.title == "" and grid.digits is None and grid.cells[0] == ("base_line", 1.25, 3, math.inf)
+    for fmt in ("table", "csv", "json", "markdown", "latex"):
+        assert format_frame(FRAME, fmt) == render(grid, fmt)
+    marked = pd.DataFrame({"note": ["[red]x[/red]"], "t": [pd.NaT], "v": [0.123456789]})
+    text = format_frame(marked, "table")
+    assert "[red]x[/red]" in text and "NaT" not in text and "0.123457" in text
+    assert json.loads(format_frame(marked, "json")) == [{"note": "[red]x[/red]", "t": None, "v": 0.123456789}]
+    assert format_frame(marked, "csv").splitlines()[1] == "[red]x[/red],,0.123456789"  # full precision

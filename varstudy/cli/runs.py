@@ -15,7 +15,7 @@ from rich.table import Table
 
 from varstudy.cli.errors import InputError
 from varstudy.cli.options import DbOption
-from varstudy.output import Format, FormatOption, format_frame, print_frame, rich_frame_table
+from varstudy.output import Format, FormatOption, format_frame, frame_to_grid, print_frame, print_grid
 
 app = typer.Typer()
 console = Console(soft_wrap=True)  # a line of text is one line (tables still fit the width)
@@ -141,9 +141,7 @@ def list_runs(
     if fmt is not Format.table:
         print(format_frame(frame[columns], fmt), end="")
         return
-    table = rich_frame_table(frame[columns].reset_index(drop=True))
-    table.title, table.title_justify = f"{len(frame)} runs", "left"
-    console.print(table)
+    print_grid(frame_to_grid(frame[columns], title=f"{len(frame)} runs"), fmt, console)
 
 
 def _failed_runs(frame: Any, method: str | None, task: str | None, json_out: bool) -> None:
