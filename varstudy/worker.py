@@ -59,6 +59,7 @@ from agents.records import CheckpointRecord, Diverged, Record, RecordError, RunS
 from agents.settings import RunSettings
 from varstudy.allocator import keep_freed_memory
 from varstudy.stopping import ChildProcesses, StopFlag, watch
+from varstudy.vocabulary import Outcome
 
 RunFunction = Callable[["Job", Callable[[Record], "bool | None"]], RunSummary]
 LIBRARIES = ("torch", "numpy", "mujoco", "dm-control", "ray", "varstudy")
@@ -135,7 +136,7 @@ class CheckpointSaved:
 class Finished:
     """The attempt ended: outcome done|diverged|stopped|failed; `env` adds wall time and frames/s."""
 
-    outcome: str
+    outcome: Outcome
     env: Mapping[str, Any] = field(default_factory=dict)
     error: str | None = None
 
@@ -160,7 +161,7 @@ def stream_attempt(job: Job, run: RunFunction | None = None, board: Any = None, 
     try:
         _write_worker_file(job, env)
     except ArtifactsUnwritable as error:
-        yield [Started(env), Finished("lost", {"wall_seconds": time.time() - started}, str(error))]
+        yield [Started(env), Finished(Outcome.lost, {"wall_seconds": time.time() - started}, str(error))]
         return
     held: list[Message] = [Started(env)]
     if job.hold_started_seconds <= 0:
@@ -226,9 +227,9 @@ def _quiet_end(job: Job, thread: threading.Thread, stop: StopFlag, last_heard: f
     stall = job.settings.stall_seconds
     if stall is not None and time.monotonic() - last_heard > stall:
         stop.request(STALL_REASON)
-        return Finished("failed", {"stalled": True}, _stall_error(job, thread))
+        return Finished(Outcome.failed, {"stalled": True}, _stall_error(job, thread))
     if stop.past(job.settings.stop_grace_seconds):
-        return Finished("stopped", {"ignored_stop": True})
+        return Finished(Outcome.stopped, {"ignored_stop": True})
     return None
 
 
@@ -249,9 +250,9 @@ def _stopped(item: Finished, stop: StopFlag, grace: float) -> Finished:
     """The attempt's end once a stop was asked for: `stopped`, with the reason, whether the agent heeded
     it, and the records it sent after emit returned True. A stall stays failed, a lost attempt lost,
     and an attempt that completed before the agent heard of the stop keeps its outcome."""
-    if stop.reason is None or stop.reason == STALL_REASON or item.outcome == "lost":
+    if stop.reason is None or stop.reason == STALL_REASON or item.outcome == Outcome.lost:
         return item
-    if not stop.told and item.outcome in ("done", "diverged"):
+    if not stop.told and item.outcome in (Outcome.done, Outcome.diverged):
         return item
     parts = [f"stopped: {stop.reason}"]
     if item.env.get("ignored_stop") and stop.told:
@@ -266,9 +267,9 @@ def _stopped(item: Finished, stop: StopFlag, grace: float) -> Finished:
         parts.append(f"{stop.dropped} record{'s' if stop.dropped != 1 else ''} sent after emit returned True "
                      f"{'were' if stop.dropped != 1 else 'was'} dropped")
     error = "; ".join(parts)
-    if item.outcome == "failed" and item.error:  # it raised on its way out
+    if item.outcome == Outcome.failed and item.error:  # it raised on its way out
         error += f"\nthe agent then raised:\n{item.error}"
-    return Finished("stopped", item.env, error)
+    return Finished(Outcome.stopped, item.env, error)
 
 
 def _stall_error(job: Job, thread: threading.Thread) -> str:
@@ -323,7 +324,7 @@ def _run_in_thread(run: RunFunction, job: Job, outbox: queue.Queue, stop: StopFl
     try:
         records = RunRecords(RunConfig.from_dict(job.config), job.resume_frame)  # agents/record_rules.py
     except Exception:  # noqa: BLE001 - a config the run could not read either
-        outbox.put(Finished("failed", error=traceback.format_exc()))
+        outbox.put(Finished(Outcome.failed, error=traceback.format_exc()))
         return
 
     diverged: list[Diverged] = []
@@ -343,17 +344,17 @@ def _run_in_thread(run: RunFunction, job: Job, outbox: queue.Queue, stop: StopFl
     try:
         summary = records.summary_of(run(job, on_record))
     except ArtifactsUnwritable as error:  # the machine's fault, not the run's
-        outbox.put(Finished("lost", error=str(error)))  # one line: the file, the reason, the fix
+        outbox.put(Finished(Outcome.lost, error=str(error)))  # one line: the file, the reason, the fix
         return
     except BaseException as error:  # noqa: BLE001 - any failure of the run is reported, with its traceback
-        outbox.put(Finished("failed", error=records.message() or _failure(error)))
+        outbox.put(Finished(Outcome.failed, error=records.message() or _failure(error)))
         return
     if records.refused is not None:  # the agent swallowed the refusal and went on: it fails all the same
-        outbox.put(Finished("failed", error=records.message()))
+        outbox.put(Finished(Outcome.failed, error=records.message()))
         return
     outbox.put(
         Finished(
-            summary.outcome,
+            Outcome(summary.outcome),  # the agent's summary says done or diverged
             {
                 "frames": summary.frame,
                 "frames_per_second": summary.frames_per_second,

@@ -51,6 +51,7 @@ from varstudy.scheduler.progress import NullProgress, ProgressSink, RunView
 from varstudy.scheduler.status import status_counts
 from varstudy.store.errors import AttemptEnded, StoreError, StoreUnavailable
 from varstudy.store.queue import Ending
+from varstudy.vocabulary import Outcome, RunStatus
 from varstudy.worker import (
     ARTIFACTS_ERROR,
     STALL_GRACE_SECONDS,
@@ -243,9 +244,9 @@ class Scheduler:
             path = self.store.checkpoint_path(dep.run_id, dep.checkpoint)
             if path is None:
                 error = f"dependency {dep.run_id} has no checkpoint {dep.checkpoint!r}"
-                self.store.finish_attempt(claim.attempt_id, "failed", error=error)
-                self._outcomes["failed"] += 1
-                self.progress.finished(claim.run_id, "failed", error)
+                self.store.finish_attempt(claim.attempt_id, Outcome.failed, error=error)
+                self._outcomes[Outcome.failed] += 1
+                self.progress.finished(claim.run_id, Outcome.failed, error)
                 return True
             paths.append(path)
         resume_path, resume_frame = self._resume_point(claim)
@@ -309,26 +310,26 @@ class Scheduler:
         try:
             messages = list(ray.get(next(generator)))
         except StopIteration:
-            flight.ending = Finished("lost", error="the worker ended without an outcome"), ()
+            flight.ending = Finished(Outcome.lost, error="the worker ended without an outcome"), ()
             if flight.refused is not None:
-                flight.ending = Finished("failed", error=flight.refused), ()
+                flight.ending = Finished(Outcome.failed, error=flight.refused), ()
             return
         except ray.exceptions.TaskCancelledError:
-            flight.ending = Finished("stopped", error="cancelled"), ()
+            flight.ending = Finished(Outcome.stopped, error="cancelled"), ()
             return
         except ray.exceptions.RayTaskError as error:  # the task body itself raised (not the run)
-            flight.ending = Finished("failed", error=str(error)), ()
+            flight.ending = Finished(Outcome.failed, error=str(error)), ()
             return
         except ray.exceptions.RayError as error:  # worker process, node or object lost
-            flight.ending = Finished("lost", error=f"{type(error).__name__}: {error}"), ()
+            flight.ending = Finished(Outcome.lost, error=f"{type(error).__name__}: {error}"), ()
             if flight.refused is not None:
-                flight.ending = Finished("failed", error=flight.refused), ()
+                flight.ending = Finished(Outcome.failed, error=flight.refused), ()
             return
         finished = messages.pop() if messages and isinstance(messages[-1], Finished) else None
         if flight.refused is not None:  # failing already: nothing more of it is written
             _remove_files([m.path for m in messages if isinstance(m, CheckpointSaved)])
             if finished is not None:  # a stop it heeded says nothing more than the refusal
-                ending = finished if finished.outcome != "stopped" else Finished("stopped")
+                ending = finished if finished.outcome != Outcome.stopped else Finished(Outcome.stopped)
                 flight.ending = _refused_ending(flight.refused, ending), ()
             return
         last: list[Any] = []
@@ -372,7 +373,7 @@ class Scheduler:
             stops.stop(self._board, [self._key(flight)], stops.ABANDONED)
         self._inflight.pop(generator, None)
         self._outcomes["abandoned"] += 1
-        self.progress.finished(flight.claim.run_id, "stopped", f"abandoned: {error}")
+        self.progress.finished(flight.claim.run_id, Outcome.stopped, f"abandoned: {error}")
 
     def _fail_refused(self, generator: Any, flight: InFlight, error: StoreError) -> None:
         """The database refused a write of this attempt (a value out of a column's range, a constraint, a
@@ -430,10 +431,10 @@ class Scheduler:
                 self._fail_refused(generator, flight, refusal)
                 continue
             self._inflight.pop(generator)
-            if message.outcome == "done":
+            if message.outcome == Outcome.done:
                 _remove_files(flight.resumables)  # a done run is never resumed
             error = message.error or ""
-            if message.outcome == "lost" and error.startswith(ARTIFACTS_ERROR):
+            if message.outcome == Outcome.lost and error.startswith(ARTIFACTS_ERROR):
                 self._artifacts_error = error.splitlines()[0]  # claim no more: each would fail alike
             self._outcomes[message.outcome] += 1
             self.progress.finished(flight.claim.run_id, _shown(flight, message.outcome), message.error)
@@ -485,7 +486,7 @@ class Scheduler:
             for generator in running:  # only those still running: a returned task's process runs another
                 ray.cancel(generator, force=True)
             for _, flight in flights:
-                self.progress.finished(flight.claim.run_id, "stopped", None)
+                self.progress.finished(flight.claim.run_id, Outcome.stopped, None)
             self._inflight.clear()
 
     def _cluster_slots(self) -> int:
@@ -503,12 +504,12 @@ class Scheduler:
 def _refused_ending(refused: str, finished: Finished) -> Finished:
     """A refused attempt's end: failed with the refusal, and the error the attempt itself ended with."""
     own = f"; the attempt's own error was:\n{finished.error.replace(chr(0), '?')}" if finished.error else ""
-    return Finished("failed", error=f"{refused}{own}")
+    return Finished(Outcome.failed, error=f"{refused}{own}")
 
 
 def _shown(flight: InFlight, outcome: str) -> str:
     """What the display says of an ended attempt: a cancelled run's stop is its cancellation."""
-    return "cancelled" if flight.cancelled and outcome == "stopped" else outcome
+    return RunStatus.cancelled if flight.cancelled and outcome == Outcome.stopped else outcome
 
 
 def _wait_until_ended(generators: list[Any], seconds: float) -> list[Any]:

@@ -65,6 +65,7 @@ if TYPE_CHECKING:
     from varstudy.store.imports import ImportResult
     from varstudy.store.loaders import Selection
     from varstudy.store.queue import Cancelled, Claim, Ending, SubmitResult
+    from varstudy.vocabulary import Outcome
 
 # A command imports what it uses: opening a store costs neither pandas nor alembic (a read command
 # answers in a fraction of a second, tests/test_cli_imports.py), so each method imports the submodule
@@ -191,7 +192,7 @@ class Store:
         with session_scope(self.engine, write=True) as session:
             queue.heartbeat(session, owner, lease_seconds)
 
-    def finish_attempt(self, attempt_id: int, outcome: str, *, error: str | None = None,
+    def finish_attempt(self, attempt_id: int, outcome: Outcome, *, error: str | None = None,
                        env_info: Mapping[str, object] | None = None, records: Sequence[Record] = ()) -> None:
         """`records`: the attempt's last batch, written in the same transaction (one instead of two)."""
         from varstudy.store import queue

@@ -59,7 +59,7 @@ from varstudy.store.clock import db_now
 from varstudy.store.errors import AttemptEnded, StoreError
 from varstudy.store.loaders import ALL, Selection
 from varstudy.store.models import Attempt, Run, RunDependency, Study, StudyRun
-from varstudy.vocabulary import COMPLETED, FINISH_OUTCOMES
+from varstudy.vocabulary import FINISH_OUTCOMES, Outcome, RunStatus
 
 HELD = ("running", "cancelled")  # statuses of a run a scheduler may hold (cancelled: still stopping)
 ENV_FIELDS = ("host", "device", "library_versions", "code_version", "frames_per_second", "wall_seconds",
@@ -350,13 +350,13 @@ class Ending:
     """How one attempt ended, with the records of its last batch (written in the same transaction)."""
 
     attempt_id: int
-    outcome: str
+    outcome: Outcome
     error: str | None = None
     env_info: Mapping[str, object] | None = None
     records: Sequence[Any] = ()
 
 
-def finish_attempt(session: Session, attempt_id: int, outcome: str, error: str | None,
+def finish_attempt(session: Session, attempt_id: int, outcome: Outcome, error: str | None,
                    env_info: Mapping[str, object] | None, records: Sequence[Any] = ()) -> None:
     """End an attempt and move its run: done/diverged are terminal, failed and lost count (each against its
     own cap), stopped requeues.
@@ -366,6 +366,7 @@ def finish_attempt(session: Session, attempt_id: int, outcome: str, error: str |
     """
     if outcome not in FINISH_OUTCOMES:
         raise StoreError(f"outcome: expected one of {', '.join(FINISH_OUTCOMES)}, found {outcome!r}")
+    outcome = Outcome(outcome)  # a plain word from a caller outside the typed code becomes its member
     info = _env_values(env_info or {})
     connection = session.connection()
     attempt = connection.execute(_attempt_row(), {"p_id": attempt_id}).first()
@@ -393,7 +394,8 @@ def _attempt_row() -> Select[str, str, str]:
 
 
 @functools.cache
-def _finish_statements(outcome: str, info_keys: tuple[str, ...], frames_done: bool) -> tuple[Update, Update]:
+def _finish_statements(outcome: Outcome, info_keys: tuple[str, ...],
+                       frames_done: bool) -> tuple[Update, Update]:
     """The attempt's and the run's UPDATE for one outcome and set of env keys (built once each)."""
     frames: dict[str, Any] = {"frames_done": bindparam("p_frames_done", type_=Integer)} if frames_done else {}
     attempt = (update(Attempt).where(Attempt.id == bindparam("p_id"))
@@ -417,15 +419,15 @@ def _param_names(statement: Update) -> frozenset[str]:
     return frozenset(name for name in statement.compile().params if name.startswith("p_"))
 
 
-def _run_transition(outcome: str, attempt_id: Any, error: Any) -> dict[str, object]:
+def _run_transition(outcome: Outcome, attempt_id: Any, error: Any) -> dict[str, object]:
     """The run's new values; a run cancelled while held stays cancelled unless the attempt completed."""
-    if outcome in COMPLETED:
-        return {"status": outcome, "visible_attempt_id": attempt_id, "ended_at": db_now(),
-                "error": error if outcome == "diverged" else None}
-    if outcome == "stopped":  # back to the queue, or a cancelled run's stop: it ended now
+    if outcome in (Outcome.done, Outcome.diverged):  # the run is COMPLETED: its records become visible
+        return {"status": RunStatus(outcome), "visible_attempt_id": attempt_id, "ended_at": db_now(),
+                "error": error if outcome == Outcome.diverged else None}
+    if outcome == Outcome.stopped:  # back to the queue, or a cancelled run's stop: it ended now
         return {"status": _unless_cancelled("queued"),
                 "ended_at": case((Run.status == "cancelled", db_now()), else_=Run.ended_at)}
-    if outcome == "lost":  # the machine's fault (worker died, artifacts unwritable): the separate cap
+    if outcome == Outcome.lost:  # the machine's fault (worker died, artifacts unwritable): the separate cap
         return {
             "status": _unless_cancelled(_failed_or_queued(Run.losses, Run.max_losses)),
             "losses": Run.losses + 1,
