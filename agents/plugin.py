@@ -37,9 +37,10 @@ import traceback
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
 from agents.config import (
     DRQV2,
@@ -51,7 +52,6 @@ from agents.config import (
     build,
     limit_problem,
 )
-from agents.envs import NonFiniteAction
 from agents.identity import identity_names
 from agents.records import (
     RECORDS_VERSION,
@@ -300,6 +300,8 @@ class AgentContext:
 
     def generator(self, stream: Stream) -> np.random.Generator:
         """A NumPy generator for one purpose, derived as agents/seeding.py derives DrQ-v2's."""
+        import numpy as np  # here: the CLI and the scheduler import this module without numpy
+
         from agents.seeding import derive
 
         s = self.seeds
@@ -334,6 +336,8 @@ def run(config: RunConfig, on_record: Emit, *, run_id: str = "", settings: RunSe
         resume: Mapping[str, Any] | None = None, dependencies: Sequence[str] = (),
         torch_threads: int = 1) -> RunSummary:
     """Run one attempt of the run's agent; every record it emits is checked before it goes on."""
+    from agents.envs import NonFiniteAction  # here: resolving or checking an agent needs no environment
+
     spec = resolve(config.agent_name)
     context = AgentContext(run_id, spec.config_of(config), config, settings, resume, tuple(dependencies),
                            torch_threads)

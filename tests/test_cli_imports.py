@@ -19,7 +19,7 @@ from rich.console import Console
 from varstudy.output import Format, print_frame, print_rows
 from varstudy.store import Store, StoreError, migrate
 
-HEAVY = ("pandas", "torch", "ray", "alembic", "psycopg")
+HEAVY = ("numpy", "pandas", "torch", "ray", "alembic", "psycopg")
 
 
 def loaded_after(code: str) -> list[str]:
@@ -56,7 +56,7 @@ def test_status_and_runs_answer_without_torch_ray_or_alembic(tmp_path) -> None: 
             "with contextlib.redirect_stdout(io.StringIO()):\n")
     for command in (["status"], ["runs"], ["runs", "--failed"]):
         code += f"    app({[*command, '--db', url]!r}, standalone_mode=False)\n"
-    assert loaded_after(code) == ["pandas"]
+    assert loaded_after(code) == ["numpy", "pandas"]
 
 
 def test_opening_a_store_at_head_needs_no_alembic(tmp_path) -> None:  # type: ignore[no-untyped-def]
