@@ -7,7 +7,7 @@ These read (or guardedly update) the store only, so they work while a scheduler 
 from __future__ import annotations
 
 import json
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.console import Console
@@ -16,6 +16,9 @@ from rich.table import Table
 from varstudy.cli.errors import InputError
 from varstudy.cli.options import DbOption
 from varstudy.output import Format, FormatOption, format_frame, frame_to_grid, print_frame, print_grid
+
+if TYPE_CHECKING:
+    from varstudy.store import Store
 
 app = typer.Typer()
 console = Console(soft_wrap=True)  # a line of text is one line (tables still fit the width)
@@ -28,7 +31,7 @@ def _chosen_format(fmt: Format | str, json_out: bool) -> Format:
     return Format.json if json_out else Format(fmt)
 
 
-def _store(db: str | None, *, read_only: bool = True):  # noqa: ANN202
+def _store(db: str | None, *, read_only: bool = True) -> Store:
     """The database as it is: never created here (a missing one is a one-line error, raised to errors.Cli)."""
     from varstudy.store import Store
 

@@ -21,6 +21,7 @@ from varstudy.spec.limits import DEFAULT_MAX_RUNS
 
 if TYPE_CHECKING:
     from varstudy.scheduler.dispatch import SchedulerOptions
+    from varstudy.store import Store
 
 app = typer.Typer()
 console = Console(stderr=True, soft_wrap=True)  # a message is one line, whatever the width
@@ -115,8 +116,8 @@ def _execution_args(
     return args
 
 
-def _open_store(db: str | None, *, create: bool = True, read_only: bool = False,  # noqa: ANN202
-                busy_timeout: float = 30.0):
+def _open_store(db: str | None, *, create: bool = True, read_only: bool = False,
+                busy_timeout: float = 30.0) -> Store:
     """The store (its errors rise to errors.Cli); `submit` refuses a database that would keep nothing."""
     from varstudy.store import BadInput, Store
     from varstudy.store.engine import is_in_memory, parse_url, resolve_url
@@ -152,7 +153,7 @@ def _ray_target(address: str | None, ray_start_timeout: float) -> RayTarget:
     return RayTarget(address=address, start_timeout_s=ray_start_timeout)
 
 
-def _run_attached(store, study: str, options: SchedulerOptions, target: RayTarget, mode: str) -> None:  # noqa: ANN001
+def _run_attached(store: Store, study: str, options: SchedulerOptions, target: RayTarget, mode: str) -> None:
     from varstudy.scheduler.execute import execute_study
     from varstudy.scheduler.progress import make_progress
     from varstudy.store import StoreError

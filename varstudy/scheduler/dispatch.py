@@ -50,6 +50,7 @@ from varstudy.scheduler.outage import Backoff
 from varstudy.scheduler.progress import NullProgress, ProgressSink, RunView
 from varstudy.scheduler.status import status_counts
 from varstudy.store.errors import AttemptEnded, StoreError, StoreUnavailable
+from varstudy.store.protocol import SchedulerStore
 from varstudy.store.queue import Ending
 from varstudy.vocabulary import Outcome, RunStatus
 from varstudy.worker import (
@@ -134,7 +135,7 @@ def new_owner() -> str:
 class Scheduler:
     """Executes queued runs on Ray until `study` has nothing queued or running (or the queue is empty)."""
 
-    def __init__(self, store: Any, options: SchedulerOptions = SchedulerOptions(), *,
+    def __init__(self, store: SchedulerStore, options: SchedulerOptions = SchedulerOptions(), *,
                  progress: ProgressSink | None = None, run: RunFunction | None = None,
                  owner: str | None = None, stop: StopRequest | None = None) -> None:
         import ray

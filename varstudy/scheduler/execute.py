@@ -15,7 +15,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 from agents.settings import RunSettings
 from varstudy.scheduler.dispatch import Scheduler, SchedulerOptions, SchedulerResult
@@ -24,6 +24,9 @@ from varstudy.scheduler.progress import PlannedRun, ProgressSink, run_frames
 from varstudy.scheduler.ray_setup import RayStartError, RayTarget, connect, disconnect, load_ray
 from varstudy.scheduler.status import status_counts
 from varstudy.vocabulary import UNFINISHED
+
+if TYPE_CHECKING:
+    from varstudy.store.protocol import SchedulerStore
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,7 +49,8 @@ def legacy_settings_path(artifacts: str | Path, study: str) -> Path:
     return Path(artifacts) / "studies" / f"{study}.json"
 
 
-def study_settings(store: Any, study: str, artifacts: str | Path) -> tuple[RunSettings, str | None]:
+def study_settings(store: SchedulerStore, study: str,
+                   artifacts: str | Path) -> tuple[RunSettings, str | None]:
     """The settings stored with the study, and None; for a study submitted before 0007 (none stored),
     the old file under `artifacts` or else the defaults, with a line that says which."""
     stored = store.study_settings(study)
@@ -65,7 +69,7 @@ def study_settings(store: Any, study: str, artifacts: str | Path) -> tuple[RunSe
     )
 
 
-def planned_runs(store: Any, study: str) -> list[PlannedRun]:
+def planned_runs(store: SchedulerStore, study: str) -> list[PlannedRun]:
     """The study's runs as the progress bars count them (train runs count their frame budget)."""
     from agents.config import RunConfig
 
@@ -83,7 +87,7 @@ def ray_log_path(artifacts: str | Path, study: str) -> Path:
     return Path(artifacts) / "logs" / f"{study}-ray-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}.log"
 
 
-def execute_study(store: Any, study: str, options: SchedulerOptions, target: RayTarget,
+def execute_study(store: SchedulerStore, study: str, options: SchedulerOptions, target: RayTarget,
                   progress: ProgressSink) -> StudyOutcome:
     """Run the study's queued runs on Ray until none is queued or running; Ctrl-C or `kill PID`
     requeues runs in flight (at the loop's next safe point: interrupt.py), and during Ray's start

@@ -9,6 +9,10 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from varstudy.store.protocol import SchedulerStore
 
 
 class LeaseHeartbeat:
@@ -56,6 +60,6 @@ class LeaseHeartbeat:
         self.stop()
 
 
-def lease_heartbeat(store: object, owner: str, lease_seconds: float) -> LeaseHeartbeat:
+def lease_heartbeat(store: SchedulerStore, owner: str, lease_seconds: float) -> LeaseHeartbeat:
     """The scheduler's heartbeat: renew `owner`'s leases every third of a lease."""
-    return LeaseHeartbeat(lambda: store.heartbeat(owner, lease_seconds), lease_seconds / 3)  # type: ignore[attr-defined]
+    return LeaseHeartbeat(lambda: store.heartbeat(owner, lease_seconds), lease_seconds / 3)

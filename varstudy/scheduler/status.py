@@ -12,11 +12,14 @@ unfinished runs have left at that rate, and is given only while a scheduler hold
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
 import pandas as pd
 
 from varstudy.vocabulary import RUN_STATUSES, SETTLED, UNFINISHED
+
+if TYPE_CHECKING:
+    from varstudy.store.protocol import SchedulerStore
 
 COLUMNS = (*UNFINISHED, "lease expired", *SETTLED)  # status's table: a running run whose lease expired apart
 
@@ -73,13 +76,13 @@ class StudyStatus:
         return None if rate is None or not self.holders else self.frames_left / rate
 
 
-def status_counts(store: Any, study: str | None) -> dict[str, int]:
+def status_counts(store: SchedulerStore, study: str | None) -> dict[str, int]:
     """Runs of the study (of every study when None) by status."""
     frame = store.status(study)
     return {str(k): int(v) for k, v in frame.groupby("status")["runs"].sum().items()} if len(frame) else {}
 
 
-def study_status(store: Any, study: str | None) -> StudyStatus:
+def study_status(store: SchedulerStore, study: str | None) -> StudyStatus:
     """Counts per method and task, who holds the study, its throughput and ETA."""
     raw = store.status(study)
     if raw.empty:
