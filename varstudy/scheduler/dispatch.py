@@ -305,33 +305,15 @@ class Scheduler:
 
     def _receive(self, generator: Any) -> None:
         """Queue the generator's next item; an attempt's end keeps the records of its last batch with it."""
-        import ray
-
         flight = self._inflight[generator]
-        try:
-            messages = list(ray.get(next(generator)))
-        except StopIteration:
-            flight.ending = Finished(Outcome.lost, error="the worker ended without an outcome"), ()
-            if flight.refused is not None:
-                flight.ending = Finished(Outcome.failed, error=flight.refused), ()
-            return
-        except ray.exceptions.TaskCancelledError:
-            flight.ending = Finished(Outcome.stopped, error="cancelled"), ()
-            return
-        except ray.exceptions.RayTaskError as error:  # the task body itself raised (not the run)
-            flight.ending = Finished(Outcome.failed, error=str(error)), ()
-            return
-        except ray.exceptions.RayError as error:  # worker process, node or object lost
-            flight.ending = Finished(Outcome.lost, error=f"{type(error).__name__}: {error}"), ()
-            if flight.refused is not None:
-                flight.ending = Finished(Outcome.failed, error=flight.refused), ()
-            return
+        messages = _next_messages(generator)
         finished = messages.pop() if messages and isinstance(messages[-1], Finished) else None
         if flight.refused is not None:  # failing already: nothing more of it is written
             _remove_files([m.path for m in messages if isinstance(m, CheckpointSaved)])
-            if finished is not None:  # a stop it heeded says nothing more than the refusal
-                ending = finished if finished.outcome != Outcome.stopped else Finished(Outcome.stopped)
-                flight.ending = _refused_ending(flight.refused, ending), ()
+            if finished is not None:  # a stop it heeded, or its process's end, says nothing more
+                if finished.outcome in (Outcome.stopped, Outcome.lost):
+                    finished = Finished(finished.outcome)
+                flight.ending = _refused_ending(flight.refused, finished), ()
             return
         last: list[Any] = []
         while finished is not None and messages and isinstance(messages[-1], RecordBatch):
@@ -500,6 +482,22 @@ class Scheduler:
         if self.options.gpus_per_run > 0:
             slots.append(int(resources.get("GPU", 0) // self.options.gpus_per_run))
         return max(1, min(slots))
+
+
+def _next_messages(generator: Any) -> list[Any]:
+    """The worker's next item; when its stream or its process ended without one, a `Finished` saying so."""
+    import ray
+
+    try:
+        return list(ray.get(next(generator)))
+    except StopIteration:
+        return [Finished(Outcome.lost, error="the worker ended without an outcome")]
+    except ray.exceptions.TaskCancelledError:
+        return [Finished(Outcome.stopped, error="cancelled")]
+    except ray.exceptions.RayTaskError as error:  # the task body itself raised (not the run)
+        return [Finished(Outcome.failed, error=str(error))]
+    except ray.exceptions.RayError as error:  # worker process, node or object lost
+        return [Finished(Outcome.lost, error=f"{type(error).__name__}: {error}")]
 
 
 def _refused_ending(refused: str, finished: Finished) -> Finished:
