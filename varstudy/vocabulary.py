@@ -5,7 +5,7 @@ cancelled`; each try of it is an attempt that ends `done`, `failed`, `diverged`,
 SIGTERM: the run goes back to the queue, nothing counted) or `lost` (its worker, node or artifacts
 folder died under it). The store writes these words, the spec's pretrain rules, the scheduler's
 status and progress and the report's notes read them: all from here. They are StrEnums, so the
-code that passes one names a member (a typo is a type error, for mypy and at import), while the
+code that passes one names a member (a typo is a type error for mypy, an AttributeError when run), while the
 database, JSON and the frames hold the plain words (each member is the str it names).
 """
 

@@ -45,8 +45,7 @@ def known_study(store: Store, name: str) -> str:
 
 def known_run(store: Store, study: str, run_id: str) -> pd.Series:
     """The run's row of the study's runs (load_runs layout)."""
-    runs = store.load_runs(known_study(store, study), run_ids=[run_id])  # one row, not the study's
-    row = runs[runs["run_id"] == run_id]
+    row = store.load_runs(known_study(store, study), run_ids=[run_id])  # one row, not the study's
     if row.empty:
         raise NotFound(f"study {study!r} holds no run {run_id!r}")
     return row.iloc[0]

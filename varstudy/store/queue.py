@@ -59,7 +59,7 @@ from varstudy.store.clock import db_now
 from varstudy.store.errors import AttemptEnded, StoreError
 from varstudy.store.loaders import ALL, Selection
 from varstudy.store.models import Attempt, Run, RunDependency, Study, StudyRun
-from varstudy.vocabulary import FINISH_OUTCOMES, Outcome, RunStatus
+from varstudy.vocabulary import COMPLETED, FINISH_OUTCOMES, Outcome, RunStatus
 
 HELD = ("running", "cancelled")  # statuses of a run a scheduler may hold (cancelled: still stopping)
 ENV_FIELDS = ("host", "device", "library_versions", "code_version", "frames_per_second", "wall_seconds",
@@ -421,7 +421,7 @@ def _param_names(statement: Update) -> frozenset[str]:
 
 def _run_transition(outcome: Outcome, attempt_id: Any, error: Any) -> dict[str, object]:
     """The run's new values; a run cancelled while held stays cancelled unless the attempt completed."""
-    if outcome in (Outcome.done, Outcome.diverged):  # the run is COMPLETED: its records become visible
+    if outcome.value in COMPLETED:  # its records become visible
         return {"status": RunStatus(outcome), "visible_attempt_id": attempt_id, "ended_at": db_now(),
                 "error": error if outcome == Outcome.diverged else None}
     if outcome == Outcome.stopped:  # back to the queue, or a cancelled run's stop: it ended now
