@@ -43,11 +43,10 @@ FAST_NUM_STACKS = 8  # their stacks (default 16)
 def ensure_gl_backend() -> str:
     """Respect the caller's MUJOCO_GL; otherwise pick EGL, else OSMesa (both render without a display).
 
-    Without a GPU both are Mesa's llvmpipe. Unless the caller set LP_NUM_THREADS, llvmpipe renders
-    in the calling thread (LP_NUM_THREADS=0): an 84x84 frame is only 4 of its 64x64 tiles, and its
-    worker threads cost more than they gain on a machine whose cores are busy with training (same
-    pixels; bench/README-agent-speed.md). Like MUJOCO_GL, this only works before dm_control (and
-    so Mesa) is first imported, which is why Env calls this before loading a task.
+    Without a GPU both are Mesa's llvmpipe. Unless the caller (or `set_render_threads`) set
+    LP_NUM_THREADS, llvmpipe renders in the calling thread (LP_NUM_THREADS=0). Like MUJOCO_GL, this
+    only works before dm_control (and so Mesa) is first imported, which is why Env calls this before
+    loading a task.
     """
     if "MUJOCO_GL" not in os.environ:
         if ctypes.util.find_library("EGL"):
@@ -58,6 +57,17 @@ def ensure_gl_backend() -> str:
         os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
         os.environ.setdefault("LP_NUM_THREADS", "0")
     return os.environ.get("MUJOCO_GL", "")
+
+
+def set_render_threads(cpus: int) -> None:
+    """llvmpipe renders with the run's CPUs, as torch computes with them, unless the caller chose.
+
+    A default-quality frame is mostly its 2048x2048 shadow map, which llvmpipe splits into tiles over
+    its threads: on 2 idle cores 2 threads render cartpole in ~12 ms against ~16 ms in the calling
+    thread (bench/README-agent-speed.md). One CPU renders in the calling thread (a thread of its own
+    gains nothing there). Pixels are the same either way. Call before the first env is made.
+    """
+    os.environ.setdefault("LP_NUM_THREADS", str(cpus) if cpus > 1 else "0")
 
 
 def check_task(task: str) -> None:

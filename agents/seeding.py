@@ -15,6 +15,7 @@ Nothing here touches global RNG state; `set_deterministic` is the one place for 
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import dataclass
 from typing import Any
 
@@ -100,8 +101,13 @@ def set_deterministic(enabled: bool = True) -> None:
     """
     if enabled:
         os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
-    if torch.are_deterministic_algorithms_enabled() != enabled:  # the first call imports torch._inductor
-        torch.use_deterministic_algorithms(enabled, warn_only=True)
+    if torch.are_deterministic_algorithms_enabled() != enabled:
+        # torch.use_deterministic_algorithms imports torch._inductor (~1.6 s at a run's start) to set
+        # inductor's flag, which matters only to torch.compile: set it only where inductor is loaded
+        inductor = sys.modules.get("torch._inductor.config")
+        if inductor is not None:
+            inductor.deterministic = enabled  # type: ignore[attr-defined]
+        torch._C._set_deterministic_algorithms(enabled, warn_only=True)
     torch.backends.cudnn.deterministic = enabled
     torch.backends.cudnn.benchmark = not enabled
 

@@ -40,6 +40,7 @@ sys.path.insert(0, str(ROOT))
 
 from agents.digest import file_sha256  # noqa: E402
 from bench import machine  # noqa: E402
+from varstudy.scheduler.ray_setup import worker_process_environment  # noqa: E402 - a Ray worker's environment
 
 COMMIT = "c0c650b"
 # sha256 of the reference's files at c0c650b: the code measured is that commit's, whatever the checkout
@@ -113,7 +114,7 @@ def _ours(what: str, args: argparse.Namespace) -> dict[str, Any]:
             "--learn-frames",
             str(args.learn_frames),
         ],
-        env={"PYTHONPATH": str(ROOT), "RAY_USAGE_STATS_ENABLED": "0"},
+        env={"PYTHONPATH": str(ROOT), "RAY_USAGE_STATS_ENABLED": "0", **worker_process_environment()},
     )
 
 
@@ -140,11 +141,16 @@ def ours_update(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def ours_train(args: argparse.Namespace) -> dict[str, Any]:
-    """varstudy's worker on the reference's budget: the same task, seed frames, updates, one eval episode."""
+    """varstudy's worker on the reference's budget: the same task, seed frames, updates, one eval episode.
+
+    Wall-clock stamps (time.time()) around the frame-0 evaluation and the first update, as the
+    reference's side takes them; nothing of the run changes."""
     import tempfile
 
+    import agents.loop
     from agents.config import AgentConfig, Budget, EnvConfig, LinearSchedule, ObsMode, RunConfig, SeedStreams
-    from agents.records import CheckpointRecord, EpisodeRecord, EvalRecord
+    from agents.drqv2 import DrQV2Agent
+    from agents.records import CheckpointRecord
     from varstudy.worker import Job, execute, stream_attempt
 
     frames = args.seed_frames + args.learn_frames
@@ -157,33 +163,46 @@ def ours_train(args: argparse.Namespace) -> dict[str, Any]:
         seeds=SeedStreams(1),
     )
     stamps: dict[str, float] = {}
+    evaluate, update = agents.loop.evaluate, DrQV2Agent.update
+
+    def timed_evaluate(*a, **k):  # type: ignore[no-untyped-def]
+        stamps.setdefault("eval_start", time.time())
+        returns = evaluate(*a, **k)
+        stamps.setdefault("eval_end", time.time())
+        return returns
+
+    def timed_update(self, *a, **k):  # type: ignore[no-untyped-def]
+        stamps.setdefault("first_update", time.time())
+        return update(self, *a, **k)
+
+    agents.loop.evaluate, DrQV2Agent.update = timed_evaluate, timed_update  # type: ignore[method-assign]
 
     def timed(job: Job, on_record):  # type: ignore[no-untyped-def]
         def record(item):  # type: ignore[no-untyped-def]
-            if isinstance(item, EvalRecord):
-                stamps.setdefault("eval_end", time.perf_counter())
-            elif isinstance(item, EpisodeRecord) and item.frame == args.seed_frames:
-                stamps["first_update"] = time.perf_counter()  # the episode boundary before the first update
-            elif isinstance(item, CheckpointRecord) and item.frame == frames:
-                stamps["end"] = time.perf_counter()
+            if isinstance(item, CheckpointRecord) and item.frame == frames:
+                stamps["end"] = time.time()
             return on_record(item)
         return execute(job, record)
 
     with tempfile.TemporaryDirectory() as artifacts:
         job = Job("r1-bench", 1, 1, config.to_dict(), artifacts, torch_threads=args.threads)
-        started, used = time.perf_counter(), time.process_time()
+        used = time.process_time()
         finished = [item for batch in stream_attempt(job, timed) for item in batch][-1]
     if getattr(finished, "outcome", None) != "done":
         raise RuntimeError(f"our run ended {finished}")
-    return {
-        "frames": frames,
-        "total_s": time.perf_counter() - started,
-        "main_process_cpu_s": time.process_time() - used,
-        "seed_phase_s": stamps["first_update"] - stamps["eval_end"],
-        "learn_phase_s": stamps["end"] - stamps["first_update"],
-        "threads": args.threads,
-        "keep_freed_memory": job.keep_freed_memory,
-    }
+    return {"frames": frames, "stamps": stamps, "main_process_cpu_s": time.process_time() - used,
+            "threads": args.threads, "keep_freed_memory": job.keep_freed_memory}
+
+
+def phases(result: dict[str, Any]) -> dict[str, float]:
+    """Seconds per phase of one training process, from its stamps and its launch and exit (the
+    parent's clock): setup (interpreter, imports, envs, agent) up to the frame-0 evaluation, that
+    evaluation, the seed phase, the learning phase, and the end (last checkpoint, teardown, exit)."""
+    s = {**result["stamps"], "launch": result["launched"], "exit": result["exited"]}
+    bounds = (("setup", "launch", "eval_start"), ("evaluation", "eval_start", "eval_end"),
+              ("seed phase", "eval_end", "first_update"), ("learning", "first_update", "end"),
+              ("end", "end", "exit"), ("whole run", "launch", "exit"))
+    return {name: s[stop] - s[start] for name, start, stop in bounds}
 
 
 # --- the side-by-side run ----------------------------------------------------------------------
@@ -197,19 +216,23 @@ def run(args: argparse.Namespace, path: Path, python: Path) -> dict[str, Any]:
         "update": {"reference": [], "ours": []},
         "train": {"reference": [], "ours": []},
     }
-    # alternated: a change of load hits both
-    for _ in range(args.rounds if args.only in (None, "update") else 0):
-        for name, measure in (("reference", lambda: _reference(python, path, "update", args)),
-                              ("ours", lambda: _ours("update", args))):
-            print(f"update at batch 256: {name} ...", flush=True)
-            results["update"][name].append(measure())
-            _write(args.out, results)  # what was measured survives an interrupted run
-    if args.only in (None, "train"):
-        for name, measure in (("ours", lambda: _ours("train", args)),
-                              ("reference", lambda: _reference(python, path, "train", args))):
-            print(f"training from pixels: {name} ...", flush=True)
-            results["train"][name].append(measure())
-            _write(args.out, results)
+    def measure(what: str, name: str) -> dict[str, Any]:
+        return _reference(python, path, what, args) if name == "reference" else _ours(what, args)
+
+    # interleaved repeat by repeat, the order swapped each time: a change of load hits both sides
+    schedule = ([("update", args.rounds)] if args.only in (None, "update") else []) + (
+        [("train", args.train_repeats)] if args.only in (None, "train") else [])
+    for what, repeats in schedule:
+        for repeat in range(repeats):
+            order = ("reference", "ours") if repeat % 2 == 0 else ("ours", "reference")
+            for name in order:
+                print(f"{what} {repeat + 1}/{repeats}: {name} ...", flush=True)
+                load = os.getloadavg()[0]
+                launched = time.time()
+                measured = measure(what, name)
+                results[what][name].append({**measured, "launched": launched, "exited": time.time(),
+                                            "load_before": load, "load_after": os.getloadavg()[0]})
+                _write(args.out, results)  # what was measured survives an interrupted run
     results["machine_after"] = machine.capabilities()
     return results
 
@@ -238,24 +261,29 @@ def summary(results: dict[str, Any], args: argparse.Namespace) -> list[dict[str,
     return rows + _train_rows(results, args)
 
 
+PHASE_FRAMES = {"seed phase": "seed_frames", "learning": "learn_frames"}
+
+
 def _train_rows(results: dict[str, Any], args: argparse.Namespace) -> list[dict[str, Any]]:
+    """Per phase, the median over repeats of each side's seconds (frames/s for the phases that step
+    frames, and the whole run), and the ratio reference / varstudy (above 1: ours faster)."""
     rows: list[dict[str, Any]] = []
-    if results["train"]["ours"]:
-        r, o = results["train"]["reference"][0], results["train"]["ours"][0]
-        for phase, frames in (("seed_phase_s", args.seed_frames), ("learn_phase_s", args.learn_frames)):
-            label = (
-                "seed phase (random acting)"
-                if phase == "seed_phase_s"
-                else "learning phase (update every 2 steps)"
-            )
-            rows.append({"what": f"training from pixels, {label}, frames/s", "reference": frames / r[phase],
-                         "varstudy": frames / o[phase], "ratio": r[phase] / o[phase]})
-        rows.append({"what": "training from pixels, whole run incl. setup and eval, frames/s",
-                     "reference": r["frames"] / r["total_s"], "varstudy": o["frames"] / o["total_s"],
-                     "ratio": r["total_s"] / o["total_s"]})
-        rows.append({"what": "  main process CPU s, whole run (the reference's loader workers not counted)",
-                     "reference": r["main_process_cpu_s"], "varstudy": o["main_process_cpu_s"],
-                     "ratio": r["main_process_cpu_s"] / o["main_process_cpu_s"]})
+    ref, ours = ([phases(r) for r in results["train"][k]] for k in ("reference", "ours"))
+    if not ref or not ours:
+        return rows
+    for phase in ref[0]:
+        r, o = (statistics.median(p[phase] for p in side) for side in (ref, ours))
+        frames = (getattr(args, PHASE_FRAMES[phase]) if phase in PHASE_FRAMES else
+                  args.seed_frames + args.learn_frames if phase == "whole run" else None)
+        rows.append({"what": f"{phase}, s", "reference": r, "varstudy": o, "ratio": r / o,
+                     "all": {"reference": [p[phase] for p in ref], "varstudy": [p[phase] for p in ours]}})
+        if frames:
+            rows.append({"what": f"{phase}, frames/s", "reference": frames / r, "varstudy": frames / o,
+                         "ratio": r / o})
+    r, o = (statistics.median(x["main_process_cpu_s"] for x in results["train"][k])
+            for k in ("reference", "ours"))
+    rows.append({"what": "main process CPU s, whole run (the reference's loader workers not counted)",
+                 "reference": r, "varstudy": o, "ratio": r / o})
     return rows
 
 
@@ -263,7 +291,7 @@ def show(results: dict[str, Any], rows: list[dict[str, Any]], args: argparse.Nam
     from rich.console import Console
     from rich.table import Table
 
-    console = Console()
+    console = Console(width=120)
     console.print(machine.header())
     table = Table(
         title=f"varstudy against facebookresearch/drqv2 at {COMMIT} ({args.threads} torch threads, CPU)"
@@ -276,7 +304,10 @@ def show(results: dict[str, Any], rows: list[dict[str, Any]], args: argparse.Nam
         )
     console.print(table)
     before, after = results["machine_before"]["load_average"], results["machine_after"]["load_average"]
-    console.print(f"load average before {before[0]:.1f}, after {after[0]:.1f}; training budget: "
+    loads = [m["load_before"] for side in results["train"].values() for m in side]
+    at_starts = f", {min(loads):.1f}-{max(loads):.1f} at the training processes' starts" if loads else ""
+    console.print(f"load average before {before[0]:.1f}, after {after[0]:.1f}{at_starts}"
+                  + f"; training: {len(results['train']['ours'])} repeat(s) per side, alternated; budget "
                   f"{args.seed_frames} seed + {args.learn_frames} learning frames, cartpole balance, "
                   f"reference replay loader workers {args.replay_workers}")
 
@@ -295,6 +326,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5, help="timed updates per process")
     parser.add_argument("--warmup", type=int, default=3, help="untimed updates first")
     parser.add_argument("--rounds", type=int, default=2, help="update processes per side, alternated")
+    parser.add_argument("--train-repeats", type=int, default=3,
+                        help="training processes per side, alternated repeat by repeat")
     parser.add_argument("--seed-frames", type=int, default=4000)
     parser.add_argument("--learn-frames", type=int, default=400)
     parser.add_argument("--replay-workers", type=int, default=os.cpu_count() or 1,

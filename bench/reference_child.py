@@ -10,7 +10,8 @@ never imported by varstudy. Imports nothing of varstudy or agents. Prints one JS
 shapes of bench/update_speed.py), fed a fixed batch through an iterator as its replay loader would.
 `train`: its `train.py` `Workspace` (its hydra config with overrides: the task, CPU, no video, no
 tensorboard, the budget, one evaluation episode at frame 0 as our run has) with its own
-ReplayBufferStorage and replay loader; only timestamps are added around its methods.
+ReplayBufferStorage and replay loader; only wall-clock stamps are added around its `eval` and its
+agent's first `update` (bench/reference.py times the phases from them and the process's own start).
 
 Two stand-ins for this Python and these wheels, nothing of the reference changed: its logger.py imports
 torchvision and never uses it (PyPI's torchvision needs the CUDA build of torch), so an empty module
@@ -113,31 +114,30 @@ def time_train(args: argparse.Namespace) -> dict:
     stamps: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as work:
         os.chdir(work)  # the Workspace writes its buffer and logs under the working directory
-        started, used = time.perf_counter(), time.process_time()
+        used = time.process_time()
         workspace = train.Workspace(cfg)
         torch.set_num_threads(args.threads)  # after its set_seed_everywhere; before any update
         _stamp_calls(workspace, stamps)
-        begin = time.perf_counter()
         workspace.train()
-        end = time.perf_counter()
-    return {"frames": frames, "setup_s": begin - started, "total_s": end - started,
-            "main_process_cpu_s": time.process_time() - used,
-            "seed_phase_s": stamps["first_update"] - stamps["eval_end"],
-            "learn_phase_s": end - stamps["first_update"], "updates": stamps["updates"],
-            "threads": torch.get_num_threads(), "replay_workers": args.workers}
+        stamps["end"] = time.time()
+    return {"frames": frames, "stamps": stamps, "main_process_cpu_s": time.process_time() - used,
+            "updates": stamps.pop("updates"), "threads": torch.get_num_threads(),
+            "replay_workers": args.workers}
 
 
 def _stamp_calls(workspace, stamps: dict) -> None:
-    """Timestamps around the Workspace's eval and the agent's first update (nothing else changes)."""
+    """Wall-clock stamps (time.time(), comparable across processes) around the Workspace's eval and the
+    agent's first update; nothing else changes."""
     evaluate, update = workspace.eval, workspace.agent.update
     stamps["updates"] = 0
 
     def timed_eval():
+        stamps.setdefault("eval_start", time.time())
         evaluate()
-        stamps.setdefault("eval_end", time.perf_counter())
+        stamps.setdefault("eval_end", time.time())
 
     def timed_update(replay_iter, step):
-        stamps.setdefault("first_update", time.perf_counter())
+        stamps.setdefault("first_update", time.time())
         metrics = update(replay_iter, step)
         stamps["updates"] += bool(metrics is not None and step % workspace.agent.update_every_steps == 0)
         return metrics

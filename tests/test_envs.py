@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from agents.config import EnvConfig
-from agents.envs import TASKS, Env, ensure_gl_backend, flatten_observation
+from agents.envs import TASKS, Env, ensure_gl_backend, flatten_observation, set_render_threads
 
 
 def test_the_21_tasks_of_the_paper_are_known() -> None:
@@ -179,3 +179,15 @@ def test_gl_backend_respects_the_caller(monkeypatch: pytest.MonkeyPatch) -> None
     assert os.environ["LP_NUM_THREADS"] == "0"  # else render in the calling thread
     monkeypatch.delenv("MUJOCO_GL")
     assert ensure_gl_backend() in ("egl", "osmesa")
+
+
+def test_render_threads_are_the_runs_cpus_unless_the_caller_chose(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("LP_NUM_THREADS", raising=False)
+    set_render_threads(3)
+    assert os.environ["LP_NUM_THREADS"] == "3"
+    monkeypatch.delenv("LP_NUM_THREADS")
+    set_render_threads(1)
+    assert os.environ["LP_NUM_THREADS"] == "0"  # one CPU: the calling thread renders
+    monkeypatch.setenv("LP_NUM_THREADS", "5")
+    set_render_threads(2)
+    assert os.environ["LP_NUM_THREADS"] == "5"

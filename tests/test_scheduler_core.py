@@ -24,6 +24,7 @@ from agents.settings import RunSettings
 from tests.scheduler_support import count, local_ray, rows, tiny_spec  # noqa: F401 - fixture
 from varstudy.scheduler import Scheduler, SchedulerOptions
 from varstudy.scheduler.heartbeat import LeaseHeartbeat
+from varstudy.scheduler.ray_setup import WORKER_PROCESS_ENVIRONMENT
 from varstudy.store import Store
 from varstudy.worker import CheckpointSaved, Finished, Job, RecordBatch, Started, stream_attempt
 
@@ -162,6 +163,21 @@ def test_a_raising_run_fails_with_its_traceback_and_the_others_finish(store, tmp
         r=specs[0].run_id)[0]
     assert host.endswith("@127.0.0.2") and '"torch"' in versions and code
     assert threads == 1  # cpus_per_run 0.5: one whole thread
+
+
+@pytest.mark.usefixtures("local_ray")
+def test_a_ray_worker_process_starts_with_the_worker_environment() -> None:
+    """libgomp reads GOMP_SPINCOUNT when torch loads: only a variable the process started with counts."""
+    import ray
+
+    @ray.remote(num_cpus=0.1)
+    def started_with() -> str | None:
+        with open("/proc/self/environ", "rb") as environ:
+            found = dict(entry.split(b"=", 1) for entry in environ.read().split(b"\0") if b"=" in entry)
+        value = found.get(b"GOMP_SPINCOUNT")
+        return value.decode() if value is not None else None
+
+    assert ray.get(started_with.remote(), timeout=120) == WORKER_PROCESS_ENVIRONMENT["GOMP_SPINCOUNT"]
 
 
 @pytest.mark.usefixtures("local_ray")

@@ -423,8 +423,10 @@ def execute(job: Job, on_record: Callable[[Record], bool | None]) -> RunSummary:
     import torch
 
     from agents import checkpoint, plugin
+    from agents.envs import set_render_threads
 
     torch.set_num_threads(job.torch_threads)
+    set_render_threads(job.torch_threads)
     if job.keep_freed_memory:
         keep_freed_memory()
     return plugin.run(

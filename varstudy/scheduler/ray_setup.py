@@ -35,6 +35,12 @@ START_TIMEOUT_VARIABLE = "VARSTUDY_RAY_START_TIMEOUT"
 # it), and in each look for its raylet among the GCS's nodes (C++, read when ray is first imported).
 # Ray's Python loop around those looks waits a constant 30 s of its own: _start_deadline bounds it.
 WAIT_VARIABLES = ("RAY_gcs_server_port_wait_time_s", "RAY_raylet_start_wait_time_s")
+# Read by libgomp when torch loads, so a worker process has them from its start (the runtime_env
+# below; a value of the caller's wins): after a parallel region torch's OpenMP threads spin 30,000
+# rounds, not libgomp's 300,000, before they sleep, so between two ops the render threads
+# (agents.envs.set_render_threads) get the cores. A pixel evaluation episode took ~20% less on 2
+# cores, the pixel and states updates the same (bench/README-agent-speed.md).
+WORKER_PROCESS_ENVIRONMENT = {"GOMP_SPINCOUNT": "30000"}
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,6 +67,11 @@ def set_worker_environment() -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
 
 
+def worker_process_environment() -> dict[str, str]:
+    """WORKER_PROCESS_ENVIRONMENT, each variable as this process has it where it has one."""
+    return {name: os.environ.get(name, value) for name, value in WORKER_PROCESS_ENVIRONMENT.items()}
+
+
 def agent_path() -> str:
     """Where workers look for `module:function` agents (agents/plugin.py): $VARSTUDY_AGENT_PATH and this
     process's working directory, so a user's file beside experiments.yaml is found on local Ray."""
@@ -80,7 +91,7 @@ def connect(target: RayTarget, log_file: Path | None = None) -> bool:
     if ray.is_initialized():
         return False
     runtime_env = {"env_vars": {"MUJOCO_GL": os.environ["MUJOCO_GL"], "RAY_USAGE_STATS_ENABLED": "0",
-                                PATH_VARIABLE: agent_path()}}
+                                PATH_VARIABLE: agent_path(), **worker_process_environment()}}
     common: dict[str, Any] = {"log_to_driver": False, "configure_logging": False, "runtime_env": runtime_env}
     _route_ray_output(log_file)
     started = time.monotonic()
