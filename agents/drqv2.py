@@ -29,6 +29,14 @@ from torch.nn.utils.parametrizations import spectral_norm
 
 from agents.augment import RandomShift
 from agents.config import AgentConfig, Normalization, ObsMode, QReduce
+from agents.drqv2_utils import (
+    SSL_LOSSES,
+    L2Normalize,
+    grad_norm,
+    hwc_columns,
+    truncated_normal_sample,
+    weight_init,
+)
 from agents.kernels import CpuEncoder, choose_kernels, constant
 from agents.precision import training_precision
 from agents.replay import Batch as BatchLike  # what `update` reads: obs, action, reward, discount, next_obs
@@ -42,15 +50,6 @@ PENULTIMATE: dict[Normalization, tuple[Penultimate, Penultimate]] = {
     Normalization.spectral: ("spectral", "spectral"),
 }
 NETWORK_NAMES = ("encoder", "actor", "critic", "critic_target", "ssl_head", "encoder_target")
-
-
-def weight_init(module: nn.Module, generator: torch.Generator) -> None:
-    """drqv2's `utils.weight_init`: orthogonal weights (conv gain sqrt 2), zero biases."""
-    if isinstance(module, nn.Linear | nn.Conv2d):
-        gain = nn.init.calculate_gain("relu") if isinstance(module, nn.Conv2d) else 1.0
-        nn.init.orthogonal_(module.weight.data, gain, generator=generator)
-        if module.bias is not None:
-            module.bias.data.fill_(0.0)
 
 
 class Encoder(nn.Module):
@@ -81,12 +80,6 @@ class Encoder(nn.Module):
         return h.permute(0, 2, 3, 1).reshape(h.shape[0], -1)  # (H, W, C) order: see the module docstring
 
 
-def hwc_columns(linear: nn.Linear, chw: tuple[int, ...]) -> None:
-    """Reorder a Linear's input columns from (C, H, W) to (H, W, C) flattening, in place."""
-    weight = linear.weight.data.view(linear.weight.shape[0], *chw)
-    linear.weight.data = weight.permute(0, 2, 3, 1).reshape(weight.shape[0], -1).contiguous()
-
-
 class Trunk(nn.Sequential):
     """drqv2's trunk: linear -> norm (LayerNorm) -> tanh."""
 
@@ -95,13 +88,6 @@ class Trunk(nn.Sequential):
     def __init__(self, repr_dim: int, feature_dim: int) -> None:
         super().__init__(OrderedDict(linear=nn.Linear(repr_dim, feature_dim), norm=nn.LayerNorm(feature_dim),
                                      tanh=nn.Tanh()))
-
-
-class L2Normalize(nn.Module):
-    """Penultimate normalisation: features divided by their L2 norm (no mean subtraction, no gain)."""
-
-    def forward(self, x: Tensor) -> Tensor:
-        return x / x.norm(dim=-1, keepdim=True).clamp_min(1e-12)
 
 
 class Head(nn.Sequential):
@@ -171,41 +157,6 @@ class SSLHead(nn.Sequential):
     def __init__(self, feature_dim: int, hidden_dim: int) -> None:
         super().__init__(OrderedDict(fc1=nn.Linear(feature_dim, hidden_dim), relu=nn.ReLU(),
                                      fc2=nn.Linear(hidden_dim, feature_dim)))
-
-
-def byol_loss(online: Tensor, target: Tensor) -> Tensor:
-    """Negative cosine similarity of L2-normalised vectors, averaged over the batch (the authors' code)."""
-    return -(F.normalize(online, dim=-1) * F.normalize(target, dim=-1)).sum(-1).mean()
-
-
-def byol_square_loss(online: Tensor, target: Tensor) -> Tensor:
-    """BYOL's loss (Grill et al. 2020, the paper's text): the squared distance of the L2-normalised
-    vectors, ||p/|p| - z/|z|||^2 = 2 - 2 cos, averaged over the batch. Its gradient is twice -cos's."""
-    return (F.normalize(online, dim=-1) - F.normalize(target, dim=-1)).pow(2).sum(-1).mean()
-
-
-SSL_LOSSES = {"cosine": byol_loss, "square": byol_square_loss}  # by AgentConfig.ssl_objective
-
-
-def truncated_normal_sample(mu: Tensor, std: float, clip: float | None, noise: Tensor) -> Tensor:
-    """drqv2's `TruncatedNormal.sample`: mu + clip(std * noise), clamped to [-1+1e-6, 1-1e-6] with a
-    straight-through gradient to mu. `noise` is a standard normal draw shaped like mu."""
-    eps = noise * std
-    if clip is not None:
-        eps = eps.clamp(-clip, clip)
-    x = mu + eps
-    return x - x.detach() + x.clamp(-1.0 + 1e-6, 1.0 - 1e-6).detach()
-
-
-def resolve_device(config: AgentConfig) -> torch.device:
-    """`device: auto` means CUDA when present."""
-    auto = "cuda" if torch.cuda.is_available() else "cpu"
-    return torch.device(auto if config.device == "auto" else config.device)
-
-
-def _grad_norm(params: list[nn.Parameter], device: torch.device) -> Tensor:
-    grads = [torch.linalg.vector_norm(p.grad) for p in params if p.grad is not None]
-    return torch.linalg.vector_norm(torch.stack(grads)) if grads else torch.zeros((), device=device)
 
 
 class DrQV2Agent:
@@ -408,7 +359,7 @@ class DrQV2Agent:
         iteration: tracing changes nothing); mean_q: the actor loss's Q (reduced by actor_q)."""
         def norm(name: str) -> Tensor:
             before = self.norm_before_clip.get(name)
-            return before if before is not None else _grad_norm(self.params[name], self.device)
+            return before if before is not None else grad_norm(self.params[name], self.device)
 
         self.train(False)
         with torch.no_grad(), self.autocast():
@@ -418,7 +369,7 @@ class DrQV2Agent:
         return {
             **{k: seen[k] for k in ("critic_loss", "actor_loss", "ssl_loss")},
             "actor_grad_norm": norm("actor"),
-            "actor_grad_norm_clipped": _grad_norm(self.params["actor"], self.device),
+            "actor_grad_norm_clipped": grad_norm(self.params["actor"], self.device),
             "critic_grad_norm": norm("critic"), "encoder_grad_norm": norm("encoder"),
             "q_change": q_change.mean(),
             "nonzero_q_target_frac": (seen["target_q"] != 0).float().mean(),

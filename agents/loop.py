@@ -29,7 +29,7 @@ import torch
 from agents import checkpoint
 from agents.config import ConfigError, ObsMode, RunConfig, hashed_form
 from agents.digest import sha256_hex
-from agents.drqv2 import resolve_device
+from agents.drqv2_utils import resolve_device
 from agents.envs import Env, NonFiniteAction, make_env
 from agents.records import (
     TRACE_METRICS,

@@ -16,7 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from agents.drqv2 import weight_init
+from agents.drqv2_utils import weight_init
 
 
 class GridSampleShift(nn.Module):

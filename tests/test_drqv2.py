@@ -11,7 +11,8 @@ import torch
 import torch.nn.functional as F
 
 from agents.augment import RandomShift, random_shifts, shift_crop
-from agents.drqv2 import Actor, Critic, DrQV2Agent, Encoder, resolve_device, truncated_normal_sample
+from agents.drqv2 import Actor, Critic, DrQV2Agent, Encoder
+from agents.drqv2_utils import resolve_device, truncated_normal_sample
 from agents.records import TraceRecord
 from tests.agent_helpers import ACTION_DIM, PIXEL_SHAPE, clone_gen, gen, make_agent, make_batch, tiny_config
 from tests.reference_drqv2 import GridSampleShift, PlainDrQV2
@@ -21,7 +22,7 @@ KERNELS = ["plain", "cpu"]
 
 
 def chw_columns(weight: torch.Tensor, chw: tuple[int, ...]) -> torch.Tensor:
-    """The inverse of `agents.drqv2.hwc_columns`: a trunk weight in drqv2's (C, H, W) column order."""
+    """The inverse of `agents.drqv2_utils.hwc_columns`: a trunk weight in drqv2's (C, H, W) column order."""
     c, h, w = chw
     return weight.view(weight.shape[0], h, w, c).permute(0, 3, 1, 2).reshape(weight.shape[0], -1)
 

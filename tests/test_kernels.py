@@ -15,7 +15,8 @@ import torch.nn.functional as F
 
 import agents.drqv2
 from agents import kernels
-from agents.drqv2 import Critic, Encoder, Head, weight_init
+from agents.drqv2 import Critic, Encoder, Head
+from agents.drqv2_utils import weight_init
 from agents.kernels import (
     NO_GRAD_CHUNK,
     ConvReLU,

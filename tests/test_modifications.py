@@ -11,7 +11,8 @@ from typing import Any
 import pytest
 import torch
 
-from agents.drqv2 import Actor, DrQV2Agent, Head, L2Normalize, byol_loss, byol_square_loss
+from agents.drqv2 import Actor, DrQV2Agent, Head
+from agents.drqv2_utils import L2Normalize, byol_loss, byol_square_loss
 from tests import agent_helpers
 from tests.agent_helpers import ACTION_DIM, clone_gen, gen, make_agent, make_batch
 
