@@ -26,6 +26,10 @@ from tests import paths
 from tests.store_runs import tiny_run
 from varstudy.store import Store
 
+# one worker runs the module: its `outcomes` fixture (every case, in one forking process) is
+# computed once, not once per worker that draws one of its tests
+pytestmark = pytest.mark.xdist_group("cli-fuzz")
+
 ROOT = Path(__file__).resolve().parents[1]
 RUNNER = Path(__file__).with_name("cli_runner.py")
 CURVE = paths.CURVES / "dmc_cartpole_balance.csv"
