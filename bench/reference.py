@@ -188,6 +188,7 @@ def ours_train(args: argparse.Namespace) -> dict[str, Any]:
         job = Job("r1-bench", 1, 1, config.to_dict(), artifacts, torch_threads=args.threads)
         used = time.process_time()
         finished = [item for batch in stream_attempt(job, timed) for item in batch][-1]
+        stamps["finished"] = time.time()  # the attempt's end, as a Ray worker (which lives on) sees it
     if getattr(finished, "outcome", None) != "done":
         raise RuntimeError(f"our run ended {finished}")
     return {"frames": frames, "stamps": stamps, "main_process_cpu_s": time.process_time() - used,
@@ -197,11 +198,15 @@ def ours_train(args: argparse.Namespace) -> dict[str, Any]:
 def phases(result: dict[str, Any]) -> dict[str, float]:
     """Seconds per phase of one training process, from its stamps and its launch and exit (the
     parent's clock): setup (interpreter, imports, envs, agent) up to the frame-0 evaluation, that
-    evaluation, the seed phase, the learning phase, and the end (last checkpoint, teardown, exit)."""
-    s = {**result["stamps"], "launch": result["launched"], "exit": result["exited"]}
+    evaluation, the seed phase, the learning phase, the attempt's end after its last frame (ours
+    writes the final checkpoint; the reference's loop just returns), and the process's exit (a
+    bench-only cost: a Ray worker process lives on after its attempt)."""
+    s = {"finished": result["stamps"]["end"], **result["stamps"], "launch": result["launched"],
+         "exit": result["exited"]}
     bounds = (("setup", "launch", "eval_start"), ("evaluation", "eval_start", "eval_end"),
               ("seed phase", "eval_end", "first_update"), ("learning", "first_update", "end"),
-              ("end", "end", "exit"), ("whole run", "launch", "exit"))
+              ("final checkpoint", "end", "finished"), ("exit", "finished", "exit"),
+              ("whole run", "launch", "exit"))
     return {name: s[stop] - s[start] for name, start, stop in bounds}
 
 
@@ -275,7 +280,8 @@ def _train_rows(results: dict[str, Any], args: argparse.Namespace) -> list[dict[
         r, o = (statistics.median(p[phase] for p in side) for side in (ref, ours))
         frames = (getattr(args, PHASE_FRAMES[phase]) if phase in PHASE_FRAMES else
                   args.seed_frames + args.learn_frames if phase == "whole run" else None)
-        rows.append({"what": f"{phase}, s", "reference": r, "varstudy": o, "ratio": r / o,
+        ratio = r / o if r and o else None  # the reference writes no final checkpoint: no ratio
+        rows.append({"what": f"{phase}, s", "reference": r, "varstudy": o, "ratio": ratio,
                      "all": {"reference": [p[phase] for p in ref], "varstudy": [p[phase] for p in ours]}})
         if frames:
             rows.append({"what": f"{phase}, frames/s", "reference": frames / r, "varstudy": frames / o,
@@ -300,7 +306,8 @@ def show(results: dict[str, Any], rows: list[dict[str, Any]], args: argparse.Nam
         table.add_column(column, justify="left" if column == "what" else "right")
     for row in rows:
         table.add_row(
-            row["what"], f"{row['reference']:.1f}", f"{row['varstudy']:.1f}", f"{row['ratio']:.2f}x"
+            row["what"], f"{row['reference']:.1f}", f"{row['varstudy']:.1f}",
+            "-" if row["ratio"] is None else f"{row['ratio']:.2f}x",
         )
     console.print(table)
     before, after = results["machine_before"]["load_average"], results["machine_after"]["load_average"]
