@@ -24,6 +24,9 @@ from tests.scheduler_support import free_port, varstudy_process
 from tests.serve_study import HALF, STUDY, populate
 from varstudy.cli import app
 
+# one worker runs the module: its `served` fixture (a study and a server) is made once
+pytestmark = pytest.mark.xdist_group("serve")
+
 TOKEN = "t0ken-for-the-test-0123456789"
 
 
