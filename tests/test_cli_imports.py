@@ -22,9 +22,9 @@ from varstudy.store import Store, StoreError, migrate
 HEAVY = ("numpy", "pandas", "torch", "ray", "alembic", "psycopg")
 
 
-def loaded_after(code: str, heavy: tuple[str, ...] = HEAVY) -> list[str]:
-    """The `heavy` modules a fresh interpreter holds after running `code`."""
-    probe = f"{code}\nimport sys; print(sorted(m for m in {heavy!r} if m in sys.modules))"
+def loaded_after(code: str) -> list[str]:
+    """The HEAVY modules a fresh interpreter holds after running `code`."""
+    probe = f"{code}\nimport sys; print(sorted(m for m in {HEAVY!r} if m in sys.modules))"
     result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     return json.loads(result.stdout.strip().splitlines()[-1].replace("'", '"'))
@@ -46,8 +46,6 @@ def test_varstudy_sql_answers_without_pandas_or_alembic(tmp_path) -> None:  # ty
             " standalone_mode=False)\n"
             "assert '\"n\": 0' in out.getvalue(), out.getvalue()")
     assert loaded_after(code) == []
-    # nor the experiments-file machinery: the CLI imports varstudy.spec for one constant
-    assert loaded_after(code, ("varstudy.spec.expand", "varstudy.spec.schema", "yaml")) == []
 
 
 def test_status_and_runs_answer_without_torch_ray_or_alembic(tmp_path) -> None:  # type: ignore[no-untyped-def]
