@@ -35,12 +35,13 @@ START_TIMEOUT_VARIABLE = "VARSTUDY_RAY_START_TIMEOUT"
 # it), and in each look for its raylet among the GCS's nodes (C++, read when ray is first imported).
 # Ray's Python loop around those looks waits a constant 30 s of its own: _start_deadline bounds it.
 WAIT_VARIABLES = ("RAY_gcs_server_port_wait_time_s", "RAY_raylet_start_wait_time_s")
-# Read by libgomp when torch loads, so a worker process has them from its start (the runtime_env
-# below; a value of the caller's wins): after a parallel region torch's OpenMP threads spin 30,000
-# rounds, not libgomp's 300,000, before they sleep, so between two ops the render threads
-# (agents.envs.set_render_threads) get the cores. A pixel evaluation episode took ~20% less on 2
-# cores, the pixel and states updates the same (bench/README-agent-speed.md).
-WORKER_PROCESS_ENVIRONMENT = {"GOMP_SPINCOUNT": "30000"}
+# What a worker process starts with (the runtime_env below; a value of the caller's wins), read when
+# the libraries load, not by a task: software EGL for dm-control; and for libgomp, when torch loads,
+# torch's OpenMP threads spin 30,000 rounds after a parallel region, not libgomp's 300,000, before
+# they sleep, so between two ops the render threads (agents.envs.set_render_threads) get the cores. A
+# pixel evaluation episode took ~20% less on 2 cores, the pixel and states updates the same
+# (bench/README-agent-speed.md).
+WORKER_PROCESS_ENVIRONMENT = {"MUJOCO_GL": "egl", "GOMP_SPINCOUNT": "30000"}
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,7 +65,7 @@ class _NodeTimedOut(Exception):
 def set_worker_environment() -> None:
     """Environment every Ray worker inherits: no usage stats, software EGL unless told otherwise."""
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    os.environ.setdefault("MUJOCO_GL", WORKER_PROCESS_ENVIRONMENT["MUJOCO_GL"])
 
 
 def worker_process_environment() -> dict[str, str]:
@@ -90,8 +91,8 @@ def connect(target: RayTarget, log_file: Path | None = None) -> bool:
     set_worker_environment()
     if ray.is_initialized():
         return False
-    runtime_env = {"env_vars": {"MUJOCO_GL": os.environ["MUJOCO_GL"], "RAY_USAGE_STATS_ENABLED": "0",
-                                PATH_VARIABLE: agent_path(), **worker_process_environment()}}
+    runtime_env = {"env_vars": {"RAY_USAGE_STATS_ENABLED": "0", PATH_VARIABLE: agent_path(),
+                                **worker_process_environment()}}
     common: dict[str, Any] = {"log_to_driver": False, "configure_logging": False, "runtime_env": runtime_env}
     _route_ray_output(log_file)
     started = time.monotonic()
