@@ -22,9 +22,9 @@ from varstudy.store import Store, StoreError, migrate
 HEAVY = ("numpy", "pandas", "torch", "ray", "alembic", "psycopg")
 
 
-def loaded_after(code: str) -> list[str]:
-    """The HEAVY modules a fresh interpreter holds after running `code`."""
-    probe = f"{code}\nimport sys; print(sorted(m for m in {HEAVY!r} if m in sys.modules))"
+def loaded_after(code: str, heavy: tuple[str, ...] = HEAVY) -> list[str]:
+    """The `heavy` modules a fresh interpreter holds after running `code`."""
+    probe = f"{code}\nimport sys; print(sorted(m for m in {heavy!r} if m in sys.modules))"
     result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     return json.loads(result.stdout.strip().splitlines()[-1].replace("'", '"'))
@@ -46,6 +46,23 @@ def test_varstudy_sql_answers_without_pandas_or_alembic(tmp_path) -> None:  # ty
             " standalone_mode=False)\n"
             "assert '\"n\": 0' in out.getvalue(), out.getvalue()")
     assert loaded_after(code) == []
+    # nor the experiments-file machinery: the CLI imports varstudy.spec for one constant
+    assert loaded_after(code, ("varstudy.spec.expansion", "varstudy.spec.schema", "yaml")) == []
+
+
+def test_the_spec_packages_lazy_names_are_its_modules_objects_in_any_import_order() -> None:
+    """varstudy.spec hands out its parser and expander when first asked: each name is the object its
+    module defines, also after a submodule was imported first (a submodule named like one of the
+    package's functions once rebound the name to the module: "'module' object is not callable")."""
+    code = ("import importlib, varstudy.spec.limits, varstudy.spec.expansion, varstudy.spec.describe\n"
+            "import varstudy.spec as spec\n"
+            "for name, module in spec._LAZY.items():\n"
+            "    home = importlib.import_module('varstudy.spec.' + module)\n"
+            "    assert getattr(spec, name) is getattr(home, name)\n"
+            "assert callable(spec.expand) and callable(spec.describe_plan)\n"
+            "from varstudy.spec import Overrides, expand\n"
+            "assert expand.__module__ == 'varstudy.spec.expansion' and Overrides().seeds is None")
+    assert loaded_after(code, ()) == []
 
 
 def test_status_and_runs_answer_without_torch_ray_or_alembic(tmp_path) -> None:  # type: ignore[no-untyped-def]

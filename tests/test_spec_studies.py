@@ -8,7 +8,7 @@ import pytest
 from agents.config import QReduce
 from varstudy.runspec import RunSpec
 from varstudy.spec import Overrides, Spec, StudyPlan, expand, load_spec, parse_spec
-from varstudy.spec.expand import validate_all
+from varstudy.spec.expansion import validate_all
 
 ROOT = Path(__file__).resolve().parents[1]
 

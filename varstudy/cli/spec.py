@@ -21,7 +21,7 @@ from varstudy.spec.limits import DEFAULT_MAX_RUNS
 
 if TYPE_CHECKING:
     from varstudy.spec import Overrides, Spec
-    from varstudy.spec.expand import StudyPlan
+    from varstudy.spec.expansion import StudyPlan
 
 app = typer.Typer()
 
@@ -37,7 +37,7 @@ def validate(file: FileArg, max_runs: MaxRuns = DEFAULT_MAX_RUNS) -> None:
     Example: varstudy validate experiments.yaml
     """
     from varstudy.spec import load_spec
-    from varstudy.spec.expand import validate_all
+    from varstudy.spec.expansion import validate_all
 
     spec = load_spec(file)
     plans = validate_all(spec, max_runs=max_runs)

@@ -22,7 +22,7 @@ from rich.text import Text
 
 from agents.config import AgentConfig, ObsMode, RunConfig
 from varstudy.runspec import RunSpec
-from varstudy.spec.expand import StudyPlan
+from varstudy.spec.expansion import StudyPlan
 
 EPISODE_FRAMES = 1000  # dm-control episodes: 1000 physics steps = 500 agent steps at action repeat 2
 PIXEL_GPU_HOURS_PER_MILLION_FRAMES = 8.0

@@ -75,7 +75,7 @@ def _parse_one(text: str, shown: str) -> tuple[str, str, Setting]:
     renamed = renamed_message(name, section) if section == "agent" else None
     if renamed:
         raise SpecError(f"--set {renamed}", loc=loc, key_path=key, expected=RENAMED[name][0], found=key)
-    if section == "agent" and name.isidentifier():  # checked against the study's agents (expand.py)
+    if section == "agent" and name.isidentifier():  # checked against the study's agents (expansion.py)
         allowed.append(key)
     if key not in allowed or key == "env.task":
         hint = "; tasks are chosen by the study (--task T keeps one of them)" if key == "env.task" else ""

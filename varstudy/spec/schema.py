@@ -5,7 +5,7 @@ plus `run`: worker settings that are not part of a run's identity), `methods` (n
 sets; `extends` inherits another method's), `tasks` (named task groups), `studies` (methods x tasks x
 seeds, with overrides, sweeps, explicit seed streams, dependencies, or several `blocks`). Every
 mistake raises a SpecError at the offending key or value. Cross-study checks (dependencies, empty
-expansions, values that only fail once combined) happen in expand.py.
+expansions, values that only fail once combined) happen in expansion.py.
 """
 
 from __future__ import annotations
