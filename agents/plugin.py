@@ -236,6 +236,22 @@ def _failure(error: BaseException) -> str:
     return f"{at}: {type(error).__name__}" + (f": {text}" if text else "")
 
 
+def agent_folders() -> str:
+    """Where `module:function` agents are looked for besides sys.path: $VARSTUDY_AGENT_PATH and the
+    working directory, os.pathsep-joined. A scheduler puts its own in each Job, so a worker process (one
+    Ray started by someone else, or by another scheduler) looks where the scheduler found the agent."""
+    parts = [p for p in os.environ.get(PATH_VARIABLE, "").split(os.pathsep) if p]
+    return os.pathsep.join(dict.fromkeys([*parts, os.getcwd()]))
+
+
+def add_agent_folders(folders: str) -> None:
+    """Append `folders` (os.pathsep-joined) to this process's $VARSTUDY_AGENT_PATH, each once."""
+    parts = [p for p in os.environ.get(PATH_VARIABLE, "").split(os.pathsep) if p]
+    joined = os.pathsep.join(dict.fromkeys([*parts, *(p for p in folders.split(os.pathsep) if p)]))
+    if joined:
+        os.environ[PATH_VARIABLE] = joined
+
+
 def _import(module_name: str) -> Any:
     try:
         return importlib.import_module(module_name)
@@ -243,7 +259,7 @@ def _import(module_name: str) -> Any:
         if error.name != module_name.split(".")[0]:
             raise
     top = module_name.split(".")[0]
-    for folder in [p for p in os.environ.get(PATH_VARIABLE, "").split(os.pathsep) if p] + [os.getcwd()]:
+    for folder in agent_folders().split(os.pathsep):
         if folder not in sys.path and (
             (Path(folder) / f"{top}.py").exists() or (Path(folder) / top).is_dir()
         ):

@@ -10,14 +10,15 @@ in one place, so a new test that asks for `local_ray` lands in the right tier wi
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 
 import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 
-# Fixtures that start Ray (tests/scheduler_support.py, test_poison_records.py).
-RAY_FIXTURES = frozenset({"local_ray", "ray_node"})
+# Fixtures that start Ray (below).
+RAY_FIXTURES = frozenset({"local_ray"})
 # Marks that already say "minutes" or "a cluster".
 INTEGRATION_MARKS = frozenset({"slow", "cluster"})
 # Modules whose every test runs a study end to end: varstudy as a subprocess, Ray started or killed,
@@ -97,6 +98,21 @@ INTEGRATION_TESTS = frozenset({
     "test_study_labels.py::test_labels_round_trip_through_the_database_and_a_resubmit_replaces_them",
     "test_study_labels.py::test_the_report_and_the_page_keep_the_stored_label_after_the_file_changes",
 })
+
+
+@pytest.fixture(scope="session")
+def local_ray() -> Iterator[str]:
+    """One local Ray per test process (each xdist worker): ray.init and the first task's worker processes
+    cost seconds, and a test's schedulers, in process or `--address`ed subprocesses, share it. Yields its
+    GCS address. A scheduler in the test process finds it running and leaves it up; the agents a test
+    names travel with each Job (worker.Job.agent_folders), not with the Ray they run on."""
+    import ray
+
+    from varstudy.scheduler.ray_setup import RayTarget, connect
+
+    connect(RayTarget(num_cpus=2))
+    yield ray.get_runtime_context().gcs_address
+    ray.shutdown()
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

@@ -1,5 +1,5 @@
-"""Shared pieces of the scheduler tests: a local Ray per module, tiny run specs, DB row counts,
-`varstudy submit` as a real process, and a database of each backend."""
+"""Shared pieces of the scheduler tests: tiny run specs, DB row counts, `varstudy submit` as a real
+process, and a database of each backend (the local Ray is tests/conftest.py's `local_ray`)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,6 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
 
@@ -31,18 +30,6 @@ def tiny_spec(seed: int, method: str = "baseline", task: str = "walker_walk", fr
                        budget=Budget(frames=frames, eval_every_frames=1000, eval_episodes=1),
                        seeds=SeedStreams(seed))
     return RunSpec(config, method)
-
-
-@pytest.fixture(scope="module")
-def local_ray() -> Iterator[str]:
-    """One local Ray instance for the module (ray.init costs seconds); yields its GCS address."""
-    import ray
-
-    from varstudy.scheduler.ray_setup import RayTarget, connect
-
-    connect(RayTarget(num_cpus=2))
-    yield ray.get_runtime_context().gcs_address
-    ray.shutdown()
 
 
 def rows(store: object, sql: str, **params: object) -> list[tuple]:

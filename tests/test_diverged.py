@@ -22,7 +22,7 @@ import pytest
 from agents.config import EnvConfig, ObsMode
 from agents.envs import NonFiniteAction, make_env
 from tests.frames_helpers import evals_frame, runs_frame
-from tests.scheduler_support import ROOT, local_ray, rows  # noqa: F401
+from tests.scheduler_support import ROOT, rows  # noqa: F401
 from varstudy.analysis.tables import mean_std_table
 from varstudy.store import Store
 

@@ -33,7 +33,6 @@ from tests.scheduler_support import (  # noqa: F401 - fixtures
     count,
     expected_counts,
     free_port,
-    local_ray,
     rows,
     submit_process,
     wait_for,

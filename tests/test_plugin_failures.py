@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from tests.scheduler_support import ROOT, local_ray, rows  # noqa: F401
+from tests.scheduler_support import ROOT, rows  # noqa: F401
 from varstudy.store import Store
 
 SPEC = """

@@ -19,7 +19,7 @@ from collections.abc import Iterator
 import pytest
 
 from agents import plugin
-from tests.scheduler_support import ROOT, local_ray, rows  # noqa: F401
+from tests.scheduler_support import ROOT, rows  # noqa: F401
 from varstudy.spec import StudyPlan, expand, load_spec
 from varstudy.store import Store
 

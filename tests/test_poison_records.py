@@ -15,9 +15,7 @@ through the real scheduler, a real local Ray and the real database, on SQLite an
 from __future__ import annotations
 
 import json
-import os
 import threading
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -28,7 +26,7 @@ from agents.config import Budget, EnvConfig, ObsMode, RunConfig, SeedStreams
 from agents.plugin import resolve
 from agents.records import EpisodeRecord, EvalRecord, RecordError, RunSummary
 from tests.poison_agents import CURSED_REWARD
-from tests.scheduler_support import ROOT, backend_url, local_ray, rows  # noqa: F401 - fixtures
+from tests.scheduler_support import ROOT, backend_url, rows  # noqa: F401 - fixtures
 from varstudy.cli import app
 from varstudy.runspec import RunSpec
 from varstudy.scheduler import Scheduler, SchedulerOptions
@@ -40,23 +38,6 @@ from varstudy.worker import Finished, Job, RecordBatch, stream_attempt
 BUDGET = Budget(frames=1000, eval_every_frames=1000, eval_episodes=1)
 FAR = ("RecordError: EpisodeRecord.frame: expected a value in 0 .. 1,000 (the run's budget.frames), "
        "found 1,099,511,627,776 (")
-
-
-@pytest.fixture(scope="module")
-def agents_importable() -> Iterator[None]:
-    """Ray's workers, started by the local node below, import tests.poison_agents from the repository."""
-    previous = os.environ.get("PYTHONPATH")
-    os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), previous) if p)
-    yield
-    if previous is None:
-        del os.environ["PYTHONPATH"]
-    else:
-        os.environ["PYTHONPATH"] = previous
-
-
-@pytest.fixture(scope="module")
-def ray_node(agents_importable, local_ray) -> str:  # type: ignore[no-untyped-def]
-    return local_ray
 
 
 def run(method: str, agent: str, seed: int = 0, **values: object) -> RunSpec:
@@ -91,7 +72,7 @@ def scheduled(store: Store, artifacts: Path) -> dict:
     return result["done"].outcomes
 
 
-@pytest.mark.usefixtures("ray_node")
+@pytest.mark.usefixtures("local_ray")  # its Ray workers find tests.poison_agents through the Job
 def test_poison_records_fail_their_own_runs_and_the_study_goes_on(backend_url: str, tmp_path: Path) -> None:
     postgres = backend_url.startswith("postgresql")
     store = Store.open(backend_url)

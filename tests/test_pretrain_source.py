@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from tests.scheduler_support import count, local_ray, rows, submit_args  # noqa: F401 - fixture
+from tests.scheduler_support import count, rows, submit_args  # noqa: F401 - fixture
 from varstudy.cli import app
 from varstudy.cli.sources import StoreSources
 from varstudy.runspec import Dependency, RunSpec

@@ -27,7 +27,6 @@ from tests.scheduler_support import (  # noqa: F401 - fixtures
     backend_url,
     count,
     expected_counts,
-    local_ray,
     rows,
     submit_process,
     table_ready,

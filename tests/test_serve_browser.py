@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.scheduler_support import free_port, local_ray, submit_process, varstudy_process, wait_for  # noqa: F401
+from tests.scheduler_support import free_port, submit_process, varstudy_process, wait_for  # noqa: F401
 from varstudy.store import Store
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")

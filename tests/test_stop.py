@@ -25,7 +25,7 @@ import ray.cloudpickle
 from agents.config import Budget, EnvConfig, ObsMode, RunConfig, SeedStreams
 from agents.records import EpisodeRecord, RunSummary
 from agents.settings import RunSettings
-from tests.scheduler_support import count, local_ray, rows, tiny_spec, wait_for  # noqa: F401 - fixture
+from tests.scheduler_support import count, rows, tiny_spec, wait_for  # noqa: F401 - fixture
 from tests.store_runs import tiny_run
 from tests.store_support import pg_database, store, store_url  # noqa: F401 - fixtures
 from varstudy.store import Selection, Store

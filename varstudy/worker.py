@@ -107,6 +107,7 @@ class Job:
     hold_started_seconds: float = 0.0  # send `Started` with the first output if that comes this soon
     keep_freed_memory: bool = True  # glibc keeps freed blocks for the next update (varstudy.allocator)
     owner: str = ""  # the scheduler that claimed it: with attempt_id, its key on the stop board
+    agent_folders: str = ""  # where the scheduler looks for `module:function` agents (agents.plugin)
 
     @property
     def attempt_dir(self) -> Path:
@@ -425,6 +426,7 @@ def execute(job: Job, on_record: Callable[[Record], bool | None]) -> RunSummary:
     from agents import checkpoint, plugin
     from agents.envs import set_render_threads
 
+    plugin.add_agent_folders(job.agent_folders)
     torch.set_num_threads(job.torch_threads)
     set_render_threads(job.torch_threads)
     if job.keep_freed_memory:

@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agents.plugin import agent_folders
 from agents.records import EpisodeRecord, EvalRecord
 from agents.settings import RunSettings
 from varstudy.scheduler import stops
@@ -259,7 +260,7 @@ class Scheduler:
             flush_records=self.options.flush_records, flush_seconds=self.options.flush_seconds,
             torch_threads=max(1, int(self.options.cpus_per_run)),
             hold_started_seconds=self.options.hold_started_seconds,
-            keep_freed_memory=self.options.keep_freed_memory, owner=self.owner,
+            keep_freed_memory=self.options.keep_freed_memory, owner=self.owner, agent_folders=agent_folders(),
         )
         generator = self._task.remote(job, self._run, self._board)  # type: ignore[call-arg]  # ray's stubs miss .options()
         self._inflight[generator] = InFlight(claim, frame=resume_frame or 0,

@@ -26,8 +26,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from agents.plugin import PATH_VARIABLE
-
 LOCAL_NODE_IP = "127.0.0.2"
 DEFAULT_START_TIMEOUT_S = 30.0  # Ray's own waits for its GCS and its raylet
 START_TIMEOUT_VARIABLE = "VARSTUDY_RAY_START_TIMEOUT"
@@ -73,13 +71,6 @@ def worker_process_environment() -> dict[str, str]:
     return {name: os.environ.get(name, value) for name, value in WORKER_PROCESS_ENVIRONMENT.items()}
 
 
-def agent_path() -> str:
-    """Where workers look for `module:function` agents (agents/plugin.py): $VARSTUDY_AGENT_PATH and this
-    process's working directory, so a user's file beside experiments.yaml is found on local Ray."""
-    parts = [p for p in os.environ.get(PATH_VARIABLE, "").split(os.pathsep) if p]
-    return os.pathsep.join(dict.fromkeys([*parts, os.getcwd()]))
-
-
 def connect(target: RayTarget, log_file: Path | None = None) -> bool:
     """Connect this process to Ray; False when it already was (a caller's Ray is left alone at the end).
 
@@ -91,7 +82,7 @@ def connect(target: RayTarget, log_file: Path | None = None) -> bool:
     set_worker_environment()
     if ray.is_initialized():
         return False
-    runtime_env = {"env_vars": {"RAY_USAGE_STATS_ENABLED": "0", PATH_VARIABLE: agent_path(),
+    runtime_env = {"env_vars": {"RAY_USAGE_STATS_ENABLED": "0",
                                 **worker_process_environment()}}
     common: dict[str, Any] = {"log_to_driver": False, "configure_logging": False, "runtime_env": runtime_env}
     _route_ray_output(log_file)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import functools
 import importlib
-import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -64,16 +63,11 @@ def load_spec(path: Path | str, *, max_runs: int = DEFAULT_MAX_RUNS) -> Spec:
     from varstudy.spec.reading import read_text
 
     path = Path(path)
-    _add_agent_path(path.resolve().parent)
+    from agents.plugin import add_agent_folders
+
+    add_agent_folders(str(path.resolve().parent))
     shown = path.name if path.parent == Path(".") else str(path)
     return parse_spec(read_text(path, shown), shown, max_runs)
-
-
-def _add_agent_path(folder: Path) -> None:
-    from agents.plugin import PATH_VARIABLE
-
-    parts = [p for p in os.environ.get(PATH_VARIABLE, "").split(os.pathsep) if p]
-    os.environ[PATH_VARIABLE] = os.pathsep.join(dict.fromkeys([*parts, str(folder)]))
 
 
 __all__ = ["Loc", "Overrides", "PlanDescription", "Spec", "SpecError", "StudyPlan", "describe_plan",
