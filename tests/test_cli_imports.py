@@ -10,8 +10,10 @@ from __future__ import annotations
 import io
 import json
 import math
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from rich.console import Console
@@ -19,6 +21,7 @@ from rich.console import Console
 from varstudy.output import Format, print_frame, print_rows
 from varstudy.store import Store, StoreError, migrate
 
+ASSETS = Path(__file__).resolve().parent / "store_assets"
 HEAVY = ("numpy", "pandas", "torch", "ray", "alembic", "psycopg")
 
 
@@ -65,15 +68,20 @@ def test_the_spec_packages_lazy_names_are_its_modules_objects_in_any_import_orde
     assert loaded_after(code, ()) == []
 
 
-def test_status_and_runs_answer_without_torch_ray_or_alembic(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    """They read frames (pandas), and nothing of training, Ray or migrations."""
-    url = f"sqlite:///{tmp_path / 'v.db'}"
-    Store.open(url).close()
-    code = ("import contextlib, io\nfrom varstudy.cli import app\n"
-            "with contextlib.redirect_stdout(io.StringIO()):\n")
-    for command in (["status"], ["runs"], ["runs", "--failed"]):
+def test_status_and_runs_answer_without_pandas_torch_ray_or_alembic(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """They read a few summary rows (varstudy.store.summary), on a database with a done study (the
+    committed smoke study, upgraded), and what they print names its runs."""
+    db = tmp_path / "smoke.db"
+    shutil.copy(ASSETS / "smoke-done-8ec406a.db", db)
+    url = f"sqlite:///{db}"
+    migrate.upgrade_database(url)
+    code = ("import contextlib, io\nfrom varstudy.cli import app\nout = io.StringIO()\n"
+            "with contextlib.redirect_stdout(out):\n")
+    for command in (["status"], ["status", "smoke"], ["runs"], ["runs", "--failed"],
+                    ["runs", "--study", "smoke", "--status", "done"]):
         code += f"    app({[*command, '--db', url]!r}, standalone_mode=False)\n"
-    assert loaded_after(code) == ["numpy", "pandas"]
+    code += "assert out.getvalue().count('r1-') >= 8 and 'smoke' in out.getvalue(), out.getvalue()"
+    assert loaded_after(code) == []
 
 
 def test_opening_a_store_at_head_needs_no_alembic(tmp_path) -> None:  # type: ignore[no-untyped-def]

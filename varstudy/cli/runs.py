@@ -7,7 +7,7 @@ These read (or guardedly update) the store only, so they work while a scheduler 
 from __future__ import annotations
 
 import json
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
@@ -15,7 +15,7 @@ from rich.table import Table
 
 from varstudy.cli.errors import InputError
 from varstudy.cli.options import DbOption
-from varstudy.output import Format, FormatOption, format_frame, frame_to_grid, print_frame, print_grid
+from varstudy.output import Format, FormatOption, print_grid, print_rows, render, rows_grid
 
 if TYPE_CHECKING:
     from varstudy.store import Store
@@ -39,7 +39,7 @@ def _store(db: str | None, *, read_only: bool = True) -> Store:
 
 
 def _known_study(store, study: str) -> None:  # noqa: ANN001
-    if study not in set(store.load_runs(None)["study"]):
+    if study not in store.study_names():
         raise InputError(f"no study named {study!r} in {store.url}")
 
 
@@ -52,7 +52,7 @@ def status(
 
     Example: varstudy status smoke
     """
-    from varstudy.scheduler.status import COLUMNS, format_duration, holder_lines, study_status
+    from varstudy.scheduler.status import COLUMNS, TABLE_COLUMNS, format_duration, holder_lines, study_status
 
     store = _store(db)
     if study is not None:
@@ -61,14 +61,14 @@ def status(
     fmt = _chosen_format(fmt, json_out)
     # the rows alone: what a spreadsheet or a paper takes
     if fmt in (Format.csv, Format.markdown, Format.latex):
-        print_frame(state.table, fmt)
+        print_rows(TABLE_COLUMNS, [[row[c] for c in TABLE_COLUMNS] for row in state.table], fmt)
         return
     if fmt is Format.json:
         print(
             json.dumps(
                 {
                     "study": study,
-                    "rows": state.table.to_dict(orient="records"),
+                    "rows": list(state.table),
                     "frames_done": state.frames_done,
                     "frames_total": state.frames_total,
                     "frames_left": state.frames_left,
@@ -92,7 +92,7 @@ def status(
     table = Table(title=f"study {study}" if study else "all runs", title_justify="left")
     for column in ("method", "task", *COLUMNS, "frames done"):
         table.add_column(column, justify="left" if column in ("method", "task") else "right")
-    for row in state.table.to_dict(orient="records"):
+    for row in state.table:
         cells = [str(row[s]) if row[s] else "" for s in COLUMNS]
         table.add_row(row["method"], row["task"], *cells, f"{row['frames_done']:,}/{row['budget_frames']:,}")
     console.print(table)
@@ -131,41 +131,35 @@ def list_runs(
 
     fmt = _chosen_format(fmt, json_out)
     if failed:
-        _failed_runs(_store(db).load_failures(study), method, task, fmt is Format.json)
+        _failed_runs(_store(db).failures(study, method=method, task=task), fmt is Format.json)
         return
     if status_ is not None and status_ not in RUN_STATUSES:
         raise InputError(f"--status: expected one of {', '.join(RUN_STATUSES)}, found {status_!r}")
-    frame = _store(db).load_runs(study)
-    for column, value in (("status", status_), ("method", method), ("task", task)):
-        if value is not None:
-            frame = frame[frame[column] == value]
-    frame = frame.drop_duplicates("run_id")
-    columns = ["run_id", "study", "method", "variant", "task", "seed", "status", "frames_done"]
+    columns, found = _store(db).run_rows(study, status=status_, method=method, task=task)
+    shown = ("run_id", "study", "method", "variant", "task", "seed", "status", "frames_done")
+    at = [columns.index(name) for name in shown]
+    rows, seen = [], set()
+    for row in found:  # a run of several studies once, under the first
+        if row[0] not in seen:
+            seen.add(row[0])
+            rows.append([row[i] for i in at])
     if fmt is not Format.table:
-        print(format_frame(frame[columns], fmt), end="")
+        print(render(rows_grid(shown, rows), fmt), end="")
         return
-    print_grid(frame_to_grid(frame[columns], title=f"{len(frame)} runs"), fmt, console)
+    print_grid(rows_grid(shown, rows, title=f"{len(rows)} runs"), fmt, console)
 
 
-def _failed_runs(frame: Any, method: str | None, task: str | None, json_out: bool) -> None:
-    for column, value in (("method", method), ("task", task)):
-        if value is not None:
-            frame = frame[frame[column] == value]
+def _failed_runs(rows: list[tuple], json_out: bool) -> None:
+    from varstudy.store.summary import FAILURE_COLUMNS
+
     if json_out:
-        print(format_frame(frame, Format.json), end="")
+        print(render(rows_grid(FAILURE_COLUMNS, rows), Format.json), end="")
         return
-    console.print(f"{len(frame)} failed runs", markup=False, highlight=False, soft_wrap=True)
-    for row in frame.itertuples(index=False):
-        console.print(
-            f"\n{row.run_id}  {row.method}  {row.task}  seed {row.seed}  attempts {row.attempts} "
-            f"(failed {row.failures}, lost {row.losses})",
-            markup=False,
-            highlight=False,
-            soft_wrap=True,
-        )
-        console.print(
-            (row.error or "(no error stored)").rstrip(), markup=False, highlight=False, soft_wrap=True
-        )
+    console.print(f"{len(rows)} failed runs", markup=False, highlight=False, soft_wrap=True)
+    for run_id, method, task, seed, attempts, failures, losses, error in rows:
+        console.print(f"\n{run_id}  {method}  {task}  seed {seed}  attempts {attempts} "
+                      f"(failed {failures}, lost {losses})", markup=False, highlight=False, soft_wrap=True)
+        console.print((error or "(no error stored)").rstrip(), markup=False, highlight=False, soft_wrap=True)
 
 
 MethodFilter = Annotated[str | None, typer.Option("--method", help="Only this method's runs.")]
@@ -178,11 +172,12 @@ def _selection(store, study: str, method: str | None, task: str | None, run_id: 
     the study holds."""
     from varstudy.store import Selection
 
-    runs = store.load_runs(study).drop_duplicates("run_id")
+    columns, runs = store.run_rows(study)
     for option, column, value in (("--method", "method", method), ("--task", "task", task),
                                   ("--run", "run_id", run_id)):
-        if value is not None and value not in set(runs[column]):
-            held = ", ".join(sorted(set(runs[column])))
+        values = {row[columns.index(column)] for row in runs}
+        if value is not None and value not in values:
+            held = ", ".join(sorted(values))
             raise InputError(f"{option}: study {study!r} has no run with {column} {value!r} (it has: {held})")
     return Selection(run_ids=run_id, tasks=task, methods=method)  # a lone name is one value (loaders._values)
 

@@ -11,17 +11,19 @@ unfinished runs have left at that rate, and is given only while a scheduler hold
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
-
-import pandas as pd
+from typing import TYPE_CHECKING, Any
 
 from varstudy.vocabulary import RUN_STATUSES, SETTLED, UNFINISHED
 
 if TYPE_CHECKING:
     from varstudy.store.protocol import SchedulerStore
+    from varstudy.store.summary import AttemptSpan, LeaseRow
 
 COLUMNS = (*UNFINISHED, "lease expired", *SETTLED)  # status's table: a running run whose lease expired apart
+# the keys of a row of StudyStatus.table
+TABLE_COLUMNS = ("method", "task", *map(str, COLUMNS), "frames_done", "budget_frames")
 
 
 @dataclass(frozen=True, slots=True)
@@ -39,7 +41,7 @@ class Lease:
 
 @dataclass(frozen=True, slots=True)
 class StudyStatus:
-    table: pd.DataFrame  # method, task, one column per status and "lease expired", frames_done, budget_frames
+    table: tuple[dict[str, Any], ...]  # one row per method and task, keyed by TABLE_COLUMNS
     frames_done: int  # frames the runs reached (each frame of a run once, however many attempts)
     frames_total: int
     frames_left: int  # of the queued and running runs
@@ -75,61 +77,60 @@ class StudyStatus:
         rate = self.frames_per_second
         return None if rate is None or not self.holders else self.frames_left / rate
 
+    def total(self, column: str) -> int:
+        """A column of the table summed over its rows (runs of one status, frames)."""
+        return sum(int(row[column]) for row in self.table)
+
 
 def status_counts(store: SchedulerStore, study: str | None) -> dict[str, int]:
     """Runs of the study (of every study when None) by status."""
-    frame = store.status(study)
-    return {str(k): int(v) for k, v in frame.groupby("status")["runs"].sum().items()} if len(frame) else {}
+    counts: Counter[str] = Counter()
+    for row in store.status(study):
+        counts[str(row.status)] += row.runs
+    return dict(counts)
 
 
 def study_status(store: SchedulerStore, study: str | None) -> StudyStatus:
     """Counts per method and task, who holds the study, its throughput and ETA."""
     raw = store.status(study)
-    if raw.empty:
-        return StudyStatus(pd.DataFrame(columns=["method", "task", *COLUMNS]), 0, 0, 0, 0, None)
-    counts = (raw.groupby(["method", "task", "status"])["runs"].sum().unstack("status", fill_value=0)
-              .reindex(columns=list(RUN_STATUSES), fill_value=0))  # the same as pivot_table, cheaper
-    frames = raw.groupby(["method", "task"])[["frames_done", "budget_frames"]].sum()
+    if not raw:
+        return StudyStatus((), 0, 0, 0, 0, None)
     leases = _leases(store.leases(study))
-    table = counts.join(frames).reset_index()
-    table.columns.name = None
-    expired = pd.Series(
-        [(lease.method, lease.task) for lease in leases if lease.seconds_left <= 0], dtype=object
-    )
-    per_group = expired.value_counts() if len(expired) else pd.Series(dtype=int)
-    table.insert(table.columns.get_loc("running") + 1, "lease expired",
-                 [int(per_group.get((m, t), 0)) for m, t in zip(table["method"], table["task"], strict=True)])
-    table["running"] -= table["lease expired"]  # running: held by a live scheduler
-    unfinished = raw[raw["status"].isin(UNFINISHED)]
-    left = int((unfinished["budget_frames"] - unfinished["frames_done"]).clip(lower=0).sum())
+    expired = Counter((lease.method, lease.task) for lease in leases if lease.seconds_left <= 0)
+    groups: dict[tuple[str, str], dict[str, Any]] = {}
+    for row in raw:
+        group = groups.setdefault((row.method, row.task), dict.fromkeys(TABLE_COLUMNS, 0))
+        group["method"], group["task"] = row.method, row.task
+        if row.status in RUN_STATUSES:
+            group[row.status] += row.runs
+        group["frames_done"] += row.frames_done
+        group["budget_frames"] += row.budget_frames
+    table = []
+    for key in sorted(groups):
+        group = groups[key]
+        group["lease expired"] = expired[key]
+        group["running"] -= expired[key]  # running: held by a live scheduler
+        table.append(group)
+    left = sum(max(row.budget_frames - row.frames_done, 0) for row in raw if row.status in UNFINISHED)
     trained, busy = _trained(store.attempt_spans(study))
-    total = int(raw["budget_frames"].sum())
-    return StudyStatus(table, min(int(raw["frames_done"].sum()), total), total, left, trained, busy, leases)
+    total = sum(row.budget_frames for row in raw)
+    done = min(sum(row.frames_done for row in raw), total)
+    return StudyStatus(tuple(table), done, total, left, trained, busy, leases)
 
 
-def _leases(frame: pd.DataFrame) -> tuple[Lease, ...]:
-    return tuple(
-        Lease(
-            row.run_id,
-            row.method,
-            row.task,
-            int(row.seed),
-            int(row.attempts),
-            str(row.lease_owner),
-            float(row.lease_expires_at) - float(row.now),
-        )
-        for row in frame.itertuples(index=False)
-        if row.lease_expires_at is not None
-    )
+def _leases(rows: list[LeaseRow]) -> tuple[Lease, ...]:
+    return tuple(Lease(row.run_id, row.method, row.task, row.seed, row.attempts, str(row.lease_owner),
+                       row.lease_expires_at - row.now)
+                 for row in rows if row.lease_expires_at is not None)
 
 
-def _trained(spans: pd.DataFrame) -> tuple[int, float | None]:
+def _trained(spans: list[AttemptSpan]) -> tuple[int, float | None]:
     """(frames trained by every attempt, seconds during which at least one ran: the union of their spans)."""
-    if spans.empty:
+    if not spans:
         return 0, None
-    trained = int(pd.to_numeric(spans["frames_trained"]).clip(lower=0).sum())
+    trained = sum(max(span.frames_trained, 0) for span in spans)
     busy, reach = 0.0, None
-    for start, end in sorted(zip(spans["started_at"].astype(float), spans["end"].astype(float), strict=True)):
+    for start, end in sorted((span.started_at, span.end) for span in spans):
         if reach is None or start > reach:
             busy, reach = busy + max(end - start, 0.0), end
         elif end > reach:
@@ -148,9 +149,7 @@ def format_duration(seconds: float | None) -> str:
 
 def holder_lines(state: StudyStatus, study: str | None) -> list[str]:
     """What `varstudy status` says about who holds the study (empty when nothing is left to run)."""
-    unfinished = (
-        int(state.table[["queued", "running", "lease expired"]].to_numpy().sum()) if len(state.table) else 0
-    )
+    unfinished = sum(state.total(column) for column in ("queued", "running", "lease expired"))
     lines = []
     if state.holders:
         lines.append(f"held by {', '.join(state.holders)} ({state.running} runs in flight)")

@@ -54,15 +54,13 @@ def known_run(store: Store, study: str, run_id: str) -> pd.Series:
 def fingerprint(store: Store, study: str) -> tuple[Any, ...]:
     """Changes whenever a run of the study changes status or reaches a further frame (what cached
     views are keyed by: a table is rebuilt only when something it reads may have changed)."""
-    frame = store.status(study)
-    return tuple(map(tuple, frame[["method", "variant", "task", "status", "runs", "frames_done"]]
-                     .astype(str).to_numpy()))
+    return tuple((r.method, r.variant, r.task, r.status, r.runs, r.frames_done) for r in store.status(study))
 
 
 def progress(store: Store, study: str) -> dict[str, Any]:
     """`varstudy status STUDY` as a mapping: counts per status, frames, throughput, ETA, holders."""
     state = study_status(store, study)
-    counts = {column: int(state.table[column].sum()) if len(state.table) else 0 for column in COLUMNS}
+    counts = {column: state.total(column) for column in COLUMNS}
     return {
         "study": study,
         "counts": counts,
@@ -74,7 +72,7 @@ def progress(store: Store, study: str) -> dict[str, Any]:
         "holders": list(state.holders),
         "held": bool(state.holders),
         "expired_leases": len(state.expired),
-        "table": _records(state.table),
+        "table": [dict(row) for row in state.table],
         "last_error": last_error(store, study),
     }
 
@@ -170,10 +168,6 @@ def _tail(error: object) -> str | None:
         return None
     text = str(error).strip()
     return text if len(text) <= ERROR_CHARS else "..." + text[-ERROR_CHARS:]
-
-
-def _records(frame: pd.DataFrame) -> list[dict[str, Any]]:
-    return [{str(k): _plain(v) for k, v in row.items()} for row in frame.to_dict(orient="records")]
 
 
 def _plain(value: Any) -> Any:

@@ -65,6 +65,7 @@ if TYPE_CHECKING:
     from varstudy.store.imports import ImportResult
     from varstudy.store.loaders import Selection
     from varstudy.store.queue import Cancelled, Claim, Ending, SubmitResult
+    from varstudy.store.summary import AttemptSpan, LeaseRow, StatusRow
     from varstudy.vocabulary import Outcome
 
 # A command imports what it uses: opening a store costs neither pandas nor alembic (a read command
@@ -243,25 +244,34 @@ class Store:
         with session_scope(self.engine, write=True) as session:
             return queue.release(session, owner)
 
-    def status(self, study: str | None = None) -> pd.DataFrame:
-        from varstudy.store import loaders
+    def status(self, study: str | None = None) -> list[StatusRow]:
+        """Run counts per method, variant, task and status, with frames done out of frames budgeted."""
+        from varstudy.store import summary
 
         with session_scope(self.engine) as session:
-            return loaders.status(session, study)
+            return summary.status(session, study)
 
-    def leases(self, study: str | None = None) -> pd.DataFrame:
-        """Running runs with their lease owner and expiry, and the database's clock (loaders.leases)."""
-        from varstudy.store import loaders
-
-        with session_scope(self.engine) as session:
-            return loaders.leases(session, study)
-
-    def attempt_spans(self, study: str | None = None) -> pd.DataFrame:
-        """When each attempt of a train run ran, and the frames it trained (loaders.attempt_spans)."""
-        from varstudy.store import loaders
+    def leases(self, study: str | None = None) -> list[LeaseRow]:
+        """Running runs with their lease owner and expiry, and the database's clock."""
+        from varstudy.store import summary
 
         with session_scope(self.engine) as session:
-            return loaders.attempt_spans(session, study)
+            return summary.leases(session, study)
+
+    def attempt_spans(self, study: str | None = None) -> list[AttemptSpan]:
+        """When each attempt of a train run ran, and the frames it trained."""
+        from varstudy.store import summary
+
+        with session_scope(self.engine) as session:
+            return summary.attempt_spans(session, study)
+
+    def run_rows(self, study: str | None = None, **equal: str | None) -> tuple[tuple[str, ...], list[tuple]]:
+        """(columns, rows) of the runs layout (load_runs's, without pandas); `equal`: column=value filters."""
+        from varstudy.columns import RUN_COLUMNS
+        from varstudy.store import summary
+
+        with session_scope(self.engine) as session:
+            return RUN_COLUMNS, [tuple(row) for row in session.execute(summary.runs_query(study, **equal))]
 
     # --- records and checkpoints ---
     def write_records(self, attempt_id: int, records: Sequence[Record]) -> None:
@@ -306,10 +316,10 @@ class Store:
 
     def study_names(self) -> list[str]:
         """Every study of the database (submitted or imported), by name."""
-        from varstudy.store import loaders
+        from varstudy.store import summary
 
         with session_scope(self.engine) as session:
-            return loaders.study_names(session)
+            return summary.study_names(session)
 
     def study_spec_text(self, study: str) -> str | None:
         """The experiments file the study was last submitted from (None: no such study)."""
@@ -332,12 +342,12 @@ class Store:
         with session_scope(self.engine) as session:
             return loaders.load_runs(session, study, run_ids)
 
-    def load_failures(self, study: str | None = None) -> pd.DataFrame:
-        """Failed runs and the error (traceback) of each one's last failed attempt."""
-        from varstudy.store import loaders
+    def failures(self, study: str | None = None, **equal: str | None) -> list[tuple]:
+        """Failed runs (summary.FAILURE_COLUMNS) with the error of their last failed attempt."""
+        from varstudy.store import summary
 
         with session_scope(self.engine) as session:
-            return loaders.load_failures(session, study)
+            return summary.failures(session, study, **equal)
 
     def load_evals(self, study: str, *, last_only: bool = False, up_to_frame: int | None = None,
                    run_ids: Sequence[str] | None = None, tasks: Sequence[str] | None = None,

@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from sqlalchemy import Executable, Select, Subquery, Table, case, func, select
+from sqlalchemy import Executable, Select, Subquery, Table, func, select
 from sqlalchemy.orm import Session
 
 from varstudy.columns import (  # noqa: F401 - the layouts the loaders return, re-exported for the store's callers
@@ -45,7 +45,6 @@ from varstudy.columns import (  # noqa: F401 - the layouts the loaders return, r
     TRACE_METRICS,
 )
 from varstudy.columns import META_COLUMNS as _META
-from varstudy.store.clock import db_now
 from varstudy.store.errors import StoreError
 from varstudy.store.models import (
     Attempt,
@@ -58,6 +57,7 @@ from varstudy.store.models import (
     Trace,
 )
 from varstudy.store.records import FLOAT_COLUMNS, decode_nonfinite
+from varstudy.store.summary import runs_query
 
 CHUNK_ROWS = 200_000  # rows turned into arrays at a time: a 10M-row load never holds 10M Python tuples
 
@@ -118,28 +118,7 @@ def _chunks(session: Session, query: Executable, names: list[str]) -> Iterator[S
 
 
 def load_runs(session: Session, study: str | None, run_ids: Sequence[str] | None = None) -> pd.DataFrame:
-    columns = [Run.__table__.c[name] if name != "study" else StudyRun.study for name in RUN_COLUMNS]
-    query = select(*columns).join(Run, Run.run_id == StudyRun.run_id)
-    if study is not None:
-        query = query.where(StudyRun.study == study)
-    if run_ids is not None:
-        query = query.where(Run.run_id.in_(list(run_ids)))
-    frame = _frame(session, query.order_by(StudyRun.study, Run.run_id))
-    return frame.reindex(columns=list(RUN_COLUMNS))
-
-
-FAILURE_COLUMNS = ("run_id", "method", "task", "seed", "attempts", "failures", "losses", "error")
-
-
-def load_failures(session: Session, study: str | None) -> pd.DataFrame:
-    """Failed runs with the error of their last failed attempt (a traceback: `varstudy runs --failed`)."""
-    columns = [Run.__table__.c[name] for name in FAILURE_COLUMNS]
-    query = select(*columns).where(Run.status == "failed")
-    if study is not None:
-        query = query.where(Run.run_id.in_(select(StudyRun.run_id).where(StudyRun.study == study)))
-    return _frame(session, query.order_by(Run.method, Run.task, Run.seed)).reindex(
-        columns=list(FAILURE_COLUMNS)
-    )
+    return _frame(session, runs_query(study, run_ids)).reindex(columns=list(RUN_COLUMNS))
 
 
 @dataclass(frozen=True)
@@ -256,10 +235,6 @@ def _last_evaluations(visible: Select[Any], attempt: Any, up_to_frame: int | Non
     return visible.add_columns(last.scalar_subquery().label("frame")).subquery()
 
 
-def study_names(session: Session) -> list[str]:
-    return list(session.scalars(select(Study.name).order_by(Study.name)))
-
-
 def study_spec_text(session: Session, study: str) -> str | None:
     return session.scalars(select(Study.spec_text).where(Study.name == study)).first()
 
@@ -341,46 +316,3 @@ def runs_with_records(session: Session, study: str, table: str) -> list[str]:
     query = (select(Run.run_id).join(StudyRun, StudyRun.run_id == Run.run_id)
              .where(StudyRun.study == study, Run.visible_attempt_id.is_not(None), held).order_by(Run.run_id))
     return [row[0] for row in session.connection().execute(query)]
-
-
-def status(session: Session, study: str | None) -> pd.DataFrame:
-    """Run counts per method, variant, task and status, with frames done out of frames budgeted."""
-    query = select(Run.method, Run.variant, Run.task, Run.status, func.count().label("runs"),
-                   func.sum(Run.frames_done).label("frames_done"),
-                   func.sum(Run.budget_frames).label("budget_frames"))
-    if study is not None:
-        query = query.where(Run.run_id.in_(select(StudyRun.run_id).where(StudyRun.study == study)))
-    query = query.group_by(Run.method, Run.variant, Run.task, Run.status)
-    return _frame(session, query.order_by(Run.method, Run.variant, Run.task, Run.status))
-
-
-def leases(session: Session, study: str | None) -> pd.DataFrame:
-    """The running runs (of the study) with their lease: run_id, method, task, seed, attempts (the number of
-    the running attempt), lease_owner, lease_expires_at, now (the database's clock), one row per run."""
-    query = select(
-        Run.run_id,
-        Run.method,
-        Run.task,
-        Run.seed,
-        Run.attempts,
-        Run.lease_owner,
-        Run.lease_expires_at,
-        db_now().label("now"),
-    ).where(Run.status == "running")
-    if study is not None:
-        query = query.where(Run.run_id.in_(select(StudyRun.run_id).where(StudyRun.study == study)))
-    return _frame(session, query.order_by(Run.lease_expires_at, Run.run_id))
-
-
-def attempt_spans(session: Session, study: str | None) -> pd.DataFrame:
-    """Every attempt of the study's train runs: started_at, end (ended_at; a running attempt: now, or its
-    lease's end if that is earlier), frames_trained (frames it reached past the checkpoint it resumed from).
-    """
-    end = case((Attempt.outcome != "running", Attempt.ended_at),
-               (Run.lease_expires_at < db_now(), Run.lease_expires_at), else_=db_now())
-    trained = func.coalesce(Attempt.frames_done, 0) - func.coalesce(Attempt.resumed_from_frame, 0)
-    query = (select(Attempt.started_at, end.label("end"), trained.label("frames_trained"))
-             .join(Run, Run.run_id == Attempt.run_id).where(Run.kind == "train"))
-    if study is not None:
-        query = query.where(Attempt.run_id.in_(select(StudyRun.run_id).where(StudyRun.study == study)))
-    return _frame(session, query)
