@@ -115,9 +115,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     before = machine.capabilities()
     with tempfile.TemporaryDirectory() as folder:
         url = args.db or small_database(Path(folder), varstudy)
-        env = {**os.environ, "VARSTUDY_DB": url}
+        # as a user runs them: bytecode cached (an environment that forbids writing it compiles every
+        # module of varstudy from source at each start, a tenth of a second and more)
+        env = {**{k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}, "VARSTUDY_DB": url}
         argvs = commands(varstudy)
-        for command in argvs.values():  # once each, untimed: the file cache warm for every repeat
+        for command in argvs.values():  # once each, untimed: file and bytecode caches warm for each repeat
             timed(command, env)
         samples: dict[str, list[float]] = {name: [] for name in argvs}
         cpu: dict[str, list[float]] = {name: [] for name in argvs}
