@@ -236,10 +236,12 @@ def test_resume_records_as_the_submit_asked_whatever_artifacts_it_is_given(local
     finally:
         process.kill()
     assert store.study_settings("smoke") == dataclasses.replace(smoke_plan().settings, trace_every_updates=7)
-    resumed = varstudy_process("resume", "smoke", "--db", url, "--artifacts", str(tmp_path / "second"),
-                               "--address", local_ray, "--cpus-per-run", "1")
-    output = resumed.communicate(timeout=600)[0].decode()
-    assert resumed.returncode == 0, output
+    # in this process (its Ray's workers are warm): what is checked is the study's stored settings
+    second = str(tmp_path / "second")
+    resumed = CliRunner().invoke(app, ["resume", "smoke", "--db", url, "--artifacts", second,
+                                       "--address", local_ray, "--cpus-per-run", "1"])
+    output = resumed.output
+    assert resumed.exit_code == 0, output
     assert "defaults" not in output
     # its output is a pipe, not a terminal: plain progress lines, the last one with every run done
     assert re.search(
