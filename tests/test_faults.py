@@ -54,6 +54,11 @@ def events(log: Path) -> list[dict]:
     return [json.loads(line) for line in log.read_text().splitlines() if line.startswith("{")]
 
 
+def answered_during(said: list[dict], start: float, end: float) -> list[dict]:
+    """The scheduler's "database available" events from `start` to before `end`."""
+    return [e for e in said if e["event"] == "store_available" and start <= e["time"] < end]
+
+
 def assert_complete(store: Store, plan) -> None:  # type: ignore[no-untyped-def]
     """Every run done by exactly its first attempt, with every record its budget makes."""
     assert rows(store, "SELECT DISTINCT status, attempts, failures, losses FROM runs") == [("done", 1, 0, 0)]
@@ -274,6 +279,9 @@ def test_postgresql_unreachable_mid_study(local_ray, tmp_path) -> None:  # type:
             said
         )
         assert any("Connection refused" in e["error"] for e in waits), said  # unreachable, not only dropped
+        # nothing answered while the relay was down: a loop round that wrote nothing once counted as an
+        # answer, ended the wait and restarted the backoff at 1 s, again and again (7 waits, 2026-12-22)
+        assert not answered_during(said, waits[0]["time"], back - 1), said
         assert len(waits) <= 6  # backoff 1, 2, 4, 8 s ... over 12 s, not once per poll
         assert any(e["event"] == "store_available" and e["time"] >= back - 1 for e in said)
         assert "Traceback" not in log.read_text()

@@ -301,7 +301,10 @@ class Scheduler:
             stops.forget(self._board, ended)  # their workers' waits on the board return
         else:  # every attempt ended, and waits for the store
             time.sleep(min(self.options.poll_seconds, max(0.0, self._backoff.retry_at - time.monotonic())))
-        self._store_call(self._write_waiting)
+        # only when there is something to write: a call that writes nothing would count as the database
+        # answering, and end an outage's wait (and its backoff) while the database is still down
+        if any(flight.backlog or flight.ending is not None for flight in self._inflight.values()):
+            self._store_call(self._write_waiting)
         self.progress.tick()
 
     def _receive(self, generator: Any) -> None:
