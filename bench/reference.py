@@ -20,7 +20,8 @@ $DRQV2_REFERENCE or ../drqv2-ref beside the repository) and run with its own int
 hydra and numpy < 2 (under numpy 2's promotion rules dm-control's action_scale makes its action spec
 float64 and the reference's replay storage refuses it). When either is missing the bench says how to
 get it. bench/reference_child.py is what runs in the reference's interpreter. Results:
-bench/results/reference.json, with the CPU's capabilities and the load before and after.
+bench/results/reference.json (reference-train.json or reference-update.json with --only),
+with the CPU's capabilities and the load before and after.
 """
 
 from __future__ import annotations
@@ -340,9 +341,12 @@ def main() -> None:
     parser.add_argument("--replay-workers", type=int, default=os.cpu_count() or 1,
                         help="the reference's replay loader worker processes (its config says 4)")
     parser.add_argument("--only", choices=("update", "train"), help="only one of the two measures")
-    parser.add_argument("--out", type=Path, default=ROOT / "bench/results/reference.json")
+    parser.add_argument("--out", type=Path, help="default bench/results/reference.json, or "
+                        "reference-MEASURE.json with --only (a train run and an update run keep both)")
     parser.add_argument("--child", choices=("update", "train"), help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.out is None:
+        args.out = ROOT / "bench/results" / (f"reference-{args.only}.json" if args.only else "reference.json")
     if args.child:
         print(json.dumps((ours_update if args.child == "update" else ours_train)(args)))
         return
