@@ -100,12 +100,13 @@ INTEGRATION_TESTS = frozenset({
 })
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def local_ray() -> Iterator[str]:
-    """One local Ray per test process (each xdist worker): ray.init and the first task's worker processes
-    cost seconds, and a test's schedulers, in process or `--address`ed subprocesses, share it. Yields its
-    GCS address. A scheduler in the test process finds it running and leaves it up; the agents a test
-    names travel with each Job (worker.Job.agent_folders), not with the Ray they run on."""
+    """One local Ray per test module (ray.init and the first task's worker processes cost seconds); its
+    GCS address. One per test process was tried and made no full run faster, and one full run with it
+    hung in test_stop's Ctrl-C test (2026-12-22, not diagnosed): a module's Ray ends with the module,
+    and whatever its tests left running with it. The agents a test names travel with each Job
+    (worker.Job.agent_folders), not with the Ray they run on."""
     import ray
 
     from varstudy.scheduler.ray_setup import RayTarget, connect
