@@ -7,7 +7,6 @@ retried three times). Two plugin agents (tests/diverging_agents.py) diverge thei
 `varstudy submit` as its own process, on a SQLite file and the module's local Ray.
 """
 
-# ruff: noqa: F811 - `local_ray` is a fixture imported from scheduler_support, requested by name
 from __future__ import annotations
 
 import json
@@ -22,7 +21,7 @@ import pytest
 from agents.config import EnvConfig, ObsMode
 from agents.envs import NonFiniteAction, make_env
 from tests.frames_helpers import evals_frame, runs_frame
-from tests.scheduler_support import ROOT, rows  # noqa: F401
+from tests.scheduler_support import ROOT, rows
 from varstudy.analysis.tables import mean_std_table
 from varstudy.store import Store
 

@@ -5,7 +5,6 @@ One study of four methods, one per failure, through `varstudy submit` as its own
 file and the module's local Ray, with `run.stall_seconds: 3`.
 """
 
-# ruff: noqa: F811 - `local_ray` is a fixture imported from scheduler_support, requested by name
 from __future__ import annotations
 
 import json
@@ -15,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-from tests.scheduler_support import ROOT, rows  # noqa: F401
+from tests.scheduler_support import ROOT, rows
 from varstudy.store import Store
 
 SPEC = """

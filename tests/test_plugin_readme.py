@@ -5,7 +5,6 @@ The two code blocks between the byo-agent markers are written to a fresh folder 
 SQLite file and the module's local Ray, and the database must hold every record the protocol implies.
 """
 
-# ruff: noqa: F811 - `local_ray` is a fixture imported from scheduler_support, requested by name
 from __future__ import annotations
 
 import ast
@@ -19,7 +18,7 @@ from collections.abc import Iterator
 import pytest
 
 from agents import plugin
-from tests.scheduler_support import ROOT, rows  # noqa: F401
+from tests.scheduler_support import ROOT, rows
 from varstudy.spec import StudyPlan, expand, load_spec
 from varstudy.store import Store
 

@@ -26,7 +26,7 @@ from agents.config import Budget, EnvConfig, ObsMode, RunConfig, SeedStreams
 from agents.plugin import resolve
 from agents.records import EpisodeRecord, EvalRecord, RecordError, RunSummary
 from tests.poison_agents import CURSED_REWARD
-from tests.scheduler_support import ROOT, backend_url, rows  # noqa: F401 - fixtures
+from tests.scheduler_support import backend_url, rows  # noqa: F401 - fixtures
 from varstudy.cli import app
 from varstudy.runspec import RunSpec
 from varstudy.scheduler import Scheduler, SchedulerOptions

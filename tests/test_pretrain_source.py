@@ -5,7 +5,6 @@ The source study trains three tiny states-mode runs for real (Ray, dm-control, t
 of the database's final_evals view.
 """
 
-# ruff: noqa: F811 - `local_ray` is a fixture imported from scheduler_support, requested by name
 from __future__ import annotations
 
 from pathlib import Path
@@ -13,7 +12,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from tests.scheduler_support import count, rows, submit_args  # noqa: F401 - fixture
+from tests.scheduler_support import count, rows, submit_args
 from varstudy.cli import app
 from varstudy.cli.sources import StoreSources
 from varstudy.runspec import Dependency, RunSpec

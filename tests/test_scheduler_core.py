@@ -21,7 +21,7 @@ import ray.cloudpickle
 from agents.config import Budget, RunConfig
 from agents.records import CheckpointRecord, EpisodeRecord, EvalRecord, RunSummary
 from agents.settings import RunSettings
-from tests.scheduler_support import count, rows, tiny_spec  # noqa: F401 - fixture
+from tests.scheduler_support import count, rows, tiny_spec
 from varstudy.scheduler import Scheduler, SchedulerOptions
 from varstudy.scheduler.heartbeat import LeaseHeartbeat
 from varstudy.scheduler.ray_setup import WORKER_PROCESS_ENVIRONMENT

@@ -5,7 +5,7 @@ one worker process killed (SIGKILL) mid-run after its resumable checkpoint; the 
 its rows as the uninterrupted reference. Faults are judged by what the database holds.
 """
 
-# ruff: noqa: F811 - `local_ray` is a fixture imported from scheduler_support, requested by name
+# ruff: noqa: F811 - `backend_url` is a fixture imported from scheduler_support, requested by name
 from __future__ import annotations
 
 import dataclasses

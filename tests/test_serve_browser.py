@@ -1,7 +1,6 @@
 """`varstudy serve` in a real Chromium (Debian's package, driven by Playwright with executable_path)
 while a real `varstudy submit` of the smoke study trains: the study page's count of done runs rises
 without a reload, and a run page draws its curve. Real Ray, real dm-control, the real agent."""
-# ruff: noqa: F811 - `local_ray` is a fixture imported from scheduler_support, requested by name
 
 from __future__ import annotations
 
@@ -13,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.scheduler_support import free_port, submit_process, varstudy_process, wait_for  # noqa: F401
+from tests.scheduler_support import free_port, submit_process, varstudy_process, wait_for
 from varstudy.store import Store
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")

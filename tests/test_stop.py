@@ -7,7 +7,7 @@ agent called with an emit that answers True, the store's queue on SQLite and Pos
 on the module's local Ray, and `varstudy cancel` typed while a real `varstudy submit` trains.
 """
 
-# ruff: noqa: F811 - fixtures imported from scheduler_support and store_support are requested by name
+# ruff: noqa: F811 - fixtures imported from store_support are requested by name
 from __future__ import annotations
 
 import re
@@ -25,7 +25,7 @@ import ray.cloudpickle
 from agents.config import Budget, EnvConfig, ObsMode, RunConfig, SeedStreams
 from agents.records import EpisodeRecord, RunSummary
 from agents.settings import RunSettings
-from tests.scheduler_support import count, rows, tiny_spec, wait_for  # noqa: F401 - fixture
+from tests.scheduler_support import count, rows, tiny_spec, wait_for
 from tests.store_runs import tiny_run
 from tests.store_support import pg_database, store, store_url  # noqa: F401 - fixtures
 from varstudy.store import Selection, Store
