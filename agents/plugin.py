@@ -236,18 +236,22 @@ def _failure(error: BaseException) -> str:
     return f"{at}: {type(error).__name__}" + (f": {text}" if text else "")
 
 
+def _joined(*folder_lists: str) -> str:
+    """os.pathsep-joined folder lists as one, each folder once, in order, empty entries dropped."""
+    parts = (p for folders in folder_lists for p in folders.split(os.pathsep) if p)
+    return os.pathsep.join(dict.fromkeys(parts))
+
+
 def agent_folders() -> str:
     """Where `module:function` agents are looked for besides sys.path: $VARSTUDY_AGENT_PATH and the
     working directory, os.pathsep-joined. A scheduler puts its own in each Job, so a worker process (one
     Ray started by someone else, or by another scheduler) looks where the scheduler found the agent."""
-    parts = [p for p in os.environ.get(PATH_VARIABLE, "").split(os.pathsep) if p]
-    return os.pathsep.join(dict.fromkeys([*parts, os.getcwd()]))
+    return _joined(os.environ.get(PATH_VARIABLE, ""), os.getcwd())
 
 
 def add_agent_folders(folders: str) -> None:
     """Append `folders` (os.pathsep-joined) to this process's $VARSTUDY_AGENT_PATH, each once."""
-    parts = [p for p in os.environ.get(PATH_VARIABLE, "").split(os.pathsep) if p]
-    joined = os.pathsep.join(dict.fromkeys([*parts, *(p for p in folders.split(os.pathsep) if p)]))
+    joined = _joined(os.environ.get(PATH_VARIABLE, ""), folders)
     if joined:
         os.environ[PATH_VARIABLE] = joined
 

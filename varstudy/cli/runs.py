@@ -175,7 +175,8 @@ def _selection(store, study: str, method: str | None, task: str | None, run_id: 
     columns, runs = store.run_rows(study)
     for option, column, value in (("--method", "method", method), ("--task", "task", task),
                                   ("--run", "run_id", run_id)):
-        values = {row[columns.index(column)] for row in runs}
+        at = columns.index(column)
+        values = {row[at] for row in runs}
         if value is not None and value not in values:
             held = ", ".join(sorted(values))
             raise InputError(f"{option}: study {study!r} has no run with {column} {value!r} (it has: {held})")

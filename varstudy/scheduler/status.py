@@ -99,8 +99,8 @@ def study_status(store: SchedulerStore, study: str | None) -> StudyStatus:
     expired = Counter((lease.method, lease.task) for lease in leases if lease.seconds_left <= 0)
     groups: dict[tuple[str, str], dict[str, Any]] = {}
     for row in raw:
-        group = groups.setdefault((row.method, row.task), dict.fromkeys(TABLE_COLUMNS, 0))
-        group["method"], group["task"] = row.method, row.task
+        group = groups.setdefault((row.method, row.task),
+                                  {**dict.fromkeys(TABLE_COLUMNS, 0), "method": row.method, "task": row.task})
         if row.status in RUN_STATUSES:
             group[row.status] += row.runs
         group["frames_done"] += row.frames_done
